@@ -1,0 +1,392 @@
+"""Reading and writing cars and tracks.
+
+Three sources: the project's own format (`assets/`, documented in assets/README.md), the
+original ApexDP seed layout (`Cars/<car>/spec.txt`, `Tracks/<k>/...`), and TUMFTM
+racetrack-database CSVs (closed laps). Every error names the file, the line and the field.
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import AssetError, ModelError
+from .geometry import EPS
+from .model import MAIN, CarConfig, CarFamily, Track
+
+BUILTIN_ASSETS = Path(__file__).resolve().parent.parent / "assets"
+CAR_FIELDS = ("width_m", "mass_kg", "tire_grip", "braking_decel_mps2", "accel_mps2", "downforce_coeff_kg_per_m")
+POSITIVE = {"width_m", "mass_kg", "tire_grip", "road_width_m", "surface_grip"}
+
+
+# --- numbers and points --------------------------------------------------------------------
+def _number(text: str, path: Path, line: int, field: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise AssetError(path, f"expected a number, got {text!r}", line, field) from None
+    if not math.isfinite(value):
+        raise AssetError(path, f"value must be finite, got {text!r}", line, field)
+    return value
+
+
+def _checked(value: float, path: Path, line: int | None, field: str) -> float:
+    if field in POSITIVE and not value > 0:
+        raise AssetError(path, f"must be positive, got {value}", line, field)
+    if field not in POSITIVE and not value >= 0:
+        raise AssetError(path, f"must be >= 0, got {value}", line, field)
+    return value
+
+
+def _check_points(xy: np.ndarray, lines: list[int], path: Path, closed: bool) -> np.ndarray:
+    if len(xy) < 3:
+        raise AssetError(path, f"needs at least 3 points, found {len(xy)}", lines[-1] if lines else None, "x y")
+    step = np.hypot(*np.diff(xy, axis=0).T)
+    dup = np.flatnonzero(step <= EPS)
+    if len(dup):
+        raise AssetError(path, f"point repeats the previous one (line {lines[dup[0]]})", lines[dup[0] + 1], "x y")
+    if closed and np.hypot(*(xy[0] - xy[-1])) <= EPS:
+        raise AssetError(path, "closed lap repeats its first point as the last; drop the last row", lines[-1], "x y")
+    return xy
+
+
+def read_points(path: Path, columns: tuple[str, ...] = ("x_m", "y_m"), closed: bool = False,
+                extra: int = 0, header: bool | None = None) -> np.ndarray:
+    """Rows of numbers from a CSV or whitespace file: the first len(columns) are read.
+
+    Lines starting with '#' are comments; a first line with letters is a header when
+    `header` is None. Returns an array (rows, len(columns)); points are checked (>= 3, no
+    consecutive duplicates) on the first two columns.
+    """
+    text = _read_text(path)
+    rows, numbers = [], []
+    for lineno, raw in enumerate(text.splitlines(), start=1):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = [p for p in re.split(r"[,;\s]+", line) if p]
+        if not rows and (header or (header is None and not all(map(_is_float, parts)))):
+            header = False
+            continue
+        if len(parts) < len(columns):
+            raise AssetError(path, f"expected {len(columns)} values, found {len(parts)}", lineno,
+                             columns[len(parts)])
+        numbers.append([_number(p, path, lineno, c) for p, c in zip(parts, columns)])
+        rows.append(lineno)
+    arr = np.array(numbers, dtype=float).reshape(-1, len(columns))
+    _check_points(arr[:, :2], rows, path, closed)
+    return arr
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise AssetError(path, "file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise AssetError(path, f"cannot read: {exc}") from None
+
+
+# --- the asset set -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class AssetSet:
+    """Cars and tracks from one source, with lookups by name."""
+
+    cars: tuple[CarFamily, ...]
+    tracks: tuple[Track, ...]
+    source: str
+
+    def car(self, name: str) -> CarFamily:
+        return _lookup(name, self.cars, "car")
+
+    def track(self, name: str) -> Track:
+        return _lookup(name, self.tracks, "track")
+
+    def configurations(self) -> list[CarConfig]:
+        return [c for family in self.cars for c in family.configurations()]
+
+
+def _lookup(name: str, items: tuple, what: str):
+    key = name.strip().lower()
+    exact = [x for x in items if x.name.lower() == key]
+    if exact:
+        return exact[0]
+    prefix = [x for x in items if x.name.lower().startswith(key)]
+    if len(prefix) == 1:
+        return prefix[0]
+    valid = ", ".join(x.name for x in items)
+    raise ModelError(f"{'ambiguous' if prefix else 'unknown'} {what} {name!r}; valid: {valid}")
+
+
+def load_assets(directory: Path | str | None = None) -> AssetSet:
+    """Cars and tracks from a project asset folder or a seed folder (detected by layout)."""
+    directory = Path(directory) if directory is not None else BUILTIN_ASSETS
+    if (directory / "cars").is_dir():
+        return load_project(directory)
+    if (directory / "Cars").is_dir():
+        return load_seed(directory)
+    raise AssetError(directory, "not an asset folder: expected cars/ and tracks/ (project format) "
+                                "or Cars/ and Tracks/ (seed format)")
+
+
+# --- project format ------------------------------------------------------------------------
+def _toml(path: Path) -> tuple[dict, str]:
+    text = _read_text(path)
+    try:
+        return tomllib.loads(text), text
+    except tomllib.TOMLDecodeError as exc:
+        match = re.search(r"line (\d+)", str(exc))
+        raise AssetError(path, f"invalid TOML: {exc}", int(match.group(1)) if match else None) from None
+
+
+def _field(data: dict, text: str, path: Path, key: str, kind: type):
+    line = next((i for i, s in enumerate(text.splitlines(), 1) if re.match(rf"\s*{re.escape(key)}\s*=", s)), None)
+    if key not in data:
+        raise AssetError(path, "missing field", line, key)
+    value = data[key]
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise AssetError(path, f"expected a finite number, got {value!r}", line, key)
+        return _checked(float(value), path, line, key)
+    if not isinstance(value, kind):
+        raise AssetError(path, f"expected {kind.__name__}, got {value!r}", line, key)
+    return value
+
+
+def load_car_toml(path: Path) -> CarFamily:
+    data, text = _toml(path)
+    values = {k: _field(data, text, path, k, float) for k in CAR_FIELDS}
+    options = {k: tuple(_field(data, text, path, k, list)) if k in data else (MAIN,)
+               for k in ("tire_options", "spoiler_options")}
+    for k, opts in options.items():
+        if not opts or opts[0] != MAIN or not all(isinstance(o, str) for o in opts):
+            raise AssetError(path, f"must be a list of names starting with {MAIN!r}", None, k)
+    return CarFamily(name=_field(data, text, path, "name", str), **values, **options)
+
+
+def load_track_dir(directory: Path) -> Track:
+    path = directory / "track.toml"
+    data, text = _toml(path)
+    closed = bool(data.get("closed", False))
+    racing = read_points(directory / _field(data, text, path, "racing_line", str), closed=closed)
+    center, widths = None, (None, None)
+    if "centerline" in data:
+        cpath = directory / _field(data, text, path, "centerline", str)
+        cols = ("x_m", "y_m", "w_right_m", "w_left_m") if data.get("centerline_has_widths") else ("x_m", "y_m")
+        arr = read_points(cpath, cols, closed=closed)
+        center = arr[:, :2]
+        if arr.shape[1] == 4:
+            widths = (arr[:, 2], arr[:, 3])
+    width = _field(data, text, path, "road_width_m", float)
+    if center is not None and widths[0] is None:
+        widths = (np.full(len(center), width / 2), np.full(len(center), width / 2))
+    return Track(name=_field(data, text, path, "name", str), racing_line_m=racing,
+                 surface_grip=_field(data, text, path, "surface_grip", float), road_width_m=width,
+                 centerline_m=center, width_right_m=widths[0], width_left_m=widths[1], closed=closed,
+                 source=str(directory))
+
+
+def load_project(directory: Path) -> AssetSet:
+    cars = tuple(load_car_toml(p) for p in sorted((directory / "cars").glob("*.toml")))
+    tracks = tuple(load_track_dir(p) for p in sorted((directory / "tracks").iterdir()) if (p / "track.toml").exists())
+    if not cars or not tracks:
+        raise AssetError(directory, "asset folder has no cars or no tracks")
+    return AssetSet(cars, tracks, str(directory))
+
+
+def _toml_value(value: object) -> str:
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return repr(float(value))
+
+
+def _write_toml(path: Path, header: str, data: dict, tables: dict[str, dict]) -> None:
+    lines = [f"# {header}"] + [f"{k} = {_toml_value(v)}" for k, v in data.items()]
+    for name, table in tables.items():
+        lines += ["", f"[{name}]"] + [f"{k} = {_toml_value(v)}" for k, v in table.items()]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def _write_csv(path: Path, header: str, rows: np.ndarray) -> None:
+    # repr gives the shortest text that reads back to the same float
+    body = "\n".join(",".join(repr(float(v)) for v in row) for row in rows)
+    path.write_text(f"{header}\n{body}\n", encoding="utf-8")
+
+
+def _slug(name: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
+
+
+def write_project(assets: AssetSet, out: Path, seed_gui: dict[str, dict] | None = None) -> list[Path]:
+    """Write cars and tracks in the project format; returns the files written."""
+    seed_gui = seed_gui or {}
+    (out / "cars").mkdir(parents=True, exist_ok=True)
+    written = []
+    for car in assets.cars:
+        path = out / "cars" / f"{_slug(car.name)}.toml"
+        data = {"name": car.name, **{k: getattr(car, k) for k in CAR_FIELDS},
+                "tire_options": list(car.tire_options), "spoiler_options": list(car.spoiler_options)}
+        tables = {"seed_gui": seed_gui[car.name]} if car.name in seed_gui else {}
+        _write_toml(path, f"apexdp-opt car family (imported from {assets.source})", data, tables)
+        written.append(path)
+    for number, track in enumerate(assets.tracks, start=1):
+        # the number keeps the seed's track order (Track 1 first) when folders are sorted
+        folder = out / "tracks" / f"{number:02d}-{_slug(track.name)}"
+        folder.mkdir(parents=True, exist_ok=True)
+        data = {"name": track.name, "road_width_m": track.road_width_m, "surface_grip": track.surface_grip,
+                "closed": track.closed, "racing_line": "racing_line.csv"}
+        _write_csv(folder / "racing_line.csv", "x_m,y_m", track.racing_line_m)
+        written.append(folder / "racing_line.csv")
+        if track.centerline_m is not None:
+            data["centerline"] = "centerline.csv"
+            _write_csv(folder / "centerline.csv", "x_m,y_m", track.centerline_m)
+            written.append(folder / "centerline.csv")
+        tables = {"seed_gui": seed_gui[track.name]} if track.name in seed_gui else {}
+        _write_toml(folder / "track.toml", f"apexdp-opt track (imported from {assets.source})", data, tables)
+        written.append(folder / "track.toml")
+    return written
+
+
+# --- seed format ---------------------------------------------------------------------------
+def _nonempty(path: Path) -> list[tuple[int, str]]:
+    return [(i, s.strip()) for i, s in enumerate(_read_text(path).splitlines(), 1) if s.strip()]
+
+
+SEED_CAR_LINES = ("tire option", "tire button x y", "spoiler option", "spoiler button x y", "width_m",
+                  "name", "mass_kg", "tire_grip", "braking_decel_mps2", "accel_mps2", "downforce_coeff_kg_per_m")
+
+
+def _pair(text: str, path: Path, line: int, field: str) -> list[float]:
+    parts = text.split()
+    if len(parts) != 2:
+        raise AssetError(path, f"expected two numbers 'x y', got {text!r}", line, field)
+    return [_number(p, path, line, field) for p in parts]
+
+
+def load_seed_car(path: Path) -> tuple[CarFamily, dict]:
+    """One seed spec.txt; returns the family and its GUI-only fields."""
+    lines = _nonempty(path)
+    if len(lines) < len(SEED_CAR_LINES):
+        last = lines[-1][0] if lines else 0
+        raise AssetError(path, f"truncated: {len(lines)} of {len(SEED_CAR_LINES)} lines", last + 1,
+                         SEED_CAR_LINES[len(lines)])
+    if len(lines) > len(SEED_CAR_LINES):
+        raise AssetError(path, f"unexpected extra line {lines[len(SEED_CAR_LINES)][1]!r}",
+                         lines[len(SEED_CAR_LINES)][0])
+    (_, tire), (l2, tbtn), (_, spoiler), (l4, sbtn) = lines[:4]
+    gui = {"tire_button_xy": _pair(tbtn, path, l2, SEED_CAR_LINES[1]),
+           "spoiler_button_xy": _pair(sbtn, path, l4, SEED_CAR_LINES[3])}
+    nums = {f: _checked(_number(t, path, ln, f), path, ln, f)
+            for (ln, t), f in zip(lines[4:], SEED_CAR_LINES[4:]) if f != "name"}
+    family = CarFamily(name=lines[5][1], tire_options=(MAIN,) + (() if tire == "None" else (tire,)),
+                       spoiler_options=(MAIN,) + (() if spoiler == "None" else (spoiler,)), **nums)
+    return family, gui
+
+
+def load_seed_track(folder: Path) -> tuple[Track, dict]:
+    """One seed track folder (TrackSpec.txt + RacingPoints.txt); returns the track and its
+    GUI-only image anchors."""
+    path = folder / "TrackSpec.txt"
+    lines = _nonempty(path)
+    if len(lines) < 3:
+        raise AssetError(path, "truncated: needs name, road width, surface grip", (lines[-1][0] + 1) if lines else 1,
+                         ("name", "road_width_m", "surface_grip")[len(lines)])
+    name, (lw, width_text) = lines[0][1], lines[1]
+    rest = lines[2:]
+    # the original loader also accepts the two anchors before the grip
+    anchors_first = len(rest[0][1].split()) == 2
+    if anchors_first:
+        anchors, (lg, grip_text), points = rest[:2], rest[2], rest[3:]
+    else:
+        (lg, grip_text), rest = rest[0], rest[1:]
+        in_unit = [len(rest) > k and _in_unit_square(rest[k][1]) for k in (0, 1)]
+        anchors, points = (rest[:2], rest[2:]) if all(in_unit) else ([], rest)
+    width = _checked(_number(width_text, path, lw, "road_width_m"), path, lw, "road_width_m")
+    grip = _checked(_number(grip_text, path, lg, "surface_grip"), path, lg, "surface_grip")
+    gui = {"image_anchors": [_pair(t, path, ln, "image anchor x y") for ln, t in anchors]}
+    center = np.array([_pair(t, path, ln, "centerline x y") for ln, t in points]).reshape(-1, 2)
+    _check_points(center, [ln for ln, _ in points], path, closed=False)
+    racing = read_points(folder / "RacingPoints.txt", header=False)
+    half = np.full(len(center), width / 2)
+    return Track(name=name, racing_line_m=racing, surface_grip=grip, road_width_m=width, centerline_m=center,
+                 width_right_m=half, width_left_m=half, source=str(folder)), gui
+
+
+def _in_unit_square(text: str) -> bool:
+    try:
+        x, y = (float(p) for p in text.split())
+    except ValueError:
+        return False
+    return 0 <= x <= 1 and 0 <= y <= 1
+
+
+def load_seed_with_gui(directory: Path) -> tuple[AssetSet, dict[str, dict]]:
+    """Seed folder: cars sorted by folder name, tracks by folder number."""
+    cars_dir, tracks_dir = directory / "Cars", directory / "Tracks"
+    car_files = sorted(p / "spec.txt" for p in cars_dir.iterdir() if p.is_dir())
+    track_dirs = sorted((p for p in tracks_dir.iterdir() if p.is_dir()),
+                        key=lambda p: (not p.name.isdigit(), int(p.name) if p.name.isdigit() else 0, p.name))
+    if not car_files or not track_dirs:
+        raise AssetError(directory, "seed folder has no cars or no tracks")
+    gui: dict[str, dict] = {}
+    cars, tracks = [], []
+    for f in car_files:
+        car, g = load_seed_car(f)
+        cars.append(car)
+        gui[car.name] = g
+    for d in track_dirs:
+        track, g = load_seed_track(d)
+        tracks.append(track)
+        gui[track.name] = g
+    return AssetSet(tuple(cars), tuple(tracks), str(directory)), gui
+
+
+def load_seed(directory: Path) -> AssetSet:
+    return load_seed_with_gui(directory)[0]
+
+
+# --- TUMFTM racetrack-database ---------------------------------------------------------------
+def tumftm_names(directory: Path) -> list[str]:
+    """Circuit names with both a racing line and a centerline file."""
+    race = directory / "racelines"
+    if not race.is_dir():
+        raise AssetError(directory, "not a TUMFTM racetrack folder: expected racelines/ and tracks/")
+    return sorted(p.stem for p in race.glob("*.csv") if (directory / "tracks" / p.name).exists())
+
+
+def load_tumftm(directory: Path, name: str, surface_grip: float = 1.0) -> Track:
+    """A TUMFTM circuit as a closed lap (last point not repeated); grip 1.0 unless given."""
+    racing = read_points(directory / "racelines" / f"{name}.csv", closed=True)
+    band = read_points(directory / "tracks" / f"{name}.csv", ("x_m", "y_m", "w_tr_right_m", "w_tr_left_m"),
+                       closed=True)
+    for col, field in ((2, "w_tr_right_m"), (3, "w_tr_left_m")):
+        bad = np.flatnonzero(band[:, col] <= 0)
+        if len(bad):
+            raise AssetError(directory / "tracks" / f"{name}.csv", "width must be positive", None, field)
+    return Track(name=name, racing_line_m=racing, surface_grip=surface_grip,
+                 road_width_m=float(np.mean(band[:, 2] + band[:, 3])), centerline_m=band[:, :2],
+                 width_right_m=band[:, 2], width_left_m=band[:, 3], closed=True, source=str(directory))
+
+
+def load_bare_line(path: Path, surface_grip: float = 1.0, closed: bool = False) -> Track:
+    """A bare points file (x y per line, optional header) as a track without a band."""
+    racing = read_points(path, closed=closed)
+    return Track(name=Path(path).stem, racing_line_m=racing, surface_grip=surface_grip, closed=closed,
+                 source=str(path))

@@ -1,0 +1,339 @@
+"""The `apexdp` command line. Errors in input print one line and exit 2; a solver that does
+not solve prints its status and exits 1."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .assets import AssetSet, load_assets, load_bare_line, load_seed_with_gui, load_tumftm, write_project
+from .errors import ApexError
+from .methods import METHODS, solve
+from .model import MAIN, SpeedOptions, SpeedProblem, Track, build_problem
+from .simulate import simulate
+
+KMH = 3.6
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _selection_args(p: argparse.ArgumentParser, car: bool = True) -> None:
+    p.add_argument("--assets", type=Path, help="asset folder (project or seed format); default: built-in")
+    p.add_argument("--track", help="track name (case-insensitive, unambiguous prefix)")
+    p.add_argument("--racing-line", type=Path, help="bare points file (x y per line) instead of a named track")
+    p.add_argument("--surface-grip", type=float, default=1.0, help="surface grip for --racing-line/--racetracks")
+    p.add_argument("--racetracks", type=Path, help="TUMFTM racetrack-database folder (closed laps)")
+    if car:
+        p.add_argument("--car", help="car name (case-insensitive, unambiguous prefix)")
+        p.add_argument("--tires", default=MAIN)
+        p.add_argument("--spoiler", default=MAIN)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+
+
+def _problem_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--method", choices=METHODS, default="dp")
+    p.add_argument("--accel-limited", action="store_true", help="add the acceleration limit (forward pass)")
+    p.add_argument("--closed", action="store_true", help="treat the line as a closed lap")
+    p.add_argument("--initial-speed-kmh", type=float, help="start exactly at this speed")
+    p.add_argument("--warm-start", action="store_true", help="ipopt: start from the DP profile")
+    p.add_argument("--drag-coeff", type=float, default=0.0, help="drag k = ½ rho c_x A [kg/m] (dp, ipopt)")
+    p.add_argument("--power-kw", type=float, help="power limit [kW] (dp, ipopt)")
+
+
+def _need(value: object, flag: str) -> object:
+    if value is None:
+        raise ApexError(f"{flag} is required")
+    return value
+
+
+def select_track(args: argparse.Namespace, assets: AssetSet) -> Track:
+    if args.racing_line is not None:
+        return load_bare_line(args.racing_line, args.surface_grip)
+    if args.racetracks is not None:
+        return load_tumftm(args.racetracks, _pick_name(_need(args.track, "--track"), args.racetracks), args.surface_grip)
+    return assets.track(_need(args.track, "--track"))
+
+
+def _pick_name(name: str, folder: Path) -> str:
+    from .assets import _lookup, tumftm_names
+
+    class _N:  # lookup works on anything with .name
+        def __init__(self, n: str) -> None:
+            self.name = n
+
+    return _lookup(name, tuple(_N(n) for n in tumftm_names(folder)), "circuit").name
+
+
+def select_problem(args: argparse.Namespace) -> tuple[AssetSet, SpeedProblem]:
+    assets = load_assets(args.assets)
+    car = assets.car(_need(args.car, "--car")).configure(args.tires, args.spoiler)
+    track = select_track(args, assets)
+    v0 = getattr(args, "initial_speed_kmh", None)
+    options = SpeedOptions(
+        accel_limited=getattr(args, "accel_limited", False),
+        closed=True if getattr(args, "closed", False) else None,
+        start="free" if v0 is None else "exactly",
+        initial_speed_mps=None if v0 is None else v0 / KMH,
+        drag_coeff_kg_per_m=getattr(args, "drag_coeff", 0.0),
+        power_w=None if getattr(args, "power_kw", None) is None else args.power_kw * 1e3)
+    return assets, build_problem(car, track, options)
+
+
+def _ident(problem: SpeedProblem) -> dict:
+    c = problem.car
+    return {"car": c.car, "tires": c.tires, "spoiler": c.spoiler, "track": problem.track_name}
+
+
+def _print(obj: object) -> None:
+    print(json.dumps(obj, indent=2))
+
+
+# --- commands ------------------------------------------------------------------------------
+def cmd_cars(args: argparse.Namespace) -> int:
+    assets = load_assets(args.assets)
+    rows = [{"car": f.name, "tire_options": list(f.tire_options), "spoiler_options": list(f.spoiler_options),
+             "mass_kg": f.mass_kg, "tire_grip": f.tire_grip, "braking_decel_mps2": f.braking_decel_mps2,
+             "accel_mps2": f.accel_mps2, "downforce_coeff_kg_per_m": f.downforce_coeff_kg_per_m} for f in assets.cars]
+    if args.json:
+        _print(rows)
+    else:
+        for r in rows:
+            print(f"{r['car']:<24} tires: {'/'.join(r['tire_options']):<12} spoiler: {'/'.join(r['spoiler_options']):<10}"
+                  f" m={r['mass_kg']:g} kg mu={r['tire_grip']:g} beta={r['braking_decel_mps2']:g} "
+                  f"alpha={r['accel_mps2']:g} C={r['downforce_coeff_kg_per_m']:g}")
+    return 0
+
+
+def cmd_tracks(args: argparse.Namespace) -> int:
+    assets = load_assets(args.assets)
+    tracks = list(assets.tracks)
+    if args.racetracks is not None:
+        from .assets import tumftm_names
+        tracks += [load_tumftm(args.racetracks, n, args.surface_grip) for n in tumftm_names(args.racetracks)]
+    rows = []
+    for t in tracks:
+        d = np.hypot(*np.diff(t.racing_line_m, axis=0).T).sum()
+        rows.append({"track": t.name, "points": len(t.racing_line_m), "length_m": float(d),
+                     "road_width_m": t.road_width_m, "surface_grip": t.surface_grip, "closed": t.closed})
+    if args.json:
+        _print(rows)
+    else:
+        for r in rows:
+            print(f"{r['track']:<16} {r['points']:>5} points {r['length_m']:8.1f} m  width {r['road_width_m']:.2f} m"
+                  f"  grip {r['surface_grip']:g}  {'closed' if r['closed'] else 'open'}")
+    return 0
+
+
+def _safe_speed_record(problem: SpeedProblem, method: str, explain: bool = False, **opts: object) -> tuple[dict, object]:
+    dp = solve(problem, "dp", "max")
+    result = dp if method == "dp" else solve(problem, method, "max", **opts)
+    v0 = result.initial_speed_mps if result.success else None
+    rec = {**_ident(problem), "dp0_mps": v0, "dp0_kmh": None if v0 is None else v0 * KMH,
+           "limiting_index": dp.extras["limiting_index"], "braking_distance_m": dp.extras["braking_distance_m"],
+           "method": method, "status": result.status, "solver_status": result.solver_status,
+           "message": result.message, "solve_time_s": result.solve_time_s, "iterations": result.iterations}
+    if explain and "certificate" in result.extras:
+        rec["certificate"] = result.extras["certificate"]
+    return rec, result
+
+
+def cmd_safe_speed(args: argparse.Namespace) -> int:
+    _, problem = select_problem(args)
+    rec, result = _safe_speed_record(problem, args.method, args.explain, **_method_opts(args))
+    if args.json:
+        _print(rec)
+    elif result.success:
+        print(f"{problem.label}: maximum safe initial speed {rec['dp0_kmh']:.3f} km/h ({rec['dp0_mps']:.6f} m/s)"
+              f" [{args.method}: {result.solver_status}, {result.solve_time_s * 1e3:.1f} ms]")
+        print(f"  limited by point {rec['limiting_index']}, {rec['braking_distance_m']:.1f} m of braking ahead")
+        if args.explain:
+            _print_certificate(rec.get("certificate"))
+    else:
+        print(f"{problem.label}: {args.method} {result.status}: {result.message}")
+    return 0 if result.success else 1
+
+
+def _print_certificate(cert: dict | None) -> None:
+    if cert is None:
+        print("  (no dual certificate for this method)")
+        return
+    print(f"  binding lateral/cap rows: {cert['binding_lateral']}; binding braking rows: "
+          f"{_ranges(cert['binding_braking'])}")
+    print(f"  matches DP limiting corner and braking chain: {cert['matches_dp']}")
+
+
+def _ranges(idx: list[int]) -> str:
+    if not idx:
+        return "none"
+    out, start = [], idx[0]
+    for a, b in zip(idx, idx[1:] + [None]):
+        if b != a + 1:
+            out.append(f"{start}" if start == a else f"{start}-{a}")
+            start = b
+    return ", ".join(out)
+
+
+def _method_opts(args: argparse.Namespace) -> dict:
+    return {"warm_start": True} if args.method == "ipopt" and args.warm_start else {}
+
+
+def cmd_profile(args: argparse.Namespace) -> int:
+    _, problem = select_problem(args)
+    result = solve(problem, args.method, "time", **_method_opts(args))
+    rec = {**_ident(problem), "method": args.method, "status": result.status, "solver_status": result.solver_status,
+           "message": result.message, "lap_time_s": result.lap_time_s, "solve_time_s": result.solve_time_s,
+           "iterations": result.iterations, "accel_limited": problem.options.accel_limited, "closed": problem.closed,
+           "dp0_mps": result.initial_speed_mps, "dp0_kmh": None if result.speed_mps is None else result.initial_speed_mps * KMH,
+           "speed_mps": None if result.speed_mps is None else result.speed_mps.tolist()}
+    if args.json:
+        _print(rec)
+    elif result.success:
+        v = result.speed_mps
+        print(f"{problem.label} ({args.method}, {'accel-limited' if problem.options.accel_limited else 'braking only'},"
+              f" {'closed' if problem.closed else 'open'}): lap time {result.lap_time_s:.4f} s")
+        print(f"  speed km/h: start {v[0] * KMH:.2f}  min {v.min() * KMH:.2f}  max {v.max() * KMH:.2f}"
+              f"  [{result.solver_status}, {result.solve_time_s * 1e3:.1f} ms]")
+    else:
+        print(f"{problem.label}: {args.method} {result.status}: {result.message}")
+    return 0 if result.success else 1
+
+
+def cmd_table(args: argparse.Namespace) -> int:
+    assets = load_assets(args.assets)
+    tracks = [select_track(args, assets)] if (args.track or args.racing_line) else list(assets.tracks)
+    rows = []
+    for track in tracks:
+        for config in assets.configurations():
+            problem = build_problem(config, track)
+            rec, _ = _safe_speed_record(problem, "dp")
+            rows.append({k: rec[k] for k in ("car", "tires", "spoiler", "track", "dp0_mps", "dp0_kmh", "limiting_index")})
+    if args.json:
+        _print(rows)
+        return 0
+    print(f"{'track':<16} {'car':<24} {'tires':<6} {'spoiler':<7} {'dp0 km/h':>9} {'dp0 m/s':>9} {'j*':>5}")
+    for r in rows:
+        print(f"{r['track']:<16} {r['car']:<24} {r['tires']:<6} {r['spoiler']:<7} {r['dp0_kmh']:9.3f} "
+              f"{r['dp0_mps']:9.4f} {r['limiting_index']:5d}")
+    for track in tracks:
+        sub = [r for r in rows if r["track"] == track.name]
+        lo, hi = min(sub, key=lambda r: r["dp0_kmh"]), max(sub, key=lambda r: r["dp0_kmh"])
+        avg = sum(r["dp0_kmh"] for r in sub) / len(sub)
+        print(f"{track.name}: min {lo['dp0_kmh']:.3f} km/h ({lo['car']} {lo['tires']}/{lo['spoiler']}), "
+              f"max {hi['dp0_kmh']:.3f} km/h ({hi['car']} {hi['tires']}/{hi['spoiler']}), average {avg:.3f} km/h")
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    _, problem = select_problem(args)
+    result = simulate(problem, args.speed_kmh / KMH)
+    rec = {**_ident(problem), "success": result.success, "failed_index": result.failed_index,
+           "total_time_s": result.total_time_s, "dp0_mps": result.dp0_mps, "dp0_kmh": result.dp0_mps * KMH,
+           "initial_speed_mps": result.initial_speed_mps, "message": result.message}
+    if args.frames:
+        rec["frames"] = [f.__dict__ for f in result.frames]
+    if args.json:
+        _print(json.loads(json.dumps(rec, default=float)))
+    else:
+        print(f"{problem.label} from {args.speed_kmh:g} km/h (dp[0] = {result.dp0_mps * KMH:.3f} km/h): "
+              f"{'success' if result.success else 'FAILED'} - {result.message}; total time {result.total_time_s:.3f} s")
+    return 0
+
+
+def cmd_import_seed(args: argparse.Namespace) -> int:
+    assets, gui = load_seed_with_gui(args.dir)
+    written = write_project(assets, args.out, gui)
+    print(f"wrote {len(assets.cars)} cars ({len(assets.configurations())} configurations) and "
+          f"{len(assets.tracks)} tracks: {len(written)} files under {args.out}")
+    return 0
+
+
+def cmd_check_track(args: argparse.Namespace) -> int:
+    from .geometry import lateral_offset_m
+    assets = load_assets(args.assets)
+    tracks = [select_track(args, assets)] if (args.track or args.racing_line) else list(assets.tracks)
+    rows = []
+    for t in tracks:
+        rec = {"track": t.name, "points": len(t.racing_line_m)}
+        if t.centerline_m is None:
+            rec["message"] = "no centerline: band not checked"
+        else:
+            offset, k = lateral_offset_m(t.racing_line_m, t.centerline_m, t.closed)
+            allowed = np.where(offset >= 0, t.width_left_m[k], t.width_right_m[k])
+            excess = np.abs(offset) - allowed
+            worst = int(np.argmax(excess))
+            rec.update({"max_offset_m": float(np.max(np.abs(offset))), "half_width_m": float(allowed[worst]),
+                        "max_excess_m": float(excess[worst]), "worst_index": worst,
+                        "points_outside": int(np.sum(excess > 0)), "within_band": bool(np.all(excess <= 0))})
+        rows.append(rec)
+    if args.json:
+        _print(rows)
+    else:
+        for r in rows:
+            if "message" in r:
+                print(f"{r['track']}: {r['message']}")
+            else:
+                print(f"{r['track']}: racing line strays up to {r['max_offset_m']:.3f} m from the centerline; "
+                      f"{r['points_outside']} of {r['points']} points outside the band, worst at point "
+                      f"{r['worst_index']} by {r['max_excess_m']:.3f} m beyond the half-width {r['half_width_m']:.3f} m")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="apexdp", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    p = sub.add_parser("cars", help="list car families and options")
+    p.add_argument("--assets", type=Path)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_cars)
+    p = sub.add_parser("tracks", help="list tracks")
+    _selection_args(p, car=False)
+    p.set_defaults(func=cmd_tracks)
+    p = sub.add_parser("safe-speed", help="maximum safe initial speed dp[0]")
+    _selection_args(p)
+    _problem_args(p)
+    p.add_argument("--explain", action="store_true", help="clarabel: binding constraints from the duals")
+    p.set_defaults(func=cmd_safe_speed)
+    p = sub.add_parser("profile", help="minimum-time speed profile")
+    _selection_args(p)
+    _problem_args(p)
+    p.set_defaults(func=cmd_profile)
+    p = sub.add_parser("table", help="dp[0] for every configuration x track")
+    _selection_args(p, car=False)
+    p.set_defaults(func=cmd_table)
+    p = sub.add_parser("simulate", help="forward simulation from an initial speed")
+    _selection_args(p)
+    p.add_argument("--speed-kmh", type=float, required=True)
+    p.add_argument("--frames", action="store_true", help="include every frame in --json output")
+    p.set_defaults(func=cmd_simulate)
+    p = sub.add_parser("import-seed", help="convert an original ApexDP folder to the project format")
+    p.add_argument("dir", type=Path)
+    p.add_argument("--out", type=Path, required=True)
+    p.set_defaults(func=cmd_import_seed)
+    p = sub.add_parser("check-track", help="how far the racing line strays from the centerline band")
+    _selection_args(p, car=False)
+    p.set_defaults(func=cmd_check_track)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ApexError as exc:
+        sys.stderr.write(f"apexdp: error: {exc}\n")
+        return 2
+    except ValueError as exc:  # e.g. a negative --speed-kmh
+        sys.stderr.write(f"apexdp: error: {exc}\n")
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,181 @@
+"""Backward dynamic programming and the forward acceleration pass (MODEL.md §3, §5).
+
+Everything works in squared speeds b = v². Each pass has a plain-loop reference (the readable
+definition) and a vectorised version (reversed cumulative minimum over prefix sums); tests
+check they agree. Closed laps start at the slowest point, where the profile is pinned.
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+
+from .model import SpeedProblem, SpeedProfile
+
+Step = Callable[[float, int], float]
+
+
+def _order(n: int, last: int | None = None, first: int | None = None) -> np.ndarray:
+    """Point order of one trip around a loop ending at `last` or starting at `first`."""
+    start = (last + 1) if last is not None else first
+    return (start + np.arange(n)) % n
+
+
+# --- reference loops -----------------------------------------------------------------------
+def backward_loop_sq(upper_sq: np.ndarray, step: Step, closed: bool) -> np.ndarray:
+    """B_i = min(U_i, step(B_{i+1}, i)); open: B_{n-1} = U_{n-1}; closed: once round from argmin U.
+
+    `step(b_next, k)` is the largest b at the start of segment k that can brake to b_next.
+    """
+    n = len(upper_sq)
+    order = _order(n, last=int(np.argmin(upper_sq))) if closed else np.arange(n)
+    b = np.array(upper_sq, dtype=float)
+    for pos in range(n - 2, -1, -1):
+        i = order[pos]
+        b[i] = min(upper_sq[i], step(b[order[pos + 1]], i))
+    return b
+
+
+def forward_loop_sq(bound_sq: np.ndarray, step: Step, closed: bool, max_laps: int = 50) -> np.ndarray:
+    """F_{i+1} = min(B_{i+1}, step(F_i, i)); open: F_0 = B_0; closed: once round from argmin B.
+
+    `step(b, k)` is the largest b reachable at the end of segment k from b at its start. With
+    drag a closed lap may need more than one trip; it repeats until the start value is fixed.
+    """
+    n = len(bound_sq)
+    order = _order(n, first=int(np.argmin(bound_sq))) if closed else np.arange(n)
+    f = np.array(bound_sq, dtype=float)
+    for _ in range(max_laps):
+        for pos in range(1, n):
+            i = order[pos]
+            f[i] = min(bound_sq[i], step(f[order[pos - 1]], order[pos - 1]))
+        if not closed:
+            return f
+        again = min(bound_sq[order[0]], step(f[order[-1]], order[-1]))
+        if again >= f[order[0]]:
+            return f
+        f[order[0]] = again
+    raise RuntimeError("closed-lap forward pass did not settle")
+
+
+def backward_loop_linear_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:
+    """Reference loop for the linear case: step = b_next + 2 beta d_i."""
+    return backward_loop_sq(upper_sq, lambda b, k: b + braking_rhs[k], closed)
+
+
+def forward_loop_linear_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: bool) -> np.ndarray:
+    """Reference loop for the linear case: step = b + 2 alpha d_i."""
+    return forward_loop_sq(bound_sq, lambda b, k: b + accel_rhs[k], closed)
+
+
+# --- vectorised ----------------------------------------------------------------------------
+def _open_backward(upper_sq: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    s = np.concatenate(([0.0], np.cumsum(rhs)))
+    return np.minimum.accumulate((upper_sq + s)[::-1])[::-1] - s
+
+
+def backward_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:
+    """Vectorised backward pass: B_i = min_{j>=i}(U_j + S_j) - S_i (MODEL.md §3)."""
+    if not closed:
+        return _open_backward(upper_sq, braking_rhs)
+    order = _order(len(upper_sq), last=int(np.argmin(upper_sq)))
+    b = np.empty_like(upper_sq, dtype=float)
+    b[order] = _open_backward(upper_sq[order], braking_rhs[order[:-1]])
+    return b
+
+
+def _open_forward(bound_sq: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    a = np.concatenate(([0.0], np.cumsum(rhs)))
+    return np.minimum.accumulate(bound_sq - a) + a
+
+
+def forward_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: bool) -> np.ndarray:
+    """Vectorised forward pass: F_i = A_i + min_{j<=i}(B_j - A_j)."""
+    if not closed:
+        return _open_forward(bound_sq, accel_rhs)
+    order = _order(len(bound_sq), first=int(np.argmin(bound_sq)))
+    f = np.empty_like(bound_sq, dtype=float)
+    f[order] = _open_forward(bound_sq[order], accel_rhs[order[:-1]])
+    return f
+
+
+def limiting_indices(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:
+    """For every point i, the point j >= i whose bound propagates back to i by full braking
+    (the nearest j attaining min_{j>=i}(U_j + S_j))."""
+    n = len(upper_sq)
+    order = _order(n, last=int(np.argmin(upper_sq))) if closed else np.arange(n)
+    u, rhs = upper_sq[order], braking_rhs[order[: n - 1]]
+    v = u + np.concatenate(([0.0], np.cumsum(rhs)))
+    running = np.minimum.accumulate(v[::-1])[::-1]
+    flagged = np.where(v == running, np.arange(n), n)
+    local = np.minimum.accumulate(flagged[::-1])[::-1]
+    out = np.empty(n, dtype=int)
+    out[order] = order[local]
+    return out
+
+
+# --- drag and power (the NLP's extensions), same discretisation as formulations/nlp.py ---
+def extension_steps(problem: SpeedProblem) -> tuple[Step, Step]:
+    """Braking and acceleration steps with drag k·(b_i + b_j)/2 and force F on segment i->j:
+    m (b_j - b_i)/(2 d) = F - k (b_i + b_j)/2,  -m beta <= F <= m alpha,  F sqrt(b_i) <= P."""
+    m, k = problem.mass_kg, problem.options.drag_coeff_kg_per_m
+    beta, alpha, power = problem.braking_decel_mps2, problem.accel_mps2, problem.options.power_w
+    d = problem.segment_length_m
+
+    def brake(b_next: float, seg: int) -> float:
+        g = m / (2.0 * d[seg]) if d[seg] > 0 else np.inf
+        return b_next if not np.isfinite(g) else (m * beta + b_next * (g + k / 2)) / (g - k / 2)
+
+    def accel(b: float, seg: int) -> float:
+        if d[seg] <= 0:
+            return b
+        g = m / (2.0 * d[seg])
+        force = m * alpha if power is None or b <= 0 else min(m * alpha, power / np.sqrt(b))
+        return max(0.0, (force + b * (g - k / 2)) / (g + k / 2))
+
+    return brake, accel
+
+
+# --- the method ----------------------------------------------------------------------------
+def greatest_profile_sq(problem: SpeedProblem) -> np.ndarray:
+    """The greatest feasible squared-speed profile of the problem (MODEL.md §5): the backward
+    pass, then the forward pass when acceleration is limited. Linear model: vectorised."""
+    upper = problem.upper_bound_sq()
+    if problem.has_extensions:
+        brake, accel = extension_steps(problem)
+        b = backward_loop_sq(upper, brake, problem.closed)
+        return forward_loop_sq(b, accel, problem.closed) if problem.options.accel_limited else b
+    b = backward_sq(upper, problem.braking_rhs_m2ps2, problem.closed)
+    if problem.options.accel_limited:
+        b = forward_sq(b, problem.accel_rhs_m2ps2, problem.closed)
+    return b
+
+
+def safe_target_mps(problem: SpeedProblem) -> np.ndarray:
+    """dp: the maximum safe speed at every point (braking only, no start condition)."""
+    upper = problem.local_limit_mps() ** 2
+    return np.sqrt(backward_sq(upper, problem.braking_rhs_m2ps2, problem.closed))
+
+
+def solve_dp(problem: SpeedProblem, kind: str = "time") -> SpeedProfile:
+    """DP answer to P_max or P_time; also the limiting corner j* of point 0 and the braking
+    distance to it (extras)."""
+    t0 = time.perf_counter()
+    b = greatest_profile_sq(problem)
+    elapsed = time.perf_counter() - t0
+    upper = problem.upper_bound_sq()
+    limiter = int(limiting_indices(upper, problem.braking_rhs_m2ps2, problem.closed)[0])
+    # the limiter is never behind point 0, even on a closed lap (the trip ends at argmin U)
+    extras = {"limiting_index": limiter,
+              "braking_distance_m": float(np.sum(problem.segment_length_m[:limiter])),
+              "limiting_speed_mps": float(np.sqrt(upper[limiter]))}
+    speed = np.sqrt(np.maximum(b, 0.0))
+    if problem.options.start == "exactly" and b[0] < problem.start_bound_sq * (1 - 1e-12):
+        return SpeedProfile("dp", kind, "infeasible",
+                            f"infeasible: initial speed above the maximum safe speed "
+                            f"({problem.options.initial_speed_mps:.6g} > {speed[0]:.6g} m/s)",
+                            None, None, 0.0, elapsed, "infeasible", extras=extras)
+    return SpeedProfile("dp", kind, "solved", "exact (greatest feasible profile)", speed,
+                        problem.lap_time_s(speed), 0.0, elapsed, "solved", objective=float(speed[0]),
+                        extras=extras)

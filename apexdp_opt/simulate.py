@@ -1,0 +1,94 @@
+"""Forward simulation from a chosen initial speed (MODEL.md §4)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .dp import safe_target_mps
+from .geometry import EPS
+from .model import SpeedProblem
+
+FAIL_MARGIN_MPS = 0.1 / 3.6
+TARGET_TOL_MPS = 1e-6
+COAST_OUT_S = 2.0
+
+
+@dataclass(frozen=True)
+class Frame:
+    """The car at one racing-line point."""
+
+    index: int
+    x_m: float
+    y_m: float
+    speed_mps: float
+    local_limit_mps: float
+    target_mps: float
+    curvature_per_m: float
+    accel_mps2: float
+    state: str  # "Braking", "Accelerating", "Coasting", "Finished", "Failed"
+    elapsed_s: float
+    lateral_accel_mps2: float
+    downforce_n: float
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Frames plus a summary. `total_time_s` includes the 2 s coast-out on failure."""
+
+    frames: list[Frame]
+    success: bool
+    failed_index: int | None
+    message: str
+    total_time_s: float
+    dp0_mps: float
+    initial_speed_mps: float
+
+
+def simulate(problem: SpeedProblem, initial_speed_mps: float) -> SimulationResult:
+    """Drive the line from `initial_speed_mps`, braking/accelerating toward the DP target.
+
+    A closed lap also drives the closing segment back to point 0.
+    """
+    if not initial_speed_mps >= 0:
+        raise ValueError(f"initial speed must be >= 0 m/s, got {initial_speed_mps}")
+    limit = problem.local_limit_mps()
+    dp = safe_target_mps(problem)
+    d, kappa, xy, n = problem.segment_length_m, problem.curvature_per_m, problem.xy_m, problem.n
+    beta, alpha, c = problem.braking_decel_mps2, problem.accel_mps2, problem.downforce_coeff_kg_per_m
+    v, elapsed, frames = float(initial_speed_mps), 0.0, []
+    for i in range(n):
+        has_next = i < len(d)
+        target = float(dp[(i + 1) % n]) if has_next else float(limit[i])
+        if v > limit[i] + FAIL_MARGIN_MPS:
+            frames.append(Frame(i, *xy[i], v, limit[i], target, kappa[i], 0.0, "Failed", elapsed,
+                                v * v * kappa[i], c * v * v))
+            return SimulationResult(frames, False, i,
+                                    f"failed at point {i}: {v * 3.6:.2f} km/h above the local limit "
+                                    f"{limit[i] * 3.6:.2f} km/h", elapsed + COAST_OUT_S, float(dp[0]),
+                                    float(initial_speed_mps))
+        v = min(v, float(limit[i]))
+        if not has_next:
+            frames.append(Frame(i, *xy[i], v, limit[i], target, kappa[i], 0.0, "Finished", elapsed,
+                                v * v * kappa[i], c * v * v))
+            break
+        a, state = 0.0, "Coasting"
+        if v > target + TARGET_TOL_MPS:
+            state = "Braking"
+            a = float(np.clip((target**2 - v**2) / (2 * d[i]), -beta, 0.0)) if d[i] > EPS else 0.0
+        elif v < target - TARGET_TOL_MPS:
+            state = "Accelerating"
+            a = float(np.clip((target**2 - v**2) / (2 * d[i]), 0.0, alpha)) if d[i] > EPS else 0.0
+        frames.append(Frame(i, *xy[i], v, limit[i], target, kappa[i], a, state, elapsed,
+                            v * v * kappa[i], c * v * v))
+        v_next = float(np.sqrt(max(0.0, v * v + 2 * a * d[i])))
+        if state == "Accelerating":
+            v_next = min(v_next, target)
+        mean = 0.5 * (v + v_next)
+        elapsed += d[i] / mean if mean > EPS else 0.0
+        v = v_next
+    if problem.closed:
+        frames.append(Frame(n, *xy[0], v, limit[0], float(dp[0]), kappa[0], 0.0, "Finished", elapsed,
+                            v * v * kappa[0], c * v * v))
+    return SimulationResult(frames, True, None, "completed the line", elapsed, float(dp[0]),
+                            float(initial_speed_mps))

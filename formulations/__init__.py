@@ -1,0 +1,1 @@
+"""Translations of apexdp_opt.SpeedProblem into solver formulations (convex: Clarabel; NLP: IPOPT)."""
