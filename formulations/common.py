@@ -1,0 +1,52 @@
+"""What the convex and NLP translations share: scaling, status mapping, the dual certificate."""
+from __future__ import annotations
+
+import numpy as np
+
+from apexdp_opt.dp import limiting_indices
+from apexdp_opt.model import SpeedProblem, Status
+
+# Speeds in units of 10 m/s (b in (10 m/s)²): keeps b, the rhs and the duals near 1..10^3 so
+# Clarabel meets its default tolerances up to n = 10^5.
+SPEED_UNIT_MPS = 10.0
+SQ_UNIT = SPEED_UNIT_MPS**2
+# A row binds when moving its rhs by one unit moves b_0 by more than this (dual sensitivity).
+BINDING_DUAL = 1e-6
+
+INFEASIBLE_START = "infeasible: initial speed above the maximum safe speed"
+
+CLARABEL_STATUS: dict[str, Status] = {
+    "Solved": "solved",
+    "AlmostSolved": "inaccurate",
+    "PrimalInfeasible": "infeasible",
+    "AlmostPrimalInfeasible": "infeasible",
+}
+
+
+def clarabel_status(raw: str) -> Status:
+    return CLARABEL_STATUS.get(raw, "failed")
+
+
+def status_message(problem: SpeedProblem, status: Status, raw: str, solver: str) -> str:
+    if status == "solved":
+        return f"{solver}: {raw}"
+    if status == "infeasible" and problem.options.start == "exactly":
+        return f"{INFEASIBLE_START} ({solver} status {raw})"
+    if status == "inaccurate":
+        return f"{solver} returned {raw}: inaccurate, not counted as a solution"
+    return f"{solver} failed with status {raw}"
+
+
+def certificate(problem: SpeedProblem, bound_dual: np.ndarray, braking_dual: np.ndarray) -> dict:
+    """Binding rows of P_max from its duals, checked against the DP's braking chain.
+
+    `bound_dual[i]` is the sensitivity of b_0 to the upper bound on b_i (lateral or cap row),
+    `braking_dual[k]` the sensitivity of b_0 to the braking rhs of segment k; both >= 0.
+    The DP predicts: bound binds at j* only, braking binds on segments 0 .. j*-1.
+    """
+    upper = problem.upper_bound_sq()
+    j_star = int(limiting_indices(upper, problem.braking_rhs_m2ps2, problem.closed)[0])
+    lateral = [int(i) for i in np.flatnonzero(bound_dual > BINDING_DUAL)]
+    braking = [int(k) for k in np.flatnonzero(braking_dual > BINDING_DUAL)]
+    return {"binding_lateral": lateral, "binding_braking": braking, "dp_limiting_index": j_star,
+            "matches_dp": lateral == [j_star] and braking == list(range(j_star))}
