@@ -244,7 +244,7 @@ def write_project(assets: AssetSet, out: Path, seed_gui: dict[str, dict] | None 
         data = {"name": car.name, **{k: getattr(car, k) for k in CAR_FIELDS},
                 "tire_options": list(car.tire_options), "spoiler_options": list(car.spoiler_options)}
         tables = {"seed_gui": seed_gui[car.name]} if car.name in seed_gui else {}
-        _write_toml(path, f"apexdp-opt car family (imported from {assets.source})", data, tables)
+        _write_toml(path, "apexdp-opt car family; format: assets/README.md", data, tables)
         written.append(path)
     for number, track in enumerate(assets.tracks, start=1):
         # the number keeps the seed's track order (Track 1 first) when folders are sorted
@@ -259,7 +259,7 @@ def write_project(assets: AssetSet, out: Path, seed_gui: dict[str, dict] | None 
             _write_csv(folder / "centerline.csv", "x_m,y_m", track.centerline_m)
             written.append(folder / "centerline.csv")
         tables = {"seed_gui": seed_gui[track.name]} if track.name in seed_gui else {}
-        _write_toml(folder / "track.toml", f"apexdp-opt track (imported from {assets.source})", data, tables)
+        _write_toml(folder / "track.toml", "apexdp-opt track; format: assets/README.md", data, tables)
         written.append(folder / "track.toml")
     return written
 

@@ -70,9 +70,16 @@ def forward_loop_linear_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: 
 
 
 # --- vectorised ----------------------------------------------------------------------------
+def _prefix(rhs: np.ndarray) -> np.ndarray:
+    """Prefix sums [0, c_0, c_0 + c_1, ...] in extended precision: B_i = (U_j + S_j) - S_i
+    cancels S, whose size is the whole lap's braking budget; float64 would cost ~eps·S/B."""
+    return np.concatenate((np.zeros(1, dtype=np.longdouble), np.cumsum(rhs, dtype=np.longdouble)))
+
+
 def _open_backward(upper_sq: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    s = np.concatenate(([0.0], np.cumsum(rhs)))
-    return np.minimum.accumulate((upper_sq + s)[::-1])[::-1] - s
+    s = _prefix(rhs)
+    # the outer minimum keeps B_i <= U_i exact despite the (U + S) - S round trip
+    return np.minimum(upper_sq, (np.minimum.accumulate((upper_sq + s)[::-1])[::-1] - s).astype(float))
 
 
 def backward_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:
@@ -86,8 +93,8 @@ def backward_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> 
 
 
 def _open_forward(bound_sq: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    a = np.concatenate(([0.0], np.cumsum(rhs)))
-    return np.minimum.accumulate(bound_sq - a) + a
+    a = _prefix(rhs)
+    return np.minimum(bound_sq, (np.minimum.accumulate(bound_sq - a) + a).astype(float))
 
 
 def forward_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: bool) -> np.ndarray:
@@ -106,7 +113,7 @@ def limiting_indices(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool
     n = len(upper_sq)
     order = _order(n, last=int(np.argmin(upper_sq))) if closed else np.arange(n)
     u, rhs = upper_sq[order], braking_rhs[order[: n - 1]]
-    v = u + np.concatenate(([0.0], np.cumsum(rhs)))
+    v = u + _prefix(rhs)
     running = np.minimum.accumulate(v[::-1])[::-1]
     flagged = np.where(v == running, np.arange(n), n)
     local = np.minimum.accumulate(flagged[::-1])[::-1]

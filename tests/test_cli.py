@@ -1,0 +1,101 @@
+"""The apexdp command: JSON keys, exit codes, one-line errors."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from apexdp_opt.cli import main
+
+
+def run(capsys, *args):
+    code = main(list(args))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_table_json_has_48_rows_with_the_documented_keys(capsys):
+    code, out, _ = run(capsys, "table", "--json")
+    rows = json.loads(out)
+    assert code == 0 and len(rows) == 48
+    assert set(rows[0]) >= {"car", "tires", "spoiler", "track", "dp0_mps", "dp0_kmh", "limiting_index"}
+    assert all(r["dp0_kmh"] == pytest.approx(3.6 * r["dp0_mps"]) for r in rows)
+
+
+def test_safe_speed_json_and_simulate_20_kmh_above_fails(capsys):
+    sel = ["--track", "Highway Rise", "--car", "Porsche 911 GT3", "--tires", "Slick", "--spoiler", "RS"]
+    code, out, _ = run(capsys, "safe-speed", *sel, "--json")
+    rec = json.loads(out)
+    assert code == 0 and set(rec) >= {"car", "tires", "spoiler", "track", "dp0_mps", "dp0_kmh", "limiting_index",
+                                      "braking_distance_m"}
+    code, out, _ = run(capsys, "simulate", *sel, "--speed-kmh", str(rec["dp0_kmh"] + 20), "--json")
+    sim = json.loads(out)
+    assert code == 0 and sim["success"] is False and isinstance(sim["failed_index"], int)
+    assert set(sim) >= {"success", "failed_index", "total_time_s", "dp0_mps", "initial_speed_mps"}
+    code, out, _ = run(capsys, "simulate", *sel, "--speed-kmh", str(rec["dp0_kmh"]), "--json")
+    assert json.loads(out)["success"] is True and json.loads(out)["failed_index"] is None
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["safe-speed", "--track", "Nowhere", "--car", "BMW"], "unknown track 'Nowhere'; valid: Highway Rise, Cherry Blossom"),
+    (["safe-speed", "--track", "Highway", "--car", "Zonda"], "unknown car 'Zonda'; valid: Aston Martin DB11"),
+    (["safe-speed", "--track", "Highway", "--car", "BMW", "--tires", "Wet"], "valid: Main, Slick"),
+    (["safe-speed", "--racing-line", "/no/such/file.txt", "--car", "BMW"], "/no/such/file.txt: file not found"),
+    (["simulate", "--track", "Highway", "--car", "BMW", "--speed-kmh", "-5"], "initial speed must be >= 0"),
+    (["safe-speed", "--track", "Highway"], "--car is required"),
+    (["safe-speed", "--bogus"], "unrecognized arguments"),
+])
+def test_bad_input_exits_2_with_one_line(capsys, args, fragment):
+    with pytest.raises(SystemExit) if "--bogus" in args else _nullcontext():
+        code, out, err = run(capsys, *args)
+        assert code == 2
+        assert fragment in err and err.count("\n") == 1 and "Traceback" not in err
+        return
+    err = capsys.readouterr().err
+    assert fragment in err and err.count("\n") == 1
+
+
+class _nullcontext:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def test_bad_points_file_through_the_console_script(tmp_path):
+    bad = tmp_path / "line.txt"
+    bad.write_text("0 0\n1 nan\n2 0\n")
+    proc = subprocess.run([sys.executable, "-m", "apexdp_opt.cli", "safe-speed", "--racing-line", str(bad),
+                           "--car", "BMW"], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == f"apexdp: error: {bad}:2 (y_m): value must be finite, got 'nan'"
+
+
+def test_check_track_reports_seed_lines_outside_the_band(capsys):
+    code, out, _ = run(capsys, "check-track", "--json")
+    rows = json.loads(out)
+    assert code == 0 and len(rows) == 2
+    for r in rows:  # both seed racing lines leave the half-width band somewhere
+        assert r["max_offset_m"] > r["half_width_m"] and not r["within_band"] and r["points_outside"] > 0
+
+
+def test_seed_folder_works_as_assets(capsys, shared):
+    code, out, _ = run(capsys, "table", "--json", "--assets", str(shared / "seed-assets"))
+    seed_rows = json.loads(out)
+    code2, out2, _ = run(capsys, "table", "--json")
+    assert code == code2 == 0 and seed_rows == json.loads(out2)
+
+
+def test_cars_and_tracks_listings(capsys):
+    code, out, _ = run(capsys, "cars", "--json")
+    assert code == 0 and len(json.loads(out)) == 7
+    code, out, _ = run(capsys, "tracks", "--json")
+    assert code == 0 and [t["track"] for t in json.loads(out)] == ["Highway Rise", "Cherry Blossom"]
+
+
+def test_racetracks_circuit_through_the_cli(capsys, shared):
+    code, out, _ = run(capsys, "safe-speed", "--racetracks", str(shared / "racetracks"), "--track", "monza",
+                       "--car", "Ferrari", "--json")
+    rec = json.loads(out)
+    assert code == 0 and rec["track"] == "Monza" and 0 < rec["dp0_mps"] <= 300

@@ -1,0 +1,130 @@
+"""Backward DP and forward pass: hand cases, loop = vectorised, invariants, closed laps."""
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from apexdp_opt import SpeedOptions, Track, build_problem, safe_target_mps, solve_dp
+from apexdp_opt.dp import (backward_loop_linear_sq, backward_sq, extension_steps, forward_loop_linear_sq,
+                           forward_sq, greatest_profile_sq, limiting_indices)
+from conftest import all_cases, car, problems
+
+arrays = st.integers(2, 80).flatmap(lambda n: st.tuples(
+    st.lists(st.floats(1.0, 9e4), min_size=n, max_size=n).map(np.array),
+    st.lists(st.floats(0.0, 500.0), min_size=n, max_size=n).map(np.array)))
+
+
+def test_dp_by_hand_three_points():
+    # U = [400, 100, 900], c = 2·10·[5, 10] = [100, 200]
+    upper, c = np.array([400.0, 100.0, 900.0]), np.array([100.0, 200.0])
+    # B2 = 900; B1 = min(100, 1100) = 100; B0 = min(400, 200) = 200
+    np.testing.assert_array_equal(backward_sq(upper, c, closed=False), [200.0, 100.0, 900.0])
+    np.testing.assert_array_equal(backward_loop_linear_sq(upper, c, closed=False), [200.0, 100.0, 900.0])
+    # forward with a = [50, 50]: F0 = 200, F1 = min(100, 250) = 100, F2 = min(900, 150) = 150
+    np.testing.assert_array_equal(forward_sq(np.array([200.0, 100.0, 900.0]), np.array([50.0, 50.0]), False),
+                                  [200.0, 100.0, 150.0])
+    assert list(limiting_indices(upper, c, closed=False)) == [1, 1, 2]
+
+
+def test_closed_lap_by_hand():
+    # 4 points round a loop, c = 100 everywhere, slowest point 2
+    upper, c = np.array([900.0, 900.0, 100.0, 900.0]), np.full(4, 100.0)
+    # B2 = 100, B1 = 200, B0 = 300, B3 = min(900, B0 + 100) = 400
+    np.testing.assert_array_equal(backward_sq(upper, c, closed=True), [300.0, 200.0, 100.0, 400.0])
+    assert list(limiting_indices(upper, c, closed=True)) == [2, 2, 2, 2]
+
+
+@pytest.mark.parametrize("closed", [False, True])
+@given(data=arrays)
+def test_loop_and_vectorised_dp_agree(closed, data):
+    upper, c = data
+    c = c[: len(upper) - (0 if closed else 1)]
+    b_loop = backward_loop_linear_sq(upper, c, closed)
+    b_vec = backward_sq(upper, c, closed)
+    np.testing.assert_allclose(b_vec, b_loop, rtol=1e-12)
+    f_loop = forward_loop_linear_sq(b_loop, c / 3, closed)
+    np.testing.assert_allclose(forward_sq(b_vec, c / 3, closed), f_loop, rtol=1e-12)
+
+
+def _assert_greatest_feasible(p, b):
+    """Feasible, and no b_i can be raised: every point is at its bound or a tight braking/accel row."""
+    upper, brake, acc = p.upper_bound_sq(), p.braking_rhs_m2ps2, p.accel_rhs_m2ps2
+    i, j = p.seg_from, p.seg_to
+    tol = 1e-9 * np.max(upper)
+    assert np.all(b <= upper + tol)
+    assert np.all(b[i] - b[j] <= brake + tol)
+    tight = np.isclose(b, upper, rtol=1e-12, atol=tol)
+    tight[i] |= np.isclose(b[i], b[j] + brake, rtol=1e-12, atol=tol)
+    if p.options.accel_limited:
+        assert np.all(b[j] - b[i] <= acc + tol)
+        tight[j] |= np.isclose(b[j], b[i] + acc, rtol=1e-12, atol=tol)
+    assert np.all(tight), np.flatnonzero(~tight)
+
+
+@settings(max_examples=60)
+@given(problems())
+def test_dp_profile_is_feasible_and_maximal(p):
+    _assert_greatest_feasible(p, greatest_profile_sq(p))
+    dp = safe_target_mps(p)
+    assert np.all(dp <= p.local_limit_mps())
+
+
+@settings(max_examples=40)
+@given(problems(closed=True))
+def test_closed_lap_is_periodic_and_equals_fixed_point_iteration(p):
+    b = greatest_profile_sq(p)
+    _assert_greatest_feasible(p, b)
+    # independent route: iterate the Bellman map from the upper bound to its fixed point
+    u, c, a = p.upper_bound_sq(), p.braking_rhs_m2ps2, p.accel_rhs_m2ps2
+    x = u.copy()
+    for _ in range(4 * p.n + 10):  # Jacobi sweeps: each moves information one point
+        nxt = np.minimum(u, np.roll(x, -1) + c)
+        if p.options.accel_limited:
+            nxt = np.minimum(nxt, np.roll(x, 1) + np.roll(a, 1))
+        x = nxt
+    np.testing.assert_allclose(b, x, rtol=1e-12, atol=1e-9)
+
+
+def test_limiting_index_and_braking_distance_by_brute_force(assets):
+    for config, track in all_cases(assets):
+        p = build_problem(config, track)
+        res = solve_dp(p, "max")
+        u, c = p.upper_bound_sq(), p.braking_rhs_m2ps2
+        values = [u[j] + c[:j].sum() for j in range(p.n)]
+        j_star = int(np.argmin(values))
+        assert res.extras["limiting_index"] == j_star
+        assert res.initial_speed_mps == pytest.approx(math.sqrt(values[j_star]), rel=1e-12)
+        assert res.extras["braking_distance_m"] == pytest.approx(p.segment_length_m[:j_star].sum(), rel=1e-12)
+
+
+def test_exact_start_above_dp0_is_infeasible(assets):
+    p0 = build_problem(assets.configurations()[0], assets.tracks[0])
+    dp0 = solve_dp(p0, "max").initial_speed_mps
+    p = build_problem(assets.configurations()[0], assets.tracks[0], SpeedOptions(start="exactly", initial_speed_mps=dp0 + 1))
+    res = solve_dp(p, "max")
+    assert res.status == "infeasible" and "initial speed above the maximum safe speed" in res.message
+    p = build_problem(assets.configurations()[0], assets.tracks[0], SpeedOptions(start="exactly", initial_speed_mps=dp0 - 1))
+    assert solve_dp(p, "max").initial_speed_mps == pytest.approx(dp0 - 1, rel=1e-12)
+
+
+def test_extension_steps_reduce_to_the_linear_model_without_drag_and_power(assets):
+    p = build_problem(assets.configurations()[0], assets.tracks[0])
+    brake, accel = extension_steps(p)
+    for k in (0, 10, 300):
+        assert brake(400.0, k) == pytest.approx(400.0 + p.braking_rhs_m2ps2[k], rel=1e-14)
+        assert accel(400.0, k) == pytest.approx(400.0 + p.accel_rhs_m2ps2[k], rel=1e-14)
+
+
+def test_drag_slows_acceleration_and_helps_braking():
+    xy = np.column_stack([np.linspace(0, 1000, 11), np.zeros(11)])
+    plain = build_problem(car(), Track("s", xy), SpeedOptions(accel_limited=True))
+    drag = build_problem(car(), Track("s", xy), SpeedOptions(accel_limited=True, drag_coeff_kg_per_m=0.5))
+    bp, ap = extension_steps(plain)
+    bd, ad = extension_steps(drag)
+    assert ad(900.0, 0) < ap(900.0, 0) and bd(900.0, 0) > bp(900.0, 0)
+    power = build_problem(car(), Track("s", xy), SpeedOptions(accel_limited=True, power_w=100e3))
+    _, apow = extension_steps(power)
+    # at 50 m/s, P/v = 2 kN < m alpha = 12 kN: the gain is 2 d P / (m v)
+    assert apow(2500.0, 0) == pytest.approx(2500.0 + 2 * 100 * 100e3 / (1500 * 50), rel=1e-12)

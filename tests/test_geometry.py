@@ -1,0 +1,82 @@
+"""Curvature, segment lengths and local limits against hand computation (MODEL.md §2)."""
+import math
+
+import numpy as np
+import pytest
+
+from apexdp_opt import SpeedOptions, Track, build_problem
+from apexdp_opt.geometry import curvature_per_m, lateral_offset_m, resample, segment_lengths_m
+from conftest import car
+
+
+def test_curvature_of_points_on_a_circle_is_one_over_radius():
+    radius = 25.0
+    theta = np.linspace(0, 1.5, 12)
+    xy = radius * np.column_stack([np.cos(theta), np.sin(theta)])
+    kappa = curvature_per_m(xy, closed=False)
+    assert kappa[0] == 0 and kappa[-1] == 0
+    np.testing.assert_allclose(kappa[1:-1], 1 / radius, rtol=1e-12)
+
+
+def test_curvature_of_right_isoceles_triangle_by_hand():
+    # A=(0,0) B=(1,0) C=(1,1): a=|BC|=1, b=|AC|=sqrt2, c=|AB|=1, area=1/2 -> 4·½/(1·√2·1) = √2
+    xy = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]])
+    assert curvature_per_m(xy, closed=False)[1] == pytest.approx(math.sqrt(2), rel=1e-15)
+
+
+def test_collinear_and_degenerate_points_have_zero_curvature():
+    xy = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [2.0, 0.0], [3.0, 1.0]])
+    kappa = curvature_per_m(xy, closed=False)
+    assert kappa[1] == 0 and kappa[2] == 0 and kappa[3] == 0  # straight; duplicate neighbour (side <= EPS)
+
+
+def test_closed_lap_uses_wrapped_neighbours_and_closing_segment():
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    np.testing.assert_allclose(segment_lengths_m(square, closed=True), [1, 1, 1, 1])
+    assert len(segment_lengths_m(square, closed=False)) == 3
+    np.testing.assert_allclose(curvature_per_m(square, closed=True), math.sqrt(2))
+
+
+def test_local_limit_by_hand_and_downforce_removes_it():
+    xy = 50.0 * np.column_stack([np.cos(np.linspace(0, 1, 5)), np.sin(np.linspace(0, 1, 5))])
+    # mu = 1.2 · 0.5, C = 0: L = sqrt(mu g R)
+    p = build_problem(car(grip=1.2, downforce=0.0), Track("arc", xy, surface_grip=0.5))
+    np.testing.assert_allclose(p.local_limit_mps()[1:-1], math.sqrt(0.6 * 9.81 * 50), rtol=1e-12)
+    assert p.local_limit_mps()[0] == 300.0
+    # C = 1, m = 1500, mu = 0.6: L = sqrt(mu g / (1/50 - mu C / m))
+    p = build_problem(car(grip=1.2, downforce=1.0), Track("arc", xy, surface_grip=0.5))
+    np.testing.assert_allclose(p.local_limit_mps()[1:-1], math.sqrt(0.6 * 9.81 / (1 / 50 - 0.6 / 1500)), rtol=1e-12)
+    # mu C / m = 2 * 40 / 1500 > 1/50: downforce grows faster than the demand, only the cap remains
+    p = build_problem(car(grip=2.0, downforce=40.0), Track("arc", xy))
+    assert np.all(p.local_limit_mps() == 300.0)
+
+
+def test_gentle_curve_limit_is_capped_at_the_straight_cap():
+    # radius 20 km: sqrt(mu g R) = 443 m/s > V_cap; the convex box caps it, so the DP does too
+    xy = 20000.0 * np.column_stack([np.cos(np.linspace(0, 0.01, 5)), np.sin(np.linspace(0, 0.01, 5))])
+    p = build_problem(car(downforce=0.0), Track("gentle", xy))
+    assert np.all(p.local_limit_mps() == 300.0)
+
+
+def test_resample_reproduces_a_circle():
+    theta = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    xy = 30 * np.column_stack([np.cos(theta), np.sin(theta)])
+    fine = resample(xy, 400, closed=True)
+    assert fine.shape == (400, 2)
+    np.testing.assert_allclose(np.hypot(*fine.T), 30, rtol=1e-4)
+    # a cubic spline through 40 points of a circle is within 0.2 % of its curvature
+    np.testing.assert_allclose(curvature_per_m(fine, closed=True), 1 / 30, rtol=3e-3)
+
+
+def test_lateral_offset_sign_and_size():
+    center = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 0.0]])
+    pts = np.array([[5.0, 2.0], [15.0, -3.0]])
+    off, k = lateral_offset_m(pts, center, closed=False)
+    np.testing.assert_allclose(off, [2.0, -3.0])
+    assert list(k) == [0, 1]
+
+
+def test_start_condition_folds_into_the_first_upper_bound():
+    xy = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 5.0]])
+    p = build_problem(car(), Track("t", xy), SpeedOptions(start="at_most", initial_speed_mps=7.0))
+    assert p.upper_bound_sq()[0] == 49.0
