@@ -15,7 +15,7 @@ import scipy.sparse as sp
 
 from apexdp_opt.model import SpeedProblem, SpeedProfile
 
-from .common import SPEED_UNIT_MPS, SQ_UNIT, certificate, clarabel_status, status_message
+from .common import CLARABEL_SETTINGS, SPEED_UNIT_MPS, SQ_UNIT, certificate, clarabel_status, status_message
 
 
 class _Rows:
@@ -95,13 +95,17 @@ def build(problem: SpeedProblem, kind: str) -> tuple[sp.csc_matrix, np.ndarray, 
     return sp.csc_matrix((n_vars, n_vars)), q, a, h, cones, rows.where
 
 
-def solve_direct(problem: SpeedProblem, kind: str = "time") -> SpeedProfile:
-    """Solve with Clarabel directly; reports Clarabel's status, iterations and residuals."""
+def solve_direct(problem: SpeedProblem, kind: str = "time", settings: dict | None = None) -> SpeedProfile:
+    """Solve with Clarabel directly; reports Clarabel's status, iterations and residuals.
+
+    `settings` overrides fields of clarabel.DefaultSettings after CLARABEL_SETTINGS (e.g. {"max_iter": 50})."""
     t0 = time.perf_counter()
     p, q, a, h, cones, where = build(problem, kind)
-    settings = clarabel.DefaultSettings()
-    settings.verbose = False
-    solver = clarabel.DefaultSolver(p, q, a, h, cones, settings)
+    config = clarabel.DefaultSettings()
+    config.verbose = False
+    for key, value in (CLARABEL_SETTINGS | (settings or {})).items():
+        setattr(config, key, value)
+    solver = clarabel.DefaultSolver(p, q, a, h, cones, config)
     build_t = time.perf_counter() - t0
     t1 = time.perf_counter()
     sol = solver.solve()

@@ -11,7 +11,7 @@ import numpy as np
 
 from apexdp_opt.model import SpeedProblem, SpeedProfile
 
-from .common import SPEED_UNIT_MPS, SQ_UNIT, certificate, status_message
+from .common import CLARABEL_SETTINGS, SPEED_UNIT_MPS, SQ_UNIT, certificate, status_message
 
 CVXPY_STATUS = {cp.OPTIMAL: "solved", cp.OPTIMAL_INACCURATE: "inaccurate", cp.INFEASIBLE: "infeasible",
                 cp.INFEASIBLE_INACCURATE: "infeasible"}
@@ -52,7 +52,7 @@ def solve_cvxpy(problem: SpeedProblem, kind: str = "time") -> SpeedProfile:
     t0 = time.perf_counter()
     prob, b, rows = formulate(problem, kind)
     try:
-        prob.solve(solver=cp.CLARABEL)
+        prob.solve(solver=cp.CLARABEL, **CLARABEL_SETTINGS)
         failure = None
     except cp.error.SolverError as exc:
         failure = str(exc)

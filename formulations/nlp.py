@@ -74,6 +74,13 @@ def initial_guess_mps(problem: SpeedProblem, warm_start: bool) -> np.ndarray:
     return np.full(problem.n, 0.5 * float(np.min(problem.local_limit_mps())))
 
 
+def _violation(value: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
+    """Largest bound violation relative to the bound's size (rows mix N and m²/s²)."""
+    with np.errstate(invalid="ignore"):
+        over = np.maximum((lower - value) / (1 + np.abs(lower)), (value - upper) / (1 + np.abs(upper)))
+    return float(np.max(np.nan_to_num(over, nan=0.0, neginf=0.0), initial=0.0))
+
+
 def solve_nlp(problem: SpeedProblem, kind: str = "time", warm_start: bool = False) -> SpeedProfile:
     """Solve with IPOPT. Only Solve_Succeeded counts; Solved_To_Acceptable_Level is inaccurate."""
     t0 = time.perf_counter()
@@ -89,8 +96,7 @@ def solve_nlp(problem: SpeedProblem, kind: str = "time", warm_start: bool = Fals
     status = IPOPT_STATUS.get(raw, "failed")
     g = np.asarray(sol["g"]).ravel()
     x = np.asarray(sol["x"]).ravel()
-    violation = float(max(np.max(np.maximum(bounds["lbg"] - g, g - bounds["ubg"]), initial=0.0),
-                          np.max(np.maximum(bounds["lbx"] - x, x - bounds["ubx"]), initial=0.0)))
+    violation = max(_violation(g, bounds["lbg"], bounds["ubg"]), _violation(x, bounds["lbx"], bounds["ubx"]))
     common = dict(build_time_s=build_t, solve_time_s=solve_t, solver_status=raw,
                   iterations=int(stats.get("iter_count", -1)), primal_residual=violation,
                   objective=float(sol["f"]), extras={"warm_start": warm_start, "constraint_violation": violation})

@@ -1,0 +1,100 @@
+"""Clarabel (CVXPY and direct) against the DP: MODEL.md §5 says they must agree exactly."""
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+
+from apexdp_opt import SpeedOptions, build_problem, solve
+from formulations.clarabel_direct import solve_direct
+from formulations.common import clarabel_status
+from conftest import all_cases, problems
+
+CONVEX = ["clarabel", "clarabel-direct"]
+VARIANTS = [SpeedOptions(), SpeedOptions(accel_limited=True), SpeedOptions(closed=True),
+            SpeedOptions(accel_limited=True, closed=True)]
+
+
+def _agree_profile(p, res, dp, rtol_point, rtol_time):
+    assert res.success, res.message
+    np.testing.assert_allclose(res.speed_mps, dp.speed_mps, rtol=rtol_point)
+    assert res.lap_time_s == pytest.approx(dp.lap_time_s, rel=rtol_time)
+
+
+@pytest.mark.parametrize("method", CONVEX)
+def test_convex_v0_equals_dp0_and_certificate_matches_on_all_seed_cases(assets, method):
+    for config, track in all_cases(assets):
+        p = build_problem(config, track)
+        dp, res = solve(p, "dp", "max"), solve(p, method, "max")
+        assert res.success, (config.label, track.name, res.message)
+        assert abs(res.initial_speed_mps - dp.initial_speed_mps) <= 1e-6 * dp.initial_speed_mps
+        cert = res.extras["certificate"]
+        assert cert["matches_dp"], (config.label, track.name, cert["binding_lateral"])
+        assert cert["binding_lateral"] == [dp.extras["limiting_index"]]
+
+
+@pytest.mark.parametrize("method", CONVEX)
+@pytest.mark.parametrize("variant", range(len(VARIANTS)))
+def test_ptime_equals_forward_backward_profile_on_all_seed_cases(assets, method, variant):
+    for config, track in all_cases(assets):
+        p = build_problem(config, track, VARIANTS[variant])
+        _agree_profile(p, solve(p, method, "time"), solve(p, "dp", "time"), 1e-5, 1e-5)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(problems())
+def test_random_instances_with_straights_and_downforce(p):
+    dp_max, dp_time = solve(p, "dp", "max"), solve(p, "dp", "time")
+    for method in CONVEX:
+        res = solve(p, method, "max")
+        assert res.success, res.message
+        assert res.initial_speed_mps == pytest.approx(dp_max.initial_speed_mps, rel=1e-6)
+        _agree_profile(p, solve(p, method, "time"), dp_time, 1e-5, 1e-5)
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(problems(closed=True))
+def test_random_closed_laps(p):
+    dp_time = solve(p, "dp", "time")
+    for method in CONVEX:
+        _agree_profile(p, solve(p, method, "time"), dp_time, 1e-5, 1e-5)
+
+
+@pytest.mark.parametrize("method", CONVEX + ["dp"])
+def test_exact_start_above_dp0_is_reported_infeasible(assets, method):
+    car, track = assets.car("BMW").configure(), assets.track("Cherry")
+    dp0 = solve(build_problem(car, track), "dp", "max").initial_speed_mps
+    for kind in ("max", "time"):
+        p = build_problem(car, track, SpeedOptions(start="exactly", initial_speed_mps=dp0 * 1.05))
+        res = solve(p, method, kind)
+        assert res.status == "infeasible" and not res.success and res.speed_mps is None
+        assert res.message.startswith("infeasible: initial speed above the maximum safe speed")
+
+
+@pytest.mark.parametrize("method", CONVEX)
+def test_start_bounds_below_dp0(assets, method):
+    car, track = assets.car("BMW").configure(), assets.track("Cherry")
+    dp0 = solve(build_problem(car, track), "dp", "max").initial_speed_mps
+    for start in ("at_most", "exactly"):
+        p = build_problem(car, track, SpeedOptions(start=start, initial_speed_mps=0.8 * dp0, accel_limited=True))
+        _agree_profile(p, solve(p, method, "time"), solve(p, "dp", "time"), 1e-5, 1e-5)
+        assert solve(p, method, "time").initial_speed_mps == pytest.approx(0.8 * dp0, rel=1e-6)
+
+
+def test_a_solver_that_stops_early_is_a_failure_with_its_status(assets):
+    p = build_problem(assets.configurations()[0], assets.tracks[0])
+    res = solve_direct(p, "time", settings={"max_iter": 3})
+    assert res.status == "failed" and not res.success and res.speed_mps is None
+    assert res.solver_status == "MaxIterations" and "MaxIterations" in res.message
+
+
+def test_status_mapping():
+    assert clarabel_status("Solved") == "solved"
+    assert clarabel_status("AlmostSolved") == "inaccurate"
+    assert clarabel_status("PrimalInfeasible") == "infeasible"
+    assert clarabel_status("NumericalError") == "failed"
+
+
+def test_direct_reports_iterations_and_residuals(assets):
+    p = build_problem(assets.configurations()[0], assets.tracks[0])
+    res = solve(p, "clarabel-direct", "time")
+    assert res.iterations > 0 and res.primal_residual < 1e-7 and res.dual_residual < 1e-7
+    assert res.build_time_s > 0 and res.solve_time_s > 0
