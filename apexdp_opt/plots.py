@@ -1,0 +1,129 @@
+"""Matplotlib figures shared by `apexdp plot`, `apexdp animate`, the viewer and compare.py.
+
+Functions draw on a given Axes (pure: no global state, no pyplot); callers own the figure.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+
+from .model import G_MPS2, SpeedProblem, Track
+from .simulate import SimulationResult
+
+KMH = 3.6
+STATE_COLOURS = {"Braking": "tab:red", "Accelerating": "tab:green", "Coasting": "tab:gray",
+                 "Finished": "tab:gray", "Failed": "black"}
+
+
+def band_edges_m(track: Track) -> tuple[np.ndarray, np.ndarray] | None:
+    """Left and right road edges from the centerline and its widths, or None without a band."""
+    if track.centerline_m is None:
+        return None
+    c = track.centerline_m
+    tangent = np.gradient(c, axis=0)
+    tangent /= np.maximum(np.hypot(*tangent.T), 1e-12)[:, None]
+    normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
+    return c + normal * track.width_left_m[:, None], c - normal * track.width_right_m[:, None]
+
+
+def coloured_line(ax: Axes, xy_m: np.ndarray, values: np.ndarray, cmap: str = "viridis", closed: bool = False,
+                  vmin: float | None = None, vmax: float | None = None, width: float = 3.0) -> LineCollection:
+    """A polyline whose segments are coloured by `values` (one per point)."""
+    pts = np.vstack([xy_m, xy_m[:1]]) if closed else xy_m
+    vals = np.append(values, values[:1]) if closed else values
+    segs = np.stack([pts[:-1], pts[1:]], axis=1)
+    lc = LineCollection(segs, cmap=cmap, linewidths=width)
+    lc.set_array(0.5 * (vals[:-1] + vals[1:]))
+    lc.set_clim(vmin if vmin is not None else float(np.min(vals)), vmax if vmax is not None else float(np.max(vals)))
+    ax.add_collection(lc)
+    return lc
+
+
+def plot_track_map(ax: Axes, problem: SpeedProblem, track: Track | None, speed_mps: np.ndarray,
+                   limiting_index: int | None = None, failure_index: int | None = None) -> LineCollection:
+    """Centerline band, racing line coloured by speed (km/h), start, limiting corner, failure."""
+    edges = band_edges_m(track) if track is not None else None
+    if edges is not None:
+        for edge in edges:
+            e = np.vstack([edge, edge[:1]]) if problem.closed else edge
+            ax.plot(*e.T, color="0.6", lw=0.8)
+        ax.plot(*track.centerline_m.T, color="0.8", lw=0.6, ls="--")
+    lc = coloured_line(ax, problem.xy_m, speed_mps * KMH, closed=problem.closed)
+    xy = problem.xy_m
+    ax.plot(*xy[0], marker="o", color="tab:blue", ms=8, ls="", label="start")
+    if limiting_index is not None:
+        ax.plot(*xy[limiting_index], marker="*", color="tab:orange", ms=14, ls="", label=f"limiting corner j*={limiting_index}")
+    if failure_index is not None:
+        ax.plot(*xy[failure_index], marker="X", color="tab:red", ms=12, ls="", label=f"failure at {failure_index}")
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(loc="best", fontsize=8)
+    return lc
+
+
+def plot_speeds(ax: Axes, problem: SpeedProblem, profiles: dict[str, np.ndarray], limit: bool = True,
+                simulation: SimulationResult | None = None) -> None:
+    """Speed [km/h] along distance: the local limit L, any named profiles, and a simulation
+    shaded by its acceleration state."""
+    s = problem.distance_m
+    if limit:
+        ax.plot(s, problem.local_limit_mps() * KMH, color="0.7", lw=1, label="local limit L")
+    styles = ["-", "--", ":", "-."]
+    for k, (name, v) in enumerate(profiles.items()):
+        ax.plot(s, v * KMH, ls=styles[k % len(styles)], lw=1.6, label=name)
+    if simulation is not None:
+        frames = simulation.frames[: problem.n]
+        idx = np.array([f.index for f in frames])
+        v = np.array([f.speed_mps for f in frames]) * KMH
+        ax.plot(s[idx], v, color="black", lw=1.2, label=f"simulated from {simulation.initial_speed_mps * KMH:.1f} km/h")
+        for f in frames[:-1]:
+            if f.index + 1 < problem.n:
+                ax.axvspan(s[f.index], s[f.index + 1], color=STATE_COLOURS[f.state], alpha=0.12, lw=0)
+        if simulation.failed_index is not None:
+            ax.axvline(s[simulation.failed_index], color="tab:red", ls="--", label="failure")
+    top = max(float(np.max(v)) for v in profiles.values()) * KMH if profiles else 100.0
+    ax.set_ylim(0, min(top * 1.4, problem.speed_cap_mps * KMH * 1.05))
+    ax.set_xlabel("distance [m]")
+    ax.set_ylabel("speed [km/h]")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+
+
+def plot_differences(ax: Axes, problem: SpeedProblem, reference: np.ndarray, others: dict[str, np.ndarray]) -> None:
+    """|v - v_ref| [m/s] on a log scale along distance."""
+    s = problem.distance_m
+    for name, v in others.items():
+        ax.semilogy(s, np.maximum(np.abs(v - reference), 1e-16), lw=1, label=f"|{name} - DP|")
+    ax.set_xlabel("distance [m]")
+    ax.set_ylabel("|difference| [m/s]")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+
+
+def plot_lateral(ax: Axes, problem: SpeedProblem, speed_mps: np.ndarray) -> None:
+    """Lateral acceleration used (v² kappa) against the grip available with downforce,
+    mu (g + C v² / m), both in m/s²."""
+    s = problem.distance_m
+    used = speed_mps**2 * problem.curvature_per_m
+    available = problem.grip * (G_MPS2 + problem.downforce_coeff_kg_per_m * speed_mps**2 / problem.mass_kg)
+    ax.plot(s, used, label="used v²κ")
+    ax.plot(s, available, label="available μ(g + C v²/m)")
+    ax.fill_between(s, used, available, where=used <= available, alpha=0.15, color="tab:green")
+    ax.set_xlabel("distance [m]")
+    ax.set_ylabel("lateral acceleration [m/s²]")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+
+
+def save(fig: Figure, path: Path | str) -> Path:
+    """Save by extension (png, svg, pdf)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    return path

@@ -1,0 +1,70 @@
+"""experiments/compare.py: report files, exit statuses, named disagreements."""
+import csv
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+from conftest import REPO
+
+spec = importlib.util.spec_from_file_location("compare", REPO / "experiments" / "compare.py")
+compare = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(compare)
+
+SUBSET = ["--car", "Porsche", "--tires", "Slick", "--quiet"]
+
+
+def test_subset_writes_every_report_file_with_the_documented_structure(tmp_path, capsys):
+    out = tmp_path / "report"
+    assert compare.main(SUBSET + ["--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "worst relative disagreement" in printed and "exit status 0" in printed
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["n_cases"] == 4 and summary["exit_status"] == 0 and summary["failures"] == []
+    assert set(summary) >= {"schema_version", "tolerances", "versions", "platform", "worst", "within_tolerance",
+                            "dp0_per_track", "total_time_s", "cases", "figures", "methods", "problems"}
+    case = summary["cases"][0]
+    assert set(case["results"]) == {f"{p}/{m}" for p in compare.PROBLEMS for m in compare.METHODS}
+    row = case["results"]["max/clarabel"]
+    assert row["status"] == "solved" and row["rel_diff"] <= 1e-6 and row["within_tol"]
+    rows = list(csv.DictReader((out / "cases.csv").open()))
+    assert len(rows) == 4 * len(compare.PROBLEMS) * len(compare.METHODS)
+    report = (out / "report.md").read_text()
+    for fig in summary["figures"]:
+        assert (out / fig).stat().st_size > 10_000 and f"]({fig})" in report
+    assert {"speed_highway-rise.png", "map_cherry-blossom.png", "dp0_vs_solver.png"} <= set(summary["figures"])
+
+
+def test_impossible_tolerance_exits_1_and_names_the_case(tmp_path, capsys):
+    code = compare.main(SUBSET + ["--spoiler", "RS", "--track", "Highway", "--methods", "ipopt", "--tol-ipopt", "0",
+                                  "--problems", "max", "--out", str(tmp_path)])
+    assert code == 1
+    printed = capsys.readouterr().out
+    assert "DISAGREES: Porsche 911 GT3 Slick/RS on Highway Rise [max/ipopt]: v0 differs by" in printed
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["failures"][0]["case"] == "Porsche 911 GT3 Slick/RS on Highway Rise"
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--methods", "gurobi"], "unknown ['gurobi']"),
+    (["--track", "Nowhere"], "no track matches ['Nowhere']"),
+    (["--resample", "2"], "--resample needs N >= 3"),
+    (["--car", "Zonda"], "no configuration matches"),
+])
+def test_bad_arguments_exit_2_with_one_line(args, fragment, capsys, tmp_path):
+    try:
+        code = compare.main(args + ["--out", str(tmp_path), "--quiet"])
+    except SystemExit as exc:
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2 and fragment in err and err.count("\n") == 1
+
+
+def test_closed_real_circuit_resampled(shared, tmp_path, capsys):
+    code = compare.main(["--racetracks", str(shared / "racetracks"), "--track", "Spielberg", "--car", "BMW",
+                         "--tires", "Main", "--spoiler", "Main", "--resample", "400", "--json", "--quiet",
+                         "--out", str(tmp_path)])
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 0 and summary["n_cases"] == 1 and summary["cases"][0]["closed"] is True
+    assert summary["cases"][0]["n_points"] == 400
