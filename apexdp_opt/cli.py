@@ -286,6 +286,67 @@ def cmd_check_track(args: argparse.Namespace) -> int:
     return 0
 
 
+def _selection_with_track(args: argparse.Namespace) -> tuple[SpeedProblem, Track]:
+    assets, problem = select_problem(args)
+    return problem, select_track(args, assets)
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    import matplotlib
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    from .dp import greatest_profile_sq, safe_target_mps
+    from .plots import plot_lateral, plot_speeds, plot_track_map, save
+
+    problem, track = _selection_with_track(args)
+    dp = solve(problem, "dp", "max")
+    target = safe_target_mps(problem)
+    sim = None if args.speed_kmh is None else simulate(problem, args.speed_kmh / KMH)
+    from dataclasses import replace
+    fb = np.sqrt(greatest_profile_sq(replace(problem, options=replace(problem.options, accel_limited=True))))
+    kinds = ["map", "speed", "lateral"] if args.kind == "all" else [args.kind]
+    fig = Figure(figsize=(7 * len(kinds), 6.5))
+    axes = np.atleast_1d(fig.subplots(1, len(kinds)))
+    for ax, kind in zip(axes, kinds):
+        if kind == "map":
+            lc = plot_track_map(ax, problem, track, target, dp.extras["limiting_index"],
+                                None if sim is None else sim.failed_index)
+            fig.colorbar(lc, ax=ax, label="DP safe speed [km/h]", shrink=0.8)
+        elif kind == "speed":
+            plot_speeds(ax, problem, {"DP safe target": target, "forward-backward (accel-limited)": fb}, simulation=sim)
+        else:
+            # the simulated run where it exists, else the fastest accel-limited safe profile
+            speed = fb.copy()
+            if sim is not None:
+                idx = [f.index for f in sim.frames[: problem.n]]
+                speed[idx] = [f.speed_mps for f in sim.frames[: problem.n]]
+                speed = speed[: max(idx) + 1] if not sim.success else speed
+            plot_lateral(ax, problem, speed)
+    fig.suptitle(f"{problem.label}" + ("" if sim is None else f": from {args.speed_kmh:g} km/h, {sim.message}"))
+    print(f"wrote {save(fig, args.out)}")
+    return 0
+
+
+def cmd_animate(args: argparse.Namespace) -> int:
+    import matplotlib
+    matplotlib.use("Agg")
+    from .animation import save_animation
+
+    problem, track = _selection_with_track(args)
+    sim = simulate(problem, args.speed_kmh / KMH)
+    frames = save_animation(problem, track, sim, args.out, args.fps, args.speedup)
+    print(f"wrote {args.out}: {frames} frames at {args.fps:g} fps, speed-up {args.speedup:g}; {sim.message}")
+    return 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from .viewer import run_viewer
+
+    run_viewer(load_assets(args.assets), args.car, args.track, args.speed_kmh, args.speedup)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="apexdp", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -320,6 +381,26 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check-track", help="how far the racing line strays from the centerline band")
     _selection_args(p, car=False)
     p.set_defaults(func=cmd_check_track)
+    p = sub.add_parser("plot", help="static figures: track map, speed along distance, lateral grip")
+    _selection_args(p)
+    p.add_argument("--speed-kmh", type=float, help="also simulate from this initial speed")
+    p.add_argument("--kind", choices=("all", "map", "speed", "lateral"), default="all")
+    p.add_argument("--out", type=Path, required=True, help="output file; format by extension (png, svg, pdf)")
+    p.set_defaults(func=cmd_plot)
+    p = sub.add_parser("animate", help="animate the forward simulation (GIF, or MP4 with ffmpeg)")
+    _selection_args(p)
+    p.add_argument("--speed-kmh", type=float, required=True)
+    p.add_argument("--out", type=Path, required=True, help="run.gif or run.mp4")
+    p.add_argument("--fps", type=float, default=20.0)
+    p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per real second")
+    p.set_defaults(func=cmd_animate)
+    p = sub.add_parser("view", help="interactive viewer window (needs a display)")
+    p.add_argument("--assets", type=Path)
+    p.add_argument("--car")
+    p.add_argument("--track")
+    p.add_argument("--speed-kmh", type=float)
+    p.add_argument("--speedup", type=float, default=1.0)
+    p.set_defaults(func=cmd_view)
     return parser
 
 

@@ -30,6 +30,14 @@ def band_edges_m(track: Track) -> tuple[np.ndarray, np.ndarray] | None:
     return c + normal * track.width_left_m[:, None], c - normal * track.width_right_m[:, None]
 
 
+def display_max_kmh(problem: SpeedProblem, speeds_mps: list[np.ndarray]) -> float:
+    """Top of a speed axis: the fastest speed below the 300 m/s cap (points where only the cap
+    binds, e.g. the zero-curvature end points of an open line, would flatten every other detail)."""
+    v = np.concatenate(speeds_mps)
+    below = v[v < 0.999 * problem.speed_cap_mps]
+    return float(np.max(below if below.size else v)) * KMH
+
+
 def coloured_line(ax: Axes, xy_m: np.ndarray, values: np.ndarray, cmap: str = "viridis", closed: bool = False,
                   vmin: float | None = None, vmax: float | None = None, width: float = 3.0) -> LineCollection:
     """A polyline whose segments are coloured by `values` (one per point)."""
@@ -52,7 +60,8 @@ def plot_track_map(ax: Axes, problem: SpeedProblem, track: Track | None, speed_m
             e = np.vstack([edge, edge[:1]]) if problem.closed else edge
             ax.plot(*e.T, color="0.6", lw=0.8)
         ax.plot(*track.centerline_m.T, color="0.8", lw=0.6, ls="--")
-    lc = coloured_line(ax, problem.xy_m, speed_mps * KMH, closed=problem.closed)
+    lc = coloured_line(ax, problem.xy_m, speed_mps * KMH, closed=problem.closed, vmin=float(np.min(speed_mps)) * KMH,
+                       vmax=display_max_kmh(problem, [speed_mps]))
     xy = problem.xy_m
     ax.plot(*xy[0], marker="o", color="tab:blue", ms=8, ls="", label="start")
     if limiting_index is not None:
@@ -87,8 +96,8 @@ def plot_speeds(ax: Axes, problem: SpeedProblem, profiles: dict[str, np.ndarray]
                 ax.axvspan(s[f.index], s[f.index + 1], color=STATE_COLOURS[f.state], alpha=0.12, lw=0)
         if simulation.failed_index is not None:
             ax.axvline(s[simulation.failed_index], color="tab:red", ls="--", label="failure")
-    top = max(float(np.max(v)) for v in profiles.values()) * KMH if profiles else 100.0
-    ax.set_ylim(0, min(top * 1.4, problem.speed_cap_mps * KMH * 1.05))
+    shown = list(profiles.values()) + ([np.array([simulation.initial_speed_mps])] if simulation else [])
+    ax.set_ylim(0, display_max_kmh(problem, shown) * 1.3 if shown else problem.speed_cap_mps * KMH)
     ax.set_xlabel("distance [m]")
     ax.set_ylabel("speed [km/h]")
     ax.legend(loc="best", fontsize=8)
@@ -109,8 +118,9 @@ def plot_differences(ax: Axes, problem: SpeedProblem, reference: np.ndarray, oth
 def plot_lateral(ax: Axes, problem: SpeedProblem, speed_mps: np.ndarray) -> None:
     """Lateral acceleration used (v² kappa) against the grip available with downforce,
     mu (g + C v² / m), both in m/s²."""
-    s = problem.distance_m
-    used = speed_mps**2 * problem.curvature_per_m
+    n = len(speed_mps)  # a failed run covers only its first n points
+    s = problem.distance_m[:n]
+    used = speed_mps**2 * problem.curvature_per_m[:n]
     available = problem.grip * (G_MPS2 + problem.downforce_coeff_kg_per_m * speed_mps**2 / problem.mass_kg)
     ax.plot(s, used, label="used v²κ")
     ax.plot(s, available, label="available μ(g + C v²/m)")

@@ -64,7 +64,7 @@ def simulate(problem: SpeedProblem, initial_speed_mps: float) -> SimulationResul
             frames.append(Frame(i, *xy[i], v, limit[i], target, kappa[i], 0.0, "Failed", elapsed,
                                 v * v * kappa[i], c * v * v))
             return SimulationResult(frames, False, i,
-                                    f"failed at point {i}: {v * 3.6:.2f} km/h above the local limit "
+                                    f"failed at point {i}: {v * 3.6:.2f} km/h is above the local limit "
                                     f"{limit[i] * 3.6:.2f} km/h", elapsed + COAST_OUT_S, float(dp[0]),
                                     float(initial_speed_mps))
         v = min(v, float(limit[i]))

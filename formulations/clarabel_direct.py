@@ -1,6 +1,7 @@
 """P_max and P_time built directly for Clarabel: scipy.sparse matrices and an explicit cone list.
 
-Same rows as formulations/convex.py (MODEL.md §5), without CVXPY's canonicalisation, for large n.
+The rows of formulations/convex.py (MODEL.md §5), without CVXPY's canonicalisation, for large n;
+the lateral row and the speed cap are merged into one bound row per point (see `build`).
 Clarabel solves  min ½xᵀPx + qᵀx  s.t.  A x + s = h,  s ∈ K.  Variables, in order:
 b (n, squared speed in SQ_UNIT); for P_time also r (n, r_i <= sqrt(b_i), speed in SPEED_UNIT_MPS)
 and t (segments, t_k >= 2 d_k / (r_from + r_to), seconds).
@@ -50,7 +51,7 @@ def build(problem: SpeedProblem, kind: str) -> tuple[sp.csc_matrix, np.ndarray, 
     """(P, q, A, h, cones, row blocks) for Clarabel."""
     n, m = problem.n, len(problem.segment_length_m)
     i, j, seg = problem.seg_from, problem.seg_to, np.arange(m)
-    pts, corner = np.arange(n), np.flatnonzero(problem.cornering)
+    pts = np.arange(n)
     n_vars = n if kind == "max" else 2 * n + m
     r_col, t_col = n, 2 * n  # first columns of r and t
     rows = _Rows()
@@ -58,13 +59,11 @@ def build(problem: SpeedProblem, kind: str) -> tuple[sp.csc_matrix, np.ndarray, 
     if problem.options.start == "exactly":
         rows.add("start", 1, [(np.array([0]), np.array([0]), 1.0)], problem.start_bound_sq / SQ_UNIT)
         n_zero = 1
-    # lateral: b_i (kappa_i - mu C/m) <= mu g at cornering points
-    k = np.arange(len(corner))
-    rows.add("lateral", len(corner), [(k, corner, problem.lateral_coeff_per_m[corner])],
-             problem.lateral_rhs_mps2 / SQ_UNIT)
-    # 0 <= b_i <= V_cap²
-    rows.add("cap", n, [(pts, pts, 1.0)], problem.speed_cap_mps**2 / SQ_UNIT)
-    rows.add("lower", n, [(pts, pts, -1.0)], 0.0)
+    # lateral and cap in one row per point: b_i <= L_i² (the lateral row divided by its positive
+    # coefficient kappa_i - mu C/m, then the minimum with V_cap²): n rows instead of n + corners
+    rows.add("bound", n, [(pts, pts, 1.0)], problem.local_limit_mps() ** 2 / SQ_UNIT)
+    if kind == "max":
+        rows.add("lower", n, [(pts, pts, -1.0)], 0.0)  # for P_time, b >= r² >= 0 follows from the cone
     # braking: b_i - b_{i+1} <= 2 beta d_i
     rows.add("braking", m, [(seg, i, 1.0), (seg, j, -1.0)], problem.braking_rhs_m2ps2 / SQ_UNIT)
     if problem.options.accel_limited:
@@ -121,9 +120,7 @@ def solve_direct(problem: SpeedProblem, kind: str = "time", settings: dict | Non
     speed = SPEED_UNIT_MPS * np.sqrt(np.maximum(x[: problem.n], 0.0))
     extras = {}
     if kind == "max":
-        bound = z[where["cap"]].copy()
-        bound[np.flatnonzero(problem.cornering)] += z[where["lateral"]] * problem.lateral_coeff_per_m[problem.cornering]
-        extras["certificate"] = certificate(problem, bound, z[where["braking"]])
+        extras["certificate"] = certificate(problem, z[where["bound"]], z[where["braking"]])
     objective = float(speed[0]) if kind == "max" else float(sol.obj_val)
     return SpeedProfile("clarabel-direct", kind, status, message, speed, problem.lap_time_s(speed),
                         objective=objective, extras=extras, **common)
