@@ -80,3 +80,21 @@ def test_start_condition_folds_into_the_first_upper_bound():
     xy = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 5.0]])
     p = build_problem(car(), Track("t", xy), SpeedOptions(start="at_most", initial_speed_mps=7.0))
     assert p.upper_bound_sq()[0] == 49.0
+
+
+# the three on a ~3 m grid; zalazone and millbrook are coarser (median 4 % and 2.7 %)
+@pytest.mark.parametrize("name", ["berlin", "modena", "monteblanco"])
+def test_curvature_agrees_with_tumftm_reference_profiles(shared, name):
+    """Independent route: TUMFTM's planner computed kappa from its own spline of the race line."""
+    data = np.loadtxt(shared / "racetracks" / "reference-profiles" / f"traj_ltpl_cl_{name}.csv",
+                      delimiter=";", comments="#")
+    # race-line point = reference + alpha * normal; the last row repeats the first
+    xy = np.column_stack([data[:, 0] + data[:, 6] * data[:, 4], data[:, 1] + data[:, 6] * data[:, 5]])[:-1]
+    ref = np.abs(data[:-1, 9])
+    ours = curvature_per_m(xy, closed=True)
+    corners = ref > 1e-3
+    rel = np.abs(ours[corners] - ref[corners]) / ref[corners]
+    # three-point circles on a ~3 m grid vs a spline: about 1 % typical (measured 0.8-1.2 %)
+    assert np.median(rel) < 0.02
+    assert np.max(np.abs(ours - ref)) < 6e-3
+    np.testing.assert_allclose(segment_lengths_m(xy, closed=True).sum(), data[-1, 7], rtol=2e-3)
