@@ -56,12 +56,12 @@ def _check_points(xy: np.ndarray, lines: list[int], path: Path, closed: bool) ->
 
 
 def read_points(path: Path, columns: tuple[str, ...] = ("x_m", "y_m"), closed: bool = False,
-                extra: int = 0, header: bool | None = None) -> np.ndarray:
+                header: bool | None = None, positive: tuple[str, ...] = ()) -> np.ndarray:
     """Rows of numbers from a CSV or whitespace file: the first len(columns) are read.
 
     Lines starting with '#' are comments; a first line with letters is a header when
     `header` is None. Returns an array (rows, len(columns)); points are checked (>= 3, no
-    consecutive duplicates) on the first two columns.
+    consecutive duplicates) on the first two columns; `positive` columns must be > 0.
     """
     text = _read_text(path)
     rows, numbers = [], []
@@ -76,7 +76,11 @@ def read_points(path: Path, columns: tuple[str, ...] = ("x_m", "y_m"), closed: b
         if len(parts) < len(columns):
             raise AssetError(path, f"expected {len(columns)} values, found {len(parts)}", lineno,
                              columns[len(parts)])
-        numbers.append([_number(p, path, lineno, c) for p, c in zip(parts, columns)])
+        row = [_number(p, path, lineno, c) for p, c in zip(parts, columns)]
+        for value, c in zip(row, columns):
+            if c in positive and not value > 0:
+                raise AssetError(path, f"must be positive, got {value}", lineno, c)
+        numbers.append(row)
         rows.append(lineno)
     arr = np.array(numbers, dtype=float).reshape(-1, len(columns))
     _check_points(arr[:, :2], rows, path, closed)
@@ -110,25 +114,27 @@ class AssetSet:
     source: str
 
     def car(self, name: str) -> CarFamily:
-        return _lookup(name, self.cars, "car")
+        by_name = {c.name: c for c in self.cars}
+        return by_name[match_name(name, list(by_name), "car")]
 
     def track(self, name: str) -> Track:
-        return _lookup(name, self.tracks, "track")
+        by_name = {t.name: t for t in self.tracks}
+        return by_name[match_name(name, list(by_name), "track")]
 
     def configurations(self) -> list[CarConfig]:
         return [c for family in self.cars for c in family.configurations()]
 
 
-def _lookup(name: str, items: tuple, what: str):
+def match_name(name: str, names: list[str], what: str) -> str:
+    """The name matching case-insensitively, exactly or by an unambiguous prefix."""
     key = name.strip().lower()
-    exact = [x for x in items if x.name.lower() == key]
+    exact = [x for x in names if x.lower() == key]
     if exact:
         return exact[0]
-    prefix = [x for x in items if x.name.lower().startswith(key)]
+    prefix = [x for x in names if x.lower().startswith(key)]
     if len(prefix) == 1:
         return prefix[0]
-    valid = ", ".join(x.name for x in items)
-    raise ModelError(f"{'ambiguous' if prefix else 'unknown'} {what} {name!r}; valid: {valid}")
+    raise ModelError(f"{'ambiguous' if prefix else 'unknown'} {what} {name!r}; valid: {', '.join(names)}")
 
 
 def load_assets(directory: Path | str | None = None) -> AssetSet:
@@ -182,20 +188,18 @@ def load_track_dir(directory: Path) -> Track:
     data, text = _toml(path)
     closed = bool(data.get("closed", False))
     racing = read_points(directory / _field(data, text, path, "racing_line", str), closed=closed)
-    center, widths = None, (None, None)
+    width = _field(data, text, path, "road_width_m", float)
+    center, right, left = None, None, None
     if "centerline" in data:
         cpath = directory / _field(data, text, path, "centerline", str)
-        cols = ("x_m", "y_m", "w_right_m", "w_left_m") if data.get("centerline_has_widths") else ("x_m", "y_m")
-        arr = read_points(cpath, cols, closed=closed)
+        width_cols = ("w_right_m", "w_left_m") if data.get("centerline_has_widths") else ()
+        arr = read_points(cpath, ("x_m", "y_m") + width_cols, closed=closed, positive=width_cols)
         center = arr[:, :2]
-        if arr.shape[1] == 4:
-            widths = (arr[:, 2], arr[:, 3])
-    width = _field(data, text, path, "road_width_m", float)
-    if center is not None and widths[0] is None:
-        widths = (np.full(len(center), width / 2), np.full(len(center), width / 2))
+        half = np.full(len(center), width / 2)
+        right, left = (arr[:, 2], arr[:, 3]) if width_cols else (half, half)
     return Track(name=_field(data, text, path, "name", str), racing_line_m=racing,
                  surface_grip=_field(data, text, path, "surface_grip", float), road_width_m=width,
-                 centerline_m=center, width_right_m=widths[0], width_left_m=widths[1], closed=closed,
+                 centerline_m=center, width_right_m=right, width_left_m=left, closed=closed,
                  source=str(directory))
 
 
@@ -374,12 +378,8 @@ def tumftm_names(directory: Path) -> list[str]:
 def load_tumftm(directory: Path, name: str, surface_grip: float = 1.0) -> Track:
     """A TUMFTM circuit as a closed lap (last point not repeated); grip 1.0 unless given."""
     racing = read_points(directory / "racelines" / f"{name}.csv", closed=True)
-    band = read_points(directory / "tracks" / f"{name}.csv", ("x_m", "y_m", "w_tr_right_m", "w_tr_left_m"),
-                       closed=True)
-    for col, field in ((2, "w_tr_right_m"), (3, "w_tr_left_m")):
-        bad = np.flatnonzero(band[:, col] <= 0)
-        if len(bad):
-            raise AssetError(directory / "tracks" / f"{name}.csv", "width must be positive", None, field)
+    widths = ("w_tr_right_m", "w_tr_left_m")
+    band = read_points(directory / "tracks" / f"{name}.csv", ("x_m", "y_m") + widths, closed=True, positive=widths)
     return Track(name=name, racing_line_m=racing, surface_grip=surface_grip,
                  road_width_m=float(np.mean(band[:, 2] + band[:, 3])), centerline_m=band[:, :2],
                  width_right_m=band[:, 2], width_left_m=band[:, 3], closed=True, source=str(directory))

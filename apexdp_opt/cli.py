@@ -10,7 +10,8 @@ from typing import Sequence
 
 import numpy as np
 
-from .assets import AssetSet, load_assets, load_bare_line, load_seed_with_gui, load_tumftm, write_project
+from .assets import (AssetSet, load_assets, load_bare_line, load_seed_with_gui, load_tumftm, match_name,
+                     tumftm_names, write_project)
 from .errors import ApexError
 from .methods import METHODS, solve
 from .model import MAIN, SpeedOptions, SpeedProblem, Track, build_problem
@@ -58,18 +59,9 @@ def select_track(args: argparse.Namespace, assets: AssetSet) -> Track:
     if args.racing_line is not None:
         return load_bare_line(args.racing_line, args.surface_grip)
     if args.racetracks is not None:
-        return load_tumftm(args.racetracks, _pick_name(_need(args.track, "--track"), args.racetracks), args.surface_grip)
+        name = match_name(_need(args.track, "--track"), tumftm_names(args.racetracks), "circuit")
+        return load_tumftm(args.racetracks, name, args.surface_grip)
     return assets.track(_need(args.track, "--track"))
-
-
-def _pick_name(name: str, folder: Path) -> str:
-    from .assets import _lookup, tumftm_names
-
-    class _N:  # lookup works on anything with .name
-        def __init__(self, n: str) -> None:
-            self.name = n
-
-    return _lookup(name, tuple(_N(n) for n in tumftm_names(folder)), "circuit").name
 
 
 def select_problem(args: argparse.Namespace) -> tuple[AssetSet, SpeedProblem]:
@@ -93,7 +85,7 @@ def _ident(problem: SpeedProblem) -> dict:
 
 
 def _print(obj: object) -> None:
-    print(json.dumps(obj, indent=2))
+    print(json.dumps(obj, indent=2, default=float))  # numpy scalars in frames
 
 
 # --- commands ------------------------------------------------------------------------------
@@ -116,7 +108,6 @@ def cmd_tracks(args: argparse.Namespace) -> int:
     assets = load_assets(args.assets)
     tracks = list(assets.tracks)
     if args.racetracks is not None:
-        from .assets import tumftm_names
         tracks += [load_tumftm(args.racetracks, n, args.surface_grip) for n in tumftm_names(args.racetracks)]
     rows = []
     for t in tracks:
@@ -240,7 +231,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.frames:
         rec["frames"] = [f.__dict__ for f in result.frames]
     if args.json:
-        _print(json.loads(json.dumps(rec, default=float)))
+        _print(rec)
     else:
         print(f"{problem.label} from {args.speed_kmh:g} km/h (dp[0] = {result.dp0_mps * KMH:.3f} km/h): "
               f"{'success' if result.success else 'FAILED'} - {result.message}; total time {result.total_time_s:.3f} s")

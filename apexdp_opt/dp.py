@@ -82,14 +82,22 @@ def _open_backward(upper_sq: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     return np.minimum(upper_sq, (np.minimum.accumulate((upper_sq + s)[::-1])[::-1] - s).astype(float))
 
 
+def _around(open_pass: Callable[[np.ndarray, np.ndarray], np.ndarray], values: np.ndarray, rhs: np.ndarray,
+            closed: bool, pin: str) -> np.ndarray:
+    """Run an open pass; on a closed lap, on the loop rotated so that the slowest point (where
+    the profile is pinned) comes last (`pin='last'`, backward) or first (`pin='first'`, forward)."""
+    if not closed:
+        return open_pass(values, rhs)
+    k = int(np.argmin(values))
+    order = _order(len(values), last=k) if pin == "last" else _order(len(values), first=k)
+    out = np.empty_like(values, dtype=float)
+    out[order] = open_pass(values[order], rhs[order[:-1]])
+    return out
+
+
 def backward_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:
     """Vectorised backward pass: B_i = min_{j>=i}(U_j + S_j) - S_i (MODEL.md §3)."""
-    if not closed:
-        return _open_backward(upper_sq, braking_rhs)
-    order = _order(len(upper_sq), last=int(np.argmin(upper_sq)))
-    b = np.empty_like(upper_sq, dtype=float)
-    b[order] = _open_backward(upper_sq[order], braking_rhs[order[:-1]])
-    return b
+    return _around(_open_backward, upper_sq, braking_rhs, closed, pin="last")
 
 
 def _open_forward(bound_sq: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -99,12 +107,7 @@ def _open_forward(bound_sq: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 
 def forward_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: bool) -> np.ndarray:
     """Vectorised forward pass: F_i = A_i + min_{j<=i}(B_j - A_j)."""
-    if not closed:
-        return _open_forward(bound_sq, accel_rhs)
-    order = _order(len(bound_sq), first=int(np.argmin(bound_sq)))
-    f = np.empty_like(bound_sq, dtype=float)
-    f[order] = _open_forward(bound_sq[order], accel_rhs[order[:-1]])
-    return f
+    return _around(_open_forward, bound_sq, accel_rhs, closed, pin="first")
 
 
 def limiting_indices(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:

@@ -6,7 +6,7 @@ Clarabel and IPOPT each translate it and return a `SpeedProfile`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -252,7 +252,7 @@ def build_problem(car: CarConfig, track: Track, options: SpeedOptions | None = N
     options = options or SpeedOptions()
     closed = track.closed if options.closed is None else options.closed
     if closed != options.closed:
-        options = SpeedOptions(**{**options.__dict__, "closed": closed})
+        options = replace(options, closed=closed)
     xy = np.asarray(track.racing_line_m, dtype=float)
     if xy.ndim != 2 or xy.shape[1] != 2 or len(xy) < 3:
         raise ModelError(f"track {track.name!r}: racing line needs at least 3 points (x, y)")

@@ -120,6 +120,8 @@ def run_case(config: CarConfig, track: Track, methods: list[str], problems: list
     """Every method on every problem of one case; speeds kept for the figures."""
     record = {"car": config.car, "tires": config.tires, "spoiler": config.spoiler, "track": track.name,
               "closed": track.closed, "n_points": len(track.racing_line_m), "results": {}, "speeds": {}}
+    safe = solve(build_problem(config, track), "dp", "max")
+    record["dp0_mps"], record["limiting_index"] = safe.initial_speed_mps, safe.extras["limiting_index"]
     for name in problems:
         kind, accel = PROBLEMS[name]
         problem = build_problem(config, track, SpeedOptions(accel_limited=accel))
@@ -132,10 +134,6 @@ def run_case(config: CarConfig, track: Track, methods: list[str], problems: list
                    "lap_time_s": res.lap_time_s if kind == "time" else None}
             if method == "dp":
                 ref = res
-                row["limiting_index"] = res.extras["limiting_index"]
-                if name == problems[0]:
-                    record["dp0_mps"] = res.initial_speed_mps
-                    record["limiting_index"] = res.extras["limiting_index"]
             if res.success and ref is not None and ref.success:
                 row["abs_diff_mps"] = abs(res.initial_speed_mps - ref.initial_speed_mps)
                 row["rel_diff"] = row["abs_diff_mps"] / ref.initial_speed_mps
@@ -157,8 +155,6 @@ def run_case(config: CarConfig, track: Track, methods: list[str], problems: list
                     f"lap time differs by {row['lap_rel_diff']:.3g} (tol {tol:g}), worst point by "
                     f"{row['max_point_rel_diff']:.3g} (tol {POINT_TOL_FACTOR * tol:g})")
             record["results"][f"{name}/{method}"] = row
-    if "dp0_mps" not in record:  # every problem's DP start speed is dp[0] when no max problem ran
-        record["dp0_mps"] = None
     return record
 
 

@@ -142,3 +142,15 @@ def test_seed_track_with_anchors_before_the_grip(tmp_path, shared):
     b, gui_b = load_seed_track(src)
     assert a.surface_grip == b.surface_grip and gui_a == gui_b
     np.testing.assert_array_equal(a.centerline_m, b.centerline_m)
+
+
+def test_tumftm_bad_width_names_file_line_and_field(tmp_path):
+    (tmp_path / "racelines").mkdir()
+    (tmp_path / "tracks").mkdir()
+    (tmp_path / "racelines" / "T.csv").write_text("# x_m,y_m\n0,0\n10,0\n10,10\n0,10\n")
+    (tmp_path / "tracks" / "T.csv").write_text("# x_m,y_m,w_tr_right_m,w_tr_left_m\n0,0,5,5\n10,0,5,-1\n10,10,5,5\n")
+    with pytest.raises(AssetError, match=r"T.csv:3 \(w_tr_left_m\): must be positive"):
+        load_tumftm(tmp_path, "T")
+    (tmp_path / "racelines" / "T.csv").write_text("# x_m,y_m\n0,0\n10,0\n10,10\n0,0\n")
+    with pytest.raises(AssetError, match=r"T.csv:5 \(x y\): closed lap repeats its first point"):
+        load_tumftm(tmp_path, "T")

@@ -46,21 +46,23 @@ def test_safe_speed_json_and_simulate_20_kmh_above_fails(capsys):
     (["safe-speed", "--bogus"], "unrecognized arguments"),
 ])
 def test_bad_input_exits_2_with_one_line(capsys, args, fragment):
-    with pytest.raises(SystemExit) if "--bogus" in args else _nullcontext():
-        code, out, err = run(capsys, *args)
-        assert code == 2
-        assert fragment in err and err.count("\n") == 1 and "Traceback" not in err
-        return
+    try:
+        code = main(args)
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
     err = capsys.readouterr().err
-    assert fragment in err and err.count("\n") == 1
+    assert code == 2 and fragment in err and err.count("\n") == 1 and "Traceback" not in err
 
 
-class _nullcontext:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
+def test_solver_extension_mismatch_and_infeasible_start(capsys):
+    code, _, err = run(capsys, "safe-speed", "--track", "Highway", "--car", "BMW", "--method", "clarabel",
+                       "--drag-coeff", "0.4")
+    assert code == 2 and "no convex formulation" in err
+    code, out, _ = run(capsys, "safe-speed", "--track", "Highway", "--car", "BMW", "--method", "clarabel-direct",
+                       "--initial-speed-kmh", "300", "--json")
+    rec = json.loads(out)
+    assert code == 1 and rec["status"] == "infeasible" and rec["dp0_mps"] is None
+    assert rec["message"].startswith("infeasible: initial speed above the maximum safe speed")
 
 
 def test_bad_points_file_through_the_console_script(tmp_path):
