@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
 
@@ -294,7 +295,6 @@ def cmd_plot(args: argparse.Namespace) -> int:
     dp = solve(problem, "dp", "max")
     target = safe_target_mps(problem)
     sim = None if args.speed_kmh is None else simulate(problem, args.speed_kmh / KMH)
-    from dataclasses import replace
     fb = np.sqrt(greatest_profile_sq(replace(problem, options=replace(problem.options, accel_limited=True))))
     kinds = ["map", "speed", "lateral"] if args.kind == "all" else [args.kind]
     fig = Figure(figsize=(7 * len(kinds), 6.5))

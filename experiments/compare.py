@@ -316,7 +316,7 @@ def make_figures(out: Path, records: list[dict], configs: list[CarConfig], track
             x, y = np.array(pairs).T * KMH
             ax.plot(x, y, marker, mfc="none", label=method)
     if ax.lines:
-        lim = [min(l.get_xdata().min() for l in ax.lines) * 0.97, max(l.get_xdata().max() for l in ax.lines) * 1.03]
+        lim = [min(ln.get_xdata().min() for ln in ax.lines) * 0.97, max(ln.get_xdata().max() for ln in ax.lines) * 1.03]
         ax.plot(lim, lim, color="0.5", lw=0.8, label="y = x")
         ax.set_xlabel("DP dp[0] [km/h]")
         ax.set_ylabel("solver v0 [km/h]")
