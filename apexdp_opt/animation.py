@@ -10,11 +10,8 @@ from matplotlib.figure import Figure
 from .errors import ApexError
 from .model import SpeedProblem, Track
 from .playback import Playback
-from .plots import KMH, band_edges_m, coloured_line
+from .plots import KMH, band_edges_m, line_ahead, move_line_ahead
 from .simulate import SimulationResult
-
-AHEAD_POINTS = 60
-
 
 def readout(playback: Playback, t_s: float) -> str:
     """The diagnostics line shown at time t."""
@@ -38,7 +35,7 @@ def build_animation(problem: SpeedProblem, track: Track | None, simulation: Simu
             ax.plot(*e.T, color="0.6", lw=0.8)
     ax.plot(*problem.xy_m.T, color="0.85", lw=4, zorder=1)
     ratio = playback.speed_ratio()
-    ahead = coloured_line(ax, problem.xy_m[:2], ratio[:2], cmap="RdYlGn_r", vmin=0.5, vmax=1.05, width=5)
+    ahead = line_ahead(ax, problem, ratio)
     fig.colorbar(ahead, ax=ax, label="planned speed / local limit")
     car, = ax.plot([], [], "o", color="tab:blue", ms=10, zorder=5)
     text = fig.text(0.02, 0.01, "", va="bottom", family="monospace", fontsize=7.5)
@@ -57,11 +54,7 @@ def build_animation(problem: SpeedProblem, track: Track | None, simulation: Simu
     def update(k: int):
         t = min(k * speedup / fps, playback.duration_s)
         f = playback.frame_at(t)
-        idx = np.arange(f.index, min(f.index + AHEAD_POINTS, problem.n))
-        if len(idx) >= 2:
-            pts = problem.xy_m[idx]
-            ahead.set_segments(np.stack([pts[:-1], pts[1:]], axis=1))
-            ahead.set_array(0.5 * (ratio[idx][:-1] + ratio[idx][1:]))
+        move_line_ahead(ahead, problem, ratio, f.index)
         car.set_data(*([v] for v in playback.position_at(t)))
         car.set_color("tab:red" if not simulation.success and t >= simulation.frames[-1].elapsed_s else "tab:blue")
         text.set_text(readout(playback, t))

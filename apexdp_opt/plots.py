@@ -51,6 +51,23 @@ def coloured_line(ax: Axes, xy_m: np.ndarray, values: np.ndarray, cmap: str = "v
     return lc
 
 
+AHEAD_POINTS = 60
+
+
+def line_ahead(ax: Axes, problem: SpeedProblem, ratio: np.ndarray) -> LineCollection:
+    """The line ahead of the car, coloured by planned speed over local limit (red = on or over)."""
+    return coloured_line(ax, problem.xy_m[:2], ratio[:2], cmap="RdYlGn_r", vmin=0.5, vmax=1.05, width=5)
+
+
+def move_line_ahead(lc: LineCollection, problem: SpeedProblem, ratio: np.ndarray, index: int) -> None:
+    """Show the next AHEAD_POINTS points from `index` on a `line_ahead` collection."""
+    idx = np.arange(index, min(index + AHEAD_POINTS, problem.n))
+    if len(idx) >= 2:
+        pts = problem.xy_m[idx]
+        lc.set_segments(np.stack([pts[:-1], pts[1:]], axis=1))
+        lc.set_array(0.5 * (ratio[idx][:-1] + ratio[idx][1:]))
+
+
 def plot_track_map(ax: Axes, problem: SpeedProblem, track: Track | None, speed_mps: np.ndarray,
                    limiting_index: int | None = None, failure_index: int | None = None) -> LineCollection:
     """Centerline band, racing line coloured by speed (km/h), start, limiting corner, failure."""

@@ -12,7 +12,7 @@ from .dp import safe_target_mps, solve_dp
 from .errors import ApexError
 from .model import MAIN, SpeedProblem, build_problem
 from .playback import Playback
-from .plots import KMH, plot_speeds, plot_track_map
+from .plots import KMH, line_ahead, move_line_ahead, plot_speeds, plot_track_map
 from .simulate import simulate
 
 MAX_SPEED_KMH = 300.0
@@ -216,6 +216,8 @@ class ViewerWindow:
         self._syncing = False
         self.ax_map.clear()
         plot_track_map(self.ax_map, s.problem, s.track, s.target_mps, s.limiting_index, s.simulation.failed_index)
+        self.ratio = s.playback.speed_ratio()
+        self.ahead = line_ahead(self.ax_map, s.problem, self.ratio)
         self.car_marker, = self.ax_map.plot([], [], "o", color="tab:blue", ms=10, zorder=6)
         self.ax_speed.clear()
         plot_speeds(self.ax_speed, s.problem, {"DP target": s.target_mps}, simulation=s.simulation)
@@ -231,6 +233,7 @@ class ViewerWindow:
         s = self.state
         d = s.diagnostics()
         self.car_marker.set_data([d["position_m"][0]], [d["position_m"][1]])
+        move_line_ahead(self.ahead, s.problem, self.ratio, d["index"])
         self.car_marker.set_color("tab:red" if d["state"] == "Failed" else "tab:blue")
         self.cursor.set_xdata([s.problem.distance_m[d["index"]]] * 2)
         self.diag_text.set_text(

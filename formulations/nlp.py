@@ -15,7 +15,7 @@ import casadi as ca
 import numpy as np
 
 from apexdp_opt.dp import greatest_profile_sq
-from apexdp_opt.model import SpeedProblem, SpeedProfile
+from apexdp_opt.model import G_MPS2, SpeedProblem, SpeedProfile
 
 from .common import INFEASIBLE_START, SPEED_UNIT_MPS
 
@@ -44,7 +44,7 @@ def formulate(problem: SpeedProblem, kind: str) -> tuple[dict, dict]:
     vc2 = v2[list(corner)]
     g.append(m * vc2 * problem.curvature_per_m[corner] - problem.grip * problem.downforce_coeff_kg_per_m * vc2)
     lbg.append(np.full(len(corner), -np.inf))
-    ubg.append(np.full(len(corner), problem.grip * m * 9.81))
+    ubg.append(np.full(len(corner), problem.grip * m * G_MPS2))
     # longitudinal: v_j² - v_i² (+ drag term) in [-2 beta d, 2 alpha d]
     longitudinal = vj**2 - vi**2 + k * d * (vi**2 + vj**2) / m
     g.append(longitudinal)
