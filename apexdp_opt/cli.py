@@ -48,6 +48,7 @@ def _problem_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--warm-start", action="store_true", help="ipopt: start from the DP profile")
     p.add_argument("--drag-coeff", type=float, default=0.0, help="drag k = ½ rho c_x A [kg/m] (dp, ipopt)")
     p.add_argument("--power-kw", type=float, help="power limit [kW] (dp, ipopt)")
+    p.add_argument("--combined-grip", action="store_true", help="friction ellipse, MODEL.md §7 (dp, ipopt)")
 
 
 def _need(value: object, flag: str) -> object:
@@ -76,7 +77,8 @@ def select_problem(args: argparse.Namespace) -> tuple[AssetSet, SpeedProblem]:
         start="free" if v0 is None else "exactly",
         initial_speed_mps=None if v0 is None else v0 / KMH,
         drag_coeff_kg_per_m=getattr(args, "drag_coeff", 0.0),
-        power_w=None if getattr(args, "power_kw", None) is None else args.power_kw * 1e3)
+        power_w=None if getattr(args, "power_kw", None) is None else args.power_kw * 1e3,
+        combined_grip=getattr(args, "combined_grip", False))
     return assets, build_problem(car, track, options)
 
 

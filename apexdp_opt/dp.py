@@ -125,23 +125,36 @@ def limiting_indices(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool
     return out
 
 
-# --- drag and power (the NLP's extensions), same discretisation as formulations/nlp.py ---
+# --- drag, power and combined grip (the NLP's extensions), discretised as in formulations/nlp.py
 def extension_steps(problem: SpeedProblem) -> tuple[Step, Step]:
-    """Braking and acceleration steps with drag k·(b_i + b_j)/2 and force F on segment i->j:
-    m (b_j - b_i)/(2 d) = F - k (b_i + b_j)/2,  -m beta <= F <= m alpha,  F sqrt(b_i) <= P."""
+    """Braking and acceleration steps with drag k·(b_i + b_j)/2 and tyre force F on segment i->j:
+    m (b_j - b_i)/(2 d) = F - k (b_i + b_j)/2,  -F_brake(b_j) <= F <= F_drive(b_i),  F sqrt(b_i) <= P.
+    F_drive = m alpha, F_brake = m beta; with combined grip each is scaled by the grip scale and by
+    sqrt(1 - r²), r the lateral usage at the point where it is evaluated (drive: entry i, brake:
+    exit j). Both steps are explicit in the known end, so the passes stay one sweep each."""
     m, k = problem.mass_kg, problem.options.drag_coeff_kg_per_m
     beta, alpha, power = problem.braking_decel_mps2, problem.accel_mps2, problem.options.power_w
-    d = problem.segment_length_m
+    d, kappa, i_of, j_of = problem.segment_length_m, problem.curvature_per_m, problem.seg_from, problem.seg_to
+
+    def share(b: float, point: int) -> float:
+        if not problem.options.combined_grip:
+            return 1.0
+        r = problem.lateral_usage(b, kappa[point])
+        return problem.grip_scale(b) * np.sqrt(max(0.0, 1.0 - r * r))
 
     def brake(b_next: float, seg: int) -> float:
-        g = m / (2.0 * d[seg]) if d[seg] > 0 else np.inf
-        return b_next if not np.isfinite(g) else (m * beta + b_next * (g + k / 2)) / (g - k / 2)
+        if d[seg] <= 0:
+            return b_next
+        g = m / (2.0 * d[seg])
+        return (m * beta * share(b_next, j_of[seg]) + b_next * (g + k / 2)) / (g - k / 2)
 
     def accel(b: float, seg: int) -> float:
         if d[seg] <= 0:
             return b
         g = m / (2.0 * d[seg])
-        force = m * alpha if power is None or b <= 0 else min(m * alpha, power / np.sqrt(b))
+        force = m * alpha * share(b, i_of[seg])
+        if power is not None and b > 0:
+            force = min(force, power / np.sqrt(b))
         return max(0.0, (force + b * (g - k / 2)) / (g + k / 2))
 
     return brake, accel

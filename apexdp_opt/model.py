@@ -116,6 +116,7 @@ class SpeedOptions:
     speed_cap_mps: float = SPEED_CAP_MPS
     drag_coeff_kg_per_m: float = 0.0  # ½·rho·c_x·A, drag force = k v² [N]
     power_w: float | None = None
+    combined_grip: bool = False  # friction ellipse, MODEL.md §7 (see SpeedProblem.grip_scale)
 
     def __post_init__(self) -> None:
         if self.start != "free" and (self.initial_speed_mps is None or not self.initial_speed_mps >= 0):
@@ -219,7 +220,18 @@ class SpeedProblem:
 
     @property
     def has_extensions(self) -> bool:
-        return self.options.drag_coeff_kg_per_m > 0 or self.options.power_w is not None
+        o = self.options
+        return o.drag_coeff_kg_per_m > 0 or o.power_w is not None or o.combined_grip
+
+    # --- combined grip (MODEL.md §7); plain arithmetic so that CasADi expressions work too ---
+    def grip_scale(self, b):
+        """(m g + C b) / (m g): normal load over weight at squared speed b. With combined grip the
+        longitudinal limits are beta·scale and alpha·scale, the lateral one mu (g + C b/m)."""
+        return 1 + self.downforce_coeff_kg_per_m * b / (self.mass_kg * G_MPS2)
+
+    def lateral_usage(self, b, curvature_per_m):
+        """a_y / a_y,max = b kappa / (mu (g + C b / m)): the lateral share of the friction ellipse."""
+        return b * curvature_per_m / (self.grip * (G_MPS2 + self.downforce_coeff_kg_per_m * b / self.mass_kg))
 
     def local_limit_mps(self) -> np.ndarray:
         """L_i = sqrt(mu g / (kappa_i - mu C/m)) at cornering points, else V_cap; never above
@@ -266,6 +278,8 @@ def build_problem(car: CarConfig, track: Track, options: SpeedOptions | None = N
                          ("downforce_coeff_kg_per_m", car.downforce_coeff_kg_per_m)):
         if not value >= 0 or not math.isfinite(value):
             raise ModelError(f"{car.label}: {label} must be >= 0, got {value}")
+    if options.combined_grip and not (car.braking_decel_mps2 > 0 and car.accel_mps2 > 0):
+        raise ModelError(f"{car.label}: combined grip needs braking and acceleration limits > 0")
     return SpeedProblem(car=car, track_name=track.name, options=options, xy_m=xy,
                         segment_length_m=segment_lengths_m(xy, closed),
                         curvature_per_m=curvature_per_m(xy, closed),

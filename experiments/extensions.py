@@ -1,4 +1,4 @@
-"""Study: drag and power limits, where no convex formulation applies. DP (forward-backward with
+"""Study: drag, power limits and combined grip, where no convex formulation applies. DP (forward-backward with
 the same discretised drag/power rows) against IPOPT cold and warm; differences reported, not
 asserted.
 
@@ -22,7 +22,9 @@ from apexdp_opt.assets import load_tumftm  # noqa: E402
 # ½ rho c_x A for a road car (rho 1.2 kg/m³, c_x 0.33, A 2.0 m²) and two power levels
 MODELS = {"plain": {}, "drag": {"drag_coeff_kg_per_m": 0.4},
           "drag+300kW": {"drag_coeff_kg_per_m": 0.4, "power_w": 300e3},
-          "drag+60kW": {"drag_coeff_kg_per_m": 0.4, "power_w": 60e3}}
+          "drag+60kW": {"drag_coeff_kg_per_m": 0.4, "power_w": 60e3},
+          "ellipse": {"combined_grip": True},
+          "ellipse+drag+300kW": {"combined_grip": True, "drag_coeff_kg_per_m": 0.4, "power_w": 300e3}}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
         tracks = [(load_tumftm(args.racetracks, name), None) for name in args.track or ["Monza"]]
     rows = []
     print(f"{config.label}, P_time with acceleration limits")
-    print(f"{'track':<16} {'lap':<6} {'model':<11} {'DP lap s':>9} {'cold lap s':>10} {'cold rel':>9} {'warm lap s':>10}"
+    print(f"{'track':<16} {'lap':<6} {'model':<18} {'DP lap s':>9} {'cold lap s':>10} {'cold rel':>9} {'warm lap s':>10}"
           f" {'warm rel':>9} {'max |dv| m/s':>12}  statuses")
     for track, closed in tracks:
         for name, ext in MODELS.items():
@@ -54,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
             row["max_abs_dv_warm_mps"] = None if not warm.success else float(np.max(np.abs(warm.speed_mps - dp.speed_mps)))
             rows.append(row)
             f = lambda v, s: "-" if v is None else format(v, s)  # noqa: E731
-            print(f"{track.name:<16} {'closed' if problem.closed else 'open':<6} {name:<11} {dp.lap_time_s:9.4f} "
+            print(f"{track.name:<16} {'closed' if problem.closed else 'open':<6} {name:<18} {dp.lap_time_s:9.4f} "
                   f"{f(cold.lap_time_s, '10.4f')} {f(row['cold_rel'], '9.1e')} {f(warm.lap_time_s, '10.4f')} "
                   f"{f(row['warm_rel'], '9.1e')} {f(row['max_abs_dv_warm_mps'], '12.1e')}  "
                   f"{cold.solver_status}/{warm.solver_status}")

@@ -1,7 +1,8 @@
 """P_max and P_time in speed variables v, with the nonlinear downforce lateral condition,
 written with CasADi whole-vector expressions and solved by IPOPT (MUMPS). MODEL.md §6.
 
-Optional extensions (off unless the SpeedOptions ask): aero drag k v² and a power limit P.
+Optional extensions (off unless the SpeedOptions ask): aero drag k v², a power limit P, and
+combined grip (friction ellipse on the tyre force, MODEL.md §7).
 With force F on segment i->j and drag at the segment's mean squared speed,
     m (v_j² - v_i²) / (2 d) = F - k (v_i² + v_j²) / 2,   -m beta <= F <= m alpha,   F v_i <= P,
 which the DP's extension steps (apexdp_opt.dp.extension_steps) use too. With k = 0 and no P the
@@ -21,7 +22,8 @@ from .common import INFEASIBLE_START, SPEED_UNIT_MPS
 
 SPEED_FLOOR_MPS = 1e-2  # keeps 2d/(v_i + v_j) finite
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                 "ipopt.linear_solver": "mumps", "ipopt.tol": 1e-10, "ipopt.max_iter": 3000}
+                 "ipopt.linear_solver": "mumps", "ipopt.tol": 1e-10, "ipopt.max_iter": 3000,
+                 "ipopt.max_cpu_time": 900.0}  # a stuck solve ends as a reported failure
 # from the DP profile: start near the boundary with a small barrier (14 vs 25 iterations on
 # Cherry Blossom, accel-limited P_time)
 WARM_OPTIONS = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6, "ipopt.warm_start_bound_push": 1e-9,
@@ -45,11 +47,26 @@ def formulate(problem: SpeedProblem, kind: str) -> tuple[dict, dict]:
     g.append(m * vc2 * problem.curvature_per_m[corner] - problem.grip * problem.downforce_coeff_kg_per_m * vc2)
     lbg.append(np.full(len(corner), -np.inf))
     ubg.append(np.full(len(corner), problem.grip * m * G_MPS2))
-    # longitudinal: v_j² - v_i² (+ drag term) in [-2 beta d, 2 alpha d]
+    # longitudinal: v_j² - v_i² (+ drag term) = 2 d F / m, F the tyre force
     longitudinal = vj**2 - vi**2 + k * d * (vi**2 + vj**2) / m
-    g.append(longitudinal)
-    lbg.append(-problem.braking_rhs_m2ps2)
-    ubg.append(problem.accel_rhs_m2ps2 if problem.options.accel_limited else np.full(len(d), np.inf))
+    if not problem.options.combined_grip:
+        # in [-2 beta d, 2 alpha d]
+        g.append(longitudinal)
+        lbg.append(-problem.braking_rhs_m2ps2)
+        ubg.append(problem.accel_rhs_m2ps2 if problem.options.accel_limited else np.full(len(d), np.inf))
+    else:
+        # friction ellipse: (F⁺ / (m alpha s_i))² + r_i² <= 1 and (F⁻ / (m beta s_j))² + r_j² <= 1
+        accel_share = longitudinal / (2 * d * problem.accel_mps2 * problem.grip_scale(vi**2))
+        brake_share = -longitudinal / (2 * d * problem.braking_decel_mps2 * problem.grip_scale(vj**2))
+        r_i = problem.lateral_usage(vi**2, problem.curvature_per_m[i])
+        r_j = problem.lateral_usage(vj**2, problem.curvature_per_m[j])
+        rows = [ca.fmax(0, brake_share) ** 2 + r_j**2]
+        if problem.options.accel_limited:
+            rows.append(ca.fmax(0, accel_share) ** 2 + r_i**2)
+        for row in rows:
+            g.append(row)
+            lbg.append(np.full(len(d), -np.inf))
+            ubg.append(np.ones(len(d)))
     if problem.options.accel_limited and problem.options.power_w is not None:
         # power: F v_i <= P with F = m · longitudinal / (2 d)
         g.append(longitudinal * vi)

@@ -52,20 +52,44 @@ def test_exact_start_above_dp0_is_infeasible(assets):
     assert res.status == "infeasible" and res.message.startswith("infeasible: initial speed above")
 
 
+EXTENSIONS = [{"drag_coeff_kg_per_m": 0.4, "power_w": 60e3}, {"combined_grip": True},
+              {"combined_grip": True, "drag_coeff_kg_per_m": 0.4, "power_w": 300e3}]
+
+
 @pytest.mark.parametrize("closed", [None, True])
-def test_dp_with_drag_and_power_is_feasible_for_the_nlp(assets, closed):
+@pytest.mark.parametrize("ext", range(len(EXTENSIONS)))
+def test_dp_with_extensions_is_feasible_for_the_nlp(assets, closed, ext):
     """The DP's extension steps discretise the same rows the NLP constrains (independent check:
     evaluate the NLP's constraint function at the DP profile)."""
-    p = build_problem(assets.car("Porsche").configure("Slick", "RS"), assets.track("Highway"),
-                      SpeedOptions(accel_limited=True, closed=closed, drag_coeff_kg_per_m=0.4, power_w=60e3))
+    options = SpeedOptions(accel_limited=True, closed=closed, **EXTENSIONS[ext])
+    p = build_problem(assets.car("Porsche").configure("Slick", "RS"), assets.track("Highway"), options)
     v = np.sqrt(greatest_profile_sq(p))
     nlp, bounds = formulate(p, "time")
     g = np.asarray(ca.Function("g", [nlp["x"]], [nlp["g"]])(v / SPEED_UNIT_MPS)).ravel()
     scale = np.maximum(1.0, np.abs(bounds["ubg"][np.isfinite(bounds["ubg"])]).max())
     assert np.all(g <= bounds["ubg"] + 1e-9 * scale) and np.all(g >= bounds["lbg"] - 1e-9 * scale)
-    # and the power row is what binds somewhere: the profile differs from the plain model's
+    # and the extension changes the profile: it is not silently ignored
     plain = build_problem(p.car, assets.track("Highway"), SpeedOptions(accel_limited=True, closed=closed))
     assert np.max(np.abs(v - np.sqrt(greatest_profile_sq(plain)))) > 0.1
+
+
+def test_lateral_usage_is_one_on_the_local_limit(assets):
+    p = build_problem(assets.car("Porsche").configure("Slick", "RS"), assets.track("Cherry"))
+    b = p.local_limit_mps() ** 2
+    corner = p.cornering & (p.local_limit_mps() < p.speed_cap_mps)
+    np.testing.assert_allclose(p.lateral_usage(b[corner], p.curvature_per_m[corner]), 1.0, rtol=1e-12)
+    # normal load over weight, by hand: C = 2 kg/m, m = 1500 kg, v = 30 m/s
+    assert p.grip_scale(900.0) == pytest.approx(1 + 2 * 900 / (1500 * 9.81), rel=1e-15)
+
+
+def test_combined_grip_nlp_solves_and_is_not_slower_than_the_dp_on_fine_open_lines(assets):
+    """Reported by experiments/extensions.py; here only that both solve and the NLP, which can
+    trade corner speed for exit acceleration, does not end slower on an open seed line."""
+    p = build_problem(assets.car("Porsche").configure("Slick", "RS"), assets.track("Cherry"),
+                      SpeedOptions(accel_limited=True, combined_grip=True))
+    dp, nlp = solve(p, "dp", "time"), solve(p, "ipopt", "time")
+    assert dp.success and nlp.success
+    assert nlp.lap_time_s <= dp.lap_time_s * (1 + 1e-9)
 
 
 def test_ipopt_reports_status_iterations_and_violation(assets):
