@@ -4,10 +4,12 @@ asserted.
 
     python experiments/extensions.py                      # seed tracks, open and closed
     python experiments/extensions.py --racetracks ../shared/racetracks --track Monza
+    python experiments/extensions.py --racetracks ../shared/racetracks --track Monza --resample 4000
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -18,6 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from apexdp_opt import SpeedOptions, build_problem, load_assets, solve  # noqa: E402
 from apexdp_opt.assets import load_tumftm  # noqa: E402
+from apexdp_opt.geometry import resample  # noqa: E402
 
 # ½ rho c_x A for a road car (rho 1.2 kg/m³, c_x 0.33, A 2.0 m²) and two power levels
 MODELS = {"plain": {}, "drag": {"drag_coeff_kg_per_m": 0.4},
@@ -32,6 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--racetracks", type=Path)
     p.add_argument("--track", action="append", default=[])
     p.add_argument("--car", default="Porsche 911 GT3")
+    p.add_argument("--resample", type=int, metavar="N", help="resample every line to N points (spline)")
     p.add_argument("--out", type=Path, default=Path("results/extensions.json"))
     args = p.parse_args(argv)
     assets = load_assets()
@@ -39,6 +43,9 @@ def main(argv: list[str] | None = None) -> int:
     tracks = [(t, closed) for t in assets.tracks for closed in (None, True)]
     if args.racetracks:
         tracks = [(load_tumftm(args.racetracks, name), None) for name in args.track or ["Monza"]]
+    if args.resample:
+        tracks = [(dataclasses.replace(t, racing_line_m=resample(t.racing_line_m, args.resample, t.closed or bool(c))), c)
+                  for t, c in tracks]
     rows = []
     print(f"{config.label}, P_time with acceleration limits")
     print(f"{'track':<16} {'lap':<6} {'model':<18} {'DP lap s':>9} {'cold lap s':>10} {'cold rel':>9} {'warm lap s':>10}"
