@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -273,6 +274,10 @@ def cmd_check_track(args: argparse.Namespace) -> int:
         for r in rows:
             if "message" in r:
                 print(f"{r['track']}: {r['message']}")
+            elif r["within_band"]:
+                print(f"{r['track']}: racing line strays up to {r['max_offset_m']:.3f} m from the centerline; all "
+                      f"{r['points']} points inside the band (nearest an edge: point {r['worst_index']}, "
+                      f"{-r['max_excess_m']:.3f} m inside the half-width {r['half_width_m']:.3f} m)")
             else:
                 print(f"{r['track']}: racing line strays up to {r['max_offset_m']:.3f} m from the centerline; "
                       f"{r['points_outside']} of {r['points']} points outside the band, worst at point "
@@ -407,6 +412,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:  # e.g. a negative --speed-kmh
         sys.stderr.write(f"apexdp: error: {exc}\n")
         return 2
+    except BrokenPipeError:  # output piped into e.g. `head`: stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
 
 
 if __name__ == "__main__":
