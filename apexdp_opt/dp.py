@@ -161,18 +161,24 @@ def extension_steps(problem: SpeedProblem) -> tuple[Step, Step]:
 
 
 # --- the method ----------------------------------------------------------------------------
-def greatest_profile_sq(problem: SpeedProblem) -> np.ndarray:
-    """The greatest feasible squared-speed profile of the problem (MODEL.md §5): the backward
-    pass, then the forward pass when acceleration is limited. Linear model: vectorised."""
+def backward_profile_sq(problem: SpeedProblem) -> np.ndarray:
+    """B: the backward (braking) pass on the problem's bounds U; vectorised for the linear model."""
     upper = problem.upper_bound_sq()
     if problem.has_extensions:
-        brake, accel = extension_steps(problem)
-        b = backward_loop_sq(upper, brake, problem.closed)
-        return forward_loop_sq(b, accel, problem.closed) if problem.options.accel_limited else b
-    b = backward_sq(upper, problem.braking_rhs_m2ps2, problem.closed)
-    if problem.options.accel_limited:
-        b = forward_sq(b, problem.accel_rhs_m2ps2, problem.closed)
-    return b
+        return backward_loop_sq(upper, extension_steps(problem)[0], problem.closed)
+    return backward_sq(upper, problem.braking_rhs_m2ps2, problem.closed)
+
+
+def greatest_profile_sq(problem: SpeedProblem) -> np.ndarray:
+    """The greatest feasible squared-speed profile (MODEL.md §5): the backward pass, then the
+    forward pass when acceleration is limited. With combined grip the same forward-backward
+    profile is feasible but need not be the greatest (MODEL.md §7): a heuristic there."""
+    b = backward_profile_sq(problem)
+    if not problem.options.accel_limited:
+        return b
+    if problem.has_extensions:
+        return forward_loop_sq(b, extension_steps(problem)[1], problem.closed)
+    return forward_sq(b, problem.accel_rhs_m2ps2, problem.closed)
 
 
 def safe_target_mps(problem: SpeedProblem) -> np.ndarray:
@@ -188,8 +194,10 @@ def solve_dp(problem: SpeedProblem, kind: str = "time") -> SpeedProfile:
     b = greatest_profile_sq(problem)
     elapsed = time.perf_counter() - t0
     upper = problem.upper_bound_sq()
-    limiter = int(limiting_indices(upper, problem.braking_rhs_m2ps2, problem.closed)[0])
-    # the limiter is never behind point 0, even on a closed lap (the trip ends at argmin U)
+    # j*: the first point of the braking chain from point 0 that sits on its own bound (B_j = U_j
+    # exactly: both passes end in a min with U). It is never behind point 0, even on a closed
+    # lap, since the backward trip ends at argmin U.
+    limiter = int(np.argmax(backward_profile_sq(problem) >= upper))
     extras = {"limiting_index": limiter,
               "braking_distance_m": float(np.sum(problem.segment_length_m[:limiter])),
               "limiting_speed_mps": float(np.sqrt(upper[limiter]))}
@@ -199,6 +207,8 @@ def solve_dp(problem: SpeedProblem, kind: str = "time") -> SpeedProfile:
                             f"infeasible: initial speed above the maximum safe speed "
                             f"({problem.options.initial_speed_mps:.6g} > {speed[0]:.6g} m/s)",
                             None, None, 0.0, elapsed, "infeasible", extras=extras)
-    return SpeedProfile("dp", kind, "solved", "exact (greatest feasible profile)", speed,
+    message = ("forward-backward heuristic (combined grip: feasible, not proven optimal)"
+               if problem.options.combined_grip else "exact (greatest feasible profile)")
+    return SpeedProfile("dp", kind, "solved", message, speed,
                         problem.lap_time_s(speed), 0.0, elapsed, "solved", objective=float(speed[0]),
                         extras=extras)

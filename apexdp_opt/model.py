@@ -107,7 +107,8 @@ StartCondition = Literal["free", "at_most", "exactly"]
 
 @dataclass(frozen=True)
 class SpeedOptions:
-    """How the problem is posed. Drag and power are the NLP's extensions (off by default)."""
+    """How the problem is posed. Drag, power and combined grip are the extensions that no convex
+    formulation covers (dp and ipopt only; off by default)."""
 
     accel_limited: bool = False
     closed: bool | None = None  # None: take it from the track

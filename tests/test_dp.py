@@ -128,3 +128,12 @@ def test_drag_slows_acceleration_and_helps_braking():
     _, apow = extension_steps(power)
     # at 50 m/s, P/v = 2 kN < m alpha = 12 kN: the gain is 2 d P / (m v)
     assert apow(2500.0, 0) == pytest.approx(2500.0 + 2 * 100 * 100e3 / (1500 * 50), rel=1e-12)
+
+
+@settings(max_examples=40)
+@given(p=st.booleans().flatmap(lambda closed: problems(closed=closed)))
+def test_limiting_corner_two_routes_agree(p):
+    """solve_dp walks the braking chain (first B_j = U_j); limiting_indices takes the argmin of U_j + S_j."""
+    j_star = solve_dp(p, "max").extras["limiting_index"]
+    upper = p.upper_bound_sq()
+    assert j_star == limiting_indices(upper, p.braking_rhs_m2ps2, p.closed)[0]
