@@ -169,16 +169,20 @@ def backward_profile_sq(problem: SpeedProblem) -> np.ndarray:
     return backward_sq(upper, problem.braking_rhs_m2ps2, problem.closed)
 
 
+def forward_profile_sq(problem: SpeedProblem, backward_sq_profile: np.ndarray) -> np.ndarray:
+    """The forward (acceleration) pass on a backward profile; the identity without accel limits."""
+    if not problem.options.accel_limited:
+        return backward_sq_profile
+    if problem.has_extensions:
+        return forward_loop_sq(backward_sq_profile, extension_steps(problem)[1], problem.closed)
+    return forward_sq(backward_sq_profile, problem.accel_rhs_m2ps2, problem.closed)
+
+
 def greatest_profile_sq(problem: SpeedProblem) -> np.ndarray:
     """The greatest feasible squared-speed profile (MODEL.md §5): the backward pass, then the
     forward pass when acceleration is limited. With combined grip the same forward-backward
     profile is feasible but need not be the greatest (MODEL.md §7): a heuristic there."""
-    b = backward_profile_sq(problem)
-    if not problem.options.accel_limited:
-        return b
-    if problem.has_extensions:
-        return forward_loop_sq(b, extension_steps(problem)[1], problem.closed)
-    return forward_sq(b, problem.accel_rhs_m2ps2, problem.closed)
+    return forward_profile_sq(problem, backward_profile_sq(problem))
 
 
 def safe_target_mps(problem: SpeedProblem) -> np.ndarray:
@@ -191,13 +195,14 @@ def solve_dp(problem: SpeedProblem, kind: str = "time") -> SpeedProfile:
     """DP answer to P_max or P_time; also the limiting corner j* of point 0 and the braking
     distance to it (extras)."""
     t0 = time.perf_counter()
-    b = greatest_profile_sq(problem)
+    backward = backward_profile_sq(problem)
+    b = forward_profile_sq(problem, backward)
     elapsed = time.perf_counter() - t0
     upper = problem.upper_bound_sq()
     # j*: the first point of the braking chain from point 0 that sits on its own bound (B_j = U_j
     # exactly: both passes end in a min with U). It is never behind point 0, even on a closed
     # lap, since the backward trip ends at argmin U.
-    limiter = int(np.argmax(backward_profile_sq(problem) >= upper))
+    limiter = int(np.argmax(backward >= upper))
     extras = {"limiting_index": limiter,
               "braking_distance_m": float(np.sum(problem.segment_length_m[:limiter])),
               "limiting_speed_mps": float(np.sqrt(upper[limiter]))}
