@@ -12,7 +12,7 @@ from typing import Literal
 import numpy as np
 
 from .errors import ModelError
-from .geometry import EPS, curvature_per_m, path_distance_m, segment_lengths_m
+from .geometry import EPS, curvature_per_m, path_distance_m, resample, segment_lengths_m
 
 G_MPS2 = 9.81
 SPEED_CAP_MPS = 300.0
@@ -100,6 +100,13 @@ class Track:
         for name in ("centerline_m", "width_right_m", "width_left_m"):
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, _frozen(getattr(self, name)))
+
+
+def resampled(track: Track, n_points: int, closed: bool | None = None) -> Track:
+    """The track with its racing line resampled to n_points by a smooth spline (closed: a
+    periodic one; `closed` overrides the track's own flag, e.g. to study a seed line as a lap)."""
+    is_closed = track.closed if closed is None else closed
+    return replace(track, racing_line_m=resample(track.racing_line_m, n_points, is_closed))
 
 
 StartCondition = Literal["free", "at_most", "exactly"]

@@ -11,7 +11,6 @@ within one run, each pair timed back to back. Not a test: prints a table and wri
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import platform
 import sys
@@ -24,8 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from apexdp_opt import SpeedOptions, build_problem, load_assets, solve  # noqa: E402
 from apexdp_opt.assets import load_tumftm  # noqa: E402
+from apexdp_opt.model import resampled  # noqa: E402
 from apexdp_opt.dp import backward_loop_linear_sq, backward_sq, forward_loop_linear_sq, forward_sq  # noqa: E402
-from apexdp_opt.geometry import resample  # noqa: E402
 
 DEFAULT_RACETRACKS = Path(__file__).resolve().parent.parent.parent / "shared" / "racetracks"
 
@@ -59,7 +58,7 @@ def _row(group: str, method: str, problem_name: str, res, ref_speed: np.ndarray 
 
 
 def bench_size(track, config, n: int, groups: set[str]) -> list[dict]:
-    tr = dataclasses.replace(track, racing_line_m=resample(track.racing_line_m, n, track.closed))
+    tr = resampled(track, n)
     rows = []
     for name, accel in (("max", False), ("time-accel", True)):
         problem = build_problem(config, tr, SpeedOptions(accel_limited=accel))

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import json
 import platform
 import sys
@@ -30,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from apexdp_opt import ApexError, SpeedOptions, Track, build_problem, load_assets, solve  # noqa: E402
 from apexdp_opt.assets import load_tumftm, tumftm_names  # noqa: E402
-from apexdp_opt.geometry import resample  # noqa: E402
+from apexdp_opt.model import resampled  # noqa: E402
 from apexdp_opt.model import CarConfig  # noqa: E402
 
 KMH = 3.6
@@ -100,8 +99,7 @@ def select_cases(args: argparse.Namespace) -> tuple[list[CarConfig], list[Track]
     if not chosen:
         raise ApexError(f"no track matches {args.track}; valid: {', '.join(t.name for t in tracks)}")
     if args.resample is not None:
-        chosen = [dataclasses.replace(t, racing_line_m=resample(t.racing_line_m, args.resample, t.closed))
-                  for t in chosen]
+        chosen = [resampled(t, args.resample) for t in chosen]
     configs = [c for c in assets.configurations() if _matches(c.car, args.car)
                and (not args.tires or c.tires.lower() in {t.lower() for t in args.tires})
                and (not args.spoiler or c.spoiler.lower() in {s.lower() for s in args.spoiler})]

@@ -9,7 +9,6 @@ asserted.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -20,7 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from apexdp_opt import SpeedOptions, build_problem, load_assets, solve  # noqa: E402
 from apexdp_opt.assets import load_tumftm  # noqa: E402
-from apexdp_opt.geometry import resample  # noqa: E402
+from apexdp_opt.model import resampled  # noqa: E402
 
 # ½ rho c_x A for a road car (rho 1.2 kg/m³, c_x 0.33, A 2.0 m²) and two power levels
 MODELS = {"plain": {}, "drag": {"drag_coeff_kg_per_m": 0.4},
@@ -44,8 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.racetracks:
         tracks = [(load_tumftm(args.racetracks, name), None) for name in args.track or ["Monza"]]
     if args.resample:
-        tracks = [(dataclasses.replace(t, racing_line_m=resample(t.racing_line_m, args.resample, t.closed or bool(c))), c)
-                  for t, c in tracks]
+        tracks = [(resampled(t, args.resample, t.closed or bool(c)), c) for t, c in tracks]
     rows = []
     print(f"{config.label}, P_time with acceleration limits")
     print(f"{'track':<16} {'lap':<6} {'model':<18} {'DP lap s':>9} {'cold lap s':>10} {'cold rel':>9} {'warm lap s':>10}"

@@ -18,7 +18,7 @@ import numpy as np
 from apexdp_opt.dp import greatest_profile_sq
 from apexdp_opt.model import G_MPS2, SpeedProblem, SpeedProfile
 
-from .common import INFEASIBLE_START, SPEED_UNIT_MPS
+from .common import SPEED_UNIT_MPS, status_message
 
 SPEED_FLOOR_MPS = 1e-2  # keeps 2d/(v_i + v_j) finite
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
@@ -120,13 +120,10 @@ def solve_nlp(problem: SpeedProblem, kind: str = "time", warm_start: bool = Fals
     common = dict(build_time_s=build_t, solve_time_s=solve_t, solver_status=raw,
                   iterations=int(stats.get("iter_count", -1)), primal_residual=violation,
                   objective=float(sol["f"]), extras={"warm_start": warm_start, "constraint_violation": violation})
+    message = status_message(problem, status, raw, "ipopt")
     if status != "solved":
-        if status == "infeasible" and problem.options.start == "exactly":
-            message = f"{INFEASIBLE_START} (ipopt status {raw})"
-        else:
-            message = f"ipopt returned {raw}" + (": inaccurate, not counted as a solution" if status == "inaccurate" else "")
         return SpeedProfile("ipopt", kind, status, message, None, None, **common)
     speed = SPEED_UNIT_MPS * x
     if kind == "max":
         common["objective"] = float(speed[0])
-    return SpeedProfile("ipopt", kind, status, f"ipopt: {raw}", speed, problem.lap_time_s(speed), **common)
+    return SpeedProfile("ipopt", kind, status, message, speed, problem.lap_time_s(speed), **common)
