@@ -16,12 +16,12 @@ from pathlib import Path
 import numpy as np
 
 from .errors import AssetError, ModelError
-from .geometry import EPS
+from .geometry import line_defect
 from .model import MAIN, CarConfig, CarFamily, Track
 
 BUILTIN_ASSETS = Path(__file__).resolve().parent.parent / "assets"
 CAR_FIELDS = ("width_m", "mass_kg", "tire_grip", "braking_decel_mps2", "accel_mps2", "downforce_coeff_kg_per_m")
-POSITIVE = {"width_m", "mass_kg", "tire_grip", "road_width_m", "surface_grip"}
+POSITIVE = {"width_m", "mass_kg", "tire_grip", "road_width_m", "surface_grip", "power_kw"}
 
 
 # --- numbers and points --------------------------------------------------------------------
@@ -44,24 +44,27 @@ def _checked(value: float, path: Path, line: int | None, field: str) -> float:
 
 
 def _check_points(xy: np.ndarray, lines: list[int], path: Path, closed: bool) -> np.ndarray:
-    if len(xy) < 3:
-        raise AssetError(path, f"needs at least 3 points, found {len(xy)}", lines[-1] if lines else None, "x y")
-    step = np.hypot(*np.diff(xy, axis=0).T)
-    dup = np.flatnonzero(step <= EPS)
-    if len(dup):
-        raise AssetError(path, f"point repeats the previous one (line {lines[dup[0]]})", lines[dup[0] + 1], "x y")
-    if closed and np.hypot(*(xy[0] - xy[-1])) <= EPS:
-        raise AssetError(path, "closed lap repeats its first point as the last; drop the last row", lines[-1], "x y")
+    """The geometry module's rule (MODEL.md §2), with the point mapped back to its line."""
+    defect = line_defect(xy, closed)
+    if defect is not None:
+        k, reason = defect
+        raise AssetError(path, reason, lines[k] if 0 <= k < len(lines) else (lines[-1] if lines else None), "x y")
     return xy
+
+
+def _fields(line: str) -> list[str]:
+    """A row's fields: comma-separated when the row has a comma, else whitespace-separated."""
+    return [p.strip() for p in line.split(",")] if "," in line else line.split()
 
 
 def read_points(path: Path, columns: tuple[str, ...] = ("x_m", "y_m"), closed: bool = False,
                 header: bool | None = None, positive: tuple[str, ...] = ()) -> np.ndarray:
-    """Rows of numbers from a CSV or whitespace file: the first len(columns) are read.
+    """Rows of numbers from a CSV (comma) or whitespace file, exactly len(columns) per row.
 
-    Lines starting with '#' are comments; a first line with letters is a header when
-    `header` is None. Returns an array (rows, len(columns)); points are checked (>= 3, no
-    consecutive duplicates) on the first two columns; `positive` columns must be > 0.
+    Lines starting with '#' are comments and a UTF-8 BOM is stripped. The first row is a header
+    when none of its fields is a number (`header=None`), always (`True`) or never (`False`).
+    Every other field must be a finite number; points are checked by `geometry.line_defect` on
+    the first two columns; `positive` columns must be > 0. Returns an array (rows, len(columns)).
     """
     text = _read_text(path)
     rows, numbers = [], []
@@ -69,15 +72,17 @@ def read_points(path: Path, columns: tuple[str, ...] = ("x_m", "y_m"), closed: b
         line = raw.strip()
         if not line or line.startswith("#"):
             continue
-        parts = [p for p in re.split(r"[,;\s]+", line) if p]
-        if not rows and (header or (header is None and not all(map(_is_float, parts)))):
+        parts = _fields(line)
+        if not rows and header is not False and (header or not any(map(_is_float, parts))):
             header = False
             continue
-        if len(parts) < len(columns):
-            raise AssetError(path, f"expected {len(columns)} values, found {len(parts)}", lineno,
-                             columns[len(parts)])
-        row = [_number(p, path, lineno, c) for p, c in zip(parts, columns)]
-        for value, c in zip(row, columns):
+        header = False
+        if len(parts) != len(columns):
+            hint = " (decimal commas are not accepted: use '.')" if "," in line and len(parts) > len(columns) else ""
+            raise AssetError(path, f"expected {len(columns)} values ({', '.join(columns)}), found {len(parts)}{hint}",
+                             lineno, columns[min(len(parts), len(columns) - 1)])
+        row = [_number(p, path, lineno, c) for p, c in zip(parts, columns, strict=True)]
+        for value, c in zip(row, columns, strict=True):
             if c in positive and not value > 0:
                 raise AssetError(path, f"must be positive, got {value}", lineno, c)
         numbers.append(row)
@@ -97,7 +102,7 @@ def _is_float(text: str) -> bool:
 
 def _read_text(path: Path) -> str:
     try:
-        return Path(path).read_text(encoding="utf-8")
+        return Path(path).read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise AssetError(path, "file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -112,6 +117,15 @@ class AssetSet:
     cars: tuple[CarFamily, ...]
     tracks: tuple[Track, ...]
     source: str
+
+    def __post_init__(self) -> None:
+        for what, items in (("car", [c.name for c in self.cars]), ("track", [t.name for t in self.tracks])):
+            seen: dict[str, str] = {}
+            for name in items:
+                if name.lower() in seen:
+                    raise AssetError(self.source, f"duplicate {what} name {name!r} (also {seen[name.lower()]!r}; "
+                                                  f"names are matched case-insensitively)")
+                seen[name.lower()] = name
 
     def car(self, name: str) -> CarFamily:
         by_name = {c.name: c for c in self.cars}
@@ -140,10 +154,11 @@ def match_name(name: str, names: list[str], what: str) -> str:
 def load_assets(directory: Path | str | None = None) -> AssetSet:
     """Cars and tracks from a project asset folder or a seed folder (detected by layout)."""
     directory = Path(directory) if directory is not None else BUILTIN_ASSETS
-    if (directory / "cars").is_dir():
-        return load_project(directory)
-    if (directory / "Cars").is_dir():
-        return load_seed(directory)
+    for cars, tracks, loader in (("cars", "tracks", load_project), ("Cars", "Tracks", load_seed)):
+        if (directory / cars).is_dir():
+            if not (directory / tracks).is_dir():
+                raise AssetError(directory, f"has {cars}/ but no {tracks}/ folder")
+            return loader(directory)
     raise AssetError(directory, "not an asset folder: expected cars/ and tracks/ (project format) "
                                 "or Cars/ and Tracks/ (seed format)")
 
@@ -158,48 +173,80 @@ def _toml(path: Path) -> tuple[dict, str]:
         raise AssetError(path, f"invalid TOML: {exc}", int(match.group(1)) if match else None) from None
 
 
-def _field(data: dict, text: str, path: Path, key: str, kind: type):
-    line = next((i for i, s in enumerate(text.splitlines(), 1) if re.match(rf"\s*{re.escape(key)}\s*=", s)), None)
+CAR_KEYS = ("name",) + CAR_FIELDS + ("tire_options", "spoiler_options", "drag_coeff_kg_per_m", "power_kw", "seed_gui")
+TRACK_KEYS = ("name", "road_width_m", "surface_grip", "closed", "racing_line", "centerline", "centerline_has_widths",
+              "seed_gui")
+
+
+def _line_of(text: str, key: str) -> int | None:
+    return next((i for i, s in enumerate(text.splitlines(), 1) if re.match(rf"\s*{re.escape(key)}\s*=", s)), None)
+
+
+def _check_keys(data: dict, text: str, path: Path, valid: tuple[str, ...]) -> None:
+    for key in data:
+        if key not in valid:
+            raise AssetError(path, f"unknown key; valid keys: {', '.join(valid)}", _line_of(text, key), key)
+
+
+def _field(data: dict, text: str, path: Path, key: str, kind: type, default: object = ...) -> object:
+    """A TOML value checked for its type (never coerced: `"false"` is not a bool, 1 is not one)."""
+    line = _line_of(text, key)
     if key not in data:
+        if default is not ...:
+            return default
         raise AssetError(path, "missing field", line, key)
     value = data[key]
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise AssetError(path, f"expected a finite number, got {value!r}", line, key)
         return _checked(float(value), path, line, key)
-    if not isinstance(value, kind):
-        raise AssetError(path, f"expected {kind.__name__}, got {value!r}", line, key)
+    if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+        raise AssetError(path, f"expected a {'boolean (true or false)' if kind is bool else kind.__name__}, "
+                               f"got {value!r}", line, key)
     return value
 
 
 def load_car_toml(path: Path) -> CarFamily:
     data, text = _toml(path)
+    _check_keys(data, text, path, CAR_KEYS)
     values = {k: _field(data, text, path, k, float) for k in CAR_FIELDS}
-    options = {k: tuple(_field(data, text, path, k, list)) if k in data else (MAIN,)
-               for k in ("tire_options", "spoiler_options")}
-    for k, opts in options.items():
-        if not opts or opts[0] != MAIN or not all(isinstance(o, str) for o in opts):
-            raise AssetError(path, f"must be a list of names starting with {MAIN!r}", None, k)
-    return CarFamily(name=_field(data, text, path, "name", str), **values, **options)
+    options = {}
+    for k in ("tire_options", "spoiler_options"):
+        opts = tuple(_field(data, text, path, k, list, [MAIN]))  # type: ignore[arg-type]
+        if not opts or opts[0] != MAIN or not all(isinstance(o, str) and o.strip() for o in opts):
+            raise AssetError(path, f"must be a list of names starting with {MAIN!r}", _line_of(text, k), k)
+        lower = [o.lower() for o in opts]
+        dup = next((o for n, o in enumerate(opts) if o.lower() in lower[:n]), None)
+        if dup is not None:
+            raise AssetError(path, f"duplicate option {dup!r}", _line_of(text, k), k)
+        options[k] = opts
+    drag = _field(data, text, path, "drag_coeff_kg_per_m", float, 0.0)
+    power = _field(data, text, path, "power_kw", float, None)
+    if power is not None and not power > 0:  # type: ignore[operator]
+        raise AssetError(path, f"must be positive, got {power}", _line_of(text, "power_kw"), "power_kw")
+    return CarFamily(name=str(_field(data, text, path, "name", str)), **values, **options,  # type: ignore[arg-type]
+                     drag_coeff_kg_per_m=drag, power_kw=power)  # type: ignore[arg-type]
 
 
 def load_track_dir(directory: Path) -> Track:
     path = directory / "track.toml"
     data, text = _toml(path)
-    closed = bool(data.get("closed", False))
-    racing = read_points(directory / _field(data, text, path, "racing_line", str), closed=closed)
-    width = _field(data, text, path, "road_width_m", float)
+    _check_keys(data, text, path, TRACK_KEYS)
+    closed = bool(_field(data, text, path, "closed", bool, False))
+    racing = read_points(directory / str(_field(data, text, path, "racing_line", str)), closed=closed)
+    width = float(_field(data, text, path, "road_width_m", float))  # type: ignore[arg-type]
     center, right, left = None, None, None
     if "centerline" in data:
-        cpath = directory / _field(data, text, path, "centerline", str)
-        width_cols = ("w_right_m", "w_left_m") if data.get("centerline_has_widths") else ()
+        cpath = directory / str(_field(data, text, path, "centerline", str))
+        has_widths = _field(data, text, path, "centerline_has_widths", bool, False)
+        width_cols = ("w_right_m", "w_left_m") if has_widths else ()
         arr = read_points(cpath, ("x_m", "y_m") + width_cols, closed=closed, positive=width_cols)
         center = arr[:, :2]
         half = np.full(len(center), width / 2)
         right, left = (arr[:, 2], arr[:, 3]) if width_cols else (half, half)
-    return Track(name=_field(data, text, path, "name", str), racing_line_m=racing,
-                 surface_grip=_field(data, text, path, "surface_grip", float), road_width_m=width,
-                 centerline_m=center, width_right_m=right, width_left_m=left, closed=closed,
+    return Track(name=str(_field(data, text, path, "name", str)), racing_line_m=racing,
+                 surface_grip=float(_field(data, text, path, "surface_grip", float)),  # type: ignore[arg-type]
+                 road_width_m=width, centerline_m=center, width_right_m=right, width_left_m=left, closed=closed,
                  source=str(directory))
 
 
@@ -344,6 +391,9 @@ def _in_unit_square(text: str) -> bool:
 def load_seed_with_gui(directory: Path) -> tuple[AssetSet, dict[str, dict]]:
     """Seed folder: cars sorted by folder name, tracks by folder number."""
     cars_dir, tracks_dir = directory / "Cars", directory / "Tracks"
+    for folder in (cars_dir, tracks_dir):
+        if not folder.is_dir():
+            raise AssetError(directory, f"not a seed folder: {folder.name}/ is missing (expected Cars/ and Tracks/)")
     car_files = sorted(p / "spec.txt" for p in cars_dir.iterdir() if p.is_dir())
     track_dirs = sorted((p for p in tracks_dir.iterdir() if p.is_dir()),
                         key=lambda p: (not p.name.isdigit(), int(p.name) if p.name.isdigit() else 0, p.name))

@@ -4,22 +4,25 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
-from dataclasses import replace
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
 from .assets import (AssetSet, load_assets, load_bare_line, load_seed_with_gui, load_tumftm, match_name,
                      tumftm_names, write_project)
 from .errors import ApexError
+from .geometry import band_check, segment_lengths_m
 from .methods import METHODS, solve
-from .model import MAIN, SpeedOptions, SpeedProblem, Track, build_problem
+from .model import KMH_PER_MPS as KMH
+from .model import MAIN, SpeedProblem, Track, build_problem, json_safe
+from .dp import solve_dp_batch
+from .model import build_problems
+from .report import check_out_dir, check_out_file
 from .simulate import simulate
-
-KMH = 3.6
 
 
 class _Parser(argparse.ArgumentParser):
@@ -28,11 +31,37 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+def number(low: float = -math.inf, high: float = math.inf, low_open: bool = False) -> Callable[[str], float]:
+    """argparse type: a finite float in [low, high] (or (low, high]); the error names the value,
+    and argparse names the flag."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(value) or value < low or value > high or (low_open and value == low):
+            bound = f"{'>' if low_open else '>='} {low:g}" + (f" and <= {high:g}" if math.isfinite(high) else "")
+            raise argparse.ArgumentTypeError(f"must be a finite number {bound}, got {text!r}")
+        return value
+    return parse
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
+    return value
+
+
 def _selection_args(p: argparse.ArgumentParser, car: bool = True) -> None:
     p.add_argument("--assets", type=Path, help="asset folder (project or seed format); default: built-in")
     p.add_argument("--track", help="track name (case-insensitive, unambiguous prefix)")
     p.add_argument("--racing-line", type=Path, help="bare points file (x y per line) instead of a named track")
-    p.add_argument("--surface-grip", type=float, default=1.0, help="surface grip for --racing-line/--racetracks")
+    p.add_argument("--surface-grip", type=number(0.0, low_open=True),
+                   help="surface grip for --racing-line/--racetracks (default 1.0; named tracks carry their own)")
     p.add_argument("--racetracks", type=Path, help="TUMFTM racetrack-database folder (closed laps)")
     if car:
         p.add_argument("--car", help="car name (case-insensitive, unambiguous prefix)")
@@ -45,11 +74,14 @@ def _problem_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", choices=METHODS, default="dp")
     p.add_argument("--accel-limited", action="store_true", help="add the acceleration limit (forward pass)")
     p.add_argument("--closed", action="store_true", help="treat the line as a closed lap")
-    p.add_argument("--initial-speed-kmh", type=float, help="start exactly at this speed")
+    p.add_argument("--initial-speed-kmh", type=number(0.0), help="start exactly at this speed")
     p.add_argument("--warm-start", action="store_true", help="ipopt: start from the DP profile")
-    p.add_argument("--drag-coeff", type=float, default=0.0, help="drag k = ½ rho c_x A [kg/m] (dp, ipopt)")
-    p.add_argument("--power-kw", type=float, help="power limit [kW] (dp, ipopt)")
-    p.add_argument("--combined-grip", action="store_true", help="friction ellipse, MODEL.md §7 (dp, ipopt)")
+    p.add_argument("--drag-coeff", type=number(0.0), help="drag k = ½ rho c_x A [kg/m] (default: the car's own, else 0)")
+    p.add_argument("--power-kw", type=number(0.0, low_open=True),
+                   help="power limit [kW], needs --accel-limited (default: the car's own, else none)")
+    p.add_argument("--combined-grip", action="store_true", help="friction ellipse, MODEL.md §7")
+    p.add_argument("--vs", choices=[m for m in METHODS if m != "dp"],
+                   help="with --method dp: also solve with this method and report the DP's gap to it")
 
 
 def _need(value: object, flag: str) -> object:
@@ -59,11 +91,14 @@ def _need(value: object, flag: str) -> object:
 
 
 def select_track(args: argparse.Namespace, assets: AssetSet) -> Track:
+    grip = 1.0 if args.surface_grip is None else args.surface_grip
     if args.racing_line is not None:
-        return load_bare_line(args.racing_line, args.surface_grip)
+        return load_bare_line(args.racing_line, grip, closed=bool(getattr(args, "closed", False)))
+    if args.surface_grip is not None:
+        raise ApexError("--surface-grip applies to --racing-line and --racetracks only; a named track has its own")
     if args.racetracks is not None:
         name = match_name(_need(args.track, "--track"), tumftm_names(args.racetracks), "circuit")
-        return load_tumftm(args.racetracks, name, args.surface_grip)
+        return load_tumftm(args.racetracks, name, grip)
     return assets.track(_need(args.track, "--track"))
 
 
@@ -72,13 +107,19 @@ def select_problem(args: argparse.Namespace) -> tuple[AssetSet, SpeedProblem]:
     car = assets.car(_need(args.car, "--car")).configure(args.tires, args.spoiler)
     track = select_track(args, assets)
     v0 = getattr(args, "initial_speed_kmh", None)
-    options = SpeedOptions(
-        accel_limited=getattr(args, "accel_limited", False),
+    accel = getattr(args, "accel_limited", False)
+    if getattr(args, "power_kw", None) is not None and not accel:
+        raise ApexError("--power-kw needs --accel-limited (the power row limits driving: MODEL.md §7)")
+    if getattr(args, "warm_start", False) and args.method != "ipopt":
+        raise ApexError(f"--warm-start applies to --method ipopt only, not {args.method}")
+    if getattr(args, "vs", None) is not None and args.method != "dp":
+        raise ApexError(f"--vs compares the dp with another method; it needs --method dp, not {args.method}")
+    power = getattr(args, "power_kw", None)
+    options = car.lap_options(
+        accel_limited=accel, drag_coeff_kg_per_m=getattr(args, "drag_coeff", None),
+        power_w=None if power is None else power * 1e3,
         closed=True if getattr(args, "closed", False) else None,
-        start="free" if v0 is None else "exactly",
-        initial_speed_mps=None if v0 is None else v0 / KMH,
-        drag_coeff_kg_per_m=getattr(args, "drag_coeff", 0.0),
-        power_w=None if getattr(args, "power_kw", None) is None else args.power_kw * 1e3,
+        start="free" if v0 is None else "exactly", initial_speed_mps=None if v0 is None else v0 / KMH,
         combined_grip=getattr(args, "combined_grip", False))
     return assets, build_problem(car, track, options)
 
@@ -89,7 +130,8 @@ def _ident(problem: SpeedProblem) -> dict:
 
 
 def _print(obj: object) -> None:
-    print(json.dumps(obj, indent=2, default=float))  # numpy scalars in frames
+    """Strict JSON: no NaN or Infinity (json_safe turns them into null; the record's status says why)."""
+    print(json.dumps(json_safe(obj), indent=2, allow_nan=False))
 
 
 # --- commands ------------------------------------------------------------------------------
@@ -115,7 +157,7 @@ def cmd_tracks(args: argparse.Namespace) -> int:
         tracks += [load_tumftm(args.racetracks, n, args.surface_grip) for n in tumftm_names(args.racetracks)]
     rows = []
     for t in tracks:
-        d = np.hypot(*np.diff(t.racing_line_m, axis=0).T).sum()
+        d = float(segment_lengths_m(t.racing_line_m, t.closed).sum())  # a closed lap includes its closing segment
         rows.append({"track": t.name, "points": len(t.racing_line_m), "length_m": float(d),
                      "road_width_m": t.road_width_m, "surface_grip": t.surface_grip, "closed": t.closed})
     if args.json:
@@ -130,19 +172,33 @@ def cmd_tracks(args: argparse.Namespace) -> int:
 def _safe_speed_record(problem: SpeedProblem, method: str, explain: bool = False, **opts: object) -> tuple[dict, object]:
     dp = solve(problem, "dp", "max")
     result = dp if method == "dp" else solve(problem, method, "max", **opts)
-    v0 = result.initial_speed_mps if result.success else None
-    rec = {**_ident(problem), "dp0_mps": v0, "dp0_kmh": None if v0 is None else v0 * KMH,
-           "limiting_index": dp.extras["limiting_index"], "braking_distance_m": dp.extras["braking_distance_m"],
-           "method": method, "status": result.status, "solver_status": result.solver_status,
-           "message": result.message, "solve_time_s": result.solve_time_s, "iterations": result.iterations}
+    rec = {**_ident(problem), **result.to_record(), "dp0_mps": result.initial_speed_mps if result.success else None,
+           "limiting_index": dp.extras.get("limiting_index"), "braking_distance_m": dp.extras.get("braking_distance_m")}
+    rec["dp0_kmh"] = None if rec["dp0_mps"] is None else rec["dp0_mps"] * KMH
     if explain and "certificate" in result.extras:
         rec["certificate"] = result.extras["certificate"]
     return rec, result
 
 
+def _versus(rec: dict, problem: SpeedProblem, result, args: argparse.Namespace, kind: str) -> None:
+    """--vs: the other method's answer and the DP's relative gap to it (positive: DP slower)."""
+    if args.vs is None:
+        return
+    other = solve(problem, args.vs, kind)
+    rec["vs"] = other.to_record()
+    if result.success and other.success:
+        if kind == "time":
+            rec["gap_to_optimum"] = (result.lap_time_s - other.lap_time_s) / other.lap_time_s
+        else:
+            rec["gap_to_optimum"] = (other.initial_speed_mps - result.initial_speed_mps) / other.initial_speed_mps
+    else:
+        rec["gap_to_optimum"] = None
+
+
 def cmd_safe_speed(args: argparse.Namespace) -> int:
     _, problem = select_problem(args)
     rec, result = _safe_speed_record(problem, args.method, args.explain, **_method_opts(args))
+    _versus(rec, problem, result, args, "max")
     if args.json:
         _print(rec)
     elif result.success:
@@ -183,19 +239,23 @@ def _method_opts(args: argparse.Namespace) -> dict:
 def cmd_profile(args: argparse.Namespace) -> int:
     _, problem = select_problem(args)
     result = solve(problem, args.method, "time", **_method_opts(args))
-    rec = {**_ident(problem), "method": args.method, "status": result.status, "solver_status": result.solver_status,
-           "message": result.message, "lap_time_s": result.lap_time_s, "solve_time_s": result.solve_time_s,
-           "iterations": result.iterations, "accel_limited": problem.options.accel_limited, "closed": problem.closed,
-           "dp0_mps": result.initial_speed_mps, "dp0_kmh": None if result.speed_mps is None else result.initial_speed_mps * KMH,
-           "speed_mps": None if result.speed_mps is None else result.speed_mps.tolist()}
+    rec = {**_ident(problem), **result.to_record(speeds=True), "accel_limited": problem.options.accel_limited,
+           "closed": problem.closed, "combined_grip": problem.options.combined_grip,
+           "drag_coeff_kg_per_m": problem.options.drag_coeff_kg_per_m,
+           "power_kw": None if problem.options.power_w is None else problem.options.power_w / 1e3}
+    _versus(rec, problem, result, args, "time")
     if args.json:
         _print(rec)
     elif result.success:
         v = result.speed_mps
         print(f"{problem.label} ({args.method}, {'accel-limited' if problem.options.accel_limited else 'braking only'},"
-              f" {'closed' if problem.closed else 'open'}): lap time {result.lap_time_s:.4f} s")
+              f" {'closed' if problem.closed else 'open'}): lap time {result.lap_time_s:.6f} s")
         print(f"  speed km/h: start {v[0] * KMH:.2f}  min {v.min() * KMH:.2f}  max {v.max() * KMH:.2f}"
-              f"  [{result.solver_status}, {result.solve_time_s * 1e3:.1f} ms]")
+              f"  [{result.message}; {result.solve_time_s * 1e3:.1f} ms]")
+        if "gap_to_optimum" in rec:
+            gap = rec["gap_to_optimum"]
+            print(f"  vs {args.vs}: {rec['vs']['status']}, lap {rec['vs']['lap_time_s']}, DP gap "
+                  f"{'-' if gap is None else format(gap, '.3e')}")
     else:
         print(f"{problem.label}: {args.method} {result.status}: {result.message}")
     return 0 if result.success else 1
@@ -206,10 +266,11 @@ def cmd_table(args: argparse.Namespace) -> int:
     tracks = [select_track(args, assets)] if (args.track or args.racing_line) else list(assets.tracks)
     rows = []
     for track in tracks:
-        for config in assets.configurations():
-            problem = build_problem(config, track)
-            rec, _ = _safe_speed_record(problem, "dp")
-            rows.append({k: rec[k] for k in ("car", "tires", "spoiler", "track", "dp0_mps", "dp0_kmh", "limiting_index")})
+        problems = build_problems(assets.configurations(), track)
+        for problem, res in zip(problems, solve_dp_batch(problems, "max"), strict=True):
+            v0 = res.initial_speed_mps
+            rows.append({**_ident(problem), "dp0_mps": v0, "dp0_kmh": v0 * KMH,
+                         "limiting_index": res.extras["limiting_index"]})
     if args.json:
         _print(rows)
         return 0
@@ -229,7 +290,7 @@ def cmd_table(args: argparse.Namespace) -> int:
 def cmd_simulate(args: argparse.Namespace) -> int:
     _, problem = select_problem(args)
     result = simulate(problem, args.speed_kmh / KMH)
-    rec = {**_ident(problem), "success": result.success, "failed_index": result.failed_index,
+    rec = {**_ident(problem), "success": result.success, "state": result.state, "failed_index": result.failed_index,
            "total_time_s": result.total_time_s, "dp0_mps": result.dp0_mps, "dp0_kmh": result.dp0_mps * KMH,
            "initial_speed_mps": result.initial_speed_mps, "message": result.message}
     if args.frames:
@@ -237,12 +298,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.json:
         _print(rec)
     else:
+        total = "unbounded" if not math.isfinite(result.total_time_s) else f"{result.total_time_s:.3f} s"
         print(f"{problem.label} from {args.speed_kmh:g} km/h (dp[0] = {result.dp0_mps * KMH:.3f} km/h): "
-              f"{'success' if result.success else 'FAILED'} - {result.message}; total time {result.total_time_s:.3f} s")
+              f"{'success' if result.success else result.state.upper()} - {result.message}; total time {total}")
     return 0
 
 
 def cmd_import_seed(args: argparse.Namespace) -> int:
+    check_out_dir(args.out, "--out")
     assets, gui = load_seed_with_gui(args.dir)
     written = write_project(assets, args.out, gui)
     print(f"wrote {len(assets.cars)} cars ({len(assets.configurations())} configurations) and "
@@ -251,23 +314,9 @@ def cmd_import_seed(args: argparse.Namespace) -> int:
 
 
 def cmd_check_track(args: argparse.Namespace) -> int:
-    from .geometry import lateral_offset_m
     assets = load_assets(args.assets)
     tracks = [select_track(args, assets)] if (args.track or args.racing_line) else list(assets.tracks)
-    rows = []
-    for t in tracks:
-        rec = {"track": t.name, "points": len(t.racing_line_m)}
-        if t.centerline_m is None:
-            rec["message"] = "no centerline: band not checked"
-        else:
-            offset, k = lateral_offset_m(t.racing_line_m, t.centerline_m, t.closed)
-            allowed = np.where(offset >= 0, t.width_left_m[k], t.width_right_m[k])
-            excess = np.abs(offset) - allowed
-            worst = int(np.argmax(excess))
-            rec.update({"max_offset_m": float(np.max(np.abs(offset))), "half_width_m": float(allowed[worst]),
-                        "max_excess_m": float(excess[worst]), "worst_index": worst,
-                        "points_outside": int(np.sum(excess > 0)), "within_band": bool(np.all(excess <= 0))})
-        rows.append(rec)
+    rows = [{"track": t.name, "points": len(t.racing_line_m), **band_check(t)} for t in tracks]
     if args.json:
         _print(rows)
     else:
@@ -293,35 +342,12 @@ def _selection_with_track(args: argparse.Namespace) -> tuple[SpeedProblem, Track
 def cmd_plot(args: argparse.Namespace) -> int:
     import matplotlib
     matplotlib.use("Agg")
-    from matplotlib.figure import Figure
+    from .plots import save, static_figure
 
-    from .dp import greatest_profile_sq, safe_target_mps
-    from .plots import plot_lateral, plot_speeds, plot_track_map, save
-
+    check_out_file(args.out, "--out")
     problem, track = _selection_with_track(args)
-    dp = solve(problem, "dp", "max")
-    target = safe_target_mps(problem)
     sim = None if args.speed_kmh is None else simulate(problem, args.speed_kmh / KMH)
-    fb = np.sqrt(greatest_profile_sq(replace(problem, options=replace(problem.options, accel_limited=True))))
-    kinds = ["map", "speed", "lateral"] if args.kind == "all" else [args.kind]
-    fig = Figure(figsize=(7 * len(kinds), 6.5))
-    axes = np.atleast_1d(fig.subplots(1, len(kinds)))
-    for ax, kind in zip(axes, kinds):
-        if kind == "map":
-            lc = plot_track_map(ax, problem, track, target, dp.extras["limiting_index"],
-                                None if sim is None else sim.failed_index)
-            fig.colorbar(lc, ax=ax, label="DP safe speed [km/h]", shrink=0.8)
-        elif kind == "speed":
-            plot_speeds(ax, problem, {"DP safe target": target, "forward-backward (accel-limited)": fb}, simulation=sim)
-        else:
-            # the simulated run where it exists, else the fastest accel-limited safe profile
-            speed = fb.copy()
-            if sim is not None:
-                idx = [f.index for f in sim.frames[: problem.n]]
-                speed[idx] = [f.speed_mps for f in sim.frames[: problem.n]]
-                speed = speed[: max(idx) + 1] if not sim.success else speed
-            plot_lateral(ax, problem, speed)
-    fig.suptitle(f"{problem.label}" + ("" if sim is None else f": from {args.speed_kmh:g} km/h, {sim.message}"))
+    fig = static_figure(problem, track, args.kind, sim)
     print(f"wrote {save(fig, args.out)}")
     return 0
 
@@ -331,6 +357,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     from .animation import save_animation
 
+    check_out_file(args.out, "--out")
     problem, track = _selection_with_track(args)
     sim = simulate(problem, args.speed_kmh / KMH)
     frames = save_animation(problem, track, sim, args.out, args.fps, args.speedup)
@@ -369,7 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_table)
     p = sub.add_parser("simulate", help="forward simulation from an initial speed")
     _selection_args(p)
-    p.add_argument("--speed-kmh", type=float, required=True)
+    p.add_argument("--speed-kmh", type=number(0.0), required=True)
     p.add_argument("--frames", action="store_true", help="include every frame in --json output")
     p.set_defaults(func=cmd_simulate)
     p = sub.add_parser("import-seed", help="convert an original ApexDP folder to the project format")
@@ -381,40 +408,42 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_check_track)
     p = sub.add_parser("plot", help="static figures: track map, speed along distance, lateral grip")
     _selection_args(p)
-    p.add_argument("--speed-kmh", type=float, help="also simulate from this initial speed")
+    p.add_argument("--speed-kmh", type=number(0.0), help="also simulate from this initial speed")
     p.add_argument("--kind", choices=("all", "map", "speed", "lateral"), default="all")
     p.add_argument("--out", type=Path, required=True, help="output file; format by extension (png, svg, pdf)")
     p.set_defaults(func=cmd_plot)
     p = sub.add_parser("animate", help="animate the forward simulation (GIF, or MP4 with ffmpeg)")
     _selection_args(p)
-    p.add_argument("--speed-kmh", type=float, required=True)
+    p.add_argument("--speed-kmh", type=number(0.0), required=True)
     p.add_argument("--out", type=Path, required=True, help="run.gif or run.mp4")
-    p.add_argument("--fps", type=float, default=20.0)
-    p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per real second")
+    p.add_argument("--fps", type=number(0.0, 240.0, low_open=True), default=20.0)
+    p.add_argument("--speedup", type=number(0.0, 1e4, low_open=True), default=1.0,
+                   help="simulated seconds per real second")
     p.set_defaults(func=cmd_animate)
     p = sub.add_parser("view", help="interactive viewer window (needs a display)")
     p.add_argument("--assets", type=Path)
     p.add_argument("--car")
     p.add_argument("--track")
-    p.add_argument("--speed-kmh", type=float)
-    p.add_argument("--speedup", type=float, default=1.0)
+    p.add_argument("--speed-kmh", type=number(0.0))
+    p.add_argument("--speedup", type=number(0.0, 1e4, low_open=True), default=1.0)
     p.set_defaults(func=cmd_view)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command; bad input prints one line and returns 2, never a traceback."""
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except ApexError as exc:
         sys.stderr.write(f"apexdp: error: {exc}\n")
         return 2
-    except ValueError as exc:  # e.g. a negative --speed-kmh
-        sys.stderr.write(f"apexdp: error: {exc}\n")
-        return 2
     except BrokenPipeError:  # output piped into e.g. `head`: stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
+    except OSError as exc:  # an output that cannot be written after all
+        sys.stderr.write(f"apexdp: error: {exc.filename or ''}: {exc.strerror or exc}\n")
+        return 2
 
 
 if __name__ == "__main__":

@@ -1,19 +1,26 @@
-"""Backward dynamic programming and the forward acceleration pass (MODEL.md §3, §5).
+"""Backward dynamic programming and the forward pass (MODEL.md §3, §5, §7).
 
-Everything works in squared speeds b = v². Each pass has a plain-loop reference (the readable
-definition) and a vectorised version (reversed cumulative minimum over prefix sums); tests
-check they agree. Closed laps start at the slowest point, where the profile is pinned.
+Everything works in squared speeds b = v². Each pass has a plain-Python reference loop (the
+readable definition, with steps written from the SpeedProblem's §7 rows) and a compiled kernel
+(`apexdp_opt._kernels`) doing the same arithmetic in the same order; tests check they agree.
+Closed laps start at the slowest point, where the profile is pinned.
 """
 from __future__ import annotations
 
+import math
 import time
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
-from .model import SpeedProblem, SpeedProfile
+from . import _kernels as kern
+from .errors import SolverError
+from .model import G_MPS2, SpeedProblem, SpeedProfile
 
 Step = Callable[[float, int], float]
+# A closed lap whose forward pass lowers its start value lap after lap (drag or power on a lap
+# that never meets a bound) is iterated to this many laps before it is reported as unsettled.
+MAX_LAPS = 200
 
 
 def _order(n: int, last: int | None = None, first: int | None = None) -> np.ndarray:
@@ -37,12 +44,12 @@ def backward_loop_sq(upper_sq: np.ndarray, step: Step, closed: bool) -> np.ndarr
     return b
 
 
-def forward_loop_sq(bound_sq: np.ndarray, step: Step, closed: bool, max_laps: int = 50) -> np.ndarray:
+def forward_loop_sq(bound_sq: np.ndarray, step: Step, closed: bool, max_laps: int = MAX_LAPS) -> np.ndarray:
     """F_{i+1} = min(B_{i+1}, step(F_i, i)); open: F_0 = B_0; closed: once round from argmin B.
 
     `step(b, k)` is the largest b reachable at the end of segment k from b at its start. With
-    drag a closed lap may need more than one trip; it repeats until the start value is fixed.
-    """
+    drag or power a closed lap may need more than one trip; it repeats until the start value
+    is fixed (to 1e-14 relative)."""
     n = len(bound_sq)
     order = _order(n, first=int(np.argmin(bound_sq))) if closed else np.arange(n)
     f = np.array(bound_sq, dtype=float)
@@ -53,135 +60,125 @@ def forward_loop_sq(bound_sq: np.ndarray, step: Step, closed: bool, max_laps: in
         if not closed:
             return f
         again = min(bound_sq[order[0]], step(f[order[-1]], order[-1]))
-        if again >= f[order[0]]:
+        if again >= f[order[0]] * (1 - kern.SETTLE_REL):
+            f[order[0]] = min(f[order[0]], again)
             return f
         f[order[0]] = again
-    raise RuntimeError("closed-lap forward pass did not settle")
+    raise SolverError(f"closed-lap forward pass did not settle in {max_laps} laps")
 
 
 def backward_loop_linear_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:
-    """Reference loop for the linear case: step = b_next + 2 beta d_i."""
+    """Reference loop for the linear case (MODEL.md §3): step = b_next + 2 beta d_i."""
     return backward_loop_sq(upper_sq, lambda b, k: b + braking_rhs[k], closed)
 
 
 def forward_loop_linear_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: bool) -> np.ndarray:
-    """Reference loop for the linear case: step = b + 2 alpha d_i."""
+    """Reference loop for the linear case (MODEL.md §5): step = b + 2 alpha d_i."""
     return forward_loop_sq(bound_sq, lambda b, k: b + accel_rhs[k], closed)
 
 
-# --- vectorised ----------------------------------------------------------------------------
-def _prefix(rhs: np.ndarray) -> np.ndarray:
-    """Prefix sums [0, c_0, c_0 + c_1, ...] in extended precision: B_i = (U_j + S_j) - S_i
-    cancels S, whose size is the whole lap's braking budget; float64 would cost ~eps·S/B."""
-    return np.concatenate((np.zeros(1, dtype=np.longdouble), np.cumsum(rhs, dtype=np.longdouble)))
+def power_root_sq(problem: SpeedProblem, b_from: float, b_high: float, seg: int) -> float:
+    """The largest b_j <= b_high with  longitudinal(b_i, b_j)·(v_i + v_j) <= 4 P d_k / m  (the power
+    row F_k d_k <= P t_k). Its left side is a convex increasing cubic in v_j = sqrt(b_j) and
+    negative at v_j = 0, so Newton from v_high descends monotonically onto the root."""
+    # t_k (v_i + v_j) = 2 d_k, so the row reads longitudinal·(v_i + v_j) <= power_rhs(2 d_k)
+    v_from, rhs = math.sqrt(b_from), problem.power_rhs_m2ps2(2 * problem.segment_length_m[seg])
+    one_plus, one_minus = 1 + problem.drag_share[seg], 1 - problem.drag_share[seg]
+    v = math.sqrt(b_high)
+    for _ in range(kern.NEWTON_ITERATIONS):
+        longitudinal = v * v * one_plus - b_from * one_minus
+        excess = longitudinal * (v_from + v) - rhs
+        if excess <= 0:
+            break
+        slope = 2 * v * one_plus * (v_from + v) + longitudinal
+        v_next = v - excess / slope
+        if v_next >= v:
+            break
+        v = v_next
+    return min(b_high, v * v)
 
 
-def _open_backward(upper_sq: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    s = _prefix(rhs)
-    # the outer minimum keeps B_i <= U_i exact despite the (U + S) - S round trip
-    return np.minimum(upper_sq, (np.minimum.accumulate((upper_sq + s)[::-1])[::-1] - s).astype(float))
+def extension_steps(problem: SpeedProblem) -> tuple[Step, Step]:
+    """The §7 braking and driving steps as scalar functions (the reference for the kernels).
+
+    Braking on segment k (i -> j), b_j known: the braking row  longitudinal(b_i, b_j) >=
+    -2 d_k a_brake(b_j)  is linear in b_i, so the largest b_i is explicit. Driving, b_i known: the
+    driving row  longitudinal <= 2 d_k a_drive(b_i)  gives b_j explicitly, then the power row, when
+    present, lowers it to its root. a_brake, a_drive: `ellipse_accel_mps2` (MODEL.md §7)."""
+    one_plus, one_minus = 1 + problem.drag_share, 1 - problem.drag_share
+    two_d, kappa = 2 * problem.segment_length_m, problem.curvature_per_m
+    i_of, j_of = problem.seg_from, problem.seg_to
+    beta, alpha = problem.braking_decel_mps2, problem.accel_mps2
+
+    def brake(b_next: float, seg: int) -> float:
+        a = float(problem.ellipse_accel_mps2(beta, b_next, kappa[j_of[seg]]))
+        return (b_next * one_plus[seg] + two_d[seg] * a) / one_minus[seg]
+
+    def drive(b: float, seg: int) -> float:
+        a = float(problem.ellipse_accel_mps2(alpha, b, kappa[i_of[seg]]))
+        b_next = max(0.0, (b * one_minus[seg] + two_d[seg] * a) / one_plus[seg])
+        return power_root_sq(problem, b, b_next, seg) if problem.has_power else b_next
+
+    return brake, drive
 
 
-def _around(open_pass: Callable[[np.ndarray, np.ndarray], np.ndarray], values: np.ndarray, rhs: np.ndarray,
-            closed: bool, pin: str) -> np.ndarray:
-    """Run an open pass; on a closed lap, on the loop rotated so that the slowest point (where
-    the profile is pinned) comes last (`pin='last'`, backward) or first (`pin='first'`, forward)."""
-    if not closed:
-        return open_pass(values, rhs)
-    k = int(np.argmin(values))
-    order = _order(len(values), last=k) if pin == "last" else _order(len(values), first=k)
-    out = np.empty_like(values, dtype=float)
-    out[order] = open_pass(values[order], rhs[order[:-1]])
-    return out
+# --- compiled passes -----------------------------------------------------------------------
+def _ext_args(problem: SpeedProblem) -> tuple:
+    """Arrays and scalars the extension kernels need, computed as the reference steps compute them."""
+    delta = problem.drag_share
+    power_coeff = (problem.power_rhs_m2ps2(2 * problem.segment_length_m) if problem.has_power
+                   else np.zeros(len(delta)))
+    return (1 + delta, 1 - delta, 2 * problem.segment_length_m, problem.curvature_per_m,
+            problem.downforce_coeff_kg_per_m, problem.mass_kg * G_MPS2, problem.grip * G_MPS2,
+            problem.options.combined_grip, power_coeff, problem.has_power)
 
 
 def backward_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:
-    """Vectorised backward pass: B_i = min_{j>=i}(U_j + S_j) - S_i (MODEL.md §3)."""
-    return _around(_open_backward, upper_sq, braking_rhs, closed, pin="last")
-
-
-def _open_forward(bound_sq: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    a = _prefix(rhs)
-    return np.minimum(bound_sq, (np.minimum.accumulate(bound_sq - a) + a).astype(float))
+    """Compiled backward pass of the linear model: B_i = min(U_i, B_{i+1} + 2 beta d_i)."""
+    return kern.backward_linear(np.ascontiguousarray(upper_sq, dtype=float),
+                                np.ascontiguousarray(braking_rhs, dtype=float), closed)
 
 
 def forward_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: bool) -> np.ndarray:
-    """Vectorised forward pass: F_i = A_i + min_{j<=i}(B_j - A_j)."""
-    return _around(_open_forward, bound_sq, accel_rhs, closed, pin="first")
+    """Compiled forward pass of the linear model: F_{i+1} = min(B_{i+1}, F_i + 2 alpha d_i)."""
+    return kern.forward_linear(np.ascontiguousarray(bound_sq, dtype=float),
+                               np.ascontiguousarray(accel_rhs, dtype=float), closed)
 
 
 def limiting_indices(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:
     """For every point i, the point j >= i whose bound propagates back to i by full braking
-    (the nearest j attaining min_{j>=i}(U_j + S_j))."""
-    n = len(upper_sq)
-    order = _order(n, last=int(np.argmin(upper_sq))) if closed else np.arange(n)
-    u, rhs = upper_sq[order], braking_rhs[order[: n - 1]]
-    v = u + _prefix(rhs)
-    running = np.minimum.accumulate(v[::-1])[::-1]
-    flagged = np.where(v == running, np.arange(n), n)
-    local = np.minimum.accumulate(flagged[::-1])[::-1]
-    out = np.empty(n, dtype=int)
-    out[order] = order[local]
-    return out
+    (the nearest j attaining min_{j>=i}(U_j + S_j), S the prefix sums of 2 beta d)."""
+    return kern.limiting_linear(np.ascontiguousarray(upper_sq, dtype=float),
+                                np.ascontiguousarray(braking_rhs, dtype=float), closed)
 
 
-# --- drag, power and combined grip (the NLP's extensions), discretised as in formulations/nlp.py
-def extension_steps(problem: SpeedProblem) -> tuple[Step, Step]:
-    """Braking and acceleration steps with drag k·(b_i + b_j)/2 and tyre force F on segment i->j:
-    m (b_j - b_i)/(2 d) = F - k (b_i + b_j)/2,  -F_brake(b_j) <= F <= F_drive(b_i),  F sqrt(b_i) <= P.
-    F_drive = m alpha, F_brake = m beta; with combined grip each is scaled by the grip scale and by
-    sqrt(1 - r²), r the lateral usage at the point where it is evaluated (drive: entry i, brake:
-    exit j). Both steps are explicit in the known end, so the passes stay one sweep each."""
-    m, k = problem.mass_kg, problem.options.drag_coeff_kg_per_m
-    beta, alpha, power = problem.braking_decel_mps2, problem.accel_mps2, problem.options.power_w
-    d, kappa, i_of, j_of = problem.segment_length_m, problem.curvature_per_m, problem.seg_from, problem.seg_to
-
-    def share(b: float, point: int) -> float:
-        if not problem.options.combined_grip:
-            return 1.0
-        r = problem.lateral_usage(b, kappa[point])
-        return problem.grip_scale(b) * np.sqrt(max(0.0, 1.0 - r * r))
-
-    def brake(b_next: float, seg: int) -> float:
-        if d[seg] <= 0:
-            return b_next
-        g = m / (2.0 * d[seg])
-        return (m * beta * share(b_next, j_of[seg]) + b_next * (g + k / 2)) / (g - k / 2)
-
-    def accel(b: float, seg: int) -> float:
-        if d[seg] <= 0:
-            return b
-        g = m / (2.0 * d[seg])
-        force = m * alpha * share(b, i_of[seg])
-        if power is not None and b > 0:
-            force = min(force, power / np.sqrt(b))
-        return max(0.0, (force + b * (g - k / 2)) / (g + k / 2))
-
-    return brake, accel
-
-
-# --- the method ----------------------------------------------------------------------------
 def backward_profile_sq(problem: SpeedProblem) -> np.ndarray:
-    """B: the backward (braking) pass on the problem's bounds U; vectorised for the linear model."""
+    """B: the backward (braking) pass on the problem's bounds U."""
     upper = problem.upper_bound_sq()
     if problem.has_extensions:
-        return backward_loop_sq(upper, extension_steps(problem)[0], problem.closed)
+        args = _ext_args(problem)
+        return kern.backward_ext(upper, args[0], args[1], args[2], args[3], args[4], args[5], args[6], args[7],
+                                 problem.braking_decel_mps2, problem.closed)
     return backward_sq(upper, problem.braking_rhs_m2ps2, problem.closed)
 
 
 def forward_profile_sq(problem: SpeedProblem, backward_sq_profile: np.ndarray) -> np.ndarray:
-    """The forward (acceleration) pass on a backward profile; the identity without accel limits."""
+    """The forward (driving) pass on a backward profile; the identity without accel limits.
+    Raises SolverError when a closed lap does not settle in MAX_LAPS laps."""
     if not problem.options.accel_limited:
         return backward_sq_profile
     if problem.has_extensions:
-        return forward_loop_sq(backward_sq_profile, extension_steps(problem)[1], problem.closed)
+        args = _ext_args(problem)
+        f, laps = kern.forward_ext(backward_sq_profile, *args, problem.accel_mps2, problem.closed, MAX_LAPS)
+        if laps > MAX_LAPS:
+            raise SolverError(f"closed-lap forward pass did not settle in {MAX_LAPS} laps")
+        return f
     return forward_sq(backward_sq_profile, problem.accel_rhs_m2ps2, problem.closed)
 
 
 def greatest_profile_sq(problem: SpeedProblem) -> np.ndarray:
-    """The greatest feasible squared-speed profile (MODEL.md §5): the backward pass, then the
-    forward pass when acceleration is limited. With combined grip the same forward-backward
-    profile is feasible but need not be the greatest (MODEL.md §7): a heuristic there."""
+    """The forward-backward profile: the greatest feasible one on the linear model (MODEL.md §5);
+    with combined grip, drag or power feasible but possibly not optimal (MODEL.md §7)."""
     return forward_profile_sq(problem, backward_profile_sq(problem))
 
 
@@ -196,8 +193,16 @@ def solve_dp(problem: SpeedProblem, kind: str = "time") -> SpeedProfile:
     distance to it (extras)."""
     t0 = time.perf_counter()
     backward = backward_profile_sq(problem)
-    b = forward_profile_sq(problem, backward)
+    try:
+        b = forward_profile_sq(problem, backward)
+    except SolverError as exc:
+        return SpeedProfile.of(problem, "dp", kind, "failed", str(exc), solve_time_s=time.perf_counter() - t0,
+                               solver_status="not settled")
     elapsed = time.perf_counter() - t0
+    return _dp_result(problem, kind, backward, b, elapsed)
+
+
+def _dp_result(problem: SpeedProblem, kind: str, backward: np.ndarray, b: np.ndarray, elapsed: float) -> SpeedProfile:
     upper = problem.upper_bound_sq()
     # j*: the first point of the braking chain from point 0 that sits on its own bound (B_j = U_j
     # exactly: both passes end in a min with U). It is never behind point 0, even on a closed
@@ -207,13 +212,34 @@ def solve_dp(problem: SpeedProblem, kind: str = "time") -> SpeedProfile:
               "braking_distance_m": float(np.sum(problem.segment_length_m[:limiter])),
               "limiting_speed_mps": float(np.sqrt(upper[limiter]))}
     speed = np.sqrt(np.maximum(b, 0.0))
+    common = {"solve_time_s": elapsed, "extras": extras}
     if problem.options.start == "exactly" and b[0] < problem.start_bound_sq * (1 - 1e-12):
-        return SpeedProfile("dp", kind, "infeasible",
-                            f"infeasible: initial speed above the maximum safe speed "
-                            f"({problem.options.initial_speed_mps:.6g} > {speed[0]:.6g} m/s)",
-                            None, None, 0.0, elapsed, "infeasible", extras=extras)
-    message = ("forward-backward heuristic (combined grip: feasible, not proven optimal)"
-               if problem.options.combined_grip else "exact (greatest feasible profile)")
-    return SpeedProfile("dp", kind, "solved", message, speed,
-                        problem.lap_time_s(speed), 0.0, elapsed, "solved", objective=float(speed[0]),
-                        extras=extras)
+        return SpeedProfile.of(problem, "dp", kind, "infeasible",  # type: ignore[arg-type]
+                               f"infeasible: initial speed above the maximum safe speed "
+                               f"({problem.options.initial_speed_mps:.6g} > {speed[0]:.6g} m/s)",
+                               solver_status="infeasible", **common)
+    message = ("forward-backward heuristic (MODEL.md §7 extensions: feasible, not proven optimal)"
+               if problem.has_extensions else "exact (greatest feasible profile)")
+    return SpeedProfile.of(problem, "dp", kind, "solved", message, speed,  # type: ignore[arg-type]
+                           solver_status="solved", objective=float(speed[0]), **common)
+
+
+def solve_dp_batch(problems: Sequence[SpeedProblem], kind: str = "time") -> list[SpeedProfile]:
+    """DP on many problems at once (e.g. every configuration on one track, `build_problems`):
+    linear-model problems of one geometry run in one compiled call, the rest one by one."""
+    linear = [p for p in problems if not p.has_extensions]
+    out: dict[int, SpeedProfile] = {}
+    if linear:
+        t0 = time.perf_counter()
+        upper = np.stack([p.upper_bound_sq() for p in linear])
+        brake = np.array([p.braking_decel_mps2 for p in linear])
+        accel = np.array([p.accel_mps2 if p.options.accel_limited else -1.0 for p in linear])
+        d = linear[0].segment_length_m
+        if any(p.closed != linear[0].closed or (p.segment_length_m is not d and not np.array_equal(p.segment_length_m, d))
+               for p in linear):
+            raise SolverError("solve_dp_batch: linear problems must share one geometry (use build_problems)")
+        backward, forward = kern.batch_linear(upper, brake, accel, np.ascontiguousarray(d), linear[0].closed)
+        each = (time.perf_counter() - t0) / len(linear)
+        for p, bw, fw in zip(linear, backward, forward, strict=True):
+            out[id(p)] = _dp_result(p, kind, bw, fw, each)
+    return [out[id(p)] if id(p) in out else solve_dp(p, kind) for p in problems]

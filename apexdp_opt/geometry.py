@@ -14,24 +14,59 @@ def segment_lengths_m(xy_m: np.ndarray, closed: bool) -> np.ndarray:
     return np.hypot(*(nxt - cur).T)
 
 
-def curvature_per_m(xy_m: np.ndarray, closed: bool) -> np.ndarray:
-    """Unsigned circumscribed-circle curvature 4·Area/(a·b·c) [1/m] at every point.
+# A turning angle below this (radians) is a straight: the scale-free collinearity rule of MODEL.md §2.
+COLLINEAR_SIN = 1e-12
 
-    Open paths get kappa = 0 at both ends; closed laps use wrapped neighbours.
-    kappa = 0 where a side or the area is <= EPS.
+
+def curvature_per_m(xy_m: np.ndarray, closed: bool) -> np.ndarray:
+    """Unsigned circumscribed-circle curvature 4·Area/(a·b·c) = 2 sin(theta)/|AC| [1/m] at every point.
+
+    theta is the turning angle between AB and BC; kappa = 0 where sin(theta) <= 1e-12 (collinear,
+    decided scale-free: 2·Area <= 1e-12·|AB|·|BC|). Computed from unit vectors so that neither
+    millimetre spacing nor 1e300 m coordinates lose the corner. Open paths get kappa = 0 at both
+    ends; closed laps use wrapped neighbours. Lines must pass `line_defect` first.
     """
     a_pt, b_pt, c_pt = np.roll(xy_m, 1, axis=0), xy_m, np.roll(xy_m, -1, axis=0)
-    side_a = np.hypot(*(c_pt - b_pt).T)
-    side_b = np.hypot(*(c_pt - a_pt).T)
-    side_c = np.hypot(*(b_pt - a_pt).T)
-    ab, ac = b_pt - a_pt, c_pt - a_pt
-    area = 0.5 * np.abs(ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0])
-    degenerate = (side_a <= EPS) | (side_b <= EPS) | (side_c <= EPS) | (area <= EPS)
+    ab, bc = b_pt - a_pt, c_pt - b_pt
     with np.errstate(divide="ignore", invalid="ignore"):
-        kappa = np.where(degenerate, 0.0, 4.0 * area / (side_a * side_b * side_c))
+        u = ab / np.hypot(*ab.T)[:, None]
+        w = bc / np.hypot(*bc.T)[:, None]
+        sin_turn = np.abs(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0])
+        kappa = np.where(sin_turn <= COLLINEAR_SIN, 0.0, 2.0 * sin_turn / np.hypot(*(c_pt - a_pt).T))
+    kappa[~np.isfinite(kappa)] = 0.0  # only on lines line_defect rejects (repeated points)
     if not closed:
         kappa[0] = kappa[-1] = 0.0
     return kappa
+
+
+def line_defect(xy_m: np.ndarray, closed: bool) -> tuple[int, str] | None:
+    """The first point a line cannot have, as (index, reason), or None (MODEL.md §2).
+
+    Rejected: non-finite coordinates; a segment whose length overflows; a point closer than EPS
+    to the previous one (on a closed lap also the last to the first: a zero-length seam); an
+    exact reversal, where the points before and after coincide (|AC| <= EPS)."""
+    if len(xy_m) < 3:
+        return len(xy_m) - 1, f"needs at least 3 points, found {len(xy_m)}"
+    bad = np.flatnonzero(~np.all(np.isfinite(xy_m), axis=1))
+    if len(bad):
+        return int(bad[0]), "coordinate is not a finite number"
+    with np.errstate(over="ignore", invalid="ignore"):
+        d = segment_lengths_m(xy_m, closed)
+        span = np.hypot(*(np.roll(xy_m, -1, axis=0) - np.roll(xy_m, 1, axis=0)).T)
+    bad = np.flatnonzero(~np.isfinite(d))
+    if len(bad):
+        return int(bad[0]) + 1, "segment length overflows a float: coordinates too large"
+    bad = np.flatnonzero(d <= EPS)
+    if len(bad):
+        k = int(bad[0])
+        if k == len(xy_m) - 1:
+            return k, "closed lap repeats its first point as the last (zero-length seam); drop the last point"
+        return k + 1, f"point repeats the previous one (within {EPS:g} m)"
+    inner = np.arange(len(xy_m)) if closed else np.arange(1, len(xy_m) - 1)
+    bad = inner[~(span[inner] > EPS)]
+    if len(bad):
+        return int(bad[0]), "exact reversal: the points before and after coincide (the line doubles back)"
+    return None
 
 
 def path_distance_m(segment_length_m: np.ndarray, n_points: int) -> np.ndarray:
@@ -75,3 +110,18 @@ def lateral_offset_m(points_xy_m: np.ndarray, centerline_xy_m: np.ndarray, close
         offsets[start : start + 512] = np.sign(cross) * dist[rows, k]
         nearest[start : start + 512] = k
     return offsets, nearest
+
+
+def band_check(track) -> dict:
+    """How far a track's racing line strays from its centerline band [m]: max offset, the worst
+    point's excess over its half-width (negative: inside), points outside. Without a centerline:
+    a message only."""
+    if track.centerline_m is None:
+        return {"message": "no centerline: band not checked"}
+    offset, k = lateral_offset_m(track.racing_line_m, track.centerline_m, track.closed)
+    allowed = np.where(offset >= 0, track.width_left_m[k], track.width_right_m[k])
+    excess = np.abs(offset) - allowed
+    worst = int(np.argmax(excess))
+    return {"max_offset_m": float(np.max(np.abs(offset))), "half_width_m": float(allowed[worst]),
+            "max_excess_m": float(excess[worst]), "worst_index": worst,
+            "points_outside": int(np.sum(excess > 0)), "within_band": bool(np.all(excess <= 0))}

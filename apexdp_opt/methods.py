@@ -1,39 +1,57 @@
-"""One entry point for every method: `solve(problem, method, kind)` -> SpeedProfile."""
+"""One entry point for every method: `solve(problem, method, kind)` -> SpeedProfile.
+
+Dependencies run one way: model, dp <- formulations <- methods. The formulations are imported
+on first use (CVXPY and CasADi take a second to import), each declares the options it takes.
+"""
 from __future__ import annotations
 
+import importlib
+from dataclasses import dataclass
 from typing import Callable
 
-from .dp import solve_dp
 from .errors import SolverError
 from .model import SpeedProblem, SpeedProfile
 
-METHODS = ("dp", "clarabel", "clarabel-direct", "ipopt")
 KINDS = ("max", "time")
 
 
-def _solver(method: str) -> Callable[..., SpeedProfile]:
-    if method == "dp":
-        return solve_dp
-    if method == "clarabel":
-        from formulations.convex import solve_cvxpy
-        return solve_cvxpy
-    if method == "clarabel-direct":
-        from formulations.clarabel_direct import solve_direct
-        return solve_direct
-    if method == "ipopt":
-        from formulations.nlp import solve_nlp
-        return solve_nlp
-    raise SolverError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
+@dataclass(frozen=True)
+class Method:
+    """A solver behind the common interface: `module.function(problem, kind, **options)`."""
+
+    name: str
+    module: str
+    function: str
+    options: tuple[str, ...] = ()
+    description: str = ""
+
+    def load(self) -> Callable[..., SpeedProfile]:
+        return getattr(importlib.import_module(self.module, __package__), self.function)
+
+
+REGISTRY = {m.name: m for m in (
+    Method("dp", ".dp", "solve_dp", (), "backward-forward dynamic programming (compiled)"),
+    Method("clarabel", ".formulations.convex", "solve_cvxpy", (), "CVXPY SOCP solved by Clarabel"),
+    Method("clarabel-direct", ".formulations.clarabel_direct", "solve_direct", ("settings",),
+           "the same SOCP built directly as Clarabel matrices"),
+    Method("ipopt", ".formulations.nlp", "solve_nlp", ("warm_start",), "CasADi NLP in speeds, IPOPT"),
+)}
+METHODS = tuple(REGISTRY)
 
 
 def solve(problem: SpeedProblem, method: str = "dp", kind: str = "time", **options: object) -> SpeedProfile:
     """Solve P_max (`kind='max'`) or P_time (`kind='time'`) with the named method.
 
-    Method-specific options (e.g. `warm_start=True` for ipopt) pass through.
+    Method-specific options (e.g. `warm_start=True` for ipopt) pass through; an option the
+    method does not take is an error, not ignored.
     """
     if kind not in KINDS:
-        raise SolverError(f"unknown problem {kind!r}; valid: {', '.join(KINDS)}")
-    solver = _solver(method)
-    if problem.has_extensions and method.startswith("clarabel"):
-        raise SolverError("drag and power limits have no convex formulation; use dp or ipopt")
-    return solver(problem, kind, **options)
+        raise SolverError(f"unknown problem kind {kind!r}; valid: {', '.join(KINDS)}")
+    if method not in REGISTRY:
+        raise SolverError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
+    spec = REGISTRY[method]
+    unknown = sorted(set(options) - set(spec.options))
+    if unknown:
+        raise SolverError(f"method {method} does not take {', '.join(unknown)}; "
+                          f"it takes: {', '.join(spec.options) or 'no options'}")
+    return spec.load()(problem, kind, **options)

@@ -12,16 +12,20 @@ from typing import Literal
 import numpy as np
 
 from .errors import ModelError
-from .geometry import EPS, curvature_per_m, path_distance_m, resample, segment_lengths_m
+from .geometry import EPS, curvature_per_m, line_defect, path_distance_m, resample, segment_lengths_m
 
 G_MPS2 = 9.81
 SPEED_CAP_MPS = 300.0
 MAIN = "Main"
 SLICK_GRIP = 2.0
 SPOILER_DOWNFORCE_KG_PER_M = 1.0
+KMH_PER_MPS = 3.6  # the one place the unit is defined; km/h only at the edges
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
+    """A read-only float copy (no copy when it already is one: problems share their geometry)."""
+    if isinstance(a, np.ndarray) and a.dtype == float and not a.flags.writeable:
+        return a
     a = np.array(a, dtype=float)
     a.flags.writeable = False
     return a
@@ -40,6 +44,8 @@ class CarFamily:
     downforce_coeff_kg_per_m: float
     tire_options: tuple[str, ...] = (MAIN,)
     spoiler_options: tuple[str, ...] = (MAIN,)
+    drag_coeff_kg_per_m: float = 0.0  # optional, project TOML only (MODEL.md §7)
+    power_kw: float | None = None  # optional, project TOML only
 
     def configurations(self) -> list["CarConfig"]:
         """Every (tire, spoiler) combination, Main first."""
@@ -52,7 +58,8 @@ class CarFamily:
         grip = self.tire_grip if tires == MAIN else max(self.tire_grip, SLICK_GRIP)
         downforce = self.downforce_coeff_kg_per_m + (0.0 if spoiler == MAIN else SPOILER_DOWNFORCE_KG_PER_M)
         return CarConfig(self.name, tires, spoiler, self.mass_kg, grip, self.braking_decel_mps2,
-                         self.accel_mps2, downforce, self.width_m)
+                         self.accel_mps2, downforce, self.width_m, self.drag_coeff_kg_per_m,
+                         None if self.power_kw is None else self.power_kw * 1e3)
 
 
 def _pick_option(name: str, options: tuple[str, ...], what: str) -> str:
@@ -75,6 +82,17 @@ class CarConfig:
     accel_mps2: float
     downforce_coeff_kg_per_m: float
     width_m: float = 2.0
+    drag_coeff_kg_per_m: float = 0.0  # the car's own k_d, used by `lap_options`
+    power_w: float | None = None
+
+    def lap_options(self, drag_coeff_kg_per_m: float | None = None, power_w: float | None = None,
+                    **options: object) -> "SpeedOptions":
+        """SpeedOptions for the lap-time problem with this car's own drag and power unless given."""
+        drag = self.drag_coeff_kg_per_m if drag_coeff_kg_per_m is None else drag_coeff_kg_per_m
+        power = self.power_w if power_w is None else power_w
+        accel = bool(options.pop("accel_limited", True))
+        return SpeedOptions(accel_limited=accel, drag_coeff_kg_per_m=drag, power_w=power if accel else None,
+                            **options)  # type: ignore[arg-type]
 
     @property
     def label(self) -> str:
@@ -114,23 +132,35 @@ StartCondition = Literal["free", "at_most", "exactly"]
 
 @dataclass(frozen=True)
 class SpeedOptions:
-    """How the problem is posed. Drag, power and combined grip are the extensions that no convex
-    formulation covers (dp and ipopt only; off by default)."""
+    """How the problem is posed. Drag, power and combined grip are the lap-time extensions of
+    MODEL.md §7 (every method solves them; off by default)."""
 
     accel_limited: bool = False
     closed: bool | None = None  # None: take it from the track
     start: StartCondition = "free"
     initial_speed_mps: float | None = None
     speed_cap_mps: float = SPEED_CAP_MPS
-    drag_coeff_kg_per_m: float = 0.0  # ½·rho·c_x·A, drag force = k v² [N]
-    power_w: float | None = None
-    combined_grip: bool = False  # friction ellipse, MODEL.md §7 (see SpeedProblem.grip_scale)
+    drag_coeff_kg_per_m: float = 0.0  # k_d = ½·rho·c_x·A, drag force = k_d v² [N]
+    power_w: float | None = None  # work on a segment <= P × time on it (accel-limited problems)
+    combined_grip: bool = False  # friction ellipse with downforce-scaled normal load, MODEL.md §7
 
     def __post_init__(self) -> None:
-        if self.start != "free" and (self.initial_speed_mps is None or not self.initial_speed_mps >= 0):
+        def finite(name: str, value: float | None, low: float, strict: bool) -> None:
+            if value is None:
+                return
+            ok = math.isfinite(value) and (value > low if strict else value >= low)
+            if not ok:
+                raise ModelError(f"{name} must be a finite number {'>' if strict else '>='} {low:g}, got {value!r}")
+        finite("initial_speed_mps", self.initial_speed_mps, 0.0, False)
+        finite("speed_cap_mps", self.speed_cap_mps, 0.0, True)
+        finite("drag_coeff_kg_per_m", self.drag_coeff_kg_per_m, 0.0, False)
+        finite("power_w", self.power_w, 0.0, True)
+        if self.start not in ("free", "at_most", "exactly"):
+            raise ModelError(f"unknown start condition {self.start!r}; valid: free, at_most, exactly")
+        if self.start != "free" and self.initial_speed_mps is None:
             raise ModelError(f"start condition {self.start!r} needs an initial speed >= 0")
-        if self.drag_coeff_kg_per_m < 0 or (self.power_w is not None and not self.power_w > 0):
-            raise ModelError("drag coefficient must be >= 0 and power > 0")
+        if self.power_w is not None and not self.accel_limited:
+            raise ModelError("a power limit needs acceleration limits (accel_limited=True): MODEL.md §7")
 
 
 @dataclass(frozen=True)
@@ -228,18 +258,66 @@ class SpeedProblem:
 
     @property
     def has_extensions(self) -> bool:
+        """Drag, power or combined grip (MODEL.md §7): the DP is a heuristic there."""
         o = self.options
-        return o.drag_coeff_kg_per_m > 0 or o.power_w is not None or o.combined_grip
+        return o.drag_coeff_kg_per_m > 0 or self.has_power or o.combined_grip
 
-    # --- combined grip (MODEL.md §7); plain arithmetic so that CasADi expressions work too ---
-    def grip_scale(self, b):
-        """(m g + C b) / (m g): normal load over weight at squared speed b. With combined grip the
-        longitudinal limits are beta·scale and alpha·scale, the lateral one mu (g + C b/m)."""
+    # --- MODEL.md §7, stated once. Plain arithmetic: numpy arrays and CasADi expressions alike;
+    # the convex builds take coefficients of the affine rows by evaluating them (see `affine`).
+    @property
+    def drag_share(self) -> np.ndarray:
+        """delta_k = k_d d_k / m [-] per segment: how much of the segment's kinetic-energy change
+        drag takes. The discretisation needs delta < 1 (checked by build_problem)."""
+        return self.options.drag_coeff_kg_per_m * self.segment_length_m / self.mass_kg
+
+    def longitudinal_m2ps2(self, b_from, b_to, seg=slice(None)):
+        """2 d_k F_k / m [m²/s²] on segment k: F_k = m (b_j - b_i)/(2 d_k) + k_d (b_i + b_j)/2 is the
+        tyre force with drag at the mean squared speed. Without drag: b_j - b_i."""
+        delta = self.drag_share[seg]
+        return b_to * (1 + delta) - b_from * (1 - delta)
+
+    def tyre_force_n(self, b_from, b_to, seg=slice(None)):
+        """F_k [N]: the tyre's longitudinal force on segment k (positive driving)."""
+        return self.mass_kg * self.longitudinal_m2ps2(b_from, b_to, seg) / (2 * self.segment_length_m[seg])
+
+    def normal_load_ratio(self, b):
+        """N(b) / (m g) = 1 + C b / (m g): normal load with downforce over weight."""
         return 1 + self.downforce_coeff_kg_per_m * b / (self.mass_kg * G_MPS2)
 
+    def lateral_load_ratio(self, b, curvature_per_m):
+        """Y / (mu m g) = kappa b / (mu g): lateral demand over the grip of the car's weight."""
+        return curvature_per_m * b / (self.grip * G_MPS2)
+
     def lateral_usage(self, b, curvature_per_m):
-        """a_y / a_y,max = b kappa / (mu (g + C b / m)): the lateral share of the friction ellipse."""
-        return b * curvature_per_m / (self.grip * (G_MPS2 + self.downforce_coeff_kg_per_m * b / self.mass_kg))
+        """Y / (mu N): the lateral share of the friction ellipse (1 on the pure-lateral limit)."""
+        return self.lateral_load_ratio(b, curvature_per_m) / self.normal_load_ratio(b)
+
+    def ellipse_accel_mps2(self, limit_mps2: float, b: np.ndarray, curvature_per_m: np.ndarray) -> np.ndarray:
+        """|F| / m the tyre still has at squared speed b [m/s²] (MODEL.md §7): with combined grip
+        limit·sqrt((N/mg)² - (Y/(mu m g))²), the ellipse below solved for |F|; else the limit."""
+        if not self.options.combined_grip:
+            return limit_mps2 + 0 * b
+        s, r = self.normal_load_ratio(b), self.lateral_load_ratio(b, curvature_per_m)
+        return limit_mps2 * np.sqrt(np.maximum(0.0, s * s - r * r))
+
+    def ellipse_excess(self, accel_mps2, limit_mps2: float, b, curvature_per_m):
+        """(a/limit)² + (Y/(mu m g))² - (N/mg)² <= 0: the friction ellipse ||((g/limit) F, Y/mu)|| <= N
+        divided by m g, with a = max(0, ±F)/m the braking or driving use."""
+        s, r = self.normal_load_ratio(b), self.lateral_load_ratio(b, curvature_per_m)
+        return (accel_mps2 / limit_mps2) ** 2 + r * r - s * s
+
+    @property
+    def has_power(self) -> bool:
+        return self.options.accel_limited and self.options.power_w is not None
+
+    def power_rhs_m2ps2(self, time_s):
+        """Right side of the power row in longitudinal units: F_k d_k <= P t_k  <=>
+        longitudinal_m2ps2 <= 2 P t_k / m."""
+        return 2 * self.options.power_w * time_s / self.mass_kg
+
+    def segment_time_s(self, v_from, v_to, seg=slice(None)):
+        """t_k = 2 d_k / (v_i + v_j) [s]: uniform acceleration on the segment."""
+        return 2 * self.segment_length_m[seg] / (v_from + v_to)
 
     def local_limit_mps(self) -> np.ndarray:
         """L_i = sqrt(mu g / (kappa_i - mu C/m)) at cornering points, else V_cap; never above
@@ -257,10 +335,10 @@ class SpeedProblem:
         return u
 
     def lap_time_s(self, speed_mps: np.ndarray) -> float:
-        """Σ 2 d_k / (v_from + v_to) [s]: uniform acceleration on each segment."""
-        vsum = speed_mps[self.seg_from] + speed_mps[self.seg_to]
+        """Σ 2 d_k / (v_from + v_to) [s]: uniform acceleration on each segment; inf when the car
+        stands still on a segment (a stalled profile)."""
         with np.errstate(divide="ignore"):
-            return float(np.sum(np.where(self.segment_length_m > 0, 2.0 * self.segment_length_m / vsum, 0.0)))
+            return float(np.sum(self.segment_time_s(speed_mps[self.seg_from], speed_mps[self.seg_to])))
 
     @property
     def label(self) -> str:
@@ -274,39 +352,73 @@ def build_problem(car: CarConfig, track: Track, options: SpeedOptions | None = N
     if closed != options.closed:
         options = replace(options, closed=closed)
     xy = np.asarray(track.racing_line_m, dtype=float)
-    if xy.ndim != 2 or xy.shape[1] != 2 or len(xy) < 3:
-        raise ModelError(f"track {track.name!r}: racing line needs at least 3 points (x, y)")
-    if not np.all(np.isfinite(xy)):
-        raise ModelError(f"track {track.name!r}: racing line has non-finite coordinates")
-    for label, value in (("mass_kg", car.mass_kg), ("tire_grip_total", car.tire_grip_total),
-                         ("surface_grip", track.surface_grip)):
-        if not value > 0 or not math.isfinite(value):
-            raise ModelError(f"{car.label}/{track.name}: {label} must be positive, got {value}")
-    for label, value in (("braking_decel_mps2", car.braking_decel_mps2), ("accel_mps2", car.accel_mps2),
-                         ("downforce_coeff_kg_per_m", car.downforce_coeff_kg_per_m)):
-        if not value >= 0 or not math.isfinite(value):
-            raise ModelError(f"{car.label}: {label} must be >= 0, got {value}")
+    if xy.ndim != 2 or xy.shape[1] != 2:
+        raise ModelError(f"track {track.name!r}: racing line must be an array of (x, y) points")
+    defect = line_defect(xy, closed)
+    if defect is not None:
+        raise ModelError(f"track {track.name!r}: racing line point {defect[0]}: {defect[1]}")
+    check_car(car)
+    if not (track.surface_grip > 0 and math.isfinite(track.surface_grip)):
+        raise ModelError(f"track {track.name!r}: surface_grip must be a finite number > 0, got {track.surface_grip}")
     if options.combined_grip and not (car.braking_decel_mps2 > 0 and car.accel_mps2 > 0):
         raise ModelError(f"{car.label}: combined grip needs braking and acceleration limits > 0")
-    return SpeedProblem(car=car, track_name=track.name, options=options, xy_m=xy,
-                        segment_length_m=segment_lengths_m(xy, closed),
-                        curvature_per_m=curvature_per_m(xy, closed),
-                        grip=car.tire_grip_total * track.surface_grip)
+    d = segment_lengths_m(xy, closed)
+    drag_bound = car.mass_kg / float(np.max(d))
+    if not options.drag_coeff_kg_per_m < drag_bound:
+        # beyond it the discretised braking row (1 - k d/m) b_i <= ... changes sign: drag alone
+        # would stop the car within the segment, which the one-segment model cannot represent
+        raise ModelError(f"drag_coeff_kg_per_m = {options.drag_coeff_kg_per_m:g} is not below m / d_max = "
+                         f"{drag_bound:.6g} kg/m for {car.label} on {track.name!r} (longest segment "
+                         f"{np.max(d):.6g} m): resample the line finer or lower the drag")
+    kappa = curvature_per_m(xy, closed)
+    return SpeedProblem(car=car, track_name=track.name, options=options, xy_m=xy, segment_length_m=d,
+                        curvature_per_m=kappa, grip=car.tire_grip_total * track.surface_grip)
 
 
-Status = Literal["solved", "inaccurate", "infeasible", "failed"]
+def build_problems(cars: list[CarConfig], track: Track, options: SpeedOptions | None = None) -> list[SpeedProblem]:
+    """One problem per car configuration on one track, the geometry computed and checked once
+    (what `solve_dp_batch` and `apexdp table` use)."""
+    if not cars:
+        return []
+    first = build_problem(cars[0], track, options)
+    out = [first]
+    for car in cars[1:]:
+        check_car(car)
+        if first.options.drag_coeff_kg_per_m >= car.mass_kg / float(np.max(first.segment_length_m)) or (
+                first.options.combined_grip and not (car.braking_decel_mps2 > 0 and car.accel_mps2 > 0)):
+            out.append(build_problem(car, track, options))  # the full check names the reason
+            continue
+        out.append(replace(first, car=car, grip=car.tire_grip_total * track.surface_grip))
+    return out
+
+
+def check_car(car: CarConfig) -> None:
+    """Raise ModelError naming the first field of `car` the model cannot use."""
+    for label, value, strict in (("mass_kg", car.mass_kg, True), ("tire_grip_total", car.tire_grip_total, True),
+                                 ("braking_decel_mps2", car.braking_decel_mps2, False),
+                                 ("accel_mps2", car.accel_mps2, False),
+                                 ("downforce_coeff_kg_per_m", car.downforce_coeff_kg_per_m, False)):
+        if not math.isfinite(value) or not (value > 0 if strict else value >= 0):
+            raise ModelError(f"{car.label}: {label} must be a finite number {'>' if strict else '>='} 0, got {value}")
+
+
+Status = Literal["solved", "inaccurate", "infeasible", "stalled", "failed"]
+Kind = Literal["max", "time"]
 
 
 @dataclass(frozen=True)
 class SpeedProfile:
-    """Result of any method on a SpeedProblem (cf. scipy's OptimizeResult).
+    """Result of any method on a SpeedProblem (cf. scipy's OptimizeResult). Build it with
+    `SpeedProfile.of` (the one constructor path) and report it with `to_record`.
 
-    `speed_mps` is the optimal profile for P_time; for P_max only `speed_mps[0]` is the answer
-    (the rest is one feasible profile). `solver_status` is the solver's own status string.
+    `kind` is "max" (P_max) or "time" (P_time). `speed_mps` is the optimal profile for P_time; for
+    P_max only `speed_mps[0]` is the answer (the rest is one feasible profile). `solver_status`
+    is the solver's own status string. `relaxation_slack` and `certified` are set by the convex
+    methods (MODEL.md §7): certified means a Clarabel `Solved` whose relaxation is tight.
     """
 
     method: str
-    problem: Literal["max", "time"]
+    kind: Kind
     status: Status
     message: str
     speed_mps: np.ndarray | None
@@ -318,7 +430,24 @@ class SpeedProfile:
     primal_residual: float | None = None
     dual_residual: float | None = None
     objective: float | None = None
+    relaxation_slack: float | None = None
+    certified: bool | None = None
     extras: dict = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, problem: SpeedProblem, method: str, kind: Kind, status: Status, message: str,
+           speed_mps: np.ndarray | None = None, **fields: object) -> "SpeedProfile":
+        """A result for `problem`: speeds are kept only for a solved or inaccurate status; the lap
+        time comes from the problem; a profile that stands still somewhere is `stalled`."""
+        if status not in ("solved", "inaccurate") or speed_mps is None:
+            return cls(method, kind, status, message, None, None, **fields)  # type: ignore[arg-type]
+        speed = np.asarray(speed_mps, dtype=float)
+        lap = problem.lap_time_s(speed)
+        if not math.isfinite(lap):
+            k = int(np.argmax(speed[problem.seg_from] + speed[problem.seg_to] <= 0))
+            return cls(method, kind, "stalled", f"stalled: the profile stands still on segment {k} (from point "
+                       f"{problem.seg_from[k]}), the lap time is unbounded", speed, None, **fields)  # type: ignore[arg-type]
+        return cls(method, kind, status, message, speed, lap, **fields)  # type: ignore[arg-type]
 
     @property
     def success(self) -> bool:
@@ -328,3 +457,34 @@ class SpeedProfile:
     @property
     def initial_speed_mps(self) -> float | None:
         return None if self.speed_mps is None else float(self.speed_mps[0])
+
+    def to_record(self, speeds: bool = False) -> dict:
+        """Plain JSON-safe dict (non-finite numbers become None); `speeds` adds the profile."""
+        v0 = self.initial_speed_mps if self.success else None
+        rec = {"method": self.method, "kind": self.kind, "status": self.status, "message": self.message,
+               "solver_status": self.solver_status, "lap_time_s": self.lap_time_s if self.kind == "time" else None,
+               "initial_speed_mps": v0, "initial_speed_kmh": None if v0 is None else v0 * KMH_PER_MPS,
+               "build_time_s": self.build_time_s, "solve_time_s": self.solve_time_s, "iterations": self.iterations,
+               "primal_residual": self.primal_residual, "dual_residual": self.dual_residual,
+               "objective": self.objective, "relaxation_slack": self.relaxation_slack, "certified": self.certified}
+        if speeds:
+            rec["speed_mps"] = None if self.speed_mps is None else self.speed_mps.tolist()
+        return json_safe(rec)
+
+
+def json_safe(value: object) -> object:
+    """numpy scalars and arrays to Python, NaN and ±inf to None, recursively: output that a strict
+    JSON parser accepts (every writer also passes allow_nan=False)."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return json_safe(value.tolist())
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return value

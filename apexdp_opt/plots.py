@@ -4,6 +4,7 @@ Functions draw on a given Axes (pure: no global state, no pyplot); callers own t
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -11,12 +12,12 @@ from matplotlib.axes import Axes
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
-from .model import G_MPS2, SpeedProblem, Track
+from .model import G_MPS2, KMH_PER_MPS, SpeedProblem, Track
 from .simulate import SimulationResult
 
-KMH = 3.6
+KMH = KMH_PER_MPS
 STATE_COLOURS = {"Braking": "tab:red", "Accelerating": "tab:green", "Coasting": "tab:gray",
-                 "Finished": "tab:gray", "Failed": "black"}
+                 "Finished": "tab:gray", "Failed": "black", "Stalled": "black"}
 
 
 def band_edges_m(track: Track) -> tuple[np.ndarray, np.ndarray] | None:
@@ -146,6 +147,39 @@ def plot_lateral(ax: Axes, problem: SpeedProblem, speed_mps: np.ndarray) -> None
     ax.set_ylabel("lateral acceleration [m/s²]")
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)
+
+
+def static_figure(problem: SpeedProblem, track: Track | None, kind: str = "all",
+                  simulation: SimulationResult | None = None) -> Figure:
+    """`apexdp plot`: track map, speed along distance and lateral grip side by side (or one)."""
+    from .dp import greatest_profile_sq, limiting_indices, safe_target_mps
+
+    target = safe_target_mps(problem)
+    limiter = int(limiting_indices(problem.local_limit_mps() ** 2, problem.braking_rhs_m2ps2, problem.closed)[0])
+    fb = np.sqrt(greatest_profile_sq(replace(problem, options=replace(problem.options, accel_limited=True,
+                                                                            power_w=None))))
+    kinds = ["map", "speed", "lateral"] if kind == "all" else [kind]
+    fig = Figure(figsize=(7 * len(kinds), 6.5), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, len(kinds)))
+    for ax, k in zip(axes, kinds, strict=True):
+        if k == "map":
+            lc = plot_track_map(ax, problem, track, target, limiter,
+                                None if simulation is None else simulation.failed_index)
+            fig.colorbar(lc, ax=ax, label="DP safe speed [km/h]", shrink=0.8)
+        elif k == "speed":
+            plot_speeds(ax, problem, {"DP safe target": target, "forward-backward (accel-limited)": fb},
+                        simulation=simulation)
+        else:
+            # the simulated run where it exists, else the fastest accel-limited safe profile
+            speed = fb.copy()
+            if simulation is not None:
+                idx = [f.index for f in simulation.frames[: problem.n]]
+                speed[idx] = [f.speed_mps for f in simulation.frames[: problem.n]]
+                speed = speed[: max(idx) + 1] if not simulation.success else speed
+            plot_lateral(ax, problem, speed)
+    fig.suptitle(problem.label + ("" if simulation is None else
+                                  f": from {simulation.initial_speed_mps * KMH:g} km/h, {simulation.message}"))
+    return fig
 
 
 def save(fig: Figure, path: Path | str) -> Path:

@@ -1,15 +1,17 @@
 """Forward simulation from a chosen initial speed (MODEL.md §4)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .dp import safe_target_mps
 from .geometry import EPS
-from .model import SpeedProblem
+from .errors import ModelError
+from .model import KMH_PER_MPS, SpeedProblem
 
-FAIL_MARGIN_MPS = 0.1 / 3.6
+FAIL_MARGIN_MPS = 0.1 / KMH_PER_MPS
 TARGET_TOL_MPS = 1e-6
 COAST_OUT_S = 2.0
 
@@ -26,7 +28,7 @@ class Frame:
     target_mps: float
     curvature_per_m: float
     accel_mps2: float
-    state: str  # "Braking", "Accelerating", "Coasting", "Finished", "Failed"
+    state: str  # "Braking", "Accelerating", "Coasting", "Finished", "Failed", "Stalled"
     elapsed_s: float
     lateral_accel_mps2: float
     downforce_n: float
@@ -40,9 +42,10 @@ class SimulationResult:
     success: bool
     failed_index: int | None
     message: str
-    total_time_s: float
+    total_time_s: float  # inf when stalled
     dp0_mps: float
     initial_speed_mps: float
+    state: str = "completed"  # "completed", "failed" (too fast) or "stalled" (standing, cannot accelerate)
 
 
 def simulate(problem: SpeedProblem, initial_speed_mps: float) -> SimulationResult:
@@ -50,8 +53,8 @@ def simulate(problem: SpeedProblem, initial_speed_mps: float) -> SimulationResul
 
     A closed lap also drives the closing segment back to point 0.
     """
-    if not initial_speed_mps >= 0:
-        raise ValueError(f"initial speed must be >= 0 m/s, got {initial_speed_mps}")
+    if not (initial_speed_mps >= 0 and math.isfinite(initial_speed_mps)):
+        raise ModelError(f"initial speed must be a finite number >= 0 m/s, got {initial_speed_mps}")
     limit = problem.local_limit_mps()
     dp = safe_target_mps(problem)
     d, kappa, xy, n = problem.segment_length_m, problem.curvature_per_m, problem.xy_m, problem.n
@@ -64,9 +67,9 @@ def simulate(problem: SpeedProblem, initial_speed_mps: float) -> SimulationResul
             frames.append(Frame(i, *xy[i], v, limit[i], target, kappa[i], 0.0, "Failed", elapsed,
                                 v * v * kappa[i], c * v * v))
             return SimulationResult(frames, False, i,
-                                    f"failed at point {i}: {v * 3.6:.2f} km/h is above the local limit "
-                                    f"{limit[i] * 3.6:.2f} km/h", elapsed + COAST_OUT_S, float(dp[0]),
-                                    float(initial_speed_mps))
+                                    f"failed at point {i}: {v * KMH_PER_MPS:.2f} km/h is above the local limit "
+                                    f"{limit[i] * KMH_PER_MPS:.2f} km/h", elapsed + COAST_OUT_S, float(dp[0]),
+                                    float(initial_speed_mps), "failed")
         v = min(v, float(limit[i]))
         if not has_next:
             frames.append(Frame(i, *xy[i], v, limit[i], target, kappa[i], 0.0, "Finished", elapsed,
@@ -85,7 +88,12 @@ def simulate(problem: SpeedProblem, initial_speed_mps: float) -> SimulationResul
         if state == "Accelerating":
             v_next = min(v_next, target)
         mean = 0.5 * (v + v_next)
-        elapsed += d[i] / mean if mean > EPS else 0.0
+        if mean <= EPS:  # standing still with nothing to move the car: MODEL.md §4's 0 s would hide it
+            frames[-1] = replace(frames[-1], state="Stalled")
+            return SimulationResult(frames, False, i, f"stalled at point {i}: the car stands still and cannot "
+                                    f"accelerate (accel {alpha:g} m/s²); the run never ends", math.inf,
+                                    float(dp[0]), float(initial_speed_mps), "stalled")
+        elapsed += d[i] / mean
         v = v_next
     if problem.closed:
         frames.append(Frame(n, *xy[0], v, limit[0], float(dp[0]), kappa[0], 0.0, "Finished", elapsed,

@@ -4,8 +4,11 @@
     python experiments/compare.py --racetracks ../shared/racetracks --track Monza --json
 
 For each case (car configuration x track) and problem (max: P_max; time: P_time braking only;
-time-accel: P_time with acceleration limits) every method solves the same SpeedProblem and its
-answer is compared with the DP's. Writes summary.json, cases.csv, report.md and PNG figures to
+time-accel: P_time with acceleration limits; lap: the MODEL.md §7 lap-time problem, acceleration
+limits + combined grip + drag + power) every method solves the same SpeedProblem. On max, time
+and time-accel every answer is compared with the DP's (exact there). On lap the reference is the
+certified convex optimum: Clarabel (both paths) and IPOPT must agree with it, the DP must not be
+faster than it (that would be an infeasible DP), and the DP's gap to it is reported per case. Writes summary.json, cases.csv, report.md and PNG figures to
 --out (default results/compare-<UTC timestamp>/). Exit status: 0 when every case agrees within
 tolerance, 1 when any disagrees or a solver fails (named in the report), 2 on bad input.
 """
@@ -14,6 +17,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import platform
 import sys
 import time
@@ -28,13 +32,20 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from apexdp_opt import ApexError, SpeedOptions, Track, build_problem, load_assets, solve  # noqa: E402
+from apexdp_opt.cli import number  # noqa: E402
 from apexdp_opt.assets import load_tumftm, tumftm_names  # noqa: E402
 from apexdp_opt.model import resampled  # noqa: E402
-from apexdp_opt.model import CarConfig  # noqa: E402
+from apexdp_opt.model import CarConfig, json_safe  # noqa: E402
 
-KMH = 3.6
-METHODS = ("dp", "clarabel", "clarabel-direct", "ipopt")
-PROBLEMS = {"max": ("max", False), "time": ("time", False), "time-accel": ("time", True)}
+from apexdp_opt.methods import METHODS  # noqa: E402
+from apexdp_opt.model import KMH_PER_MPS as KMH  # noqa: E402
+from apexdp_opt.report import agreement, check_out_dir, gap_record  # noqa: E402
+
+PROBLEMS = {"max": ("max", False), "time": ("time", False), "time-accel": ("time", True), "lap": ("time", True)}
+DEFAULT_PROBLEMS = ["max", "time", "time-accel"]  # lap: --problems lap (IPOPT on combined grip takes seconds)
+# the lap problem's defaults: k_d = ½ rho c_x A for rho 1.2 kg/m³, c_x 0.33, A 2.0 m²; a 300 kW engine
+LAP_DRAG_KG_PER_M = 0.4
+LAP_POWER_KW = 300.0
 # The per-point profile tolerance is this many times the method's tolerance on v0 / lap time
 # (the test suites use 1e-5 and 1e-4 per point for Clarabel and IPOPT).
 POINT_TOL_FACTOR = 10.0
@@ -65,11 +76,15 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--tires", action="append", default=[], help="tire option filter (repeatable)")
     p.add_argument("--spoiler", action="append", default=[], help="spoiler option filter (repeatable)")
     p.add_argument("--methods", type=_csv_list(METHODS), default=list(METHODS))
-    p.add_argument("--problems", type=_csv_list(tuple(PROBLEMS)), default=list(PROBLEMS))
+    p.add_argument("--problems", type=_csv_list(tuple(PROBLEMS)), default=list(DEFAULT_PROBLEMS))
+    p.add_argument("--drag-coeff", type=number(0.0), default=LAP_DRAG_KG_PER_M,
+                   help=f"lap problem: drag k_d [kg/m] (default {LAP_DRAG_KG_PER_M})")
+    p.add_argument("--power-kw", type=number(0.0, low_open=True), default=LAP_POWER_KW,
+                   help=f"lap problem: power [kW] (default {LAP_POWER_KW:g})")
     p.add_argument("--resample", type=int, metavar="N", help="resample each racing line to N points (spline)")
     p.add_argument("--racetracks", type=Path, help="add TUMFTM-format circuits (closed laps)")
-    p.add_argument("--tol-clarabel", type=float, default=1e-6, help="relative tolerance on v0 and lap time")
-    p.add_argument("--tol-ipopt", type=float, default=1e-5, help="relative tolerance on v0 and lap time")
+    p.add_argument("--tol-clarabel", type=number(0.0, 1.0), default=1e-6, help="relative tolerance on v0 and lap time")
+    p.add_argument("--tol-ipopt", type=number(0.0, 1.0), default=1e-5, help="relative tolerance on v0 and lap time")
     p.add_argument("--jobs", type=int, default=1, help="cases in parallel processes")
     p.add_argument("--out", type=Path, help="report folder; default results/compare-<UTC timestamp>")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout instead of the tables")
@@ -81,8 +96,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         p.error("--resample needs N >= 3")
     if args.jobs < 1:
         p.error("--jobs needs N >= 1")
-    if min(args.tol_clarabel, args.tol_ipopt) < 0:
-        p.error("tolerances must be >= 0")
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     return args
 
 
@@ -113,45 +127,48 @@ def tolerance(method: str, args_tol: dict[str, float]) -> float:
     return 0.0 if method == "dp" else args_tol["ipopt" if method == "ipopt" else "clarabel"]
 
 
+def options_for(name: str, config: CarConfig, lap: dict[str, float]) -> SpeedOptions:
+    """The SpeedOptions of one compare problem."""
+    if name == "lap":
+        return config.lap_options(drag_coeff_kg_per_m=lap["drag"], power_w=lap["power_w"], combined_grip=True)
+    return SpeedOptions(accel_limited=PROBLEMS[name][1])
+
+
 def run_case(config: CarConfig, track: Track, methods: list[str], problems: list[str],
-             tols: dict[str, float]) -> dict:
+             tols: dict[str, float], lap: dict[str, float] | None = None) -> dict:
     """Every method on every problem of one case; speeds kept for the figures."""
+    lap = lap or {"drag": LAP_DRAG_KG_PER_M, "power_w": LAP_POWER_KW * 1e3}
     record = {"car": config.car, "tires": config.tires, "spoiler": config.spoiler, "track": track.name,
               "closed": track.closed, "n_points": len(track.racing_line_m), "results": {}, "speeds": {}}
     safe = solve(build_problem(config, track), "dp", "max")
     record["dp0_mps"], record["limiting_index"] = safe.initial_speed_mps, safe.extras["limiting_index"]
     for name in problems:
-        kind, accel = PROBLEMS[name]
-        problem = build_problem(config, track, SpeedOptions(accel_limited=accel))
-        ref = None
-        for method in methods:
-            res = solve(problem, method, kind)
+        kind = PROBLEMS[name][0]
+        problem = build_problem(config, track, options_for(name, config, lap))
+        results = {method: solve(problem, method, kind) for method in methods}
+        if name == "lap":
+            # the certified convex optimum is the reference; the DP is a heuristic there
+            ref_name = next((m for m in ("clarabel-direct", "clarabel") if m in results), None)
+            ref = results.get(ref_name) if ref_name else None
+        else:
+            ref = results["dp"]
+        for method, res in results.items():
             row = {"method": method, "problem": name, "status": res.status, "solver_status": res.solver_status,
                    "message": res.message, "iterations": res.iterations, "build_time_s": res.build_time_s,
                    "solve_time_s": res.solve_time_s, "v0_mps": res.initial_speed_mps,
-                   "lap_time_s": res.lap_time_s if kind == "time" else None}
-            if method == "dp":
-                ref = res
-            if res.success and ref is not None and ref.success:
-                row["abs_diff_mps"] = abs(res.initial_speed_mps - ref.initial_speed_mps)
-                row["rel_diff"] = row["abs_diff_mps"] / ref.initial_speed_mps
-                if kind == "time":
-                    row["lap_rel_diff"] = abs(res.lap_time_s - ref.lap_time_s) / ref.lap_time_s
-                    row["max_point_rel_diff"] = float(np.max(np.abs(res.speed_mps - ref.speed_mps) / ref.speed_mps))
-                    record["speeds"].setdefault(name, {})[method] = res.speed_mps.tolist()
-            tol = tolerance(method, tols)
-            if not res.success:
-                row["within_tol"], row["reason"] = False, f"{res.status}: {res.message}"
-            elif kind == "max":
-                row["within_tol"] = row["rel_diff"] <= tol
-                row["reason"] = "" if row["within_tol"] else f"v0 differs by {row['rel_diff']:.3g} > {tol:g}"
+                   "lap_time_s": res.lap_time_s if kind == "time" else None,
+                   "relaxation_slack": res.relaxation_slack, "certified": res.certified}
+            if name == "lap" and (ref is None or not ref.success or not ref.certified):
+                row["within_tol"], row["reason"] = False, ("no certified convex optimum to compare with: "
+                                                           + ("no convex method run" if ref is None else ref.message))
+            elif name == "lap" and method == "dp":
+                row.update(gap_record(problem, res, ref, tols["clarabel"]))
+            elif method != "dp" or name == "lap":
+                row.update(agreement(res, ref, kind, tolerance(method, tols), POINT_TOL_FACTOR))
             else:
-                ok_lap = row["lap_rel_diff"] <= tol
-                ok_pts = row["max_point_rel_diff"] <= POINT_TOL_FACTOR * tol
-                row["within_tol"] = ok_lap and ok_pts
-                row["reason"] = "" if row["within_tol"] else (
-                    f"lap time differs by {row['lap_rel_diff']:.3g} (tol {tol:g}), worst point by "
-                    f"{row['max_point_rel_diff']:.3g} (tol {POINT_TOL_FACTOR * tol:g})")
+                row["within_tol"], row["reason"] = res.success, "" if res.success else f"{res.status}: {res.message}"
+            if res.success and kind == "time":
+                record["speeds"].setdefault(name, {})[method] = res.speed_mps.tolist()
             record["results"][f"{name}/{method}"] = row
     return record
 
@@ -171,11 +188,11 @@ def summarise(records: list[dict], args: argparse.Namespace, tols: dict[str, flo
     failures = []
     for rec in records:
         for key, row in rec["results"].items():
-            if row["method"] == "dp":
+            if row["method"] == "dp" and row["problem"] != "lap":
                 continue
-            w = worst.setdefault(key.replace("/", " / "), {"rel_diff": 0.0, "case": None})
             value = row.get("max_point_rel_diff", row.get("rel_diff"))
-            if value is not None and value >= w["rel_diff"]:
+            w = worst.setdefault(key.replace("/", " / "), {"rel_diff": 0.0, "case": None}) if row["method"] != "dp" else {}
+            if w and value is not None and value >= w["rel_diff"]:
                 w.update(rel_diff=value, case=_case_name(rec), v0_rel_diff=row.get("rel_diff"),
                          lap_rel_diff=row.get("lap_rel_diff"))
             c = within.setdefault(key.replace("/", " / "), [0, 0])
@@ -195,7 +212,11 @@ def summarise(records: list[dict], args: argparse.Namespace, tols: dict[str, flo
     return {
         "schema_version": SCHEMA_VERSION,
         "generated_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "command": " ".join(["experiments/compare.py"] + sys.argv[1:]),
+        "command": " ".join(["experiments/compare.py"] + args.argv),
+        "argv": args.argv,
+        "lap_model": {"drag_coeff_kg_per_m": args.drag_coeff, "power_kw": args.power_kw, "combined_grip": True,
+                      "accel_limited": True} if "lap" in args.problems else None,
+        "dp_gap": dp_gap_summary(records),
         "tolerances": {"clarabel": tols["clarabel"], "ipopt": tols["ipopt"], "point_factor": POINT_TOL_FACTOR},
         "methods": args.methods, "problems": args.problems, "resample": args.resample,
         "versions": _versions(),
@@ -210,6 +231,23 @@ def summarise(records: list[dict], args: argparse.Namespace, tols: dict[str, flo
         "exit_status": 1 if failures else 0,
         "cases": [{k: v for k, v in r.items() if k != "speeds"} for r in records],
     }
+
+
+def dp_gap_summary(records: list[dict]) -> dict | None:
+    """The DP heuristic's lap-time gap to the certified optimum over the lap cases."""
+    rows = [(r, r["results"]["lap/dp"]) for r in records if "lap/dp" in r["results"]]
+    rows = [(r, row) for r, row in rows if row.get("gap_to_optimum") is not None]
+    if not rows:
+        return None
+    gaps = np.array([row["gap_to_optimum"] for _, row in rows])
+    worst_rec, worst = max(rows, key=lambda x: x[1]["gap_to_optimum"])
+    return {"cases": len(rows), "worst": float(gaps.max()), "median": float(np.median(gaps)),
+            "worst_case": _case_name(worst_rec), "worst_deficit_mps": worst["max_deficit_mps"],
+            "worst_deficit_index": worst["max_deficit_index"],
+            "worst_deficit_distance_m": worst["max_deficit_distance_m"],
+            "per_case": [{"case": _case_name(r), "gap": row["gap_to_optimum"], "max_deficit_mps": row["max_deficit_mps"],
+                          "max_deficit_index": row["max_deficit_index"],
+                          "max_deficit_distance_m": row["max_deficit_distance_m"]} for r, row in rows]}
 
 
 def _config_name(rec: dict) -> str:
@@ -250,13 +288,20 @@ def summary_lines(summary: dict) -> list[str]:
     out = [f"{summary['n_cases']} cases, methods {','.join(summary['methods'])}, problems {','.join(summary['problems'])};"
            f" tolerances clarabel {summary['tolerances']['clarabel']:g}, ipopt {summary['tolerances']['ipopt']:g}"
            f" (per point x{summary['tolerances']['point_factor']:g})"]
-    out.append("worst relative disagreement with DP (v0 for max, worst point for time):")
+    out.append("worst relative disagreement with the reference (DP; on lap the certified optimum) "
+               "(v0 for max, worst point for time):")
     for key, w in summary["worst"].items():
         ok = summary["within_tolerance"][key]
         out.append(f"  {key:<28} {w['rel_diff']:.2e}  ({w['case']})  within tolerance: {ok['ok']}/{ok['total']}")
     for track, t in summary["dp0_per_track"].items():
         out.append(f"dp[0] on {track}: min {t['min_kmh']:.3f} km/h ({t['min_config']}), max {t['max_kmh']:.3f} km/h "
                    f"({t['max_config']}), mean {t['mean_kmh']:.3f} km/h over {t['cases']} configurations")
+    gap = summary.get("dp_gap")
+    if gap:
+        out.append(f"lap problem (§7, {summary['lap_model']}): DP gap to the certified optimum over {gap['cases']} "
+                   f"cases: worst {gap['worst']:.3e} ({gap['worst_case']}, largest deficit {gap['worst_deficit_mps']:.3f} "
+                   f"m/s at point {gap['worst_deficit_index']}, {gap['worst_deficit_distance_m']:.0f} m), median "
+                   f"{gap['median']:.3e}")
     for f in summary["failures"]:
         out.append(f"DISAGREES: {f['case']} [{f['problem']}/{f['method']}]: {f['reason']}")
     out.append(f"total time {summary['total_time_s']:.1f} s; exit status {summary['exit_status']}")
@@ -276,7 +321,7 @@ def write_csv(path: Path, summary: dict) -> None:
 
 
 def make_figures(out: Path, records: list[dict], configs: list[CarConfig], tracks: list[Track],
-                 problems: list[str]) -> list[Path]:
+                 problems: list[str], lap: dict[str, float] | None = None) -> list[Path]:
     import matplotlib
     matplotlib.use("Agg")
     from matplotlib.figure import Figure
@@ -299,6 +344,23 @@ def make_figures(out: Path, records: list[dict], configs: list[CarConfig], track
             top.set_title(f"{_config_name(rec)} on {track.name}: P_time {shown}")
             plot_differences(bottom, problem, speeds["dp"], {m: v for m, v in speeds.items() if m != "dp"})
             paths.append(save(fig, out / f"speed_{slug}.png"))
+        lap_speeds = rec["speeds"].get("lap", {})
+        ref = next((m for m in ("clarabel-direct", "clarabel") if m in lap_speeds), None)
+        if lap is not None and "dp" in lap_speeds and ref is not None:
+            lap_problem = build_problem(config, track, options_for("lap", config, lap))
+            s_m, opt, dpv = lap_problem.distance_m, np.array(lap_speeds[ref]) * KMH, np.array(lap_speeds["dp"]) * KMH
+            fig = Figure(figsize=(10, 5), layout="constrained")
+            ax = fig.subplots()
+            ax.plot(s_m, opt, lw=1.2, label=f"certified optimum ({ref})")
+            ax.plot(s_m, dpv, lw=1.0, ls="--", label="DP forward-backward")
+            ax.fill_between(s_m, dpv, opt, where=opt > dpv, color="tab:red", alpha=0.35, label="DP deficit")
+            ax.set_xlabel("distance [m]")
+            ax.set_ylabel("speed [km/h]")
+            ax.set_title(f"{_config_name(rec)} on {track.name}: lap problem (§7), DP gap "
+                         f"{rec['results']['lap/dp'].get('gap_to_optimum', float('nan')):.2e}")
+            ax.legend(fontsize=8)
+            ax.grid(alpha=0.3)
+            paths.append(save(fig, out / f"lap_gap_{slug}.png"))
         fig = Figure(figsize=(8, 7))
         ax = fig.subplots()
         lc = plot_track_map(ax, problem, track, dp_speed, limiting_index=rec.get("limiting_index"))
@@ -336,7 +398,7 @@ def write_markdown(path: Path, summary: dict, figures: list[Path]) -> None:
               + " | ".join(f"{m} worst point rel / lap rel" for m in summary["methods"] if m != "dp") + " |",
               "|---|---|---|---|" + "---|" * (len(summary["methods"]) - 1)]
     for rec in summary["cases"]:
-        for prob in ("time", "time-accel"):
+        for prob in ("time", "time-accel", "lap"):
             if f"{prob}/dp" not in rec["results"]:
                 continue
             cells = [_config_name(rec), rec["track"], prob, _fmt(rec["results"][f"{prob}/dp"]["lap_time_s"], ".4f")]
@@ -353,11 +415,14 @@ def write_markdown(path: Path, summary: dict, figures: list[Path]) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     t0 = time.perf_counter()
+    out = args.out or Path("results") / f"compare-{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}"
     try:
+        check_out_dir(out)
         configs, tracks = select_cases(args)
     except ApexError as exc:
         sys.stderr.write(f"compare.py: error: {exc}\n")
         return 2
+    lap = {"drag": args.drag_coeff, "power_w": args.power_kw * 1e3}
     from tqdm import tqdm
 
     tols = {"clarabel": args.tol_clarabel, "ipopt": args.tol_ipopt}
@@ -366,32 +431,39 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.jobs == 1:
         records = []
         for c, t in cases:
-            records.append(run_case(c, t, args.methods, args.problems, tols))
+            records.append(run_case(c, t, args.methods, args.problems, tols, lap))
             bar.update()
     else:
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-            futures = [pool.submit(run_case, c, t, args.methods, args.problems, tols) for c, t in cases]
+            futures = [pool.submit(run_case, c, t, args.methods, args.problems, tols, lap) for c, t in cases]
             records = []
             for f in futures:
                 records.append(f.result())
                 bar.update()
     bar.close()
-    out = args.out or Path("results") / f"compare-{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}"
     out.mkdir(parents=True, exist_ok=True)
-    figures = make_figures(out, records, configs, tracks, args.problems)
+    figures = make_figures(out, records, configs, tracks, args.problems, lap)
     summary = summarise(records, args, tols, time.perf_counter() - t0)
     summary["figures"] = [p.name for p in figures]
-    (out / "summary.json").write_text(json.dumps(summary, indent=2), encoding="utf-8")
+    summary = json_safe(summary)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False), encoding="utf-8")
     write_csv(out / "cases.csv", summary)
     write_markdown(out / "report.md", summary, figures)
-    if args.json:
-        print(json.dumps(summary, indent=2))
+    try:
+        _print_report(summary, out, args.json)
+    except BrokenPipeError:  # e.g. `compare.py --json | head`: the report files are written; stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return summary["exit_status"]
+
+
+def _print_report(summary: dict, out: Path, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(summary, indent=2, allow_nan=False))
     else:
         print("\n".join(case_table(summary)))
         print()
         print("\n".join(summary_lines(summary)))
         print(f"report: {out}/report.md")
-    return summary["exit_status"]
 
 
 if __name__ == "__main__":

@@ -1,10 +1,11 @@
 """P_max and P_time built directly for Clarabel: scipy.sparse matrices and an explicit cone list.
 
-The rows of formulations/convex.py (MODEL.md §5), without CVXPY's canonicalisation, for large n;
-the lateral row and the speed cap are merged into one bound row per point (see `build`).
+The rows of formulations/convex.py (MODEL.md §5, §7), without CVXPY's canonicalisation, for large
+n; the lateral row and the speed cap are merged into one bound row per point (see `build`).
 Clarabel solves  min ½xᵀPx + qᵀx  s.t.  A x + s = h,  s ∈ K.  Variables, in order:
-b (n, squared speed in SQ_UNIT); for P_time also r (n, r_i <= sqrt(b_i), speed in SPEED_UNIT_MPS)
-and t (segments, t_k >= 2 d_k / (r_from + r_to), seconds).
+b (n, squared speed in SQ_UNIT); when timed (P_time, or any power row) r (n, r_i <= sqrt(b_i), in
+SPEED_UNIT_MPS) and t (segments, t_k >= 2 d_k / (r_from + r_to), seconds); with combined grip the
+ellipse shares p (braking, segments) and, accel-limited, q (driving, segments).
 """
 from __future__ import annotations
 
@@ -14,30 +15,40 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from apexdp_opt.model import SpeedProblem, SpeedProfile
+from ..model import SpeedProblem, SpeedProfile
+from .common import (CLARABEL_SETTINGS, SPEED_UNIT_MPS, SQ_UNIT, affine, certificate, clarabel_status, classify,
+                     convex_verdict, relaxation_slack, status_message)
 
-from .common import CLARABEL_SETTINGS, SPEED_UNIT_MPS, SQ_UNIT, certificate, clarabel_status, status_message
+Entries = list[tuple[np.ndarray, np.ndarray, "np.ndarray | float"]]
 
 
 class _Rows:
-    """Accumulates sparse rows (A x + s = h) block by block, remembering where each block sits."""
+    """Accumulates sparse rows (A x + s = h) block by block with their cones, remembering where
+    each block sits. Blocks must be added zero cone first, then nonnegative, then second-order."""
 
     def __init__(self) -> None:
         self.rows: list[np.ndarray] = []
         self.cols: list[np.ndarray] = []
         self.vals: list[np.ndarray] = []
         self.rhs: list[np.ndarray] = []
+        self.cones: list = []
         self.count = 0
         self.where: dict[str, slice] = {}
 
-    def add(self, name: str, n_rows: int, entries: list[tuple[np.ndarray, np.ndarray, np.ndarray | float]],
-            rhs: np.ndarray | float) -> None:
-        """entries: (local row, column, value) triplets; rhs broadcast to n_rows."""
+    def add(self, name: str, n_rows: int, entries: Entries, rhs: np.ndarray | float, cone: str = "nonneg") -> None:
+        """entries: (local row, column, value) triplets; rhs broadcast to n_rows; cone 'zero',
+        'nonneg' or 'soc3' (n_rows / 3 cones of dimension 3)."""
         for r, c, v in entries:
             self.rows.append(self.count + np.asarray(r))
             self.cols.append(np.asarray(c))
             self.vals.append(np.broadcast_to(np.asarray(v, dtype=float), np.shape(r)))
         self.rhs.append(np.broadcast_to(np.asarray(rhs, dtype=float), (n_rows,)))
+        if cone == "soc3":
+            self.cones += [clarabel.SecondOrderConeT(3)] * (n_rows // 3)
+        elif self.cones and isinstance(self.cones[-1], clarabel.NonnegativeConeT) and cone == "nonneg":
+            self.cones[-1] = clarabel.NonnegativeConeT(self.cones[-1].dim + n_rows)
+        else:
+            self.cones.append(clarabel.ZeroConeT(n_rows) if cone == "zero" else clarabel.NonnegativeConeT(n_rows))
         self.where[name] = slice(self.count, self.count + n_rows)
         self.count += n_rows
 
@@ -47,51 +58,89 @@ class _Rows:
         return a, np.concatenate(self.rhs)
 
 
+def _layout(problem: SpeedProblem, kind: str) -> dict[str, int]:
+    """First column of each variable block (absent blocks are not in the dict) and the total."""
+    n, m = problem.n, len(problem.segment_length_m)
+    cols, at = {"b": 0}, n
+    blocks = []
+    if kind == "time" or problem.has_power:
+        blocks += [("r", n), ("t", m)]
+    if problem.options.combined_grip:
+        blocks.append(("p", m))
+        if problem.options.accel_limited:
+            blocks.append(("q", m))
+    for name, size in blocks:
+        cols[name], at = at, at + size
+    cols["total"] = at
+    return cols
+
+
 def build(problem: SpeedProblem, kind: str) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray, list, dict]:
     """(P, q, A, h, cones, row blocks) for Clarabel."""
     n, m = problem.n, len(problem.segment_length_m)
-    i, j, seg = problem.seg_from, problem.seg_to, np.arange(m)
-    pts = np.arange(n)
-    n_vars = n if kind == "max" else 2 * n + m
-    r_col, t_col = n, 2 * n  # first columns of r and t
+    i, j, seg, pts = problem.seg_from, problem.seg_to, np.arange(m), np.arange(n)
+    col = _layout(problem, kind)
+    combined, accel = problem.options.combined_grip, problem.options.accel_limited
+    # the §7 rows' coefficients, read off the problem's arithmetic: longitudinal 2dF/m = ci b_i + cj b_j
+    _, (ci, cj) = affine(problem.longitudinal_m2ps2, 2)
+    n0, (n1,) = affine(lambda x: problem.normal_load_ratio(SQ_UNIT * x), 1)
+    _, (y1,) = affine(lambda x: problem.lateral_load_ratio(SQ_UNIT * x, problem.curvature_per_m), 1)
+    long_plus = [(seg, i, ci), (seg, j, cj)]
+    long_minus = [(seg, i, -ci), (seg, j, -cj)]
     rows = _Rows()
-    n_zero = 0
     if problem.options.start == "exactly":
-        rows.add("start", 1, [(np.array([0]), np.array([0]), 1.0)], problem.start_bound_sq / SQ_UNIT)
-        n_zero = 1
+        rows.add("start", 1, [(np.array([0]), np.array([0]), 1.0)], problem.start_bound_sq / SQ_UNIT, "zero")
     # lateral and cap in one row per point: b_i <= L_i² (the lateral row divided by its positive
     # coefficient kappa_i - mu C/m, then the minimum with V_cap²): n rows instead of n + corners
     rows.add("bound", n, [(pts, pts, 1.0)], problem.local_limit_mps() ** 2 / SQ_UNIT)
-    if kind == "max":
-        rows.add("lower", n, [(pts, pts, -1.0)], 0.0)  # for P_time, b >= r² >= 0 follows from the cone
-    # braking: b_i - b_{i+1} <= 2 beta d_i
-    rows.add("braking", m, [(seg, i, 1.0), (seg, j, -1.0)], problem.braking_rhs_m2ps2 / SQ_UNIT)
-    if problem.options.accel_limited:
-        # acceleration: b_{i+1} - b_i <= 2 alpha d_i
-        rows.add("accel", m, [(seg, j, 1.0), (seg, i, -1.0)], problem.accel_rhs_m2ps2 / SQ_UNIT)
+    if "r" not in col:
+        rows.add("lower", n, [(pts, pts, -1.0)], 0.0)  # with r, b >= r² >= 0 follows from the cone
+    if not combined:
+        # braking: -2dF/m <= 2 beta d   (no drag: b_i - b_{i+1} <= 2 beta d_i)
+        rows.add("braking", m, long_minus, problem.braking_rhs_m2ps2 / SQ_UNIT)
+        if accel:
+            # driving: 2dF/m <= 2 alpha d
+            rows.add("accel", m, long_plus, problem.accel_rhs_m2ps2 / SQ_UNIT)
+    else:
+        # braking within the ellipse share p_k >= 0: -2dF/m <= 2 beta d p_k
+        rows.add("braking", m, long_minus + [(seg, col["p"] + seg, -problem.braking_rhs_m2ps2 / SQ_UNIT)], 0.0)
+        rows.add("brake_share", m, [(seg, col["p"] + seg, -1.0)], 0.0)
+        if accel:
+            rows.add("accel", m, long_plus + [(seg, col["q"] + seg, -problem.accel_rhs_m2ps2 / SQ_UNIT)], 0.0)
+            rows.add("drive_share", m, [(seg, col["q"] + seg, -1.0)], 0.0)
+    if problem.has_power:
+        # power: F_k d_k <= P t_k, i.e. 2dF/m - 2 P t_k / m <= 0
+        rows.add("power", m, long_plus + [(seg, col["t"] + seg, -problem.power_rhs_m2ps2(1.0) / SQ_UNIT)], 0.0)
     if problem.options.start == "at_most":
         rows.add("start", 1, [(np.array([0]), np.array([0]), 1.0)], problem.start_bound_sq / SQ_UNIT)
-    n_nonneg = rows.count - n_zero
-    cones = ([clarabel.ZeroConeT(n_zero)] if n_zero else []) + [clarabel.NonnegativeConeT(n_nonneg)]
-    q = np.zeros(n_vars)
+    q = np.zeros(col["total"])
     if kind == "max":
         q[0] = -1.0  # maximise b_0
     else:
+        q[col["t"]:col["t"] + m] = 1.0
+    if "r" in col:
         # r_i² <= b_i:  ||(2 r_i, b_i - 1)|| <= b_i + 1   (slack = (b+1, 2r, b-1))
         three = 3 * pts
-        rows.add("sqrt", 3 * n, [(three, pts, -1.0), (three + 1, r_col + pts, -2.0), (three + 2, pts, -1.0)],
-                 np.tile([1.0, 0.0, -1.0], n))
+        rows.add("sqrt", 3 * n, [(three, pts, -1.0), (three + 1, col["r"] + pts, -2.0), (three + 2, pts, -1.0)],
+                 np.tile([1.0, 0.0, -1.0], n), "soc3")
         # t_k (r_i + r_j) >= w_k = 2 d_k / SPEED_UNIT:  ||(2 sqrt(w_k), t_k - u_k)|| <= t_k + u_k
         w = 2.0 * problem.segment_length_m / SPEED_UNIT_MPS
-        three = 3 * seg
-        rows.add("time", 3 * m, [(three, t_col + seg, -1.0), (three, r_col + i, -1.0), (three, r_col + j, -1.0),
-                                 (three + 2, t_col + seg, -1.0), (three + 2, r_col + i, 1.0),
-                                 (three + 2, r_col + j, 1.0)],
-                 np.column_stack([np.zeros(m), 2.0 * np.sqrt(w), np.zeros(m)]).ravel())
-        cones += [clarabel.SecondOrderConeT(3)] * (n + m)
-        q[t_col:] = 1.0
-    a, h = rows.matrix(n_vars)
-    return sp.csc_matrix((n_vars, n_vars)), q, a, h, cones, rows.where
+        t_at, r_at, three = col["t"], col["r"], 3 * seg
+        rows.add("time", 3 * m, [(three, t_at + seg, -1.0), (three, r_at + i, -1.0), (three, r_at + j, -1.0),
+                                 (three + 2, t_at + seg, -1.0), (three + 2, r_at + i, 1.0),
+                                 (three + 2, r_at + j, 1.0)],
+                 np.column_stack([np.zeros(m), 2.0 * np.sqrt(w), np.zeros(m)]).ravel(), "soc3")
+    if combined:
+        # ||(share_k, Y/(mu m g))|| <= N/(m g), at the exit j (braking) and the entry i (driving)
+        for name, share, at in (("brake_ellipse", "p", j), ("drive_ellipse", "q", i)):
+            if share not in col:
+                continue
+            three = 3 * seg
+            rows.add(name, 3 * m, [(three, at, -float(n1)), (three + 1, col[share] + seg, -1.0),
+                                   (three + 2, at, -y1[at])],
+                     np.column_stack([np.full(m, float(n0)), np.zeros(m), np.zeros(m)]).ravel(), "soc3")
+    a, h = rows.matrix(col["total"])
+    return sp.csc_matrix((col["total"], col["total"])), q, a, h, rows.cones, rows.where | {"columns": col}
 
 
 def solve_direct(problem: SpeedProblem, kind: str = "time", settings: dict | None = None) -> SpeedProfile:
@@ -110,17 +159,21 @@ def solve_direct(problem: SpeedProblem, kind: str = "time", settings: dict | Non
     sol = solver.solve()
     solve_t = time.perf_counter() - t1
     raw = str(sol.status)
-    status = clarabel_status(raw)
+    status = classify(problem, clarabel_status(raw))
     common = dict(build_time_s=build_t, solve_time_s=solve_t, solver_status=raw, iterations=int(sol.iterations),
                   primal_residual=float(sol.r_prim), dual_residual=float(sol.r_dual))
     message = status_message(problem, status, raw, "clarabel (direct)")
     if status != "solved":
-        return SpeedProfile("clarabel-direct", kind, status, message, None, None, **common)
+        return SpeedProfile.of(problem, "clarabel-direct", kind, status, message, **common)  # type: ignore[arg-type]
     x, z = np.asarray(sol.x), np.asarray(sol.z)
     speed = SPEED_UNIT_MPS * np.sqrt(np.maximum(x[: problem.n], 0.0))
     extras = {}
-    if kind == "max":
+    if kind == "max" and not problem.has_extensions:
         extras["certificate"] = certificate(problem, z[where["bound"]], z[where["braking"]])
+    col = where["columns"]
+    t = x[col["t"]:col["t"] + len(problem.segment_length_m)] if "t" in col else None
+    slack = relaxation_slack(problem, kind, speed, t)
+    certified, verdict = convex_verdict(problem, kind, slack)
     objective = float(speed[0]) if kind == "max" else float(sol.obj_val)
-    return SpeedProfile("clarabel-direct", kind, status, message, speed, problem.lap_time_s(speed),
-                        objective=objective, extras=extras, **common)
+    return SpeedProfile.of(problem, "clarabel-direct", kind, status, f"{message}; {verdict}", speed,  # type: ignore[arg-type]
+                           objective=objective, extras=extras, relaxation_slack=slack, certified=certified, **common)

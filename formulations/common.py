@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from apexdp_opt.dp import limiting_indices
-from apexdp_opt.model import SpeedProblem, Status
+from ..dp import limiting_indices
+from ..model import SpeedProblem, Status
 
 # Speeds in units of 30 m/s (b in (30 m/s)²): b lies in [0, 100] (the cap is 300 m/s), which
 # keeps the rotated-cone rows (b + 1, 2 r, b - 1) well conditioned. Measured with the direct path
@@ -32,18 +32,71 @@ CLARABEL_STATUS: dict[str, Status] = {
 }
 
 
+# A certified optimum (MODEL.md §7): Clarabel Solved and the power row's time relaxation tight to this.
+CERTIFY_SLACK = 1e-7
+
+
 def clarabel_status(raw: str) -> Status:
     return CLARABEL_STATUS.get(raw, "failed")
+
+
+def classify(problem: SpeedProblem, status: Status) -> Status:
+    """b = 0 satisfies every row unless the start speed is fixed: a solver's 'infeasible' on any
+    other problem is its own failure, not a property of the problem."""
+    return "failed" if status == "infeasible" and problem.options.start != "exactly" else status
 
 
 def status_message(problem: SpeedProblem, status: Status, raw: str, solver: str) -> str:
     if status == "solved":
         return f"{solver}: {raw}"
-    if status == "infeasible" and problem.options.start == "exactly":
+    if status == "infeasible":
         return f"{INFEASIBLE_START} ({solver} status {raw})"
     if status == "inaccurate":
         return f"{solver} returned {raw}: inaccurate, not counted as a solution"
+    if raw in ("Infeasible_Problem_Detected", "PrimalInfeasible", "AlmostPrimalInfeasible", "infeasible",
+               "infeasible_inaccurate"):
+        return f"{solver} failed: it reported {raw} on a problem that b = 0 always satisfies"
     return f"{solver} failed with status {raw}"
+
+
+def affine(fn, n_args: int) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(constant, [coefficient of each argument]) of a function that is affine in its arguments,
+    read off by evaluating it at 0 and at each unit vector: how the convex builds translate the
+    SpeedProblem's §7 arithmetic into rows without restating it."""
+    zero = [0.0] * n_args
+    c0 = np.asarray(fn(*zero), dtype=float)
+    coeffs = []
+    for k in range(n_args):
+        unit = list(zero)
+        unit[k] = 1.0
+        coeffs.append(np.asarray(fn(*unit), dtype=float) - c0)
+    return c0, coeffs
+
+
+def relaxation_slack(problem: SpeedProblem, kind: str, speed_mps: np.ndarray, time_s: np.ndarray | None) -> float:
+    """How far the convex optimum is from solving the exact §7 problem (0: exact; MODEL.md §7).
+
+    P_time: max_k (t_k - 2 d_k/(v_i+v_j)) / t_k, the time cones' looseness where the power row
+    uses t_k. P_max (t_k is free there): the exact power row's largest relative violation at the
+    returned speeds. 0 without a power row: no relaxation at all."""
+    if not problem.has_power or time_s is None:
+        return 0.0
+    i, j = problem.seg_from, problem.seg_to
+    exact = problem.segment_time_s(speed_mps[i], speed_mps[j])
+    if kind == "time":
+        return float(np.max((time_s - exact) / time_s))
+    b = speed_mps**2
+    work = problem.longitudinal_m2ps2(b[i], b[j])
+    allowed = problem.power_rhs_m2ps2(exact)
+    return float(max(0.0, np.max((work - allowed) / np.maximum(allowed, 1e-300))))
+
+
+def convex_verdict(problem: SpeedProblem, kind: str, slack: float) -> tuple[bool, str]:
+    """(certified, message suffix) for a solved convex result."""
+    if slack <= CERTIFY_SLACK:
+        return True, "certified global optimum" if problem.has_power else "global optimum (no relaxation)"
+    bound = "lower" if kind == "time" else "upper"
+    return False, f"relaxation slack {slack:.2e} > {CERTIFY_SLACK:g}: {bound} bound only, not certified"
 
 
 def certificate(problem: SpeedProblem, bound_dual: np.ndarray, braking_dual: np.ndarray) -> dict:

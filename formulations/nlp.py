@@ -1,12 +1,11 @@
 """P_max and P_time in speed variables v, with the nonlinear downforce lateral condition,
-written with CasADi whole-vector expressions and solved by IPOPT (MUMPS). MODEL.md §6.
+written with CasADi whole-vector expressions and solved by IPOPT (MUMPS). MODEL.md §6, §7.
 
-Optional extensions (off unless the SpeedOptions ask): aero drag k v², a power limit P, and
-combined grip (friction ellipse on the tyre force, MODEL.md §7).
-With force F on segment i->j and drag at the segment's mean squared speed,
-    m (v_j² - v_i²) / (2 d) = F - k (v_i² + v_j²) / 2,   -m beta <= F <= m alpha,   F v_i <= P,
-which the DP's extension steps (apexdp_opt.dp.extension_steps) use too. With k = 0 and no P the
-row is exactly  v_j² - v_i² in [-2 beta d, 2 alpha d].
+The §7 rows (drag, combined grip, power) come from the SpeedProblem's own arithmetic, evaluated
+on CasADi expressions: longitudinal 2dF/m = v_j²(1 + delta) - v_i²(1 - delta), braking
+-2dF/m <= 2 beta d and driving 2dF/m <= 2 alpha d, or with combined grip the friction ellipse at
+the exit (braking) and entry (driving), and power F d <= P t with t = 2d/(v_i + v_j) exactly.
+Without extensions the rows are exactly  v_j² - v_i² in [-2 beta d, 2 alpha d].
 """
 from __future__ import annotations
 
@@ -15,10 +14,9 @@ import time
 import casadi as ca
 import numpy as np
 
-from apexdp_opt.dp import greatest_profile_sq
-from apexdp_opt.model import G_MPS2, SpeedProblem, SpeedProfile
-
-from .common import SPEED_UNIT_MPS, status_message
+from ..dp import greatest_profile_sq
+from ..model import G_MPS2, SpeedProblem, SpeedProfile
+from .common import SPEED_UNIT_MPS, classify, status_message
 
 SPEED_FLOOR_MPS = 1e-2  # keeps 2d/(v_i + v_j) finite
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
@@ -35,43 +33,37 @@ IPOPT_STATUS = {"Solve_Succeeded": "solved", "Solved_To_Acceptable_Level": "inac
 def formulate(problem: SpeedProblem, kind: str) -> tuple[dict, dict]:
     """The NLP {x, f, g} in v / SPEED_UNIT_MPS and its bounds {lbx, ubx, lbg, ubg}."""
     n, i, j = problem.n, problem.seg_from, problem.seg_to
-    d, m, k = problem.segment_length_m, problem.mass_kg, problem.options.drag_coeff_kg_per_m
+    d, m = problem.segment_length_m, problem.mass_kg
+    kappa, nseg = problem.curvature_per_m, len(d)
     corner = np.flatnonzero(problem.cornering)
     x = ca.MX.sym("v", n)
     v = SPEED_UNIT_MPS * x
     v2 = v**2
     vi, vj = v[list(i)], v[list(j)]
     g, lbg, ubg = [], [], []
+
+    def row(expr, lower, upper) -> None:
+        g.append(expr)
+        lbg.append(np.broadcast_to(lower, (expr.shape[0],)))
+        ubg.append(np.broadcast_to(upper, (expr.shape[0],)))
+
     # lateral with downforce, nonlinear form: m v² kappa <= mu (m g + C v²)
     vc2 = v2[list(corner)]
-    g.append(m * vc2 * problem.curvature_per_m[corner] - problem.grip * problem.downforce_coeff_kg_per_m * vc2)
-    lbg.append(np.full(len(corner), -np.inf))
-    ubg.append(np.full(len(corner), problem.grip * m * G_MPS2))
-    # longitudinal: v_j² - v_i² (+ drag term) = 2 d F / m, F the tyre force
-    longitudinal = vj**2 - vi**2 + k * d * (vi**2 + vj**2) / m
+    row(m * vc2 * kappa[corner] - problem.grip * problem.downforce_coeff_kg_per_m * vc2, -np.inf,
+        problem.grip * m * G_MPS2)
+    longitudinal = problem.longitudinal_m2ps2(vi**2, vj**2)  # 2 d F / m
     if not problem.options.combined_grip:
-        # in [-2 beta d, 2 alpha d]
-        g.append(longitudinal)
-        lbg.append(-problem.braking_rhs_m2ps2)
-        ubg.append(problem.accel_rhs_m2ps2 if problem.options.accel_limited else np.full(len(d), np.inf))
+        row(longitudinal, -problem.braking_rhs_m2ps2,
+            problem.accel_rhs_m2ps2 if problem.options.accel_limited else np.inf)
     else:
-        # friction ellipse: (F⁺ / (m alpha s_i))² + r_i² <= 1 and (F⁻ / (m beta s_j))² + r_j² <= 1
-        accel_share = longitudinal / (2 * d * problem.accel_mps2 * problem.grip_scale(vi**2))
-        brake_share = -longitudinal / (2 * d * problem.braking_decel_mps2 * problem.grip_scale(vj**2))
-        r_i = problem.lateral_usage(vi**2, problem.curvature_per_m[i])
-        r_j = problem.lateral_usage(vj**2, problem.curvature_per_m[j])
-        rows = [ca.fmax(0, brake_share) ** 2 + r_j**2]
+        brake_use = ca.fmax(0, -longitudinal) / (2 * d)  # braking deceleration the tyre provides [m/s²]
+        row(problem.ellipse_excess(brake_use, problem.braking_decel_mps2, vj**2, kappa[j]), -np.inf, 0.0)
         if problem.options.accel_limited:
-            rows.append(ca.fmax(0, accel_share) ** 2 + r_i**2)
-        for row in rows:
-            g.append(row)
-            lbg.append(np.full(len(d), -np.inf))
-            ubg.append(np.ones(len(d)))
-    if problem.options.accel_limited and problem.options.power_w is not None:
-        # power: F v_i <= P with F = m · longitudinal / (2 d)
-        g.append(longitudinal * vi)
-        lbg.append(np.full(len(d), -np.inf))
-        ubg.append(2 * d * problem.options.power_w / m)
+            drive_use = ca.fmax(0, longitudinal) / (2 * d)
+            row(problem.ellipse_excess(drive_use, problem.accel_mps2, vi**2, kappa[i]), -np.inf, 0.0)
+    if problem.has_power:
+        # F d <= P t with t = 2d/(v_i + v_j):  longitudinal·(v_i + v_j) <= power_rhs(2 d)
+        row(longitudinal * (vi + vj), -np.inf, problem.power_rhs_m2ps2(2 * d) + np.zeros(nseg))
     lbx = np.full(n, SPEED_FLOOR_MPS / SPEED_UNIT_MPS)
     ubx = np.full(n, problem.speed_cap_mps / SPEED_UNIT_MPS)
     if problem.start_bound_sq is not None:
@@ -79,7 +71,9 @@ def formulate(problem: SpeedProblem, kind: str) -> tuple[dict, dict]:
         ubx[0] = min(ubx[0], v0)
         if problem.options.start == "exactly":
             lbx[0] = v0
-    f = -x[0] if kind == "max" else ca.sum1(2 * d / (vi + vj))
+    if np.any(lbx > ubx):
+        lbx = np.minimum(lbx, ubx)  # a start slower than the floor: the floor yields to it
+    f = -x[0] if kind == "max" else ca.sum1(problem.segment_time_s(vi, vj))
     return {"x": x, "f": f, "g": ca.vertcat(*g)}, {"lbx": lbx, "ubx": ubx, "lbg": np.concatenate(lbg),
                                                       "ubg": np.concatenate(ubg)}
 
@@ -113,7 +107,7 @@ def solve_nlp(problem: SpeedProblem, kind: str = "time", warm_start: bool = Fals
     solve_t = time.perf_counter() - t1
     stats = solver.stats()
     raw = str(stats["return_status"])
-    status = IPOPT_STATUS.get(raw, "failed")
+    status = classify(problem, IPOPT_STATUS.get(raw, "failed"))  # type: ignore[arg-type]
     g = np.asarray(sol["g"]).ravel()
     x = np.asarray(sol["x"]).ravel()
     violation = max(_violation(g, bounds["lbg"], bounds["ubg"]), _violation(x, bounds["lbx"], bounds["ubx"]))
@@ -122,8 +116,8 @@ def solve_nlp(problem: SpeedProblem, kind: str = "time", warm_start: bool = Fals
                   objective=float(sol["f"]), extras={"warm_start": warm_start, "constraint_violation": violation})
     message = status_message(problem, status, raw, "ipopt")
     if status != "solved":
-        return SpeedProfile("ipopt", kind, status, message, None, None, **common)
+        return SpeedProfile.of(problem, "ipopt", kind, status, message, **common)  # type: ignore[arg-type]
     speed = SPEED_UNIT_MPS * x
     if kind == "max":
         common["objective"] = float(speed[0])
-    return SpeedProfile("ipopt", kind, status, message, speed, problem.lap_time_s(speed), **common)
+    return SpeedProfile.of(problem, "ipopt", kind, status, message, speed, **common)  # type: ignore[arg-type]

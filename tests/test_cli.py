@@ -41,7 +41,8 @@ def test_safe_speed_json_and_simulate_20_kmh_above_fails(capsys):
     (["safe-speed", "--track", "Highway", "--car", "Zonda"], "unknown car 'Zonda'; valid: Aston Martin DB11"),
     (["safe-speed", "--track", "Highway", "--car", "BMW", "--tires", "Wet"], "valid: Main, Slick"),
     (["safe-speed", "--racing-line", "/no/such/file.txt", "--car", "BMW"], "/no/such/file.txt: file not found"),
-    (["simulate", "--track", "Highway", "--car", "BMW", "--speed-kmh", "-5"], "initial speed must be >= 0"),
+    (["simulate", "--track", "Highway", "--car", "BMW", "--speed-kmh", "-5"],
+     "argument --speed-kmh: must be a finite number >= 0, got '-5'"),
     (["safe-speed", "--track", "Highway"], "--car is required"),
     (["safe-speed", "--bogus"], "unrecognized arguments"),
 ])
@@ -52,17 +53,6 @@ def test_bad_input_exits_2_with_one_line(capsys, args, fragment):
         code = exc.code
     err = capsys.readouterr().err
     assert code == 2 and fragment in err and err.count("\n") == 1 and "Traceback" not in err
-
-
-def test_solver_extension_mismatch_and_infeasible_start(capsys):
-    code, _, err = run(capsys, "safe-speed", "--track", "Highway", "--car", "BMW", "--method", "clarabel",
-                       "--drag-coeff", "0.4")
-    assert code == 2 and "no convex formulation" in err
-    code, out, _ = run(capsys, "safe-speed", "--track", "Highway", "--car", "BMW", "--method", "clarabel-direct",
-                       "--initial-speed-kmh", "300", "--json")
-    rec = json.loads(out)
-    assert code == 1 and rec["status"] == "infeasible" and rec["dp0_mps"] is None
-    assert rec["message"].startswith("infeasible: initial speed above the maximum safe speed")
 
 
 def test_bad_points_file_through_the_console_script(tmp_path):

@@ -4,8 +4,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 
 from apexdp_opt import SpeedOptions, build_problem, solve
-from formulations.clarabel_direct import solve_direct
-from formulations.common import clarabel_status
+from apexdp_opt.formulations.clarabel_direct import solve_direct
+from apexdp_opt.formulations.common import clarabel_status
 from conftest import all_cases, problems
 
 CONVEX = ["clarabel", "clarabel-direct"]

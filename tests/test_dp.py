@@ -126,8 +126,12 @@ def test_drag_slows_acceleration_and_helps_braking():
     assert ad(900.0, 0) < ap(900.0, 0) and bd(900.0, 0) > bp(900.0, 0)
     power = build_problem(car(), Track("s", xy), SpeedOptions(accel_limited=True, power_w=100e3))
     _, apow = extension_steps(power)
-    # at 50 m/s, P/v = 2 kN < m alpha = 12 kN: the gain is 2 d P / (m v)
-    assert apow(2500.0, 0) == pytest.approx(2500.0 + 2 * 100 * 100e3 / (1500 * 50), rel=1e-12)
+    # from 50 m/s over d = 100 m the average-power row F d <= P t binds (m alpha would allow far
+    # more): (x² - 2500)(50 + x) m / (2 d) = 2 P, a cubic in x = v_j; its real root, by numpy
+    m, d, p_w = 1500.0, 100.0, 100e3
+    roots = np.roots([1.0, 50.0, -2500.0, -2500.0 * 50 - 4 * p_w * d / m])
+    x = max(r.real for r in roots if abs(r.imag) < 1e-9)
+    assert apow(2500.0, 0) == pytest.approx(x * x, rel=1e-14)
 
 
 @settings(max_examples=40)

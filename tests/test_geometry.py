@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from apexdp_opt import SpeedOptions, Track, build_problem
-from apexdp_opt.geometry import curvature_per_m, lateral_offset_m, resample, segment_lengths_m
+from apexdp_opt.geometry import line_defect, curvature_per_m, lateral_offset_m, resample, segment_lengths_m
 from conftest import car
 
 
@@ -24,10 +24,11 @@ def test_curvature_of_right_isoceles_triangle_by_hand():
     assert curvature_per_m(xy, closed=False)[1] == pytest.approx(math.sqrt(2), rel=1e-15)
 
 
-def test_collinear_and_degenerate_points_have_zero_curvature():
-    xy = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [2.0, 0.0], [3.0, 1.0]])
-    kappa = curvature_per_m(xy, closed=False)
-    assert kappa[1] == 0 and kappa[2] == 0 and kappa[3] == 0  # straight; duplicate neighbour (side <= EPS)
+def test_collinear_points_have_zero_curvature_and_repeats_are_rejected():
+    xy = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 1.0]])
+    assert curvature_per_m(xy, closed=False)[1] == 0
+    repeated = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [2.0, 0.0], [3.0, 1.0]])
+    assert line_defect(repeated, closed=False) == (3, "point repeats the previous one (within 1e-09 m)")
 
 
 def test_closed_lap_uses_wrapped_neighbours_and_closing_segment():

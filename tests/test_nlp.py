@@ -6,8 +6,8 @@ from hypothesis import HealthCheck, given, settings
 
 from apexdp_opt import SpeedOptions, build_problem, solve
 from apexdp_opt.dp import greatest_profile_sq
-from formulations.common import SPEED_UNIT_MPS
-from formulations.nlp import formulate
+from apexdp_opt.formulations.common import SPEED_UNIT_MPS
+from apexdp_opt.formulations.nlp import formulate
 from conftest import all_cases, problems
 
 VARIANTS = [SpeedOptions(), SpeedOptions(accel_limited=True), SpeedOptions(closed=True),
@@ -79,7 +79,7 @@ def test_lateral_usage_is_one_on_the_local_limit(assets):
     corner = p.cornering & (p.local_limit_mps() < p.speed_cap_mps)
     np.testing.assert_allclose(p.lateral_usage(b[corner], p.curvature_per_m[corner]), 1.0, rtol=1e-12)
     # normal load over weight, by hand: C = 2 kg/m, m = 1500 kg, v = 30 m/s
-    assert p.grip_scale(900.0) == pytest.approx(1 + 2 * 900 / (1500 * 9.81), rel=1e-15)
+    assert p.normal_load_ratio(900.0) == pytest.approx(1 + 2 * 900 / (1500 * 9.81), rel=1e-15)
 
 
 def test_combined_grip_nlp_solves_and_is_not_slower_than_the_dp_on_fine_open_lines(assets):

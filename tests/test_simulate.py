@@ -1,6 +1,8 @@
 """Forward simulation (MODEL.md §4)."""
 import numpy as np
 import pytest
+
+from apexdp_opt.errors import ModelError
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -51,5 +53,6 @@ def test_frames_carry_every_field_and_the_physics(assets):
 
 def test_negative_speed_is_rejected(assets):
     p = build_problem(assets.configurations()[0], assets.tracks[0])
-    with pytest.raises(ValueError):
-        simulate(p, -1.0)
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ModelError, match="initial speed must be a finite number >= 0"):
+            simulate(p, bad)

@@ -1,0 +1,205 @@
+"""Compiled DP passes (numba, cached on disk). The same arithmetic, in the same order, as the
+reference loops and steps of apexdp_opt.dp, which stay the readable definition.
+
+A loop needs no prefix sums, so it is exact at any scale (no (U + S) - S cancellation) and needs
+no extended precision; the linear passes keep their loop-carried chain to one add and one min.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+NEWTON_ITERATIONS = 60  # the power root converges in < 10; the cap only guards a NaN input
+SETTLE_REL = 1e-14  # a closed lap's forward pass is settled when its start value moves less
+
+
+@njit(cache=True)
+def _argmin(a: np.ndarray) -> int:
+    k = 0
+    for i in range(1, a.shape[0]):
+        if a[i] < a[k]:
+            k = i
+    return k
+
+
+@njit(cache=True)
+def _backward_linear_into(u: np.ndarray, c: np.ndarray, closed: bool, out: np.ndarray) -> None:
+    n = u.shape[0]
+    last = _argmin(u) if closed else n - 1
+    nxt = u[last]
+    out[last] = nxt
+    for i in range(last - 1, -1, -1):
+        v = nxt + c[i]
+        nxt = u[i] if u[i] < v else v
+        out[i] = nxt
+    if closed:  # on round: point n-1 brakes into point 0, then down to last + 1
+        for i in range(n - 1, last, -1):
+            v = nxt + c[i]
+            nxt = u[i] if u[i] < v else v
+            out[i] = nxt
+
+
+@njit(cache=True)
+def _forward_linear_into(bnd: np.ndarray, a: np.ndarray, closed: bool, out: np.ndarray) -> None:
+    n = bnd.shape[0]
+    first = _argmin(bnd) if closed else 0
+    prev = bnd[first]
+    out[first] = prev
+    for i in range(first + 1, n):
+        v = prev + a[i - 1]
+        prev = bnd[i] if bnd[i] < v else v
+        out[i] = prev
+    if closed:  # on round: point n-1 drives into point 0, then up to first - 1
+        for i in range(0, first):
+            v = prev + a[i - 1 if i > 0 else n - 1]
+            prev = bnd[i] if bnd[i] < v else v
+            out[i] = prev
+
+
+@njit(cache=True)
+def backward_linear(u: np.ndarray, c: np.ndarray, closed: bool) -> np.ndarray:
+    out = np.empty_like(u)
+    _backward_linear_into(u, c, closed, out)
+    return out
+
+
+@njit(cache=True)
+def forward_linear(bnd: np.ndarray, a: np.ndarray, closed: bool) -> np.ndarray:
+    out = np.empty_like(bnd)
+    _forward_linear_into(bnd, a, closed, out)
+    return out
+
+
+@njit(cache=True)
+def limiting_linear(u: np.ndarray, c: np.ndarray, closed: bool) -> np.ndarray:
+    """lim[i] = i where U_i <= B_{i+1} + c_i (the point is its own limit, nearest first), else lim[i+1]."""
+    n = u.shape[0]
+    lim = np.empty(n, dtype=np.int64)
+    last = _argmin(u) if closed else n - 1
+    nxt, who = u[last], last
+    lim[last] = last
+    for i in range(last - 1, -1, -1):
+        v = nxt + c[i]
+        if u[i] <= v:
+            nxt, who = u[i], i
+        else:
+            nxt = v
+        lim[i] = who
+    if closed:
+        for i in range(n - 1, last, -1):
+            v = nxt + c[i]
+            if u[i] <= v:
+                nxt, who = u[i], i
+            else:
+                nxt = v
+            lim[i] = who
+    return lim
+
+
+@njit(parallel=True, cache=True)
+def batch_linear(upper: np.ndarray, beta: np.ndarray, alpha: np.ndarray, d: np.ndarray,
+                 closed: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Backward and forward passes of many configurations on one geometry (rows of `upper`);
+    alpha < 0 means no acceleration limit (forward = backward)."""
+    p_count, n = upper.shape
+    backward = np.empty_like(upper)
+    forward = np.empty_like(upper)
+    m = d.shape[0]
+    for p in prange(p_count):
+        c = np.empty(m)
+        for k in range(m):
+            c[k] = 2.0 * beta[p] * d[k]
+        _backward_linear_into(upper[p], c, closed, backward[p])
+        if alpha[p] < 0:
+            forward[p] = backward[p]
+        else:
+            for k in range(m):
+                c[k] = 2.0 * alpha[p] * d[k]
+            _forward_linear_into(backward[p], c, closed, forward[p])
+    return backward, forward
+
+
+# --- MODEL.md §7 steps (see apexdp_opt.dp.extension_steps) -----------------------------------
+@njit(cache=True)
+def _ellipse(limit: float, b: float, kappa: float, downforce: float, weight: float, grip_g: float,
+             combined: bool) -> float:
+    if not combined:
+        return limit
+    s = 1 + downforce * b / weight
+    r = kappa * b / grip_g
+    return limit * math.sqrt(max(0.0, s * s - r * r))
+
+
+@njit(cache=True)
+def _power_root(b_from: float, b_high: float, one_plus: float, one_minus: float, rhs: float) -> float:
+    v_from = math.sqrt(b_from)
+    v = math.sqrt(b_high)
+    for _ in range(NEWTON_ITERATIONS):
+        longitudinal = v * v * one_plus - b_from * one_minus
+        excess = longitudinal * (v_from + v) - rhs
+        if excess <= 0:
+            break
+        slope = 2 * v * one_plus * (v_from + v) + longitudinal
+        v_next = v - excess / slope
+        if v_next >= v:
+            break
+        v = v_next
+    return min(b_high, v * v)
+
+
+@njit(cache=True)
+def _drive(b: float, k: int, i: int, one_plus: np.ndarray, one_minus: np.ndarray, two_d: np.ndarray,
+           kappa: np.ndarray, downforce: float, weight: float, grip_g: float, combined: bool,
+           power_coeff: np.ndarray, has_power: bool, alpha: float) -> float:
+    a = _ellipse(alpha, b, kappa[i], downforce, weight, grip_g, combined)
+    b_next = max(0.0, (b * one_minus[k] + two_d[k] * a) / one_plus[k])
+    if has_power:
+        return _power_root(b, b_next, one_plus[k], one_minus[k], power_coeff[k])
+    return b_next
+
+
+@njit(cache=True)
+def backward_ext(u: np.ndarray, one_plus: np.ndarray, one_minus: np.ndarray, two_d: np.ndarray,
+                 kappa: np.ndarray, downforce: float, weight: float, grip_g: float, combined: bool,
+                 beta: float, closed: bool) -> np.ndarray:
+    n = u.shape[0]
+    out = u.copy()
+    last = _argmin(u) if closed else n - 1
+    for pos in range(1, n):
+        i = (last - pos) % n
+        j = (i + 1) % n
+        a = _ellipse(beta, out[j], kappa[j], downforce, weight, grip_g, combined)
+        v = (out[j] * one_plus[i] + two_d[i] * a) / one_minus[i]
+        out[i] = u[i] if u[i] < v else v
+    return out
+
+
+@njit(cache=True)
+def forward_ext(bnd: np.ndarray, one_plus: np.ndarray, one_minus: np.ndarray, two_d: np.ndarray,
+                kappa: np.ndarray, downforce: float, weight: float, grip_g: float, combined: bool,
+                power_coeff: np.ndarray, has_power: bool, alpha: float, closed: bool,
+                max_laps: int) -> tuple[np.ndarray, int]:
+    """Returns the profile and the laps used (max_laps + 1: not settled)."""
+    n = bnd.shape[0]
+    out = bnd.copy()
+    first = _argmin(bnd) if closed else 0
+    for lap in range(1, max_laps + 1):
+        for pos in range(1, n):
+            i = (first + pos) % n
+            k = (i - 1) % n
+            v = _drive(out[k], k, k, one_plus, one_minus, two_d, kappa, downforce, weight, grip_g, combined,
+                       power_coeff, has_power, alpha)
+            out[i] = bnd[i] if bnd[i] < v else v
+        if not closed:
+            return out, lap
+        k = (first - 1) % n
+        v = _drive(out[k], k, k, one_plus, one_minus, two_d, kappa, downforce, weight, grip_g, combined,
+                   power_coeff, has_power, alpha)
+        again = bnd[first] if bnd[first] < v else v
+        if again >= out[first] * (1 - SETTLE_REL):
+            out[first] = min(out[first], again)
+            return out, lap
+        out[first] = again
+    return out, max_laps + 1

@@ -1,0 +1,71 @@
+"""How two results are compared (one definition for compare.py and the tests) and the checks
+a report writer makes before computing anything."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ApexError
+from .model import SpeedProblem, SpeedProfile
+
+
+def agreement(res: SpeedProfile, ref: SpeedProfile, kind: str, tol: float, point_factor: float = 10.0) -> dict:
+    """Relative differences of `res` from `ref` and whether they are within `tol` (v0 for P_max;
+    lap time within tol and every point within point_factor·tol for P_time)."""
+    if not res.success:
+        return {"within_tol": False, "reason": f"{res.status}: {res.message}"}
+    if not ref.success:
+        return {"within_tol": False, "reason": f"reference {ref.method} {ref.status}: {ref.message}"}
+    row: dict = {"abs_diff_mps": abs(res.initial_speed_mps - ref.initial_speed_mps)}  # type: ignore[operator]
+    row["rel_diff"] = row["abs_diff_mps"] / ref.initial_speed_mps
+    if kind == "max":
+        row["within_tol"] = row["rel_diff"] <= tol
+        row["reason"] = "" if row["within_tol"] else f"v0 differs by {row['rel_diff']:.3g} > {tol:g}"
+        return row
+    row["lap_rel_diff"] = abs(res.lap_time_s - ref.lap_time_s) / ref.lap_time_s  # type: ignore[operator]
+    row["max_point_rel_diff"] = float(np.max(np.abs(res.speed_mps - ref.speed_mps) / ref.speed_mps))  # type: ignore[operator]
+    row["within_tol"] = row["lap_rel_diff"] <= tol and row["max_point_rel_diff"] <= point_factor * tol
+    row["reason"] = "" if row["within_tol"] else (
+        f"lap time differs from {ref.method} by {row['lap_rel_diff']:.3g} (tol {tol:g}), worst point by "
+        f"{row['max_point_rel_diff']:.3g} (tol {point_factor * tol:g})")
+    return row
+
+
+def gap_record(problem: SpeedProblem, dp: SpeedProfile, optimum: SpeedProfile, tol: float) -> dict:
+    """The DP heuristic against a certified optimum of the same §7 problem: its relative lap-time
+    gap (>= -tol, else the DP profile would beat an optimum: infeasible, a failure) and where its
+    speed falls furthest below the optimum's."""
+    if not dp.success:
+        return {"within_tol": False, "reason": f"{dp.status}: {dp.message}"}
+    gap = (dp.lap_time_s - optimum.lap_time_s) / optimum.lap_time_s  # type: ignore[operator]
+    deficit = optimum.speed_mps - dp.speed_mps  # type: ignore[operator]
+    worst = int(np.argmax(deficit))
+    ok = gap >= -tol
+    return {"gap_to_optimum": gap, "max_deficit_mps": float(deficit[worst]), "max_deficit_index": worst,
+            "max_deficit_distance_m": float(problem.distance_m[worst]), "within_tol": ok,
+            "reason": "" if ok else f"DP lap {dp.lap_time_s:.9g} s is faster than the certified optimum "
+                                    f"{optimum.lap_time_s:.9g} s by {-gap:.3g} > {tol:g}: the DP profile is infeasible"}
+
+
+def check_out_dir(path: Path, flag: str = "--out") -> None:
+    """Fail before any computing when `path` cannot be a folder we write into."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ApexError(f"{flag} {path}: exists and is not a folder")
+    probe = path
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+        raise ApexError(f"{flag} {path}: not writable ({probe} does not allow writing)")
+
+
+def check_out_file(path: Path, flag: str = "--out") -> None:
+    """Fail before any computing when `path` cannot be written as a file."""
+    path = Path(path)
+    if path.is_dir():
+        raise ApexError(f"{flag} {path}: is a folder, expected a file name")
+    check_out_dir(path.parent, flag)
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ApexError(f"{flag} {path}: not writable")
