@@ -173,7 +173,7 @@ def solve_direct(problem: SpeedProblem, kind: str = "time", settings: dict | Non
     col = where["columns"]
     t = x[col["t"]:col["t"] + len(problem.segment_length_m)] if "t" in col else None
     slack = relaxation_slack(problem, kind, speed, t)
-    certified, verdict = convex_verdict(problem, kind, slack)
+    certified, verdict = convex_verdict(problem, kind, slack, speed)
     objective = float(speed[0]) if kind == "max" else float(sol.obj_val)
     return SpeedProfile.of(problem, "clarabel-direct", kind, status, f"{message}; {verdict}", speed,  # type: ignore[arg-type]
                            objective=objective, extras=extras, relaxation_slack=slack, certified=certified, **common)

@@ -102,7 +102,7 @@ def solve_cvxpy(problem: SpeedProblem, kind: str = "time") -> SpeedProfile:
         bound += rows["cap"].dual_value
         extras["certificate"] = certificate(problem, bound, rows["braking"].dual_value)
     slack = relaxation_slack(problem, kind, speed, None if t is None else np.asarray(t.value))
-    certified, verdict = convex_verdict(problem, kind, slack)
+    certified, verdict = convex_verdict(problem, kind, slack, speed)
     objective = float(speed[0]) if kind == "max" else float(prob.value)
     return SpeedProfile.of(problem, "clarabel", kind, status, f"{message}; {verdict}", speed,  # type: ignore[arg-type]
                            objective=objective, extras=extras, relaxation_slack=slack, certified=certified, **common)

@@ -1,0 +1,193 @@
+"""The lap-time problem of MODEL.md §7: one discretisation, solved by the SOCP (certified), the NLP
+and the DP heuristic; they must agree where the theory says so."""
+import json
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from apexdp_opt import SpeedOptions, Track, build_problem, solve
+from apexdp_opt import _kernels as kern
+from apexdp_opt.cli import main
+from apexdp_opt.dp import (backward_loop_sq, backward_profile_sq, extension_steps, forward_loop_sq,
+                           greatest_profile_sq, power_root_sq)
+from apexdp_opt.formulations.common import SPEED_UNIT_MPS, convex_verdict
+from apexdp_opt.formulations.nlp import formulate
+from conftest import car, racing_lines
+
+EXTENSIONS = {
+    "drag": {"drag_coeff_kg_per_m": 0.6},
+    "power": {"power_w": 120e3},
+    "ellipse": {"combined_grip": True},
+    "all": {"combined_grip": True, "drag_coeff_kg_per_m": 0.6, "power_w": 120e3},
+}
+
+
+@st.composite
+def lap_problems(draw, closed: bool | None = None):
+    closed = draw(st.booleans()) if closed is None else closed
+    xy = draw(racing_lines(closed=closed, max_points=40))
+    c = car(mass=draw(st.sampled_from([900.0, 1500.0])), grip=draw(st.sampled_from([0.9, 1.3, 2.0])),
+            beta=draw(st.sampled_from([8.0, 13.0])), alpha=draw(st.sampled_from([4.0, 9.0])),
+            downforce=draw(st.sampled_from([0.0, 1.0, 3.0])))
+    ext = dict(EXTENSIONS[draw(st.sampled_from(sorted(EXTENSIONS)))])
+    track = Track("random", xy, surface_grip=1.0, closed=closed)
+    if "drag_coeff_kg_per_m" in ext:  # within the discretisation's range k_d < m / d_max
+        d_max = float(np.max(np.hypot(*np.diff(np.vstack([xy, xy[:1]]) if closed else xy, axis=0).T)))
+        ext["drag_coeff_kg_per_m"] = min(ext["drag_coeff_kg_per_m"], 0.5 * c.mass_kg / d_max)
+    return build_problem(c, track, SpeedOptions(accel_limited=True, **ext))
+
+
+def _nlp_rows(p, speed):
+    """The NLP's own constraint function at a profile: an independent statement of the rows."""
+    nlp, bounds = formulate(p, "time")
+    g = np.asarray(ca.Function("g", [nlp["x"]], [nlp["g"]])(speed / SPEED_UNIT_MPS)).ravel()
+    return g, bounds
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(lap_problems())
+def test_socp_equals_ipopt_and_dp_is_feasible_and_never_faster(p):
+    direct, cvx, nlp, dp = (solve(p, m, "time") for m in ("clarabel-direct", "clarabel", "ipopt", "dp"))
+    for res in (direct, cvx):
+        # a solver that stops short (AlmostSolved, optimal_inaccurate) must say so, never certify
+        if not res.success:
+            assert res.status == "inaccurate" and res.certified is None and "inaccurate" in res.message
+    if direct.success and not direct.certified:
+        # power at low speed can leave the time cones loose (MODEL.md §7): a lower bound only
+        assert "lower bound only" in direct.message and direct.relaxation_slack > 1e-7
+        assert direct.lap_time_s <= dp.lap_time_s * (1 + 1e-9)
+        if nlp.success:
+            assert direct.lap_time_s <= nlp.lap_time_s * (1 + 1e-6)
+    elif direct.success:
+        if cvx.success:
+            assert cvx.lap_time_s == pytest.approx(direct.lap_time_s, rel=1e-6)
+        assert nlp.success, nlp.message
+        assert nlp.lap_time_s == pytest.approx(direct.lap_time_s, rel=1e-6)
+        assert dp.lap_time_s >= direct.lap_time_s * (1 - 1e-7)
+    assert dp.success
+    g, bounds = _nlp_rows(p, dp.speed_mps)
+    scale = 1 + np.abs(bounds["ubg"][np.isfinite(bounds["ubg"])]).max()
+    assert np.all(g <= bounds["ubg"] + 1e-9 * scale) and np.all(g >= bounds["lbg"] - 1e-9 * scale)
+
+
+@pytest.mark.parametrize("closed", [None, True])
+def test_ipopt_reaches_the_certified_optimum_with_power_and_ellipse_on_seed_tracks(assets, closed):
+    """Deleting the NLP's power row or a braking-ellipse row makes IPOPT faster than the SOCP."""
+    config = assets.car("Porsche").configure("Slick", "RS")
+    for track in assets.tracks:
+        p = build_problem(config, track, config.lap_options(drag_coeff_kg_per_m=0.4, power_w=150e3,
+                                                             combined_grip=True, closed=closed))
+        socp, nlp = solve(p, "clarabel-direct", "time"), solve(p, "ipopt", "time")
+        assert socp.certified and nlp.success, (socp.message, nlp.message)
+        assert nlp.lap_time_s == pytest.approx(socp.lap_time_s, rel=1e-6)
+        np.testing.assert_allclose(nlp.speed_mps, socp.speed_mps, rtol=1e-4)
+
+
+def test_the_power_row_binds_and_every_method_sees_it(assets):
+    config = assets.car("Porsche").configure("Slick", "RS")
+    track = assets.track("Cherry")
+    free = build_problem(config, track, SpeedOptions(accel_limited=True))
+    limited = build_problem(config, track, SpeedOptions(accel_limited=True, power_w=40e3))
+    for method in ("dp", "clarabel", "clarabel-direct", "ipopt"):
+        assert solve(limited, method, "time").lap_time_s > solve(free, method, "time").lap_time_s * 1.01, method
+
+
+def test_without_extensions_the_section7_steps_reduce_to_section5_bitwise(assets):
+    for config in assets.configurations()[:6]:
+        for track in assets.tracks:
+            p = build_problem(config, track, SpeedOptions(accel_limited=True))
+            upper = p.upper_bound_sq()
+            one = np.ones(len(p.segment_length_m))
+            ext_back = kern.backward_ext(upper, one, one, 2 * p.segment_length_m, p.curvature_per_m, 0.0, 1.0, 1.0,
+                                         False, p.braking_decel_mps2, p.closed)
+            np.testing.assert_array_equal(ext_back, backward_profile_sq(p))
+            zero = np.zeros(len(one))
+            ext_fwd, laps = kern.forward_ext(ext_back, one, one, 2 * p.segment_length_m, p.curvature_per_m, 0.0,
+                                             1.0, 1.0, False, zero, False, p.accel_mps2, p.closed, 5)
+            np.testing.assert_array_equal(ext_fwd, greatest_profile_sq(p))
+
+
+@settings(max_examples=200, deadline=None)
+@given(b_from=st.floats(0.0, 9e4), b_high=st.floats(1.0, 9e4), delta=st.floats(0.0, 0.9),
+       rhs=st.floats(1e-3, 1e6))
+def test_power_root_matches_bisection(b_from, b_high, delta, rhs):
+    """Newton from above against 200 bisection steps on the same monotone cubic."""
+    xy = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 0.0]])
+    k = delta * 1500.0 / 10.0
+    p = build_problem(car(mass=1500.0), Track("s", xy), SpeedOptions(accel_limited=True, drag_coeff_kg_per_m=k,
+                                                                     power_w=rhs * 1500.0 / (4 * 10.0)))
+    one_plus, one_minus = 1 + p.drag_share[0], 1 - p.drag_share[0]
+    rhs_exact = p.power_rhs_m2ps2(2 * p.segment_length_m[0])
+
+    def h(v):
+        return (v * v * one_plus - b_from * one_minus) * (math.sqrt(b_from) + v) - rhs_exact
+
+    lo, hi = 0.0, math.sqrt(b_high)
+    if h(hi) <= 0:
+        expected = b_high
+    else:
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if h(mid) <= 0 else (lo, mid)
+        expected = lo * lo
+    got = power_root_sq(p, b_from, b_high, 0)
+    assert got == pytest.approx(expected, rel=1e-13, abs=1e-300)
+
+
+@settings(max_examples=40, deadline=None)
+@given(lap_problems())
+def test_compiled_extension_passes_equal_the_reference_loops(p):
+    brake, drive = extension_steps(p)
+    b_ref = backward_loop_sq(p.upper_bound_sq(), brake, p.closed)
+    np.testing.assert_allclose(backward_profile_sq(p), b_ref, rtol=1e-14, atol=0)
+    f_ref = forward_loop_sq(b_ref, drive, p.closed)
+    np.testing.assert_allclose(greatest_profile_sq(p), f_ref, rtol=1e-14, atol=0)
+
+
+def test_certified_needs_a_tight_relaxation_and_says_lower_bound_otherwise(assets):
+    p = build_problem(assets.configurations()[0], assets.tracks[0], SpeedOptions(accel_limited=True, power_w=80e3))
+    assert convex_verdict(p, "time", 1e-9)[0] is True
+    ok, message = convex_verdict(p, "time", 1e-3)
+    assert not ok and "lower bound only" in message
+    # a loose relaxation is still certified when the speeds satisfy the exact power row
+    v = np.sqrt(greatest_profile_sq(p))
+    assert convex_verdict(p, "time", 1e-3, v)[0] is True
+    assert convex_verdict(p, "time", 1e-3, 1.5 * v)[0] is False
+    assert "upper bound only" in convex_verdict(p, "max", 1e-3)[1]
+    stopped = solve(p, "clarabel-direct", "time", settings={"max_iter": 3})
+    assert not stopped.success and stopped.certified is None and "MaxIterations" in stopped.message
+
+
+def test_p_max_with_power_on_a_closed_lap_is_certified_or_labelled(assets):
+    config = assets.car("Porsche").configure("Slick", "RS")
+    p = build_problem(config, assets.track("Cherry"), config.lap_options(power_w=60e3, closed=True))
+    res = solve(p, "clarabel-direct", "max")
+    assert res.success and res.relaxation_slack is not None
+    assert res.certified == (res.relaxation_slack <= 1e-7)
+    dp = solve(p, "dp", "max")
+    # the DP start speed is feasible for P_max, so a certified optimum is never below it
+    if res.certified:
+        assert res.initial_speed_mps >= dp.initial_speed_mps * (1 - 1e-6)
+
+
+def test_profile_cli_done_when_on_monza(shared, capsys):
+    base = ["profile", "--racetracks", str(shared / "racetracks"), "--track", "Monza", "--car", "Porsche 911 GT3",
+            "--tires", "Slick", "--spoiler", "RS", "--accel-limited", "--combined-grip", "--drag-coeff", "0.4",
+            "--power-kw", "300", "--json"]
+    recs = {}
+    for method in ("clarabel-direct", "clarabel", "ipopt"):
+        assert main(base + ["--method", method]) == 0
+        recs[method] = json.loads(capsys.readouterr().out, parse_constant=lambda c: pytest.fail(c))
+    assert main(base + ["--method", "dp", "--vs", "clarabel-direct"]) == 0
+    dp = json.loads(capsys.readouterr().out)
+    direct = recs["clarabel-direct"]
+    assert direct["status"] == "solved" and direct["certified"] is True and direct["relaxation_slack"] <= 1e-7
+    assert recs["clarabel"]["lap_time_s"] == pytest.approx(direct["lap_time_s"], rel=1e-6)
+    assert recs["ipopt"]["lap_time_s"] == pytest.approx(direct["lap_time_s"], rel=1e-5)
+    assert dp["lap_time_s"] >= direct["lap_time_s"] and dp["gap_to_optimum"] > 0
+    assert dp["gap_to_optimum"] == pytest.approx((dp["lap_time_s"] - direct["lap_time_s"]) / direct["lap_time_s"],
+                                                 rel=1e-6)
