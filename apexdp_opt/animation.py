@@ -16,7 +16,8 @@ from .simulate import SimulationResult
 def readout(playback: Playback, t_s: float) -> str:
     """The diagnostics line shown at time t."""
     f = playback.frame_at(t_s)
-    state = "Failed - off the line" if (not playback.simulation.success and t_s >= playback.simulation.frames[-1].elapsed_s) else f.state
+    sim = playback.simulation
+    state = "Failed - off the line" if (not sim.success and t_s >= sim.frames[-1].elapsed_s) else f.state
     return (f"t = {t_s:5.2f} s   v = {f.speed_mps * KMH:6.1f} km/h   limit = {f.local_limit_mps * KMH:6.1f} km/h   "
             f"target = {f.target_mps * KMH:6.1f} km/h   {state}\n"
             f"curvature = {f.curvature_per_m:.4f} 1/m   lateral = {f.lateral_accel_mps2:5.2f} m/s²   "

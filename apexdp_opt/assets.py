@@ -345,7 +345,7 @@ def load_seed_car(path: Path) -> tuple[CarFamily, dict]:
     gui = {"tire_button_xy": _pair(tbtn, path, l2, SEED_CAR_LINES[1]),
            "spoiler_button_xy": _pair(sbtn, path, l4, SEED_CAR_LINES[3])}
     nums = {f: _checked(_number(t, path, ln, f), path, ln, f)
-            for (ln, t), f in zip(lines[4:], SEED_CAR_LINES[4:]) if f != "name"}
+            for (ln, t), f in zip(lines[4:], SEED_CAR_LINES[4:], strict=True) if f != "name"}
     family = CarFamily(name=lines[5][1], tire_options=(MAIN,) + (() if tire == "None" else (tire,)),
                        spoiler_options=(MAIN,) + (() if spoiler == "None" else (spoiler,)), **nums)
     return family, gui

@@ -8,9 +8,8 @@ import math
 import os
 import sys
 from pathlib import Path
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
-import numpy as np
 
 from .assets import (AssetSet, load_assets, load_bare_line, load_seed_with_gui, load_tumftm, match_name,
                      tumftm_names, write_project)
@@ -225,7 +224,7 @@ def _ranges(idx: list[int]) -> str:
     if not idx:
         return "none"
     out, start = [], idx[0]
-    for a, b in zip(idx, idx[1:] + [None]):
+    for a, b in zip(idx, idx[1:] + [None], strict=True):
         if b != a + 1:
             out.append(f"{start}" if start == a else f"{start}-{a}")
             start = b

@@ -47,11 +47,11 @@ class CarFamily:
     drag_coeff_kg_per_m: float = 0.0  # optional, project TOML only (MODEL.md §7)
     power_kw: float | None = None  # optional, project TOML only
 
-    def configurations(self) -> list["CarConfig"]:
+    def configurations(self) -> list[CarConfig]:
         """Every (tire, spoiler) combination, Main first."""
         return [self.configure(t, s) for t in self.tire_options for s in self.spoiler_options]
 
-    def configure(self, tires: str = MAIN, spoiler: str = MAIN) -> "CarConfig":
+    def configure(self, tires: str = MAIN, spoiler: str = MAIN) -> CarConfig:
         """The configuration with these options (names matched case-insensitively)."""
         tires = _pick_option(tires, self.tire_options, f"{self.name} tires")
         spoiler = _pick_option(spoiler, self.spoiler_options, f"{self.name} spoiler")
@@ -86,7 +86,7 @@ class CarConfig:
     power_w: float | None = None
 
     def lap_options(self, drag_coeff_kg_per_m: float | None = None, power_w: float | None = None,
-                    **options: object) -> "SpeedOptions":
+                    **options: object) -> SpeedOptions:
         """SpeedOptions for the lap-time problem with this car's own drag and power unless given."""
         drag = self.drag_coeff_kg_per_m if drag_coeff_kg_per_m is None else drag_coeff_kg_per_m
         power = self.power_w if power_w is None else power_w
@@ -436,7 +436,7 @@ class SpeedProfile:
 
     @classmethod
     def of(cls, problem: SpeedProblem, method: str, kind: Kind, status: Status, message: str,
-           speed_mps: np.ndarray | None = None, **fields: object) -> "SpeedProfile":
+           speed_mps: np.ndarray | None = None, **fields: object) -> SpeedProfile:
         """A result for `problem`: speeds are kept only for a solved or inaccurate status; the lap
         time comes from the problem; a profile that stands still somewhere is `stalled`."""
         if status not in ("solved", "inaccurate") or speed_mps is None:

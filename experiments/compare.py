@@ -8,7 +8,8 @@ time-accel: P_time with acceleration limits; lap: the MODEL.md §7 lap-time prob
 limits + combined grip + drag + power) every method solves the same SpeedProblem. On max, time
 and time-accel every answer is compared with the DP's (exact there). On lap the reference is the
 certified convex optimum: Clarabel (both paths) and IPOPT must agree with it, the DP must not be
-faster than it (that would be an infeasible DP), and the DP's gap to it is reported per case. Writes summary.json, cases.csv, report.md and PNG figures to
+faster than it (that would be an infeasible DP), and the DP's gap to it is reported per case.
+Writes summary.json, cases.csv, report.md and PNG figures to
 --out (default results/compare-<UTC timestamp>/). Exit status: 0 when every case agrees within
 tolerance, 1 when any disagrees or a solver fails (named in the report), 2 on bad input.
 """
@@ -22,24 +23,24 @@ import platform
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from datetime import datetime, timezone
+from datetime import datetime, UTC
 from importlib import metadata
 from pathlib import Path
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from apexdp_opt import ApexError, SpeedOptions, Track, build_problem, load_assets, solve  # noqa: E402
-from apexdp_opt.cli import number  # noqa: E402
-from apexdp_opt.assets import load_tumftm, tumftm_names  # noqa: E402
-from apexdp_opt.model import resampled  # noqa: E402
-from apexdp_opt.model import CarConfig, json_safe  # noqa: E402
+from apexdp_opt import ApexError, SpeedOptions, Track, build_problem, load_assets, solve
+from apexdp_opt.cli import number
+from apexdp_opt.assets import load_tumftm, tumftm_names
+from apexdp_opt.model import resampled
+from apexdp_opt.model import CarConfig, json_safe
 
-from apexdp_opt.methods import METHODS  # noqa: E402
-from apexdp_opt.model import KMH_PER_MPS as KMH  # noqa: E402
-from apexdp_opt.report import agreement, check_out_dir, gap_record  # noqa: E402
+from apexdp_opt.methods import METHODS
+from apexdp_opt.model import KMH_PER_MPS as KMH
+from apexdp_opt.report import agreement, check_out_dir, gap_record
 
 PROBLEMS = {"max": ("max", False), "time": ("time", False), "time-accel": ("time", True), "lap": ("time", True)}
 DEFAULT_PROBLEMS = ["max", "time", "time-accel"]  # lap: --problems lap (IPOPT on combined grip takes seconds)
@@ -211,7 +212,7 @@ def summarise(records: list[dict], args: argparse.Namespace, tols: dict[str, flo
                                "mean_kmh": float(np.mean([r["dp0_mps"] for r in sub])) * KMH, "cases": len(sub)}
     return {
         "schema_version": SCHEMA_VERSION,
-        "generated_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "generated_utc": datetime.now(UTC).isoformat(timespec="seconds"),
         "command": " ".join(["experiments/compare.py"] + args.argv),
         "argv": args.argv,
         "lap_model": {"drag_coeff_kg_per_m": args.drag_coeff, "power_kw": args.power_kw, "combined_grip": True,
@@ -280,8 +281,8 @@ def case_table(summary: dict, markdown: bool = False) -> list[str]:
         lines.append(cells)
     if markdown:
         return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + ["| " + " | ".join(c) + " |" for c in lines]
-    widths = [max(len(str(x)) for x in col) for col in zip(head, *lines)] if lines else [len(h) for h in head]
-    return ["  ".join(str(x).ljust(w) for x, w in zip(row, widths)) for row in [head] + lines]
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *lines, strict=True)] if lines else [len(h) for h in head]
+    return ["  ".join(str(x).ljust(w) for x, w in zip(row, widths, strict=True)) for row in [head] + lines]
 
 
 def summary_lines(summary: dict) -> list[str]:
@@ -415,7 +416,7 @@ def write_markdown(path: Path, summary: dict, figures: list[Path]) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     t0 = time.perf_counter()
-    out = args.out or Path("results") / f"compare-{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}"
+    out = args.out or Path("results") / f"compare-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}"
     try:
         check_out_dir(out)
         configs, tracks = select_cases(args)

@@ -17,9 +17,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from apexdp_opt import SpeedOptions, build_problem, load_assets, solve  # noqa: E402
-from apexdp_opt.assets import load_tumftm  # noqa: E402
-from apexdp_opt.model import resampled  # noqa: E402
+from apexdp_opt import SpeedOptions, build_problem, load_assets, solve
+from apexdp_opt.assets import load_tumftm
+from apexdp_opt.model import resampled
 
 # ½ rho c_x A for a road car (rho 1.2 kg/m³, c_x 0.33, A 2.0 m²) and two power levels
 MODELS = {"plain": {}, "drag": {"drag_coeff_kg_per_m": 0.4},
@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
                 row[f"{key}_rel"] = None if not res.success else (res.lap_time_s - dp.lap_time_s) / dp.lap_time_s
             row["max_abs_dv_warm_mps"] = None if not warm.success else float(np.max(np.abs(warm.speed_mps - dp.speed_mps)))
             rows.append(row)
-            f = lambda v, s: "-" if v is None else format(v, s)  # noqa: E731
+            f = lambda v, s: "-" if v is None else format(v, s)
             print(f"{track.name:<16} {'closed' if problem.closed else 'open':<6} {name:<18} {dp.lap_time_s:9.4f} "
                   f"{f(cold.lap_time_s, '10.4f')} {f(row['cold_rel'], '9.1e')} {f(warm.lap_time_s, '10.4f')} "
                   f"{f(row['warm_rel'], '9.1e')} {f(row['max_abs_dv_warm_mps'], '12.1e')}  "

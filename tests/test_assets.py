@@ -45,7 +45,7 @@ def test_option_effects_follow_the_model(assets):
 def test_project_assets_equal_the_seed_they_were_imported_from(assets, shared):
     seed = load_seed(shared / "seed-assets")
     assert seed.cars == assets.cars
-    for a, b in zip(assets.tracks, seed.tracks):
+    for a, b in zip(assets.tracks, seed.tracks, strict=True):
         assert a.name == b.name and a.road_width_m == b.road_width_m and a.surface_grip == b.surface_grip
         np.testing.assert_array_equal(a.racing_line_m, b.racing_line_m)
         np.testing.assert_array_equal(a.centerline_m, b.centerline_m)

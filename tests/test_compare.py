@@ -8,7 +8,7 @@ import pytest
 from conftest import REPO
 
 sys.path.insert(0, str(REPO / "experiments"))
-import compare  # noqa: E402  (a real import, so that --jobs can pickle run_case)
+import compare
 
 SUBSET = ["--car", "Porsche", "--tires", "Slick", "--quiet"]
 
@@ -74,7 +74,7 @@ def test_parallel_jobs_give_the_same_values(tmp_path, capsys):
         compare.main(SUBSET + ["--track", "Cherry", "--jobs", jobs, "--json", "--out", str(tmp_path / jobs)])
         runs.append(json.loads(capsys.readouterr().out))
     strip = ("build_time_s", "solve_time_s")
-    for a, b in zip(runs[0]["cases"], runs[1]["cases"]):
+    for a, b in zip(runs[0]["cases"], runs[1]["cases"], strict=True):
         for key in a["results"]:
             assert {k: v for k, v in a["results"][key].items() if k not in strip} == \
                    {k: v for k, v in b["results"][key].items() if k not in strip}

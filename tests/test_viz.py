@@ -3,16 +3,16 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-from matplotlib.backend_bases import MouseEvent  # noqa: E402
-from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-from PIL import Image  # noqa: E402
+import numpy as np
+import pytest
+from matplotlib.backend_bases import MouseEvent
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from PIL import Image
 
-from apexdp_opt import ApexError  # noqa: E402
-from apexdp_opt.cli import main  # noqa: E402
-from apexdp_opt.viewer import ViewerState, ViewerWindow  # noqa: E402
+from apexdp_opt import ApexError
+from apexdp_opt.cli import main
+from apexdp_opt.viewer import ViewerState, ViewerWindow
 
 SEL = ["--track", "Cherry Blossom", "--car", "Porsche 911 GT3", "--tires", "Slick", "--spoiler", "RS"]
 
