@@ -57,11 +57,12 @@ def bench_dp(track, config, n: int) -> list[dict]:
     for closed in (False, True):
         p = build_problem(config, tr, SpeedOptions(accel_limited=True, closed=closed))
         u, c, a = p.upper_bound_sq(), p.braking_rhs_m2ps2, p.accel_rhs_m2ps2
-        kern, t_kern = _best(lambda: forward_sq(backward_sq(u, c, closed), a, closed))
+        kern, t_kern = _best(lambda u=u, c=c, a=a, closed=closed: forward_sq(backward_sq(u, c, closed), a, closed))
         label = "closed" if closed else "open"
         extra = {}
         if n <= 100_000:
-            loop, t_loop = _timed(lambda: forward_loop_linear_sq(backward_loop_linear_sq(u, c, closed), a, closed))
+            loop, t_loop = _timed(lambda u=u, c=c, a=a, closed=closed:
+                                  forward_loop_linear_sq(backward_loop_linear_sq(u, c, closed), a, closed))
             extra = {"speedup_vs_loop": t_loop / t_kern, "max_rel_diff_vs_loop": float(np.max(np.abs(kern - loop) / loop))}
         rows.append(_dp_row("dp-kernel", f"linear-{label}", n, t_kern, **extra))
     p = build_problem(config, tr, config.lap_options(drag_coeff_kg_per_m=0.4, power_w=300e3, combined_grip=True))
