@@ -1,6 +1,6 @@
-"""Study: drag, power limits and combined grip, where no convex formulation applies. DP (forward-backward with
-the same discretised drag/power rows) against IPOPT cold and warm; differences reported, not
-asserted.
+"""Study: drag, power limits and combined grip (MODEL.md §7). DP (forward-backward with the same
+§7 rows) against IPOPT cold and warm; differences reported, not asserted. For the certified
+optimum and the DP gap use `compare.py --problems lap`.
 
     python experiments/extensions.py                      # seed tracks, open and closed
     python experiments/extensions.py --racetracks ../shared/racetracks --track Monza
