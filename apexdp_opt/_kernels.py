@@ -133,7 +133,7 @@ def _ellipse(limit: float, b: float, kappa: float, downforce: float, weight: flo
 
 
 @njit(cache=True)
-def _power_root(b_from: float, b_high: float, one_plus: float, one_minus: float, rhs: float) -> float:
+def power_root(b_from: float, b_high: float, one_plus: float, one_minus: float, rhs: float) -> float:
     v_from = math.sqrt(b_from)
     v = math.sqrt(b_high)
     for _ in range(NEWTON_ITERATIONS):
@@ -150,13 +150,13 @@ def _power_root(b_from: float, b_high: float, one_plus: float, one_minus: float,
 
 
 @njit(cache=True)
-def _drive(b: float, k: int, i: int, one_plus: np.ndarray, one_minus: np.ndarray, two_d: np.ndarray,
+def _drive(b: float, k: int, one_plus: np.ndarray, one_minus: np.ndarray, two_d: np.ndarray,
            kappa: np.ndarray, downforce: float, weight: float, grip_g: float, combined: bool,
            power_coeff: np.ndarray, has_power: bool, alpha: float) -> float:
-    a = _ellipse(alpha, b, kappa[i], downforce, weight, grip_g, combined)
+    a = _ellipse(alpha, b, kappa[k], downforce, weight, grip_g, combined)
     b_next = max(0.0, (b * one_minus[k] + two_d[k] * a) / one_plus[k])
     if has_power:
-        return _power_root(b, b_next, one_plus[k], one_minus[k], power_coeff[k])
+        return power_root(b, b_next, one_plus[k], one_minus[k], power_coeff[k])
     return b_next
 
 
@@ -189,13 +189,13 @@ def forward_ext(bnd: np.ndarray, one_plus: np.ndarray, one_minus: np.ndarray, tw
         for pos in range(1, n):
             i = (first + pos) % n
             k = (i - 1) % n
-            v = _drive(out[k], k, k, one_plus, one_minus, two_d, kappa, downforce, weight, grip_g, combined,
+            v = _drive(out[k], k, one_plus, one_minus, two_d, kappa, downforce, weight, grip_g, combined,
                        power_coeff, has_power, alpha)
             out[i] = bnd[i] if bnd[i] < v else v
         if not closed:
             return out, lap
         k = (first - 1) % n
-        v = _drive(out[k], k, k, one_plus, one_minus, two_d, kappa, downforce, weight, grip_g, combined,
+        v = _drive(out[k], k, one_plus, one_minus, two_d, kappa, downforce, weight, grip_g, combined,
                    power_coeff, has_power, alpha)
         again = bnd[first] if bnd[first] < v else v
         if again >= out[first] * (1 - SETTLE_REL):

@@ -7,7 +7,6 @@ Closed laps start at the slowest point, where the profile is pinned.
 """
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Sequence
 
@@ -82,20 +81,9 @@ def power_root_sq(problem: SpeedProblem, b_from: float, b_high: float, seg: int)
     row F_k d_k <= P t_k). Its left side is a convex increasing cubic in v_j = sqrt(b_j) and
     negative at v_j = 0, so Newton from v_high descends monotonically onto the root."""
     # t_k (v_i + v_j) = 2 d_k, so the row reads longitudinal·(v_i + v_j) <= power_rhs(2 d_k)
-    v_from, rhs = math.sqrt(b_from), problem.power_rhs_m2ps2(2 * problem.segment_length_m[seg])
-    one_plus, one_minus = 1 + problem.drag_share[seg], 1 - problem.drag_share[seg]
-    v = math.sqrt(b_high)
-    for _ in range(kern.NEWTON_ITERATIONS):
-        longitudinal = v * v * one_plus - b_from * one_minus
-        excess = longitudinal * (v_from + v) - rhs
-        if excess <= 0:
-            break
-        slope = 2 * v * one_plus * (v_from + v) + longitudinal
-        v_next = v - excess / slope
-        if v_next >= v:
-            break
-        v = v_next
-    return min(b_high, v * v)
+    rhs = problem.power_rhs_m2ps2(2 * problem.segment_length_m[seg])
+    delta = problem.drag_share[seg]
+    return float(kern.power_root(b_from, b_high, 1 + delta, 1 - delta, rhs))
 
 
 def extension_steps(problem: SpeedProblem) -> tuple[Step, Step]:
