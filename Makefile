@@ -22,6 +22,7 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check apexdp_opt formulations experiments tests
+	$(BIN)/mypy apexdp_opt formulations
 
 bench: $(STAMP)
 	$(BIN)/python experiments/bench.py $(ARGS)

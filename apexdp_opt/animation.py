@@ -1,8 +1,11 @@
-"""`apexdp animate`: the forward simulation as a GIF (Pillow) or MP4 (ffmpeg)."""
+"""`apexdp animate`: the forward simulation as a GIF (Pillow) or MP4 (H.264 through ffmpeg: the system's
+when on PATH, else the binary the imageio-ffmpeg wheel ships, so a fresh clone writes MP4)."""
 from __future__ import annotations
 
 from pathlib import Path
 
+import imageio_ffmpeg
+import matplotlib
 import numpy as np
 from matplotlib import animation
 from matplotlib.figure import Figure
@@ -24,7 +27,7 @@ def readout(playback: Playback, t_s: float) -> str:
             f"downforce = {f.downforce_n:6.1f} N   point {f.index}")
 
 
-def build_animation(problem: SpeedProblem, track: Track | None, simulation: SimulationResult, fps: float,
+def build_animation(problem: SpeedProblem, track: Track | None, simulation: SimulationResult, fps: int,
                     speedup: float) -> tuple[Figure, animation.FuncAnimation, int]:
     """Figure and FuncAnimation stepping simulated time by speedup / fps per frame."""
     playback = Playback(problem, simulation)
@@ -65,21 +68,22 @@ def build_animation(problem: SpeedProblem, track: Track | None, simulation: Simu
 
 
 def save_animation(problem: SpeedProblem, track: Track | None, simulation: SimulationResult, out: Path,
-                   fps: float = 20.0, speedup: float = 1.0) -> int:
-    """Write a .gif (Pillow) or .mp4 (needs ffmpeg); returns the number of frames."""
+                   fps: int = 20, speedup: float = 1.0) -> int:
+    """Write a .gif (Pillow) or .mp4 (H.264, yuv420p); returns the number of frames."""
     out = Path(out)
     if fps <= 0 or speedup <= 0:
         raise ApexError("--fps and --speedup must be positive")
     suffix = out.suffix.lower()
+    writer: animation.AbstractMovieWriter
     if suffix == ".gif":
         writer = animation.PillowWriter(fps=fps)
     elif suffix == ".mp4":
-        if not animation.writers.is_available("ffmpeg"):
-            raise ApexError(f"{out}: MP4 needs ffmpeg, which is not installed here; install it or write a .gif")
-        writer = animation.FFMpegWriter(fps=fps)
+        writer = animation.FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])
     else:
         raise ApexError(f"{out}: unknown animation format {suffix!r}; use .gif or .mp4")
     fig, anim, n_frames = build_animation(problem, track, simulation, fps, speedup)
     out.parent.mkdir(parents=True, exist_ok=True)
-    anim.save(out, writer=writer, dpi=80)
+    bundled = suffix == ".mp4" and not animation.writers.is_available("ffmpeg")
+    with matplotlib.rc_context({"animation.ffmpeg_path": imageio_ffmpeg.get_ffmpeg_exe()} if bundled else {}):
+        anim.save(out, writer=writer, dpi=80)
     return n_frames

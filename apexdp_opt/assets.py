@@ -67,7 +67,8 @@ def read_points(path: Path, columns: tuple[str, ...] = ("x_m", "y_m"), closed: b
     the first two columns; `positive` columns must be > 0. Returns an array (rows, len(columns)).
     """
     text = _read_text(path)
-    rows, numbers = [], []
+    rows: list[int] = []
+    numbers: list[list[float]] = []
     for lineno, raw in enumerate(text.splitlines(), start=1):
         line = raw.strip()
         if not line or line.startswith("#"):
@@ -210,9 +211,9 @@ def load_car_toml(path: Path) -> CarFamily:
     data, text = _toml(path)
     _check_keys(data, text, path, CAR_KEYS)
     values = {k: _field(data, text, path, k, float) for k in CAR_FIELDS}
-    options = {}
+    options: dict[str, tuple[str, ...]] = {}
     for k in ("tire_options", "spoiler_options"):
-        opts = tuple(_field(data, text, path, k, list, [MAIN]))  # type: ignore[arg-type]
+        opts: tuple[str, ...] = tuple(_field(data, text, path, k, list, [MAIN]))  # type: ignore[arg-type]
         if not opts or opts[0] != MAIN or not all(isinstance(o, str) and o.strip() for o in opts):
             raise AssetError(path, f"must be a list of names starting with {MAIN!r}", _line_of(text, k), k)
         lower = [o.lower() for o in opts]
@@ -265,6 +266,7 @@ def _toml_value(value: object) -> str:
         return "true" if value else "false"
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    assert isinstance(value, (int, float)), f"_toml_value: {type(value).__name__}"
     return repr(float(value))
 
 

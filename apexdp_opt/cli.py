@@ -9,23 +9,22 @@ import os
 import sys
 from pathlib import Path
 from collections.abc import Callable, Sequence
-
+from typing import Any, NoReturn
 
 from .assets import (AssetSet, load_assets, load_bare_line, load_seed_with_gui, load_tumftm, match_name,
                      tumftm_names, write_project)
-from .errors import ApexError
+from .errors import ApexError, SolverError
 from .geometry import band_check, segment_lengths_m
 from .methods import METHODS, solve
 from .model import KMH_PER_MPS as KMH
-from .model import MAIN, SpeedProblem, Track, build_problem, json_safe
+from .model import MAIN, Kind, SpeedProblem, SpeedProfile, Track, build_problem, build_problems, json_safe
 from .dp import solve_dp_batch
-from .model import build_problems
-from .report import check_out_dir, check_out_file
+from .report import check_out_dir, check_out_file, relative_gap
 from .simulate import simulate
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2
+    def error(self, message: str) -> NoReturn:  # one line, exit 2
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(2)
 
@@ -83,7 +82,7 @@ def _problem_args(p: argparse.ArgumentParser) -> None:
                    help="with --method dp: also solve with this method and report the DP's gap to it")
 
 
-def _need(value: object, flag: str) -> object:
+def _need(value: str | None, flag: str) -> str:
     if value is None:
         raise ApexError(f"{flag} is required")
     return value
@@ -136,7 +135,8 @@ def _print(obj: object) -> None:
 # --- commands ------------------------------------------------------------------------------
 def cmd_cars(args: argparse.Namespace) -> int:
     assets = load_assets(args.assets)
-    rows = [{"car": f.name, "tire_options": list(f.tire_options), "spoiler_options": list(f.spoiler_options),
+    rows: list[dict[str, Any]] = [
+        {"car": f.name, "tire_options": list(f.tire_options), "spoiler_options": list(f.spoiler_options),
              "mass_kg": f.mass_kg, "tire_grip": f.tire_grip, "braking_decel_mps2": f.braking_decel_mps2,
              "accel_mps2": f.accel_mps2, "downforce_coeff_kg_per_m": f.downforce_coeff_kg_per_m} for f in assets.cars]
     if args.json:
@@ -168,7 +168,8 @@ def cmd_tracks(args: argparse.Namespace) -> int:
     return 0
 
 
-def _safe_speed_record(problem: SpeedProblem, method: str, explain: bool = False, **opts: object) -> tuple[dict, object]:
+def _safe_speed_record(problem: SpeedProblem, method: str, explain: bool = False,
+                       **opts: object) -> tuple[dict[str, Any], SpeedProfile]:
     dp = solve(problem, "dp", "max")
     result = dp if method == "dp" else solve(problem, method, "max", **opts)
     rec = {**_ident(problem), **result.to_record(), "dp0_mps": result.initial_speed_mps if result.success else None,
@@ -179,19 +180,14 @@ def _safe_speed_record(problem: SpeedProblem, method: str, explain: bool = False
     return rec, result
 
 
-def _versus(rec: dict, problem: SpeedProblem, result, args: argparse.Namespace, kind: str) -> None:
+def _versus(rec: dict[str, Any], problem: SpeedProblem, result: SpeedProfile, args: argparse.Namespace,
+            kind: Kind) -> None:
     """--vs: the other method's answer and the DP's relative gap to it (positive: DP slower)."""
     if args.vs is None:
         return
     other = solve(problem, args.vs, kind)
     rec["vs"] = other.to_record()
-    if result.success and other.success:
-        if kind == "time":
-            rec["gap_to_optimum"] = (result.lap_time_s - other.lap_time_s) / other.lap_time_s
-        else:
-            rec["gap_to_optimum"] = (other.initial_speed_mps - result.initial_speed_mps) / other.initial_speed_mps
-    else:
-        rec["gap_to_optimum"] = None
+    rec["gap_to_optimum"] = relative_gap(result, other, kind)
 
 
 def cmd_safe_speed(args: argparse.Namespace) -> int:
@@ -221,14 +217,14 @@ def _print_certificate(cert: dict | None) -> None:
 
 
 def _ranges(idx: list[int]) -> str:
-    if not idx:
-        return "none"
-    out, start = [], idx[0]
-    for a, b in zip(idx, idx[1:] + [None], strict=True):
-        if b != a + 1:
-            out.append(f"{start}" if start == a else f"{start}-{a}")
-            start = b
-    return ", ".join(out)
+    """[1, 2, 3, 7] -> "1-3, 7"."""
+    runs: list[list[int]] = []
+    for k in idx:
+        if runs and k == runs[-1][1] + 1:
+            runs[-1][1] = k
+        else:
+            runs.append([k, k])
+    return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs) or "none"
 
 
 def _method_opts(args: argparse.Namespace) -> dict:
@@ -245,7 +241,7 @@ def cmd_profile(args: argparse.Namespace) -> int:
     _versus(rec, problem, result, args, "time")
     if args.json:
         _print(rec)
-    elif result.success:
+    elif result.success and result.speed_mps is not None:
         v = result.speed_mps
         print(f"{problem.label} ({args.method}, {'accel-limited' if problem.options.accel_limited else 'braking only'},"
               f" {'closed' if problem.closed else 'open'}): lap time {result.lap_time_s:.6f} s")
@@ -268,6 +264,8 @@ def cmd_table(args: argparse.Namespace) -> int:
         problems = build_problems(assets.configurations(), track)
         for problem, res in zip(problems, solve_dp_batch(problems, "max"), strict=True):
             v0 = res.initial_speed_mps
+            if not res.success or v0 is None:
+                raise SolverError(f"{problem.label}: dp {res.status}: {res.message}")
             rows.append({**_ident(problem), "dp0_mps": v0, "dp0_kmh": v0 * KMH,
                          "limiting_index": res.extras["limiting_index"]})
     if args.json:
@@ -360,7 +358,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
     problem, track = _selection_with_track(args)
     sim = simulate(problem, args.speed_kmh / KMH)
     frames = save_animation(problem, track, sim, args.out, args.fps, args.speedup)
-    print(f"wrote {args.out}: {frames} frames at {args.fps:g} fps, speed-up {args.speedup:g}; {sim.message}")
+    print(f"wrote {args.out}: {frames} frames at {args.fps} fps, speed-up {args.speedup:g}; {sim.message}")
     return 0
 
 
@@ -415,7 +413,7 @@ def build_parser() -> argparse.ArgumentParser:
     _selection_args(p)
     p.add_argument("--speed-kmh", type=number(0.0), required=True)
     p.add_argument("--out", type=Path, required=True, help="run.gif or run.mp4")
-    p.add_argument("--fps", type=number(0.0, 240.0, low_open=True), default=20.0)
+    p.add_argument("--fps", type=_positive_int, default=20, help="frames per second (integer)")
     p.add_argument("--speedup", type=number(0.0, 1e4, low_open=True), default=1.0,
                    help="simulated seconds per real second")
     p.set_defaults(func=cmd_animate)

@@ -14,7 +14,7 @@ import numpy as np
 
 from . import _kernels as kern
 from .errors import SolverError
-from .model import G_MPS2, SpeedProblem, SpeedProfile
+from .model import G_MPS2, Kind, SpeedProblem, SpeedProfile
 
 Step = Callable[[float, int], float]
 # A closed lap whose forward pass lowers its start value lap after lap (drag or power on a lap
@@ -25,6 +25,7 @@ MAX_LAPS = 200
 def _order(n: int, last: int | None = None, first: int | None = None) -> np.ndarray:
     """Point order of one trip around a loop ending at `last` or starting at `first`."""
     start = (last + 1) if last is not None else first
+    assert start is not None, "_order needs last or first"
     return (start + np.arange(n)) % n
 
 
@@ -157,7 +158,7 @@ def forward_profile_sq(problem: SpeedProblem, backward_sq_profile: np.ndarray) -
         return backward_sq_profile
     if problem.has_extensions:
         args = _ext_args(problem)
-        f, laps = kern.forward_ext(backward_sq_profile, *args, problem.accel_mps2, problem.closed, MAX_LAPS)
+        f, laps = kern.forward_ext(backward_sq_profile, *args, problem.accel_mps2, problem.closed, MAX_LAPS)  # type: ignore[call-arg]
         if laps > MAX_LAPS:
             raise SolverError(f"closed-lap forward pass did not settle in {MAX_LAPS} laps")
         return f
@@ -176,7 +177,7 @@ def safe_target_mps(problem: SpeedProblem) -> np.ndarray:
     return np.sqrt(backward_sq(upper, problem.braking_rhs_m2ps2, problem.closed))
 
 
-def solve_dp(problem: SpeedProblem, kind: str = "time") -> SpeedProfile:
+def solve_dp(problem: SpeedProblem, kind: Kind = "time") -> SpeedProfile:
     """DP answer to P_max or P_time; also the limiting corner j* of point 0 and the braking
     distance to it (extras)."""
     t0 = time.perf_counter()
@@ -190,7 +191,7 @@ def solve_dp(problem: SpeedProblem, kind: str = "time") -> SpeedProfile:
     return _dp_result(problem, kind, backward, b, elapsed)
 
 
-def _dp_result(problem: SpeedProblem, kind: str, backward: np.ndarray, b: np.ndarray, elapsed: float) -> SpeedProfile:
+def _dp_result(problem: SpeedProblem, kind: Kind, backward: np.ndarray, b: np.ndarray, elapsed: float) -> SpeedProfile:
     upper = problem.upper_bound_sq()
     # j*: the first point of the braking chain from point 0 that sits on its own bound (B_j = U_j
     # exactly: both passes end in a min with U). It is never behind point 0, even on a closed
@@ -200,19 +201,19 @@ def _dp_result(problem: SpeedProblem, kind: str, backward: np.ndarray, b: np.nda
               "braking_distance_m": float(np.sum(problem.segment_length_m[:limiter])),
               "limiting_speed_mps": float(np.sqrt(upper[limiter]))}
     speed = np.sqrt(np.maximum(b, 0.0))
-    common = {"solve_time_s": elapsed, "extras": extras}
-    if problem.options.start == "exactly" and b[0] < problem.start_bound_sq * (1 - 1e-12):
-        return SpeedProfile.of(problem, "dp", kind, "infeasible",  # type: ignore[arg-type]
+    start_sq = problem.start_bound_sq
+    if problem.options.start == "exactly" and start_sq is not None and b[0] < start_sq * (1 - 1e-12):
+        return SpeedProfile.of(problem, "dp", kind, "infeasible",
                                f"infeasible: initial speed above the maximum safe speed "
                                f"({problem.options.initial_speed_mps:.6g} > {speed[0]:.6g} m/s)",
-                               solver_status="infeasible", **common)
+                               solver_status="infeasible", solve_time_s=elapsed, extras=extras)
     message = ("forward-backward heuristic (MODEL.md §7 extensions: feasible, not proven optimal)"
                if problem.has_extensions else "exact (greatest feasible profile)")
-    return SpeedProfile.of(problem, "dp", kind, "solved", message, speed,  # type: ignore[arg-type]
-                           solver_status="solved", objective=float(speed[0]), **common)
+    return SpeedProfile.of(problem, "dp", kind, "solved", message, speed,
+                           solver_status="solved", objective=float(speed[0]), solve_time_s=elapsed, extras=extras)
 
 
-def solve_dp_batch(problems: Sequence[SpeedProblem], kind: str = "time") -> list[SpeedProfile]:
+def solve_dp_batch(problems: Sequence[SpeedProblem], kind: Kind = "time") -> list[SpeedProfile]:
     """DP on many problems at once (e.g. every configuration on one track, `build_problems`):
     linear-model problems of one geometry run in one compiled call, the rest one by one."""
     linear = [p for p in problems if not p.has_extensions]

@@ -7,12 +7,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from typing import Any, Literal, TypeAlias
 
 import numpy as np
 
 from .errors import ModelError
 from .geometry import EPS, curvature_per_m, line_defect, path_distance_m, resample, segment_lengths_m
+
+# The §7 rows below are written once for every backend: a float, a numpy array, a CasADi or a
+# CVXPY expression all pass through the same arithmetic.
+Expr: TypeAlias = Any
 
 G_MPS2 = 9.81
 SPEED_CAP_MPS = 300.0
@@ -254,7 +258,7 @@ class SpeedProblem:
     def start_bound_sq(self) -> float | None:
         """Upper bound on b_0 from the start condition, or None when free."""
         v0 = self.options.initial_speed_mps
-        return None if self.options.start == "free" else float(v0) ** 2
+        return None if self.options.start == "free" or v0 is None else float(v0) ** 2
 
     @property
     def has_extensions(self) -> bool:
@@ -270,29 +274,29 @@ class SpeedProblem:
         drag takes. The discretisation needs delta < 1 (checked by build_problem)."""
         return self.options.drag_coeff_kg_per_m * self.segment_length_m / self.mass_kg
 
-    def longitudinal_m2ps2(self, b_from, b_to, seg=slice(None)):
+    def longitudinal_m2ps2(self, b_from: Expr, b_to: Expr, seg: Any = slice(None)) -> Expr:
         """2 d_k F_k / m [m²/s²] on segment k: F_k = m (b_j - b_i)/(2 d_k) + k_d (b_i + b_j)/2 is the
         tyre force with drag at the mean squared speed. Without drag: b_j - b_i."""
         delta = self.drag_share[seg]
         return b_to * (1 + delta) - b_from * (1 - delta)
 
-    def tyre_force_n(self, b_from, b_to, seg=slice(None)):
+    def tyre_force_n(self, b_from: Expr, b_to: Expr, seg: Any = slice(None)) -> Expr:
         """F_k [N]: the tyre's longitudinal force on segment k (positive driving)."""
         return self.mass_kg * self.longitudinal_m2ps2(b_from, b_to, seg) / (2 * self.segment_length_m[seg])
 
-    def normal_load_ratio(self, b):
+    def normal_load_ratio(self, b: Expr) -> Expr:
         """N(b) / (m g) = 1 + C b / (m g): normal load with downforce over weight."""
         return 1 + self.downforce_coeff_kg_per_m * b / (self.mass_kg * G_MPS2)
 
-    def lateral_load_ratio(self, b, curvature_per_m):
+    def lateral_load_ratio(self, b: Expr, curvature_per_m: Expr) -> Expr:
         """Y / (mu m g) = kappa b / (mu g): lateral demand over the grip of the car's weight."""
         return curvature_per_m * b / (self.grip * G_MPS2)
 
-    def lateral_usage(self, b, curvature_per_m):
+    def lateral_usage(self, b: Expr, curvature_per_m: Expr) -> Expr:
         """Y / (mu N): the lateral share of the friction ellipse (1 on the pure-lateral limit)."""
         return self.lateral_load_ratio(b, curvature_per_m) / self.normal_load_ratio(b)
 
-    def ellipse_accel_mps2(self, limit_mps2: float, b: np.ndarray, curvature_per_m: np.ndarray) -> np.ndarray:
+    def ellipse_accel_mps2(self, limit_mps2: float, b: Expr, curvature_per_m: Expr) -> Expr:
         """|F| / m the tyre still has at squared speed b [m/s²] (MODEL.md §7): with combined grip
         limit·sqrt((N/mg)² - (Y/(mu m g))²), the ellipse below solved for |F|; else the limit."""
         if not self.options.combined_grip:
@@ -300,7 +304,7 @@ class SpeedProblem:
         s, r = self.normal_load_ratio(b), self.lateral_load_ratio(b, curvature_per_m)
         return limit_mps2 * np.sqrt(np.maximum(0.0, s * s - r * r))
 
-    def ellipse_excess(self, accel_mps2, limit_mps2: float, b, curvature_per_m):
+    def ellipse_excess(self, accel_mps2: Expr, limit_mps2: float, b: Expr, curvature_per_m: Expr) -> Expr:
         """(a/limit)² + (Y/(mu m g))² - (N/mg)² <= 0: the friction ellipse ||((g/limit) F, Y/mu)|| <= N
         divided by m g, with a = max(0, ±F)/m the braking or driving use."""
         s, r = self.normal_load_ratio(b), self.lateral_load_ratio(b, curvature_per_m)
@@ -310,12 +314,14 @@ class SpeedProblem:
     def has_power(self) -> bool:
         return self.options.accel_limited and self.options.power_w is not None
 
-    def power_rhs_m2ps2(self, time_s):
+    def power_rhs_m2ps2(self, time_s: Expr) -> Expr:
         """Right side of the power row in longitudinal units: F_k d_k <= P t_k  <=>
         longitudinal_m2ps2 <= 2 P t_k / m."""
-        return 2 * self.options.power_w * time_s / self.mass_kg
+        power_w = self.options.power_w
+        assert power_w is not None, "power_rhs_m2ps2 needs options.power_w"
+        return 2 * power_w * time_s / self.mass_kg
 
-    def segment_time_s(self, v_from, v_to, seg=slice(None)):
+    def segment_time_s(self, v_from: Expr, v_to: Expr, seg: Any = slice(None)) -> Expr:
         """t_k = 2 d_k / (v_i + v_j) [s]: uniform acceleration on the segment."""
         return 2 * self.segment_length_m[seg] / (v_from + v_to)
 
@@ -458,7 +464,7 @@ class SpeedProfile:
     def initial_speed_mps(self) -> float | None:
         return None if self.speed_mps is None else float(self.speed_mps[0])
 
-    def to_record(self, speeds: bool = False) -> dict:
+    def to_record(self, speeds: bool = False) -> dict[str, Any]:
         """Plain JSON-safe dict (non-finite numbers become None); `speeds` adds the profile."""
         v0 = self.initial_speed_mps if self.success else None
         rec = {"method": self.method, "kind": self.kind, "status": self.status, "message": self.message,
@@ -469,14 +475,19 @@ class SpeedProfile:
                "objective": self.objective, "relaxation_slack": self.relaxation_slack, "certified": self.certified}
         if speeds:
             rec["speed_mps"] = None if self.speed_mps is None else self.speed_mps.tolist()
-        return json_safe(rec)
+        return json_safe_dict(rec)
+
+
+def json_safe_dict(record: dict[str, Any]) -> dict[str, Any]:
+    """`json_safe` of a record (a dict with string keys)."""
+    return {str(k): json_safe(v) for k, v in record.items()}
 
 
 def json_safe(value: object) -> object:
     """numpy scalars and arrays to Python, NaN and ±inf to None, recursively: output that a strict
     JSON parser accepts (every writer also passes allow_nan=False)."""
     if isinstance(value, dict):
-        return {str(k): json_safe(v) for k, v in value.items()}
+        return json_safe_dict(value)
     if isinstance(value, (list, tuple)):
         return [json_safe(v) for v in value]
     if isinstance(value, np.ndarray):

@@ -22,13 +22,13 @@ STATE_COLOURS = {"Braking": "tab:red", "Accelerating": "tab:green", "Coasting": 
 
 def band_edges_m(track: Track) -> tuple[np.ndarray, np.ndarray] | None:
     """Left and right road edges from the centerline and its widths, or None without a band."""
-    if track.centerline_m is None:
+    c, right, left = track.centerline_m, track.width_right_m, track.width_left_m
+    if c is None or right is None or left is None:
         return None
-    c = track.centerline_m
     tangent = np.gradient(c, axis=0)
     tangent /= np.maximum(np.hypot(*tangent.T), 1e-12)[:, None]
     normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
-    return c + normal * track.width_left_m[:, None], c - normal * track.width_right_m[:, None]
+    return c + normal * left[:, None], c - normal * right[:, None]
 
 
 def display_max_kmh(problem: SpeedProblem, speeds_mps: list[np.ndarray]) -> float:
@@ -45,7 +45,7 @@ def coloured_line(ax: Axes, xy_m: np.ndarray, values: np.ndarray, cmap: str = "v
     pts = np.vstack([xy_m, xy_m[:1]]) if closed else xy_m
     vals = np.append(values, values[:1]) if closed else values
     segs = np.stack([pts[:-1], pts[1:]], axis=1)
-    lc = LineCollection(segs, cmap=cmap, linewidths=width)
+    lc = LineCollection(list(segs), cmap=cmap, linewidths=width)
     lc.set_array(0.5 * (vals[:-1] + vals[1:]))
     lc.set_clim(vmin if vmin is not None else float(np.min(vals)), vmax if vmax is not None else float(np.max(vals)))
     ax.add_collection(lc)
@@ -65,7 +65,7 @@ def move_line_ahead(lc: LineCollection, problem: SpeedProblem, ratio: np.ndarray
     idx = np.arange(index, min(index + AHEAD_POINTS, problem.n))
     if len(idx) >= 2:
         pts = problem.xy_m[idx]
-        lc.set_segments(np.stack([pts[:-1], pts[1:]], axis=1))
+        lc.set_segments(list(np.stack([pts[:-1], pts[1:]], axis=1)))
         lc.set_array(0.5 * (ratio[idx][:-1] + ratio[idx][1:]))
 
 
@@ -73,7 +73,7 @@ def plot_track_map(ax: Axes, problem: SpeedProblem, track: Track | None, speed_m
                    limiting_index: int | None = None, failure_index: int | None = None) -> LineCollection:
     """Centerline band, racing line coloured by speed (km/h), start, limiting corner, failure."""
     edges = band_edges_m(track) if track is not None else None
-    if edges is not None:
+    if track is not None and track.centerline_m is not None and edges is not None:
         for edge in edges:
             e = np.vstack([edge, edge[:1]]) if problem.closed else edge
             ax.plot(*e.T, color="0.6", lw=0.8)

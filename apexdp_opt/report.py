@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ApexError
-from .model import SpeedProblem, SpeedProfile
+from .model import Kind, SpeedProblem, SpeedProfile
 
 
-def agreement(res: SpeedProfile, ref: SpeedProfile, kind: str, tol: float, point_factor: float = 10.0) -> dict:
+def agreement(res: SpeedProfile, ref: SpeedProfile, kind: Kind, tol: float, point_factor: float = 10.0) -> dict:
     """Relative differences of `res` from `ref` and whether they are within `tol` (v0 for P_max;
     lap time within tol and every point within point_factor·tol for P_time)."""
     if not res.success:
@@ -33,13 +33,25 @@ def agreement(res: SpeedProfile, ref: SpeedProfile, kind: str, tol: float, point
     return row
 
 
+def relative_gap(res: SpeedProfile, ref: SpeedProfile, kind: Kind) -> float | None:
+    """How far `res` falls short of `ref`, relative (positive: `res` is worse): its lap-time excess
+    for P_time, its initial-speed shortfall for P_max; None unless both solved."""
+    if not (res.success and ref.success):
+        return None
+    pair = (res.lap_time_s, ref.lap_time_s) if kind == "time" else (ref.initial_speed_mps, res.initial_speed_mps)
+    worse, better = pair
+    assert worse is not None and better is not None, "a solved result has a lap time and speeds"
+    return (worse - better) / better
+
+
 def gap_record(problem: SpeedProblem, dp: SpeedProfile, optimum: SpeedProfile, tol: float) -> dict:
     """The DP heuristic against a certified optimum of the same §7 problem: its relative lap-time
     gap (>= -tol, else the DP profile would beat an optimum: infeasible, a failure) and where its
     speed falls furthest below the optimum's."""
     if not dp.success:
         return {"within_tol": False, "reason": f"{dp.status}: {dp.message}"}
-    gap = (dp.lap_time_s - optimum.lap_time_s) / optimum.lap_time_s  # type: ignore[operator]
+    gap = relative_gap(dp, optimum, "time")
+    assert gap is not None, "gap_record needs a solved optimum"
     deficit = optimum.speed_mps - dp.speed_mps  # type: ignore[operator]
     worst = int(np.argmax(deficit))
     ok = gap >= -tol

@@ -64,7 +64,7 @@ def simulate(problem: SpeedProblem, initial_speed_mps: float) -> SimulationResul
         has_next = i < len(d)
         target = float(dp[(i + 1) % n]) if has_next else float(limit[i])
         if v > limit[i] + FAIL_MARGIN_MPS:
-            frames.append(Frame(i, *xy[i], v, limit[i], target, kappa[i], 0.0, "Failed", elapsed,
+            frames.append(Frame(i, xy[i, 0], xy[i, 1], v, limit[i], target, kappa[i], 0.0, "Failed", elapsed,
                                 v * v * kappa[i], c * v * v))
             return SimulationResult(frames, False, i,
                                     f"failed at point {i}: {v * KMH_PER_MPS:.2f} km/h is above the local limit "
@@ -72,7 +72,7 @@ def simulate(problem: SpeedProblem, initial_speed_mps: float) -> SimulationResul
                                     float(initial_speed_mps), "failed")
         v = min(v, float(limit[i]))
         if not has_next:
-            frames.append(Frame(i, *xy[i], v, limit[i], target, kappa[i], 0.0, "Finished", elapsed,
+            frames.append(Frame(i, xy[i, 0], xy[i, 1], v, limit[i], target, kappa[i], 0.0, "Finished", elapsed,
                                 v * v * kappa[i], c * v * v))
             break
         a, state = 0.0, "Coasting"
@@ -82,7 +82,7 @@ def simulate(problem: SpeedProblem, initial_speed_mps: float) -> SimulationResul
         elif v < target - TARGET_TOL_MPS:
             state = "Accelerating"
             a = float(np.clip((target**2 - v**2) / (2 * d[i]), 0.0, alpha)) if d[i] > EPS else 0.0
-        frames.append(Frame(i, *xy[i], v, limit[i], target, kappa[i], a, state, elapsed,
+        frames.append(Frame(i, xy[i, 0], xy[i, 1], v, limit[i], target, kappa[i], a, state, elapsed,
                             v * v * kappa[i], c * v * v))
         v_next = float(np.sqrt(max(0.0, v * v + 2 * a * d[i])))
         if state == "Accelerating":
@@ -96,7 +96,7 @@ def simulate(problem: SpeedProblem, initial_speed_mps: float) -> SimulationResul
         elapsed += d[i] / mean
         v = v_next
     if problem.closed:
-        frames.append(Frame(n, *xy[0], v, limit[0], float(dp[0]), kappa[0], 0.0, "Finished", elapsed,
+        frames.append(Frame(n, xy[0, 0], xy[0, 1], v, limit[0], float(dp[0]), kappa[0], 0.0, "Finished", elapsed,
                             v * v * kappa[0], c * v * v))
     return SimulationResult(frames, True, None, "completed the line", elapsed, float(dp[0]),
                             float(initial_speed_mps))

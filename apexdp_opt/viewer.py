@@ -9,13 +9,22 @@ from matplotlib.widgets import Button, RadioButtons, Slider, TextBox
 
 from .assets import AssetSet
 from .dp import safe_target_mps, solve_dp
-from .errors import ApexError
+from .errors import ApexError, SolverError
 from .model import MAIN, SpeedProblem, build_problem
 from .playback import Playback
 from .plots import KMH, line_ahead, move_line_ahead, plot_speeds, plot_track_map
 from .simulate import simulate
 
 MAX_SPEED_KMH = 300.0
+# The window: 1300x660 px at 100 dpi, inside a 1366x768 screen with its title bar and task bar.
+FIGSIZE_IN = (13.0, 6.6)
+DPI = 100
+
+
+def signed(value: float, digits: int) -> str:
+    """`value` with its sign, rounded to `digits` decimals; a value that rounds to zero is "+0.00",
+    never "-0.00" (adding 0.0 turns the rounded -0.0 into +0.0)."""
+    return f"{round(value, digits) + 0.0:+.{digits}f}"
 
 
 class ViewerState:
@@ -27,7 +36,8 @@ class ViewerState:
         self.car_name = assets.car(car).name if car else assets.cars[0].name
         self.track_name = assets.track(track).name if track else assets.tracks[0].name
         self.tires, self.spoiler = MAIN, MAIN
-        self.speed_kmh: float | None = speed_kmh
+        self.speed_kmh = 0.0 if speed_kmh is None else float(speed_kmh)
+        self._speed_from_dp = speed_kmh is None  # start at dp[0] (rounded) when no speed is given
         self.playing = False
         self.time_s = 0.0
         self._rebuild()
@@ -72,11 +82,13 @@ class ViewerState:
         self.track = self.assets.track(self.track_name)
         self.problem: SpeedProblem = build_problem(config, self.track)
         dp = solve_dp(self.problem, "max")
+        if dp.initial_speed_mps is None:
+            raise SolverError(f"{self.problem.label}: dp {dp.status}: {dp.message}")
         self.dp0_kmh = dp.initial_speed_mps * KMH
         self.limiting_index = dp.extras["limiting_index"]
         self.target_mps = safe_target_mps(self.problem)
-        if self.speed_kmh is None:
-            self.speed_kmh = round(self.dp0_kmh, 1)
+        if self._speed_from_dp:
+            self.speed_kmh, self._speed_from_dp = round(self.dp0_kmh, 1), False
         self._resimulate()
 
     def _resimulate(self) -> None:
@@ -129,32 +141,42 @@ class ViewerWindow:
     def __init__(self, state: ViewerState, fig: Figure, speedup: float = 1.0) -> None:
         self.state, self.fig, self.speedup = state, fig, speedup
         self._syncing = False
-        self.ax_map = fig.add_axes([0.04, 0.36, 0.5, 0.6])
-        self.ax_speed = fig.add_axes([0.6, 0.58, 0.38, 0.38])
-        self.ax_diag = fig.add_axes([0.6, 0.30, 0.38, 0.22])
+        # Constrained layout on a grid: every panel, label and widget stays inside the figure at
+        # any window size (FIGSIZE_IN fits a 1366x768 screen; the window is resizable).
+        fig.set_layout_engine("constrained")
+        outer = fig.add_gridspec(2, 2, width_ratios=[1.0, 1.15], height_ratios=[2.7, 1.0])
+        right = outer[0, 1].subgridspec(2, 1, height_ratios=[2.2, 1.0])
+        self.ax_map = fig.add_subplot(outer[0, 0])
+        self.ax_speed = fig.add_subplot(right[0])
+        self.ax_diag = fig.add_subplot(right[1])
         self.ax_diag.axis("off")
-        self.diag_text = self.ax_diag.text(0, 1, "", va="top", family="monospace", fontsize=8)
+        self.diag_text = self.ax_diag.text(0, 1, "", va="top", family="monospace", fontsize=8,
+                                           transform=self.ax_diag.transAxes)
+        pick = outer[1, 0].subgridspec(2, 3, width_ratios=[1.6, 0.8, 1.0])
+        controls = outer[1, 1].subgridspec(3, 4, width_ratios=[1.1, 1.6, 1.6, 0.7])
         a = state.assets
-        self.car_radio = RadioButtons(fig.add_axes([0.01, 0.02, 0.2, 0.28]), [c.name for c in a.cars],
+        self.car_radio = RadioButtons(fig.add_subplot(pick[:, 0]), [c.name for c in a.cars],
                                       active=[c.name for c in a.cars].index(state.car_name))
         self.car_radio.on_clicked(lambda name: self._apply(state.select_car, name, full=True))
-        self.track_radio = RadioButtons(fig.add_axes([0.34, 0.17, 0.14, 0.13]), [t.name for t in a.tracks],
+        self.ax_tires = fig.add_subplot(pick[0, 1])
+        self.ax_spoiler = fig.add_subplot(pick[1, 1])
+        self._option_radios()
+        self.track_radio = RadioButtons(fig.add_subplot(pick[:, 2]), [t.name for t in a.tracks],
                                         active=[t.name for t in a.tracks].index(state.track_name))
         self.track_radio.on_clicked(lambda name: self._apply(state.select_track, name))
-        self.ax_tires = fig.add_axes([0.22, 0.17, 0.11, 0.13])
-        self.ax_spoiler = fig.add_axes([0.22, 0.02, 0.11, 0.13])
-        self._option_radios()
-        self.speed_slider = Slider(fig.add_axes([0.62, 0.22, 0.25, 0.03]), "v0 km/h", 0.0, MAX_SPEED_KMH,
+        self.speed_slider = Slider(fig.add_subplot(controls[0, 1:3]), "v0 km/h", 0.0, MAX_SPEED_KMH,
                                    valinit=state.speed_kmh)
         self.speed_slider.on_changed(lambda v: self._apply(state.set_speed_kmh, float(v)))
-        self.speed_box = TextBox(fig.add_axes([0.9, 0.21, 0.08, 0.05]), "", initial=f"{state.speed_kmh:.1f}")
+        self.speed_box = TextBox(fig.add_subplot(controls[0, 3]), "", initial=f"{state.speed_kmh:.1f}")
         self.speed_box.on_submit(self._typed_speed)
-        self.play_button = Button(fig.add_axes([0.55, 0.1, 0.08, 0.06]), "play/pause")
+        self.play_button = Button(fig.add_subplot(controls[1, 0]), "play/pause")
         self.play_button.on_clicked(lambda _: self._toggle())
-        self.timeline = Slider(fig.add_axes([0.7, 0.12, 0.25, 0.03]), "t s", 0.0, max(state.duration_s, 1e-3),
-                               valinit=0.0)
+        self.timeline = Slider(fig.add_subplot(controls[1, 1:]), "t s", 0.0, max(state.duration_s, 1e-3), valinit=0.0)
         self.timeline.on_changed(self._scrubbed)
-        self.report_text = fig.text(0.34, 0.02, "", fontsize=8, family="monospace", va="bottom")
+        ax_report = fig.add_subplot(controls[2, :])
+        ax_report.axis("off")
+        self.report_text = ax_report.text(0, 0.5, "", fontsize=8, family="monospace", va="center",
+                                          transform=ax_report.transAxes)
         self.timer = fig.canvas.new_timer(interval=50)
         self.timer.add_callback(self._on_timer)
         self.redraw()
@@ -225,7 +247,7 @@ class ViewerWindow:
         r = s.report()
         self.report_text.set_text(
             f"{'SUCCESS' if r['success'] else 'FAILED at point ' + str(r['failed_index'])}  time {r['total_time_s']:.2f} s"
-            f"  dp[0] {r['dp0_kmh']:.2f} km/h  margin {r['margin_kmh']:+.2f} km/h")
+            f"  dp[0] {r['dp0_kmh']:.2f} km/h  margin {signed(r['margin_kmh'], 2)} km/h")
         self.update_time()
 
     def update_time(self) -> None:
@@ -256,7 +278,7 @@ def run_viewer(assets: AssetSet, car: str | None = None, track: str | None = Non
     if plt.get_backend().lower() in {"agg", "pdf", "svg", "ps", "cairo", "template"}:
         raise ApexError("apexdp view needs a display (no interactive matplotlib backend here); "
                         "use 'apexdp animate' or 'apexdp plot' instead")
-    fig = plt.figure(figsize=(14, 8.5))
+    fig = plt.figure(figsize=FIGSIZE_IN, dpi=DPI)
     window = ViewerWindow(ViewerState(assets, car, track, speed_kmh), fig, speedup)
-    fig._apexdp_window = window  # keep the widgets alive while the window is open
     plt.show()
+    del window  # the widgets lived as long as the window

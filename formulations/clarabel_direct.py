@@ -10,6 +10,7 @@ ellipse shares p (braking, segments) and, accel-limited, q (driving, segments).
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import clarabel
 import numpy as np
@@ -19,7 +20,7 @@ from ..model import SpeedProblem, SpeedProfile
 from .common import (CLARABEL_SETTINGS, SPEED_UNIT_MPS, SQ_UNIT, affine, certificate, clarabel_status, classify,
                      convex_verdict, relaxation_slack, status_message)
 
-Entries = list[tuple[np.ndarray, np.ndarray, "np.ndarray | float"]]
+Entries = list[tuple[np.ndarray, np.ndarray, Any]]  # (row, column, value: array or float)
 
 
 class _Rows:

@@ -6,6 +6,7 @@ the §7 rows come from the SpeedProblem's own arithmetic through `affine`.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import cvxpy as cp
 import numpy as np
@@ -18,7 +19,7 @@ CVXPY_STATUS = {cp.OPTIMAL: "solved", cp.OPTIMAL_INACCURATE: "inaccurate", cp.IN
                 cp.INFEASIBLE_INACCURATE: "infeasible"}
 
 
-def _rows_of(problem: SpeedProblem, b: cp.Variable) -> dict[str, object]:
+def _rows_of(problem: SpeedProblem, b: cp.Variable) -> dict[str, Any]:
     """The §7 quantities as CVXPY expressions in b (SQ_UNIT): longitudinal 2dF/m [SQ_UNIT], and per
     point the normal-load and lateral-load ratios."""
     i, j = problem.seg_from, problem.seg_to

@@ -10,6 +10,7 @@ Without extensions the rows are exactly  v_j² - v_i² in [-2 beta d, 2 alpha d]
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -19,12 +20,12 @@ from ..model import G_MPS2, SpeedProblem, SpeedProfile
 from .common import SPEED_UNIT_MPS, classify, status_message
 
 SPEED_FLOOR_MPS = 1e-2  # keeps 2d/(v_i + v_j) finite
-IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+IPOPT_OPTIONS: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                  "ipopt.linear_solver": "mumps", "ipopt.tol": 1e-10, "ipopt.max_iter": 3000,
                  "ipopt.max_cpu_time": 900.0}  # a stuck solve ends as a reported failure
 # from the DP profile: start near the boundary with a small barrier (14 vs 25 iterations on
 # Cherry Blossom, accel-limited P_time)
-WARM_OPTIONS = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6, "ipopt.warm_start_bound_push": 1e-9,
+WARM_OPTIONS: dict[str, Any] = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6, "ipopt.warm_start_bound_push": 1e-9,
                 "ipopt.warm_start_mult_bound_push": 1e-9}
 IPOPT_STATUS = {"Solve_Succeeded": "solved", "Solved_To_Acceptable_Level": "inaccurate",
                 "Infeasible_Problem_Detected": "infeasible"}

@@ -1,4 +1,12 @@
-"""Figures, animation and the viewer, headless (Agg)."""
+"""Figures, animation and the viewer: headless (Agg), and in a real window on an X server when one
+is available (`test_viewer_in_a_real_window`: Xvfb and xdotool from Debian)."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -12,7 +20,7 @@ from PIL import Image
 
 from apexdp_opt import ApexError
 from apexdp_opt.cli import main
-from apexdp_opt.viewer import ViewerState, ViewerWindow
+from apexdp_opt.viewer import DPI, FIGSIZE_IN, ViewerState, ViewerWindow, signed
 
 SEL = ["--track", "Cherry Blossom", "--car", "Porsche 911 GT3", "--tires", "Slick", "--spoiler", "RS"]
 
@@ -48,12 +56,16 @@ def test_short_animation_is_a_valid_gif(tmp_path, capsys):
     assert last.std() > 20
 
 
-def test_mp4_without_ffmpeg_is_a_clear_error(tmp_path, capsys, monkeypatch):
+def test_mp4_without_system_ffmpeg_uses_the_bundled_binary(tmp_path, capsys, monkeypatch):
+    import imageio_ffmpeg
     from matplotlib import animation
-    monkeypatch.setattr(animation.writers, "is_available", lambda name: False)
-    assert main(["animate", *SEL, "--speed-kmh", "90", "--out", str(tmp_path / "run.mp4")]) == 2
-    err = capsys.readouterr().err
-    assert "MP4 needs ffmpeg" in err and err.count("\n") == 1
+    monkeypatch.setattr(animation.writers, "is_available", lambda name: False)  # as on a fresh machine
+    out = tmp_path / "run.mp4"
+    assert main(["animate", *SEL, "--speed-kmh", "120", "--fps", "4", "--speedup", "2", "--out", str(out)]) == 0
+    frames = int(capsys.readouterr().out.split(": ")[1].split(" frames")[0])
+    decoded, seconds = imageio_ffmpeg.count_frames_and_secs(str(out))  # ffmpeg decodes the whole stream
+    assert frames >= 3 and decoded == frames
+    assert seconds == pytest.approx(frames / 4, abs=0.26)
 
 
 def test_viewer_state_machine(assets):
@@ -92,8 +104,35 @@ def _click(fig, ax):
         fig.canvas.callbacks.process(name, MouseEvent(name, fig.canvas, x, y, button=1))
 
 
+def _viewer_figure(assets, **selection):
+    fig = Figure(figsize=FIGSIZE_IN, dpi=DPI)
+    FigureCanvasAgg(fig)
+    return fig, ViewerWindow(ViewerState(assets, **selection), fig)
+
+
+def test_viewer_fits_a_1366x768_screen_and_clips_nothing(assets):
+    fig, w = _viewer_figure(assets, car="Porsche", track="Cherry", speed_kmh=120.0)
+    width, height = fig.canvas.get_width_height()
+    assert width <= 1366 and height <= 768 - 100  # room for the title bar, toolbar and a task bar
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    for ax in fig.axes:  # every panel and widget with its labels, tick labels and texts
+        x0, y0, x1, y1 = ax.get_tightbbox(renderer).extents
+        assert x0 >= -0.5 and y0 >= -0.5 and x1 <= width + 0.5 and y1 <= height + 0.5, (ax, (x0, y0, x1, y1))
+    for text in (w.diag_text, w.report_text, w.speed_box.text_disp):
+        x0, y0, x1, y1 = text.get_window_extent(renderer).extents
+        assert x0 >= 0 and y0 >= 0 and x1 <= width and y1 <= height, text.get_text()
+    panels = [ax.get_tightbbox(renderer) for ax in (w.ax_map, w.ax_speed, w.ax_diag)]
+    assert not any(a.overlaps(b) for i, a in enumerate(panels) for b in panels[i + 1:])
+
+
+def test_margin_is_never_minus_zero():
+    assert signed(-0.001, 2) == "+0.00" and signed(-0.0, 2) == "+0.00"
+    assert signed(-0.006, 2) == "-0.01" and signed(1.234, 2) == "+1.23"
+
+
 def test_widgets_drive_the_state_on_an_agg_canvas(assets, tmp_path):
-    fig = Figure(figsize=(14, 8.5))
+    fig = Figure(figsize=FIGSIZE_IN, dpi=DPI)
     FigureCanvasAgg(fig)
     state = ViewerState(assets)
     w = ViewerWindow(state, fig)
@@ -116,3 +155,51 @@ def test_widgets_drive_the_state_on_an_agg_canvas(assets, tmp_path):
     out = tmp_path / "viewer.png"
     fig.savefig(out)
     _assert_picture(out, (1000, 600))
+
+
+
+@pytest.fixture
+def x_display():
+    """An X server: the session's own (DISPLAY) or an Xvfb this fixture starts at 1366x768."""
+    if os.environ.get("DISPLAY"):
+        yield os.environ["DISPLAY"]
+        return
+    if shutil.which("Xvfb") is None:
+        pytest.skip("no X server: install xvfb (Debian) to run the real-window test")
+    read_fd, write_fd = os.pipe()
+    server = subprocess.Popen(["Xvfb", "-displayfd", str(write_fd), "-screen", "0", "1366x768x24", "-nolisten", "tcp"],
+                              pass_fds=(write_fd,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(write_fd)
+    with os.fdopen(read_fd) as f:
+        number = f.readline().strip()  # Xvfb writes its display number once it accepts clients
+    try:
+        yield f":{number}"
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
+
+
+def test_viewer_in_a_real_window(x_display, tmp_path):
+    """TkAgg on a 1366x768 X screen: the window fits, a real pointer click on play starts the clock,
+    and the screenshot shows the map, the speed panel and the controls."""
+    if shutil.which("xdotool") is None:
+        pytest.skip("xdotool (Debian) is needed to click in the real window")
+    pytest.importorskip("tkinter")
+    shot = tmp_path / "viewer_screen.png"
+    env = {**os.environ, "DISPLAY": x_display, "MPLBACKEND": "TkAgg"}
+    run = subprocess.run([sys.executable, str(Path(__file__).with_name("viewer_on_x.py")), str(shot)], env=env,
+                         capture_output=True, text=True, timeout=180)
+    assert run.returncode == 0, run.stderr
+    seen = json.loads(run.stdout.strip().splitlines()[-1])
+    (wx, wy), (ww, wh) = seen["window_origin_px"], seen["window_px"]
+    assert wx >= 0 and wy >= 0 and wx + ww <= 1366 and wy + wh <= 768
+    assert seen["playing"] and seen["time_s"] > 0  # the click went through Tk to the widget and the timer ran
+    with Image.open(shot) as im:
+        assert im.size == (1366, 768)
+        screen = np.asarray(im.convert("L"), dtype=float)
+    cx, cy = seen["canvas_origin_px"]
+    canvas_h = seen["canvas_px"][1]
+    for name, (x, y, w, h) in seen["panels"].items():  # matplotlib pixels: y up from the canvas bottom
+        top = cy + canvas_h - (y + h)
+        region = screen[int(top):int(top + h), int(cx + x):int(cx + x + w)]
+        assert region.size and (region < 128).mean() > 0.002, f"{name} looks empty in the screenshot"
