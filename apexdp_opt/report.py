@@ -1,9 +1,10 @@
-"""How two results are compared (one definition for compare.py and the tests) and the checks
-a report writer makes before computing anything."""
+"""How two results are compared (one definition for compare.py, the studies and the tests) and the
+checks a report writer makes before computing anything."""
 from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -11,7 +12,8 @@ from .errors import ApexError
 from .model import Kind, SpeedProblem, SpeedProfile
 
 
-def agreement(res: SpeedProfile, ref: SpeedProfile, kind: Kind, tol: float, point_factor: float = 10.0) -> dict:
+def agreement(res: SpeedProfile, ref: SpeedProfile, kind: Kind, tol: float,
+              point_factor: float = 10.0) -> dict[str, Any]:
     """Relative differences of `res` from `ref` and whether they are within `tol` (v0 for P_max;
     lap time within tol and every point within point_factor·tol for P_time)."""
     if not res.success:
@@ -44,7 +46,7 @@ def relative_gap(res: SpeedProfile, ref: SpeedProfile, kind: Kind) -> float | No
     return (worse - better) / better
 
 
-def gap_record(problem: SpeedProblem, dp: SpeedProfile, optimum: SpeedProfile, tol: float) -> dict:
+def gap_record(problem: SpeedProblem, dp: SpeedProfile, optimum: SpeedProfile, tol: float) -> dict[str, Any]:
     """The DP heuristic against a certified optimum of the same §7 problem: its relative lap-time
     gap (>= -tol, else the DP profile would beat an optimum: infeasible, a failure) and where its
     speed falls furthest below the optimum's."""

@@ -66,15 +66,3 @@ def test_closed_real_circuit_resampled(shared, tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert code == 0 and summary["n_cases"] == 1 and summary["cases"][0]["closed"] is True
     assert summary["cases"][0]["n_points"] == 400
-
-
-def test_parallel_jobs_give_the_same_values(tmp_path, capsys):
-    runs = []
-    for jobs in ("1", "2"):
-        compare.main(SUBSET + ["--track", "Cherry", "--jobs", jobs, "--json", "--out", str(tmp_path / jobs)])
-        runs.append(json.loads(capsys.readouterr().out))
-    strip = ("build_time_s", "solve_time_s")
-    for a, b in zip(runs[0]["cases"], runs[1]["cases"], strict=True):
-        for key in a["results"]:
-            assert {k: v for k, v in a["results"][key].items() if k not in strip} == \
-                   {k: v for k, v in b["results"][key].items() if k not in strip}

@@ -1,0 +1,184 @@
+"""Cross-validation of one case (car configuration x track): every method on every compare
+problem, each answer compared with the reference, and the summary over many cases. The report
+files written from these records are in `report.py`; experiments/compare.py is the driver.
+
+Problems: max (P_max), time (P_time, braking only), time-accel (P_time with acceleration limits)
+and lap (MODEL.md §7: acceleration limits + combined grip + drag + power). On the first three the
+DP is exact and the reference; on lap the reference is the certified convex optimum, the DP must
+not beat it (that would be an infeasible DP), and the DP's gap to it is reported.
+"""
+from __future__ import annotations
+
+import platform
+from datetime import UTC, datetime
+from importlib import metadata
+from typing import Any
+
+import numpy as np
+
+from .methods import solve
+from .model import KMH_PER_MPS as KMH
+from .model import CarConfig, Kind, SpeedOptions, Track, build_problem
+from .report import agreement, gap_record
+
+PROBLEMS: dict[str, tuple[Kind, bool]] = {"max": ("max", False), "time": ("time", False),
+                                          "time-accel": ("time", True), "lap": ("time", True)}
+DEFAULT_PROBLEMS = ["max", "time", "time-accel"]  # lap: --problems lap (IPOPT on combined grip takes seconds)
+CONVEX_REFERENCES = ("clarabel-direct", "clarabel")  # the certified optimum of the lap problem, in this order
+# the lap problem's defaults: k_d = ½ rho c_x A for rho 1.2 kg/m³, c_x 0.33, A 2.0 m²; a 300 kW engine
+LAP_DRAG_KG_PER_M = 0.4
+LAP_POWER_KW = 300.0
+# The per-point profile tolerance is this many times the method's tolerance on v0 / lap time
+# (the test suites use 1e-5 and 1e-4 per point for Clarabel and IPOPT).
+POINT_TOL_FACTOR = 10.0
+SCHEMA_VERSION = 2  # 2: rows are SpeedProfile.to_record (initial_speed_mps), cases carry case_key/error/retried
+
+
+def tolerance(method: str, tols: dict[str, float]) -> float:
+    """The relative tolerance a method's answers are held to (0 for the reference DP)."""
+    return 0.0 if method == "dp" else tols["ipopt" if method == "ipopt" else "clarabel"]
+
+
+def options_for(name: str, config: CarConfig, lap: dict[str, float]) -> SpeedOptions:
+    """The SpeedOptions of one compare problem; `lap` holds drag [kg/m] and power_w [W]."""
+    if name == "lap":
+        return config.lap_options(drag_coeff_kg_per_m=lap["drag"], power_w=lap["power_w"], combined_grip=True)
+    return SpeedOptions(accel_limited=PROBLEMS[name][1])
+
+
+def case_key(config: CarConfig, track: Track) -> str:
+    """What identifies a case in cases.jsonl (resume matches on it)."""
+    return f"{config.car} {config.tires}/{config.spoiler} on {track.name} @{len(track.racing_line_m)}"
+
+
+def run_case(config: CarConfig, track: Track, methods: list[str], problems: list[str], tols: dict[str, float],
+             lap: dict[str, float], keep_speeds: bool = False) -> dict[str, Any]:
+    """Every method on every problem of one case. `keep_speeds`: also the P_time profiles (for figures)."""
+    record: dict[str, Any] = {"car": config.car, "tires": config.tires, "spoiler": config.spoiler,
+                              "track": track.name, "closed": track.closed, "n_points": len(track.racing_line_m),
+                              "results": {}}
+    speeds: dict[str, dict[str, list[float]]] = {}
+    safe = solve(build_problem(config, track), "dp", "max")
+    record["dp0_mps"], record["limiting_index"] = safe.initial_speed_mps, safe.extras.get("limiting_index")
+    for name in problems:
+        kind = PROBLEMS[name][0]
+        problem = build_problem(config, track, options_for(name, config, lap))
+        results = {method: solve(problem, method, kind) for method in methods}
+        ref = (next((results[m] for m in CONVEX_REFERENCES if m in results), None) if name == "lap"
+               else results["dp"])
+        for method, res in results.items():
+            row: dict[str, Any] = {**res.to_record(), "problem": name}
+            if name == "lap" and (ref is None or not ref.success or not ref.certified):
+                row["within_tol"], row["reason"] = False, ("no certified convex optimum to compare with: "
+                                                           + ("no convex method run" if ref is None else ref.message))
+            elif ref is not None and name == "lap" and method == "dp":
+                row.update(gap_record(problem, res, ref, tols["clarabel"]))
+            elif ref is not None and method != "dp":
+                row.update(agreement(res, ref, kind, tolerance(method, tols), POINT_TOL_FACTOR))
+            else:
+                row["within_tol"], row["reason"] = res.success, "" if res.success else f"{res.status}: {res.message}"
+            if keep_speeds and res.success and kind == "time" and res.speed_mps is not None:
+                speeds.setdefault(name, {})[method] = res.speed_mps.tolist()
+            record["results"][f"{name}/{method}"] = row
+    if keep_speeds:
+        record["speeds"] = speeds
+    return record
+
+
+def config_name(rec: dict[str, Any]) -> str:
+    return f"{rec['car']} {rec['tires']}/{rec['spoiler']}"
+
+
+def case_name(rec: dict[str, Any]) -> str:
+    return f"{config_name(rec)} on {rec['track']}"
+
+
+def versions() -> dict[str, str]:
+    out = {}
+    for pkg in ("apexdp-opt", "numpy", "scipy", "cvxpy", "clarabel", "casadi", "numba", "dask", "matplotlib"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def summarise(records: list[dict[str, Any]], settings: dict[str, Any], elapsed_s: float,
+              sweep: dict[str, Any]) -> dict[str, Any]:
+    """summary.json from the case records (cases.jsonl); `settings` are the run's (run.json) and
+    `sweep` what the engine reports (resumed, retried, interrupted, planned cases)."""
+    worst: dict[str, dict[str, Any]] = {}
+    within: dict[str, list[int]] = {}
+    failures = []
+    for rec in records:
+        if rec["error"] is not None:
+            failures.append({"case": rec["case_key"], "problem": None, "method": None,
+                             "reason": f"case failed: {rec['error']}"})
+            continue
+        for key, row in rec["results"].items():
+            if row["method"] == "dp" and row["problem"] != "lap":
+                continue
+            label = key.replace("/", " / ")
+            value = row.get("max_point_rel_diff", row.get("rel_diff"))
+            if row["method"] != "dp":
+                w = worst.setdefault(label, {"rel_diff": 0.0, "case": None})
+                if value is not None and value >= w["rel_diff"]:
+                    w.update(rel_diff=value, case=case_name(rec), v0_rel_diff=row.get("rel_diff"),
+                             lap_rel_diff=row.get("lap_rel_diff"))
+            c = within.setdefault(label, [0, 0])
+            c[0] += bool(row["within_tol"])
+            c[1] += 1
+            if not row["within_tol"]:
+                failures.append({"case": case_name(rec), "problem": row["problem"], "method": row["method"],
+                                 "reason": row["reason"]})
+    solved = [r for r in records if r["error"] is None]
+    per_track = {}
+    for name in dict.fromkeys(r["track"] for r in solved):
+        sub = [r for r in solved if r["track"] == name and r["dp0_mps"] is not None]
+        if sub:
+            lo, hi = min(sub, key=lambda r: r["dp0_mps"]), max(sub, key=lambda r: r["dp0_mps"])
+            per_track[name] = {"min_kmh": lo["dp0_mps"] * KMH, "min_config": config_name(lo),
+                               "max_kmh": hi["dp0_mps"] * KMH, "max_config": config_name(hi),
+                               "mean_kmh": float(np.mean([r["dp0_mps"] for r in sub])) * KMH, "cases": len(sub)}
+    incomplete = sweep["interrupted"] or len(records) < sweep["planned"]
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "generated_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+        "command": " ".join(["experiments/compare.py", *settings["argv"]]),
+        "argv": settings["argv"],
+        "lap_model": settings["lap_model"] if "lap" in settings["problems"] else None,
+        "dp_gap": dp_gap_summary(solved),
+        "tolerances": {**settings["tolerances"], "point_factor": POINT_TOL_FACTOR},
+        "methods": settings["methods"], "problems": settings["problems"], "resample": settings["resample"],
+        "versions": versions(),
+        "platform": {"python": platform.python_version(), "system": platform.platform(),
+                     "machine": platform.machine()},
+        "n_cases": len(records),
+        "planned_cases": sweep["planned"],
+        "complete": not incomplete,
+        "sweep": sweep,
+        "worst": worst,
+        "within_tolerance": {k: {"ok": v[0], "total": v[1]} for k, v in within.items()},
+        "dp0_per_track": per_track,
+        "failures": failures,
+        "total_time_s": elapsed_s,
+        "exit_status": 130 if sweep["interrupted"] else (1 if failures or incomplete else 0),
+        "cases": [{k: v for k, v in r.items() if k != "speeds"} for r in records],
+    }
+
+
+def dp_gap_summary(records: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The DP heuristic's lap-time gap to the certified optimum over the lap cases."""
+    rows = [(r, r["results"]["lap/dp"]) for r in records if "lap/dp" in r["results"]]
+    rows = [(r, row) for r, row in rows if row.get("gap_to_optimum") is not None]
+    if not rows:
+        return None
+    gaps = np.array([row["gap_to_optimum"] for _, row in rows])
+    worst_rec, worst = max(rows, key=lambda x: x[1]["gap_to_optimum"])
+    return {"cases": len(rows), "worst": float(gaps.max()), "median": float(np.median(gaps)),
+            "worst_case": case_name(worst_rec), "worst_deficit_mps": worst["max_deficit_mps"],
+            "worst_deficit_index": worst["max_deficit_index"],
+            "worst_deficit_distance_m": worst["max_deficit_distance_m"],
+            "per_case": [{"case": case_name(r), "gap": row["gap_to_optimum"], "max_deficit_mps": row["max_deficit_mps"],
+                          "max_deficit_index": row["max_deficit_index"],
+                          "max_deficit_distance_m": row["max_deficit_distance_m"]} for r, row in rows]}

@@ -1,0 +1,209 @@
+"""Sweeps: one task per case, in this process (jobs = 1) or on Dask distributed (an embedded
+LocalCluster for jobs > 1, or an existing scheduler), each finished case appended at once to
+`cases.jsonl` so that a crash loses at most the cases in flight, and a run that stopped can be
+resumed from that file.
+
+A task is `fn(*args) -> dict` (JSON-safe after `json_safe`). The engine adds `case_key`, `error`
+(None, or the exception's type and message: the case failed and the sweep went on) and `retried`
+(True when the worker running it died and Dask ran it again elsewhere).
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from .errors import ApexError
+from .model import json_safe_dict
+
+CASES_FILE = "cases.jsonl"
+RUN_FILE = "run.json"
+CLUSTER_FILE = "cluster.json"
+
+
+@dataclass(frozen=True)
+class Case:
+    """One task: a unique key (what resume matches on), the arguments of the task function and
+    the fields that name the case in its record, also when it fails."""
+
+    key: str
+    args: tuple[Any, ...]
+    fields: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class SweepOutcome:
+    """What a sweep produced: every record in case order (resumed ones included)."""
+
+    records: list[dict[str, Any]]
+    interrupted: bool = False
+    resumed: int = 0
+    torn_line: int | None = None  # the line number of a torn last record that was rerun
+    retried: list[str] = field(default_factory=list)
+
+    @property
+    def failed(self) -> list[dict[str, Any]]:
+        return [r for r in self.records if r["error"] is not None]
+
+
+def read_cases(path: Path) -> tuple[list[dict[str, Any]], int | None]:
+    """The records of a cases.jsonl and the line number of a torn last line (None if intact).
+
+    Only the last line can be torn (an interrupted append); it is reported and left out so that
+    its case runs again. A line elsewhere that does not parse is an error naming it."""
+    if not path.exists():
+        return [], None
+    lines = path.read_text(encoding="utf-8").split("\n")
+    complete, tail = lines[:-1], lines[-1]  # every finished record ends with "\n"
+    records, torn = [], None
+    for lineno, line in enumerate(complete, start=1):
+        try:
+            rec = json.loads(line)
+            if not isinstance(rec, dict) or "case_key" not in rec:
+                raise ValueError("not a case record (no case_key)")
+        except ValueError as exc:
+            if lineno == len(complete) and not tail:
+                torn = lineno
+                break
+            raise ApexError(f"{path}:{lineno}: not a case record ({exc}); only a torn last line is rerun") from None
+        records.append(rec)
+    if tail:  # a last line without its newline: the append was cut
+        torn = len(complete) + 1
+    return records, torn
+
+
+class CaseLog:
+    """Append-only cases.jsonl: one JSON object per line, flushed and synced per record."""
+
+    def __init__(self, path: Path, keep_lines: int | None = None) -> None:
+        if keep_lines is not None:  # drop a torn tail so that the next record starts its own line
+            kept = path.read_text(encoding="utf-8").split("\n")[:keep_lines]
+            path.write_text("".join(line + "\n" for line in kept), encoding="utf-8")
+        self.path = path
+        self._fh = path.open("a", encoding="utf-8")
+
+    def append(self, record: dict[str, Any]) -> None:
+        self._fh.write(json.dumps(record, allow_nan=False) + "\n")
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def attempt(fn: Callable[..., dict[str, Any]], case: Case) -> dict[str, Any]:
+    """Run one case; an exception becomes a failed record (the sweep goes on)."""
+    try:
+        rec = {**fn(*case.args), "error": None}
+    except Exception as exc:  # noqa: BLE001 - a failed case is a result, named in the report
+        rec = {"error": f"{type(exc).__name__}: {exc}"}
+    return failed_record(case, "") | json_safe_dict(rec)
+
+
+def failed_record(case: Case, error: str) -> dict[str, Any]:
+    """The record of a case that produced nothing but its error."""
+    return json_safe_dict({"case_key": case.key, **case.fields, "error": error, "retried": False})
+
+
+def _suspicious(dask_scheduler: Any, keys: list[str]) -> dict[str, int]:
+    """On the scheduler: how many workers died while running each task."""
+    return {k: dask_scheduler.tasks[k].suspicious for k in keys if k in dask_scheduler.tasks}
+
+
+def run_sweep(fn: Callable[..., dict[str, Any]], cases: Sequence[Case], out: Path, jobs: int = 1,
+              scheduler: str | None = None, resume: bool = False, progress: bool = True,
+              on_record: Callable[[dict[str, Any]], None] | None = None) -> SweepOutcome:
+    """Run every case not yet in out/cases.jsonl (all of them unless `resume`), appending each
+    record as it finishes. Ctrl-C stops the sweep: the finished records stay, `interrupted` is set."""
+    path = Path(out) / CASES_FILE
+    done, torn = read_cases(path) if resume else ([], None)
+    if not resume and path.exists() and path.stat().st_size:
+        raise ApexError(f"{path} exists: resume it (--resume {out}) or choose another --out")
+    planned = {c.key: k for k, c in enumerate(cases)}
+    seen: dict[str, dict[str, Any]] = {}
+    for rec in done:
+        if rec["case_key"] not in planned:
+            raise ApexError(f"{path}: case {rec['case_key']!r} is not one of this run's cases")
+        if rec["case_key"] in seen:
+            raise ApexError(f"{path}: case {rec['case_key']!r} appears twice")
+        seen[rec["case_key"]] = rec
+    todo = [c for c in cases if c.key not in seen]
+    outcome = SweepOutcome(records=[], resumed=len(seen), torn_line=torn)
+    log = CaseLog(path, keep_lines=None if torn is None else torn - 1)
+    bar = tqdm(total=len(cases), initial=len(seen), unit="case", file=sys.stderr,
+               disable=not progress or not sys.stderr.isatty())
+    failed = sum(r["error"] is not None for r in seen.values())
+
+    def finish(rec: dict[str, Any]) -> None:
+        nonlocal failed
+        log.append(rec)
+        seen[rec["case_key"]] = rec
+        failed += rec["error"] is not None
+        if rec["retried"]:
+            outcome.retried.append(rec["case_key"])
+        bar.update()
+        bar.set_postfix(failed=failed, retried=len(outcome.retried))
+        if on_record is not None:
+            on_record(rec)
+
+    try:
+        if jobs == 1 and scheduler is None:
+            for case in todo:
+                finish(attempt(fn, case))
+        else:
+            _run_on_dask(fn, todo, Path(out), jobs, scheduler, finish)
+    except KeyboardInterrupt:
+        outcome.interrupted = True
+    finally:
+        bar.close()
+        log.close()
+    # The file is the record of the run (a Ctrl-C can land between an append and the bookkeeping).
+    records, torn_now = read_cases(path)
+    if torn_now is not None:
+        outcome.torn_line = torn_now
+    outcome.records = sorted(records, key=lambda r: planned[r["case_key"]])
+    return outcome
+
+
+def _run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: Path, jobs: int,
+                 scheduler: str | None, finish: Callable[[dict[str, Any]], None]) -> None:
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler is None:  # processes with one thread each: the solvers hold the GIL
+        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=":0")
+        client = Client(cluster)
+    else:
+        client = Client(scheduler)
+    futures: dict[Any, Case] = {}
+    run_id = uuid.uuid4().hex[:12]  # task keys unique on a shared scheduler
+    try:
+        pids = client.run(os.getpid)
+        (out / CLUSTER_FILE).write_text(json.dumps({"scheduler": client.scheduler.address,
+                                                    "dashboard": client.dashboard_link, "worker_pids": pids}))
+        sys.stderr.write(f"dask: {len(pids)} workers at {client.scheduler.address}; dashboard {client.dashboard_link}\n")
+        futures.update({client.submit(attempt, fn, c, key=f"apexdp-case-{k}-{run_id}", pure=False): c
+                        for k, c in enumerate(todo)})
+        for fut in as_completed(futures):
+            case = futures[fut]
+            deaths = client.run_on_scheduler(_suspicious, keys=[fut.key]).get(fut.key, 0)
+            try:
+                rec = fut.result()
+            except Exception as exc:  # noqa: BLE001 - KilledWorker: it died on every worker it was given
+                rec = failed_record(case, f"{type(exc).__name__}: {exc}")
+            rec["retried"] = deaths > 0
+            finish(rec)
+    except KeyboardInterrupt:
+        client.cancel(list(futures))
+        raise
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

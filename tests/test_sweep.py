@@ -1,0 +1,144 @@
+"""Sweeps on real Dask (LocalClusters of 2 worker processes): the same values in and out of a
+cluster, cases.jsonl streamed and resumable, a killed worker, an interrupted run, a torn line."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from conftest import REPO
+
+sys.path.insert(0, str(REPO / "experiments"))
+import compare
+
+from apexdp_opt import ApexError
+from apexdp_opt.sweep import CASES_FILE, CLUSTER_FILE, Case, read_cases, run_sweep
+
+SMALL = ["--car", "Porsche", "--methods", "dp,clarabel-direct", "--problems", "max,time-accel", "--quiet"]
+TIMING = {"build_time_s", "solve_time_s", "iterations", "primal_residual", "dual_residual"}
+COMPARE = [sys.executable, str(REPO / "experiments" / "compare.py")]
+
+
+def values(summary: dict) -> list:
+    """Every case's results without timings, in case order: what must not depend on how it ran."""
+    return [(c["case_key"], c["error"], {k: {f: v for f, v in row.items() if f not in TIMING}
+                                         for k, row in c["results"].items()}) for c in summary["cases"]]
+
+
+def lines_of(path) -> int:
+    return path.read_text().count("\n") if path.exists() else 0
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The small sweep, uninterrupted, in this process."""
+    out = tmp_path_factory.mktemp("ref") / "R"
+    assert compare.main([*SMALL, "--out", str(out)]) == 0
+    return out, json.loads((out / "summary.json").read_text())
+
+
+def test_jobs_and_an_external_scheduler_give_the_same_values(reference, tmp_path):
+    from distributed import LocalCluster
+
+    _, ref = reference
+    assert ref["n_cases"] == 8 and ref["complete"]
+    assert compare.main([*SMALL, "--jobs", "2", "--out", str(tmp_path / "j2")]) == 0
+    assert "worker_pids" in json.loads((tmp_path / "j2" / CLUSTER_FILE).read_text())
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
+        assert compare.main([*SMALL, "--scheduler", cluster.scheduler_address, "--out", str(tmp_path / "ext")]) == 0
+    for run in ("j2", "ext"):
+        got = json.loads((tmp_path / run / "summary.json").read_text())
+        assert values(got) == values(ref)
+        assert len(read_cases(tmp_path / run / CASES_FILE)[0]) == 8
+
+
+def test_killed_worker_is_retried_and_the_run_completes(shared, tmp_path):
+    out = tmp_path / "R"
+    proc = subprocess.Popen([*COMPARE, "--racetracks", str(shared / "racetracks"), "--track", "Monza", "--jobs", "2",
+                             "--quiet", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while lines_of(out / CASES_FILE) < 1 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    victim = json.loads((out / CLUSTER_FILE).read_text())["worker_pids"]
+    os.kill(next(iter(victim.values())), signal.SIGKILL)  # one worker dies mid-case
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["n_cases"] == summary["planned_cases"] == 24 and summary["complete"]
+    assert summary["sweep"]["retried"], "the case on the killed worker should be reported as retried"
+    assert "retried after a worker died" in stdout
+
+
+def test_interrupted_run_resumes_to_the_same_values(reference, tmp_path):
+    _, ref = reference
+    out = tmp_path / "R"
+    proc = subprocess.Popen([*COMPARE, *SMALL, "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    while lines_of(out / CASES_FILE) < 3 and proc.poll() is None:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGINT)  # Ctrl-C after 3 cases
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr[-2000:]
+    partial = json.loads((out / "summary.json").read_text())
+    assert 3 <= partial["n_cases"] < 8 and not partial["complete"] and partial["sweep"]["interrupted"]
+    assert "INCOMPLETE" in stdout and "Traceback" not in stderr
+    run = subprocess.run([*COMPARE, "--resume", str(out), "--quiet"], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    done = json.loads((out / "summary.json").read_text())
+    assert done["complete"] and done["sweep"]["resumed"] == partial["n_cases"]
+    assert values(done) == values(ref)
+
+
+def test_torn_last_line_is_reported_and_rerun(reference, tmp_path):
+    src, ref = reference
+    out = tmp_path / "R"
+    out.mkdir()
+    (out / "run.json").write_text((src / "run.json").read_text())
+    text = (src / CASES_FILE).read_text()
+    cut = text.rstrip("\n").rfind("\n") + 1  # the start of the last record
+    (out / CASES_FILE).write_text(text[:cut + 40])  # half of the last record, as a killed writer leaves it
+    assert read_cases(out / CASES_FILE)[1] == 8
+    run = subprocess.run([*COMPARE, "--resume", str(out), "--quiet"], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert f"{CASES_FILE}:8: torn last line" in run.stderr
+    done = json.loads((out / "summary.json").read_text())
+    assert done["sweep"]["resumed"] == 7 and done["sweep"]["torn_line"] == 8 and values(done) == values(ref)
+    assert read_cases(out / CASES_FILE) == (read_cases(src / CASES_FILE)[0][:7] + read_cases(out / CASES_FILE)[0][7:],
+                                            None)
+
+
+def test_a_corrupt_line_before_the_last_is_an_error(tmp_path):
+    path = tmp_path / CASES_FILE
+    path.write_text('{"case_key": "a"}\n{"case_key": \n{"case_key": "c"}\n')
+    with pytest.raises(ApexError, match=r"cases.jsonl:2: not a case record"):
+        read_cases(path)
+
+
+def test_fresh_run_refuses_a_folder_with_cases(reference, tmp_path, capsys):
+    src, _ = reference
+    assert compare.main([*SMALL, "--out", str(src)]) == 2
+    assert "exists: resume it" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_a_case_that_raises_is_a_failed_record_and_the_sweep_goes_on(tmp_path, jobs):
+    cases = [Case("ok-1", ([("x", 1)],)), Case("bad", (5,)), Case("ok-2", ([("x", 2)],))]
+    outcome = run_sweep(dict, cases, tmp_path, jobs=jobs, progress=False)
+    assert [r["case_key"] for r in outcome.records] == ["ok-1", "bad", "ok-2"]
+    assert [r["error"] is None for r in outcome.records] == [True, False, True]
+    assert outcome.records[1]["error"].startswith("TypeError") and outcome.records[2]["x"] == 2
+    assert len(read_cases(tmp_path / CASES_FILE)[0]) == 3
+
+
+def test_compare_exits_1_and_names_a_failed_case(tmp_path, capsys, monkeypatch):
+    def broken(*args):
+        raise RuntimeError("solver exploded")
+    monkeypatch.setattr(compare, "run_case", broken)
+    assert compare.main([*SMALL, "--track", "Cherry", "--out", str(tmp_path)]) == 1
+    printed = capsys.readouterr().out
+    assert "case failed: RuntimeError: solver exploded" in printed
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["n_cases"] == 4 and len(summary["failures"]) == 4
