@@ -9,6 +9,7 @@ A task is `fn(*args) -> dict` (JSON-safe after `json_safe`). The engine adds `ca
 """
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import sys
@@ -22,10 +23,64 @@ from tqdm import tqdm
 
 from .errors import ApexError
 from .model import json_safe_dict
+from .report import check_out_dir
 
 CASES_FILE = "cases.jsonl"
 RUN_FILE = "run.json"
 CLUSTER_FILE = "cluster.json"
+
+
+# flags that say how to run, not what: the only ones --resume takes (the rest come from run.json)
+HOW_FLAGS = ("--resume", "--jobs", "--scheduler", "--quiet")
+
+
+def add_sweep_args(p: argparse.ArgumentParser) -> None:
+    """--jobs, --scheduler, --resume and --quiet, the same for compare.py and the studies."""
+    p.add_argument("--jobs", type=int, default=1,
+                   help="N > 1: an embedded Dask LocalCluster of N worker processes (default 1: this process)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run the cases on this Dask scheduler (tcp://host:8786)")
+    p.add_argument("--resume", type=Path, metavar="DIR",
+                   help="finish the run in DIR: its arguments from DIR/run.json, only the cases not in DIR/cases.jsonl")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def parse_sweep_args(p: argparse.ArgumentParser, argv: Sequence[str] | None,
+                     how_flags: Sequence[str] = HOW_FLAGS) -> argparse.Namespace:
+    """Parse `argv`; with --resume DIR, the run's own arguments from DIR/run.json and only the
+    `how_flags` from the command line. Sets args.argv (what run.json keeps) and args.out = DIR."""
+    given = list(sys.argv[1:] if argv is None else argv)
+    args = p.parse_args(given)
+    args.argv = given
+    if args.resume is not None:
+        extra = [a.split("=")[0] for a in given if a.startswith("--") and a.split("=")[0] not in how_flags]
+        if extra:
+            p.error(f"--resume takes the run's arguments from {args.resume / RUN_FILE}; drop {', '.join(extra)}")
+        try:
+            stored = json.loads((args.resume / RUN_FILE).read_text(encoding="utf-8"))["argv"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            p.error(f"--resume {args.resume}: no readable {RUN_FILE} ({exc})")
+        how = args
+        args = p.parse_args(stored)
+        args.argv, args.out = stored, how.resume
+        for flag in how_flags:
+            name = flag.lstrip("-").replace("-", "_")
+            setattr(args, name, getattr(how, name))
+    if args.jobs < 1:
+        p.error("--jobs needs N >= 1")
+    if args.scheduler is not None and args.jobs != 1:
+        p.error("--jobs starts an embedded cluster; with --scheduler the cluster's own workers run the cases")
+    return args
+
+
+def open_run(out: Path, settings: dict[str, Any], resume: bool) -> None:
+    """Check the report folder before computing; a fresh run writes run.json (what --resume reads)
+    and refuses a folder that already holds cases."""
+    check_out_dir(out)
+    if not resume and (out / CASES_FILE).exists():
+        raise ApexError(f"{out / CASES_FILE} exists: resume it (--resume {out}) or choose another --out")
+    if not resume:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / RUN_FILE).write_text(json.dumps(settings, indent=2), encoding="utf-8")
 
 
 @dataclass(frozen=True)
@@ -102,7 +157,7 @@ def attempt(fn: Callable[..., dict[str, Any]], case: Case) -> dict[str, Any]:
     """Run one case; an exception becomes a failed record (the sweep goes on)."""
     try:
         rec = {**fn(*case.args), "error": None}
-    except Exception as exc:  # noqa: BLE001 - a failed case is a result, named in the report
+    except Exception as exc:
         rec = {"error": f"{type(exc).__name__}: {exc}"}
     return failed_record(case, "") | json_safe_dict(rec)
 
@@ -126,6 +181,7 @@ def run_sweep(fn: Callable[..., dict[str, Any]], cases: Sequence[Case], out: Pat
     done, torn = read_cases(path) if resume else ([], None)
     if not resume and path.exists() and path.stat().st_size:
         raise ApexError(f"{path} exists: resume it (--resume {out}) or choose another --out")
+    Path(out).mkdir(parents=True, exist_ok=True)
     planned = {c.key: k for k, c in enumerate(cases)}
     seen: dict[str, dict[str, Any]] = {}
     for rec in done:
@@ -196,7 +252,7 @@ def _run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: P
             deaths = client.run_on_scheduler(_suspicious, keys=[fut.key]).get(fut.key, 0)
             try:
                 rec = fut.result()
-            except Exception as exc:  # noqa: BLE001 - KilledWorker: it died on every worker it was given
+            except Exception as exc:
                 rec = failed_record(case, f"{type(exc).__name__}: {exc}")
             rec["retried"] = deaths > 0
             finish(rec)

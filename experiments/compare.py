@@ -37,10 +37,7 @@ from apexdp_opt.methods import METHODS
 from apexdp_opt.model import CarConfig, Track, json_safe_dict, resampled
 from apexdp_opt.report import check_out_dir
 from apexdp_opt.reportfiles import case_table, make_figures, summary_lines, write_csv, write_markdown
-from apexdp_opt.sweep import CASES_FILE, RUN_FILE, Case, run_sweep
-
-# flags that may accompany --resume (how to run, not what): the rest come from DIR/run.json
-RESUME_FLAGS = ("--resume", "--jobs", "--scheduler", "--quiet", "--json")
+from apexdp_opt.sweep import CASES_FILE, HOW_FLAGS, Case, add_sweep_args, open_run, parse_sweep_args, run_sweep
 
 
 class _Parser(argparse.ArgumentParser):
@@ -76,43 +73,19 @@ def _parser() -> _Parser:
     p.add_argument("--racetracks", type=Path, help="add TUMFTM-format circuits (closed laps)")
     p.add_argument("--tol-clarabel", type=number(0.0, 1.0), default=1e-6, help="relative tolerance on v0 and lap time")
     p.add_argument("--tol-ipopt", type=number(0.0, 1.0), default=1e-5, help="relative tolerance on v0 and lap time")
-    p.add_argument("--jobs", type=int, default=1,
-                   help="N > 1: an embedded Dask LocalCluster of N worker processes (default 1: this process)")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="run the cases on this Dask scheduler (tcp://host:8786)")
-    p.add_argument("--resume", type=Path, metavar="DIR",
-                   help="finish the run in DIR: its arguments from DIR/run.json, only the cases not in DIR/cases.jsonl")
     p.add_argument("--out", type=Path, help="report folder; default results/compare-<UTC timestamp>")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout instead of the tables")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_sweep_args(p)
     return p
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
-    given = list(sys.argv[1:] if argv is None else argv)
     p = _parser()
-    args = p.parse_args(given)
-    args.argv = given
-    if args.resume is not None:
-        extra = [a.split("=")[0] for a in given if a.startswith("--") and a.split("=")[0] not in RESUME_FLAGS]
-        if extra:
-            p.error(f"--resume takes the run's arguments from {args.resume / RUN_FILE}; drop {', '.join(extra)}")
-        try:
-            stored = json.loads((args.resume / RUN_FILE).read_text(encoding="utf-8"))["argv"]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            p.error(f"--resume {args.resume}: no readable {RUN_FILE} ({exc})")
-        how = args
-        args = p.parse_args(stored)
-        args.argv, args.out = stored, how.resume
-        for flag in ("resume", "jobs", "scheduler", "quiet", "json"):
-            setattr(args, flag, getattr(how, flag))
+    args = parse_sweep_args(p, argv, (*HOW_FLAGS, "--json"))
     if "dp" not in args.methods:
         args.methods = ["dp", *args.methods]  # the reference every method is compared with
     if args.resample is not None and args.resample < 3:
         p.error("--resample needs N >= 3")
-    if args.jobs < 1:
-        p.error("--jobs needs N >= 1")
-    if args.scheduler is not None and args.jobs != 1:
-        p.error("--jobs starts an embedded cluster; with --scheduler the cluster's own workers run the cases")
     return args
 
 
@@ -167,18 +140,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     t0 = time.perf_counter()
     out = args.resume or args.out or Path("results") / f"compare-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}"
+    settings = settings_of(args)
     try:
         check_out_dir(out)
-        if args.resume is None and (out / CASES_FILE).exists():
-            raise ApexError(f"{out / CASES_FILE} exists: resume it (--resume {out}) or choose another --out")
         configs, tracks = select_cases(args)
+        open_run(out, settings, args.resume is not None)
     except ApexError as exc:
         return _fail(str(exc))
     cases = plan(args, configs, tracks)
-    settings = settings_of(args)
-    out.mkdir(parents=True, exist_ok=True)
-    if args.resume is None:
-        (out / RUN_FILE).write_text(json.dumps(settings, indent=2), encoding="utf-8")
     try:
         outcome = run_sweep(run_case, cases, out, jobs=args.jobs, scheduler=args.scheduler,
                             resume=args.resume is not None, progress=not args.quiet)

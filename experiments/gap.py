@@ -2,72 +2,94 @@
 
     python experiments/gap.py --racetracks ../shared/racetracks                # every circuit, x1 x2 x4 x8
     python experiments/gap.py --racetracks ../shared/racetracks --track Monza --factors 1,2
+    python experiments/gap.py --racetracks ../shared/racetracks --jobs 2       # on a Dask LocalCluster
 
 Each circuit's racing line, native and resampled to 2x, 4x, 8x its points (periodic spline), is
 solved by the DP and by direct Clarabel (Porsche 911 GT3 Slick/RS, combined grip, drag, power).
-Only certified optima count; the rest are listed with their status. Writes gap.json, a log-log
-figure of gap against mean spacing with the fitted order, and prints a table.
+Only certified optima count; the rest are listed with their status. One task per circuit and
+factor (apexdp_opt.sweep: --jobs, --scheduler, --resume as in compare.py), appended to
+cases.jsonl in --out as it finishes; gap.json, a log-log figure of gap against mean spacing with
+the fitted order, and the printed table are derived from that file.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from apexdp_opt import build_problem, load_assets, solve
+from apexdp_opt import ApexError, build_problem, load_assets, solve
 from apexdp_opt.assets import load_tumftm, tumftm_names
-from apexdp_opt.model import resampled
-from apexdp_opt.report import check_out_dir, gap_record
+from apexdp_opt.cli import number
+from apexdp_opt.model import CarConfig, SpeedOptions, resampled
+from apexdp_opt.report import gap_record
+from apexdp_opt.sweep import Case, add_sweep_args, open_run, parse_sweep_args, run_sweep
 
 
-def main(argv: list[str] | None = None) -> int:
+def gap_case(config: CarConfig, options: SpeedOptions, racetracks: Path, name: str, factor: int) -> dict[str, Any]:
+    """One circuit at one refinement: the certified optimum, the DP and the DP's gap to it."""
+    base = load_tumftm(racetracks, name)
+    track = base if factor == 1 else resampled(base, factor * len(base.racing_line_m))
+    problem = build_problem(config, track, options)
+    opt, dp = solve(problem, "clarabel-direct", "time"), solve(problem, "dp", "time")
+    row = {"circuit": name, "factor": factor, "points": problem.n,
+           "mean_spacing_m": float(np.mean(problem.segment_length_m)), "status": opt.status,
+           "solver_status": opt.solver_status, "certified": opt.certified, "optimum_s": opt.lap_time_s,
+           "dp_s": dp.lap_time_s, "message": opt.message}
+    if opt.success and opt.certified and dp.success:
+        row.update(gap_record(problem, dp, opt, 1e-6))
+    return row
+
+
+def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--racetracks", type=Path, required=True)
     p.add_argument("--track", action="append", default=[])
     p.add_argument("--factors", default="1,2,4,8", help="resampling factors of the native point count")
-    p.add_argument("--drag-coeff", type=float, default=0.4)
-    p.add_argument("--power-kw", type=float, default=300.0)
+    p.add_argument("--drag-coeff", type=number(0.0), default=0.4)
+    p.add_argument("--power-kw", type=number(0.0, low_open=True), default=300.0)
     p.add_argument("--out", type=Path, default=Path("results/gap"))
-    args = p.parse_args(argv)
-    check_out_dir(args.out)
+    add_sweep_args(p)
+    args = parse_sweep_args(p, argv)
     family = load_assets().car("Porsche 911 GT3")
     config = family.configure("Slick", family.spoiler_options[-1])
     options = config.lap_options(drag_coeff_kg_per_m=args.drag_coeff, power_w=args.power_kw * 1e3, combined_grip=True)
-    names = args.track or tumftm_names(args.racetracks)
-    rows = []
+    try:
+        names = args.track or tumftm_names(args.racetracks)
+        factors = [int(f) for f in args.factors.split(",")]
+        open_run(args.out, {"argv": args.argv}, args.resume is not None)
+    except (ApexError, ValueError) as exc:
+        sys.stderr.write(f"gap.py: error: {exc}\n")
+        return 2
+    cases = [Case(f"{name} x{factor}", (config, options, args.racetracks, name, factor), {"circuit": name})
+             for name in names for factor in factors]
+    outcome = run_sweep(gap_case, cases, args.out, jobs=args.jobs, scheduler=args.scheduler,
+                        resume=args.resume is not None, progress=not args.quiet)
+    rows = outcome.records
     print(f"{'circuit':<14} {'x':>2} {'points':>6} {'spacing m':>9} {'optimum s':>11} {'DP s':>11} {'gap':>9}  status")
-    for name in names:
-        base = load_tumftm(args.racetracks, name)
-        for factor in (int(f) for f in args.factors.split(",")):
-            track = base if factor == 1 else resampled(base, factor * len(base.racing_line_m))
-            problem = build_problem(config, track, options)
-            opt, dp = solve(problem, "clarabel-direct", "time"), solve(problem, "dp", "time")
-            row = {"circuit": name, "factor": factor, "points": problem.n,
-                   "mean_spacing_m": float(np.mean(problem.segment_length_m)), "status": opt.status,
-                   "certified": opt.certified, "optimum_s": opt.lap_time_s, "dp_s": dp.lap_time_s,
-                   "message": opt.message}
-            if opt.success and opt.certified and dp.success:
-                row.update(gap_record(problem, dp, opt, 1e-6))
-            rows.append(row)
-            gap = row.get("gap_to_optimum")
-            print(f"{name:<14} {factor:>2} {problem.n:>6} {row['mean_spacing_m']:9.3f} "
-                  f"{opt.lap_time_s if opt.lap_time_s else float('nan'):11.5f} {dp.lap_time_s:11.5f} "
-                  f"{'-' if gap is None else format(gap, '9.2e'):>9}  {opt.solver_status}"
-                  f"{'' if opt.certified else ' (not certified)'}")
-            sys.stdout.flush()
-    ok = [r for r in rows if r.get("gap_to_optimum") is not None and r["gap_to_optimum"] > 0]
+    for r in rows:
+        if r["error"] is not None:
+            print(f"{r['case_key']:<17} case failed: {r['error']}")
+            continue
+        gap = r.get("gap_to_optimum")
+        fmt = lambda v, spec: "-" if v is None else format(v, spec)  # noqa: E731
+        print(f"{r['circuit']:<14} {r['factor']:>2} {r['points']:>6} {r['mean_spacing_m']:9.3f} "
+              f"{fmt(r['optimum_s'], '11.5f')} {fmt(r['dp_s'], '11.5f')} {fmt(gap, '9.2e'):>9}  {r['solver_status']}"
+              f"{'' if r['certified'] else ' (not certified)'}")
+    ok = [r for r in rows if r["error"] is None and r.get("gap_to_optimum") is not None and r["gap_to_optimum"] > 0]
     fit = None
     if len(ok) >= 2:
         slope, intercept = np.polyfit(np.log([r["mean_spacing_m"] for r in ok]), np.log([r["gap_to_optimum"] for r in ok]), 1)
         fit = {"order": float(slope), "intercept": float(intercept), "points": len(ok)}
         print(f"fitted order: gap ~ spacing^{slope:.2f} over {len(ok)} certified cases")
-    args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "gap.json").write_text(json.dumps({"config": config.label, "options": repr(options), "fit": fit,
+                                                   "complete": not outcome.interrupted and len(rows) == len(cases),
                                                    "rows": rows}, indent=2, allow_nan=False, default=str))
     if ok:
         import matplotlib
@@ -88,7 +110,9 @@ def main(argv: list[str] | None = None) -> int:
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
         fig.savefig(args.out / "gap_vs_spacing.png", dpi=110)
-    return 0
+    if outcome.interrupted:
+        return 130
+    return 1 if outcome.failed else 0
 
 
 if __name__ == "__main__":
