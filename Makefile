@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: compare test bench lint install clean
+.PHONY: compare test bench peers lint install clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,12 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python experiments/bench.py $(ARGS)
+
+# Peers for `make bench ARGS="--groups dp,peers"`: TUMFTM trajectory_planning_helpers (its quadprog
+# 0.1.7 pin does not build on Python 3.11, so without deps, with quadprog 0.1.14) and toppra.
+peers: $(STAMP)
+	$(BIN)/python -m pip install --quiet --no-deps trajectory-planning-helpers==0.79
+	$(BIN)/python -m pip install --quiet quadprog==0.1.14 "toppra>=0.6.3"
 
 clean:
 	rm -rf $(VENV) results build *.egg-info

@@ -1,11 +1,38 @@
-"""apexdp-opt: the maximum safe speed along a fixed racing line, by DP, convex and NLP methods."""
-from .assets import AssetSet, load_assets
-from .dp import safe_target_mps, solve_dp
+"""apexdp-opt: the maximum safe speed along a fixed racing line, by DP, convex and NLP methods.
+
+The stable API is exactly `__all__` (README, "Python API"); submodules and every other name are
+internal and may change between versions. The plotting names load matplotlib on first use.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+from .assets import AssetSet, load_assets, load_bare_line, load_tumftm, tumftm_names
+from .dp import safe_target_mps, solve_dp, solve_dp_batch
 from .errors import ApexError, AssetError, ModelError, SolverError
 from .methods import METHODS, solve
-from .model import CarConfig, CarFamily, SpeedOptions, SpeedProblem, SpeedProfile, Track, build_problem
+from .model import (KMH_PER_MPS, CarConfig, CarFamily, SpeedOptions, SpeedProblem, SpeedProfile, Track, build_problem,
+                    build_problems, resampled)
 from .simulate import SimulationResult, simulate
 
-__all__ = ["AssetSet", "load_assets", "safe_target_mps", "solve_dp", "ApexError", "AssetError", "ModelError",
-           "SolverError", "METHODS", "solve", "CarConfig", "CarFamily", "SpeedOptions", "SpeedProblem",
-           "SpeedProfile", "Track", "build_problem", "SimulationResult", "simulate"]
+_PLOTTING = ("static_figure", "plot_speeds", "plot_track_map")
+
+__all__ = [
+    # data
+    "AssetSet", "CarFamily", "CarConfig", "Track", "load_assets", "load_tumftm", "tumftm_names", "load_bare_line",
+    "resampled",
+    # the problem and its solutions
+    "SpeedOptions", "SpeedProblem", "build_problem", "build_problems", "METHODS", "solve", "solve_dp",
+    "solve_dp_batch", "safe_target_mps", "SpeedProfile", "simulate", "SimulationResult", "KMH_PER_MPS",
+    # errors
+    "ApexError", "AssetError", "ModelError", "SolverError",
+    # figures (matplotlib Figure / Axes)
+    *_PLOTTING,
+]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _PLOTTING:
+        from . import plots
+        return getattr(plots, name)
+    raise AttributeError(f"module 'apexdp_opt' has no attribute {name!r}")

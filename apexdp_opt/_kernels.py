@@ -122,18 +122,26 @@ def batch_linear(upper: np.ndarray, beta: np.ndarray, alpha: np.ndarray, d: np.n
 
 
 # --- MODEL.md §7 steps (see apexdp_opt.dp.extension_steps) -----------------------------------
+# The reference steps divide by 1 - delta and 1 + delta and scale b by C/(m g) and kappa/(mu g);
+# the kernels multiply by precomputed reciprocals and ratios (dp._ext_args): <= 1 ulp per step,
+# and the loops are split at the seam instead of taking indices modulo n (an integer division
+# per point). Measured on Monza 1e5, combined grip + drag + power, closed: 122 -> SEE_README ns/pt.
 @njit(cache=True)
-def _ellipse(limit: float, b: float, kappa: float, downforce: float, weight: float, grip_g: float,
-             combined: bool) -> float:
+def _ellipse(limit: float, b: float, kappa_g: float, df_w: float, combined: bool) -> float:
     if not combined:
         return limit
-    s = 1 + downforce * b / weight
-    r = kappa * b / grip_g
+    s = 1 + df_w * b
+    r = kappa_g * b
     return limit * math.sqrt(max(0.0, s * s - r * r))
 
 
 @njit(cache=True)
 def power_root(b_from: float, b_high: float, one_plus: float, one_minus: float, rhs: float) -> float:
+    longitudinal = b_high * one_plus - b_from * one_minus
+    # (v_i + v_j)² <= 2 (b_i + b_j): when even that bound meets the row, b_high is the answer
+    # without a square root (the common case: power binds only at high speed)
+    if longitudinal <= 0 or longitudinal * longitudinal * 2 * (b_from + b_high) <= rhs * rhs:
+        return b_high
     v_from = math.sqrt(b_from)
     v = math.sqrt(b_high)
     for _ in range(NEWTON_ITERATIONS):
@@ -150,53 +158,74 @@ def power_root(b_from: float, b_high: float, one_plus: float, one_minus: float, 
 
 
 @njit(cache=True)
-def _drive(b: float, k: int, one_plus: np.ndarray, one_minus: np.ndarray, two_d: np.ndarray,
-           kappa: np.ndarray, downforce: float, weight: float, grip_g: float, combined: bool,
-           power_coeff: np.ndarray, has_power: bool, alpha: float) -> float:
-    a = _ellipse(alpha, b, kappa[k], downforce, weight, grip_g, combined)
-    b_next = max(0.0, (b * one_minus[k] + two_d[k] * a) / one_plus[k])
+def _brake(out: np.ndarray, u: np.ndarray, i: int, j: int, inv_one_minus: np.ndarray, one_plus: np.ndarray,
+           two_d: np.ndarray, kappa_g: np.ndarray, df_w: float, combined: bool, beta: float) -> None:
+    a = _ellipse(beta, out[j], kappa_g[j], df_w, combined)
+    v = (out[j] * one_plus[i] + two_d[i] * a) * inv_one_minus[i]
+    out[i] = u[i] if u[i] < v else v
+
+
+@njit(cache=True)
+def backward_ext(u: np.ndarray, inv_one_minus: np.ndarray, one_plus: np.ndarray, two_d: np.ndarray,
+                 kappa_g: np.ndarray, df_w: float, combined: bool, beta: float, closed: bool) -> np.ndarray:
+    n = u.shape[0]
+    out = u.copy()
+    last = _argmin(u) if closed else n - 1
+    for i in range(last - 1, -1, -1):
+        _brake(out, u, i, i + 1, inv_one_minus, one_plus, two_d, kappa_g, df_w, combined, beta)
+    if closed and last < n - 1:  # on round: point n-1 brakes into point 0, then down to last + 1
+        _brake(out, u, n - 1, 0, inv_one_minus, one_plus, two_d, kappa_g, df_w, combined, beta)
+        for i in range(n - 2, last, -1):
+            _brake(out, u, i, i + 1, inv_one_minus, one_plus, two_d, kappa_g, df_w, combined, beta)
+    return out
+
+
+@njit(cache=True)
+def _drive(b: float, k: int, inv_one_plus: np.ndarray, one_plus: np.ndarray, one_minus: np.ndarray,
+           two_d: np.ndarray, kappa_g: np.ndarray, df_w: float, combined: bool, power_coeff: np.ndarray,
+           has_power: bool, alpha: float) -> float:
+    a = _ellipse(alpha, b, kappa_g[k], df_w, combined)
+    b_next = max(0.0, (b * one_minus[k] + two_d[k] * a) * inv_one_plus[k])
     if has_power:
         return power_root(b, b_next, one_plus[k], one_minus[k], power_coeff[k])
     return b_next
 
 
 @njit(cache=True)
-def backward_ext(u: np.ndarray, one_plus: np.ndarray, one_minus: np.ndarray, two_d: np.ndarray,
-                 kappa: np.ndarray, downforce: float, weight: float, grip_g: float, combined: bool,
-                 beta: float, closed: bool) -> np.ndarray:
-    n = u.shape[0]
-    out = u.copy()
-    last = _argmin(u) if closed else n - 1
-    for pos in range(1, n):
-        i = (last - pos) % n
-        j = (i + 1) % n
-        a = _ellipse(beta, out[j], kappa[j], downforce, weight, grip_g, combined)
-        v = (out[j] * one_plus[i] + two_d[i] * a) / one_minus[i]
-        out[i] = u[i] if u[i] < v else v
-    return out
+def _forward_from(out: np.ndarray, bnd: np.ndarray, start: int, stop: int, inv_one_plus: np.ndarray,
+                  one_plus: np.ndarray, one_minus: np.ndarray, two_d: np.ndarray, kappa_g: np.ndarray, df_w: float,
+                  combined: bool, power_coeff: np.ndarray, has_power: bool, alpha: float) -> None:
+    """out[i] = min(bnd[i], drive(out[i-1])) for i in start..stop-1 (start >= 1)."""
+    prev = out[start - 1]
+    for i in range(start, stop):
+        v = _drive(prev, i - 1, inv_one_plus, one_plus, one_minus, two_d, kappa_g, df_w, combined, power_coeff,
+                   has_power, alpha)
+        prev = bnd[i] if bnd[i] < v else v
+        out[i] = prev
 
 
 @njit(cache=True)
-def forward_ext(bnd: np.ndarray, one_plus: np.ndarray, one_minus: np.ndarray, two_d: np.ndarray,
-                kappa: np.ndarray, downforce: float, weight: float, grip_g: float, combined: bool,
-                power_coeff: np.ndarray, has_power: bool, alpha: float, closed: bool,
-                max_laps: int) -> tuple[np.ndarray, int]:
+def forward_ext(bnd: np.ndarray, inv_one_plus: np.ndarray, one_plus: np.ndarray, one_minus: np.ndarray,
+                two_d: np.ndarray, kappa_g: np.ndarray, df_w: float, combined: bool, power_coeff: np.ndarray,
+                has_power: bool, alpha: float, closed: bool, max_laps: int) -> tuple[np.ndarray, int]:
     """Returns the profile and the laps used (max_laps + 1: not settled)."""
     n = bnd.shape[0]
     out = bnd.copy()
     first = _argmin(bnd) if closed else 0
     for lap in range(1, max_laps + 1):
-        for pos in range(1, n):
-            i = (first + pos) % n
-            k = (i - 1) % n
-            v = _drive(out[k], k, one_plus, one_minus, two_d, kappa, downforce, weight, grip_g, combined,
-                       power_coeff, has_power, alpha)
-            out[i] = bnd[i] if bnd[i] < v else v
+        _forward_from(out, bnd, first + 1, n, inv_one_plus, one_plus, one_minus, two_d, kappa_g, df_w, combined,
+                      power_coeff, has_power, alpha)
         if not closed:
             return out, lap
-        k = (first - 1) % n
-        v = _drive(out[k], k, one_plus, one_minus, two_d, kappa, downforce, weight, grip_g, combined,
-                   power_coeff, has_power, alpha)
+        if first > 0:  # on round: point n-1 drives into point 0, then up to first - 1
+            v = _drive(out[n - 1], n - 1, inv_one_plus, one_plus, one_minus, two_d, kappa_g, df_w, combined,
+                       power_coeff, has_power, alpha)
+            out[0] = bnd[0] if bnd[0] < v else v
+            _forward_from(out, bnd, 1, first, inv_one_plus, one_plus, one_minus, two_d, kappa_g, df_w, combined,
+                          power_coeff, has_power, alpha)
+        k = first - 1 if first > 0 else n - 1
+        v = _drive(out[k], k, inv_one_plus, one_plus, one_minus, two_d, kappa_g, df_w, combined, power_coeff,
+                   has_power, alpha)
         again = bnd[first] if bnd[first] < v else v
         if again >= out[first] * (1 - SETTLE_REL):
             out[first] = min(out[first], again)

@@ -129,14 +129,17 @@ class AssetSet:
                 seen[name.lower()] = name
 
     def car(self, name: str) -> CarFamily:
+        """The car family named `name` (case-insensitive, an unambiguous prefix is enough)."""
         by_name = {c.name: c for c in self.cars}
         return by_name[match_name(name, list(by_name), "car")]
 
     def track(self, name: str) -> Track:
+        """The track named `name` (case-insensitive, an unambiguous prefix is enough)."""
         by_name = {t.name: t for t in self.tracks}
         return by_name[match_name(name, list(by_name), "track")]
 
     def configurations(self) -> list[CarConfig]:
+        """Every configuration of every car (24 for the seed cars), Main options first."""
         return [c for family in self.cars for c in family.configurations()]
 
 
@@ -369,8 +372,7 @@ def load_seed_track(folder: Path) -> tuple[Track, dict]:
         anchors, (lg, grip_text), points = rest[:2], rest[2], rest[3:]
     else:
         (lg, grip_text), rest = rest[0], rest[1:]
-        in_unit = [len(rest) > k and _in_unit_square(rest[k][1]) for k in (0, 1)]
-        anchors, points = (rest[:2], rest[2:]) if all(in_unit) else ([], rest)
+        anchors, points = (rest[:2], rest[2:]) if _are_anchors(rest) else ([], rest)
     width = _checked(_number(width_text, path, lw, "road_width_m"), path, lw, "road_width_m")
     grip = _checked(_number(grip_text, path, lg, "surface_grip"), path, lg, "surface_grip")
     gui = {"image_anchors": [_pair(t, path, ln, "image anchor x y") for ln, t in anchors]}
@@ -380,6 +382,27 @@ def load_seed_track(folder: Path) -> tuple[Track, dict]:
     half = np.full(len(center), width / 2)
     return Track(name=name, racing_line_m=racing, surface_grip=grip, road_width_m=width, centerline_m=center,
                  width_right_m=half, width_left_m=half, source=str(folder)), gui
+
+
+def _are_anchors(rows: list[tuple[int, str]]) -> bool:
+    """Whether the two lines after the grip are the optional image anchors (x y in [0,1]) or the
+    first centerline points. One rule: they are anchors when both lie in [0,1]² and, read as
+    points, they would not continue the centerline: a segment longer than 3x the line's median
+    spacing or a turn of more than 90° where they meet it. (Both seed tracks' anchors fail the
+    continuation test by far: jumps of 9x and 5.2x the median spacing.)"""
+    if len(rows) < 5 or not all(_in_unit_square(t) for _, t in rows[:2]):
+        return False
+    try:
+        pts = np.array([[float(v) for v in t.split()] for _, t in rows[:64]])
+    except ValueError:
+        return True  # the centerline parser names the bad line
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        return True
+    seg = np.diff(pts, axis=0)
+    length = np.hypot(seg[:, 0], seg[:, 1])
+    spacing = float(np.median(length[2:]))
+    turns_back = [float(np.dot(seg[k], seg[k + 1])) <= 0 for k in (0, 1)]
+    return bool(np.any(length[:2] > 3 * spacing) or any(turns_back))
 
 
 def _in_unit_square(text: str) -> bool:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -95,31 +96,36 @@ def extension_steps(problem: SpeedProblem) -> tuple[Step, Step]:
     driving row  longitudinal <= 2 d_k a_drive(b_i)  gives b_j explicitly, then the power row, when
     present, lowers it to its root. a_brake, a_drive: `ellipse_accel_mps2` (MODEL.md §7)."""
     one_plus, one_minus = 1 + problem.drag_share, 1 - problem.drag_share
+    # divide by 1 ± delta as a multiplication by its reciprocal: the kernels' arithmetic, exactly
+    inv_one_plus, inv_one_minus = 1 / one_plus, 1 / one_minus
     two_d, kappa = 2 * problem.segment_length_m, problem.curvature_per_m
     i_of, j_of = problem.seg_from, problem.seg_to
     beta, alpha = problem.braking_decel_mps2, problem.accel_mps2
 
     def brake(b_next: float, seg: int) -> float:
         a = float(problem.ellipse_accel_mps2(beta, b_next, kappa[j_of[seg]]))
-        return (b_next * one_plus[seg] + two_d[seg] * a) / one_minus[seg]
+        return (b_next * one_plus[seg] + two_d[seg] * a) * inv_one_minus[seg]
 
     def drive(b: float, seg: int) -> float:
         a = float(problem.ellipse_accel_mps2(alpha, b, kappa[i_of[seg]]))
-        b_next = max(0.0, (b * one_minus[seg] + two_d[seg] * a) / one_plus[seg])
+        b_next = max(0.0, (b * one_minus[seg] + two_d[seg] * a) * inv_one_plus[seg])
         return power_root_sq(problem, b, b_next, seg) if problem.has_power else b_next
 
     return brake, drive
 
 
 # --- compiled passes -----------------------------------------------------------------------
-def _ext_args(problem: SpeedProblem) -> tuple:
-    """Arrays and scalars the extension kernels need, computed as the reference steps compute them."""
+def _ext_args(problem: SpeedProblem) -> dict[str, Any]:
+    """What the extension kernels take, from the same §7 rows as the reference steps (the
+    divisions turned into reciprocals and ratios once per problem)."""
     delta = problem.drag_share
     power_coeff = (problem.power_rhs_m2ps2(2 * problem.segment_length_m) if problem.has_power
                    else np.zeros(len(delta)))
-    return (1 + delta, 1 - delta, 2 * problem.segment_length_m, problem.curvature_per_m,
-            problem.downforce_coeff_kg_per_m, problem.mass_kg * G_MPS2, problem.grip * G_MPS2,
-            problem.options.combined_grip, power_coeff, problem.has_power)
+    return {"one_plus": 1 + delta, "one_minus": 1 - delta, "inv_one_plus": 1 / (1 + delta),
+            "inv_one_minus": 1 / (1 - delta), "two_d": 2 * problem.segment_length_m,
+            "kappa_g": problem.curvature_per_m / (problem.grip * G_MPS2),
+            "df_w": problem.downforce_coeff_kg_per_m / (problem.mass_kg * G_MPS2),
+            "combined": problem.options.combined_grip, "power_coeff": power_coeff, "has_power": problem.has_power}
 
 
 def backward_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:
@@ -145,9 +151,9 @@ def backward_profile_sq(problem: SpeedProblem) -> np.ndarray:
     """B: the backward (braking) pass on the problem's bounds U."""
     upper = problem.upper_bound_sq()
     if problem.has_extensions:
-        args = _ext_args(problem)
-        return kern.backward_ext(upper, args[0], args[1], args[2], args[3], args[4], args[5], args[6], args[7],
-                                 problem.braking_decel_mps2, problem.closed)
+        e = _ext_args(problem)
+        return kern.backward_ext(upper, e["inv_one_minus"], e["one_plus"], e["two_d"], e["kappa_g"], e["df_w"],
+                                 e["combined"], problem.braking_decel_mps2, problem.closed)
     return backward_sq(upper, problem.braking_rhs_m2ps2, problem.closed)
 
 
@@ -157,8 +163,10 @@ def forward_profile_sq(problem: SpeedProblem, backward_sq_profile: np.ndarray) -
     if not problem.options.accel_limited:
         return backward_sq_profile
     if problem.has_extensions:
-        args = _ext_args(problem)
-        f, laps = kern.forward_ext(backward_sq_profile, *args, problem.accel_mps2, problem.closed, MAX_LAPS)  # type: ignore[call-arg]
+        e = _ext_args(problem)
+        f, laps = kern.forward_ext(backward_sq_profile, e["inv_one_plus"], e["one_plus"], e["one_minus"], e["two_d"],
+                                   e["kappa_g"], e["df_w"], e["combined"], e["power_coeff"], e["has_power"],
+                                   problem.accel_mps2, problem.closed, MAX_LAPS)
         if laps > MAX_LAPS:
             raise SolverError(f"closed-lap forward pass did not settle in {MAX_LAPS} laps")
         return f
@@ -173,7 +181,7 @@ def greatest_profile_sq(problem: SpeedProblem) -> np.ndarray:
 
 def safe_target_mps(problem: SpeedProblem) -> np.ndarray:
     """dp: the maximum safe speed at every point (braking only, no start condition)."""
-    upper = problem.local_limit_mps() ** 2
+    upper = problem.limit_sq()
     return np.sqrt(backward_sq(upper, problem.braking_rhs_m2ps2, problem.closed))
 
 
@@ -191,8 +199,10 @@ def solve_dp(problem: SpeedProblem, kind: Kind = "time") -> SpeedProfile:
     return _dp_result(problem, kind, backward, b, elapsed)
 
 
-def _dp_result(problem: SpeedProblem, kind: Kind, backward: np.ndarray, b: np.ndarray, elapsed: float) -> SpeedProfile:
-    upper = problem.upper_bound_sq()
+def _dp_result(problem: SpeedProblem, kind: Kind, backward: np.ndarray, b: np.ndarray, elapsed: float,
+               upper: np.ndarray | None = None) -> SpeedProfile:
+    """The SpeedProfile of a DP solve; `upper`: the problem's U when the caller already has it."""
+    upper = problem.upper_bound_sq() if upper is None else upper
     # j*: the first point of the braking chain from point 0 that sits on its own bound (B_j = U_j
     # exactly: both passes end in a min with U). It is never behind point 0, even on a closed
     # lap, since the backward trip ends at argmin U.
@@ -229,6 +239,6 @@ def solve_dp_batch(problems: Sequence[SpeedProblem], kind: Kind = "time") -> lis
             raise SolverError("solve_dp_batch: linear problems must share one geometry (use build_problems)")
         backward, forward = kern.batch_linear(upper, brake, accel, np.ascontiguousarray(d), linear[0].closed)
         each = (time.perf_counter() - t0) / len(linear)
-        for p, bw, fw in zip(linear, backward, forward, strict=True):
-            out[id(p)] = _dp_result(p, kind, bw, fw, each)
+        for p, u, bw, fw in zip(linear, upper, backward, forward, strict=True):
+            out[id(p)] = _dp_result(p, kind, bw, fw, each, u)
     return [out[id(p)] if id(p) in out else solve_dp(p, kind) for p in problems]

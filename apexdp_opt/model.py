@@ -100,6 +100,7 @@ class CarConfig:
 
     @property
     def label(self) -> str:
+        """`Car [tires/spoiler]`, e.g. for tables."""
         return f"{self.car} [{self.tires}/{self.spoiler}]"
 
 
@@ -190,43 +191,53 @@ class SpeedProblem:
     # --- sizes and indices -------------------------------------------------------------
     @property
     def n(self) -> int:
+        """Number of racing-line points."""
         return len(self.curvature_per_m)
 
     @property
     def closed(self) -> bool:
+        """A closed lap: the last point joins the first."""
         return bool(self.options.closed)
 
     @property
     def seg_from(self) -> np.ndarray:
+        """Index of each segment's first point (i)."""
         return np.arange(len(self.segment_length_m))
 
     @property
     def seg_to(self) -> np.ndarray:
+        """Index of each segment's second point (j = i + 1, wrapping on a closed lap)."""
         return (self.seg_from + 1) % self.n
 
     @property
     def distance_m(self) -> np.ndarray:
+        """Distance along the line at each point [m], 0 at point 0."""
         return path_distance_m(self.segment_length_m, self.n)
 
     # --- physics shortcuts -------------------------------------------------------------
     @property
     def mass_kg(self) -> float:
+        """Car mass m [kg]."""
         return self.car.mass_kg
 
     @property
     def downforce_coeff_kg_per_m(self) -> float:
+        """Downforce coefficient C [kg/m]: downforce C v² [N]."""
         return self.car.downforce_coeff_kg_per_m
 
     @property
     def braking_decel_mps2(self) -> float:
+        """Braking limit beta [m/s²]."""
         return self.car.braking_decel_mps2
 
     @property
     def accel_mps2(self) -> float:
+        """Driving limit alpha [m/s²]."""
         return self.car.accel_mps2
 
     @property
     def speed_cap_mps(self) -> float:
+        """The speed cap V_cap [m/s] on every point."""
         return self.options.speed_cap_mps
 
     # --- canonical squared-speed rows (MODEL.md §5) -------------------------------------
@@ -237,6 +248,7 @@ class SpeedProblem:
 
     @property
     def lateral_rhs_mps2(self) -> float:
+        """mu g [m/s²]: right side of the lateral row."""
         return self.grip * G_MPS2
 
     @property
@@ -285,12 +297,15 @@ class SpeedProblem:
         return self.mass_kg * self.longitudinal_m2ps2(b_from, b_to, seg) / (2 * self.segment_length_m[seg])
 
     def normal_load_ratio(self, b: Expr) -> Expr:
-        """N(b) / (m g) = 1 + C b / (m g): normal load with downforce over weight."""
-        return 1 + self.downforce_coeff_kg_per_m * b / (self.mass_kg * G_MPS2)
+        """N(b) / (m g) = 1 + C b / (m g): normal load with downforce over weight. (Written as
+        1 + (C/(m g))·b, the order the compiled DP uses: the ellipse amplifies any rounding
+        difference near its edge, so every route does the same arithmetic.)"""
+        return 1 + (self.downforce_coeff_kg_per_m / (self.mass_kg * G_MPS2)) * b
 
     def lateral_load_ratio(self, b: Expr, curvature_per_m: Expr) -> Expr:
-        """Y / (mu m g) = kappa b / (mu g): lateral demand over the grip of the car's weight."""
-        return curvature_per_m * b / (self.grip * G_MPS2)
+        """Y / (mu m g) = kappa b / (mu g): lateral demand over the grip of the car's weight,
+        as (kappa / (mu g))·b (see normal_load_ratio)."""
+        return (curvature_per_m / (self.grip * G_MPS2)) * b
 
     def lateral_usage(self, b: Expr, curvature_per_m: Expr) -> Expr:
         """Y / (mu N): the lateral share of the friction ellipse (1 on the pure-lateral limit)."""
@@ -312,6 +327,7 @@ class SpeedProblem:
 
     @property
     def has_power(self) -> bool:
+        """The power row is on (a power limit with acceleration limits)."""
         return self.options.accel_limited and self.options.power_w is not None
 
     def power_rhs_m2ps2(self, time_s: Expr) -> Expr:
@@ -325,17 +341,22 @@ class SpeedProblem:
         """t_k = 2 d_k / (v_i + v_j) [s]: uniform acceleration on the segment."""
         return 2 * self.segment_length_m[seg] / (v_from + v_to)
 
-    def local_limit_mps(self) -> np.ndarray:
-        """L_i = sqrt(mu g / (kappa_i - mu C/m)) at cornering points, else V_cap; never above
-        V_cap (the convex box 0 <= b <= V_cap² bounds every point, so we cap L the same way)."""
+    def limit_sq(self) -> np.ndarray:
+        """L_i² [m²/s²]: mu g / (kappa_i - mu C/m) at cornering points, else V_cap²; never above
+        V_cap² (the convex box 0 <= b <= V_cap² bounds every point, so L is capped the same way)."""
         coeff = self.lateral_coeff_per_m
-        with np.errstate(divide="ignore"):
-            lat = np.where(self.cornering, np.sqrt(self.lateral_rhs_mps2 / np.where(self.cornering, coeff, 1.0)), np.inf)
-        return np.minimum(lat, self.speed_cap_mps)
+        corner = (self.curvature_per_m > EPS) & (coeff > EPS)
+        cap_sq = self.speed_cap_mps ** 2
+        u = np.where(corner, self.lateral_rhs_mps2 / np.where(corner, coeff, 1.0), cap_sq)
+        return np.minimum(u, cap_sq, out=u)
+
+    def local_limit_mps(self) -> np.ndarray:
+        """L_i [m/s]: the local speed limit, sqrt of `limit_sq`."""
+        return np.sqrt(self.limit_sq())
 
     def upper_bound_sq(self) -> np.ndarray:
-        """U_i: the per-point bound on b_i, with the start bound folded into U_0."""
-        u = self.local_limit_mps() ** 2
+        """U_i: the per-point bound on b_i (`limit_sq`), with the start bound folded into U_0."""
+        u = self.limit_sq()
         if self.start_bound_sq is not None:
             u[0] = min(u[0], self.start_bound_sq)
         return u
@@ -348,6 +369,7 @@ class SpeedProblem:
 
     @property
     def label(self) -> str:
+        """`Car [tires/spoiler] on Track`."""
         return f"{self.car.label} on {self.track_name}"
 
 
@@ -462,6 +484,7 @@ class SpeedProfile:
 
     @property
     def initial_speed_mps(self) -> float | None:
+        """speed_mps[0] [m/s] (for P_max the answer), or None without a profile."""
         return None if self.speed_mps is None else float(self.speed_mps[0])
 
     def to_record(self, speeds: bool = False) -> dict[str, Any]:

@@ -155,7 +155,7 @@ def static_figure(problem: SpeedProblem, track: Track | None, kind: str = "all",
     from .dp import greatest_profile_sq, limiting_indices, safe_target_mps
 
     target = safe_target_mps(problem)
-    limiter = int(limiting_indices(problem.local_limit_mps() ** 2, problem.braking_rhs_m2ps2, problem.closed)[0])
+    limiter = int(limiting_indices(problem.limit_sq(), problem.braking_rhs_m2ps2, problem.closed)[0])
     fb = np.sqrt(greatest_profile_sq(replace(problem, options=replace(problem.options, accel_limited=True,
                                                                             power_w=None))))
     kinds = ["map", "speed", "lateral"] if kind == "all" else [kind]

@@ -2,6 +2,8 @@
 
     python experiments/bench.py                         # n = 10^3, 10^4, 10^5 on Monza (closed lap)
     python experiments/bench.py --sizes 1000,10000 --out results/bench.json
+    python experiments/bench.py --groups dp,peers --sizes 100000,1000000,10000000   # peers: `make peers` first
+    python experiments/bench.py --groups sweep --sizes ""                         # the sweep engine's overhead
 
 A real circuit (TUMFTM Monza from ../shared/racetracks, or --track/--racetracks) is resampled to
 each n with a smooth spline. Rows: DP (loop reference vs vectorised), CVXPY+Clarabel vs direct
@@ -15,6 +17,7 @@ import json
 import platform
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +28,8 @@ from apexdp_opt import SpeedOptions, build_problem, load_assets, solve
 from apexdp_opt.assets import load_tumftm
 from apexdp_opt.dp import (backward_loop_linear_sq, backward_loop_sq, backward_sq, extension_steps,
                            forward_loop_linear_sq, forward_loop_sq, forward_sq, greatest_profile_sq, solve_dp_batch)
-from apexdp_opt.model import build_problems, resampled
+from apexdp_opt.model import G_MPS2, build_problems, resampled
+from apexdp_opt.sweep import Case, run_sweep
 
 DEFAULT_RACETRACKS = Path(__file__).resolve().parent.parent.parent / "shared" / "racetracks"
 
@@ -80,6 +84,107 @@ def bench_dp(track, config, n: int) -> list[dict]:
     return rows
 
 
+# peers are slow: above these sizes a run would take minutes (tph 9 s at 1e5, toppra 0.7 s at 3e4)
+TPH_MAX_N = 100_000
+TOPPRA_MAX_N = 30_000
+
+
+def _peer_row(method: str, problem_name: str, n: int, seconds: float | None, status: str, **extra) -> dict:
+    return {"group": "peers", "method": method, "problem": problem_name, "status": status, "build_s": 0.0,
+            "solve_s": seconds, "total_s": seconds, "iterations": None,
+            "ns_per_point": None if seconds is None else 1e9 * seconds / n, **extra}
+
+
+def bench_peers(track, config, n: int) -> list[dict]:
+    """Side by side with TUMFTM trajectory_planning_helpers (tph) and toppra on the same models,
+    lap times compared, ratios from one run. `make peers` installs both."""
+    rows = []
+    tr = resampled(track, n)
+    # tph's gg diagram has one longitudinal limit: alpha = beta; its ellipse (dyn_model_exp 2) with
+    # ax_max = beta s(v), ay_max = mu g s(v), s = 1 + C v²/(m g) is MODEL.md §7's combined grip
+    same = replace(config, accel_mps2=config.braking_decel_mps2)
+    p = build_problem(same, tr, SpeedOptions(accel_limited=True, combined_grip=True, closed=True))
+    ours, t_ours = _best(lambda: greatest_profile_sq(p))
+    lap_ours = p.lap_time_s(np.sqrt(ours))
+    rows.append(_peer_row("apexdp dp-kernel", "ellipse-closed", n, t_ours, "solved", lap_time_s=lap_ours))
+    try:
+        from trajectory_planning_helpers.calc_vel_profile import calc_vel_profile
+    except ImportError:
+        rows.append(_peer_row("tph calc_vel_profile", "ellipse-closed", n, None, "not installed (make peers)"))
+    else:
+        if n <= TPH_MAX_N:
+            v = np.linspace(0.0, p.speed_cap_mps, 3001)  # fine enough that np.interp of s(v) is exact to 1e-7
+            s_v = 1 + p.downforce_coeff_kg_per_m * v * v / (p.mass_kg * G_MPS2)
+            ggv = np.column_stack([v, p.braking_decel_mps2 * s_v, p.grip * G_MPS2 * s_v])
+            machines = np.array([[0.0, 1e3], [p.speed_cap_mps, 1e3]])  # the tyres limit, as in our model
+            tph, t_tph = _timed(lambda: calc_vel_profile(machines, p.curvature_per_m, p.segment_length_m, True, 0.0,
+                                                         p.mass_kg, ggv=ggv, v_max=p.speed_cap_mps, dyn_model_exp=2.0))
+            lap = p.lap_time_s(tph)
+            rows.append(_peer_row("tph calc_vel_profile", "ellipse-closed", n, t_tph, "solved", lap_time_s=lap,
+                                  lap_rel_diff_vs_ours=(lap - lap_ours) / lap_ours, ours_faster_x=t_tph / t_ours))
+        else:
+            rows.append(_peer_row("tph calc_vel_profile", "ellipse-closed", n, None, f"skipped (n > {TPH_MAX_N})"))
+    # toppra: the linear model on an open line (1-D path q(s) = s, velocity limit L(s), acceleration
+    # -beta..alpha), start and end speeds fixed to the DP's
+    lin = build_problem(config, tr, SpeedOptions(accel_limited=True, closed=False))
+    base, t_base = _best(lambda: greatest_profile_sq(lin))
+    v_base = np.sqrt(base)
+    rows.append(_peer_row("apexdp dp-kernel", "linear-open", n, t_base, "solved", lap_time_s=lin.lap_time_s(v_base)))
+    try:
+        import toppra
+        import toppra.algorithm
+        import toppra.constraint
+    except ImportError:
+        rows.append(_peer_row("toppra seidel", "linear-open", n, None, "not installed (make peers)"))
+        return rows
+    if n > TOPPRA_MAX_N:
+        rows.append(_peer_row("toppra seidel", "linear-open", n, None, f"skipped (n > {TOPPRA_MAX_N})"))
+        return rows
+    s_m, limit = lin.distance_m, lin.local_limit_mps()
+
+    def run_toppra() -> np.ndarray:
+        path = toppra.SplineInterpolator(s_m, s_m[:, None])
+        vel = toppra.constraint.JointVelocityConstraintVarying(
+            lambda s: np.array([[-1.0, 1.0]]) * np.interp(s, s_m, limit))
+        acc = toppra.constraint.JointAccelerationConstraint(np.array([[-lin.braking_decel_mps2, lin.accel_mps2]]))
+        algo = toppra.algorithm.TOPPRA([vel, acc], path, gridpoints=s_m, solver_wrapper="seidel")
+        _, sd, _, _ = algo.compute_parameterization(float(v_base[0]), float(v_base[-1]))
+        return np.asarray(sd)
+
+    tp, t_tp = _timed(run_toppra)
+    if tp is None or len(tp) != n:
+        rows.append(_peer_row("toppra seidel", "linear-open", n, t_tp, "failed (no parameterization)"))
+    else:
+        lap = lin.lap_time_s(tp)
+        rows.append(_peer_row("toppra seidel", "linear-open", n, t_tp, "solved", lap_time_s=lap,
+                              lap_rel_diff_vs_ours=(lap - lin.lap_time_s(v_base)) / lin.lap_time_s(v_base),
+                              ours_faster_x=t_tp / t_base))
+    return rows
+
+
+def bench_sweep(tasks: int = 200) -> list[dict]:
+    """The sweep engine's own cost: a trivial task (dict of one pair) through run_sweep in this
+    process and on an embedded LocalCluster of 2 workers. Start-up is a run of one case; the
+    per-task overhead is the marginal time of `tasks` more."""
+    import tempfile
+
+    rows = []
+    for jobs in (1, 2):
+        times = []
+        for count in (1, tasks + 1):
+            with tempfile.TemporaryDirectory() as out:
+                cases = [Case(f"t{k}", ([("k", k)],)) for k in range(count)]
+                _, t = _timed(lambda cases=cases, out=out, jobs=jobs:
+                              run_sweep(dict, cases, Path(out), jobs=jobs, progress=False))
+                times.append(t)
+        label = "in-process" if jobs == 1 else "LocalCluster x2"
+        rows.append({"group": "sweep", "method": f"run_sweep {label}", "problem": f"{tasks} trivial tasks",
+                     "status": "solved", "build_s": times[0], "solve_s": times[1] - times[0], "total_s": times[1],
+                     "iterations": None, "n": tasks, "startup_s": times[0],
+                     "per_task_ms": 1e3 * (times[1] - times[0]) / tasks})
+    return rows
+
+
 def _row(group: str, method: str, problem_name: str, res, ref_speed: np.ndarray | None, **extra) -> dict:
     row = {"group": group, "method": method, "problem": problem_name, "status": res.status,
            "solver_status": res.solver_status, "build_s": res.build_time_s, "solve_s": res.solve_time_s,
@@ -95,6 +200,8 @@ def bench_size(track, config, n: int, groups: set[str]) -> list[dict]:
     rows = []
     if "dp" in groups:
         rows += bench_dp(track, config, n)
+    if "peers" in groups:
+        rows += bench_peers(track, config, n)
     lap = config.lap_options(drag_coeff_kg_per_m=0.4, power_w=300e3, combined_grip=True)
     for name, options in (("max", SpeedOptions()), ("time-accel", SpeedOptions(accel_limited=True)), ("lap", lap)):
         if not ({"convex", "nlp"} & groups):
@@ -123,16 +230,21 @@ def bench_size(track, config, n: int, groups: set[str]) -> list[dict]:
 
 
 def print_table(rows: list[dict]) -> None:
-    head = (f"{'n':>9} {'method':<18} {'problem':<14} {'status':<16} {'build s':>9} {'solve s':>9} {'total s':>9} "
+    head = (f"{'n':>9} {'method':<20} {'problem':<14} {'status':<16} {'build s':>9} {'solve s':>9} {'total s':>9} "
             f"{'iter':>5} {'ns/pt':>8} {'rel diff':>9}  ratio")
     print(head)
     for r in rows:
         ratio = next((f"{k.replace('speedup_vs_', 'x vs ')}={v:.2f}" for k, v in r.items() if k.startswith("speedup")), "")
+        if "ours_faster_x" in r:
+            ratio = f"apexdp {r['ours_faster_x']:.0f}x faster; lap {r['lap_time_s']:.4f} s ({r['lap_rel_diff_vs_ours']:+.1e})"
+        elif r["group"] == "peers" and r.get("lap_time_s") is not None:
+            ratio = f"lap {r['lap_time_s']:.4f} s"
         diff = r.get("max_rel_diff_vs_dp", r.get("max_rel_diff_vs_loop"))
         it = r["iterations"] if r["iterations"] is not None else "-"
-        ns = format(r["ns_per_point"], ".2f") if "ns_per_point" in r else "-"
-        print(f"{r['n']:>9} {r['method']:<18} {r['problem']:<14} {r.get('solver_status', r['status']):<16} "
-              f"{r['build_s']:9.4f} {r['solve_s']:9.4f} {r['total_s']:9.4f} {it:>5} {ns:>8} "
+        ns = format(r["ns_per_point"], ".2f") if r.get("ns_per_point") is not None else "-"
+        times = " ".join("        -" if r[k] is None else f"{r[k]:9.4f}" for k in ("build_s", "solve_s", "total_s"))
+        print(f"{r['n']:>9} {r['method']:<20} {r['problem']:<14} {r.get('solver_status', r['status']):<16} "
+              f"{times} {it:>5} {ns:>8} "
               f"{'-' if diff is None else format(diff, '.1e'):>9}  {ratio}")
 
 
@@ -142,10 +254,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--racetracks", type=Path, default=DEFAULT_RACETRACKS)
     p.add_argument("--track", default="Monza")
     p.add_argument("--car", default="Porsche 911 GT3")
-    p.add_argument("--groups", default="dp,convex,nlp", help="subset of dp,convex,nlp")
+    p.add_argument("--groups", default="dp,convex,nlp", help="subset of dp,peers,convex,nlp,sweep")
     p.add_argument("--out", type=Path, default=Path("results/bench.json"))
     args = p.parse_args(argv)
-    sizes = [int(s) for s in args.sizes.split(",")]
+    sizes = [int(s) for s in args.sizes.split(",") if s]
     groups = set(args.groups.split(","))
     assets = load_assets()
     config = assets.car(args.car).configure("Slick", assets.car(args.car).spoiler_options[-1])
@@ -158,6 +270,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"first DP calls (numba cache load or compile): {t_first:.2f} s")
     rows = [{"group": "dp", "method": "first-call", "problem": "compile/load", "status": "solved", "build_s": 0.0,
              "solve_s": t_first, "total_s": t_first, "iterations": None, "n": 200}]
+    if "sweep" in groups:
+        new = bench_sweep()
+        print_table(new)
+        for r in new:
+            print(f"  {r['method']}: start-up {r['startup_s']:.2f} s, {r['per_task_ms']:.2f} ms per task")
+        rows += new
     for n in sizes:
         new = bench_size(track, config, n, groups)
         print_table(new)

@@ -83,7 +83,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"{config.label}, P_time with acceleration limits; relative differences of IPOPT from the DP")
     print(f"{'track':<16} {'lap':<6} {'model':<18} {'DP lap s':>9} {'cold lap s':>10} {'cold rel':>9} {'warm lap s':>10}"
           f" {'warm rel':>9} {'max |dv| m/s':>12}  statuses")
-    f = lambda v, spec: "-" if v is None else format(v, spec)  # noqa: E731
+    f = lambda v, spec: "-" if v is None else format(v, spec)
     rows = []
     for rec in outcome.records:
         if rec["error"] is not None:

@@ -78,7 +78,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{r['case_key']:<17} case failed: {r['error']}")
             continue
         gap = r.get("gap_to_optimum")
-        fmt = lambda v, spec: "-" if v is None else format(v, spec)  # noqa: E731
+        fmt = lambda v, spec: "-" if v is None else format(v, spec)
         print(f"{r['circuit']:<14} {r['factor']:>2} {r['points']:>6} {r['mean_spacing_m']:9.3f} "
               f"{fmt(r['optimum_s'], '11.5f')} {fmt(r['dp_s'], '11.5f')} {fmt(gap, '9.2e'):>9}  {r['solver_status']}"
               f"{'' if r['certified'] else ' (not certified)'}")

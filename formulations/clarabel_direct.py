@@ -93,7 +93,7 @@ def build(problem: SpeedProblem, kind: str) -> tuple[sp.csc_matrix, np.ndarray, 
         rows.add("start", 1, [(np.array([0]), np.array([0]), 1.0)], problem.start_bound_sq / SQ_UNIT, "zero")
     # lateral and cap in one row per point: b_i <= L_i² (the lateral row divided by its positive
     # coefficient kappa_i - mu C/m, then the minimum with V_cap²): n rows instead of n + corners
-    rows.add("bound", n, [(pts, pts, 1.0)], problem.local_limit_mps() ** 2 / SQ_UNIT)
+    rows.add("bound", n, [(pts, pts, 1.0)], problem.limit_sq() / SQ_UNIT)
     if "r" not in col:
         rows.add("lower", n, [(pts, pts, -1.0)], 0.0)  # with r, b >= r² >= 0 follows from the cone
     if not combined:

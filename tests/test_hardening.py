@@ -259,3 +259,24 @@ def test_simulation_from_nan_is_an_error_not_a_run(assets):
     p = build_problem(assets.configurations()[0], assets.tracks[0])
     with pytest.raises(ModelError):
         simulate(p, float("nan"))
+
+
+def test_seed_centerline_starting_in_the_unit_square_keeps_its_points(tmp_path, shared):
+    """No anchors, and the first centerline points lie in [0,1]²: they are points, not anchors."""
+    from apexdp_opt.assets import load_seed_track
+    src = shared / "seed-assets" / "Tracks" / "1"
+    folder = tmp_path / "9"
+    folder.mkdir()
+    xs = np.arange(0.1, 12.0, 0.4)
+    center = [f"{x:.6f} {0.2 + 0.01 * x * x:.6f}" for x in xs]
+    (folder / "TrackSpec.txt").write_text("\n".join(["Unit Start", "6", "1.0", *center]) + "\n")
+    (folder / "RacingPoints.txt").write_text((src / "RacingPoints.txt").read_text())
+    track, gui = load_seed_track(folder)
+    assert len(track.centerline_m) == len(xs) and gui["image_anchors"] == []
+    np.testing.assert_allclose(track.centerline_m[:2, 0], xs[:2], atol=1e-6)
+    # the same file with two image anchors before the centerline: read as anchors
+    (folder / "TrackSpec.txt").write_text("\n".join(["Unit Start", "6", "1.0", "0.2 0.9", "0.7 0.1", *center]) + "\n")
+    track, gui = load_seed_track(folder)
+    assert len(track.centerline_m) == len(xs) and gui["image_anchors"] == [[0.2, 0.9], [0.7, 0.1]]
+    for seed in ("1", "2"):  # the seed tracks keep their anchors
+        assert len(load_seed_track(shared / "seed-assets" / "Tracks" / seed)[1]["image_anchors"]) == 2

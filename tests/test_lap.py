@@ -102,12 +102,12 @@ def test_without_extensions_the_section7_steps_reduce_to_section5_bitwise(assets
             p = build_problem(config, track, SpeedOptions(accel_limited=True))
             upper = p.upper_bound_sq()
             one = np.ones(len(p.segment_length_m))
-            ext_back = kern.backward_ext(upper, one, one, 2 * p.segment_length_m, p.curvature_per_m, 0.0, 1.0, 1.0,
-                                         False, p.braking_decel_mps2, p.closed)
+            ext_back = kern.backward_ext(upper, one, one, 2 * p.segment_length_m, p.curvature_per_m, 0.0, False,
+                                         p.braking_decel_mps2, p.closed)
             np.testing.assert_array_equal(ext_back, backward_profile_sq(p))
             zero = np.zeros(len(one))
-            ext_fwd, laps = kern.forward_ext(ext_back, one, one, 2 * p.segment_length_m, p.curvature_per_m, 0.0,
-                                             1.0, 1.0, False, zero, False, p.accel_mps2, p.closed, 5)
+            ext_fwd, laps = kern.forward_ext(ext_back, one, one, one, 2 * p.segment_length_m, p.curvature_per_m, 0.0,
+                                             False, zero, False, p.accel_mps2, p.closed, 5)
             np.testing.assert_array_equal(ext_fwd, greatest_profile_sq(p))
 
 
@@ -143,9 +143,9 @@ def test_power_root_matches_bisection(b_from, b_high, delta, rhs):
 def test_compiled_extension_passes_equal_the_reference_loops(p):
     brake, drive = extension_steps(p)
     b_ref = backward_loop_sq(p.upper_bound_sq(), brake, p.closed)
-    np.testing.assert_allclose(backward_profile_sq(p), b_ref, rtol=1e-14, atol=0)
+    np.testing.assert_array_equal(backward_profile_sq(p), b_ref)  # the same arithmetic: bitwise
     f_ref = forward_loop_sq(b_ref, drive, p.closed)
-    np.testing.assert_allclose(greatest_profile_sq(p), f_ref, rtol=1e-14, atol=0)
+    np.testing.assert_array_equal(greatest_profile_sq(p), f_ref)
 
 
 def test_certified_needs_a_tight_relaxation_and_says_lower_bound_otherwise(assets):

@@ -1,6 +1,7 @@
 """Sweeps on real Dask (LocalClusters of 2 worker processes): the same values in and out of a
 cluster, cases.jsonl streamed and resumable, a killed worker, an interrupted run, a torn line."""
 import json
+import math
 import os
 import signal
 import subprocess
@@ -28,6 +29,22 @@ def values(summary: dict) -> list:
                                          for k, row in c["results"].items()}) for c in summary["cases"]]
 
 
+def assert_same_values(a: dict, b: dict) -> None:
+    """Equal statuses, messages and keys; numbers equal to 1e-9. Not bitwise: numpy's reductions
+    depend on memory alignment, which differs between processes (seen: DP lap times 1 ulp apart,
+    Clarabel answers 5e-13 apart on Monza at 1e4 points)."""
+    va, vb = values(a), values(b)
+    assert [(k, e, sorted(r)) for k, e, r in va] == [(k, e, sorted(r)) for k, e, r in vb]
+    for (key, _, ra), (_, _, rb) in zip(va, vb, strict=True):
+        for name, row in ra.items():
+            for field, x in row.items():
+                y = rb[name][field]
+                if isinstance(x, float) and isinstance(y, float):
+                    assert math.isclose(x, y, rel_tol=1e-9, abs_tol=1e-9), (key, name, field, x, y)
+                else:
+                    assert x == y, (key, name, field, x, y)
+
+
 def lines_of(path) -> int:
     return path.read_text().count("\n") if path.exists() else 0
 
@@ -51,7 +68,7 @@ def test_jobs_and_an_external_scheduler_give_the_same_values(reference, tmp_path
         assert compare.main([*SMALL, "--scheduler", cluster.scheduler_address, "--out", str(tmp_path / "ext")]) == 0
     for run in ("j2", "ext"):
         got = json.loads((tmp_path / run / "summary.json").read_text())
-        assert values(got) == values(ref)
+        assert_same_values(got, ref)
         assert len(read_cases(tmp_path / run / CASES_FILE)[0]) == 8
 
 
@@ -89,7 +106,7 @@ def test_interrupted_run_resumes_to_the_same_values(reference, tmp_path):
     assert run.returncode == 0, run.stderr[-2000:]
     done = json.loads((out / "summary.json").read_text())
     assert done["complete"] and done["sweep"]["resumed"] == partial["n_cases"]
-    assert values(done) == values(ref)
+    assert_same_values(done, ref)
 
 
 def test_torn_last_line_is_reported_and_rerun(reference, tmp_path):
@@ -105,7 +122,8 @@ def test_torn_last_line_is_reported_and_rerun(reference, tmp_path):
     assert run.returncode == 0, run.stderr[-2000:]
     assert f"{CASES_FILE}:8: torn last line" in run.stderr
     done = json.loads((out / "summary.json").read_text())
-    assert done["sweep"]["resumed"] == 7 and done["sweep"]["torn_line"] == 8 and values(done) == values(ref)
+    assert done["sweep"]["resumed"] == 7 and done["sweep"]["torn_line"] == 8
+    assert_same_values(done, ref)
     assert read_cases(out / CASES_FILE) == (read_cases(src / CASES_FILE)[0][:7] + read_cases(out / CASES_FILE)[0][7:],
                                             None)
 
