@@ -11,6 +11,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .geometry import EPS
+
 NEWTON_ITERATIONS = 60  # the power root converges in < 10; the cap only guards a NaN input
 SETTLE_REL = 1e-14  # a closed lap's forward pass is settled when its start value moves less
 
@@ -98,27 +100,52 @@ def limiting_linear(u: np.ndarray, c: np.ndarray, closed: bool) -> np.ndarray:
     return lim
 
 
-@njit(parallel=True, cache=True)
-def batch_linear(upper: np.ndarray, beta: np.ndarray, alpha: np.ndarray, d: np.ndarray,
-                 closed: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Backward and forward passes of many configurations on one geometry (rows of `upper`);
-    alpha < 0 means no acceleration limit (forward = backward)."""
-    p_count, n = upper.shape
-    backward = np.empty_like(upper)
-    forward = np.empty_like(upper)
-    m = d.shape[0]
+@njit(parallel=True, cache=True, error_model="numpy")
+def batch_linear(kappa: np.ndarray, shift: np.ndarray, rhs: np.ndarray, cap_sq: np.ndarray, start_sq: np.ndarray,
+                 beta: np.ndarray, alpha: np.ndarray, d: np.ndarray,
+                 closed: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Many configurations on one geometry, one per thread, everything fused: the bounds U
+    (SpeedProblem.limit_sq, term for term: rhs / (kappa - shift) at cornering points, else the cap,
+    then start_sq >= 0 folded into U_0), the backward and forward passes (alpha < 0: no forward
+    pass), speeds, lap time (summed in order), the limiting point j* (first B_i >= U_i) with U_j*
+    and the squared start speed. Returns (speed, lap, limiter, limiter_upper, first_sq)."""
+    p_count, n, m = shift.shape[0], kappa.shape[0], d.shape[0]
+    speed = np.empty((p_count, n))
+    lap = np.empty(p_count)
+    limiter = np.empty(p_count, dtype=np.int64)
+    limiter_upper = np.empty(p_count)
+    first_sq = np.empty(p_count)
     for p in prange(p_count):
+        u = np.empty(n)
+        for i in range(n):
+            coeff = kappa[i] - shift[p]
+            v = rhs[p] / coeff if (kappa[i] > EPS and coeff > EPS) else cap_sq[p]
+            u[i] = v if v < cap_sq[p] else cap_sq[p]
+        if start_sq[p] >= 0 and start_sq[p] < u[0]:
+            u[0] = start_sq[p]
         c = np.empty(m)
         for k in range(m):
             c[k] = 2.0 * beta[p] * d[k]
-        _backward_linear_into(upper[p], c, closed, backward[p])
-        if alpha[p] < 0:
-            forward[p] = backward[p]
-        else:
+        back = np.empty(n)
+        _backward_linear_into(u, c, closed, back)
+        j = 0
+        while j < n - 1 and back[j] < u[j]:
+            j += 1
+        limiter[p], limiter_upper[p] = j, u[j]
+        f = back
+        if alpha[p] >= 0:
             for k in range(m):
                 c[k] = 2.0 * alpha[p] * d[k]
-            _forward_linear_into(backward[p], c, closed, forward[p])
-    return backward, forward
+            f = np.empty(n)
+            _forward_linear_into(back, c, closed, f)
+        first_sq[p] = f[0]
+        for i in range(n):
+            speed[p, i] = math.sqrt(f[i] if f[i] > 0.0 else 0.0)
+        total = 0.0
+        for k in range(m):
+            total += 2 * d[k] / (speed[p, k] + speed[p, k + 1 if k + 1 < n else 0])
+        lap[p] = total
+    return speed, lap, limiter, limiter_upper, first_sq
 
 
 # --- MODEL.md §7 steps (see apexdp_opt.dp.extension_steps) -----------------------------------
@@ -144,6 +171,13 @@ def power_root(b_from: float, b_high: float, one_plus: float, one_minus: float, 
         return b_high
     v_from = math.sqrt(b_from)
     v = math.sqrt(b_high)
+    # A closer start from above: for v >= v_i the row's left side is at least
+    # (v²(1+delta) - b_i(1-delta))·2 v_i, whose root v_hat is therefore >= the root. Newton from
+    # v_hat takes 1-2 steps on a short segment instead of 4-6 from v_high.
+    if v_from > 0:
+        v_hat = math.sqrt((rhs / (2 * v_from) + b_from * one_minus) / one_plus)
+        if v_from <= v_hat < v:
+            v = v_hat
     for _ in range(NEWTON_ITERATIONS):
         longitudinal = v * v * one_plus - b_from * one_minus
         excess = longitudinal * (v_from + v) - rhs

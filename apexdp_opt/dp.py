@@ -147,23 +147,24 @@ def limiting_indices(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool
                                 np.ascontiguousarray(braking_rhs, dtype=float), closed)
 
 
-def backward_profile_sq(problem: SpeedProblem) -> np.ndarray:
-    """B: the backward (braking) pass on the problem's bounds U."""
+def backward_profile_sq(problem: SpeedProblem, ext: dict[str, Any] | None = None) -> np.ndarray:
+    """B: the backward (braking) pass on the problem's bounds U (`ext`: `_ext_args`, if computed)."""
     upper = problem.upper_bound_sq()
     if problem.has_extensions:
-        e = _ext_args(problem)
+        e = _ext_args(problem) if ext is None else ext
         return kern.backward_ext(upper, e["inv_one_minus"], e["one_plus"], e["two_d"], e["kappa_g"], e["df_w"],
                                  e["combined"], problem.braking_decel_mps2, problem.closed)
     return backward_sq(upper, problem.braking_rhs_m2ps2, problem.closed)
 
 
-def forward_profile_sq(problem: SpeedProblem, backward_sq_profile: np.ndarray) -> np.ndarray:
+def forward_profile_sq(problem: SpeedProblem, backward_sq_profile: np.ndarray,
+                       ext: dict[str, Any] | None = None) -> np.ndarray:
     """The forward (driving) pass on a backward profile; the identity without accel limits.
     Raises SolverError when a closed lap does not settle in MAX_LAPS laps."""
     if not problem.options.accel_limited:
         return backward_sq_profile
     if problem.has_extensions:
-        e = _ext_args(problem)
+        e = _ext_args(problem) if ext is None else ext
         f, laps = kern.forward_ext(backward_sq_profile, e["inv_one_plus"], e["one_plus"], e["one_minus"], e["two_d"],
                                    e["kappa_g"], e["df_w"], e["combined"], e["power_coeff"], e["has_power"],
                                    problem.accel_mps2, problem.closed, MAX_LAPS)
@@ -176,7 +177,8 @@ def forward_profile_sq(problem: SpeedProblem, backward_sq_profile: np.ndarray) -
 def greatest_profile_sq(problem: SpeedProblem) -> np.ndarray:
     """The forward-backward profile: the greatest feasible one on the linear model (MODEL.md §5);
     with combined grip, drag or power feasible but possibly not optimal (MODEL.md §7)."""
-    return forward_profile_sq(problem, backward_profile_sq(problem))
+    ext = _ext_args(problem) if problem.has_extensions else None
+    return forward_profile_sq(problem, backward_profile_sq(problem, ext), ext)
 
 
 def safe_target_mps(problem: SpeedProblem) -> np.ndarray:
@@ -189,56 +191,65 @@ def solve_dp(problem: SpeedProblem, kind: Kind = "time") -> SpeedProfile:
     """DP answer to P_max or P_time; also the limiting corner j* of point 0 and the braking
     distance to it (extras)."""
     t0 = time.perf_counter()
-    backward = backward_profile_sq(problem)
+    ext = _ext_args(problem) if problem.has_extensions else None
+    backward = backward_profile_sq(problem, ext)
     try:
-        b = forward_profile_sq(problem, backward)
+        b = forward_profile_sq(problem, backward, ext)
     except SolverError as exc:
         return SpeedProfile.of(problem, "dp", kind, "failed", str(exc), solve_time_s=time.perf_counter() - t0,
                                solver_status="not settled")
     elapsed = time.perf_counter() - t0
-    return _dp_result(problem, kind, backward, b, elapsed)
-
-
-def _dp_result(problem: SpeedProblem, kind: Kind, backward: np.ndarray, b: np.ndarray, elapsed: float,
-               upper: np.ndarray | None = None) -> SpeedProfile:
-    """The SpeedProfile of a DP solve; `upper`: the problem's U when the caller already has it."""
-    upper = problem.upper_bound_sq() if upper is None else upper
+    upper = problem.upper_bound_sq()
     # j*: the first point of the braking chain from point 0 that sits on its own bound (B_j = U_j
     # exactly: both passes end in a min with U). It is never behind point 0, even on a closed
     # lap, since the backward trip ends at argmin U.
     limiter = int(np.argmax(backward >= upper))
+    return _dp_result(problem, kind, float(b[0]), np.sqrt(np.maximum(b, 0.0)), limiter, float(upper[limiter]),
+                      elapsed)
+
+
+def _dp_result(problem: SpeedProblem, kind: Kind, first_sq: float, speed: np.ndarray, limiter: int,
+               limiter_upper: float, elapsed: float, lap_time_s: float | None = None) -> SpeedProfile:
+    """The SpeedProfile of a DP solve from its forward profile's b_0 and speeds and its limiting
+    point j* with U_j*; `lap_time_s` when the batch kernel summed it."""
     extras = {"limiting_index": limiter,
               "braking_distance_m": float(np.sum(problem.segment_length_m[:limiter])),
-              "limiting_speed_mps": float(np.sqrt(upper[limiter]))}
-    speed = np.sqrt(np.maximum(b, 0.0))
+              "limiting_speed_mps": float(np.sqrt(limiter_upper))}
     start_sq = problem.start_bound_sq
-    if problem.options.start == "exactly" and start_sq is not None and b[0] < start_sq * (1 - 1e-12):
+    if problem.options.start == "exactly" and start_sq is not None and first_sq < start_sq * (1 - 1e-12):
         return SpeedProfile.of(problem, "dp", kind, "infeasible",
                                f"infeasible: initial speed above the maximum safe speed "
                                f"({problem.options.initial_speed_mps:.6g} > {speed[0]:.6g} m/s)",
                                solver_status="infeasible", solve_time_s=elapsed, extras=extras)
     message = ("forward-backward heuristic (MODEL.md §7 extensions: feasible, not proven optimal)"
                if problem.has_extensions else "exact (greatest feasible profile)")
-    return SpeedProfile.of(problem, "dp", kind, "solved", message, speed,
+    return SpeedProfile.of(problem, "dp", kind, "solved", message, speed, lap_time_s=lap_time_s,
                            solver_status="solved", objective=float(speed[0]), solve_time_s=elapsed, extras=extras)
 
 
 def solve_dp_batch(problems: Sequence[SpeedProblem], kind: Kind = "time") -> list[SpeedProfile]:
     """DP on many problems at once (e.g. every configuration on one track, `build_problems`):
-    linear-model problems of one geometry run in one compiled call, the rest one by one."""
+    linear-model problems of one geometry run in one compiled call (bounds, passes, speeds and
+    lap times fused, one configuration per thread), the rest one by one."""
     linear = [p for p in problems if not p.has_extensions]
     out: dict[int, SpeedProfile] = {}
     if linear:
         t0 = time.perf_counter()
-        upper = np.stack([p.upper_bound_sq() for p in linear])
-        brake = np.array([p.braking_decel_mps2 for p in linear])
-        accel = np.array([p.accel_mps2 if p.options.accel_limited else -1.0 for p in linear])
-        d = linear[0].segment_length_m
-        if any(p.closed != linear[0].closed or (p.segment_length_m is not d and not np.array_equal(p.segment_length_m, d))
-               for p in linear):
+        first = linear[0]
+        if any(p.closed != first.closed or not (p.curvature_per_m is first.curvature_per_m
+                                                 or np.array_equal(p.curvature_per_m, first.curvature_per_m))
+               or not (p.segment_length_m is first.segment_length_m
+                       or np.array_equal(p.segment_length_m, first.segment_length_m)) for p in linear):
             raise SolverError("solve_dp_batch: linear problems must share one geometry (use build_problems)")
-        backward, forward = kern.batch_linear(upper, brake, accel, np.ascontiguousarray(d), linear[0].closed)
+        column = lambda f: np.array([f(p) for p in linear], dtype=float)  # noqa: E731
+        speed, lap, limiter, limiter_upper, first_sq = kern.batch_linear(
+            np.ascontiguousarray(first.curvature_per_m), column(lambda p: p.grip * p.downforce_coeff_kg_per_m / p.mass_kg),
+            column(lambda p: p.lateral_rhs_mps2), column(lambda p: p.speed_cap_mps ** 2),
+            column(lambda p: -1.0 if p.start_bound_sq is None else p.start_bound_sq),
+            column(lambda p: p.braking_decel_mps2), column(lambda p: p.accel_mps2 if p.options.accel_limited else -1.0),
+            np.ascontiguousarray(first.segment_length_m), first.closed)
         each = (time.perf_counter() - t0) / len(linear)
-        for p, u, bw, fw in zip(linear, upper, backward, forward, strict=True):
-            out[id(p)] = _dp_result(p, kind, bw, fw, each, u)
+        for k, p in enumerate(linear):
+            out[id(p)] = _dp_result(p, kind, float(first_sq[k]), speed[k], int(limiter[k]), float(limiter_upper[k]),
+                                    each, float(lap[k]))
     return [out[id(p)] if id(p) in out else solve_dp(p, kind) for p in problems]

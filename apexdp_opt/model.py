@@ -207,7 +207,10 @@ class SpeedProblem:
     @property
     def seg_to(self) -> np.ndarray:
         """Index of each segment's second point (j = i + 1, wrapping on a closed lap)."""
-        return (self.seg_from + 1) % self.n
+        j = np.arange(1, len(self.segment_length_m) + 1)
+        if self.closed:
+            j[-1] = 0
+        return j
 
     @property
     def distance_m(self) -> np.ndarray:
@@ -364,8 +367,10 @@ class SpeedProblem:
     def lap_time_s(self, speed_mps: np.ndarray) -> float:
         """Σ 2 d_k / (v_from + v_to) [s]: uniform acceleration on each segment; inf when the car
         stands still on a segment (a stalled profile)."""
+        v = np.asarray(speed_mps)
+        v_to = np.append(v[1:], v[:1]) if self.closed else v[1:]  # v[seg_to] without the index arrays
         with np.errstate(divide="ignore"):
-            return float(np.sum(self.segment_time_s(speed_mps[self.seg_from], speed_mps[self.seg_to])))
+            return float(np.sum(self.segment_time_s(v[: len(v_to)], v_to)))
 
     @property
     def label(self) -> str:
@@ -464,13 +469,14 @@ class SpeedProfile:
 
     @classmethod
     def of(cls, problem: SpeedProblem, method: str, kind: Kind, status: Status, message: str,
-           speed_mps: np.ndarray | None = None, **fields: object) -> SpeedProfile:
+           speed_mps: np.ndarray | None = None, lap_time_s: float | None = None, **fields: object) -> SpeedProfile:
         """A result for `problem`: speeds are kept only for a solved or inaccurate status; the lap
-        time comes from the problem; a profile that stands still somewhere is `stalled`."""
+        time comes from the problem (`problem.lap_time_s`, unless the caller summed that formula
+        already: the batch DP kernel); a profile that stands still somewhere is `stalled`."""
         if status not in ("solved", "inaccurate") or speed_mps is None:
             return cls(method, kind, status, message, None, None, **fields)  # type: ignore[arg-type]
         speed = np.asarray(speed_mps, dtype=float)
-        lap = problem.lap_time_s(speed)
+        lap = problem.lap_time_s(speed) if lap_time_s is None else lap_time_s
         if not math.isfinite(lap):
             k = int(np.argmax(speed[problem.seg_from] + speed[problem.seg_to] <= 0))
             return cls(method, kind, "stalled", f"stalled: the profile stands still on segment {k} (from point "

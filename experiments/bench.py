@@ -113,7 +113,7 @@ def bench_peers(track, config, n: int) -> list[dict]:
         rows.append(_peer_row("tph calc_vel_profile", "ellipse-closed", n, None, "not installed (make peers)"))
     else:
         if n <= TPH_MAX_N:
-            v = np.linspace(0.0, p.speed_cap_mps, 3001)  # fine enough that np.interp of s(v) is exact to 1e-7
+            v = np.linspace(0.0, p.speed_cap_mps, 301)  # 1 m/s rows: np.interp of s(v) costs ~1e-5 of lap time
             s_v = 1 + p.downforce_coeff_kg_per_m * v * v / (p.mass_kg * G_MPS2)
             ggv = np.column_stack([v, p.braking_decel_mps2 * s_v, p.grip * G_MPS2 * s_v])
             machines = np.array([[0.0, 1e3], [p.speed_cap_mps, 1e3]])  # the tyres limit, as in our model
@@ -125,7 +125,7 @@ def bench_peers(track, config, n: int) -> list[dict]:
         else:
             rows.append(_peer_row("tph calc_vel_profile", "ellipse-closed", n, None, f"skipped (n > {TPH_MAX_N})"))
     # toppra: the linear model on an open line (1-D path q(s) = s, velocity limit L(s), acceleration
-    # -beta..alpha), start and end speeds fixed to the DP's
+    # -beta..alpha), start and end speeds fixed to the DP's (less 1e-6)
     lin = build_problem(config, tr, SpeedOptions(accel_limited=True, closed=False))
     base, t_base = _best(lambda: greatest_profile_sq(lin))
     v_base = np.sqrt(base)
@@ -142,14 +142,16 @@ def bench_peers(track, config, n: int) -> list[dict]:
         return rows
     s_m, limit = lin.distance_m, lin.local_limit_mps()
 
-    def run_toppra() -> np.ndarray:
+    def run_toppra() -> np.ndarray | None:
         path = toppra.SplineInterpolator(s_m, s_m[:, None])
         vel = toppra.constraint.JointVelocityConstraintVarying(
             lambda s: np.array([[-1.0, 1.0]]) * np.interp(s, s_m, limit))
         acc = toppra.constraint.JointAccelerationConstraint(np.array([[-lin.braking_decel_mps2, lin.accel_mps2]]))
         algo = toppra.algorithm.TOPPRA([vel, acc], path, gridpoints=s_m, solver_wrapper="seidel")
-        _, sd, _, _ = algo.compute_parameterization(float(v_base[0]), float(v_base[-1]))
-        return np.asarray(sd)
+        # the DP's own end speeds sit exactly on toppra's controllable-set bounds, where its seidel
+        # solver fails numerically (seen at 1e3 and 1e4 points); 1e-6 below them it solves
+        _, sd, _ = algo.compute_parameterization(float(v_base[0]) * (1 - 1e-6), float(v_base[-1]) * (1 - 1e-6))
+        return None if sd is None or np.isnan(sd).any() else np.asarray(sd)
 
     tp, t_tp = _timed(run_toppra)
     if tp is None or len(tp) != n:

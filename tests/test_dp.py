@@ -6,9 +6,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from apexdp_opt import SpeedOptions, Track, build_problem, safe_target_mps, solve_dp
+from apexdp_opt import SolverError, SpeedOptions, Track, build_problem, build_problems, safe_target_mps, solve_dp
 from apexdp_opt.dp import (backward_loop_linear_sq, backward_sq, extension_steps, forward_loop_linear_sq,
-                           forward_sq, greatest_profile_sq, limiting_indices)
+                           forward_sq, greatest_profile_sq, limiting_indices, solve_dp_batch)
 from conftest import all_cases, car, problems
 
 arrays = st.integers(2, 80).flatmap(lambda n: st.tuples(
@@ -141,3 +141,31 @@ def test_limiting_corner_two_routes_agree(p):
     j_star = solve_dp(p, "max").extras["limiting_index"]
     upper = p.upper_bound_sq()
     assert j_star == limiting_indices(upper, p.braking_rhs_m2ps2, p.closed)[0]
+
+
+@pytest.mark.parametrize("options", [SpeedOptions(), SpeedOptions(accel_limited=True),
+                                     SpeedOptions(accel_limited=True, closed=True),
+                                     SpeedOptions(start="exactly", initial_speed_mps=25.0),
+                                     SpeedOptions(accel_limited=True, start="at_most", initial_speed_mps=10.0)])
+def test_batch_equals_one_by_one(assets, options):
+    """The fused batch kernel (bounds, passes, speeds, lap, j*) against solve_dp per problem."""
+    for track in assets.tracks:
+        problems = build_problems(assets.configurations(), track, options)
+        for kind in ("max", "time"):
+            for batch, p in zip(solve_dp_batch(problems, kind), problems, strict=True):
+                one = solve_dp(p, kind)
+                assert (batch.status, batch.message, batch.extras) == (one.status, one.message, one.extras)
+                if one.speed_mps is not None:
+                    np.testing.assert_array_equal(batch.speed_mps, one.speed_mps)
+                    assert batch.lap_time_s == pytest.approx(one.lap_time_s, rel=1e-13)
+
+
+def test_batch_runs_extension_problems_one_by_one_and_refuses_mixed_geometry(assets):
+    configs = assets.configurations()[:3]
+    cherry, highway = assets.track("Cherry"), assets.track("Highway")
+    lap = build_problem(configs[0], cherry, SpeedOptions(accel_limited=True, combined_grip=True))
+    mixed = [*build_problems(configs, cherry), lap]
+    got = solve_dp_batch(mixed, "time")
+    np.testing.assert_array_equal(got[-1].speed_mps, solve_dp(lap, "time").speed_mps)
+    with pytest.raises(SolverError, match="share one geometry"):
+        solve_dp_batch([build_problem(configs[0], cherry), build_problem(configs[0], highway)])
