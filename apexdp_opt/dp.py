@@ -241,7 +241,7 @@ def solve_dp_batch(problems: Sequence[SpeedProblem], kind: Kind = "time") -> lis
                or not (p.segment_length_m is first.segment_length_m
                        or np.array_equal(p.segment_length_m, first.segment_length_m)) for p in linear):
             raise SolverError("solve_dp_batch: linear problems must share one geometry (use build_problems)")
-        column = lambda f: np.array([f(p) for p in linear], dtype=float)  # noqa: E731
+        column = lambda f: np.array([f(p) for p in linear], dtype=float)
         speed, lap, limiter, limiter_upper, first_sq = kern.batch_linear(
             np.ascontiguousarray(first.curvature_per_m), column(lambda p: p.grip * p.downforce_coeff_kg_per_m / p.mass_kg),
             column(lambda p: p.lateral_rhs_mps2), column(lambda p: p.speed_cap_mps ** 2),
