@@ -1,6 +1,11 @@
 """Compiled DP passes (numba, cached on disk). The same arithmetic, in the same order, as the
 reference loops and steps of apexdp_opt.dp, which stay the readable definition.
 
+Outputs and scratch are allocated by the callers with numpy, which asks the kernel for
+transparent huge pages on large arrays; numba's own allocator does not, and at 10^7 points its
+page faults cost more than the pass (measured: a backward pass 4.6 ns/pt with an njit-allocated
+output, 3.2 with a fresh numpy one, 2.1 with a reused one).
+
 A loop needs no prefix sums, so it is exact at any scale (no (U + S) - S cancellation) and needs
 no extended precision; the linear passes keep their loop-carried chain to one add and one min.
 """
@@ -9,7 +14,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import get_thread_id, njit, prange
 
 from .geometry import EPS
 
@@ -27,7 +32,7 @@ def _argmin(a: np.ndarray) -> int:
 
 
 @njit(cache=True)
-def _backward_linear_into(u: np.ndarray, c: np.ndarray, closed: bool, out: np.ndarray) -> None:
+def backward_linear_into(u: np.ndarray, c: np.ndarray, closed: bool, out: np.ndarray) -> None:
     n = u.shape[0]
     last = _argmin(u) if closed else n - 1
     nxt = u[last]
@@ -44,7 +49,7 @@ def _backward_linear_into(u: np.ndarray, c: np.ndarray, closed: bool, out: np.nd
 
 
 @njit(cache=True)
-def _forward_linear_into(bnd: np.ndarray, a: np.ndarray, closed: bool, out: np.ndarray) -> None:
+def forward_linear_into(bnd: np.ndarray, a: np.ndarray, closed: bool, out: np.ndarray) -> None:
     n = bnd.shape[0]
     first = _argmin(bnd) if closed else 0
     prev = bnd[first]
@@ -58,20 +63,6 @@ def _forward_linear_into(bnd: np.ndarray, a: np.ndarray, closed: bool, out: np.n
             v = prev + a[i - 1 if i > 0 else n - 1]
             prev = bnd[i] if bnd[i] < v else v
             out[i] = prev
-
-
-@njit(cache=True)
-def backward_linear(u: np.ndarray, c: np.ndarray, closed: bool) -> np.ndarray:
-    out = np.empty_like(u)
-    _backward_linear_into(u, c, closed, out)
-    return out
-
-
-@njit(cache=True)
-def forward_linear(bnd: np.ndarray, a: np.ndarray, closed: bool) -> np.ndarray:
-    out = np.empty_like(bnd)
-    _forward_linear_into(bnd, a, closed, out)
-    return out
 
 
 @njit(cache=True)
@@ -101,43 +92,38 @@ def limiting_linear(u: np.ndarray, c: np.ndarray, closed: bool) -> np.ndarray:
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def batch_linear(kappa: np.ndarray, shift: np.ndarray, rhs: np.ndarray, cap_sq: np.ndarray, start_sq: np.ndarray,
-                 beta: np.ndarray, alpha: np.ndarray, d: np.ndarray,
-                 closed: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def batch_linear_into(kappa: np.ndarray, shift: np.ndarray, rhs: np.ndarray, cap_sq: np.ndarray,
+                      start_sq: np.ndarray, beta: np.ndarray, alpha: np.ndarray, d: np.ndarray, closed: bool,
+                      scratch: np.ndarray, speed: np.ndarray, lap: np.ndarray, limiter: np.ndarray,
+                      limiter_upper: np.ndarray, first_sq: np.ndarray) -> None:
     """Many configurations on one geometry, one per thread, everything fused: the bounds U
     (SpeedProblem.limit_sq, term for term: rhs / (kappa - shift) at cornering points, else the cap,
     then start_sq >= 0 folded into U_0), the backward and forward passes (alpha < 0: no forward
     pass), speeds, lap time (summed in order), the limiting point j* (first B_i >= U_i) with U_j*
-    and the squared start speed. Returns (speed, lap, limiter, limiter_upper, first_sq)."""
+    and the squared start speed. `scratch`: (threads, 4, n) work space."""
     p_count, n, m = shift.shape[0], kappa.shape[0], d.shape[0]
-    speed = np.empty((p_count, n))
-    lap = np.empty(p_count)
-    limiter = np.empty(p_count, dtype=np.int64)
-    limiter_upper = np.empty(p_count)
-    first_sq = np.empty(p_count)
     for p in prange(p_count):
-        u = np.empty(n)
+        work = scratch[get_thread_id()]
+        u, back, f, c = work[0], work[1], work[2], work[3, :m]
         for i in range(n):
             coeff = kappa[i] - shift[p]
             v = rhs[p] / coeff if (kappa[i] > EPS and coeff > EPS) else cap_sq[p]
             u[i] = v if v < cap_sq[p] else cap_sq[p]
         if start_sq[p] >= 0 and start_sq[p] < u[0]:
             u[0] = start_sq[p]
-        c = np.empty(m)
         for k in range(m):
             c[k] = 2.0 * beta[p] * d[k]
-        back = np.empty(n)
-        _backward_linear_into(u, c, closed, back)
+        backward_linear_into(u, c, closed, back)
         j = 0
         while j < n - 1 and back[j] < u[j]:
             j += 1
         limiter[p], limiter_upper[p] = j, u[j]
-        f = back
         if alpha[p] >= 0:
             for k in range(m):
                 c[k] = 2.0 * alpha[p] * d[k]
-            f = np.empty(n)
-            _forward_linear_into(back, c, closed, f)
+            forward_linear_into(back, c, closed, f)
+        else:
+            f = back
         first_sq[p] = f[0]
         for i in range(n):
             speed[p, i] = math.sqrt(f[i] if f[i] > 0.0 else 0.0)
@@ -145,7 +131,6 @@ def batch_linear(kappa: np.ndarray, shift: np.ndarray, rhs: np.ndarray, cap_sq: 
         for k in range(m):
             total += 2 * d[k] / (speed[p, k] + speed[p, k + 1 if k + 1 < n else 0])
         lap[p] = total
-    return speed, lap, limiter, limiter_upper, first_sq
 
 
 # --- MODEL.md §7 steps (see apexdp_opt.dp.extension_steps) -----------------------------------
@@ -200,10 +185,11 @@ def _brake(out: np.ndarray, u: np.ndarray, i: int, j: int, inv_one_minus: np.nda
 
 
 @njit(cache=True)
-def backward_ext(u: np.ndarray, inv_one_minus: np.ndarray, one_plus: np.ndarray, two_d: np.ndarray,
-                 kappa_g: np.ndarray, df_w: float, combined: bool, beta: float, closed: bool) -> np.ndarray:
+def backward_ext_into(u: np.ndarray, inv_one_minus: np.ndarray, one_plus: np.ndarray, two_d: np.ndarray,
+                      kappa_g: np.ndarray, df_w: float, combined: bool, beta: float, closed: bool,
+                      out: np.ndarray) -> None:
     n = u.shape[0]
-    out = u.copy()
+    out[:] = u
     last = _argmin(u) if closed else n - 1
     for i in range(last - 1, -1, -1):
         _brake(out, u, i, i + 1, inv_one_minus, one_plus, two_d, kappa_g, df_w, combined, beta)
@@ -211,7 +197,6 @@ def backward_ext(u: np.ndarray, inv_one_minus: np.ndarray, one_plus: np.ndarray,
         _brake(out, u, n - 1, 0, inv_one_minus, one_plus, two_d, kappa_g, df_w, combined, beta)
         for i in range(n - 2, last, -1):
             _brake(out, u, i, i + 1, inv_one_minus, one_plus, two_d, kappa_g, df_w, combined, beta)
-    return out
 
 
 @njit(cache=True)
@@ -239,18 +224,18 @@ def _forward_from(out: np.ndarray, bnd: np.ndarray, start: int, stop: int, inv_o
 
 
 @njit(cache=True)
-def forward_ext(bnd: np.ndarray, inv_one_plus: np.ndarray, one_plus: np.ndarray, one_minus: np.ndarray,
-                two_d: np.ndarray, kappa_g: np.ndarray, df_w: float, combined: bool, power_coeff: np.ndarray,
-                has_power: bool, alpha: float, closed: bool, max_laps: int) -> tuple[np.ndarray, int]:
-    """Returns the profile and the laps used (max_laps + 1: not settled)."""
+def forward_ext_into(bnd: np.ndarray, inv_one_plus: np.ndarray, one_plus: np.ndarray, one_minus: np.ndarray,
+                     two_d: np.ndarray, kappa_g: np.ndarray, df_w: float, combined: bool, power_coeff: np.ndarray,
+                     has_power: bool, alpha: float, closed: bool, max_laps: int, out: np.ndarray) -> int:
+    """Fills `out` with the profile; returns the laps used (max_laps + 1: not settled)."""
     n = bnd.shape[0]
-    out = bnd.copy()
+    out[:] = bnd
     first = _argmin(bnd) if closed else 0
     for lap in range(1, max_laps + 1):
         _forward_from(out, bnd, first + 1, n, inv_one_plus, one_plus, one_minus, two_d, kappa_g, df_w, combined,
                       power_coeff, has_power, alpha)
         if not closed:
-            return out, lap
+            return lap
         if first > 0:  # on round: point n-1 drives into point 0, then up to first - 1
             v = _drive(out[n - 1], n - 1, inv_one_plus, one_plus, one_minus, two_d, kappa_g, df_w, combined,
                        power_coeff, has_power, alpha)
@@ -263,6 +248,6 @@ def forward_ext(bnd: np.ndarray, inv_one_plus: np.ndarray, one_plus: np.ndarray,
         again = bnd[first] if bnd[first] < v else v
         if again >= out[first] * (1 - SETTLE_REL):
             out[first] = min(out[first], again)
-            return out, lap
+            return lap
         out[first] = again
-    return out, max_laps + 1
+    return max_laps + 1

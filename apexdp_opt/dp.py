@@ -11,6 +11,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numba
 import numpy as np
 
 from . import _kernels as kern
@@ -130,14 +131,18 @@ def _ext_args(problem: SpeedProblem) -> dict[str, Any]:
 
 def backward_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:
     """Compiled backward pass of the linear model: B_i = min(U_i, B_{i+1} + 2 beta d_i)."""
-    return kern.backward_linear(np.ascontiguousarray(upper_sq, dtype=float),
-                                np.ascontiguousarray(braking_rhs, dtype=float), closed)
+    u = np.ascontiguousarray(upper_sq, dtype=float)
+    out = np.empty_like(u)
+    kern.backward_linear_into(u, np.ascontiguousarray(braking_rhs, dtype=float), closed, out)
+    return out
 
 
 def forward_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: bool) -> np.ndarray:
     """Compiled forward pass of the linear model: F_{i+1} = min(B_{i+1}, F_i + 2 alpha d_i)."""
-    return kern.forward_linear(np.ascontiguousarray(bound_sq, dtype=float),
-                               np.ascontiguousarray(accel_rhs, dtype=float), closed)
+    bnd = np.ascontiguousarray(bound_sq, dtype=float)
+    out = np.empty_like(bnd)
+    kern.forward_linear_into(bnd, np.ascontiguousarray(accel_rhs, dtype=float), closed, out)
+    return out
 
 
 def limiting_indices(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:
@@ -152,8 +157,10 @@ def backward_profile_sq(problem: SpeedProblem, ext: dict[str, Any] | None = None
     upper = problem.upper_bound_sq()
     if problem.has_extensions:
         e = _ext_args(problem) if ext is None else ext
-        return kern.backward_ext(upper, e["inv_one_minus"], e["one_plus"], e["two_d"], e["kappa_g"], e["df_w"],
-                                 e["combined"], problem.braking_decel_mps2, problem.closed)
+        out = np.empty_like(upper)
+        kern.backward_ext_into(upper, e["inv_one_minus"], e["one_plus"], e["two_d"], e["kappa_g"], e["df_w"],
+                               e["combined"], problem.braking_decel_mps2, problem.closed, out)
+        return out
     return backward_sq(upper, problem.braking_rhs_m2ps2, problem.closed)
 
 
@@ -165,9 +172,10 @@ def forward_profile_sq(problem: SpeedProblem, backward_sq_profile: np.ndarray,
         return backward_sq_profile
     if problem.has_extensions:
         e = _ext_args(problem) if ext is None else ext
-        f, laps = kern.forward_ext(backward_sq_profile, e["inv_one_plus"], e["one_plus"], e["one_minus"], e["two_d"],
-                                   e["kappa_g"], e["df_w"], e["combined"], e["power_coeff"], e["has_power"],
-                                   problem.accel_mps2, problem.closed, MAX_LAPS)
+        f = np.empty_like(backward_sq_profile)
+        laps = kern.forward_ext_into(backward_sq_profile, e["inv_one_plus"], e["one_plus"], e["one_minus"],
+                                     e["two_d"], e["kappa_g"], e["df_w"], e["combined"], e["power_coeff"],
+                                     e["has_power"], problem.accel_mps2, problem.closed, MAX_LAPS, f)
         if laps > MAX_LAPS:
             raise SolverError(f"closed-lap forward pass did not settle in {MAX_LAPS} laps")
         return f
@@ -241,13 +249,18 @@ def solve_dp_batch(problems: Sequence[SpeedProblem], kind: Kind = "time") -> lis
                or not (p.segment_length_m is first.segment_length_m
                        or np.array_equal(p.segment_length_m, first.segment_length_m)) for p in linear):
             raise SolverError("solve_dp_batch: linear problems must share one geometry (use build_problems)")
-        column = lambda f: np.array([f(p) for p in linear], dtype=float)
-        speed, lap, limiter, limiter_upper, first_sq = kern.batch_linear(
+        column = lambda f: np.array([f(p) for p in linear], dtype=float)  # noqa: E731
+        count, n = len(linear), first.n
+        speed, lap, limiter = np.empty((count, n)), np.empty(count), np.empty(count, dtype=np.int64)
+        limiter_upper, first_sq = np.empty(count), np.empty(count)
+        scratch = np.empty((numba.get_num_threads(), 4, n))  # one work space per thread (get_thread_id)
+        kern.batch_linear_into(
             np.ascontiguousarray(first.curvature_per_m), column(lambda p: p.grip * p.downforce_coeff_kg_per_m / p.mass_kg),
             column(lambda p: p.lateral_rhs_mps2), column(lambda p: p.speed_cap_mps ** 2),
             column(lambda p: -1.0 if p.start_bound_sq is None else p.start_bound_sq),
             column(lambda p: p.braking_decel_mps2), column(lambda p: p.accel_mps2 if p.options.accel_limited else -1.0),
-            np.ascontiguousarray(first.segment_length_m), first.closed)
+            np.ascontiguousarray(first.segment_length_m), first.closed, scratch, speed, lap, limiter, limiter_upper,
+            first_sq)
         each = (time.perf_counter() - t0) / len(linear)
         for k, p in enumerate(linear):
             out[id(p)] = _dp_result(p, kind, float(first_sq[k]), speed[k], int(limiter[k]), float(limiter_upper[k]),

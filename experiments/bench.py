@@ -77,6 +77,10 @@ def bench_dp(track, config, n: int) -> list[dict]:
         loop, t_loop = _timed(lambda: forward_loop_sq(backward_loop_sq(p.upper_bound_sq(), brake, True), drive, True))
         extra = {"speedup_vs_loop": t_loop / t_ext, "max_rel_diff_vs_loop": float(np.max(np.abs(ext - loop) / loop))}
     rows.append(_dp_row("dp-kernel", "lap-§7-closed", n, t_ext, **extra))
+    # the memory limit for reference: one copy of an n-point float array (read 8 B, write 8 B per point)
+    src, dst = np.random.default_rng(0).random(n), np.empty(n)
+    _, t_copy = _best(lambda: np.copyto(dst, src))
+    rows.append(_dp_row("array copy", "memory limit", n, t_copy))
     configs = load_assets().configurations()
     _, t_batch = _best(lambda: solve_dp_batch(build_problems(configs, tr, SpeedOptions(accel_limited=True)), "time"), 3)
     rows.append(_dp_row(f"dp-batch x{len(configs)}", "linear-closed", n * len(configs), t_batch,

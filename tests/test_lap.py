@@ -102,12 +102,14 @@ def test_without_extensions_the_section7_steps_reduce_to_section5_bitwise(assets
             p = build_problem(config, track, SpeedOptions(accel_limited=True))
             upper = p.upper_bound_sq()
             one = np.ones(len(p.segment_length_m))
-            ext_back = kern.backward_ext(upper, one, one, 2 * p.segment_length_m, p.curvature_per_m, 0.0, False,
-                                         p.braking_decel_mps2, p.closed)
+            ext_back = np.empty_like(upper)
+            kern.backward_ext_into(upper, one, one, 2 * p.segment_length_m, p.curvature_per_m, 0.0, False,
+                                   p.braking_decel_mps2, p.closed, ext_back)
             np.testing.assert_array_equal(ext_back, backward_profile_sq(p))
             zero = np.zeros(len(one))
-            ext_fwd, laps = kern.forward_ext(ext_back, one, one, one, 2 * p.segment_length_m, p.curvature_per_m, 0.0,
-                                             False, zero, False, p.accel_mps2, p.closed, 5)
+            ext_fwd = np.empty_like(upper)
+            kern.forward_ext_into(ext_back, one, one, one, 2 * p.segment_length_m, p.curvature_per_m, 0.0, False,
+                                  zero, False, p.accel_mps2, p.closed, 5, ext_fwd)
             np.testing.assert_array_equal(ext_fwd, greatest_profile_sq(p))
 
 
