@@ -249,7 +249,7 @@ def solve_dp_batch(problems: Sequence[SpeedProblem], kind: Kind = "time") -> lis
                or not (p.segment_length_m is first.segment_length_m
                        or np.array_equal(p.segment_length_m, first.segment_length_m)) for p in linear):
             raise SolverError("solve_dp_batch: linear problems must share one geometry (use build_problems)")
-        column = lambda f: np.array([f(p) for p in linear], dtype=float)  # noqa: E731
+        column = lambda f: np.array([f(p) for p in linear], dtype=float)
         count, n = len(linear), first.n
         speed, lap, limiter = np.empty((count, n)), np.empty(count), np.empty(count, dtype=np.int64)
         limiter_upper, first_sq = np.empty(count), np.empty(count)
