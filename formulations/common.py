@@ -20,7 +20,12 @@ BINDING_DUAL = 1e-6
 # are otherwise left up to 1.5e-5 below the optimum (4 of 200 random instances). With this gap
 # 300 of 300 random instances are Solved within 1e-5, and Monza at n = 10^5 is still Solved in
 # the same 43 iterations; a 1e-9 feasibility tolerance turned some into AlmostSolved.
-CLARABEL_SETTINGS = {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9}
+# Iterative refinement off: the KKT solves are accurate enough without it here, and it was 40 % of
+# the time. Measured side by side (2026-12-15): Monza 1e5 P_time accel-limited 17.9 -> 10.7 s,
+# the same 38 iterations, Solved, lap 7e-11 from the DP either way; the §7 lap SOCP on 8
+# circuits x1 and x4: 35-45 % faster, every status the same or better (IMS x4 certified only
+# without), lap times within 6e-11. (Faer instead of QDLDL: 22 s; equilibration off: 18.6 s.)
+CLARABEL_SETTINGS = {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "iterative_refinement_enable": False}
 
 INFEASIBLE_START = "infeasible: initial speed above the maximum safe speed"
 
