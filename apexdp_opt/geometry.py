@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.interpolate import splev, splprep
 
 EPS = 1e-9
 
@@ -79,6 +78,8 @@ def resample(xy_m: np.ndarray, n_points: int, closed: bool) -> np.ndarray:
 
     Closed laps use a periodic spline and return points without repeating the first.
     """
+    from scipy.interpolate import splev, splprep  # 0.4 s to import: only when resampling
+
     pts = np.vstack([xy_m, xy_m[:1]]) if closed else xy_m
     # chord-length parameter so that spacing follows arc length
     u = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))))

@@ -153,7 +153,7 @@ class ViewerWindow:
         self.diag_text = self.ax_diag.text(0, 1, "", va="top", family="monospace", fontsize=8,
                                            transform=self.ax_diag.transAxes)
         pick = outer[1, 0].subgridspec(2, 3, width_ratios=[1.6, 0.8, 1.0])
-        controls = outer[1, 1].subgridspec(3, 4, width_ratios=[1.1, 1.6, 1.6, 0.7])
+        controls = outer[1, 1].subgridspec(3, 4, width_ratios=[1.4, 1.6, 1.6, 0.7])
         a = state.assets
         self.car_radio = RadioButtons(fig.add_subplot(pick[:, 0]), [c.name for c in a.cars],
                                       active=[c.name for c in a.cars].index(state.car_name))

@@ -122,6 +122,9 @@ def test_viewer_fits_a_1366x768_screen_and_clips_nothing(assets):
     for text in (w.diag_text, w.report_text, w.speed_box.text_disp):
         x0, y0, x1, y1 = text.get_window_extent(renderer).extents
         assert x0 >= 0 and y0 >= 0 and x1 <= width and y1 <= height, text.get_text()
+    label = w.play_button.label.get_window_extent(renderer)  # the button's text inside the button
+    assert w.play_button.ax.get_window_extent(renderer).padded(0.5).contains(label.x0, label.y0)
+    assert w.play_button.ax.get_window_extent(renderer).padded(0.5).contains(label.x1, label.y1)
     panels = [ax.get_tightbbox(renderer) for ax in (w.ax_map, w.ax_speed, w.ax_diag)]
     assert not any(a.overlaps(b) for i, a in enumerate(panels) for b in panels[i + 1:])
 
