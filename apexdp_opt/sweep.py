@@ -100,11 +100,12 @@ class SweepOutcome:
     records: list[dict[str, Any]]
     interrupted: bool = False
     resumed: int = 0
-    torn_line: int | None = None  # the line number of a torn last record that was rerun
+    torn_line: int | None = None  # line number of a torn last record (rerun now, or by the next --resume)
     retried: list[str] = field(default_factory=list)
 
     @property
     def failed(self) -> list[dict[str, Any]]:
+        """The records of cases that raised."""
         return [r for r in self.records if r["error"] is not None]
 
 
@@ -156,10 +157,10 @@ class CaseLog:
 def attempt(fn: Callable[..., dict[str, Any]], case: Case) -> dict[str, Any]:
     """Run one case; an exception becomes a failed record (the sweep goes on)."""
     try:
-        rec = {**fn(*case.args), "error": None}
-    except Exception as exc:
-        rec = {"error": f"{type(exc).__name__}: {exc}"}
-    return failed_record(case, "") | json_safe_dict(rec)
+        result = json_safe_dict(fn(*case.args))
+    except Exception as exc:  # a failed case is a result, named in the report
+        return failed_record(case, f"{type(exc).__name__}: {exc}")
+    return {"case_key": case.key, **case.fields, **result, "error": None, "retried": False}
 
 
 def failed_record(case: Case, error: str) -> dict[str, Any]:
