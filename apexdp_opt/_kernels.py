@@ -65,6 +65,72 @@ def forward_linear_into(bnd: np.ndarray, a: np.ndarray, closed: bool, out: np.nd
             out[i] = prev
 
 
+# --- the same passes split into chunks run in parallel, then fixed up in order -----------------
+# A chunk's local pass starts as if nothing entered it (B = U at its first point). The true value
+# is min(local, what the chain from the previous chunk brings), and rounding is monotone, so
+# fl(min(a, b) + c) = min(fl(a + c), fl(b + c)): the fix-up walks the chunk from its entry while
+# the incoming chain still wins and stops at the first point where it does not (from there on the
+# local values are the true ones). Bitwise the sequential result, in two half-length chains.
+# Chunks are equal runs of the visiting order (position p = 0..n-1 from the start point, across
+# the seam of a closed lap), so the threads get equal work wherever the lap starts.
+@njit(parallel=True, cache=True)
+def backward_linear_chunked(u: np.ndarray, c: np.ndarray, closed: bool, out: np.ndarray, parts: int) -> None:
+    n = u.shape[0]
+    last = _argmin(u) if closed else n - 1  # position p visits point last - p (mod n)
+    size = (n + parts - 1) // parts
+    count = (n + size - 1) // size
+    for k in prange(count):
+        i = last - k * size
+        i += n if i < 0 else 0
+        nxt = u[i]
+        out[i] = nxt
+        for p in range(k * size + 1, min(n, (k + 1) * size)):
+            i = last - p
+            i += n if i < 0 else 0
+            v = nxt + c[i]
+            nxt = u[i] if u[i] < v else v
+            out[i] = nxt
+    for k in range(1, count):
+        j = last - (k * size - 1)
+        x = out[j + n if j < 0 else j]
+        for p in range(k * size, min(n, (k + 1) * size)):
+            i = last - p
+            i += n if i < 0 else 0
+            v = x + c[i]
+            if not v < out[i]:
+                break
+            out[i] = x = v
+
+
+@njit(parallel=True, cache=True)
+def forward_linear_chunked(bnd: np.ndarray, a: np.ndarray, closed: bool, out: np.ndarray, parts: int) -> None:
+    n = bnd.shape[0]
+    first = _argmin(bnd) if closed else 0  # position p visits point first + p (mod n)
+    size = (n + parts - 1) // parts
+    count = (n + size - 1) // size
+    for k in prange(count):
+        i = first + k * size
+        i -= n if i >= n else 0
+        prev = bnd[i]
+        out[i] = prev
+        for p in range(k * size + 1, min(n, (k + 1) * size)):
+            i = first + p
+            i -= n if i >= n else 0
+            v = prev + a[i - 1 if i > 0 else n - 1]
+            prev = bnd[i] if bnd[i] < v else v
+            out[i] = prev
+    for k in range(1, count):
+        j = first + k * size - 1
+        x = out[j - n if j >= n else j]
+        for p in range(k * size, min(n, (k + 1) * size)):
+            i = first + p
+            i -= n if i >= n else 0
+            v = x + a[i - 1 if i > 0 else n - 1]
+            if not v < out[i]:
+                break
+            out[i] = x = v
+
+
 @njit(cache=True)
 def limiting_linear(u: np.ndarray, c: np.ndarray, closed: bool) -> np.ndarray:
     """lim[i] = i where U_i <= B_{i+1} + c_i (the point is its own limit, nearest first), else lim[i+1]."""

@@ -22,6 +22,9 @@ Step = Callable[[float, int], float]
 # A closed lap whose forward pass lowers its start value lap after lap (drag or power on a lap
 # that never meets a bound) is iterated to this many laps before it is reported as unsettled.
 MAX_LAPS = 200
+# From this many points the linear passes run in chunks on every numba thread (NUMBA_NUM_THREADS);
+# below it the threads' start-up costs more than they save.
+PARALLEL_MIN_POINTS = 200_000
 
 
 def _order(n: int, last: int | None = None, first: int | None = None) -> np.ndarray:
@@ -129,19 +132,38 @@ def _ext_args(problem: SpeedProblem) -> dict[str, Any]:
             "combined": problem.options.combined_grip, "power_coeff": power_coeff, "has_power": problem.has_power}
 
 
-def backward_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:
-    """Compiled backward pass of the linear model: B_i = min(U_i, B_{i+1} + 2 beta d_i)."""
+def _parts(n: int, parts: int | None) -> int:
+    """Chunks for a linear pass: one per numba thread from PARALLEL_MIN_POINTS up, else 1."""
+    if parts is not None:
+        return parts
+    return numba.get_num_threads() if n >= PARALLEL_MIN_POINTS else 1
+
+
+def backward_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool, parts: int | None = None) -> np.ndarray:
+    """Compiled backward pass of the linear model: B_i = min(U_i, B_{i+1} + 2 beta d_i); on large
+    lines in `parts` chunks in parallel (bitwise the same result)."""
     u = np.ascontiguousarray(upper_sq, dtype=float)
+    c = np.ascontiguousarray(braking_rhs, dtype=float)
     out = np.empty_like(u)
-    kern.backward_linear_into(u, np.ascontiguousarray(braking_rhs, dtype=float), closed, out)
+    k = _parts(len(u), parts)
+    if k > 1:
+        kern.backward_linear_chunked(u, c, closed, out, k)
+    else:
+        kern.backward_linear_into(u, c, closed, out)
     return out
 
 
-def forward_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: bool) -> np.ndarray:
-    """Compiled forward pass of the linear model: F_{i+1} = min(B_{i+1}, F_i + 2 alpha d_i)."""
+def forward_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: bool, parts: int | None = None) -> np.ndarray:
+    """Compiled forward pass of the linear model: F_{i+1} = min(B_{i+1}, F_i + 2 alpha d_i); on
+    large lines in `parts` chunks in parallel (bitwise the same result)."""
     bnd = np.ascontiguousarray(bound_sq, dtype=float)
+    a = np.ascontiguousarray(accel_rhs, dtype=float)
     out = np.empty_like(bnd)
-    kern.forward_linear_into(bnd, np.ascontiguousarray(accel_rhs, dtype=float), closed, out)
+    k = _parts(len(bnd), parts)
+    if k > 1:
+        kern.forward_linear_chunked(bnd, a, closed, out, k)
+    else:
+        kern.forward_linear_into(bnd, a, closed, out)
     return out
 
 

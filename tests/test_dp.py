@@ -169,3 +169,16 @@ def test_batch_runs_extension_problems_one_by_one_and_refuses_mixed_geometry(ass
     np.testing.assert_array_equal(got[-1].speed_mps, solve_dp(lap, "time").speed_mps)
     with pytest.raises(SolverError, match="share one geometry"):
         solve_dp_batch([build_problem(configs[0], cherry), build_problem(configs[0], highway)])
+
+
+@settings(max_examples=300, deadline=None)
+@given(arrays, st.integers(2, 9), st.booleans())
+def test_chunked_parallel_passes_equal_the_sequential_ones_bitwise(ua, parts, closed):
+    upper, c = ua
+    c = c if closed else c[:-1]  # one segment per point on a lap, one fewer on an open line
+    b = backward_sq(upper, c, closed, parts=1)
+    np.testing.assert_array_equal(backward_sq(upper, c, closed, parts=parts), b)
+    np.testing.assert_array_equal(b, backward_loop_linear_sq(upper, c, closed))
+    f = forward_sq(b, c / 3, closed, parts=1)
+    np.testing.assert_array_equal(forward_sq(b, c / 3, closed, parts=parts), f)
+    np.testing.assert_array_equal(f, forward_loop_linear_sq(b, c / 3, closed))
