@@ -71,12 +71,32 @@ def forward_linear_into(bnd: np.ndarray, a: np.ndarray, closed: bool, out: np.nd
 # fl(min(a, b) + c) = min(fl(a + c), fl(b + c)): the fix-up walks the chunk from its entry while
 # the incoming chain still wins and stops at the first point where it does not (from there on the
 # local values are the true ones). Bitwise the sequential result, in two half-length chains.
+@njit(parallel=True, cache=True)
+def _argmin_chunked(a: np.ndarray, parts: int) -> int:
+    """_argmin (the first smallest) over `parts` chunks in parallel."""
+    n = a.shape[0]
+    size = (n + parts - 1) // parts
+    count = (n + size - 1) // size
+    best = np.empty(count, dtype=np.int64)
+    for k in prange(count):
+        at = k * size
+        for i in range(k * size + 1, min(n, (k + 1) * size)):
+            if a[i] < a[at]:
+                at = i
+        best[k] = at
+    at = best[0]
+    for k in range(1, count):  # chunks in index order: a tie keeps the earlier, as _argmin does
+        if a[best[k]] < a[at]:
+            at = best[k]
+    return at
+
+
 # Chunks are equal runs of the visiting order (position p = 0..n-1 from the start point, across
 # the seam of a closed lap), so the threads get equal work wherever the lap starts.
 @njit(parallel=True, cache=True)
 def backward_linear_chunked(u: np.ndarray, c: np.ndarray, closed: bool, out: np.ndarray, parts: int) -> None:
     n = u.shape[0]
-    last = _argmin(u) if closed else n - 1  # position p visits point last - p (mod n)
+    last = _argmin_chunked(u, parts) if closed else n - 1  # position p visits point last - p (mod n)
     size = (n + parts - 1) // parts
     count = (n + size - 1) // size
     for k in prange(count):
@@ -105,7 +125,7 @@ def backward_linear_chunked(u: np.ndarray, c: np.ndarray, closed: bool, out: np.
 @njit(parallel=True, cache=True)
 def forward_linear_chunked(bnd: np.ndarray, a: np.ndarray, closed: bool, out: np.ndarray, parts: int) -> None:
     n = bnd.shape[0]
-    first = _argmin(bnd) if closed else 0  # position p visits point first + p (mod n)
+    first = _argmin_chunked(bnd, parts) if closed else 0  # position p visits point first + p (mod n)
     size = (n + parts - 1) // parts
     count = (n + size - 1) // size
     for k in prange(count):

@@ -182,3 +182,11 @@ def test_chunked_parallel_passes_equal_the_sequential_ones_bitwise(ua, parts, cl
     f = forward_sq(b, c / 3, closed, parts=1)
     np.testing.assert_array_equal(forward_sq(b, c / 3, closed, parts=parts), f)
     np.testing.assert_array_equal(f, forward_loop_linear_sq(b, c / 3, closed))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.sampled_from([0.0, 1.0, 2.0, 3.0]), min_size=1, max_size=60), st.integers(1, 9))
+def test_chunked_argmin_is_the_first_smallest(values, parts):
+    from apexdp_opt import _kernels as kern
+    a = np.array(values)
+    assert kern._argmin_chunked(a, parts) == int(np.argmin(a)) == kern._argmin(a)
