@@ -91,29 +91,51 @@ def _argmin_chunked(a: np.ndarray, parts: int) -> int:
     return at
 
 
-# Chunks are equal runs of the visiting order (position p = 0..n-1 from the start point, across
-# the seam of a closed lap), so the threads get equal work wherever the lap starts.
+# Chunks are runs of the visiting order (position p = 0..n-1 from the start point, across the
+# seam of a closed lap) of nearly equal length, each starting at the lowest bound within 1/16 of
+# a chunk of the equal split: there the incoming chain rarely wins, so the fix-up stops at once
+# (on Monza at 1e7 the equal split put a boundary in a braking zone: 1.6M fix-up steps).
+@njit(cache=True)
+def _boundaries(a: np.ndarray, origin: int, step: int, parts: int) -> np.ndarray:
+    """Chunk starts (positions; a final n) for the run visiting origin + step*p (mod n)."""
+    n = a.shape[0]
+    size = (n + parts - 1) // parts
+    count = (n + size - 1) // size
+    starts = np.empty(count + 1, dtype=np.int64)
+    starts[0], starts[count] = 0, n
+    w = size // 16
+    for k in range(1, count):
+        best, best_p = np.inf, k * size
+        for p in range(max(k * size - w, starts[k - 1] + 1), min(k * size + w + 1, n)):
+            i = origin + step * p
+            i += n if i < 0 else (-n if i >= n else 0)
+            if a[i] < best:
+                best, best_p = a[i], p
+        starts[k] = best_p
+    return starts
+
+
 @njit(parallel=True, cache=True)
 def backward_linear_chunked(u: np.ndarray, c: np.ndarray, closed: bool, out: np.ndarray, parts: int) -> None:
     n = u.shape[0]
     last = _argmin_chunked(u, parts) if closed else n - 1  # position p visits point last - p (mod n)
-    size = (n + parts - 1) // parts
-    count = (n + size - 1) // size
+    starts = _boundaries(u, last, -1, parts)
+    count = starts.shape[0] - 1
     for k in prange(count):
-        i = last - k * size
+        i = last - starts[k]
         i += n if i < 0 else 0
         nxt = u[i]
         out[i] = nxt
-        for p in range(k * size + 1, min(n, (k + 1) * size)):
+        for p in range(starts[k] + 1, starts[k + 1]):
             i = last - p
             i += n if i < 0 else 0
             v = nxt + c[i]
             nxt = u[i] if u[i] < v else v
             out[i] = nxt
     for k in range(1, count):
-        j = last - (k * size - 1)
+        j = last - (starts[k] - 1)
         x = out[j + n if j < 0 else j]
-        for p in range(k * size, min(n, (k + 1) * size)):
+        for p in range(starts[k], starts[k + 1]):
             i = last - p
             i += n if i < 0 else 0
             v = x + c[i]
@@ -126,23 +148,23 @@ def backward_linear_chunked(u: np.ndarray, c: np.ndarray, closed: bool, out: np.
 def forward_linear_chunked(bnd: np.ndarray, a: np.ndarray, closed: bool, out: np.ndarray, parts: int) -> None:
     n = bnd.shape[0]
     first = _argmin_chunked(bnd, parts) if closed else 0  # position p visits point first + p (mod n)
-    size = (n + parts - 1) // parts
-    count = (n + size - 1) // size
+    starts = _boundaries(bnd, first, 1, parts)
+    count = starts.shape[0] - 1
     for k in prange(count):
-        i = first + k * size
+        i = first + starts[k]
         i -= n if i >= n else 0
         prev = bnd[i]
         out[i] = prev
-        for p in range(k * size + 1, min(n, (k + 1) * size)):
+        for p in range(starts[k] + 1, starts[k + 1]):
             i = first + p
             i -= n if i >= n else 0
             v = prev + a[i - 1 if i > 0 else n - 1]
             prev = bnd[i] if bnd[i] < v else v
             out[i] = prev
     for k in range(1, count):
-        j = first + k * size - 1
+        j = first + starts[k] - 1
         x = out[j - n if j >= n else j]
-        for p in range(k * size, min(n, (k + 1) * size)):
+        for p in range(starts[k], starts[k + 1]):
             i = first + p
             i -= n if i >= n else 0
             v = x + a[i - 1 if i > 0 else n - 1]
