@@ -82,7 +82,9 @@ def bench_dp(track, config, n: int) -> list[dict]:
     _, t_copy = _best(lambda: np.copyto(dst, src))
     rows.append(_dp_row("array copy", "memory limit", n, t_copy))
     configs = load_assets().configurations()
-    _, t_batch = _best(lambda: solve_dp_batch(build_problems(configs, tr, SpeedOptions(accel_limited=True)), "time"), 3)
+    # 10 calls where they are cheap: on this machine single calls vary up to 2x (min 23, median 27, max 50 ms)
+    _, t_batch = _best(lambda: solve_dp_batch(build_problems(configs, tr, SpeedOptions(accel_limited=True)), "time"),
+                       10 if n <= 1_000_000 else 3)
     rows.append(_dp_row(f"dp-batch x{len(configs)}", "linear-closed", n * len(configs), t_batch,
                         batch_total_s=t_batch))
     return rows
