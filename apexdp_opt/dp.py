@@ -132,39 +132,30 @@ def _ext_args(problem: SpeedProblem) -> dict[str, Any]:
             "combined": problem.options.combined_grip, "power_coeff": power_coeff, "has_power": problem.has_power}
 
 
-def _parts(n: int, parts: int | None) -> int:
-    """Chunks for a linear pass: one per numba thread from PARALLEL_MIN_POINTS up, else 1."""
-    if parts is not None:
-        return parts
-    return numba.get_num_threads() if n >= PARALLEL_MIN_POINTS else 1
+def _linear_pass(sequential: Callable[..., None], chunked: Callable[..., None], bound_sq: np.ndarray,
+                 rhs: np.ndarray, closed: bool, parts: int | None) -> np.ndarray:
+    """Run one compiled linear pass into a numpy-allocated output: in `parts` chunks in parallel
+    (default: one per numba thread from PARALLEL_MIN_POINTS up), else sequentially."""
+    bnd = np.ascontiguousarray(bound_sq, dtype=float)
+    out = np.empty_like(bnd)
+    k = parts if parts is not None else (numba.get_num_threads() if len(bnd) >= PARALLEL_MIN_POINTS else 1)
+    if k > 1:
+        chunked(bnd, np.ascontiguousarray(rhs, dtype=float), closed, out, k)
+    else:
+        sequential(bnd, np.ascontiguousarray(rhs, dtype=float), closed, out)
+    return out
 
 
 def backward_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool, parts: int | None = None) -> np.ndarray:
     """Compiled backward pass of the linear model: B_i = min(U_i, B_{i+1} + 2 beta d_i); on large
-    lines in `parts` chunks in parallel (bitwise the same result)."""
-    u = np.ascontiguousarray(upper_sq, dtype=float)
-    c = np.ascontiguousarray(braking_rhs, dtype=float)
-    out = np.empty_like(u)
-    k = _parts(len(u), parts)
-    if k > 1:
-        kern.backward_linear_chunked(u, c, closed, out, k)
-    else:
-        kern.backward_linear_into(u, c, closed, out)
-    return out
+    lines in chunks in parallel (bitwise the same result)."""
+    return _linear_pass(kern.backward_linear_into, kern.backward_linear_chunked, upper_sq, braking_rhs, closed, parts)
 
 
 def forward_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: bool, parts: int | None = None) -> np.ndarray:
     """Compiled forward pass of the linear model: F_{i+1} = min(B_{i+1}, F_i + 2 alpha d_i); on
-    large lines in `parts` chunks in parallel (bitwise the same result)."""
-    bnd = np.ascontiguousarray(bound_sq, dtype=float)
-    a = np.ascontiguousarray(accel_rhs, dtype=float)
-    out = np.empty_like(bnd)
-    k = _parts(len(bnd), parts)
-    if k > 1:
-        kern.forward_linear_chunked(bnd, a, closed, out, k)
-    else:
-        kern.forward_linear_into(bnd, a, closed, out)
-    return out
+    large lines in chunks in parallel (bitwise the same result)."""
+    return _linear_pass(kern.forward_linear_into, kern.forward_linear_chunked, bound_sq, accel_rhs, closed, parts)
 
 
 def limiting_indices(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:

@@ -6,10 +6,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
 from hypothesis import strategies as st
 
 from apexdp_opt import SpeedOptions, build_problem, load_assets
 from apexdp_opt.model import CarConfig, Track
+
+# No per-example deadline: whichever test first calls a numba kernel in a process pays its cache
+# load (~0.5 s), which made test_loop_and_vectorised_dp_agree fail when run first. Speed is
+# measured by experiments/bench.py, not by the tests.
+settings.register_profile("apexdp", deadline=None)
+settings.load_profile("apexdp")
 
 REPO = Path(__file__).resolve().parent.parent
 SHARED = REPO.parent / "shared"
