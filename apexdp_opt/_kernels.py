@@ -174,28 +174,29 @@ def forward_linear_chunked(bnd: np.ndarray, a: np.ndarray, closed: bool, out: np
 
 
 @njit(cache=True)
-def limiting_linear(u: np.ndarray, c: np.ndarray, closed: bool) -> np.ndarray:
-    """lim[i] = i where U_i <= B_{i+1} + c_i (the point is its own limit, nearest first), else lim[i+1]."""
-    n = u.shape[0]
-    lim = np.empty(n, dtype=np.int64)
-    last = _argmin(u) if closed else n - 1
-    nxt, who = u[last], last
-    lim[last] = last
-    for i in range(last - 1, -1, -1):
+def _limiting_run(u: np.ndarray, c: np.ndarray, lim: np.ndarray, start: int, stop: int, nxt: float,
+                  who: int) -> tuple[float, int]:
+    """limiting_linear over i = start down to stop + 1, carrying (B_{i+1}, its limit)."""
+    for i in range(start, stop, -1):
         v = nxt + c[i]
         if u[i] <= v:
             nxt, who = u[i], i
         else:
             nxt = v
         lim[i] = who
-    if closed:
-        for i in range(n - 1, last, -1):
-            v = nxt + c[i]
-            if u[i] <= v:
-                nxt, who = u[i], i
-            else:
-                nxt = v
-            lim[i] = who
+    return nxt, who
+
+
+@njit(cache=True)
+def limiting_linear(u: np.ndarray, c: np.ndarray, closed: bool) -> np.ndarray:
+    """lim[i] = i where U_i <= B_{i+1} + c_i (the point is its own limit, nearest first), else lim[i+1]."""
+    n = u.shape[0]
+    lim = np.empty(n, dtype=np.int64)
+    last = _argmin(u) if closed else n - 1
+    lim[last] = last
+    nxt, who = _limiting_run(u, c, lim, last - 1, -1, u[last], last)
+    if closed:  # on round: point n-1 brakes into point 0, then down to last + 1
+        _limiting_run(u, c, lim, n - 1, last, nxt, who)
     return lim
 
 

@@ -165,9 +165,11 @@ def limiting_indices(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool
                                 np.ascontiguousarray(braking_rhs, dtype=float), closed)
 
 
-def backward_profile_sq(problem: SpeedProblem, ext: dict[str, Any] | None = None) -> np.ndarray:
-    """B: the backward (braking) pass on the problem's bounds U (`ext`: `_ext_args`, if computed)."""
-    upper = problem.upper_bound_sq()
+def backward_profile_sq(problem: SpeedProblem, ext: dict[str, Any] | None = None,
+                        upper: np.ndarray | None = None) -> np.ndarray:
+    """B: the backward (braking) pass on the problem's bounds U (`ext`: `_ext_args`, `upper`: U,
+    when the caller has them)."""
+    upper = problem.upper_bound_sq() if upper is None else upper
     if problem.has_extensions:
         e = _ext_args(problem) if ext is None else ext
         out = np.empty_like(upper)
@@ -213,14 +215,14 @@ def solve_dp(problem: SpeedProblem, kind: Kind = "time") -> SpeedProfile:
     distance to it (extras)."""
     t0 = time.perf_counter()
     ext = _ext_args(problem) if problem.has_extensions else None
-    backward = backward_profile_sq(problem, ext)
+    upper = problem.upper_bound_sq()
+    backward = backward_profile_sq(problem, ext, upper)
     try:
         b = forward_profile_sq(problem, backward, ext)
     except SolverError as exc:
         return SpeedProfile.of(problem, "dp", kind, "failed", str(exc), solve_time_s=time.perf_counter() - t0,
                                solver_status="not settled")
     elapsed = time.perf_counter() - t0
-    upper = problem.upper_bound_sq()
     # j*: the first point of the braking chain from point 0 that sits on its own bound (B_j = U_j
     # exactly: both passes end in a min with U). It is never behind point 0, even on a closed
     # lap, since the backward trip ends at argmin U.
@@ -268,7 +270,7 @@ def solve_dp_batch(problems: Sequence[SpeedProblem], kind: Kind = "time") -> lis
         limiter_upper, first_sq = np.empty(count), np.empty(count)
         scratch = np.empty((numba.get_num_threads(), 4, n))  # one work space per thread (get_thread_id)
         kern.batch_linear_into(
-            np.ascontiguousarray(first.curvature_per_m), column(lambda p: p.grip * p.downforce_coeff_kg_per_m / p.mass_kg),
+            np.ascontiguousarray(first.curvature_per_m), column(lambda p: p.downforce_relief_per_m),
             column(lambda p: p.lateral_rhs_mps2), column(lambda p: p.speed_cap_mps ** 2),
             column(lambda p: -1.0 if p.start_bound_sq is None else p.start_bound_sq),
             column(lambda p: p.braking_decel_mps2), column(lambda p: p.accel_mps2 if p.options.accel_limited else -1.0),

@@ -245,9 +245,14 @@ class SpeedProblem:
 
     # --- canonical squared-speed rows (MODEL.md §5) -------------------------------------
     @property
+    def downforce_relief_per_m(self) -> float:
+        """mu C / m [1/m]: how much downforce lowers the curvature the lateral row sees."""
+        return self.grip * self.downforce_coeff_kg_per_m / self.mass_kg
+
+    @property
     def lateral_coeff_per_m(self) -> np.ndarray:
         """kappa_i - mu C / m [1/m]: lateral row is  b_i · coeff_i <= mu g  where coeff_i > EPS."""
-        return self.curvature_per_m - self.grip * self.downforce_coeff_kg_per_m / self.mass_kg
+        return self.curvature_per_m - self.downforce_relief_per_m
 
     @property
     def lateral_rhs_mps2(self) -> float:

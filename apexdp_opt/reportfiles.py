@@ -15,7 +15,8 @@ from .model import KMH_PER_MPS as KMH
 from .model import CarConfig, SpeedOptions, Track, build_problem
 
 
-def _fmt(v: float | None, spec: str) -> str:
+def fmt(v: float | None, spec: str) -> str:
+    """`v` formatted by `spec`, or "-" when there is no value."""
     return "-" if v is None else format(v, spec)
 
 
@@ -34,11 +35,11 @@ def case_table(summary: dict[str, Any], markdown: bool = False) -> list[str]:
         if rec["error"] is not None or "max/dp" not in rec["results"]:
             continue
         dp = rec["results"]["max/dp"]
-        cells = [config_name(rec), rec["track"], _fmt(_kmh(dp["initial_speed_mps"]), ".3f")]
+        cells = [config_name(rec), rec["track"], fmt(_kmh(dp["initial_speed_mps"]), ".3f")]
         for m in methods:
             r = rec["results"][f"max/{m}"]
-            cells += [_fmt(_kmh(r["initial_speed_mps"]), ".3f"), _fmt(r.get("abs_diff_mps"), ".1e"),
-                      _fmt(r.get("rel_diff"), ".1e"), r["solver_status"],
+            cells += [fmt(_kmh(r["initial_speed_mps"]), ".3f"), fmt(r.get("abs_diff_mps"), ".1e"),
+                      fmt(r.get("rel_diff"), ".1e"), r["solver_status"],
                       f"{1e3 * (r['build_time_s'] + r['solve_time_s']):.0f}"]
         lines.append(cells)
     if markdown:
@@ -115,10 +116,10 @@ def write_markdown(path: Path, summary: dict[str, Any], figures: list[Path]) -> 
         for prob in ("time", "time-accel", "lap"):
             if rec["error"] is not None or f"{prob}/dp" not in rec["results"]:
                 continue
-            cells = [config_name(rec), rec["track"], prob, _fmt(rec["results"][f"{prob}/dp"]["lap_time_s"], ".4f")]
+            cells = [config_name(rec), rec["track"], prob, fmt(rec["results"][f"{prob}/dp"]["lap_time_s"], ".4f")]
             for m in others:
                 r = rec["results"][f"{prob}/{m}"]
-                cells.append(f"{_fmt(r.get('max_point_rel_diff'), '.1e')} / {_fmt(r.get('lap_rel_diff'), '.1e')}"
+                cells.append(f"{fmt(r.get('max_point_rel_diff'), '.1e')} / {fmt(r.get('lap_rel_diff'), '.1e')}"
                              + ("" if r["within_tol"] else f" **{r['status']}**"))
             lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "## Figures", "", *[f"![{p.stem}]({p.name})" for p in figures], ""]
@@ -163,7 +164,7 @@ def make_figures(out: Path, records: list[dict[str, Any]], configs: Sequence[Car
             ax.set_xlabel("distance [m]")
             ax.set_ylabel("speed [km/h]")
             gap = rec["results"]["lap/dp"].get("gap_to_optimum")
-            ax.set_title(f"{config_name(rec)} on {track.name}: lap problem (§7), DP gap {_fmt(gap, '.2e')}")
+            ax.set_title(f"{config_name(rec)} on {track.name}: lap problem (§7), DP gap {fmt(gap, '.2e')}")
             ax.legend(fontsize=8)
             ax.grid(alpha=0.3)
             paths.append(save(fig, out / f"lap_gap_{slug}.png"))

@@ -35,7 +35,6 @@ from apexdp_opt.crossval import (DEFAULT_PROBLEMS, LAP_DRAG_KG_PER_M, LAP_POWER_
                                  summarise)
 from apexdp_opt.methods import METHODS
 from apexdp_opt.model import CarConfig, Track, json_safe_dict, resampled
-from apexdp_opt.report import check_out_dir
 from apexdp_opt.reportfiles import case_table, make_figures, summary_lines, write_csv, write_markdown
 from apexdp_opt.sweep import CASES_FILE, HOW_FLAGS, Case, add_sweep_args, open_run, parse_sweep_args, run_sweep
 
@@ -139,10 +138,9 @@ def _fail(message: str) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     t0 = time.perf_counter()
-    out = args.resume or args.out or Path("results") / f"compare-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}"
+    out = args.out or Path("results") / f"compare-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}"
     settings = settings_of(args)
     try:
-        check_out_dir(out)
         configs, tracks = select_cases(args)
         open_run(out, settings, args.resume is not None)
     except ApexError as exc:

@@ -26,6 +26,7 @@ from apexdp_opt import ApexError, SpeedOptions, build_problem, load_assets, solv
 from apexdp_opt.assets import load_tumftm
 from apexdp_opt.model import CarConfig, Track, resampled
 from apexdp_opt.report import relative_gap
+from apexdp_opt.reportfiles import fmt
 from apexdp_opt.sweep import Case, add_sweep_args, open_run, parse_sweep_args, run_sweep
 
 # ½ rho c_x A for a road car (rho 1.2 kg/m³, c_x 0.33, A 2.0 m²) and two power levels
@@ -83,7 +84,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"{config.label}, P_time with acceleration limits; relative differences of IPOPT from the DP")
     print(f"{'track':<16} {'lap':<6} {'model':<18} {'DP lap s':>9} {'cold lap s':>10} {'cold rel':>9} {'warm lap s':>10}"
           f" {'warm rel':>9} {'max |dv| m/s':>12}  statuses")
-    f = lambda v, spec: "-" if v is None else format(v, spec)
     rows = []
     for rec in outcome.records:
         if rec["error"] is not None:
@@ -92,8 +92,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         rows += rec["rows"]
         for row in rec["rows"]:
             print(f"{row['track']:<16} {'closed' if row['closed'] else 'open':<6} {row['model']:<18} "
-                  f"{f(row['dp_lap_s'], '9.4f')} {f(row['cold_lap_s'], '10.4f')} {f(row['cold_rel'], '9.1e')} "
-                  f"{f(row['warm_lap_s'], '10.4f')} {f(row['warm_rel'], '9.1e')} {f(row['max_abs_dv_warm_mps'], '12.1e')}"
+                  f"{fmt(row['dp_lap_s'], '9.4f')} {fmt(row['cold_lap_s'], '10.4f')} {fmt(row['cold_rel'], '9.1e')} "
+                  f"{fmt(row['warm_lap_s'], '10.4f')} {fmt(row['warm_rel'], '9.1e')} {fmt(row['max_abs_dv_warm_mps'], '12.1e')}"
                   f"  {row['cold_status']}/{row['warm_status']}")
     (args.out / "extensions.json").write_text(json.dumps({"config": config.label, "rows": rows}, indent=2,
                                                          allow_nan=False))

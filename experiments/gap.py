@@ -29,6 +29,7 @@ from apexdp_opt.assets import load_tumftm, tumftm_names
 from apexdp_opt.cli import number
 from apexdp_opt.model import CarConfig, SpeedOptions, resampled
 from apexdp_opt.report import gap_record
+from apexdp_opt.reportfiles import fmt
 from apexdp_opt.sweep import Case, add_sweep_args, open_run, parse_sweep_args, run_sweep
 
 
@@ -78,7 +79,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{r['case_key']:<17} case failed: {r['error']}")
             continue
         gap = r.get("gap_to_optimum")
-        fmt = lambda v, spec: "-" if v is None else format(v, spec)
         print(f"{r['circuit']:<14} {r['factor']:>2} {r['points']:>6} {r['mean_spacing_m']:9.3f} "
               f"{fmt(r['optimum_s'], '11.5f')} {fmt(r['dp_s'], '11.5f')} {fmt(gap, '9.2e'):>9}  {r['solver_status']}"
               f"{'' if r['certified'] else ' (not certified)'}")
