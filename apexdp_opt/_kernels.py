@@ -31,46 +31,174 @@ def _argmin(a: np.ndarray) -> int:
     return k
 
 
+# --- MODEL.md §7 steps (see apexdp_opt.dp.extension_steps) -----------------------------------
 @njit(cache=True)
-def backward_linear_into(u: np.ndarray, c: np.ndarray, closed: bool, out: np.ndarray) -> None:
-    n = u.shape[0]
-    last = _argmin(u) if closed else n - 1
-    nxt = u[last]
-    out[last] = nxt
-    for i in range(last - 1, -1, -1):
-        v = nxt + c[i]
-        nxt = u[i] if u[i] < v else v
-        out[i] = nxt
-    if closed:  # on round: point n-1 brakes into point 0, then down to last + 1
-        for i in range(n - 1, last, -1):
-            v = nxt + c[i]
-            nxt = u[i] if u[i] < v else v
-            out[i] = nxt
+def _ellipse(limit: float, b: float, kappa_g: float, df_w: float, combined: bool) -> float:
+    if not combined:
+        return limit
+    s = 1 + df_w * b
+    r = kappa_g * b
+    return limit * math.sqrt(max(0.0, s * s - r * r))
 
 
 @njit(cache=True)
-def forward_linear_into(bnd: np.ndarray, a: np.ndarray, closed: bool, out: np.ndarray) -> None:
+def power_root(b_from: float, v_from: float, b_high: float, one_plus: float, one_minus: float,
+               inv_one_plus: float, rhs: float) -> tuple[float, float]:
+    """(b_j, v_j): the largest b_j <= b_high meeting the power row from b_i = b_from (see
+    dp.power_root_sq), and sqrt(b_j) when it came out of the root, else -1. v_from: sqrt(b_from)
+    when the chain has it (sqrt(fl(v·v)) = v in binary floating point), else -1."""
+    longitudinal = b_high * one_plus - b_from * one_minus
+    # (v_i + v_j)² <= 2 (b_i + b_j): when even that bound meets the row, b_high is the answer
+    # without a square root (the common case: power binds only at high speed)
+    if longitudinal <= 0 or longitudinal * longitudinal * 2 * (b_from + b_high) <= rhs * rhs:
+        return b_high, -1.0
+    if v_from < 0:
+        v_from = math.sqrt(b_from)
+    # A closer start from above: for v >= v_i the row's left side is at least
+    # (v²(1+delta) - b_i(1-delta))·2 v_i, whose root v_hat is therefore >= the root. Newton from
+    # v_hat takes 1-2 steps on a short segment instead of 4-6 from v_high. Compared by its square,
+    # so that sqrt(b_high) is only taken when v_hat does not apply.
+    v = -1.0
+    if v_from > 0:
+        v_hat = math.sqrt((rhs / (2 * v_from) + b_from * one_minus) * inv_one_plus)
+        if v_from <= v_hat and v_hat * v_hat < b_high:
+            v = v_hat
+    if v < 0:
+        v = math.sqrt(b_high)
+    for _ in range(NEWTON_ITERATIONS):
+        longitudinal = v * v * one_plus - b_from * one_minus
+        excess = longitudinal * (v_from + v) - rhs
+        if excess <= 0:
+            break
+        slope = 2 * v * one_plus * (v_from + v) + longitudinal
+        v_next = v - excess / slope
+        if v_next >= v:
+            break
+        v = v_next
+    b = min(b_high, v * v)
+    return b, (v if b == v * v else -1.0)
+
+
+# --- one pass for every step: linear (MODEL.md §3, §5) or the §7 braking and driving steps -----
+# A pass visits positions p = 0..n-1, point origin + dirn·p (mod n): backward (dirn = -1) from the
+# end of an open line or round a closed lap, forward (dirn = +1) from its start. Each point takes
+# out_i = min(bnd_i, step(out_known)), `known` the point visited before it. The step's parameters
+# travel as one tuple type for every mode (built by apexdp_opt.dp):
+#   (c, kappa, drag_kg_per_m, mass_kg, mu_g, df_w, two_power_w, accel, combined, has_power)
+# LINEAR reads only c (= 2·beta·d or 2·alpha·d). BRAKE and DRIVE read c as the segment lengths d
+# and derive each segment's §7 coefficients in the loop, off the loop-carried chain, with the
+# operations of SpeedProblem (drag_share, power_rhs_m2ps2, lateral_load_ratio) and of
+# dp.extension_steps, so kernels and reference loops agree bitwise. Arrays of those coefficients
+# cost more to build with numpy (8 ns/pt each pass on Monza 1e5) than the divisions here.
+LINEAR, BRAKE, DRIVE = 0, 1, 2
+
+
+# numba inlines the step and the loops into one copy per mode (the mode a constant there): one
+# loop holding every step's code was 6x slower on the braking step (measured, Monza 1e5).
+@njit(cache=True, inline="always")
+def _step(mode: int, b: float, v: float, seg: int, known: int, params: tuple) -> tuple[float, float]:
+    """(b', v'): the largest squared speed at the far end of segment `seg` from b at point `known`
+    (its near end), and its square root when the power root made it (else -1); v: sqrt(b) or -1."""
+    c, kappa, drag, mass, mu_g, df_w, two_power, accel, combined, has_power = params
+    if mode == LINEAR:
+        return b + c[seg], -1.0
+    delta = drag * c[seg] / mass
+    two_d = 2 * c[seg]
+    a = _ellipse(accel, b, kappa[known] / mu_g, df_w, combined)
+    if mode == BRAKE:
+        return (b * (1 + delta) + two_d * a) * (1 / (1 - delta)), -1.0
+    inv_one_plus = 1 / (1 + delta)
+    b_next = max(0.0, (b * (1 - delta) + two_d * a) * inv_one_plus)
+    if has_power:
+        return power_root(b, v, b_next, 1 + delta, 1 - delta, inv_one_plus, two_power * two_d / mass)
+    return b_next, -1.0
+
+
+@njit(cache=True)
+def _at(origin: int, dirn: int, p: int, n: int) -> int:
+    """The point at position p (-n < origin + dirn·p < 2n)."""
+    i = origin + dirn * p
+    return i + n if i < 0 else (i - n if i >= n else i)
+
+
+@njit(cache=True, inline="always")
+def _run_mode(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, p0: int, p1: int,
+              out: np.ndarray) -> None:
     n = bnd.shape[0]
-    first = _argmin(bnd) if closed else 0
-    prev = bnd[first]
-    out[first] = prev
-    for i in range(first + 1, n):
-        v = prev + a[i - 1]
-        prev = bnd[i] if bnd[i] < v else v
+    j = _at(origin, dirn, p0, n)
+    prev, root = out[j], -1.0
+    for p in range(p0 + 1, p1):
+        i = _at(origin, dirn, p, n)
+        v, r = _step(mode, prev, root, i if dirn < 0 else j, j, params)
+        prev, root = (bnd[i], -1.0) if bnd[i] < v else (v, r)
         out[i] = prev
-    if closed:  # on round: point n-1 drives into point 0, then up to first - 1
-        for i in range(0, first):
-            v = prev + a[i - 1 if i > 0 else n - 1]
-            prev = bnd[i] if bnd[i] < v else v
-            out[i] = prev
+        j = i
 
 
-# --- the same passes split into chunks run in parallel, then fixed up in order -----------------
-# A chunk's local pass starts as if nothing entered it (B = U at its first point). The true value
-# is min(local, what the chain from the previous chunk brings), and rounding is monotone, so
-# fl(min(a, b) + c) = min(fl(a + c), fl(b + c)): the fix-up walks the chunk from its entry while
-# the incoming chain still wins and stops at the first point where it does not (from there on the
-# local values are the true ones). Bitwise the sequential result, in two half-length chains.
+@njit(cache=True, inline="always")
+def _fix_mode(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, p0: int, p1: int,
+              out: np.ndarray) -> bool:
+    n = bnd.shape[0]
+    j = _at(origin, dirn, p0 - 1, n)
+    prev, root = out[j], -1.0
+    for p in range(p0, p1):
+        i = _at(origin, dirn, p, n)
+        v, r = _step(mode, prev, root, i if dirn < 0 else j, j, params)
+        w, root = (bnd[i], -1.0) if bnd[i] < v else (v, r)
+        if w == out[i]:
+            return False
+        out[i] = prev = w
+        j = i
+    return True
+
+
+@njit(cache=True)
+def _run(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, p0: int, p1: int,
+         out: np.ndarray) -> None:
+    """Positions p0 + 1 .. p1 - 1 from the value stored at position p0."""
+    if mode == LINEAR:
+        _run_mode(LINEAR, params, bnd, origin, dirn, p0, p1, out)
+    elif mode == BRAKE:
+        _run_mode(BRAKE, params, bnd, origin, dirn, p0, p1, out)
+    else:
+        _run_mode(DRIVE, params, bnd, origin, dirn, p0, p1, out)
+
+
+@njit(cache=True)
+def _fix(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, p0: int, p1: int,
+         out: np.ndarray) -> bool:
+    """Redo positions p0 .. p1 - 1 from the value at p0 - 1 until one comes out as stored (every
+    stored run is a chain of the same step, so from there on it is the chain the new value makes);
+    True when it ran through, i.e. the value at p1 - 1 changed."""
+    if mode == LINEAR:
+        return _fix_mode(LINEAR, params, bnd, origin, dirn, p0, p1, out)
+    if mode == BRAKE:
+        return _fix_mode(BRAKE, params, bnd, origin, dirn, p0, p1, out)
+    return _fix_mode(DRIVE, params, bnd, origin, dirn, p0, p1, out)
+
+
+@njit(cache=True)
+def _sequential(mode: int, params: tuple, bnd: np.ndarray, closed: bool, dirn: int, out: np.ndarray) -> None:
+    """One pass in one chain: from the end of an open line, or round a closed lap from argmin bnd
+    (every step gives at least what it starts from, so the lowest bound is its own value)."""
+    n = bnd.shape[0]
+    origin = _argmin(bnd) if closed else (n - 1 if dirn < 0 else 0)
+    out[origin] = bnd[origin]
+    _run(mode, params, bnd, origin, dirn, 0, n, out)
+
+
+# --- the same pass split into chunks run in parallel, then fixed up in order -------------------
+# A chunk's local pass starts as if nothing entered it (its first value = its bound). `_fix` then
+# redoes each chunk from the value its predecessor ends with until a value comes out unchanged:
+# bitwise the sequential chain, whatever the step (no monotonicity needed), in chunk-length
+# chains. A closed lap needs no argmin: the chunks are fixed round the loop until a fix-up stops
+# inside its chunk. That ends within one more round, at the latest at the lowest bound m: every
+# stored value is >= bnd_m (each step gives at least what it starts from), so m always takes its
+# bound, and from m on the values are the sequential pass's (whose fixed point it is: unique,
+# since the lowest bound is its own value).
+# Chunks are runs of the visiting order of nearly equal length, each starting at the lowest bound
+# within 1/16 of a chunk of the equal split: there the incoming chain rarely wins, so the fix-up
+# stops at once (on Monza at 1e7 the equal split put a boundary in a braking zone: 1.6M fix-up steps).
 @njit(parallel=True, cache=True)
 def _argmin_chunked(a: np.ndarray, parts: int) -> int:
     """_argmin (the first smallest) over `parts` chunks in parallel."""
@@ -91,13 +219,21 @@ def _argmin_chunked(a: np.ndarray, parts: int) -> int:
     return at
 
 
-# Chunks are runs of the visiting order (position p = 0..n-1 from the start point, across the
-# seam of a closed lap) of nearly equal length, each starting at the lowest bound within 1/16 of
-# a chunk of the equal split: there the incoming chain rarely wins, so the fix-up stops at once
-# (on Monza at 1e7 the equal split put a boundary in a braking zone: 1.6M fix-up steps).
 @njit(cache=True)
-def _boundaries(a: np.ndarray, origin: int, step: int, parts: int) -> np.ndarray:
-    """Chunk starts (positions; a final n) for the run visiting origin + step*p (mod n)."""
+def _lowest(a: np.ndarray, origin: int, dirn: int, lo: int, hi: int) -> int:
+    """The position in lo .. hi - 1 with the lowest a (the first one)."""
+    n = a.shape[0]
+    best, best_p = np.inf, lo
+    for p in range(lo, hi):
+        i = _at(origin, dirn, p, n)
+        if a[i] < best:
+            best, best_p = a[i], p
+    return best_p
+
+
+@njit(cache=True)
+def _boundaries(a: np.ndarray, origin: int, dirn: int, parts: int) -> np.ndarray:
+    """Chunk starts (positions; a final n) for the run visiting origin + dirn·p (mod n)."""
     n = a.shape[0]
     size = (n + parts - 1) // parts
     count = (n + size - 1) // size
@@ -105,72 +241,78 @@ def _boundaries(a: np.ndarray, origin: int, step: int, parts: int) -> np.ndarray
     starts[0], starts[count] = 0, n
     w = size // 16
     for k in range(1, count):
-        best, best_p = np.inf, k * size
-        for p in range(max(k * size - w, starts[k - 1] + 1), min(k * size + w + 1, n)):
-            i = origin + step * p
-            i += n if i < 0 else (-n if i >= n else 0)
-            if a[i] < best:
-                best, best_p = a[i], p
-        starts[k] = best_p
+        starts[k] = _lowest(a, origin, dirn, max(k * size - w, starts[k - 1] + 1), min(k * size + w + 1, n))
     return starts
 
 
 @njit(parallel=True, cache=True)
-def backward_linear_chunked(u: np.ndarray, c: np.ndarray, closed: bool, out: np.ndarray, parts: int) -> None:
-    n = u.shape[0]
-    last = _argmin_chunked(u, parts) if closed else n - 1  # position p visits point last - p (mod n)
-    starts = _boundaries(u, last, -1, parts)
-    count = starts.shape[0] - 1
-    for k in prange(count):
-        i = last - starts[k]
-        i += n if i < 0 else 0
-        nxt = u[i]
-        out[i] = nxt
-        for p in range(starts[k] + 1, starts[k + 1]):
-            i = last - p
-            i += n if i < 0 else 0
-            v = nxt + c[i]
-            nxt = u[i] if u[i] < v else v
-            out[i] = nxt
-    for k in range(1, count):
-        j = last - (starts[k] - 1)
-        x = out[j + n if j < 0 else j]
-        for p in range(starts[k], starts[k + 1]):
-            i = last - p
-            i += n if i < 0 else 0
-            v = x + c[i]
-            if not v < out[i]:
-                break
-            out[i] = x = v
-
-
-@njit(parallel=True, cache=True)
-def forward_linear_chunked(bnd: np.ndarray, a: np.ndarray, closed: bool, out: np.ndarray, parts: int) -> None:
+def _chunked(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, pinned: bool, parts: int,
+             out: np.ndarray) -> bool:
+    """Positions 1 .. n-1 from the value stored at `origin` (pinned), or round a closed lap from
+    nothing (not pinned); False if the closed lap's fix-ups did not settle (a NaN)."""
     n = bnd.shape[0]
-    first = _argmin_chunked(bnd, parts) if closed else 0  # position p visits point first + p (mod n)
-    starts = _boundaries(bnd, first, 1, parts)
+    starts = _boundaries(bnd, origin, dirn, parts)
     count = starts.shape[0] - 1
     for k in prange(count):
-        i = first + starts[k]
-        i -= n if i >= n else 0
-        prev = bnd[i]
-        out[i] = prev
-        for p in range(starts[k] + 1, starts[k + 1]):
-            i = first + p
-            i -= n if i >= n else 0
-            v = prev + a[i - 1 if i > 0 else n - 1]
-            prev = bnd[i] if bnd[i] < v else v
-            out[i] = prev
+        if k > 0 or not pinned:
+            i = _at(origin, dirn, starts[k], n)
+            out[i] = bnd[i]
+        _run(mode, params, bnd, origin, dirn, starts[k], starts[k + 1], out)
     for k in range(1, count):
-        j = first + starts[k] - 1
-        x = out[j - n if j >= n else j]
-        for p in range(starts[k], starts[k + 1]):
-            i = first + p
-            i -= n if i >= n else 0
-            v = x + a[i - 1 if i > 0 else n - 1]
-            if not v < out[i]:
-                break
-            out[i] = x = v
+        _fix(mode, params, bnd, origin, dirn, starts[k], starts[k + 1], out)
+    if pinned:
+        return True
+    k = 0
+    for _ in range(count + 1):
+        if not _fix(mode, params, bnd, origin, dirn, starts[k], starts[k + 1], out):
+            return True
+        k = k + 1 if k + 1 < count else 0
+    return False
+
+
+@njit(cache=True)
+def pass_into(mode: int, params: tuple, bnd: np.ndarray, closed: bool, backward: bool, parts: int,
+              out: np.ndarray) -> bool:
+    """One pass into `out` (no lap iteration): in `parts` chunks in parallel when parts > 1, else
+    sequentially; the same values either way. False: a closed lap did not settle (a NaN input)."""
+    n = bnd.shape[0]
+    dirn = -1 if backward else 1
+    if parts <= 1 or n < 4 * parts:
+        _sequential(mode, params, bnd, closed, dirn, out)
+        return True
+    if not closed:
+        origin = n - 1 if backward else 0
+        out[origin] = bnd[origin]
+        return _chunked(mode, params, bnd, origin, dirn, True, parts, out)
+    # round a lap from a low point near point 0 (so chunk 0's own fix-up stops at once too)
+    origin = _at(0, dirn, _lowest(bnd, 0, dirn, 0, max(1, n // (16 * parts))), n)
+    return _chunked(mode, params, bnd, origin, dirn, False, parts, out)
+
+
+@njit(cache=True)
+def forward_laps_into(params: tuple, bnd: np.ndarray, closed: bool, max_laps: int, parts: int,
+                      out: np.ndarray) -> int:
+    """The §7 forward (DRIVE) pass; on a closed lap from argmin bnd, repeated until its start value
+    settles (drag or power can lower it). Returns the laps used (max_laps + 1: not settled)."""
+    n = bnd.shape[0]
+    chunked = parts > 1 and n >= 4 * parts
+    first = (_argmin_chunked(bnd, parts) if chunked else _argmin(bnd)) if closed else 0
+    out[first] = bnd[first]
+    for lap in range(1, max_laps + 1):
+        if chunked:
+            _chunked(DRIVE, params, bnd, first, 1, True, parts, out)
+        else:
+            _run(DRIVE, params, bnd, first, 1, 0, n, out)
+        if not closed:
+            return lap
+        k = first - 1 if first > 0 else n - 1
+        v = _step(DRIVE, out[k], -1.0, k, k, params)[0]
+        again = bnd[first] if bnd[first] < v else v
+        if again >= out[first] * (1 - SETTLE_REL):
+            out[first] = min(out[first], again)
+            return lap
+        out[first] = again
+    return max_laps + 1
 
 
 @njit(cache=True)
@@ -222,7 +364,7 @@ def batch_linear_into(kappa: np.ndarray, shift: np.ndarray, rhs: np.ndarray, cap
             u[0] = start_sq[p]
         for k in range(m):
             c[k] = 2.0 * beta[p] * d[k]
-        backward_linear_into(u, c, closed, back)
+        _sequential(LINEAR, (c, c, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, False, False), u, closed, -1, back)
         j = 0
         while j < n - 1 and back[j] < u[j]:
             j += 1
@@ -230,7 +372,7 @@ def batch_linear_into(kappa: np.ndarray, shift: np.ndarray, rhs: np.ndarray, cap
         if alpha[p] >= 0:
             for k in range(m):
                 c[k] = 2.0 * alpha[p] * d[k]
-            forward_linear_into(back, c, closed, f)
+            _sequential(LINEAR, (c, c, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, False, False), back, closed, 1, f)
         else:
             f = back
         first_sq[p] = f[0]
@@ -242,121 +384,3 @@ def batch_linear_into(kappa: np.ndarray, shift: np.ndarray, rhs: np.ndarray, cap
         lap[p] = total
 
 
-# --- MODEL.md §7 steps (see apexdp_opt.dp.extension_steps) -----------------------------------
-# The reference steps divide by 1 - delta and 1 + delta and scale b by C/(m g) and kappa/(mu g);
-# the kernels multiply by precomputed reciprocals and ratios (dp._ext_args): <= 1 ulp per step,
-# and the loops are split at the seam instead of taking indices modulo n (an integer division
-# per point). Measured on Monza 1e5, combined grip + drag + power, closed: 122 -> SEE_README ns/pt.
-@njit(cache=True)
-def _ellipse(limit: float, b: float, kappa_g: float, df_w: float, combined: bool) -> float:
-    if not combined:
-        return limit
-    s = 1 + df_w * b
-    r = kappa_g * b
-    return limit * math.sqrt(max(0.0, s * s - r * r))
-
-
-@njit(cache=True)
-def power_root(b_from: float, b_high: float, one_plus: float, one_minus: float, rhs: float) -> float:
-    longitudinal = b_high * one_plus - b_from * one_minus
-    # (v_i + v_j)² <= 2 (b_i + b_j): when even that bound meets the row, b_high is the answer
-    # without a square root (the common case: power binds only at high speed)
-    if longitudinal <= 0 or longitudinal * longitudinal * 2 * (b_from + b_high) <= rhs * rhs:
-        return b_high
-    v_from = math.sqrt(b_from)
-    v = math.sqrt(b_high)
-    # A closer start from above: for v >= v_i the row's left side is at least
-    # (v²(1+delta) - b_i(1-delta))·2 v_i, whose root v_hat is therefore >= the root. Newton from
-    # v_hat takes 1-2 steps on a short segment instead of 4-6 from v_high.
-    if v_from > 0:
-        v_hat = math.sqrt((rhs / (2 * v_from) + b_from * one_minus) / one_plus)
-        if v_from <= v_hat < v:
-            v = v_hat
-    for _ in range(NEWTON_ITERATIONS):
-        longitudinal = v * v * one_plus - b_from * one_minus
-        excess = longitudinal * (v_from + v) - rhs
-        if excess <= 0:
-            break
-        slope = 2 * v * one_plus * (v_from + v) + longitudinal
-        v_next = v - excess / slope
-        if v_next >= v:
-            break
-        v = v_next
-    return min(b_high, v * v)
-
-
-@njit(cache=True)
-def _brake(out: np.ndarray, u: np.ndarray, i: int, j: int, inv_one_minus: np.ndarray, one_plus: np.ndarray,
-           two_d: np.ndarray, kappa_g: np.ndarray, df_w: float, combined: bool, beta: float) -> None:
-    a = _ellipse(beta, out[j], kappa_g[j], df_w, combined)
-    v = (out[j] * one_plus[i] + two_d[i] * a) * inv_one_minus[i]
-    out[i] = u[i] if u[i] < v else v
-
-
-@njit(cache=True)
-def backward_ext_into(u: np.ndarray, inv_one_minus: np.ndarray, one_plus: np.ndarray, two_d: np.ndarray,
-                      kappa_g: np.ndarray, df_w: float, combined: bool, beta: float, closed: bool,
-                      out: np.ndarray) -> None:
-    n = u.shape[0]
-    out[:] = u
-    last = _argmin(u) if closed else n - 1
-    for i in range(last - 1, -1, -1):
-        _brake(out, u, i, i + 1, inv_one_minus, one_plus, two_d, kappa_g, df_w, combined, beta)
-    if closed and last < n - 1:  # on round: point n-1 brakes into point 0, then down to last + 1
-        _brake(out, u, n - 1, 0, inv_one_minus, one_plus, two_d, kappa_g, df_w, combined, beta)
-        for i in range(n - 2, last, -1):
-            _brake(out, u, i, i + 1, inv_one_minus, one_plus, two_d, kappa_g, df_w, combined, beta)
-
-
-@njit(cache=True)
-def _drive(b: float, k: int, inv_one_plus: np.ndarray, one_plus: np.ndarray, one_minus: np.ndarray,
-           two_d: np.ndarray, kappa_g: np.ndarray, df_w: float, combined: bool, power_coeff: np.ndarray,
-           has_power: bool, alpha: float) -> float:
-    a = _ellipse(alpha, b, kappa_g[k], df_w, combined)
-    b_next = max(0.0, (b * one_minus[k] + two_d[k] * a) * inv_one_plus[k])
-    if has_power:
-        return power_root(b, b_next, one_plus[k], one_minus[k], power_coeff[k])
-    return b_next
-
-
-@njit(cache=True)
-def _forward_from(out: np.ndarray, bnd: np.ndarray, start: int, stop: int, inv_one_plus: np.ndarray,
-                  one_plus: np.ndarray, one_minus: np.ndarray, two_d: np.ndarray, kappa_g: np.ndarray, df_w: float,
-                  combined: bool, power_coeff: np.ndarray, has_power: bool, alpha: float) -> None:
-    """out[i] = min(bnd[i], drive(out[i-1])) for i in start..stop-1 (start >= 1)."""
-    prev = out[start - 1]
-    for i in range(start, stop):
-        v = _drive(prev, i - 1, inv_one_plus, one_plus, one_minus, two_d, kappa_g, df_w, combined, power_coeff,
-                   has_power, alpha)
-        prev = bnd[i] if bnd[i] < v else v
-        out[i] = prev
-
-
-@njit(cache=True)
-def forward_ext_into(bnd: np.ndarray, inv_one_plus: np.ndarray, one_plus: np.ndarray, one_minus: np.ndarray,
-                     two_d: np.ndarray, kappa_g: np.ndarray, df_w: float, combined: bool, power_coeff: np.ndarray,
-                     has_power: bool, alpha: float, closed: bool, max_laps: int, out: np.ndarray) -> int:
-    """Fills `out` with the profile; returns the laps used (max_laps + 1: not settled)."""
-    n = bnd.shape[0]
-    out[:] = bnd
-    first = _argmin(bnd) if closed else 0
-    for lap in range(1, max_laps + 1):
-        _forward_from(out, bnd, first + 1, n, inv_one_plus, one_plus, one_minus, two_d, kappa_g, df_w, combined,
-                      power_coeff, has_power, alpha)
-        if not closed:
-            return lap
-        if first > 0:  # on round: point n-1 drives into point 0, then up to first - 1
-            v = _drive(out[n - 1], n - 1, inv_one_plus, one_plus, one_minus, two_d, kappa_g, df_w, combined,
-                       power_coeff, has_power, alpha)
-            out[0] = bnd[0] if bnd[0] < v else v
-            _forward_from(out, bnd, 1, first, inv_one_plus, one_plus, one_minus, two_d, kappa_g, df_w, combined,
-                          power_coeff, has_power, alpha)
-        k = first - 1 if first > 0 else n - 1
-        v = _drive(out[k], k, inv_one_plus, one_plus, one_minus, two_d, kappa_g, df_w, combined, power_coeff,
-                   has_power, alpha)
-        again = bnd[first] if bnd[first] < v else v
-        if again >= out[first] * (1 - SETTLE_REL):
-            out[first] = min(out[first], again)
-            return lap
-        out[first] = again
-    return max_laps + 1

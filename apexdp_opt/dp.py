@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
 
 import numba
 import numpy as np
@@ -25,6 +24,8 @@ MAX_LAPS = 200
 # From this many points the linear passes run in chunks on every numba thread (NUMBA_NUM_THREADS);
 # below it the threads' start-up costs more than they save.
 PARALLEL_MIN_POINTS = 200_000
+# The §7 steps cost ~10x more per point: chunks pay from this many points (SEE below).
+EXT_PARALLEL_MIN_POINTS = 20_000
 
 
 def _order(n: int, last: int | None = None, first: int | None = None) -> np.ndarray:
@@ -89,7 +90,7 @@ def power_root_sq(problem: SpeedProblem, b_from: float, b_high: float, seg: int)
     # t_k (v_i + v_j) = 2 d_k, so the row reads longitudinal·(v_i + v_j) <= power_rhs(2 d_k)
     rhs = problem.power_rhs_m2ps2(2 * problem.segment_length_m[seg])
     delta = problem.drag_share[seg]
-    return float(kern.power_root(b_from, b_high, 1 + delta, 1 - delta, rhs))
+    return float(kern.power_root(b_from, -1.0, b_high, 1 + delta, 1 - delta, 1 / (1 + delta), rhs)[0])
 
 
 def extension_steps(problem: SpeedProblem) -> tuple[Step, Step]:
@@ -119,43 +120,51 @@ def extension_steps(problem: SpeedProblem) -> tuple[Step, Step]:
 
 
 # --- compiled passes -----------------------------------------------------------------------
-def _ext_args(problem: SpeedProblem) -> dict[str, Any]:
-    """What the extension kernels take, from the same §7 rows as the reference steps (the
-    divisions turned into reciprocals and ratios once per problem)."""
-    delta = problem.drag_share
-    power_coeff = (problem.power_rhs_m2ps2(2 * problem.segment_length_m) if problem.has_power
-                   else np.zeros(len(delta)))
-    return {"one_plus": 1 + delta, "one_minus": 1 - delta, "inv_one_plus": 1 / (1 + delta),
-            "inv_one_minus": 1 / (1 - delta), "two_d": 2 * problem.segment_length_m,
-            "kappa_g": problem.curvature_per_m / (problem.grip * G_MPS2),
-            "df_w": problem.downforce_coeff_kg_per_m / (problem.mass_kg * G_MPS2),
-            "combined": problem.options.combined_grip, "power_coeff": power_coeff, "has_power": problem.has_power}
+Params = tuple  # the step parameters of apexdp_opt._kernels (one tuple type for every mode)
 
 
-def _linear_pass(sequential: Callable[..., None], chunked: Callable[..., None], bound_sq: np.ndarray,
-                 rhs: np.ndarray, closed: bool, parts: int | None) -> np.ndarray:
-    """Run one compiled linear pass into a numpy-allocated output: in `parts` chunks in parallel
-    (default: one per numba thread from PARALLEL_MIN_POINTS up), else sequentially."""
+def _linear_params(rhs: np.ndarray) -> Params:
+    """Kernel parameters of the linear step b + rhs_k (rhs = 2 beta d or 2 alpha d) [m²/s²]."""
+    c = np.ascontiguousarray(rhs, dtype=float)
+    return (c, c, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, False, False)
+
+
+def _ext_params(problem: SpeedProblem, accel_mps2: float) -> Params:
+    """Kernel parameters of the §7 steps: the geometry and the scalars of SpeedProblem's rows;
+    `accel_mps2`: beta (braking) or alpha (driving)."""
+    power_w = problem.options.power_w or 0.0  # read only when has_power
+    return (np.ascontiguousarray(problem.segment_length_m), np.ascontiguousarray(problem.curvature_per_m),
+            float(problem.options.drag_coeff_kg_per_m), float(problem.mass_kg), float(problem.grip * G_MPS2),
+            float(problem.downforce_coeff_kg_per_m / (problem.mass_kg * G_MPS2)), float(2 * power_w),
+            float(accel_mps2), bool(problem.options.combined_grip), bool(problem.has_power))
+
+
+def _parts(n: int, parts: int | None, min_points: int) -> int:
+    """Chunks for a pass of n points: `parts`, else one per numba thread from `min_points` up."""
+    return parts if parts is not None else (numba.get_num_threads() if n >= min_points else 1)
+
+
+def _pass(mode: int, params: Params, bound_sq: np.ndarray, closed: bool, backward: bool, parts: int) -> np.ndarray:
+    """One compiled pass into a numpy-allocated output (see apexdp_opt._kernels.pass_into)."""
     bnd = np.ascontiguousarray(bound_sq, dtype=float)
     out = np.empty_like(bnd)
-    k = parts if parts is not None else (numba.get_num_threads() if len(bnd) >= PARALLEL_MIN_POINTS else 1)
-    if k > 1:
-        chunked(bnd, np.ascontiguousarray(rhs, dtype=float), closed, out, k)
-    else:
-        sequential(bnd, np.ascontiguousarray(rhs, dtype=float), closed, out)
+    if not kern.pass_into(mode, params, bnd, closed, backward, parts, out):
+        raise SolverError("closed-lap pass did not settle (a NaN in its input?)")
     return out
 
 
 def backward_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool, parts: int | None = None) -> np.ndarray:
     """Compiled backward pass of the linear model: B_i = min(U_i, B_{i+1} + 2 beta d_i); on large
-    lines in chunks in parallel (bitwise the same result)."""
-    return _linear_pass(kern.backward_linear_into, kern.backward_linear_chunked, upper_sq, braking_rhs, closed, parts)
+    lines in `parts` chunks in parallel (bitwise the same result)."""
+    return _pass(kern.LINEAR, _linear_params(braking_rhs), upper_sq, closed, True,
+                 _parts(len(upper_sq), parts, PARALLEL_MIN_POINTS))
 
 
 def forward_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: bool, parts: int | None = None) -> np.ndarray:
     """Compiled forward pass of the linear model: F_{i+1} = min(B_{i+1}, F_i + 2 alpha d_i); on
-    large lines in chunks in parallel (bitwise the same result)."""
-    return _linear_pass(kern.forward_linear_into, kern.forward_linear_chunked, bound_sq, accel_rhs, closed, parts)
+    large lines in `parts` chunks in parallel (bitwise the same result)."""
+    return _pass(kern.LINEAR, _linear_params(accel_rhs), bound_sq, closed, False,
+                 _parts(len(bound_sq), parts, PARALLEL_MIN_POINTS))
 
 
 def limiting_indices(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:
@@ -165,43 +174,36 @@ def limiting_indices(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool
                                 np.ascontiguousarray(braking_rhs, dtype=float), closed)
 
 
-def backward_profile_sq(problem: SpeedProblem, ext: dict[str, Any] | None = None,
-                        upper: np.ndarray | None = None) -> np.ndarray:
-    """B: the backward (braking) pass on the problem's bounds U (`ext`: `_ext_args`, `upper`: U,
-    when the caller has them)."""
+def backward_profile_sq(problem: SpeedProblem, upper: np.ndarray | None = None, parts: int | None = None) -> np.ndarray:
+    """B: the backward (braking) pass on the problem's bounds U (`upper`, when the caller has it);
+    the §7 steps in chunks from EXT_PARALLEL_MIN_POINTS up (or `parts`)."""
     upper = problem.upper_bound_sq() if upper is None else upper
     if problem.has_extensions:
-        e = _ext_args(problem) if ext is None else ext
-        out = np.empty_like(upper)
-        kern.backward_ext_into(upper, e["inv_one_minus"], e["one_plus"], e["two_d"], e["kappa_g"], e["df_w"],
-                               e["combined"], problem.braking_decel_mps2, problem.closed, out)
-        return out
-    return backward_sq(upper, problem.braking_rhs_m2ps2, problem.closed)
+        return _pass(kern.BRAKE, _ext_params(problem, problem.braking_decel_mps2), upper, problem.closed, True,
+                     _parts(len(upper), parts, EXT_PARALLEL_MIN_POINTS))
+    return backward_sq(upper, problem.braking_rhs_m2ps2, problem.closed, parts)
 
 
-def forward_profile_sq(problem: SpeedProblem, backward_sq_profile: np.ndarray,
-                       ext: dict[str, Any] | None = None) -> np.ndarray:
+def forward_profile_sq(problem: SpeedProblem, backward_sq_profile: np.ndarray, parts: int | None = None) -> np.ndarray:
     """The forward (driving) pass on a backward profile; the identity without accel limits.
     Raises SolverError when a closed lap does not settle in MAX_LAPS laps."""
     if not problem.options.accel_limited:
         return backward_sq_profile
     if problem.has_extensions:
-        e = _ext_args(problem) if ext is None else ext
-        f = np.empty_like(backward_sq_profile)
-        laps = kern.forward_ext_into(backward_sq_profile, e["inv_one_plus"], e["one_plus"], e["one_minus"],
-                                     e["two_d"], e["kappa_g"], e["df_w"], e["combined"], e["power_coeff"],
-                                     e["has_power"], problem.accel_mps2, problem.closed, MAX_LAPS, f)
+        bnd = np.ascontiguousarray(backward_sq_profile, dtype=float)
+        f = np.empty_like(bnd)
+        laps = kern.forward_laps_into(_ext_params(problem, problem.accel_mps2), bnd, problem.closed, MAX_LAPS,
+                                      _parts(len(bnd), parts, EXT_PARALLEL_MIN_POINTS), f)
         if laps > MAX_LAPS:
             raise SolverError(f"closed-lap forward pass did not settle in {MAX_LAPS} laps")
         return f
-    return forward_sq(backward_sq_profile, problem.accel_rhs_m2ps2, problem.closed)
+    return forward_sq(backward_sq_profile, problem.accel_rhs_m2ps2, problem.closed, parts)
 
 
-def greatest_profile_sq(problem: SpeedProblem) -> np.ndarray:
+def greatest_profile_sq(problem: SpeedProblem, parts: int | None = None) -> np.ndarray:
     """The forward-backward profile: the greatest feasible one on the linear model (MODEL.md §5);
     with combined grip, drag or power feasible but possibly not optimal (MODEL.md §7)."""
-    ext = _ext_args(problem) if problem.has_extensions else None
-    return forward_profile_sq(problem, backward_profile_sq(problem, ext), ext)
+    return forward_profile_sq(problem, backward_profile_sq(problem, parts=parts), parts)
 
 
 def safe_target_mps(problem: SpeedProblem) -> np.ndarray:
@@ -214,11 +216,10 @@ def solve_dp(problem: SpeedProblem, kind: Kind = "time") -> SpeedProfile:
     """DP answer to P_max or P_time; also the limiting corner j* of point 0 and the braking
     distance to it (extras)."""
     t0 = time.perf_counter()
-    ext = _ext_args(problem) if problem.has_extensions else None
     upper = problem.upper_bound_sq()
-    backward = backward_profile_sq(problem, ext, upper)
+    backward = backward_profile_sq(problem, upper)
     try:
-        b = forward_profile_sq(problem, backward, ext)
+        b = forward_profile_sq(problem, backward)
     except SolverError as exc:
         return SpeedProfile.of(problem, "dp", kind, "failed", str(exc), solve_time_s=time.perf_counter() - t0,
                                solver_status="not settled")

@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from apexdp_opt import SpeedOptions, Track, build_problem, solve
 from apexdp_opt import _kernels as kern
 from apexdp_opt.cli import main
-from apexdp_opt.dp import (backward_loop_sq, backward_profile_sq, extension_steps, forward_loop_sq,
-                           greatest_profile_sq, power_root_sq)
+from apexdp_opt.dp import (_ext_params, backward_loop_sq, backward_profile_sq, extension_steps, forward_loop_sq,
+                           forward_profile_sq, greatest_profile_sq, power_root_sq)
 from apexdp_opt.formulations.common import SPEED_UNIT_MPS, convex_verdict
 from apexdp_opt.formulations.nlp import formulate
 from conftest import car, racing_lines
@@ -101,15 +101,11 @@ def test_without_extensions_the_section7_steps_reduce_to_section5_bitwise(assets
         for track in assets.tracks:
             p = build_problem(config, track, SpeedOptions(accel_limited=True))
             upper = p.upper_bound_sq()
-            one = np.ones(len(p.segment_length_m))
             ext_back = np.empty_like(upper)
-            kern.backward_ext_into(upper, one, one, 2 * p.segment_length_m, p.curvature_per_m, 0.0, False,
-                                   p.braking_decel_mps2, p.closed, ext_back)
+            kern.pass_into(kern.BRAKE, _ext_params(p, p.braking_decel_mps2), upper, p.closed, True, 1, ext_back)
             np.testing.assert_array_equal(ext_back, backward_profile_sq(p))
-            zero = np.zeros(len(one))
             ext_fwd = np.empty_like(upper)
-            kern.forward_ext_into(ext_back, one, one, one, 2 * p.segment_length_m, p.curvature_per_m, 0.0, False,
-                                  zero, False, p.accel_mps2, p.closed, 5, ext_fwd)
+            kern.forward_laps_into(_ext_params(p, p.accel_mps2), ext_back, p.closed, 5, 1, ext_fwd)
             np.testing.assert_array_equal(ext_fwd, greatest_profile_sq(p))
 
 
@@ -148,6 +144,23 @@ def test_compiled_extension_passes_equal_the_reference_loops(p):
     np.testing.assert_array_equal(backward_profile_sq(p), b_ref)  # the same arithmetic: bitwise
     f_ref = forward_loop_sq(b_ref, drive, p.closed)
     np.testing.assert_array_equal(greatest_profile_sq(p), f_ref)
+
+
+@given(st.floats(1e-150, 1e150))
+def test_square_root_of_a_rounded_square_is_exact(v):
+    """The forward kernel carries v_j from the power root instead of taking sqrt(v_j²) again:
+    the same number in binary floating point (round to nearest)."""
+    assert math.sqrt(v * v) == v
+
+
+@settings(max_examples=150, deadline=None)
+@given(lap_problems(), st.integers(2, 5))
+def test_chunked_extension_passes_equal_the_sequential_ones_bitwise(p, parts):
+    """Chunks run from their own bounds, then fixed up until they meet the incoming chain (round
+    the loop on a closed lap): the sequential values, with combined grip's non-monotone steps too."""
+    b = backward_profile_sq(p, parts=1)
+    np.testing.assert_array_equal(backward_profile_sq(p, parts=parts), b)
+    np.testing.assert_array_equal(forward_profile_sq(p, b, parts=parts), forward_profile_sq(p, b, parts=1))
 
 
 def test_certified_needs_a_tight_relaxation_and_says_lower_bound_otherwise(assets):

@@ -196,6 +196,7 @@ def test_viewer_in_a_real_window(x_display, tmp_path):
     seen = json.loads(run.stdout.strip().splitlines()[-1])
     (wx, wy), (ww, wh) = seen["window_origin_px"], seen["window_px"]
     assert wx >= 0 and wy >= 0 and wx + ww <= 1366 and wy + wh <= 768
+    assert [round(v) for v in seen["figure_px"]] == seen["canvas_px"]  # the canvas shows the whole figure
     assert seen["playing"] and seen["time_s"] > 0  # the click went through Tk to the widget and the timer ran
     with Image.open(shot) as im:
         assert im.size == (1366, 768)

@@ -22,14 +22,29 @@ def pump(seconds: float) -> None:
         plt.pause(0.05)
 
 
+def settle(fig, widget, timeout_s: float = 60.0) -> None:
+    """Pump events until the canvas is mapped, shows the whole figure (Tk scales the figure to
+    the screen's dpi and reports the new widget size late) and has stopped moving."""
+    end, last = time.monotonic() + timeout_s, None
+    while time.monotonic() < end:
+        pump(0.25)
+        widget.update_idletasks()
+        now = (widget.winfo_ismapped(), widget.winfo_rootx(), widget.winfo_rooty(), widget.winfo_width(),
+               widget.winfo_height(), round(fig.bbox.width), round(fig.bbox.height))
+        if now[0] and now[3:5] == now[5:7] and now == last:
+            return
+        last = now
+    raise SystemExit(f"the viewer window did not settle in {timeout_s} s: {last}")
+
+
 def main(screenshot: str) -> None:
     fig = plt.figure(figsize=FIGSIZE_IN, dpi=DPI)
     state = ViewerState(load_assets(None), car="Porsche", track="Cherry", speed_kmh=90.0)
     window = ViewerWindow(state, fig)
     plt.show(block=False)
-    pump(1.5)
     tk_window = fig.canvas.manager.window
     widget = fig.canvas.get_tk_widget()
+    settle(fig, widget)
     x0, y0 = widget.winfo_rootx(), widget.winfo_rooty()
     height = widget.winfo_height()
     # the play button's centre in screen pixels (matplotlib's y runs up, X's down)
@@ -45,6 +60,7 @@ def main(screenshot: str) -> None:
     print(json.dumps({"window_px": [tk_window.winfo_width(), tk_window.winfo_height()],
                       "window_origin_px": [tk_window.winfo_rootx(), tk_window.winfo_rooty()],
                       "canvas_origin_px": [x0, y0], "canvas_px": [widget.winfo_width(), height],
+                      "figure_px": [fig.bbox.width, fig.bbox.height],
                       "playing": playing_after_click, "time_s": time_after_click, "panels": panels}))
     plt.close(fig)
 
