@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import get_thread_id, njit, prange
+from numba import get_thread_id, njit, prange, types
 
 from .geometry import EPS
 
@@ -85,12 +85,21 @@ def power_root(b_from: float, v_from: float, b_high: float, one_plus: float, one
 # out_i = min(bnd_i, step(out_known)), `known` the point visited before it. The step's parameters
 # travel as one tuple type for every mode (built by apexdp_opt.dp):
 #   (c, kappa, drag_kg_per_m, mass_kg, mu_g, df_w, two_power_w, accel, combined, has_power)
-# LINEAR reads only c (= 2·beta·d or 2·alpha·d). BRAKE and DRIVE read c as the segment lengths d
-# and derive each segment's §7 coefficients in the loop, off the loop-carried chain, with the
-# operations of SpeedProblem (drag_share, power_rhs_m2ps2, lateral_load_ratio) and of
-# dp.extension_steps, so kernels and reference loops agree bitwise. Arrays of those coefficients
-# cost more to build with numpy (8 ns/pt each pass on Monza 1e5) than the divisions here.
+# c holds the segment lengths d [m] (or, for LINEAR, a given rhs with accel = 1/2). LINEAR adds
+# 2·accel·d (= 2 beta d or 2 alpha d, the rows of §3 and §5 to the bit). BRAKE and DRIVE derive
+# each segment's §7 coefficients in the loop, off the loop-carried chain, with the operations of
+# SpeedProblem (drag_share, power_rhs_m2ps2, lateral_load_ratio) and dp.extension_steps, so
+# kernels and reference loops agree bitwise. Arrays of those coefficients cost more to build with
+# numpy (8 ns/pt each pass on Monza 1e5) than the divisions here.
 LINEAR, BRAKE, DRIVE = 0, 1, 2
+# The internal passes are compiled for these types only (numba would otherwise compile one copy
+# per literal argument and per read-only flag: 14.8 s of first-call compiling on a fresh clone,
+# 6.6 s with these, measured).
+_F8 = types.float64
+_BOOL, _INT = types.boolean, types.int64
+_ARRAY = types.Array(_F8, 1, "C")
+PARAMS = types.Tuple((types.Array(_F8, 1, "C", readonly=True), types.Array(_F8, 1, "C", readonly=True),
+                      _F8, _F8, _F8, _F8, _F8, _F8, _BOOL, _BOOL))
 
 
 # numba inlines the step and the loops into one copy per mode (the mode a constant there): one
@@ -101,7 +110,7 @@ def _step(mode: int, b: float, v: float, seg: int, known: int, params: tuple) ->
     (its near end), and its square root when the power root made it (else -1); v: sqrt(b) or -1."""
     c, kappa, drag, mass, mu_g, df_w, two_power, accel, combined, has_power = params
     if mode == LINEAR:
-        return b + c[seg], -1.0
+        return b + 2 * accel * c[seg], -1.0
     delta = drag * c[seg] / mass
     two_d = 2 * c[seg]
     a = _ellipse(accel, b, kappa[known] / mu_g, df_w, combined)
@@ -152,7 +161,7 @@ def _fix_mode(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int,
     return True
 
 
-@njit(cache=True)
+@njit(types.void(_INT, PARAMS, _ARRAY, _INT, _INT, _INT, _INT, _ARRAY), cache=True)
 def _run(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, p0: int, p1: int,
          out: np.ndarray) -> None:
     """Positions p0 + 1 .. p1 - 1 from the value stored at position p0."""
@@ -164,7 +173,7 @@ def _run(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, p0: 
         _run_mode(DRIVE, params, bnd, origin, dirn, p0, p1, out)
 
 
-@njit(cache=True)
+@njit(_BOOL(_INT, PARAMS, _ARRAY, _INT, _INT, _INT, _INT, _ARRAY), cache=True)
 def _fix(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, p0: int, p1: int,
          out: np.ndarray) -> bool:
     """Redo positions p0 .. p1 - 1 from the value at p0 - 1 until one comes out as stored (every
@@ -177,7 +186,7 @@ def _fix(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, p0: 
     return _fix_mode(DRIVE, params, bnd, origin, dirn, p0, p1, out)
 
 
-@njit(cache=True)
+@njit(types.void(_INT, PARAMS, _ARRAY, _BOOL, _INT, _ARRAY), cache=True)
 def _sequential(mode: int, params: tuple, bnd: np.ndarray, closed: bool, dirn: int, out: np.ndarray) -> None:
     """One pass in one chain: from the end of an open line, or round a closed lap from argmin bnd
     (every step gives at least what it starts from, so the lowest bound is its own value)."""
@@ -245,7 +254,7 @@ def _boundaries(a: np.ndarray, origin: int, dirn: int, parts: int) -> np.ndarray
     return starts
 
 
-@njit(parallel=True, cache=True)
+@njit(_BOOL(_INT, PARAMS, _ARRAY, _INT, _INT, _BOOL, _INT, _ARRAY), parallel=True, cache=True)
 def _chunked(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, pinned: bool, parts: int,
              out: np.ndarray) -> bool:
     """Positions 1 .. n-1 from the value stored at `origin` (pinned), or round a closed lap from
@@ -351,28 +360,24 @@ def batch_linear_into(kappa: np.ndarray, shift: np.ndarray, rhs: np.ndarray, cap
     (SpeedProblem.limit_sq, term for term: rhs / (kappa - shift) at cornering points, else the cap,
     then start_sq >= 0 folded into U_0), the backward and forward passes (alpha < 0: no forward
     pass), speeds, lap time (summed in order), the limiting point j* (first B_i >= U_i) with U_j*
-    and the squared start speed. `scratch`: (threads, 4, n) work space."""
+    and the squared start speed. `scratch`: (threads, 3, n) work space; kappa and d read-only."""
     p_count, n, m = shift.shape[0], kappa.shape[0], d.shape[0]
     for p in prange(p_count):
         work = scratch[get_thread_id()]
-        u, back, f, c = work[0], work[1], work[2], work[3, :m]
+        u, back, f = work[0], work[1], work[2]
         for i in range(n):
             coeff = kappa[i] - shift[p]
             v = rhs[p] / coeff if (kappa[i] > EPS and coeff > EPS) else cap_sq[p]
             u[i] = v if v < cap_sq[p] else cap_sq[p]
         if start_sq[p] >= 0 and start_sq[p] < u[0]:
             u[0] = start_sq[p]
-        for k in range(m):
-            c[k] = 2.0 * beta[p] * d[k]
-        _sequential(LINEAR, (c, c, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, False, False), u, closed, -1, back)
+        _sequential(LINEAR, (d, kappa, 0.0, 1.0, 1.0, 0.0, 0.0, beta[p], False, False), u, closed, -1, back)
         j = 0
         while j < n - 1 and back[j] < u[j]:
             j += 1
         limiter[p], limiter_upper[p] = j, u[j]
         if alpha[p] >= 0:
-            for k in range(m):
-                c[k] = 2.0 * alpha[p] * d[k]
-            _sequential(LINEAR, (c, c, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, False, False), back, closed, 1, f)
+            _sequential(LINEAR, (d, kappa, 0.0, 1.0, 1.0, 0.0, 0.0, alpha[p], False, False), back, closed, 1, f)
         else:
             f = back
         first_sq[p] = f[0]

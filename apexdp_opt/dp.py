@@ -123,17 +123,25 @@ def extension_steps(problem: SpeedProblem) -> tuple[Step, Step]:
 Params = tuple  # the step parameters of apexdp_opt._kernels (one tuple type for every mode)
 
 
+def _read_only(a: np.ndarray) -> np.ndarray:
+    """A contiguous float view that the kernels' parameter type accepts (no copy when it can)."""
+    view = np.ascontiguousarray(a, dtype=float).view()
+    view.flags.writeable = False
+    return view
+
+
 def _linear_params(rhs: np.ndarray) -> Params:
-    """Kernel parameters of the linear step b + rhs_k (rhs = 2 beta d or 2 alpha d) [m²/s²]."""
-    c = np.ascontiguousarray(rhs, dtype=float)
-    return (c, c, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, False, False)
+    """Kernel parameters of the linear step b + rhs_k (rhs = 2 beta d or 2 alpha d) [m²/s²]:
+    the step adds 2·accel·c_k, and 2·(1/2)·rhs_k = rhs_k exactly."""
+    c = _read_only(rhs)
+    return (c, c, 0.0, 1.0, 1.0, 0.0, 0.0, 0.5, False, False)
 
 
 def _ext_params(problem: SpeedProblem, accel_mps2: float) -> Params:
     """Kernel parameters of the §7 steps: the geometry and the scalars of SpeedProblem's rows;
     `accel_mps2`: beta (braking) or alpha (driving)."""
     power_w = problem.options.power_w or 0.0  # read only when has_power
-    return (np.ascontiguousarray(problem.segment_length_m), np.ascontiguousarray(problem.curvature_per_m),
+    return (_read_only(problem.segment_length_m), _read_only(problem.curvature_per_m),
             float(problem.options.drag_coeff_kg_per_m), float(problem.mass_kg), float(problem.grip * G_MPS2),
             float(problem.downforce_coeff_kg_per_m / (problem.mass_kg * G_MPS2)), float(2 * power_w),
             float(accel_mps2), bool(problem.options.combined_grip), bool(problem.has_power))
@@ -146,7 +154,7 @@ def _parts(n: int, parts: int | None, min_points: int) -> int:
 
 def _pass(mode: int, params: Params, bound_sq: np.ndarray, closed: bool, backward: bool, parts: int) -> np.ndarray:
     """One compiled pass into a numpy-allocated output (see apexdp_opt._kernels.pass_into)."""
-    bnd = np.ascontiguousarray(bound_sq, dtype=float)
+    bnd = np.require(bound_sq, float, ["C", "W"])
     out = np.empty_like(bnd)
     if not kern.pass_into(mode, params, bnd, closed, backward, parts, out):
         raise SolverError("closed-lap pass did not settle (a NaN in its input?)")
@@ -190,7 +198,7 @@ def forward_profile_sq(problem: SpeedProblem, backward_sq_profile: np.ndarray, p
     if not problem.options.accel_limited:
         return backward_sq_profile
     if problem.has_extensions:
-        bnd = np.ascontiguousarray(backward_sq_profile, dtype=float)
+        bnd = np.require(backward_sq_profile, float, ["C", "W"])
         f = np.empty_like(bnd)
         laps = kern.forward_laps_into(_ext_params(problem, problem.accel_mps2), bnd, problem.closed, MAX_LAPS,
                                       _parts(len(bnd), parts, EXT_PARALLEL_MIN_POINTS), f)
@@ -269,13 +277,13 @@ def solve_dp_batch(problems: Sequence[SpeedProblem], kind: Kind = "time") -> lis
         count, n = len(linear), first.n
         speed, lap, limiter = np.empty((count, n)), np.empty(count), np.empty(count, dtype=np.int64)
         limiter_upper, first_sq = np.empty(count), np.empty(count)
-        scratch = np.empty((numba.get_num_threads(), 4, n))  # one work space per thread (get_thread_id)
+        scratch = np.empty((numba.get_num_threads(), 3, n))  # one work space per thread (get_thread_id)
         kern.batch_linear_into(
-            np.ascontiguousarray(first.curvature_per_m), column(lambda p: p.downforce_relief_per_m),
+            _read_only(first.curvature_per_m), column(lambda p: p.downforce_relief_per_m),
             column(lambda p: p.lateral_rhs_mps2), column(lambda p: p.speed_cap_mps ** 2),
             column(lambda p: -1.0 if p.start_bound_sq is None else p.start_bound_sq),
             column(lambda p: p.braking_decel_mps2), column(lambda p: p.accel_mps2 if p.options.accel_limited else -1.0),
-            np.ascontiguousarray(first.segment_length_m), first.closed, scratch, speed, lap, limiter, limiter_upper,
+            _read_only(first.segment_length_m), first.closed, scratch, speed, lap, limiter, limiter_upper,
             first_sq)
         each = (time.perf_counter() - t0) / len(linear)
         for k, p in enumerate(linear):
