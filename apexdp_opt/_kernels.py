@@ -31,6 +31,16 @@ def _argmin(a: np.ndarray) -> int:
     return k
 
 
+@njit(cache=True, error_model="numpy")
+def limit_sq_into(kappa: np.ndarray, shift: float, rhs: float, cap_sq: float, out: np.ndarray) -> None:
+    """out_i = L_i² (SpeedProblem.limit_sq): rhs / (kappa_i - shift) where kappa_i > EPS and the
+    difference > EPS, else cap_sq; never above cap_sq. One pass (numpy took eight)."""
+    for i in range(kappa.shape[0]):
+        coeff = kappa[i] - shift
+        v = rhs / coeff if (kappa[i] > EPS and coeff > EPS) else cap_sq
+        out[i] = v if v < cap_sq else cap_sq
+
+
 # --- MODEL.md §7 steps (see apexdp_opt.dp.extension_steps) -----------------------------------
 @njit(cache=True)
 def _ellipse(limit: float, b: float, kappa_g: float, df_w: float, combined: bool) -> float:
@@ -357,18 +367,14 @@ def batch_linear_into(kappa: np.ndarray, shift: np.ndarray, rhs: np.ndarray, cap
                       scratch: np.ndarray, speed: np.ndarray, lap: np.ndarray, limiter: np.ndarray,
                       limiter_upper: np.ndarray, first_sq: np.ndarray) -> None:
     """Many configurations on one geometry, one per thread, everything fused: the bounds U
-    (SpeedProblem.limit_sq, term for term: rhs / (kappa - shift) at cornering points, else the cap,
-    then start_sq >= 0 folded into U_0), the backward and forward passes (alpha < 0: no forward
+    (limit_sq_into, then start_sq >= 0 folded into U_0), the backward and forward passes (alpha < 0: no forward
     pass), speeds, lap time (summed in order), the limiting point j* (first B_i >= U_i) with U_j*
     and the squared start speed. `scratch`: (threads, 3, n) work space; kappa and d read-only."""
     p_count, n, m = shift.shape[0], kappa.shape[0], d.shape[0]
     for p in prange(p_count):
         work = scratch[get_thread_id()]
         u, back, f = work[0], work[1], work[2]
-        for i in range(n):
-            coeff = kappa[i] - shift[p]
-            v = rhs[p] / coeff if (kappa[i] > EPS and coeff > EPS) else cap_sq[p]
-            u[i] = v if v < cap_sq[p] else cap_sq[p]
+        limit_sq_into(kappa, shift[p], rhs[p], cap_sq[p], u)
         if start_sq[p] >= 0 and start_sq[p] < u[0]:
             u[0] = start_sq[p]
         _sequential(LINEAR, (d, kappa, 0.0, 1.0, 1.0, 0.0, 0.0, beta[p], False, False), u, closed, -1, back)

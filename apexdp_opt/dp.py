@@ -23,9 +23,9 @@ Step = Callable[[float, int], float]
 MAX_LAPS = 200
 # From this many points the linear passes run in chunks on every numba thread (NUMBA_NUM_THREADS);
 # below it the threads' start-up costs more than they save.
-PARALLEL_MIN_POINTS = 200_000
+PARALLEL_MIN_POINTS = 20_000
 # The §7 steps cost ~10x more per point: chunks pay from this many points (SEE below).
-EXT_PARALLEL_MIN_POINTS = 20_000
+EXT_PARALLEL_MIN_POINTS = 2_000
 
 
 def _order(n: int, last: int | None = None, first: int | None = None) -> np.ndarray:

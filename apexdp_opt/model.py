@@ -350,13 +350,15 @@ class SpeedProblem:
         return 2 * self.segment_length_m[seg] / (v_from + v_to)
 
     def limit_sq(self) -> np.ndarray:
-        """L_i² [m²/s²]: mu g / (kappa_i - mu C/m) at cornering points, else V_cap²; never above
-        V_cap² (the convex box 0 <= b <= V_cap² bounds every point, so L is capped the same way)."""
-        coeff = self.lateral_coeff_per_m
-        corner = (self.curvature_per_m > EPS) & (coeff > EPS)
-        cap_sq = self.speed_cap_mps ** 2
-        u = np.where(corner, self.lateral_rhs_mps2 / np.where(corner, coeff, 1.0), cap_sq)
-        return np.minimum(u, cap_sq, out=u)
+        """L_i² [m²/s²]: mu g / (kappa_i - mu C/m) at cornering points (kappa_i > EPS and
+        kappa_i - mu C/m > EPS), else V_cap²; never above V_cap² (the convex box 0 <= b <= V_cap²
+        bounds every point, so L is capped the same way)."""
+        from ._kernels import limit_sq_into  # compiled: one pass instead of numpy's eight
+
+        u = np.empty(self.n)
+        limit_sq_into(self.curvature_per_m, self.downforce_relief_per_m, self.lateral_rhs_mps2,
+                      self.speed_cap_mps ** 2, u)
+        return u
 
     def local_limit_mps(self) -> np.ndarray:
         """L_i [m/s]: the local speed limit, sqrt of `limit_sq`."""
