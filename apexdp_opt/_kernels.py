@@ -43,17 +43,16 @@ def limit_sq_into(kappa: np.ndarray, shift: float, rhs: float, cap_sq: float, ou
 
 # --- MODEL.md §7 steps (see apexdp_opt.dp.extension_steps) -----------------------------------
 @njit(cache=True)
-def _ellipse(limit: float, b: float, kappa_g: float, df_w: float, combined: bool) -> float:
+def _ellipse_share(b: float, kappa_g: float, df_w: float, combined: bool) -> float:
+    """SpeedProblem.ellipse_share: sqrt((1 + (w - k) b)(1 + (w + k) b)), w = df_w, k = kappa_g."""
     if not combined:
-        return limit
-    s = 1 + df_w * b
-    r = kappa_g * b
-    return limit * math.sqrt(max(0.0, s * s - r * r))
+        return 1.0
+    return math.sqrt(max(0.0, (1 + (df_w - kappa_g) * b) * (1 + (df_w + kappa_g) * b)))
 
 
 @njit(cache=True)
 def power_root(b_from: float, v_from: float, b_high: float, one_plus: float, one_minus: float,
-               inv_one_plus: float, rhs: float) -> tuple[float, float]:
+               rhs: float) -> tuple[float, float]:
     """(b_j, v_j): the largest b_j <= b_high meeting the power row from b_i = b_from (see
     dp.power_root_sq), and sqrt(b_j) when it came out of the root, else -1. v_from: sqrt(b_from)
     when the chain has it (sqrt(fl(v·v)) = v in binary floating point), else -1."""
@@ -64,15 +63,18 @@ def power_root(b_from: float, v_from: float, b_high: float, one_plus: float, one
         return b_high, -1.0
     if v_from < 0:
         v_from = math.sqrt(b_from)
-    # A closer start from above: for v >= v_i the row's left side is at least
-    # (v²(1+delta) - b_i(1-delta))·2 v_i, whose root v_hat is therefore >= the root. Newton from
-    # v_hat takes 1-2 steps on a short segment instead of 4-6 from v_high. Compared by its square,
-    # so that sqrt(b_high) is only taken when v_hat does not apply.
+    # Start from above: one Newton step from v_i. The row's left side is convex in v_j >= 0, so
+    # its tangent at v_i lies below it and the tangent's root is >= the root; from there Newton
+    # descends monotonically (1-2 steps on a short segment; 4-6 from v_high). The step needs only
+    # v_i, so it runs beside the driving row's ellipse; compared by its square, so that
+    # sqrt(b_high) is only taken when it does not apply.
     v = -1.0
     if v_from > 0:
-        v_hat = math.sqrt((rhs / (2 * v_from) + b_from * one_minus) * inv_one_plus)
-        if v_from <= v_hat and v_hat * v_hat < b_high:
-            v = v_hat
+        longitudinal = b_from * (one_plus - one_minus)
+        slope = 4 * v_from * one_plus * v_from + longitudinal
+        v_start = v_from - (longitudinal * (2 * v_from) - rhs) / slope
+        if v_start * v_start < b_high:
+            v = v_start
     if v < 0:
         v = math.sqrt(b_high)
     for _ in range(NEWTON_ITERATIONS):
@@ -123,13 +125,14 @@ def _step(mode: int, b: float, v: float, seg: int, known: int, params: tuple) ->
         return b + 2 * accel * c[seg], -1.0
     delta = drag * c[seg] / mass
     two_d = 2 * c[seg]
-    a = _ellipse(accel, b, kappa[known] / mu_g, df_w, combined)
+    share = _ellipse_share(b, kappa[known] / mu_g, df_w, combined)
     if mode == BRAKE:
-        return (b * (1 + delta) + two_d * a) * (1 / (1 - delta)), -1.0
+        inv_one_minus = 1 / (1 - delta)
+        return b * ((1 + delta) * inv_one_minus) + (two_d * accel * inv_one_minus) * share, -1.0
     inv_one_plus = 1 / (1 + delta)
-    b_next = max(0.0, (b * (1 - delta) + two_d * a) * inv_one_plus)
+    b_next = max(0.0, b * ((1 - delta) * inv_one_plus) + (two_d * accel * inv_one_plus) * share)
     if has_power:
-        return power_root(b, v, b_next, 1 + delta, 1 - delta, inv_one_plus, two_power * two_d / mass)
+        return power_root(b, v, b_next, 1 + delta, 1 - delta, two_power * two_d / mass)
     return b_next, -1.0
 
 

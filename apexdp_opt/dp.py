@@ -90,7 +90,7 @@ def power_root_sq(problem: SpeedProblem, b_from: float, b_high: float, seg: int)
     # t_k (v_i + v_j) = 2 d_k, so the row reads longitudinal·(v_i + v_j) <= power_rhs(2 d_k)
     rhs = problem.power_rhs_m2ps2(2 * problem.segment_length_m[seg])
     delta = problem.drag_share[seg]
-    return float(kern.power_root(b_from, -1.0, b_high, 1 + delta, 1 - delta, 1 / (1 + delta), rhs)[0])
+    return float(kern.power_root(b_from, -1.0, b_high, 1 + delta, 1 - delta, rhs)[0])
 
 
 def extension_steps(problem: SpeedProblem) -> tuple[Step, Step]:
@@ -99,21 +99,22 @@ def extension_steps(problem: SpeedProblem) -> tuple[Step, Step]:
     Braking on segment k (i -> j), b_j known: the braking row  longitudinal(b_i, b_j) >=
     -2 d_k a_brake(b_j)  is linear in b_i, so the largest b_i is explicit. Driving, b_i known: the
     driving row  longitudinal <= 2 d_k a_drive(b_i)  gives b_j explicitly, then the power row, when
-    present, lowers it to its root. a_brake, a_drive: `ellipse_accel_mps2` (MODEL.md §7)."""
-    one_plus, one_minus = 1 + problem.drag_share, 1 - problem.drag_share
-    # divide by 1 ± delta as a multiplication by its reciprocal: the kernels' arithmetic, exactly
-    inv_one_plus, inv_one_minus = 1 / one_plus, 1 / one_minus
+    present, lowers it to its root. The tyre's share of its limit: `ellipse_share` (MODEL.md §7).
+    Both explicit steps are written  b·keep + gain·share  with the per-segment ratios keep, gain
+    taken once (dividing by 1 ± delta as a multiplication by its reciprocal): the kernels'
+    arithmetic, exactly, and a chain of one square root, one multiply and one add per point."""
+    delta = problem.drag_share
+    inv_one_plus, inv_one_minus = 1 / (1 + delta), 1 / (1 - delta)
     two_d, kappa = 2 * problem.segment_length_m, problem.curvature_per_m
     i_of, j_of = problem.seg_from, problem.seg_to
-    beta, alpha = problem.braking_decel_mps2, problem.accel_mps2
+    keep_brake, gain_brake = (1 + delta) * inv_one_minus, two_d * problem.braking_decel_mps2 * inv_one_minus
+    keep_drive, gain_drive = (1 - delta) * inv_one_plus, two_d * problem.accel_mps2 * inv_one_plus
 
     def brake(b_next: float, seg: int) -> float:
-        a = float(problem.ellipse_accel_mps2(beta, b_next, kappa[j_of[seg]]))
-        return (b_next * one_plus[seg] + two_d[seg] * a) * inv_one_minus[seg]
+        return b_next * keep_brake[seg] + gain_brake[seg] * float(problem.ellipse_share(b_next, kappa[j_of[seg]]))
 
     def drive(b: float, seg: int) -> float:
-        a = float(problem.ellipse_accel_mps2(alpha, b, kappa[i_of[seg]]))
-        b_next = max(0.0, (b * one_minus[seg] + two_d[seg] * a) * inv_one_plus[seg])
+        b_next = max(0.0, b * keep_drive[seg] + gain_drive[seg] * float(problem.ellipse_share(b, kappa[i_of[seg]])))
         return power_root_sq(problem, b, b_next, seg) if problem.has_power else b_next
 
     return brake, drive

@@ -319,13 +319,16 @@ class SpeedProblem:
         """Y / (mu N): the lateral share of the friction ellipse (1 on the pure-lateral limit)."""
         return self.lateral_load_ratio(b, curvature_per_m) / self.normal_load_ratio(b)
 
-    def ellipse_accel_mps2(self, limit_mps2: float, b: Expr, curvature_per_m: Expr) -> Expr:
-        """|F| / m the tyre still has at squared speed b [m/s²] (MODEL.md §7): with combined grip
-        limit·sqrt((N/mg)² - (Y/(mu m g))²), the ellipse below solved for |F|; else the limit."""
+    def ellipse_share(self, b: Expr, curvature_per_m: Expr) -> Expr:
+        """|F| / (m·limit) the tyre still has at squared speed b [-] (MODEL.md §7): with combined
+        grip sqrt((N/mg)² - (Y/(mu m g))²), the ellipse below solved for |F|; else 1. Written as
+        sqrt((1 + (w - k) b)(1 + (w + k) b)), w = C/(m g), k = kappa/(mu g): the same number without
+        the cancellation of s² - r² near the ellipse's edge, and the order the compiled DP uses."""
         if not self.options.combined_grip:
-            return limit_mps2 + 0 * b
-        s, r = self.normal_load_ratio(b), self.lateral_load_ratio(b, curvature_per_m)
-        return limit_mps2 * np.sqrt(np.maximum(0.0, s * s - r * r))
+            return 1.0 + 0 * b
+        w = self.downforce_coeff_kg_per_m / (self.mass_kg * G_MPS2)
+        k = curvature_per_m / (self.grip * G_MPS2)
+        return np.sqrt(np.maximum(0.0, (1 + (w - k) * b) * (1 + (w + k) * b)))
 
     def ellipse_excess(self, accel_mps2: Expr, limit_mps2: float, b: Expr, curvature_per_m: Expr) -> Expr:
         """(a/limit)² + (Y/(mu m g))² - (N/mg)² <= 0: the friction ellipse ||((g/limit) F, Y/mu)|| <= N

@@ -146,6 +146,19 @@ def test_compiled_extension_passes_equal_the_reference_loops(p):
     np.testing.assert_array_equal(greatest_profile_sq(p), f_ref)
 
 
+@given(lap_problems(), st.floats(0.0, 1e4))
+def test_ellipse_share_is_the_friction_ellipse_solved_for_the_longitudinal_force(p, b):
+    """sqrt((1 + (w - k) b)(1 + (w + k) b)) against sqrt(s² - r²) with s = N/(m g), r = Y/(mu m g)."""
+    kappa = p.curvature_per_m
+    share = np.asarray(p.ellipse_share(b, kappa))
+    if not p.options.combined_grip:
+        assert np.all(share == 1.0)
+        return
+    s = 1 + p.downforce_coeff_kg_per_m * b / (p.mass_kg * 9.81)
+    r = p.mass_kg * kappa * b / (p.grip * p.mass_kg * 9.81)
+    np.testing.assert_allclose(share ** 2, np.maximum(0.0, s * s - r * r), rtol=1e-9, atol=1e-9 * s * s)
+
+
 @given(st.floats(1e-150, 1e150))
 def test_square_root_of_a_rounded_square_is_exact(v):
     """The forward kernel carries v_j from the power root instead of taking sqrt(v_j²) again:
