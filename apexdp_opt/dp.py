@@ -24,7 +24,7 @@ MAX_LAPS = 200
 # From this many points the linear passes run in chunks on every numba thread (NUMBA_NUM_THREADS);
 # below it the threads' start-up costs more than they save.
 PARALLEL_MIN_POINTS = 20_000
-# The §7 steps cost ~10x more per point: chunks pay from this many points (SEE below).
+# The §7 steps cost ~10x more per point: their chunks pay from this many points (measured 3e3-3e5).
 EXT_PARALLEL_MIN_POINTS = 2_000
 
 
