@@ -153,27 +153,34 @@ def _parts(n: int, parts: int | None, min_points: int) -> int:
     return parts if parts is not None else (numba.get_num_threads() if n >= min_points else 1)
 
 
-def _pass(mode: int, params: Params, bound_sq: np.ndarray, closed: bool, backward: bool, parts: int) -> np.ndarray:
-    """One compiled pass into a numpy-allocated output (see apexdp_opt._kernels.pass_into)."""
+def _pass(mode: int, params: Params, bound_sq: np.ndarray, closed: bool, backward: bool, parts: int,
+          out: np.ndarray | None = None) -> np.ndarray:
+    """One compiled pass into `out` or a numpy-allocated output (see apexdp_opt._kernels.pass_into)."""
     bnd = np.require(bound_sq, float, ["C", "W"])
-    out = np.empty_like(bnd)
+    if out is None:
+        out = np.empty_like(bnd)
+    elif out.shape != bnd.shape or out.dtype != np.float64 or not out.flags.c_contiguous or not out.flags.writeable:
+        raise ValueError(f"out must be a writable C-contiguous float64 array of shape {bnd.shape}")
     if not kern.pass_into(mode, params, bnd, closed, backward, parts, out):
         raise SolverError("closed-lap pass did not settle (a NaN in its input?)")
     return out
 
 
-def backward_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool, parts: int | None = None) -> np.ndarray:
+def backward_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool, parts: int | None = None,
+                out: np.ndarray | None = None) -> np.ndarray:
     """Compiled backward pass of the linear model: B_i = min(U_i, B_{i+1} + 2 beta d_i); on large
-    lines in `parts` chunks in parallel (bitwise the same result)."""
+    lines in `parts` chunks in parallel (bitwise the same result). `out`: an array to reuse (at
+    10^7 points a fresh output's page faults cost ~1 ns/pt per pass)."""
     return _pass(kern.LINEAR, _linear_params(braking_rhs), upper_sq, closed, True,
-                 _parts(len(upper_sq), parts, PARALLEL_MIN_POINTS))
+                 _parts(len(upper_sq), parts, PARALLEL_MIN_POINTS), out)
 
 
-def forward_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: bool, parts: int | None = None) -> np.ndarray:
+def forward_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: bool, parts: int | None = None,
+               out: np.ndarray | None = None) -> np.ndarray:
     """Compiled forward pass of the linear model: F_{i+1} = min(B_{i+1}, F_i + 2 alpha d_i); on
-    large lines in `parts` chunks in parallel (bitwise the same result)."""
+    large lines in `parts` chunks in parallel (bitwise the same result). `out`: as backward_sq."""
     return _pass(kern.LINEAR, _linear_params(accel_rhs), bound_sq, closed, False,
-                 _parts(len(bound_sq), parts, PARALLEL_MIN_POINTS))
+                 _parts(len(bound_sq), parts, PARALLEL_MIN_POINTS), out)
 
 
 def limiting_indices(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:

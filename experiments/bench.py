@@ -69,6 +69,11 @@ def bench_dp(track, config, n: int) -> list[dict]:
                                   forward_loop_linear_sq(backward_loop_linear_sq(u, c, closed), a, closed))
             extra = {"speedup_vs_loop": t_loop / t_kern, "max_rel_diff_vs_loop": float(np.max(np.abs(kern - loop) / loop))}
         rows.append(_dp_row("dp-kernel", f"linear-{label}", n, t_kern, **extra))
+        # the same passes into reused outputs (out=): without a fresh array's page faults
+        ob, of = np.empty_like(u), np.empty_like(u)
+        _, t_out = _best(lambda u=u, c=c, a=a, closed=closed, ob=ob, of=of:
+                         forward_sq(backward_sq(u, c, closed, out=ob), a, closed, out=of))
+        rows.append(_dp_row("dp-kernel out=", f"linear-{label}", n, t_out))
     p = build_problem(config, tr, config.lap_options(drag_coeff_kg_per_m=0.4, power_w=300e3, combined_grip=True))
     ext, t_ext = _best(lambda: greatest_profile_sq(p))
     extra = {}

@@ -184,6 +184,20 @@ def test_chunked_parallel_passes_equal_the_sequential_ones_bitwise(ua, parts, cl
     np.testing.assert_array_equal(f, forward_loop_linear_sq(b, c / 3, closed))
 
 
+def test_passes_write_into_a_given_output_and_refuse_a_wrong_one():
+    upper, c = np.array([400.0, 100.0, 900.0, 250.0]), np.array([100.0, 200.0, 50.0, 80.0])
+    out = np.full(4, np.nan)
+    got = backward_sq(upper, c, True, out=out)
+    assert got is out
+    np.testing.assert_array_equal(out, backward_loop_linear_sq(upper, c, True))
+    fwd = np.full(4, np.nan)
+    assert forward_sq(out, c / 2, True, out=fwd) is fwd
+    np.testing.assert_array_equal(fwd, forward_loop_linear_sq(out, c / 2, True))
+    for bad in (np.empty(3), np.empty(4, dtype=np.float32), np.empty(8)[::2]):
+        with pytest.raises(ValueError, match="out must be"):
+            backward_sq(upper, c, True, out=bad)
+
+
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.sampled_from([0.0, 1.0, 2.0, 3.0]), min_size=1, max_size=60), st.integers(1, 9))
 def test_chunked_argmin_is_the_first_smallest(values, parts):
