@@ -100,7 +100,7 @@ def power_root(b_from: float, v_from: float, b_high: float, one_plus: float, one
 # c holds the segment lengths d [m] (or, for LINEAR, a given rhs with accel = 1/2). LINEAR adds
 # 2·accel·d (= 2 beta d or 2 alpha d, the rows of §3 and §5 to the bit). BRAKE and DRIVE derive
 # each segment's §7 coefficients in the loop, off the loop-carried chain, with the operations of
-# SpeedProblem (drag_share, power_rhs_m2ps2, lateral_load_ratio) and dp.extension_steps, so
+# SpeedProblem (drag_share, power_rhs_m2ps2, ellipse_share) and dp.extension_steps, so
 # kernels and reference loops agree bitwise. Arrays of those coefficients cost more to build with
 # numpy (8 ns/pt each pass on Monza 1e5) than the divisions here.
 LINEAR, BRAKE, DRIVE = 0, 1, 2
@@ -293,13 +293,19 @@ def _chunked(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, 
 
 
 @njit(cache=True)
+def _use_chunks(n: int, parts: int) -> bool:
+    """Chunk a pass of n points into `parts` (each chunk at least four points long)."""
+    return parts > 1 and n >= 4 * parts
+
+
+@njit(cache=True)
 def pass_into(mode: int, params: tuple, bnd: np.ndarray, closed: bool, backward: bool, parts: int,
               out: np.ndarray) -> bool:
     """One pass into `out` (no lap iteration): in `parts` chunks in parallel when parts > 1, else
     sequentially; the same values either way. False: a closed lap did not settle (a NaN input)."""
     n = bnd.shape[0]
     dirn = -1 if backward else 1
-    if parts <= 1 or n < 4 * parts:
+    if not _use_chunks(n, parts):
         _sequential(mode, params, bnd, closed, dirn, out)
         return True
     if not closed:
@@ -317,7 +323,7 @@ def forward_laps_into(params: tuple, bnd: np.ndarray, closed: bool, max_laps: in
     """The §7 forward (DRIVE) pass; on a closed lap from argmin bnd, repeated until its start value
     settles (drag or power can lower it). Returns the laps used (max_laps + 1: not settled)."""
     n = bnd.shape[0]
-    chunked = parts > 1 and n >= 4 * parts
+    chunked = _use_chunks(n, parts)
     first = (_argmin_chunked(bnd, parts) if chunked else _argmin(bnd)) if closed else 0
     out[first] = bnd[first]
     for lap in range(1, max_laps + 1):

@@ -3,7 +3,7 @@
 Everything works in squared speeds b = v². Each pass has a plain-Python reference loop (the
 readable definition, with steps written from the SpeedProblem's §7 rows) and a compiled kernel
 (`apexdp_opt._kernels`) doing the same arithmetic in the same order; tests check they agree.
-Closed laps start at the slowest point, where the profile is pinned.
+A closed lap is the passes' fixed point, pinned at its slowest point.
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import numpy as np
 
 from . import _kernels as kern
 from .errors import SolverError
-from .model import G_MPS2, Kind, SpeedProblem, SpeedProfile
+from .model import Kind, SpeedProblem, SpeedProfile
 
 Step = Callable[[float, int], float]
 # A closed lap whose forward pass lowers its start value lap after lap (drag or power on a lap
@@ -86,7 +86,8 @@ def forward_loop_linear_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: 
 def power_root_sq(problem: SpeedProblem, b_from: float, b_high: float, seg: int) -> float:
     """The largest b_j <= b_high with  longitudinal(b_i, b_j)·(v_i + v_j) <= 4 P d_k / m  (the power
     row F_k d_k <= P t_k). Its left side is a convex increasing cubic in v_j = sqrt(b_j) and
-    negative at v_j = 0, so Newton from v_high descends monotonically onto the root."""
+    negative at v_j = 0, so Newton from above (one tangent step from v_i) descends monotonically
+    onto the root."""
     # t_k (v_i + v_j) = 2 d_k, so the row reads longitudinal·(v_i + v_j) <= power_rhs(2 d_k)
     rhs = problem.power_rhs_m2ps2(2 * problem.segment_length_m[seg])
     delta = problem.drag_share[seg]
@@ -143,8 +144,8 @@ def _ext_params(problem: SpeedProblem, accel_mps2: float) -> Params:
     `accel_mps2`: beta (braking) or alpha (driving)."""
     power_w = problem.options.power_w or 0.0  # read only when has_power
     return (_read_only(problem.segment_length_m), _read_only(problem.curvature_per_m),
-            float(problem.options.drag_coeff_kg_per_m), float(problem.mass_kg), float(problem.grip * G_MPS2),
-            float(problem.downforce_coeff_kg_per_m / (problem.mass_kg * G_MPS2)), float(2 * power_w),
+            float(problem.options.drag_coeff_kg_per_m), float(problem.mass_kg), float(problem.lateral_rhs_mps2),
+            float(problem.normal_load_slope), float(2 * power_w),
             float(accel_mps2), bool(problem.options.combined_grip), bool(problem.has_power))
 
 
@@ -153,14 +154,21 @@ def _parts(n: int, parts: int | None, min_points: int) -> int:
     return parts if parts is not None else (numba.get_num_threads() if n >= min_points else 1)
 
 
+def _arrays(bound_sq: np.ndarray, out: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """The bounds and output of a pass as the kernels take them: `out`, checked, or a
+    numpy-allocated array (transparent huge pages, see apexdp_opt._kernels)."""
+    bnd = np.require(bound_sq, float, ["C", "W"])
+    if out is None:
+        return bnd, np.empty_like(bnd)
+    if out.shape != bnd.shape or out.dtype != np.float64 or not out.flags.c_contiguous or not out.flags.writeable:
+        raise ValueError(f"out must be a writable C-contiguous float64 array of shape {bnd.shape}")
+    return bnd, out
+
+
 def _pass(mode: int, params: Params, bound_sq: np.ndarray, closed: bool, backward: bool, parts: int,
           out: np.ndarray | None = None) -> np.ndarray:
     """One compiled pass into `out` or a numpy-allocated output (see apexdp_opt._kernels.pass_into)."""
-    bnd = np.require(bound_sq, float, ["C", "W"])
-    if out is None:
-        out = np.empty_like(bnd)
-    elif out.shape != bnd.shape or out.dtype != np.float64 or not out.flags.c_contiguous or not out.flags.writeable:
-        raise ValueError(f"out must be a writable C-contiguous float64 array of shape {bnd.shape}")
+    bnd, out = _arrays(bound_sq, out)
     if not kern.pass_into(mode, params, bnd, closed, backward, parts, out):
         raise SolverError("closed-lap pass did not settle (a NaN in its input?)")
     return out
@@ -206,8 +214,7 @@ def forward_profile_sq(problem: SpeedProblem, backward_sq_profile: np.ndarray, p
     if not problem.options.accel_limited:
         return backward_sq_profile
     if problem.has_extensions:
-        bnd = np.require(backward_sq_profile, float, ["C", "W"])
-        f = np.empty_like(bnd)
+        bnd, f = _arrays(backward_sq_profile, None)
         laps = kern.forward_laps_into(_ext_params(problem, problem.accel_mps2), bnd, problem.closed, MAX_LAPS,
                                       _parts(len(bnd), parts, EXT_PARALLEL_MIN_POINTS), f)
         if laps > MAX_LAPS:

@@ -304,16 +304,21 @@ class SpeedProblem:
         """F_k [N]: the tyre's longitudinal force on segment k (positive driving)."""
         return self.mass_kg * self.longitudinal_m2ps2(b_from, b_to, seg) / (2 * self.segment_length_m[seg])
 
+    @property
+    def normal_load_slope(self) -> float:
+        """C / (m g) [s²/m²]: how much each unit of squared speed adds to N / (m g). Stated once:
+        the ellipse amplifies any rounding difference near its edge, so every route (the loads,
+        ellipse_share, the compiled DP) uses this same number."""
+        return self.downforce_coeff_kg_per_m / (self.mass_kg * G_MPS2)
+
     def normal_load_ratio(self, b: Expr) -> Expr:
-        """N(b) / (m g) = 1 + C b / (m g): normal load with downforce over weight. (Written as
-        1 + (C/(m g))·b, the order the compiled DP uses: the ellipse amplifies any rounding
-        difference near its edge, so every route does the same arithmetic.)"""
-        return 1 + (self.downforce_coeff_kg_per_m / (self.mass_kg * G_MPS2)) * b
+        """N(b) / (m g) = 1 + C b / (m g): normal load with downforce over weight."""
+        return 1 + self.normal_load_slope * b
 
     def lateral_load_ratio(self, b: Expr, curvature_per_m: Expr) -> Expr:
         """Y / (mu m g) = kappa b / (mu g): lateral demand over the grip of the car's weight,
-        as (kappa / (mu g))·b (see normal_load_ratio)."""
-        return (curvature_per_m / (self.grip * G_MPS2)) * b
+        as (kappa / (mu g))·b (see normal_load_slope)."""
+        return (curvature_per_m / self.lateral_rhs_mps2) * b
 
     def lateral_usage(self, b: Expr, curvature_per_m: Expr) -> Expr:
         """Y / (mu N): the lateral share of the friction ellipse (1 on the pure-lateral limit)."""
@@ -326,8 +331,7 @@ class SpeedProblem:
         the cancellation of s² - r² near the ellipse's edge, and the order the compiled DP uses."""
         if not self.options.combined_grip:
             return 1.0 + 0 * b
-        w = self.downforce_coeff_kg_per_m / (self.mass_kg * G_MPS2)
-        k = curvature_per_m / (self.grip * G_MPS2)
+        w, k = self.normal_load_slope, curvature_per_m / self.lateral_rhs_mps2
         return np.sqrt(np.maximum(0.0, (1 + (w - k) * b) * (1 + (w + k) * b)))
 
     def ellipse_excess(self, accel_mps2: Expr, limit_mps2: float, b: Expr, curvature_per_m: Expr) -> Expr:
