@@ -22,7 +22,12 @@ from .common import SPEED_UNIT_MPS, classify, status_message
 SPEED_FLOOR_MPS = 1e-2  # keeps 2d/(v_i + v_j) finite
 IPOPT_OPTIONS: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                  "ipopt.linear_solver": "mumps", "ipopt.tol": 1e-10, "ipopt.max_iter": 3000,
-                 "ipopt.max_cpu_time": 900.0}  # a stuck solve ends as a reported failure
+                 "ipopt.max_cpu_time": 900.0,  # a stuck solve ends as a reported failure
+                 "ipopt.min_refinement_steps": 0}
+# min_refinement_steps 0: IPOPT still refines a solve whose residual ratio exceeds residual_ratio_max;
+# it no longer does one back solve more on every solve. Measured (2026-12-15, Monza 10^5 P_time
+# accel-limited, cold): 10.8 -> 9.6 s, the same 47 iterations and the same profile to the last digit
+# (max rel. diff vs DP 1.86e-7 either way).
 # from the DP profile: start near the boundary with a small barrier (14 vs 25 iterations on
 # Cherry Blossom, accel-limited P_time)
 WARM_OPTIONS: dict[str, Any] = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6, "ipopt.warm_start_bound_push": 1e-9,
@@ -40,7 +45,7 @@ def formulate(problem: SpeedProblem, kind: str) -> tuple[dict, dict]:
     x = ca.MX.sym("v", n)
     v = SPEED_UNIT_MPS * x
     v2 = v**2
-    vi, vj = v[list(i)], v[list(j)]
+    vi, vj = v[ca.DM(i)], v[ca.DM(j)]  # a DM index: 0.01 s at n = 10^5, a Python list 0.22 s
     g, lbg, ubg = [], [], []
 
     def row(expr, lower, upper) -> None:
@@ -49,7 +54,7 @@ def formulate(problem: SpeedProblem, kind: str) -> tuple[dict, dict]:
         ubg.append(np.broadcast_to(upper, (expr.shape[0],)))
 
     # lateral with downforce, nonlinear form: m v² kappa <= mu (m g + C v²)
-    vc2 = v2[list(corner)]
+    vc2 = v2[ca.DM(corner)]
     row(m * vc2 * kappa[corner] - problem.grip * problem.downforce_coeff_kg_per_m * vc2, -np.inf,
         problem.grip * m * G_MPS2)
     longitudinal = problem.longitudinal_m2ps2(vi**2, vj**2)  # 2 d F / m
@@ -79,14 +84,22 @@ def formulate(problem: SpeedProblem, kind: str) -> tuple[dict, dict]:
                                                       "ubg": np.concatenate(ubg)}
 
 
+# The cold start: a constant speed, this fraction of the slowest local limit (feasible, DP-free).
+# Measured side by side (2026-12-15), 0.5 -> 0.9: Monza 10^5 P_time accel-limited 59 -> 47
+# iterations (0.2: 168; 0.95 and 1.0: 47, 48); the 144 seed cases 4615 -> 4478
+# iterations, 8 circuits x {10^3, 10^4} x {time-accel, lap} 5723 -> 5480, every status and every
+# profile the same (tests' tolerance), IPOPT time summed 30.7 -> 23.4 s (with min_refinement_steps 0).
+COLD_FRACTION = 0.9
+
+
 def initial_guess_mps(problem: SpeedProblem, warm_start: bool) -> np.ndarray:
-    """Warm: the DP profile. Cold: half the slowest local limit everywhere (feasible, DP-free).
+    """Warm: the DP profile. Cold: COLD_FRACTION of the slowest local limit everywhere (feasible, DP-free).
 
     With combined grip the DP profile sits on the non-smooth ellipse boundary and is a poor start
     (measured: cold 50 iterations vs warm > 400 at n = 6000); start cold there."""
     if warm_start:
         return np.sqrt(greatest_profile_sq(problem))
-    return np.full(problem.n, 0.5 * float(np.min(problem.local_limit_mps())))
+    return np.full(problem.n, COLD_FRACTION * float(np.min(problem.local_limit_mps())))
 
 
 def _violation(value: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
