@@ -28,10 +28,15 @@ IPOPT_OPTIONS: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "i
 # it no longer does one back solve more on every solve. Measured (2026-12-15, Monza 10^5 P_time
 # accel-limited, cold): 10.8 -> 9.6 s, the same 47 iterations and the same profile to the last digit
 # (max rel. diff vs DP 1.86e-7 either way).
-# from the DP profile: start near the boundary with a small barrier (14 vs 25 iterations on
-# Cherry Blossom, accel-limited P_time)
-WARM_OPTIONS: dict[str, Any] = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6, "ipopt.warm_start_bound_push": 1e-9,
-                "ipopt.warm_start_mult_bound_push": 1e-9}
+# From the DP profile, pushed 1e-3 into the interior with barrier 1e-3. Measured side by side
+# (2026-12-15) against the earlier 1e-9 pushes and barrier 1e-6, which sit on the DP's tight rows
+# (ill-conditioned KKT systems: MUMPS's delayed pivots made each iteration up to 3x dearer):
+# 8 circuits x {10^3, 10^4} x {time-accel, lap} plus the 144 seed cases, iterations 4374 -> 4382,
+# IPOPT time summed 66.0 -> 26.7 s (lap at 10^4: 74-284 -> 33-56 iterations; seed cases ~25 %
+# more iterations, of a few ms), every status the same, profiles within 2.4e-7 of the reference;
+# Monza 10^5 P_time accel-limited 12.6 -> 8.4 s, P_max 16.2 -> 10.7 s.
+WARM_OPTIONS: dict[str, Any] = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3, "ipopt.warm_start_bound_push": 1e-3,
+                "ipopt.warm_start_mult_bound_push": 1e-3}
 IPOPT_STATUS = {"Solve_Succeeded": "solved", "Solved_To_Acceptable_Level": "inaccurate",
                 "Infeasible_Problem_Detected": "infeasible"}
 
