@@ -229,13 +229,36 @@ def run_sweep(fn: Callable[..., dict[str, Any]], cases: Sequence[Case], out: Pat
     return outcome
 
 
+# Thread pools a worker process would start on every core: numba's (the chunked DP passes),
+# OpenMP's and OpenBLAS's (MUMPS inside IPOPT). Measured (2026-12-15, 2 cores): two processes
+# each solving the §7 DP on Monza 10^5 in a loop, 23.0-23.6 ms per solve with numba's default
+# 2 threads each, 6.98 ms with 1 each.
+THREAD_VARIABLES = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+def worker_env(jobs: int, environ: dict[str, str] | None = None) -> dict[str, str]:
+    """The embedded cluster's worker environment: each of `jobs` processes gets its share of the
+    cores for every thread pool (at least 1), unless the variable is already set."""
+    environ = dict(os.environ) if environ is None else environ
+    share = str(max(1, (os.cpu_count() or 1) // jobs))
+    return {var: environ.get(var, share) for var in THREAD_VARIABLES}
+
+
+def worker_threads() -> dict[str, Any]:
+    """What a worker runs with: numba's thread count and the thread variables it sees."""
+    import numba
+
+    return {"numba": numba.get_num_threads(), **{var: os.environ.get(var) for var in THREAD_VARIABLES}}
+
+
 def _run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: Path, jobs: int,
                  scheduler: str | None, finish: Callable[[dict[str, Any]], None]) -> None:
     from distributed import Client, LocalCluster, as_completed
 
     cluster = None
     if scheduler is None:  # processes with one thread each: the solvers hold the GIL
-        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=":0")
+        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               env=worker_env(jobs))
         client = Client(cluster)
     else:
         client = Client(scheduler)
@@ -244,7 +267,8 @@ def _run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: P
     try:
         pids = client.run(os.getpid)
         (out / CLUSTER_FILE).write_text(json.dumps({"scheduler": client.scheduler.address,
-                                                    "dashboard": client.dashboard_link, "worker_pids": pids}))
+                                                    "dashboard": client.dashboard_link, "worker_pids": pids,
+                                                    "worker_threads": client.run(worker_threads)}))
         sys.stderr.write(f"dask: {len(pids)} workers at {client.scheduler.address}; dashboard {client.dashboard_link}\n")
         futures.update({client.submit(attempt, fn, c, key=f"apexdp-case-{k}-{run_id}", pure=False): c
                         for k, c in enumerate(todo)})

@@ -16,7 +16,8 @@ sys.path.insert(0, str(REPO / "experiments"))
 import compare
 
 from apexdp_opt import ApexError
-from apexdp_opt.sweep import CASES_FILE, CLUSTER_FILE, Case, read_cases, run_sweep
+from apexdp_opt.sweep import (CASES_FILE, CLUSTER_FILE, THREAD_VARIABLES, Case, read_cases, run_sweep,
+                               worker_env)
 
 SMALL = ["--car", "Porsche", "--methods", "dp,clarabel-direct", "--problems", "max,time-accel", "--quiet"]
 TIMING = {"build_time_s", "solve_time_s", "iterations", "primal_residual", "dual_residual"}
@@ -63,7 +64,13 @@ def test_jobs_and_an_external_scheduler_give_the_same_values(reference, tmp_path
     _, ref = reference
     assert ref["n_cases"] == 8 and ref["complete"]
     assert compare.main([*SMALL, "--jobs", "2", "--out", str(tmp_path / "j2")]) == 0
-    assert "worker_pids" in json.loads((tmp_path / "j2" / CLUSTER_FILE).read_text())
+    cluster_file = json.loads((tmp_path / "j2" / CLUSTER_FILE).read_text())
+    assert len(cluster_file["worker_pids"]) == 2
+    # each worker's thread pools get its share of the cores (numba read it at import)
+    share = worker_env(2)
+    for threads in cluster_file["worker_threads"].values():
+        assert threads["numba"] == int(share["NUMBA_NUM_THREADS"])
+        assert {var: threads[var] for var in THREAD_VARIABLES} == share
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
         assert compare.main([*SMALL, "--scheduler", cluster.scheduler_address, "--out", str(tmp_path / "ext")]) == 0
     for run in ("j2", "ext"):
@@ -160,3 +167,11 @@ def test_compare_exits_1_and_names_a_failed_case(tmp_path, capsys, monkeypatch):
     assert "case failed: RuntimeError: solver exploded" in printed
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["n_cases"] == 4 and len(summary["failures"]) == 4
+
+
+def test_worker_env_shares_the_cores_and_keeps_what_the_user_set(monkeypatch):
+    monkeypatch.setattr(os, "cpu_count", lambda: 8)
+    assert worker_env(3, {}) == dict.fromkeys(THREAD_VARIABLES, "2")
+    assert worker_env(16, {}) == dict.fromkeys(THREAD_VARIABLES, "1")
+    assert worker_env(2, {"OMP_NUM_THREADS": "3"}) == {"NUMBA_NUM_THREADS": "4", "OMP_NUM_THREADS": "3",
+                                                       "OPENBLAS_NUM_THREADS": "4"}
