@@ -24,8 +24,11 @@ MAX_LAPS = 200
 # From this many points the linear passes run in chunks on every numba thread (NUMBA_NUM_THREADS);
 # below it the threads' start-up costs more than they save.
 PARALLEL_MIN_POINTS = 20_000
-# The §7 steps cost ~10x more per point: their chunks pay from this many points (measured 3e3-3e5).
-EXT_PARALLEL_MIN_POINTS = 2_000
+# The §7 steps cost ~10x more per point: their chunks pay from this many points (measured on
+# 2 threads, Monza, min / median of 2000 calls: at 1000 points the ellipse model 38 -> 32 / 40 ->
+# 35 us, the lap model with 300 kW 60 -> 43 / 61 -> 50 us; at 850 the ellipse's median is 34 vs
+# 37 us, at 500 both lose).
+EXT_PARALLEL_MIN_POINTS = 1_000
 
 
 def _order(n: int, last: int | None = None, first: int | None = None) -> np.ndarray:
