@@ -73,10 +73,9 @@ def power_root(b_from: float, v_from: float, b_high: float, one_plus: float, one
         v_from = math.sqrt(b_from)
     # Start from above: one Newton step from v_i. The row's left side is convex in v_j >= 0, so
     # its tangent at v_i lies below it and the tangent's root is >= the root; from there Newton
-    # descends monotonically (1-2 steps on a short segment; 4-6 from v_high; it stops once a step is
-    # below CONVERGED_STEP of v). The step needs only
-    # v_i, so it runs beside the driving row's ellipse; compared by its square, so that
-    # sqrt(b_high) is only taken when it does not apply.
+    # descends monotonically (1-2 steps on a short segment; 4-6 from v_high; it stops once a step
+    # is below CONVERGED_STEP of v). The start needs only v_i, so it runs beside the driving row's
+    # ellipse; compared by its square, so that sqrt(b_high) is only taken when it does not apply.
     v = -1.0
     if v_from > 0:
         longitudinal = b_from * (one_plus - one_minus)
