@@ -3,8 +3,8 @@
 The rows of formulations/convex.py (MODEL.md §5, §7), without CVXPY's canonicalisation, for large
 n; the lateral row and the speed cap are merged into one bound row per point (see `build`).
 Clarabel solves  min ½xᵀPx + qᵀx  s.t.  A x + s = h,  s ∈ K.  Variables, in order:
-b (n, squared speed in SQ_UNIT); when timed (P_time, or any power row) r (n, r_i <= sqrt(b_i), in
-SPEED_UNIT_MPS) and t (segments, t_k >= 2 d_k / (r_from + r_to), seconds); with combined grip the
+b (n, squared speed in the square of common.speed_unit_mps(kind)); when timed (P_time, or any
+power row) r (n, r_i <= sqrt(b_i), in that unit) and t (segments, t_k >= 2 d_k / (r_from + r_to), seconds); with combined grip the
 ellipse shares p (braking, segments) and, accel-limited, q (driving, segments).
 """
 from __future__ import annotations
@@ -17,8 +17,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..model import SpeedProblem, SpeedProfile
-from .common import (CLARABEL_SETTINGS, SPEED_UNIT_MPS, SQ_UNIT, affine, certificate, clarabel_status, classify,
-                     convex_verdict, relaxation_slack, status_message)
+from .common import (CLARABEL_SETTINGS, affine, certificate, clarabel_status, classify,
+                     convex_verdict, relaxation_slack, speed_unit_mps, status_message)
 
 Entries = list[tuple[np.ndarray, np.ndarray, Any]]  # (row, column, value: array or float)
 
@@ -81,39 +81,41 @@ def build(problem: SpeedProblem, kind: str) -> tuple[sp.csc_matrix, np.ndarray, 
     n, m = problem.n, len(problem.segment_length_m)
     i, j, seg, pts = problem.seg_from, problem.seg_to, np.arange(m), np.arange(n)
     col = _layout(problem, kind)
+    unit = speed_unit_mps(kind)
+    sq = unit * unit
     combined, accel = problem.options.combined_grip, problem.options.accel_limited
     # the §7 rows' coefficients, read off the problem's arithmetic: longitudinal 2dF/m = ci b_i + cj b_j
     _, (ci, cj) = affine(problem.longitudinal_m2ps2, 2)
-    n0, (n1,) = affine(lambda x: problem.normal_load_ratio(SQ_UNIT * x), 1)
-    _, (y1,) = affine(lambda x: problem.lateral_load_ratio(SQ_UNIT * x, problem.curvature_per_m), 1)
+    n0, (n1,) = affine(lambda x: problem.normal_load_ratio(sq * x), 1)
+    _, (y1,) = affine(lambda x: problem.lateral_load_ratio(sq * x, problem.curvature_per_m), 1)
     long_plus = [(seg, i, ci), (seg, j, cj)]
     long_minus = [(seg, i, -ci), (seg, j, -cj)]
     rows = _Rows()
     if problem.options.start == "exactly":
-        rows.add("start", 1, [(np.array([0]), np.array([0]), 1.0)], problem.start_bound_sq / SQ_UNIT, "zero")
+        rows.add("start", 1, [(np.array([0]), np.array([0]), 1.0)], problem.start_bound_sq / sq, "zero")
     # lateral and cap in one row per point: b_i <= L_i² (the lateral row divided by its positive
     # coefficient kappa_i - mu C/m, then the minimum with V_cap²): n rows instead of n + corners
-    rows.add("bound", n, [(pts, pts, 1.0)], problem.limit_sq() / SQ_UNIT)
+    rows.add("bound", n, [(pts, pts, 1.0)], problem.limit_sq() / sq)
     if "r" not in col:
         rows.add("lower", n, [(pts, pts, -1.0)], 0.0)  # with r, b >= r² >= 0 follows from the cone
     if not combined:
         # braking: -2dF/m <= 2 beta d   (no drag: b_i - b_{i+1} <= 2 beta d_i)
-        rows.add("braking", m, long_minus, problem.braking_rhs_m2ps2 / SQ_UNIT)
+        rows.add("braking", m, long_minus, problem.braking_rhs_m2ps2 / sq)
         if accel:
             # driving: 2dF/m <= 2 alpha d
-            rows.add("accel", m, long_plus, problem.accel_rhs_m2ps2 / SQ_UNIT)
+            rows.add("accel", m, long_plus, problem.accel_rhs_m2ps2 / sq)
     else:
         # braking within the ellipse share p_k >= 0: -2dF/m <= 2 beta d p_k
-        rows.add("braking", m, long_minus + [(seg, col["p"] + seg, -problem.braking_rhs_m2ps2 / SQ_UNIT)], 0.0)
+        rows.add("braking", m, long_minus + [(seg, col["p"] + seg, -problem.braking_rhs_m2ps2 / sq)], 0.0)
         rows.add("brake_share", m, [(seg, col["p"] + seg, -1.0)], 0.0)
         if accel:
-            rows.add("accel", m, long_plus + [(seg, col["q"] + seg, -problem.accel_rhs_m2ps2 / SQ_UNIT)], 0.0)
+            rows.add("accel", m, long_plus + [(seg, col["q"] + seg, -problem.accel_rhs_m2ps2 / sq)], 0.0)
             rows.add("drive_share", m, [(seg, col["q"] + seg, -1.0)], 0.0)
     if problem.has_power:
         # power: F_k d_k <= P t_k, i.e. 2dF/m - 2 P t_k / m <= 0
-        rows.add("power", m, long_plus + [(seg, col["t"] + seg, -problem.power_rhs_m2ps2(1.0) / SQ_UNIT)], 0.0)
+        rows.add("power", m, long_plus + [(seg, col["t"] + seg, -problem.power_rhs_m2ps2(1.0) / sq)], 0.0)
     if problem.options.start == "at_most":
-        rows.add("start", 1, [(np.array([0]), np.array([0]), 1.0)], problem.start_bound_sq / SQ_UNIT)
+        rows.add("start", 1, [(np.array([0]), np.array([0]), 1.0)], problem.start_bound_sq / sq)
     q = np.zeros(col["total"])
     if kind == "max":
         q[0] = -1.0  # maximise b_0
@@ -124,8 +126,8 @@ def build(problem: SpeedProblem, kind: str) -> tuple[sp.csc_matrix, np.ndarray, 
         three = 3 * pts
         rows.add("sqrt", 3 * n, [(three, pts, -1.0), (three + 1, col["r"] + pts, -2.0), (three + 2, pts, -1.0)],
                  np.tile([1.0, 0.0, -1.0], n), "soc3")
-        # t_k (r_i + r_j) >= w_k = 2 d_k / SPEED_UNIT:  ||(2 sqrt(w_k), t_k - u_k)|| <= t_k + u_k
-        w = 2.0 * problem.segment_length_m / SPEED_UNIT_MPS
+        # t_k (r_i + r_j) >= w_k = 2 d_k / unit:  ||(2 sqrt(w_k), t_k - u_k)|| <= t_k + u_k
+        w = 2.0 * problem.segment_length_m / unit
         t_at, r_at, three = col["t"], col["r"], 3 * seg
         rows.add("time", 3 * m, [(three, t_at + seg, -1.0), (three, r_at + i, -1.0), (three, r_at + j, -1.0),
                                  (three + 2, t_at + seg, -1.0), (three + 2, r_at + i, 1.0),
@@ -167,7 +169,7 @@ def solve_direct(problem: SpeedProblem, kind: str = "time", settings: dict | Non
     if status != "solved":
         return SpeedProfile.of(problem, "clarabel-direct", kind, status, message, **common)  # type: ignore[arg-type]
     x, z = np.asarray(sol.x), np.asarray(sol.z)
-    speed = SPEED_UNIT_MPS * np.sqrt(np.maximum(x[: problem.n], 0.0))
+    speed = speed_unit_mps(kind) * np.sqrt(np.maximum(x[: problem.n], 0.0))
     extras = {}
     if kind == "max" and not problem.has_extensions:
         extras["certificate"] = certificate(problem, z[where["bound"]], z[where["braking"]])

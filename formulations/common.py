@@ -1,4 +1,4 @@
-"""What the convex and NLP translations share: scaling, status mapping, the dual certificate."""
+"""What the convex and NLP translations share: the convex scaling, status mapping, the dual certificate."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,12 +6,26 @@ import numpy as np
 from ..dp import limiting_indices
 from ..model import SpeedProblem, Status
 
-# Speeds in units of 30 m/s (b in (30 m/s)²): b lies in [0, 100] (the cap is 300 m/s), which
-# keeps the rotated-cone rows (b + 1, 2 r, b - 1) well conditioned. Measured with the direct path
-# on 301 random instances: 10 m/s left 2 profiles off by > 1e-5 (or AlmostSolved), 20 and 30 m/s
-# none; Monza at n = 10^5 is Solved in 40 iterations (43 with 20 m/s).
-SPEED_UNIT_MPS = 30.0
-SQ_UNIT = SPEED_UNIT_MPS**2
+# The convex builds' speed unit, per problem kind: b in its square. P_time at 60 m/s (b in [0, 25]
+# under the 300 m/s cap), measured side by side against 30 m/s (2026-12-15, direct path): the §7
+# lap SOCP of the gap study (20 circuits x {1, 2, 4, 8} x their points, 727-9264 points) certified
+# 80/80 at 60 m/s, 78/80 at 90, 74/80 at 30 (AlmostSolved, or Solved with a loose slack, at 8x);
+# 200 random lap problems (tests' lap_problems) Solved 192 vs 185, certified 175 vs 172; 300
+# random seed-model instances within 1e-5 of the DP either way (worst 1.8e-6 vs 4.1e-6), 5 % more
+# iterations; Monza 10^5 P_time accel-limited 34 iterations, 10.8 s (38, 12.0 s at 30 m/s). Not
+# everywhere better: the Monza 10^5 lap SOCP is AlmostSolved at 60 (Solved at 90, AlmostSolved
+# at 30), Hockenheim at 3·10^4 AlmostSolved (Solved at 30). P_max stays at 30 m/s: at 60 its
+# duals are noisier (a non-binding bound's dual 1.3e-6 on BMW M5 CS Main/HKS, Cherry Blossom,
+# 8e-9 at 30), above the certificate's BINDING_DUAL. Earlier, on 301 random instances: 10 m/s
+# left 2 profiles off by > 1e-5, 20 and 30 m/s none. The NLP has its own unit (nlp.NLP_SPEED_UNIT_MPS).
+SPEED_UNITS_MPS = {"max": 30.0, "time": 60.0}
+
+
+def speed_unit_mps(kind: str) -> float:
+    """The convex builds' speed unit [m/s] for P_max ('max') or P_time ('time'); b is in its square."""
+    return SPEED_UNITS_MPS[kind]
+
+
 # A row binds when moving its rhs by one unit moves b_0 by more than this (dual sensitivity).
 BINDING_DUAL = 1e-6
 

@@ -17,8 +17,10 @@ import numpy as np
 
 from ..dp import greatest_profile_sq
 from ..model import G_MPS2, SpeedProblem, SpeedProfile
-from .common import SPEED_UNIT_MPS, classify, status_message
+from .common import classify, status_message
 
+# The NLP's variables are v / NLP_SPEED_UNIT_MPS (IPOPT's settings below were measured with it).
+NLP_SPEED_UNIT_MPS = 30.0
 SPEED_FLOOR_MPS = 1e-2  # keeps 2d/(v_i + v_j) finite
 IPOPT_OPTIONS: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                  "ipopt.linear_solver": "mumps", "ipopt.tol": 1e-10, "ipopt.max_iter": 3000,
@@ -42,13 +44,13 @@ IPOPT_STATUS = {"Solve_Succeeded": "solved", "Solved_To_Acceptable_Level": "inac
 
 
 def formulate(problem: SpeedProblem, kind: str) -> tuple[dict, dict]:
-    """The NLP {x, f, g} in v / SPEED_UNIT_MPS and its bounds {lbx, ubx, lbg, ubg}."""
+    """The NLP {x, f, g} in v / NLP_SPEED_UNIT_MPS and its bounds {lbx, ubx, lbg, ubg}."""
     n, i, j = problem.n, problem.seg_from, problem.seg_to
     d, m = problem.segment_length_m, problem.mass_kg
     kappa, nseg = problem.curvature_per_m, len(d)
     corner = np.flatnonzero(problem.cornering)
     x = ca.MX.sym("v", n)
-    v = SPEED_UNIT_MPS * x
+    v = NLP_SPEED_UNIT_MPS * x
     v2 = v**2
     vi, vj = v[ca.DM(i)], v[ca.DM(j)]  # a DM index: 0.01 s at n = 10^5, a Python list 0.22 s
     g, lbg, ubg = [], [], []
@@ -75,10 +77,10 @@ def formulate(problem: SpeedProblem, kind: str) -> tuple[dict, dict]:
     if problem.has_power:
         # F d <= P t with t = 2d/(v_i + v_j):  longitudinal·(v_i + v_j) <= power_rhs(2 d)
         row(longitudinal * (vi + vj), -np.inf, problem.power_rhs_m2ps2(2 * d) + np.zeros(nseg))
-    lbx = np.full(n, SPEED_FLOOR_MPS / SPEED_UNIT_MPS)
-    ubx = np.full(n, problem.speed_cap_mps / SPEED_UNIT_MPS)
+    lbx = np.full(n, SPEED_FLOOR_MPS / NLP_SPEED_UNIT_MPS)
+    ubx = np.full(n, problem.speed_cap_mps / NLP_SPEED_UNIT_MPS)
     if problem.start_bound_sq is not None:
-        v0 = problem.options.initial_speed_mps / SPEED_UNIT_MPS
+        v0 = problem.options.initial_speed_mps / NLP_SPEED_UNIT_MPS
         ubx[0] = min(ubx[0], v0)
         if problem.options.start == "exactly":
             lbx[0] = v0
@@ -119,7 +121,7 @@ def solve_nlp(problem: SpeedProblem, kind: str = "time", warm_start: bool = Fals
     t0 = time.perf_counter()
     nlp, bounds = formulate(problem, kind)
     solver = ca.nlpsol("apexdp", "ipopt", nlp, IPOPT_OPTIONS | (WARM_OPTIONS if warm_start else {}))
-    x0 = np.clip(initial_guess_mps(problem, warm_start) / SPEED_UNIT_MPS, bounds["lbx"], bounds["ubx"])
+    x0 = np.clip(initial_guess_mps(problem, warm_start) / NLP_SPEED_UNIT_MPS, bounds["lbx"], bounds["ubx"])
     build_t = time.perf_counter() - t0
     t1 = time.perf_counter()
     sol = solver(x0=x0, **bounds)
@@ -136,7 +138,7 @@ def solve_nlp(problem: SpeedProblem, kind: str = "time", warm_start: bool = Fals
     message = status_message(problem, status, raw, "ipopt")
     if status != "solved":
         return SpeedProfile.of(problem, "ipopt", kind, status, message, **common)  # type: ignore[arg-type]
-    speed = SPEED_UNIT_MPS * x
+    speed = NLP_SPEED_UNIT_MPS * x
     if kind == "max":
         common["objective"] = float(speed[0])
     return SpeedProfile.of(problem, "ipopt", kind, status, message, speed, **common)  # type: ignore[arg-type]

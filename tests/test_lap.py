@@ -14,8 +14,8 @@ from apexdp_opt import _kernels as kern
 from apexdp_opt.cli import main
 from apexdp_opt.dp import (_ext_params, backward_loop_sq, backward_profile_sq, extension_steps, forward_loop_sq,
                            forward_profile_sq, greatest_profile_sq, power_root_sq)
-from apexdp_opt.formulations.common import SPEED_UNIT_MPS, convex_verdict
-from apexdp_opt.formulations.nlp import formulate
+from apexdp_opt.formulations.common import convex_verdict
+from apexdp_opt.formulations.nlp import NLP_SPEED_UNIT_MPS, formulate
 from conftest import car, racing_lines
 
 EXTENSIONS = {
@@ -44,7 +44,7 @@ def lap_problems(draw, closed: bool | None = None):
 def _nlp_rows(p, speed):
     """The NLP's own constraint function at a profile: an independent statement of the rows."""
     nlp, bounds = formulate(p, "time")
-    g = np.asarray(ca.Function("g", [nlp["x"]], [nlp["g"]])(speed / SPEED_UNIT_MPS)).ravel()
+    g = np.asarray(ca.Function("g", [nlp["x"]], [nlp["g"]])(speed / NLP_SPEED_UNIT_MPS)).ravel()
     return g, bounds
 
 

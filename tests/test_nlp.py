@@ -6,8 +6,7 @@ from hypothesis import HealthCheck, given, settings
 
 from apexdp_opt import SpeedOptions, build_problem, solve
 from apexdp_opt.dp import greatest_profile_sq
-from apexdp_opt.formulations.common import SPEED_UNIT_MPS
-from apexdp_opt.formulations.nlp import formulate
+from apexdp_opt.formulations.nlp import NLP_SPEED_UNIT_MPS, formulate
 from conftest import all_cases, problems
 
 VARIANTS = [SpeedOptions(), SpeedOptions(accel_limited=True), SpeedOptions(closed=True),
@@ -65,7 +64,7 @@ def test_dp_with_extensions_is_feasible_for_the_nlp(assets, closed, ext):
     p = build_problem(assets.car("Porsche").configure("Slick", "RS"), assets.track("Highway"), options)
     v = np.sqrt(greatest_profile_sq(p))
     nlp, bounds = formulate(p, "time")
-    g = np.asarray(ca.Function("g", [nlp["x"]], [nlp["g"]])(v / SPEED_UNIT_MPS)).ravel()
+    g = np.asarray(ca.Function("g", [nlp["x"]], [nlp["g"]])(v / NLP_SPEED_UNIT_MPS)).ravel()
     scale = np.maximum(1.0, np.abs(bounds["ubg"][np.isfinite(bounds["ubg"])]).max())
     assert np.all(g <= bounds["ubg"] + 1e-9 * scale) and np.all(g >= bounds["lbg"] - 1e-9 * scale)
     # and the extension changes the profile: it is not silently ignored
