@@ -10,6 +10,7 @@ ellipse shares p (braking, segments) and, accel-limited, q (driving, segments).
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from typing import Any
 
 import clarabel
@@ -76,12 +77,14 @@ def _layout(problem: SpeedProblem, kind: str) -> dict[str, int]:
     return cols
 
 
-def build(problem: SpeedProblem, kind: str) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray, list, dict]:
-    """(P, q, A, h, cones, row blocks) for Clarabel."""
+def build(problem: SpeedProblem, kind: str, unit: float | None = None
+          ) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray, list, dict]:
+    """(P, q, A, h, cones, row blocks) for Clarabel, speeds in `unit` [m/s] (default
+    common.speed_unit_mps(kind))."""
     n, m = problem.n, len(problem.segment_length_m)
     i, j, seg, pts = problem.seg_from, problem.seg_to, np.arange(m), np.arange(n)
     col = _layout(problem, kind)
-    unit = speed_unit_mps(kind)
+    unit = speed_unit_mps(kind) if unit is None else unit
     sq = unit * unit
     combined, accel = problem.options.combined_grip, problem.options.accel_limited
     # the §7 rows' coefficients, read off the problem's arithmetic: longitudinal 2dF/m = ci b_i + cj b_j
@@ -146,12 +149,44 @@ def build(problem: SpeedProblem, kind: str) -> tuple[sp.csc_matrix, np.ndarray, 
     return sp.csc_matrix((col["total"], col["total"])), q, a, h, rows.cones, rows.where | {"columns": col}
 
 
+# P_time again at these units, in order, when Clarabel ends in numerical trouble (not a budget
+# stop): at the edge of its accuracy the outcome depends on the scaling and no unit wins
+# everywhere. Measured (2026-12-15): the Monza 10^5 lap SOCP AlmostSolved at 60 and 30 m/s, Solved
+# (certified) at 90; Hockenheim 3·10^4 AlmostSolved at 60 and 90, Solved at 30; the gap study's
+# 80 cases need none.
+RETRY_UNITS_MPS = (90.0, 30.0)
+RETRY_STATUSES = ("AlmostSolved", "NumericalError", "InsufficientProgress")
+
+
 def solve_direct(problem: SpeedProblem, kind: str = "time", settings: dict | None = None) -> SpeedProfile:
     """Solve with Clarabel directly; reports Clarabel's status, iterations and residuals.
 
-    `settings` overrides fields of clarabel.DefaultSettings after CLARABEL_SETTINGS (e.g. {"max_iter": 50})."""
+    `settings` overrides fields of clarabel.DefaultSettings after CLARABEL_SETTINGS (e.g. {"max_iter": 50}).
+    P_time that ends in RETRY_STATUSES is solved again at RETRY_UNITS_MPS until one attempt does
+    not; the result is the last attempt's, with every attempt's time and iterations summed and each
+    attempt listed in extras["attempts"] and the message."""
+    units = (speed_unit_mps(kind), *RETRY_UNITS_MPS) if kind == "time" else (speed_unit_mps(kind),)
+    attempts: list[SpeedProfile] = []
+    for unit in units:
+        attempts.append(_solve_at(problem, kind, settings, unit))
+        if attempts[-1].solver_status not in RETRY_STATUSES:
+            break
+    last = attempts[-1]
+    if len(attempts) == 1:
+        return last
+    record = [{"speed_unit_mps": u, "solver_status": a.solver_status, "iterations": a.iterations}
+              for u, a in zip(units[:len(attempts)], attempts, strict=True)]
+    tried = ", ".join(f"{r['solver_status']} at {r['speed_unit_mps']:g} m/s" for r in record)
+    return replace(last, message=f"{last.message} (attempts: {tried})",
+                   build_time_s=sum(a.build_time_s for a in attempts),
+                   solve_time_s=sum(a.solve_time_s for a in attempts),
+                   iterations=sum(a.iterations or 0 for a in attempts), extras=last.extras | {"attempts": record})
+
+
+def _solve_at(problem: SpeedProblem, kind: str, settings: dict | None, unit: float) -> SpeedProfile:
+    """One Clarabel solve with speeds in `unit` [m/s]."""
     t0 = time.perf_counter()
-    p, q, a, h, cones, where = build(problem, kind)
+    p, q, a, h, cones, where = build(problem, kind, unit)
     config = clarabel.DefaultSettings()
     config.verbose = False
     for key, value in (CLARABEL_SETTINGS | (settings or {})).items():
@@ -169,7 +204,7 @@ def solve_direct(problem: SpeedProblem, kind: str = "time", settings: dict | Non
     if status != "solved":
         return SpeedProfile.of(problem, "clarabel-direct", kind, status, message, **common)  # type: ignore[arg-type]
     x, z = np.asarray(sol.x), np.asarray(sol.z)
-    speed = speed_unit_mps(kind) * np.sqrt(np.maximum(x[: problem.n], 0.0))
+    speed = unit * np.sqrt(np.maximum(x[: problem.n], 0.0))
     extras = {}
     if kind == "max" and not problem.has_extensions:
         extras["certificate"] = certificate(problem, z[where["bound"]], z[where["braking"]])

@@ -5,6 +5,7 @@ from hypothesis import HealthCheck, given, settings
 
 from apexdp_opt import SpeedOptions, build_problem, solve
 from apexdp_opt.formulations.clarabel_direct import solve_direct
+from apexdp_opt.formulations import common
 from apexdp_opt.formulations.common import clarabel_status
 from conftest import all_cases, problems
 
@@ -84,6 +85,7 @@ def test_a_solver_that_stops_early_is_a_failure_with_its_status(assets):
     res = solve_direct(p, "time", settings={"max_iter": 3})
     assert res.status == "failed" and not res.success and res.speed_mps is None
     assert res.solver_status == "MaxIterations" and "MaxIterations" in res.message
+    assert "attempts" not in res.extras  # a budget stop is not solved again at another unit
 
 
 def test_status_mapping():
@@ -98,3 +100,17 @@ def test_direct_reports_iterations_and_residuals(assets):
     res = solve(p, "clarabel-direct", "time")
     assert res.iterations > 0 and res.primal_residual < 1e-7 and res.dual_residual < 1e-7
     assert res.build_time_s > 0 and res.solve_time_s > 0
+
+
+def test_p_time_in_numerical_trouble_is_solved_again_at_the_retry_units(assets, monkeypatch):
+    """At 0.01 m/s (b ~ 10^7) Clarabel ends in InsufficientProgress; the retry at 90 m/s is Solved
+    and equals the DP (MODEL.md §5: the forward-backward profile is the optimum)."""
+    p = build_problem(assets.configurations()[0], assets.tracks[0], SpeedOptions(accel_limited=True))
+    monkeypatch.setitem(common.SPEED_UNITS_MPS, "time", 0.01)
+    res = solve_direct(p, "time")
+    first, second = res.extras["attempts"]
+    assert (first["speed_unit_mps"], first["solver_status"]) == (0.01, "InsufficientProgress")
+    assert (second["speed_unit_mps"], second["solver_status"]) == (90.0, "Solved")
+    assert res.status == "solved" and res.iterations == first["iterations"] + second["iterations"]
+    assert "InsufficientProgress at 0.01 m/s" in res.message
+    np.testing.assert_allclose(res.speed_mps, solve(p, "dp", "time").speed_mps, rtol=1e-6)
