@@ -10,11 +10,16 @@ from ..model import SpeedProblem, Status
 # under the 300 m/s cap), measured side by side against 30 m/s (2026-12-15, direct path): the §7
 # lap SOCP of the gap study (20 circuits x {1, 2, 4, 8} x their points, 727-9264 points) certified
 # 80/80 at 60 m/s, 78/80 at 90, 74/80 at 30 (AlmostSolved, or Solved with a loose slack, at 8x);
-# 200 random lap problems (tests' lap_problems) Solved 192 vs 185, certified 175 vs 172; 300
-# random seed-model instances within 1e-5 of the DP either way (worst 1.8e-6 vs 4.1e-6), 5 % more
-# iterations; Monza 10^5 P_time accel-limited 34 iterations, 10.8 s (38, 12.0 s at 30 m/s). Not
-# everywhere better: the Monza 10^5 lap SOCP is AlmostSolved at 60 (Solved at 90, AlmostSolved
-# at 30), Hockenheim at 3·10^4 AlmostSolved (Solved at 30). P_max stays at 30 m/s: at 60 its
+# on those 74 certified at both units the optima agree to 1.1e-9 (median 3e-11). Random lap
+# problems (tests' lap_problems, 8-40 points): 200 Solved 192 vs 185, certified 175 vs 172; 300
+# more (derandomized) Solved 294 either way, certified 276 vs 277, certified lap times within
+# 3.6e-8 of IPOPT's vs 1.0e-8 at 30 m/s (on such tiny lines a 60 m/s optimum came out up to
+# 1.2e-7 low: Clarabel's 1e-8 feasibility in b-units is 4x looser in m²/s²; tol_feas 2.5e-9 did
+# not help). 300 random seed-model instances within 1e-5 of the DP either way (worst 1.8e-6 vs
+# 4.1e-6), 5 % more iterations; Monza 10^5 P_time accel-limited 34 iterations, 10.8 s (38, 12.0 s
+# at 30 m/s). Not everywhere better: the Monza 10^5 lap SOCP is AlmostSolved at 60 (Solved at 90,
+# AlmostSolved at 30), Hockenheim at 3·10^4 AlmostSolved (Solved at 30): the direct path retries
+# (clarabel_direct.RETRY_UNITS_MPS). P_max stays at 30 m/s: at 60 its
 # duals are noisier (a non-binding bound's dual 1.3e-6 on BMW M5 CS Main/HKS, Cherry Blossom,
 # 8e-9 at 30), above the certificate's BINDING_DUAL. Earlier, on 301 random instances: 10 m/s
 # left 2 profiles off by > 1e-5, 20 and 30 m/s none. The NLP has its own unit (nlp.NLP_SPEED_UNIT_MPS).
