@@ -4,8 +4,9 @@ The rows of formulations/convex.py (MODEL.md §5, §7), without CVXPY's canonica
 n; the lateral row and the speed cap are merged into one bound row per point (see `build`).
 Clarabel solves  min ½xᵀPx + qᵀx  s.t.  A x + s = h,  s ∈ K.  Variables, in order:
 b (n, squared speed in the square of common.speed_unit_mps(kind)); when timed (P_time, or any
-power row) r (n, r_i <= sqrt(b_i), in that unit) and t (segments, t_k >= 2 d_k / (r_from + r_to), seconds); with combined grip the
-ellipse shares p (braking, segments) and, accel-limited, q (driving, segments).
+power row) r (n, r_i <= sqrt(b_i), in that unit) and t (segments, t_k >= 2 d_k / (r_from + r_to),
+seconds); with combined grip the ellipse shares p (braking, segments) and, accel-limited, q
+(driving, segments).
 """
 from __future__ import annotations
 
@@ -152,8 +153,8 @@ def build(problem: SpeedProblem, kind: str, unit: float | None = None
 # P_time again at these units, in order, when Clarabel ends in numerical trouble (not a budget
 # stop): at the edge of its accuracy the outcome depends on the scaling and no unit wins
 # everywhere. Measured (2026-12-15): the Monza 10^5 lap SOCP AlmostSolved at 60 and 30 m/s, Solved
-# (certified) at 90; Hockenheim 3·10^4 AlmostSolved at 60 and 90, Solved at 30; the gap study's
-# 80 cases need none.
+# at 90 (slack 1.3e-7: a lower bound, not certified); Hockenheim 3·10^4 AlmostSolved at 60 and 90,
+# Solved at 30; the gap study's 80 cases need none.
 RETRY_UNITS_MPS = (90.0, 30.0)
 RETRY_STATUSES = ("AlmostSolved", "NumericalError", "InsufficientProgress")
 
@@ -167,15 +168,16 @@ def solve_direct(problem: SpeedProblem, kind: str = "time", settings: dict | Non
     attempt listed in extras["attempts"] and the message."""
     units = (speed_unit_mps(kind), *RETRY_UNITS_MPS) if kind == "time" else (speed_unit_mps(kind),)
     attempts: list[SpeedProfile] = []
+    record: list[dict[str, Any]] = []
     for unit in units:
         attempts.append(_solve_at(problem, kind, settings, unit))
+        record.append({"speed_unit_mps": unit, "solver_status": attempts[-1].solver_status,
+                       "iterations": attempts[-1].iterations})
         if attempts[-1].solver_status not in RETRY_STATUSES:
             break
     last = attempts[-1]
     if len(attempts) == 1:
         return last
-    record = [{"speed_unit_mps": u, "solver_status": a.solver_status, "iterations": a.iterations}
-              for u, a in zip(units[:len(attempts)], attempts, strict=True)]
     tried = ", ".join(f"{r['solver_status']} at {r['speed_unit_mps']:g} m/s" for r in record)
     return replace(last, message=f"{last.message} (attempts: {tried})",
                    build_time_s=sum(a.build_time_s for a in attempts),

@@ -19,10 +19,10 @@ from ..model import SpeedProblem, Status
 # 4.1e-6), 5 % more iterations; Monza 10^5 P_time accel-limited 34 iterations, 10.8 s (38, 12.0 s
 # at 30 m/s). Not everywhere better: the Monza 10^5 lap SOCP is AlmostSolved at 60 (Solved at 90,
 # AlmostSolved at 30), Hockenheim at 3·10^4 AlmostSolved (Solved at 30): the direct path retries
-# (clarabel_direct.RETRY_UNITS_MPS). P_max stays at 30 m/s: at 60 its
-# duals are noisier (a non-binding bound's dual 1.3e-6 on BMW M5 CS Main/HKS, Cherry Blossom,
-# 8e-9 at 30), above the certificate's BINDING_DUAL. Earlier, on 301 random instances: 10 m/s
-# left 2 profiles off by > 1e-5, 20 and 30 m/s none. The NLP has its own unit (nlp.NLP_SPEED_UNIT_MPS).
+# (clarabel_direct.RETRY_UNITS_MPS). P_max stays at 30 m/s: at 60 its duals are noisier (a
+# non-binding bound's dual 1.3e-6 on BMW M5 CS Main/HKS, Cherry Blossom, 8e-9 at 30), above the
+# certificate's BINDING_DUAL. Earlier, on 301 random instances: 10 m/s left 2 profiles off by
+# > 1e-5, 20 and 30 m/s none. The NLP has its own unit (nlp.NLP_SPEED_UNIT_MPS).
 SPEED_UNITS_MPS = {"max": 30.0, "time": 60.0}
 
 
