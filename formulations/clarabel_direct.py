@@ -1,13 +1,5 @@
-"""P_max and P_time built directly for Clarabel: scipy.sparse matrices and an explicit cone list.
-
-The rows of formulations/convex.py (MODEL.md §5, §7), without CVXPY's canonicalisation, for large
-n; the lateral row and the speed cap are merged into one bound row per point (see `build`).
-Clarabel solves  min ½xᵀPx + qᵀx  s.t.  A x + s = h,  s ∈ K.  Variables, in order:
-b (n, squared speed in the square of common.speed_unit_mps(kind)); when timed (P_time, or any
-power row) r (n, r_i <= sqrt(b_i), in that unit) and t (segments, t_k >= 2 d_k / (r_from + r_to),
-seconds); with combined grip the ellipse shares p (braking, segments) and, accel-limited, q
-(driving, segments).
-"""
+"""P_max and P_time solved by Clarabel directly on the conic rows of formulations/conic.py (no CVXPY
+canonicalisation; for large n)."""
 from __future__ import annotations
 
 import time
@@ -19,135 +11,16 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..model import SpeedProblem, SpeedProfile
-from .common import (CLARABEL_SETTINGS, affine, certificate, clarabel_status, classify,
-                     convex_verdict, relaxation_slack, speed_unit_mps, status_message)
+from .common import CLARABEL_SETTINGS, clarabel_status, classify, speed_unit_mps
+from .conic import Cone, build
+from .outcome import convex_result
 
-Entries = list[tuple[np.ndarray, np.ndarray, Any]]  # (row, column, value: array or float)
-
-
-class _Rows:
-    """Accumulates sparse rows (A x + s = h) block by block with their cones, remembering where
-    each block sits. Blocks must be added zero cone first, then nonnegative, then second-order."""
-
-    def __init__(self) -> None:
-        self.rows: list[np.ndarray] = []
-        self.cols: list[np.ndarray] = []
-        self.vals: list[np.ndarray] = []
-        self.rhs: list[np.ndarray] = []
-        self.cones: list = []
-        self.count = 0
-        self.where: dict[str, slice] = {}
-
-    def add(self, name: str, n_rows: int, entries: Entries, rhs: np.ndarray | float, cone: str = "nonneg") -> None:
-        """entries: (local row, column, value) triplets; rhs broadcast to n_rows; cone 'zero',
-        'nonneg' or 'soc3' (n_rows / 3 cones of dimension 3)."""
-        for r, c, v in entries:
-            self.rows.append(self.count + np.asarray(r))
-            self.cols.append(np.asarray(c))
-            self.vals.append(np.broadcast_to(np.asarray(v, dtype=float), np.shape(r)))
-        self.rhs.append(np.broadcast_to(np.asarray(rhs, dtype=float), (n_rows,)))
-        if cone == "soc3":
-            self.cones += [clarabel.SecondOrderConeT(3)] * (n_rows // 3)
-        elif self.cones and isinstance(self.cones[-1], clarabel.NonnegativeConeT) and cone == "nonneg":
-            self.cones[-1] = clarabel.NonnegativeConeT(self.cones[-1].dim + n_rows)
-        else:
-            self.cones.append(clarabel.ZeroConeT(n_rows) if cone == "zero" else clarabel.NonnegativeConeT(n_rows))
-        self.where[name] = slice(self.count, self.count + n_rows)
-        self.count += n_rows
-
-    def matrix(self, n_vars: int) -> tuple[sp.csc_matrix, np.ndarray]:
-        a = sp.csc_matrix((np.concatenate(self.vals), (np.concatenate(self.rows), np.concatenate(self.cols))),
-                          shape=(self.count, n_vars))
-        return a, np.concatenate(self.rhs)
+_CONES = {"zero": clarabel.ZeroConeT, "nonneg": clarabel.NonnegativeConeT, "soc": clarabel.SecondOrderConeT}
 
 
-def _layout(problem: SpeedProblem, kind: str) -> dict[str, int]:
-    """First column of each variable block (absent blocks are not in the dict) and the total."""
-    n, m = problem.n, len(problem.segment_length_m)
-    cols, at = {"b": 0}, n
-    blocks = []
-    if kind == "time" or problem.has_power:
-        blocks += [("r", n), ("t", m)]
-    if problem.options.combined_grip:
-        blocks.append(("p", m))
-        if problem.options.accel_limited:
-            blocks.append(("q", m))
-    for name, size in blocks:
-        cols[name], at = at, at + size
-    cols["total"] = at
-    return cols
-
-
-def build(problem: SpeedProblem, kind: str, unit: float | None = None
-          ) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray, list, dict]:
-    """(P, q, A, h, cones, row blocks) for Clarabel, speeds in `unit` [m/s] (default
-    common.speed_unit_mps(kind))."""
-    n, m = problem.n, len(problem.segment_length_m)
-    i, j, seg, pts = problem.seg_from, problem.seg_to, np.arange(m), np.arange(n)
-    col = _layout(problem, kind)
-    unit = speed_unit_mps(kind) if unit is None else unit
-    sq = unit * unit
-    combined, accel = problem.options.combined_grip, problem.options.accel_limited
-    # the §7 rows' coefficients, read off the problem's arithmetic: longitudinal 2dF/m = ci b_i + cj b_j
-    _, (ci, cj) = affine(problem.longitudinal_m2ps2, 2)
-    n0, (n1,) = affine(lambda x: problem.normal_load_ratio(sq * x), 1)
-    _, (y1,) = affine(lambda x: problem.lateral_load_ratio(sq * x, problem.curvature_per_m), 1)
-    long_plus = [(seg, i, ci), (seg, j, cj)]
-    long_minus = [(seg, i, -ci), (seg, j, -cj)]
-    rows = _Rows()
-    if problem.options.start == "exactly":
-        rows.add("start", 1, [(np.array([0]), np.array([0]), 1.0)], problem.start_bound_sq / sq, "zero")
-    # lateral and cap in one row per point: b_i <= L_i² (the lateral row divided by its positive
-    # coefficient kappa_i - mu C/m, then the minimum with V_cap²): n rows instead of n + corners
-    rows.add("bound", n, [(pts, pts, 1.0)], problem.limit_sq() / sq)
-    if "r" not in col:
-        rows.add("lower", n, [(pts, pts, -1.0)], 0.0)  # with r, b >= r² >= 0 follows from the cone
-    if not combined:
-        # braking: -2dF/m <= 2 beta d   (no drag: b_i - b_{i+1} <= 2 beta d_i)
-        rows.add("braking", m, long_minus, problem.braking_rhs_m2ps2 / sq)
-        if accel:
-            # driving: 2dF/m <= 2 alpha d
-            rows.add("accel", m, long_plus, problem.accel_rhs_m2ps2 / sq)
-    else:
-        # braking within the ellipse share p_k >= 0: -2dF/m <= 2 beta d p_k
-        rows.add("braking", m, long_minus + [(seg, col["p"] + seg, -problem.braking_rhs_m2ps2 / sq)], 0.0)
-        rows.add("brake_share", m, [(seg, col["p"] + seg, -1.0)], 0.0)
-        if accel:
-            rows.add("accel", m, long_plus + [(seg, col["q"] + seg, -problem.accel_rhs_m2ps2 / sq)], 0.0)
-            rows.add("drive_share", m, [(seg, col["q"] + seg, -1.0)], 0.0)
-    if problem.has_power:
-        # power: F_k d_k <= P t_k, i.e. 2dF/m - 2 P t_k / m <= 0
-        rows.add("power", m, long_plus + [(seg, col["t"] + seg, -problem.power_rhs_m2ps2(1.0) / sq)], 0.0)
-    if problem.options.start == "at_most":
-        rows.add("start", 1, [(np.array([0]), np.array([0]), 1.0)], problem.start_bound_sq / sq)
-    q = np.zeros(col["total"])
-    if kind == "max":
-        q[0] = -1.0  # maximise b_0
-    else:
-        q[col["t"]:col["t"] + m] = 1.0
-    if "r" in col:
-        # r_i² <= b_i:  ||(2 r_i, b_i - 1)|| <= b_i + 1   (slack = (b+1, 2r, b-1))
-        three = 3 * pts
-        rows.add("sqrt", 3 * n, [(three, pts, -1.0), (three + 1, col["r"] + pts, -2.0), (three + 2, pts, -1.0)],
-                 np.tile([1.0, 0.0, -1.0], n), "soc3")
-        # t_k (r_i + r_j) >= w_k = 2 d_k / unit:  ||(2 sqrt(w_k), t_k - u_k)|| <= t_k + u_k
-        w = 2.0 * problem.segment_length_m / unit
-        t_at, r_at, three = col["t"], col["r"], 3 * seg
-        rows.add("time", 3 * m, [(three, t_at + seg, -1.0), (three, r_at + i, -1.0), (three, r_at + j, -1.0),
-                                 (three + 2, t_at + seg, -1.0), (three + 2, r_at + i, 1.0),
-                                 (three + 2, r_at + j, 1.0)],
-                 np.column_stack([np.zeros(m), 2.0 * np.sqrt(w), np.zeros(m)]).ravel(), "soc3")
-    if combined:
-        # ||(share_k, Y/(mu m g))|| <= N/(m g), at the exit j (braking) and the entry i (driving)
-        for name, share, at in (("brake_ellipse", "p", j), ("drive_ellipse", "q", i)):
-            if share not in col:
-                continue
-            three = 3 * seg
-            rows.add(name, 3 * m, [(three, at, -float(n1)), (three + 1, col[share] + seg, -1.0),
-                                   (three + 2, at, -y1[at])],
-                     np.column_stack([np.full(m, float(n0)), np.zeros(m), np.zeros(m)]).ravel(), "soc3")
-    a, h = rows.matrix(col["total"])
-    return sp.csc_matrix((col["total"], col["total"])), q, a, h, rows.cones, rows.where | {"columns": col}
+def clarabel_cones(cones: list[Cone]) -> list[Any]:
+    """The conic build's cone list as Clarabel cone objects."""
+    return [_CONES[name](dim) for name, dim in cones]
 
 
 # P_time again at these units, in order, when Clarabel ends in numerical trouble (not a budget
@@ -163,8 +36,9 @@ def solve_direct(problem: SpeedProblem, kind: str = "time", settings: dict | Non
     """Solve with Clarabel directly; reports Clarabel's status, iterations and residuals.
 
     `settings` overrides fields of clarabel.DefaultSettings after CLARABEL_SETTINGS (e.g. {"max_iter": 50}).
-    P_time that ends in RETRY_STATUSES is solved again at RETRY_UNITS_MPS until one attempt does
-    not; the result is the last attempt's, with every attempt's time and iterations summed and each
+    P_time that ends in RETRY_STATUSES without a certificate of width <= CERTIFY_WIDTH (its dual
+    often proves the optimum anyway, MODEL.md §8) is solved again at RETRY_UNITS_MPS until one
+    attempt does not; the result is the last attempt's, with every attempt's time and iterations summed and each
     attempt listed in extras["attempts"] and the message."""
     units = (speed_unit_mps(kind), *RETRY_UNITS_MPS) if kind == "time" else (speed_unit_mps(kind),)
     attempts: list[SpeedProfile] = []
@@ -173,7 +47,7 @@ def solve_direct(problem: SpeedProblem, kind: str = "time", settings: dict | Non
         attempts.append(_solve_at(problem, kind, settings, unit))
         record.append({"speed_unit_mps": unit, "solver_status": attempts[-1].solver_status,
                        "iterations": attempts[-1].iterations})
-        if attempts[-1].solver_status not in RETRY_STATUSES:
+        if attempts[-1].solver_status not in RETRY_STATUSES or attempts[-1].certified:
             break
     last = attempts[-1]
     if len(attempts) == 1:
@@ -188,32 +62,22 @@ def solve_direct(problem: SpeedProblem, kind: str = "time", settings: dict | Non
 def _solve_at(problem: SpeedProblem, kind: str, settings: dict | None, unit: float) -> SpeedProfile:
     """One Clarabel solve with speeds in `unit` [m/s]."""
     t0 = time.perf_counter()
-    p, q, a, h, cones, where = build(problem, kind, unit)
+    conic = build(problem, kind, unit)
     config = clarabel.DefaultSettings()
     config.verbose = False
     for key, value in (CLARABEL_SETTINGS | (settings or {})).items():
         setattr(config, key, value)
-    solver = clarabel.DefaultSolver(p, q, a, h, cones, config)
+    size = conic.columns["total"]
+    solver = clarabel.DefaultSolver(sp.csc_matrix((size, size)), conic.q, conic.a, conic.h,
+                                    clarabel_cones(conic.cones), config)
     build_t = time.perf_counter() - t0
     t1 = time.perf_counter()
     sol = solver.solve()
     solve_t = time.perf_counter() - t1
     raw = str(sol.status)
-    status = classify(problem, clarabel_status(raw))
-    common = dict(build_time_s=build_t, solve_time_s=solve_t, solver_status=raw, iterations=int(sol.iterations),
-                  primal_residual=float(sol.r_prim), dual_residual=float(sol.r_dual))
-    message = status_message(problem, status, raw, "clarabel (direct)")
-    if status != "solved":
-        return SpeedProfile.of(problem, "clarabel-direct", kind, status, message, **common)  # type: ignore[arg-type]
     x, z = np.asarray(sol.x), np.asarray(sol.z)
-    speed = unit * np.sqrt(np.maximum(x[: problem.n], 0.0))
-    extras = {}
-    if kind == "max" and not problem.has_extensions:
-        extras["certificate"] = certificate(problem, z[where["bound"]], z[where["braking"]])
-    col = where["columns"]
-    t = x[col["t"]:col["t"] + len(problem.segment_length_m)] if "t" in col else None
-    slack = relaxation_slack(problem, kind, speed, t)
-    certified, verdict = convex_verdict(problem, kind, slack, speed)
-    objective = float(speed[0]) if kind == "max" else float(sol.obj_val)
-    return SpeedProfile.of(problem, "clarabel-direct", kind, status, f"{message}; {verdict}", speed,  # type: ignore[arg-type]
-                           objective=objective, extras=extras, relaxation_slack=slack, certified=certified, **common)
+    return convex_result(problem, conic, "clarabel-direct", "clarabel (direct)", raw,
+                         classify(problem, clarabel_status(raw)), x if x.size else None, z if z.size else None,
+                         build_time_s=build_t, solve_time_s=solve_t, solver_status=raw,
+                         iterations=int(sol.iterations), primal_residual=float(sol.r_prim),
+                         dual_residual=float(sol.r_dual))

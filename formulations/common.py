@@ -1,4 +1,5 @@
-"""What the convex and NLP translations share: the convex scaling, status mapping, the dual certificate."""
+"""What the convex and NLP translations share: the convex scaling, status mapping, the relaxation slack, the
+binding rows of P_max."""
 from __future__ import annotations
 
 import numpy as np
@@ -54,10 +55,6 @@ CLARABEL_STATUS: dict[str, Status] = {
     "PrimalInfeasible": "infeasible",
     "AlmostPrimalInfeasible": "infeasible",
 }
-
-
-# A certified optimum (MODEL.md §7): Clarabel Solved and the power row's time relaxation tight to this.
-CERTIFY_SLACK = 1e-7
 
 
 def clarabel_status(raw: str) -> Status:
@@ -124,29 +121,7 @@ def relaxation_slack(problem: SpeedProblem, kind: str, speed_mps: np.ndarray, ti
     return float(np.max((time_s - exact) / time_s))
 
 
-# The relaxed optimum's speeds satisfying the exact power row to this (relative; the same bound
-# MODEL.md §7 puts on the slack) also certify it: they are feasible for the exact problem, whose
-# optimum lies between their lap time and the relaxed one. Measured: Highway Rise closed, 150 kW
-# + drag + ellipse: slack 1.1e-7 on one short segment, power row met to 7.5e-8, SOCP = IPOPT to 1e-9.
-FEASIBLE_REL = CERTIFY_SLACK
-
-
-def convex_verdict(problem: SpeedProblem, kind: str, slack: float, speed_mps: np.ndarray | None = None) -> tuple[bool, str]:
-    """(certified, message suffix) for a solved convex result: the relaxation is tight (slack <=
-    1e-7), or the returned speeds already satisfy the exact power row."""
-    if not problem.has_power:
-        return True, "global optimum (no relaxation)"
-    if slack <= CERTIFY_SLACK:
-        return True, f"certified global optimum (relaxation slack {slack:.1e})"
-    violation = power_row_violation(problem, speed_mps) if speed_mps is not None else np.inf
-    if violation <= FEASIBLE_REL:
-        return True, (f"certified global optimum (relaxation slack {slack:.1e}, but the speeds satisfy the exact "
-                      f"power row to {violation:.1e})")
-    bound = "lower" if kind == "time" else "upper"
-    return False, f"relaxation slack {slack:.2e} > {CERTIFY_SLACK:g}: {bound} bound only, not certified"
-
-
-def certificate(problem: SpeedProblem, bound_dual: np.ndarray, braking_dual: np.ndarray) -> dict:
+def binding_rows(problem: SpeedProblem, bound_dual: np.ndarray, braking_dual: np.ndarray) -> dict:
     """Binding rows of P_max from its duals, checked against the DP's braking chain.
 
     `bound_dual[i]` is the sensitivity of b_0 to the upper bound on b_i (lateral or cap row),
