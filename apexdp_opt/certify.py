@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 
@@ -216,18 +217,109 @@ def dual_bound(conic: ConicProblem, y: np.ndarray, lo: np.ndarray, hi: np.ndarra
     return float(_dn(_fsum_dn(terms) - _fsum_up(_up(conic.h * y))))
 
 
+@numba.njit(cache=True)
+def _u(x: float) -> float:
+    return np.nextafter(x, np.inf)
+
+
+@numba.njit(cache=True)
+def _d(x: float) -> float:
+    return np.nextafter(x, -np.inf)
+
+
+@numba.njit(cache=True)
+def _share_sq_max(n0: float, n1: float, y: float, bo: float) -> float:
+    """An upper bound on max over b in [0, bo] of (n0 + n1 b)² - (y b)² (n0, n1, y, bo >= 0), every
+    operation rounded on the safe side. Concave (y² > n1² provably): the vertex value unless the
+    vertex lies provably beyond bo, where the quadratic still rises; otherwise term by term:
+    n0² + 2 n0 n1 bo + max(0, n1² - y²) bo²."""
+    den_lo = _d(_d(y * y) - _u(n1 * n1))
+    if den_lo > 0.0:
+        s0 = _u(n0 + n1 * bo)
+        yb = _d(y * bo)
+        end = _u(_u(s0 * s0) - _d(yb * yb))
+        vertex_lo = _d(_d(n0 * n1) / _u(_u(y * y) - _d(n1 * n1)))
+        if vertex_lo > bo:
+            return end
+        return max(end, _u(_u(_u(n0 * n0) * _u(y * y)) / den_lo))
+    lead = max(0.0, _u(_u(n1 * n1) - _d(y * y)))
+    return _u(_u(_u(n0 * n0) + _u(_u(2.0 * n0 * n1) * bo)) + _u(lead * _u(bo * bo)))
+
+
+@numba.njit(cache=True)
+def _envelope_pass(bound: np.ndarray, target: np.ndarray, other: np.ndarray, a_t: np.ndarray, a_o: np.ndarray,
+                   a_s: np.ndarray, h: np.ndarray, n0: np.ndarray, n1: np.ndarray, y: np.ndarray, order: np.ndarray,
+                   laps: int) -> None:
+    """Lower `bound` in place along one row kind: for segment k (in `order`, `laps` times round),
+    a_t b_target + a_o b_other + a_s share <= h with a_t > 0 >= a_o, a_s, and share² <= (n0 + n1
+    b_other)² - (y b_other)² (the ellipse; a_s = 0 without one), so b_target <= (h - a_o B_other -
+    a_s sqrt(max over [0, B_other] of that quadratic)) / a_t: valid for every feasible profile
+    whatever the order; every operation rounded up."""
+    for _ in range(laps):
+        for k in order:
+            bo = bound[other[k]]
+            share = _u(np.sqrt(_share_sq_max(n0[k], n1[k], y[k], bo))) if a_s[k] != 0.0 else 0.0
+            num = _u(_u(h[k] - _d(a_o[k] * bo)) - _d(a_s[k] * share))
+            val = _u(num / a_t[k])
+            t = target[k]
+            if val < bound[t]:
+                bound[t] = max(val, 0.0)
+
+
+def _row_coefficients(conic: ConicProblem, block: str, cols: list[np.ndarray]) -> list[np.ndarray]:
+    """Per row of `block`, the coefficient in column cols[c][row] for each c."""
+    sub = conic.a.tocsr()[conic.blocks[block]]
+    rows = np.arange(sub.shape[0])
+    return [np.asarray(sub[rows, c]).ravel() for c in cols]
+
+
+def speed_envelope(problem: SpeedProblem, conic: ConicProblem) -> np.ndarray:
+    """Upper bounds on b [unit²] that every feasible profile meets: the bound row, then a backward
+    pass of the braking rows and a forward pass of the driving rows (twice round a closed lap),
+    each step bounding the ellipse share by the quadratic's maximum over [0, B] and rounded up."""
+    n, m = problem.n, len(problem.segment_length_m)
+    bound = conic.h[conic.blocks["bound"]].copy()
+    i, j, seg = problem.seg_from, problem.seg_to, np.arange(m)
+    col = conic.columns
+    laps = 2 if problem.closed else 1
+    for block, share, ellipse, target, other, order in (("braking", "p", "brake_ellipse", i, j, seg[::-1]),
+                                                        ("accel", "q", "drive_ellipse", j, i, seg)):
+        if block not in conic.blocks:
+            continue
+        cols = [target, other] + ([col[share] + seg] if share in col else [])
+        coeffs = _row_coefficients(conic, block, cols)
+        a_t, a_o = coeffs[0], coeffs[1]
+        a_s = coeffs[2] if share in col else np.zeros(m)
+        if not (np.all(a_t > 0) and np.all(a_o <= 0) and np.all(a_s <= 0)):
+            continue  # not the sign pattern the pass relies on (cannot happen for §7 rows with delta < 1)
+        h = conic.h[conic.blocks[block]]
+        n0, n1, y = np.zeros(m), np.zeros(m), np.zeros(m)
+        if share in col:
+            rows = conic.blocks[ellipse]
+            first = np.arange(rows.start, rows.stop, 3)
+            sub = conic.a.tocsr()
+            n0 = conic.h[first]
+            n1 = -np.asarray(sub[first, other]).ravel()
+            y = -np.asarray(sub[first + 2, other]).ravel()
+        _envelope_pass(bound, target.astype(np.int64), other.astype(np.int64), a_t, a_o, a_s, h, n0, n1, y,
+                       order.astype(np.int64), laps)
+    return bound[:n]
+
+
 def box(problem: SpeedProblem, conic: ConicProblem, time_upper_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """A box lo <= x <= hi that holds at an optimum (MODEL.md §8): 0 <= b_i <= h_bound_i (the bound
-    row), 0 <= r_i <= sqrt(h_bound_i) (an optimum keeps r = sqrt b: raising r only loosens the time
-    cones), 0 <= t_k <= time_upper_s (t_k >= 0 and Σ t = T* <= any feasible lap time; P_max: t
-    free), ellipse shares 0 <= p_k <= the ellipse's normal-load entry at the box's b."""
+    """A box lo <= x <= hi that holds at an optimum (MODEL.md §8): 0 <= b_i <= the speed envelope
+    (every feasible b meets it), 0 <= r_i <= its square root (an optimum keeps r = sqrt b: raising r
+    only loosens the time cones), 0 <= t_k <= time_upper_s (t_k >= 0 and Σ t = T* <= any feasible
+    lap time; P_max: t free), ellipse shares 0 <= p_k <= the ellipse's normal-load entry at the
+    envelope. The tighter the box, the less the dual's residual costs: on Monza (§7, 1152 points)
+    the bound row alone (the 300 m/s cap on straights) left the bound 1.0e-8 below the optimum."""
     n, m = problem.n, len(problem.segment_length_m)
     col = conic.columns
     lo, hi = np.zeros(col["total"]), np.full(col["total"], np.inf)
-    h_bound = conic.h[conic.blocks["bound"]]
-    hi[:n] = h_bound
+    envelope = speed_envelope(problem, conic)
+    hi[:n] = envelope
     if "r" in col:
-        hi[conic.column("r", n)] = _up(np.sqrt(h_bound))
+        hi[conic.column("r", n)] = _up(np.sqrt(envelope))
         t = conic.column("t", m)
         if conic.kind == "time":
             hi[t] = time_upper_s
@@ -323,8 +415,10 @@ def check_profile(problem: SpeedProblem, conic: ConicProblem, b: np.ndarray) -> 
             bad = np.repeat((lo3[:, 0] < 0) | ((head * head).lo < need.hi), 3)
         if np.any(bad):
             k = int(np.argmax(bad))
-            return Feasibility(False, math.nan, f"row {name} {k // 3 if cone == 'soc3' else k} does not hold "
-                                                f"(slack in [{s.lo[k]:.3g}, {s.hi[k]:.3g}])")
+            if cone == "soc3":
+                return Feasibility(False, math.nan, f"row {name} {k // 3} does not hold (cone slack "
+                                                    f"({s.lo[k]:.6g}, {s.lo[k + 1]:.6g}, {s.lo[k + 2]:.6g}))")
+            return Feasibility(False, math.nan, f"row {name} {k} does not hold (slack in [{s.lo[k]:.3g}, {s.hi[k]:.3g}])")
     if conic.kind == "time":
         assert times is not None
         return Feasibility(True, _fsum_up(times.hi))
@@ -391,6 +485,10 @@ class Certificate:
             lo, hi = 1 - d / self.lower if self.lower > 0 else -math.inf, 1 - d / self.upper
         pad = 4 * UNIT_ROUNDOFF
         return float(_dn(lo - pad)), float(_up(hi + pad))
+
+    def record(self) -> dict[str, Any]:
+        """The proven bounds and the DP's gap interval under the CLI's JSON keys (what result rows carry)."""
+        return {k: v for k, v in self.claims().items() if k not in ("solver_status", "verified", "certified")}
 
     def claims(self) -> dict[str, Any]:
         """The claimed bounds under the CLI's JSON keys."""

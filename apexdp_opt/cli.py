@@ -7,6 +7,8 @@ import json
 import math
 import os
 import sys
+import time
+from importlib import metadata
 from pathlib import Path
 from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
@@ -17,7 +19,7 @@ from .errors import ApexError, SolverError
 from .geometry import band_check, segment_lengths_m
 from .methods import METHODS, solve
 from .model import KMH_PER_MPS as KMH
-from .model import MAIN, Kind, SpeedProblem, SpeedProfile, Track, build_problem, build_problems, json_safe
+from .model import MAIN, Kind, SpeedProblem, SpeedProfile, Track, build_problem, build_problems, json_safe, resampled
 from .dp import solve_dp_batch
 from .report import check_out_dir, check_out_file, relative_gap
 from .simulate import simulate
@@ -70,16 +72,22 @@ def _selection_args(p: argparse.ArgumentParser, car: bool = True) -> None:
 
 def _problem_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", choices=METHODS, default="dp")
+    p.add_argument("--warm-start", action="store_true", help="ipopt: start from the DP profile")
+    p.add_argument("--vs", choices=[m for m in METHODS if m != "dp"],
+                   help="with --method dp: also solve with this method and report the DP's gap to it")
+    _physics_args(p)
+
+
+def _physics_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--resample", type=_positive_int, metavar="N",
+                   help="resample the racing line to N points (smooth spline; periodic on a closed lap)")
     p.add_argument("--accel-limited", action="store_true", help="add the acceleration limit (forward pass)")
     p.add_argument("--closed", action="store_true", help="treat the line as a closed lap")
     p.add_argument("--initial-speed-kmh", type=number(0.0), help="start exactly at this speed")
-    p.add_argument("--warm-start", action="store_true", help="ipopt: start from the DP profile")
     p.add_argument("--drag-coeff", type=number(0.0), help="drag k = ½ rho c_x A [kg/m] (default: the car's own, else 0)")
     p.add_argument("--power-kw", type=number(0.0, low_open=True),
                    help="power limit [kW], needs --accel-limited (default: the car's own, else none)")
     p.add_argument("--combined-grip", action="store_true", help="friction ellipse, MODEL.md §7")
-    p.add_argument("--vs", choices=[m for m in METHODS if m != "dp"],
-                   help="with --method dp: also solve with this method and report the DP's gap to it")
 
 
 def _need(value: str | None, flag: str) -> str:
@@ -101,16 +109,24 @@ def select_track(args: argparse.Namespace, assets: AssetSet) -> Track:
 
 
 def select_problem(args: argparse.Namespace) -> tuple[AssetSet, SpeedProblem]:
+    assets, _, problem = select_case(args)
+    return assets, problem
+
+
+def select_case(args: argparse.Namespace) -> tuple[AssetSet, Track, SpeedProblem]:
+    """The assets, the track (resampled when --resample N is given) and the problem the flags name."""
     assets = load_assets(args.assets)
     car = assets.car(_need(args.car, "--car")).configure(args.tires, args.spoiler)
     track = select_track(args, assets)
+    if getattr(args, "resample", None) is not None:
+        track = resampled(track, args.resample, closed=True if getattr(args, "closed", False) else None)
     v0 = getattr(args, "initial_speed_kmh", None)
     accel = getattr(args, "accel_limited", False)
     if getattr(args, "power_kw", None) is not None and not accel:
         raise ApexError("--power-kw needs --accel-limited (the power row limits driving: MODEL.md §7)")
-    if getattr(args, "warm_start", False) and args.method != "ipopt":
+    if getattr(args, "warm_start", False) and getattr(args, "method", None) != "ipopt":
         raise ApexError(f"--warm-start applies to --method ipopt only, not {args.method}")
-    if getattr(args, "vs", None) is not None and args.method != "dp":
+    if getattr(args, "vs", None) is not None and getattr(args, "method", None) != "dp":
         raise ApexError(f"--vs compares the dp with another method; it needs --method dp, not {args.method}")
     power = getattr(args, "power_kw", None)
     options = car.lap_options(
@@ -119,7 +135,7 @@ def select_problem(args: argparse.Namespace) -> tuple[AssetSet, SpeedProblem]:
         closed=True if getattr(args, "closed", False) else None,
         start="free" if v0 is None else "exactly", initial_speed_mps=None if v0 is None else v0 / KMH,
         combined_grip=getattr(args, "combined_grip", False))
-    return assets, build_problem(car, track, options)
+    return assets, track, build_problem(car, track, options)
 
 
 def _ident(problem: SpeedProblem) -> dict:
@@ -362,6 +378,59 @@ def cmd_animate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_certify(args: argparse.Namespace) -> int:
+    from . import certify
+
+    check_out_file(args.out, "--out")
+    _, track, problem = select_case(args)
+    result = solve(problem, args.method, args.kind)
+    cert = result.extras.get("proof")
+    if cert is None:
+        print(f"{problem.label}: {args.method} gave no dual vector to certify with: {result.status}: {result.message}")
+        return 1
+    resampling = None if args.resample is None else {"points": args.resample, "source": track.source}
+    certify.write(args.out, certify.document(problem, cert, track.surface_grip, _version(), resampling))
+    t0 = time.perf_counter()
+    verdict = certify.verify(certify.read(args.out), str(args.out))
+    verify_s = time.perf_counter() - t0
+    rec = {**_ident(problem), "kind": args.kind, "method": args.method, "n_points": problem.n, **cert.claims(),
+           "verified": verdict.ok, "certified": verdict.ok and cert.certified, "certificate_file": str(args.out),
+           "message": verdict.message, "solve_time_s": result.solve_time_s, "proof_time_s": cert.extras.get("time_s"),
+           "verify_time_s": verify_s}
+    if args.json:
+        _print(rec)
+    else:
+        unit = "s" if args.kind == "time" else "m/s"
+        lo, hi = cert.lower, cert.upper
+        print(f"{problem.label} ({problem.n} points, P_{args.kind}): optimum in [{lo:.10g}, {hi:.10g}] {unit}, "
+              f"width {cert.width_rel:.2e}; DP gap in [{rec['dp_gap_lower']:.4e}, {rec['dp_gap_upper']:.4e}]")
+        print(f"  dual from {args.method} ({cert.solver_status}); {args.out}: "
+              f"{'verified' if verdict.ok else 'NOT verified'} ({verdict.message})")
+    return 0 if verdict.ok else 1
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
+    from . import certify
+
+    t0 = time.perf_counter()
+    doc = certify.read(args.file)
+    verdict = certify.verify(doc, str(args.file))
+    rec = {"certificate_file": str(args.file), "verified": verdict.ok, "message": verdict.message,
+           "proven_lower": verdict.lower, "proven_upper": verdict.upper, "verify_time_s": time.perf_counter() - t0}
+    if args.json:
+        _print(rec)
+    else:
+        print(f"{args.file}: {'verified' if verdict.ok else 'REJECTED'}: {verdict.message}")
+    return 0 if verdict.ok else 1
+
+
+def _version() -> str:
+    try:
+        return metadata.version("apexdp-opt")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
 def cmd_view(args: argparse.Namespace) -> int:
     from .viewer import run_viewer
 
@@ -388,6 +457,18 @@ def build_parser() -> argparse.ArgumentParser:
     _selection_args(p)
     _problem_args(p)
     p.set_defaults(func=cmd_profile)
+    p = sub.add_parser("certify", help="prove an interval around the optimum (MODEL.md §8) and write a certificate")
+    _selection_args(p)
+    _physics_args(p)
+    p.add_argument("--kind", choices=("time", "max"), default="time", help="P_time (lap time) or P_max (initial speed)")
+    p.add_argument("--method", choices=("clarabel-direct", "clarabel"), default="clarabel-direct",
+                   help="the solve whose dual vector gives the bound")
+    p.add_argument("--out", type=Path, required=True, help="certificate file (JSON; gzip when it ends in .gz)")
+    p.set_defaults(func=cmd_certify)
+    p = sub.add_parser("verify", help="re-check a certificate file without any solver")
+    p.add_argument("file", type=Path)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_verify)
     p = sub.add_parser("table", help="dp[0] for every configuration x track")
     _selection_args(p, car=False)
     p.set_defaults(func=cmd_table)

@@ -461,7 +461,8 @@ class SpeedProfile:
     `kind` is "max" (P_max) or "time" (P_time). `speed_mps` is the optimal profile for P_time; for
     P_max only `speed_mps[0]` is the answer (the rest is one feasible profile). `solver_status`
     is the solver's own status string. `relaxation_slack` and `certified` are set by the convex
-    methods (MODEL.md §7): certified means a Clarabel `Solved` whose relaxation is tight.
+    methods: certified means a certificate (MODEL.md §8, `extras["proof"]`) was built and verified
+    with a relative width <= certify.CERTIFY_WIDTH; the slack (MODEL.md §7) is information only.
     """
 
     method: str
@@ -516,6 +517,9 @@ class SpeedProfile:
                "build_time_s": self.build_time_s, "solve_time_s": self.solve_time_s, "iterations": self.iterations,
                "primal_residual": self.primal_residual, "dual_residual": self.dual_residual,
                "objective": self.objective, "relaxation_slack": self.relaxation_slack, "certified": self.certified}
+        proof = self.extras.get("proof")  # a certify.Certificate (MODEL.md §8), from the convex methods
+        if proof is not None:
+            rec.update(proof.record())
         if speeds:
             rec["speed_mps"] = None if self.speed_mps is None else self.speed_mps.tolist()
         return json_safe_dict(rec)

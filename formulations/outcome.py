@@ -3,6 +3,7 @@ certificate (MODEL.md §8): the CVXPY path and the direct Clarabel path both end
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -46,13 +47,15 @@ def convex_result(problem: SpeedProblem, conic: ConicProblem, method: str, label
     if status == "infeasible" or not usable:
         return SpeedProfile.of(problem, method, kind, status, message, **timing)  # type: ignore[arg-type]
     assert x is not None and z is not None
+    t0 = time.perf_counter()
     cert = certificate_of(problem, conic, x, z, raw)
+    cert.extras["time_s"] = time.perf_counter() - t0
     if status != "solved" and not cert.certified:
         return SpeedProfile.of(problem, method, kind, status, f"{message}; {_verdict(cert)}",  # type: ignore[arg-type]
-                               extras={"proof": cert.claims()}, **timing)
+                               extras={"proof": cert}, **timing)
     unit = conic.unit_mps
     speed = unit * np.sqrt(np.maximum(x[: problem.n], 0.0))
-    extras: dict[str, Any] = {"proof": cert.claims()}
+    extras: dict[str, Any] = {"proof": cert}
     if kind == "max" and not problem.has_extensions:
         extras["certificate"] = binding_rows(problem, z[conic.blocks["bound"]], z[conic.blocks["braking"]])
     t = x[conic.column("t", len(problem.segment_length_m))] if "t" in conic.columns else None

@@ -14,7 +14,6 @@ from apexdp_opt import _kernels as kern
 from apexdp_opt.cli import main
 from apexdp_opt.dp import (_ext_params, backward_loop_sq, backward_profile_sq, extension_steps, forward_loop_sq,
                            forward_profile_sq, greatest_profile_sq, power_root_sq)
-from apexdp_opt.formulations.common import convex_verdict
 from apexdp_opt.formulations.nlp import NLP_SPEED_UNIT_MPS, formulate
 from conftest import car, racing_lines
 
@@ -53,15 +52,21 @@ def _nlp_rows(p, speed):
 def test_socp_equals_ipopt_and_dp_is_feasible_and_never_faster(p):
     direct, cvx, nlp, dp = (solve(p, m, "time") for m in ("clarabel-direct", "clarabel", "ipopt", "dp"))
     for res in (direct, cvx):
-        # a solver that stops short (AlmostSolved, optimal_inaccurate) must say so, never certify
+        # a solver that stops short (AlmostSolved, optimal_inaccurate) counts only when its dual proves
+        # the optimum (MODEL.md §8); otherwise it says so and certifies nothing
         if not res.success:
             assert res.status == "inaccurate" and res.certified is None and "inaccurate" in res.message
+        proof = res.extras.get("proof")
+        if res.success and proof is not None and proof.verified:
+            # the proven interval holds the DP above it and IPOPT's optimum inside it, up to IPOPT's
+            # own feasibility (its profiles violate rows by up to ~5e-9 relative: measured by repair)
+            assert dp.lap_time_s >= proof.lower
+            if nlp.success:
+                assert proof.lower <= nlp.lap_time_s * (1 + 1e-8)
     if direct.success and not direct.certified:
-        # power at low speed can leave the time cones loose (MODEL.md §7): a lower bound only
-        assert "lower bound only" in direct.message and direct.relaxation_slack > 1e-7
-        assert direct.lap_time_s <= dp.lap_time_s * (1 + 1e-9)
-        if nlp.success:
-            assert direct.lap_time_s <= nlp.lap_time_s * (1 + 1e-6)
+        # a loose interval: a proven lower bound only
+        assert "lower bound only" in direct.message or "no certificate" in direct.message
+        assert direct.extras["proof"].lower <= dp.lap_time_s
     elif direct.success:
         if cvx.success:
             assert cvx.lap_time_s == pytest.approx(direct.lap_time_s, rel=1e-6)
@@ -176,30 +181,29 @@ def test_chunked_extension_passes_equal_the_sequential_ones_bitwise(p, parts):
     np.testing.assert_array_equal(forward_profile_sq(p, b, parts=parts), forward_profile_sq(p, b, parts=1))
 
 
-def test_certified_needs_a_tight_relaxation_and_says_lower_bound_otherwise(assets):
+def test_certified_means_a_verified_certificate_not_a_tight_slack(assets):
+    """MODEL.md §8: `certified` is the certificate's verdict (width <= 1e-7); the relaxation slack is
+    information. A solve stopped after 3 iterations proves nothing useful and certifies nothing."""
     p = build_problem(assets.configurations()[0], assets.tracks[0], SpeedOptions(accel_limited=True, power_w=80e3))
-    assert convex_verdict(p, "time", 1e-9)[0] is True
-    ok, message = convex_verdict(p, "time", 1e-3)
-    assert not ok and "lower bound only" in message
-    # a loose relaxation is still certified when the speeds satisfy the exact power row
-    v = np.sqrt(greatest_profile_sq(p))
-    assert convex_verdict(p, "time", 1e-3, v)[0] is True
-    assert convex_verdict(p, "time", 1e-3, 1.5 * v)[0] is False
-    assert "upper bound only" in convex_verdict(p, "max", 1e-3)[1]
+    res = solve(p, "clarabel-direct", "time")
+    proof = res.extras["proof"]
+    assert res.certified == (proof.verified and proof.width_rel <= 1e-7) and res.certified
+    assert proof.lower <= res.lap_time_s * (1 + 1e-9) and proof.upper >= proof.lower
     stopped = solve(p, "clarabel-direct", "time", settings={"max_iter": 3})
     assert not stopped.success and stopped.certified is None and "MaxIterations" in stopped.message
+    assert stopped.extras["proof"].width_rel > 1e-7
 
 
 def test_p_max_with_power_on_a_closed_lap_is_certified_or_labelled(assets):
     config = assets.car("Porsche").configure("Slick", "RS")
     p = build_problem(config, assets.track("Cherry"), config.lap_options(power_w=60e3, closed=True))
     res = solve(p, "clarabel-direct", "max")
-    assert res.success and res.relaxation_slack is not None
-    assert res.certified == (res.relaxation_slack <= 1e-7)
+    proof = res.extras["proof"]
+    assert res.success and res.certified == proof.certified
     dp = solve(p, "dp", "max")
-    # the DP start speed is feasible for P_max, so a certified optimum is never below it
-    if res.certified:
-        assert res.initial_speed_mps >= dp.initial_speed_mps * (1 - 1e-6)
+    # the DP start speed is feasible for P_max: never above the proven upper bound
+    assert dp.initial_speed_mps <= proof.upper
+    assert proof.lower >= dp.initial_speed_mps * (1 - 1e-9)
 
 
 def test_profile_cli_done_when_on_monza(shared, capsys):
@@ -213,7 +217,8 @@ def test_profile_cli_done_when_on_monza(shared, capsys):
     assert main(base + ["--method", "dp", "--vs", "clarabel-direct"]) == 0
     dp = json.loads(capsys.readouterr().out)
     direct = recs["clarabel-direct"]
-    assert direct["status"] == "solved" and direct["certified"] is True and direct["relaxation_slack"] <= 1e-7
+    assert direct["status"] == "solved" and direct["certified"] is True and direct["width_rel"] <= 1e-8
+    assert 5.2e-4 <= direct["dp_gap_lower"] <= direct["dp_gap_upper"] <= 5.3e-4
     assert recs["clarabel"]["lap_time_s"] == pytest.approx(direct["lap_time_s"], rel=1e-6)
     assert recs["ipopt"]["lap_time_s"] == pytest.approx(direct["lap_time_s"], rel=1e-5)
     assert dp["lap_time_s"] >= direct["lap_time_s"] and dp["gap_to_optimum"] > 0
