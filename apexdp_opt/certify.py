@@ -44,7 +44,7 @@ UNIT_ROUNDOFF = 2.0 ** -53
 # the ellipse share, the drag and the power rows all scale at least as fast as b), and makes tight
 # rows strictly slack. A DP profile on Monza at 10^5 points needs 1e-12 (braking rows whose rhs is
 # 5000x below b); the lap time moves by eps/2.
-SHRINK = (0.0, 1e-13, 1e-12, 1e-11, 1e-10, 1e-9, 1e-8)
+SHRINK = (1e-12, 1e-10, 1e-8)
 # Blocks that define r and t rather than constrain the exact problem (r = sqrt b, t = the exact time).
 DEFINITIONAL = ("sqrt", "time")
 
@@ -126,24 +126,72 @@ def _gamma(k: int) -> float:
     return k * UNIT_ROUNDOFF / (1 - k * UNIT_ROUNDOFF)
 
 
+@numba.njit(cache=True)
+def _exact_term(v: float, x: float) -> bool:
+    """v·x is exact: a factor is 0, or v is ±2^k and the product stays normal."""
+    if v == 0.0 or x == 0.0:
+        return True
+    prod = abs(v * x)
+    return math.frexp(v)[0] in (0.5, -0.5) and 2.2250738585072014e-308 <= prod < np.inf
+
+
+@numba.njit(cache=True)
+def _sub_exact(a: float, b: float) -> tuple[float, float]:
+    """[lo, hi] around a - b: fl(a - b) widened by one ulp on the side of its rounding error
+    (Knuth's TwoSum, error-free in round to nearest), not at all when it is exact."""
+    s = a - b
+    bb = s - a
+    err = (a - (s - bb)) + (-b - bb)
+    if not np.isfinite(s) or err == 0.0:
+        return s, s
+    return (np.nextafter(s, -np.inf), s) if err < 0 else (s, np.nextafter(s, np.inf))
+
+
+@numba.njit(cache=True)
+def _matvec_into(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, xl: np.ndarray, xh: np.ndarray,
+                 gamma: float, lo: np.ndarray, hi: np.ndarray, h: np.ndarray) -> None:
+    """lo, hi <- A x (h empty) or h - A x (h given, one entry per row)."""
+    slack = len(h) > 0
+    for row in range(len(indptr) - 1):
+        sl, sh, mag, terms = 0.0, 0.0, 0.0, 0
+        for k in range(indptr[row], indptr[row + 1]):
+            v, a, b = data[k], xl[indices[k]], xh[indices[k]]
+            pl, ph = (v * a, v * b) if v >= 0 else (v * b, v * a)
+            if not (a == b and _exact_term(v, a)):
+                pl, ph = np.nextafter(pl, -np.inf), np.nextafter(ph, np.inf)
+            if pl != 0.0 or ph != 0.0:
+                terms += 1
+            sl += pl
+            sh += ph
+            mag += max(abs(pl), abs(ph))
+        if terms > 1:
+            err = np.nextafter(2.0 * gamma * mag, np.inf)
+            sl, sh = np.nextafter(sl - err, -np.inf), np.nextafter(sh + err, np.inf)
+        if slack:
+            lo[row], hi[row] = _sub_exact(h[row], sh)[0], _sub_exact(h[row], sl)[1]
+        else:
+            lo[row], hi[row] = sl, sh
+
+
+def slack(a: sp.csr_matrix, h: np.ndarray, x: Iv) -> Iv:
+    """h - A x for interval x, outward rounded (see `matvec`)."""
+    return _matvec(a, x, np.ascontiguousarray(h, dtype=float))
+
+
 def matvec(a: sp.csr_matrix, x: Iv) -> Iv:
-    """A x for interval x, outward rounded: per nonzero an interval product (exact where
-    `_exact_product` says so), per row a float sum, widened by 2 γ_k Σ|terms| (k the longest row;
-    the factor 2 covers the rounding of Σ|terms| itself) and one ulp, unless the row has at most
-    one nonzero term (then the sum is that term)."""
-    rows = np.repeat(np.arange(a.shape[0]), np.diff(a.indptr))
-    v = a.data
-    xl, xh = x.lo[a.indices], x.hi[a.indices]
-    pl, ph = np.where(v >= 0, v * xl, v * xh), np.where(v >= 0, v * xh, v * xl)
-    exact = (xl == xh) & _exact_product(v, xl)
-    tl, th = np.where(exact, pl, _dn(pl)), np.where(exact, ph, _up(ph))
+    """A x for interval x, outward rounded: per nonzero an interval product (exact where a factor
+    is 0 or the coefficient a power of two), per row a float sum widened by 2 γ_k Σ|terms| (k the
+    longest row; the factor 2 covers the rounding of Σ|terms| itself) and one ulp, unless the row
+    has at most one nonzero term (then the sum is that term). Compiled: one pass over A."""
+    return _matvec(a, x, np.empty(0))
+
+
+def _matvec(a: sp.csr_matrix, x: Iv, h: np.ndarray) -> Iv:
     k = int(np.max(np.diff(a.indptr), initial=1))
-    n = a.shape[0]
-    sl, sh = np.bincount(rows, tl, n), np.bincount(rows, th, n)
-    terms = np.bincount(rows, ((tl != 0) | (th != 0)).astype(float), n)
-    err = _up(2 * _gamma(k) * np.bincount(rows, np.maximum(np.abs(tl), np.abs(th)), n))
-    single = terms <= 1
-    return Iv(np.where(single, sl, _dn(sl - err)), np.where(single, sh, _up(sh + err)))
+    lo, hi = np.empty(a.shape[0]), np.empty(a.shape[0])
+    _matvec_into(a.indptr, a.indices, a.data, np.ascontiguousarray(x.lo, dtype=float),
+                 np.ascontiguousarray(x.hi, dtype=float), _gamma(k), lo, hi, h)
+    return Iv(lo, hi)
 
 
 def _fsum_dn(x: np.ndarray) -> float:
@@ -203,7 +251,7 @@ def dual_cone_violation(conic: ConicProblem, y: np.ndarray) -> str | None:
 def dual_bound(conic: ConicProblem, y: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
     """A rigorous lower bound on min qᵀx over the conic problem, given y in K* and a box lo <= x <= hi
     that holds at an optimum: -hᵀy + Σ_j min over the box of r_j x_j, r = q + Aᵀy (MODEL.md §8)."""
-    at = conic.a.T.tocsr()
+    at = conic.csr_t
     r = matvec(at, Iv.point(y)) + Iv.point(conic.q)
     with np.errstate(invalid="ignore"):
         corners = np.stack([r.lo * lo, r.hi * lo, r.lo * hi, r.hi * hi])
@@ -268,7 +316,7 @@ def _envelope_pass(bound: np.ndarray, target: np.ndarray, other: np.ndarray, a_t
 
 def _row_coefficients(conic: ConicProblem, block: str, cols: list[np.ndarray]) -> list[np.ndarray]:
     """Per row of `block`, the coefficient in column cols[c][row] for each c."""
-    sub = conic.a.tocsr()[conic.blocks[block]]
+    sub = conic.csr[conic.blocks[block]]
     rows = np.arange(sub.shape[0])
     return [np.asarray(sub[rows, c]).ravel() for c in cols]
 
@@ -297,7 +345,7 @@ def speed_envelope(problem: SpeedProblem, conic: ConicProblem) -> np.ndarray:
         if share in col:
             rows = conic.blocks[ellipse]
             first = np.arange(rows.start, rows.stop, 3)
-            sub = conic.a.tocsr()
+            sub = conic.csr
             n0 = conic.h[first]
             n1 = -np.asarray(sub[first, other]).ravel()
             y = -np.asarray(sub[first + 2, other]).ravel()
@@ -331,7 +379,7 @@ def box(problem: SpeedProblem, conic: ConicProblem, time_upper_s: float) -> tupl
         if share in col:
             rows = conic.blocks[ellipse]
             first = np.arange(rows.start, rows.stop, 3)
-            load = Iv.point(conic.h[first]) - matvec(conic.a.tocsr()[first], b_box)
+            load = slack(conic.csr[first], conic.h[first], b_box)
             hi[conic.column(share, m)] = load.hi
     return lo, hi
 
@@ -370,19 +418,15 @@ def _point_x(problem: SpeedProblem, conic: ConicProblem, b: np.ndarray) -> tuple
         lo[sl], hi[sl] = r.lo, r.hi
         sl = conic.column("t", m)
         lo[sl], hi[sl] = times.lo, times.hi
-    x = Iv(lo, hi)
-    csr = conic.a.tocsr()
-    for share, block in (("p", "braking"), ("q", "accel")):
-        if share not in col:
-            continue
-        rows = conic.blocks[block]
-        sh = conic.column(share, m)
-        coeff = -csr[rows][:, sh].diagonal()  # > 0: the share's coefficient in its row
-        other = Iv(x.lo.copy(), x.hi.copy())
-        other.lo[sh] = other.hi[sh] = 0.0
-        need = (matvec(csr[rows], other) - Iv.point(conic.h[rows])).divide_positive(Iv.point(coeff))
-        value = np.maximum(0.0, _up(_up(need.hi) * (1 + 2.0 ** -48)))
-        x.lo[sh] = x.hi[sh] = value
+    x = Iv(lo, hi)  # the shares are 0 here
+    shares = [(share, block) for share, block in (("p", "braking"), ("q", "accel")) if share in col]
+    if shares:
+        without = matvec(conic.csr, x)
+        for share, block in shares:
+            rows, sh = conic.blocks[block], conic.column(share, m)
+            coeff = -conic.csr[rows][:, sh].diagonal()  # > 0: the share's coefficient in its row
+            need = (without[rows] - Iv.point(conic.h[rows])).divide_positive(Iv.point(coeff))
+            x.lo[sh] = x.hi[sh] = np.maximum(0.0, _up(_up(need.hi) * (1 + 2.0 ** -48)))
     return x, times
 
 
@@ -396,11 +440,11 @@ def check_profile(problem: SpeedProblem, conic: ConicProblem, b: np.ndarray) -> 
     if isinstance(built, str):
         return Feasibility(False, math.nan, built)
     x, times = built
-    csr = conic.a.tocsr()
+    slack_all = slack(conic.csr, conic.h, x)
     for name, rows in conic.blocks.items():
         if name in DEFINITIONAL:
             continue
-        s = Iv.point(conic.h[rows]) - matvec(csr[rows], x)
+        s = slack_all[rows]
         cone = conic.block_cones[name]
         if cone == "zero":
             bad = (s.lo != 0) | (s.hi != 0)
@@ -539,13 +583,16 @@ def prove(problem: SpeedProblem, conic: ConicProblem, z: np.ndarray, candidates:
     best candidate that meets every exact row after shrink_to_feasible gives the feasible side.
     `verified`: the checker's core (proven_bounds) accepted the result."""
     sq = conic.unit_mps ** 2
-    best: tuple[np.ndarray, Feasibility, str] | None = None
-    for source, b_m2 in candidates.items():
-        b, check = shrink_to_feasible(problem, conic, np.asarray(b_m2, dtype=float) / sq)
-        if check.ok and (best is None or (check.objective < best[1].objective if conic.kind == "time"
-                                          else check.objective > best[1].objective)):
-            best = (b, check, source)
-    b, feasible, source = best if best is not None else (np.zeros(problem.n), check, "none")
+    # the best candidate by its float objective first; the next only when it fails the check
+    def value(b_m2: np.ndarray) -> float:
+        return problem.lap_time_s(np.sqrt(np.maximum(b_m2, 0.0))) if conic.kind == "time" else -float(b_m2[0])
+    ranked = sorted(candidates.items(), key=lambda item: value(item[1]))
+    b, feasible, source = np.zeros(problem.n), Feasibility(False, math.nan, "no candidate profile"), "none"
+    for name, b_m2 in ranked:
+        b, feasible = shrink_to_feasible(problem, conic, np.asarray(b_m2, dtype=float) / sq)
+        source = name
+        if feasible.ok:
+            break
     y = project_dual(conic, z)
     lo, hi = box(problem, conic, feasible.objective if feasible.ok else math.inf)
     lower, upper, failure = proven_bounds(problem, conic, y, b, lo, hi)

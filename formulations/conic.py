@@ -13,6 +13,7 @@ no solver.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -39,6 +40,16 @@ class ConicProblem:
     blocks: dict[str, slice]
     block_cones: dict[str, str]  # "zero", "nonneg" or "soc3" (consecutive triples) per row block
     columns: dict[str, int]
+
+    @cached_property
+    def csr(self) -> sp.csr_matrix:
+        """A by rows (computed once)."""
+        return self.a.tocsr()
+
+    @cached_property
+    def csr_t(self) -> sp.csr_matrix:
+        """Aᵀ by rows (computed once)."""
+        return self.a.T.tocsr()
 
     def column(self, name: str, count: int) -> slice:
         """The columns of variable block `name` (count entries), e.g. column("t", m)."""

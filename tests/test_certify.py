@@ -1,0 +1,294 @@
+"""Certificates (MODEL.md §8): proven bounds that a checker without any solver re-verifies.
+
+The references here are independent of the module under test: exact rational arithmetic (fractions)
+for the dual bound, 60-digit decimals for the lap time of the feasible profile, IPOPT's optimum for
+the interval, and hand-made tampering for the checker."""
+from __future__ import annotations
+
+import copy
+import json
+import math
+import subprocess
+import sys
+from decimal import Decimal, localcontext
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from apexdp_opt import SpeedOptions, Track, build_problem, solve
+from apexdp_opt import certify
+from apexdp_opt.cli import main
+from apexdp_opt.dp import greatest_profile_sq
+from apexdp_opt.formulations.conic import build
+from conftest import REPO, car
+from test_lap import lap_problems
+
+LAP_FLAGS = ["--track", "Cherry", "--car", "Porsche", "--tires", "Slick", "--spoiler", "RS", "--accel-limited",
+             "--combined-grip", "--drag-coeff", "0.4", "--power-kw", "300", "--closed"]
+
+
+def stadium(straight_m: float, radius_m: float, spacing_m: float) -> np.ndarray:
+    """Two straights joined by two exact semicircles, sampled on the curve every ~spacing_m (closed)."""
+    perimeter = 2 * straight_m + 2 * math.pi * radius_m
+    n = int(round(perimeter / spacing_m))
+    s = np.arange(n) * perimeter / n
+    out = np.empty((n, 2))
+    for k, sk in enumerate(s):
+        if sk < straight_m:
+            out[k] = (sk, -radius_m)
+        elif sk < straight_m + math.pi * radius_m:
+            a = (sk - straight_m) / radius_m - math.pi / 2
+            out[k] = (straight_m + radius_m * math.cos(a), radius_m * math.sin(a))
+        elif sk < 2 * straight_m + math.pi * radius_m:
+            out[k] = (straight_m - (sk - straight_m - math.pi * radius_m), radius_m)
+        else:
+            a = (sk - 2 * straight_m - math.pi * radius_m) / radius_m + math.pi / 2
+            out[k] = (radius_m * math.cos(a), radius_m * math.sin(a))
+    return out
+
+
+def porsche():
+    from apexdp_opt import load_assets
+    return load_assets().car("Porsche").configure("Slick", "RS")
+
+
+# --- the checker against tampering -------------------------------------------------------------
+@pytest.fixture(scope="module")
+def lap_certificate(tmp_path_factory) -> tuple[Path, dict]:
+    path = tmp_path_factory.mktemp("cert") / "cherry.cert.json"
+    assert main(["certify", *LAP_FLAGS, "--out", str(path), "--json"]) == 0
+    return path, json.loads(path.read_text())
+
+
+def test_certify_writes_a_file_that_verify_accepts(lap_certificate, capsys):
+    path, doc = lap_certificate
+    assert main(["verify", str(path), "--json"]) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["verified"] is True
+    assert doc["lap_time_lower_s"] <= doc["lap_time_upper_s"] and doc["width_rel"] <= 1e-7
+    assert doc["dp_gap_lower"] <= doc["dp_gap_upper"]
+    # the DP's own lap time lies above the proven lower bound, and its gap interval says so
+    assert doc["dp_lap_time_s"] >= doc["lap_time_lower_s"] and doc["dp_gap_upper"] >= 0
+    for key in ("inputs", "dual", "box", "feasible_b", "package_version", "fingerprint", "speed_unit_mps"):
+        assert key in doc
+
+
+def _tampered(doc: dict, change) -> dict:
+    bad = copy.deepcopy(doc)
+    change(bad)
+    return bad
+
+
+def _largest(values: list, rows: slice) -> int:
+    part = np.abs(np.array(values[rows.start:rows.stop], dtype=float))
+    return rows.start + int(np.argmax(part))
+
+
+def test_verify_rejects_every_tampering(lap_certificate):
+    _, doc = lap_certificate
+    assert certify.verify(doc).ok
+    p = certify._problem_of(doc, "test")
+    conic = build(p, doc["kind"], doc["speed_unit_mps"])
+    width = doc["lap_time_upper_s"] - doc["lap_time_lower_s"]
+    braking = _largest(doc["dual"], conic.blocks["braking"])
+    ellipse = conic.blocks["brake_ellipse"]
+    tail = max(range(ellipse.start + 1, ellipse.stop, 3), key=lambda k: abs(doc["dual"][k]))
+    cases = {
+        "a raised lower bound": (lambda d: d.update(lap_time_lower_s=d["lap_time_lower_s"] + 2 * width),
+                                 "lap_time_lower_s"),
+        "a lowered upper bound": (lambda d: d.update(lap_time_upper_s=d["lap_time_upper_s"] - 2 * width),
+                                  "lap_time_upper_s"),
+        "one moved input point": (lambda d: d["inputs"]["points_m"][40].__setitem__(0, d["inputs"]["points_m"][40][0]
+                                                                                    + 0.01), "fingerprint"),
+        "a nonnegative dual entry flipped": (lambda d: d["dual"].__setitem__(braking, -d["dual"][braking]), "K*"),
+        "a cone's dual entry flipped": (lambda d: d["dual"].__setitem__(tail, -d["dual"][tail]), "lap_time_lower_s"),
+        "a box narrowed": (lambda d: d["box"]["hi"].__setitem__(0, d["box"]["hi"][0] * 0.5), "box entry 0"),
+        "a feasible speed raised": (lambda d: d["feasible_b"].__setitem__(7, d["feasible_b"][7] * 1.01),
+                                    "feasible profile"),
+    }
+    for name, (change, says) in cases.items():
+        verdict = certify.verify(_tampered(doc, change))
+        assert not verdict.ok, name
+        assert says in verdict.message, (name, verdict.message)
+
+
+def test_verify_exit_codes(lap_certificate, tmp_path, capsys):
+    path, doc = lap_certificate
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(_tampered(doc, lambda d: d.update(lap_time_lower_s=d["lap_time_upper_s"]))))
+    assert main(["verify", str(bad)]) == 1
+    out = capsys.readouterr().out.strip()
+    assert out.count("\n") == 0 and "lap_time_lower_s" in out and "short by" in out
+    garbage = tmp_path / "garbage.json"
+    garbage.write_text("{not json")
+    assert main(["verify", str(garbage)]) == 2
+    assert main(["verify", str(tmp_path / "missing.json")]) == 2
+    assert "cannot read" in capsys.readouterr().err
+
+
+def test_the_checker_runs_with_every_solver_blocked(lap_certificate):
+    path, _ = lap_certificate
+    code = ("import sys\n"
+            "for name in ('clarabel', 'cvxpy', 'casadi'):\n"
+            "    sys.modules[name] = None  # any import of them raises ImportError\n"
+            "from apexdp_opt.cli import main\n"
+            f"rc = main(['verify', {str(path)!r}])\n"
+            "assert not any(m.split('.')[0] in ('clarabel', 'cvxpy', 'casadi') for m in sys.modules if sys.modules[m])\n"
+            "raise SystemExit(rc)\n")
+    done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "verified" in done.stdout
+
+
+# --- the arithmetic against independent references ---------------------------------------------
+def _exact_dual_bound(conic, y, lo, hi) -> Fraction | float:
+    """-hᵀy + Σ_j min over the box of r_j x_j in exact rationals (r = q + Aᵀy)."""
+    r = [Fraction(v) for v in conic.q]
+    a = conic.a.tocoo()
+    for i, j, v in zip(a.row, a.col, a.data, strict=True):
+        if y[i] != 0:
+            r[j] += Fraction(float(v)) * Fraction(float(y[i]))
+    total = -sum((Fraction(float(h)) * Fraction(float(v)) for h, v in zip(conic.h, y, strict=True) if v != 0),
+                 Fraction(0))
+    for rj, l, u in zip(r, lo, hi, strict=True):
+        if rj == 0:
+            continue
+        ends = [rj * Fraction(float(e)) if math.isfinite(e) else (-math.inf if (rj > 0) == (e < 0) else math.inf)
+                for e in (l, u)]
+        best = min(ends)
+        if best == -math.inf:
+            return -math.inf
+        total += best
+    return total
+
+
+def _exact_lap_time(conic, b: np.ndarray, problem) -> Decimal:
+    """Σ (h_k/2)² / (sqrt b_i + sqrt b_j) at 60 digits: the exact time of the certified problem."""
+    rows = conic.blocks["time"]
+    with localcontext() as ctx:
+        ctx.prec = 60
+        root = [Decimal(float(v)).sqrt() for v in b]
+        total = Decimal(0)
+        for k, (i, j) in enumerate(zip(problem.seg_from, problem.seg_to, strict=True)):
+            half = Decimal(float(conic.h[rows.start + 3 * k + 1])) / 2
+            total += half * half / (root[i] + root[j])
+        return total
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(lap_problems(), st.sampled_from(["time", "max"]), st.integers(0, 2**31 - 1))
+def test_bounds_are_safe_against_exact_arithmetic_for_any_dual(p, kind, seed):
+    """Weak duality holds for every y in K*: the solver's dual, and the same dual with noise (so the
+    box and the rounding carry real weight). Each bound lies on the safe side of its exact value,
+    within the error term; the feasible side's lap time is above its 60-digit value."""
+    res = solve(p, "clarabel-direct", kind)
+    proof = res.extras.get("proof")
+    if proof is None or not proof.verified:
+        return  # a solve with no dual, or no feasible profile: nothing claimed
+    conic = build(p, kind, proof.unit_mps)
+    rng = np.random.default_rng(seed)
+    noisy = certify.project_dual(conic, proof.dual * (1 + 0.3 * rng.standard_normal(proof.dual.size))
+                                 + 1e-3 * rng.standard_normal(proof.dual.size))
+    nlp = solve(p, "ipopt", kind)
+    optimum = None if not nlp.success else (nlp.lap_time_s if kind == "time" else -nlp.initial_speed_mps ** 2
+                                            / proof.unit_mps ** 2)
+    for y in (proof.dual, noisy):
+        mine = certify.dual_bound(conic, y, proof.box_lo, proof.box_hi)
+        exact = _exact_dual_bound(conic, y, proof.box_lo, proof.box_hi)
+        if exact == -math.inf:
+            assert mine == -math.inf
+            continue
+        assert Fraction(mine) <= exact
+        scale = sum(abs(float(v)) for v in y) + 1
+        assert float(exact - Fraction(mine)) <= 1e-12 * scale
+        if optimum is not None:
+            # weak duality, for this y too: never above the optimum (IPOPT's, to its tolerance: its
+            # bounds are relaxed by 1e-8, so it can stand 2e-8 above the 300 m/s cap in b)
+            assert float(exact) <= optimum + 5e-8 * abs(optimum)
+    if kind == "time":
+        upper = certify.check_profile(p, conic, proof.feasible_b).objective
+        assert Decimal(upper) >= _exact_lap_time(conic, proof.feasible_b, p)
+        assert upper == proof.upper
+    if nlp.success:
+        # IPOPT's optimum inside the interval, up to its own feasibility tolerance
+        value = nlp.lap_time_s if kind == "time" else nlp.initial_speed_mps
+        assert proof.lower <= value * (1 + 5e-8) and value <= proof.upper * (1 + 5e-8)
+
+
+def test_a_profile_one_ulp_over_a_tight_row_is_rejected():
+    """The feasible side's rounding: a DP profile sits exactly on its braking rows; one ulp more
+    on a braking point violates a row in exact arithmetic and must be rejected."""
+    xy = np.column_stack([np.linspace(0, 300, 61), np.zeros(61)])
+    xy[30:, 1] = 40 * (1 - np.cos(np.linspace(0, 1.2, 31)))
+    p = build_problem(car(downforce=0.0), Track("bend", xy), SpeedOptions())
+    conic = build(p, "max", 1.0)  # unit 1: the conic rows are the §5 rows unscaled
+    b = greatest_profile_sq(p)
+    assert certify.check_profile(p, conic, b).ok or certify.shrink_to_feasible(p, conic, b)[1].ok
+    rows = conic.blocks["braking"]
+    tight = [k for k in range(rows.stop - rows.start)
+             if Fraction(b[k]) - Fraction(b[k + 1]) == Fraction(float(conic.h[rows.start + k]))]
+    assert tight, "the DP's braking chain has rows that hold with equality"
+    k = tight[0]
+    bumped = b.copy()
+    bumped[k] = np.nextafter(b[k], np.inf)
+    assert bumped[k] <= conic.h[conic.blocks["bound"].start + k]  # still under its own bound row
+    check = certify.check_profile(p, conic, bumped)
+    assert not check.ok and "braking" in check.failure
+
+
+def test_projection_lands_in_the_dual_cone():
+    rng = np.random.default_rng(3)
+    p = build_problem(porsche(), Track("arcs", stadium(60.0, 40.0, 4.0), closed=True),
+                      porsche().lap_options(combined_grip=True, power_w=200e3, drag_coeff_kg_per_m=0.4))
+    conic = build(p, "time")
+    z = rng.standard_normal(conic.a.shape[0])
+    assert certify.dual_cone_violation(conic, z) is not None
+    y = certify.project_dual(conic, z)
+    assert certify.dual_cone_violation(conic, y) is None
+    # the projection is the identity on vectors already in K* (up to the 2^-50 margin)
+    np.testing.assert_allclose(certify.project_dual(conic, y), y, rtol=1e-14, atol=0)
+
+
+# --- degenerate geometry ---------------------------------------------------------------------
+DEGENERATE = {
+    "stadium (exact arcs)": (stadium(120.0, 50.0, 2.0), True, {}),
+    "circle": (50.0 * np.column_stack([np.cos(np.linspace(0, 2 * np.pi, 315, endpoint=False)),
+                                       np.sin(np.linspace(0, 2 * np.pi, 315, endpoint=False))]), True, {}),
+    "straight only, standing start with drag and power": (
+        np.column_stack([np.linspace(0, 1500, 751), np.zeros(751)]), False,
+        {"start": "exactly", "initial_speed_mps": 5.0, "drag_coeff_kg_per_m": 0.4, "power_w": 300e3}),
+}
+
+
+@pytest.mark.parametrize("name", sorted(DEGENERATE))
+@pytest.mark.parametrize("kind", ["time", "max"])
+def test_degenerate_geometry_is_certified(name, kind):
+    xy, closed, extra = DEGENERATE[name]
+    config = porsche()
+    p = build_problem(config, Track(name, xy, closed=closed), config.lap_options(combined_grip=True, **extra))
+    res = solve(p, "clarabel-direct", kind)
+    proof = res.extras["proof"]
+    assert proof.verified and proof.width_rel <= 1e-7, (res.solver_status, res.message)
+    assert res.certified and res.success
+    dp = solve(p, "dp", kind)
+    value = dp.lap_time_s if kind == "time" else dp.initial_speed_mps
+    assert (value >= proof.lower) if kind == "time" else (value <= proof.upper)
+
+
+def test_exact_arcs_certified_although_clarabel_ends_almost_solved():
+    """The issue's stadium: constant-radius arcs make the lateral bound and the ellipse active
+    together; Clarabel stops at AlmostSolved at every unit, yet its projected dual proves the
+    optimum, so no retry is needed and the result is solved, with Clarabel's status kept."""
+    config = porsche()
+    p = build_problem(config, Track("stadium", stadium(200.0, 60.0, 1.0), closed=True),
+                      config.lap_options(combined_grip=True, drag_coeff_kg_per_m=0.0, power_w=None))
+    res = solve(p, "clarabel-direct", "time")
+    assert res.solver_status == "AlmostSolved", res.solver_status
+    assert res.success and res.certified and "attempts" not in res.extras
+    assert res.extras["proof"].width_rel <= 1e-7
+    nlp = solve(p, "ipopt", "time")
+    assert nlp.success and res.extras["proof"].lower <= nlp.lap_time_s * (1 + 1e-8)
