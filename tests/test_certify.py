@@ -249,8 +249,33 @@ def test_projection_lands_in_the_dual_cone():
     assert certify.dual_cone_violation(conic, z) is not None
     y = certify.project_dual(conic, z)
     assert certify.dual_cone_violation(conic, y) is None
-    # the projection is the identity on vectors already in K* (up to the 2^-50 margin)
+    # the projection is the identity on vectors already in K* (up to the 2^-50 margin) and the
+    # nearest point otherwise: (0, 1, 0) onto the second-order cone is (1/2, 1/2, 0)
     np.testing.assert_allclose(certify.project_dual(conic, y), y, rtol=1e-14, atol=0)
+    cone = conic.blocks["time"]
+    z = y.copy()
+    z[cone.start:cone.start + 3] = [0.0, 1.0, 0.0]
+    np.testing.assert_allclose(certify.project_dual(conic, z)[cone.start:cone.start + 3], [0.5, 0.5, 0.0], rtol=1e-14)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(lap_problems(), st.sampled_from(["time", "max"]))
+def test_speed_envelope_bounds_every_feasible_profile(p, kind):
+    """The box on b must hold at an optimum; it holds at every feasible profile: the DP's and IPOPT's
+    (repaired to exact feasibility) lie under it."""
+    from apexdp_opt.formulations.outcome import repaired_sq
+
+    conic = build(p, kind)
+    envelope = certify.speed_envelope(p, conic)
+    sq = conic.unit_mps ** 2
+    profiles = [greatest_profile_sq(p)]
+    nlp = solve(p, "ipopt", kind)
+    if nlp.success:
+        profiles.append(repaired_sq(p, nlp.speed_mps ** 2))
+    for b in profiles:
+        b_unit, check = certify.shrink_to_feasible(p, conic, b / sq)
+        if check.ok:
+            assert np.all(b_unit <= envelope)
 
 
 # --- degenerate geometry ---------------------------------------------------------------------
@@ -292,3 +317,62 @@ def test_exact_arcs_certified_although_clarabel_ends_almost_solved():
     assert res.extras["proof"].width_rel <= 1e-7
     nlp = solve(p, "ipopt", "time")
     assert nlp.success and res.extras["proof"].lower <= nlp.lap_time_s * (1 + 1e-8)
+
+
+# --- the rounding, operation by operation -------------------------------------------------------
+floats = st.floats(-1e6, 1e6, allow_nan=False, allow_subnormal=True)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 6), st.integers(1, 8), st.data())
+def test_interval_mat_vec_encloses_the_exact_value(n_rows, n_cols, data):
+    """h - A x and A x in exact rationals lie inside the compiled routine's intervals, for random
+    coefficients (powers of two among them: the exact-product shortcut) and point or wide x."""
+    import scipy.sparse as sp
+
+    values = [[data.draw(st.one_of(floats, st.sampled_from([0.0, 1.0, -2.0, 0.5]))) for _ in range(n_cols)]
+              for _ in range(n_rows)]
+    a = sp.csr_matrix(np.array(values))
+    lo = np.array([data.draw(floats) for _ in range(n_cols)])
+    width = np.array([data.draw(st.sampled_from([0.0, 0.0, 1e-9, 3.0])) for _ in range(n_cols)])
+    hi = lo + np.abs(lo) * width
+    h = np.array([data.draw(floats) for _ in range(n_rows)])
+    ax, s = certify.matvec(a, certify.Iv(lo, hi)), certify.slack(a, h, certify.Iv(lo, hi))
+    dense = a.toarray()
+    for r in range(n_rows):
+        # the exact range of a row over the box: each term at the end that makes it smallest / largest
+        low = sum((Fraction(float(v)) * Fraction(float(lo[c] if v >= 0 else hi[c])) for c, v in enumerate(dense[r])),
+                  Fraction(0))
+        high = sum((Fraction(float(v)) * Fraction(float(hi[c] if v >= 0 else lo[c])) for c, v in enumerate(dense[r])),
+                   Fraction(0))
+        assert Fraction(ax.lo[r]) <= low and high <= Fraction(ax.hi[r])
+        assert Fraction(s.lo[r]) <= Fraction(float(h[r])) - high and Fraction(float(h[r])) - low <= Fraction(s.hi[r])
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(1e-150, 1e150), st.floats(1e-150, 1e150), st.floats(-1e150, 1e150))
+def test_interval_operations_enclose_the_exact_value(a, b, c):
+    x, y, z = certify.Iv.point(np.array([a])), certify.Iv.point(np.array([b])), certify.Iv.point(np.array([c]))
+    fa, fb, fc = Fraction(a), Fraction(b), Fraction(c)
+    for got, exact in (((x + z), fa + fc), ((x - z), fa - fc), ((x * z), fa * fc), (x.divide_positive(y), fa / fb)):
+        assert Fraction(got.lo[0]) <= exact <= Fraction(got.hi[0])
+    root = x.sqrt()
+    assert Fraction(root.lo[0]) ** 2 <= fa <= Fraction(root.hi[0]) ** 2
+
+
+def test_weak_duality_holds_for_scaled_duals_on_a_few_segments():
+    """y·(1 ± 1/2) stays in K*, and its bound must stay below the optimum; on a lap of five segments
+    the time box matters (the scaled dual leaves r_t = ∓q_t/2): a box t_k <= T/10 would not hold
+    at the optimum and would lift the bound above it."""
+    config = porsche()
+    xy = 40.0 * np.array([[0, 0], [3, 0], [4, 1.5], [2, 3], [-0.5, 1.5]])
+    p = build_problem(config, Track("pentagon", xy, closed=True), config.lap_options(combined_grip=True, power_w=200e3,
+                                                                                      drag_coeff_kg_per_m=0.4))
+    res = solve(p, "clarabel-direct", "time")
+    proof = res.extras["proof"]
+    assert proof.certified
+    conic = build(p, "time", proof.unit_mps)
+    for factor in (0.5, 1.5):
+        bound = certify.dual_bound(conic, proof.dual * factor, proof.box_lo, proof.box_hi)
+        assert bound <= proof.upper and bound <= res.lap_time_s * (1 + 1e-7)
+        assert bound < proof.lower  # and it is weaker than the solver's own dual
