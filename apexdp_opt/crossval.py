@@ -4,8 +4,9 @@ files written from these records are in `report.py`; experiments/compare.py is t
 
 Problems: max (P_max), time (P_time, braking only), time-accel (P_time with acceleration limits)
 and lap (MODEL.md §7: acceleration limits + combined grip + drag + power). On the first three the
-DP is exact and the reference; on lap the reference is the certified convex optimum, the DP must
-not beat it (that would be an infeasible DP), and the DP's gap to it is reported.
+DP is exact and the reference; on lap the reference is the certified convex optimum (a verified
+certificate of width <= 1e-7, MODEL.md §8), the DP must not beat it (that would be an infeasible
+DP), and the DP's gap to it is reported with its proven interval.
 """
 from __future__ import annotations
 
@@ -175,10 +176,15 @@ def dp_gap_summary(records: list[dict[str, Any]]) -> dict[str, Any] | None:
         return None
     gaps = np.array([row["gap_to_optimum"] for _, row in rows])
     worst_rec, worst = max(rows, key=lambda x: x[1]["gap_to_optimum"])
-    return {"cases": len(rows), "worst": float(gaps.max()), "median": float(np.median(gaps)),
+    proven = [row for _, row in rows if row.get("dp_gap_lower") is not None and row.get("dp_gap_upper") is not None]
+    bounds = {} if len(proven) < len(rows) else {
+        "proven_lower_min": min(r["dp_gap_lower"] for r in proven), "proven_upper_max": max(r["dp_gap_upper"] for r in proven),
+        "proven_width_max": max(r["dp_gap_upper"] - r["dp_gap_lower"] for r in proven)}
+    return {"cases": len(rows), "worst": float(gaps.max()), "median": float(np.median(gaps)), **bounds,
             "worst_case": case_name(worst_rec), "worst_deficit_mps": worst["max_deficit_mps"],
             "worst_deficit_index": worst["max_deficit_index"],
             "worst_deficit_distance_m": worst["max_deficit_distance_m"],
             "per_case": [{"case": case_name(r), "gap": row["gap_to_optimum"], "max_deficit_mps": row["max_deficit_mps"],
                           "max_deficit_index": row["max_deficit_index"],
-                          "max_deficit_distance_m": row["max_deficit_distance_m"]} for r, row in rows]}
+                          "max_deficit_distance_m": row["max_deficit_distance_m"],
+                          "proven_gap": [row.get("dp_gap_lower"), row.get("dp_gap_upper")]} for r, row in rows]}

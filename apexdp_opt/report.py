@@ -48,8 +48,9 @@ def relative_gap(res: SpeedProfile, ref: SpeedProfile, kind: Kind) -> float | No
 
 def gap_record(problem: SpeedProblem, dp: SpeedProfile, optimum: SpeedProfile, tol: float) -> dict[str, Any]:
     """The DP heuristic against a certified optimum of the same §7 problem: its relative lap-time
-    gap (>= -tol, else the DP profile would beat an optimum: infeasible, a failure) and where its
-    speed falls furthest below the optimum's."""
+    gap to the solver's profile (>= -tol, else the DP profile would beat an optimum: infeasible, a
+    failure), its proven gap interval from the optimum's certificate, and where its speed falls
+    furthest below the optimum's."""
     if not dp.success:
         return {"within_tol": False, "reason": f"{dp.status}: {dp.message}"}
     gap = relative_gap(dp, optimum, "time")
@@ -57,7 +58,9 @@ def gap_record(problem: SpeedProblem, dp: SpeedProfile, optimum: SpeedProfile, t
     deficit = optimum.speed_mps - dp.speed_mps  # type: ignore[operator]
     worst = int(np.argmax(deficit))
     ok = gap >= -tol
-    return {"gap_to_optimum": gap, "max_deficit_mps": float(deficit[worst]), "max_deficit_index": worst,
+    proof = optimum.extras.get("proof")  # certify.Certificate: the DP's proven gap interval (MODEL.md §8)
+    proven = {} if proof is None else dict(zip(("dp_gap_lower", "dp_gap_upper"), proof.dp_gap, strict=True))
+    return {"gap_to_optimum": gap, **proven, "max_deficit_mps": float(deficit[worst]), "max_deficit_index": worst,
             "max_deficit_distance_m": float(problem.distance_m[worst]), "within_tol": ok,
             "reason": "" if ok else f"DP lap {dp.lap_time_s:.9g} s is faster than the certified optimum "
                                     f"{optimum.lap_time_s:.9g} s by {-gap:.3g} > {tol:g}: the DP profile is infeasible"}

@@ -71,7 +71,8 @@ def summary_lines(summary: dict[str, Any]) -> list[str]:
         out.append(f"lap problem (§7, {summary['lap_model']}): DP gap to the certified optimum over {gap['cases']} "
                    f"cases: worst {gap['worst']:.3e} ({gap['worst_case']}, largest deficit {gap['worst_deficit_mps']:.3f} "
                    f"m/s at point {gap['worst_deficit_index']}, {gap['worst_deficit_distance_m']:.0f} m), median "
-                   f"{gap['median']:.3e}")
+                   f"{gap['median']:.3e}; proven: every gap in [{fmt(gap.get('proven_lower_min'), '.3e')}, "
+                   f"{fmt(gap.get('proven_upper_max'), '.3e')}], widest interval {fmt(gap.get('proven_width_max'), '.1e')}")
     for f in summary["failures"]:
         where = f" [{f['problem']}/{f['method']}]" if f["problem"] else ""
         out.append(f"DISAGREES: {f['case']}{where}: {f['reason']}")
@@ -84,7 +85,9 @@ def summary_lines(summary: dict[str, Any]) -> list[str]:
 
 CSV_FIELDS = ["car", "tires", "spoiler", "track", "closed", "n_points", "problem", "method", "status", "solver_status",
               "initial_speed_mps", "abs_diff_mps", "rel_diff", "lap_time_s", "lap_rel_diff", "max_point_rel_diff",
-              "relaxation_slack", "certified", "iterations", "build_time_s", "solve_time_s", "within_tol", "reason"]
+              "lap_time_lower_s", "lap_time_upper_s", "initial_speed_lower_mps", "initial_speed_upper_mps", "width_rel",
+              "dp_gap_lower", "dp_gap_upper", "gap_to_optimum", "relaxation_slack", "certified", "iterations",
+              "build_time_s", "solve_time_s", "within_tol", "reason"]
 
 
 def write_csv(path: Path, summary: dict[str, Any]) -> None:
@@ -121,6 +124,25 @@ def write_markdown(path: Path, summary: dict[str, Any], figures: list[Path]) -> 
                 r = rec["results"][f"{prob}/{m}"]
                 cells.append(f"{fmt(r.get('max_point_rel_diff'), '.1e')} / {fmt(r.get('lap_rel_diff'), '.1e')}"
                              + ("" if r["within_tol"] else f" **{r['status']}**"))
+            lines.append("| " + " | ".join(cells) + " |")
+    lap = [(rec, rec["results"]) for rec in summary["cases"] if rec["error"] is None and "lap/dp" in rec["results"]]
+    if lap:
+        convex = [m for m in ("clarabel-direct", "clarabel") if m in summary["methods"]]
+        lines += ["", "## Lap problem (§7): proven intervals (MODEL.md §8)", "",
+                  "Certified: a certificate verified without the solver, width <= 1e-7. The DP's gap interval is "
+                  "proven by the first convex method's certificate.", "",
+                  "| configuration | track | " + " | ".join(f"{m} lap s [lower, upper] (width, status)" for m in convex)
+                  + " | DP lap s | DP gap [lower, upper] |", "|---|---|" + "---|" * len(convex) + "---|---|"]
+        for rec, results in lap:
+            cells = [config_name(rec), rec["track"]]
+            for m in convex:
+                r = results[f"lap/{m}"]
+                cells.append(f"[{fmt(r.get('lap_time_lower_s'), '.10f')}, {fmt(r.get('lap_time_upper_s'), '.10f')}] "
+                             f"({fmt(r.get('width_rel'), '.1e')}, {r['solver_status']}"
+                             f"{'' if r.get('certified') else ', not certified'})")
+            dp = results["lap/dp"]
+            cells += [fmt(dp["lap_time_s"], ".4f"), f"[{fmt(dp.get('dp_gap_lower'), '.3e')}, "
+                                                    f"{fmt(dp.get('dp_gap_upper'), '.3e')}]"]
             lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "## Figures", "", *[f"![{p.stem}]({p.name})" for p in figures], ""]
     path.write_text("\n".join(lines), encoding="utf-8")

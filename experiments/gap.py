@@ -42,7 +42,8 @@ def gap_case(config: CarConfig, options: SpeedOptions, racetracks: Path, name: s
     row = {"circuit": name, "factor": factor, "points": problem.n,
            "mean_spacing_m": float(np.mean(problem.segment_length_m)), "status": opt.status,
            "solver_status": opt.solver_status, "certified": opt.certified, "optimum_s": opt.lap_time_s,
-           "dp_s": dp.lap_time_s, "message": opt.message}
+           "dp_s": dp.lap_time_s, "message": opt.message, "attempts": len(opt.extras.get("attempts", [])) or 1,
+           "solve_time_s": opt.solve_time_s, **(opt.extras["proof"].record() if "proof" in opt.extras else {})}
     if opt.success and opt.certified and dp.success:
         row.update(gap_record(problem, dp, opt, 1e-6))
     return row
@@ -50,7 +51,7 @@ def gap_case(config: CarConfig, options: SpeedOptions, racetracks: Path, name: s
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--racetracks", type=Path, required=True)
+    p.add_argument("--racetracks", type=Path, help="TUMFTM racetrack-database folder (required; --resume takes it from run.json)")
     p.add_argument("--track", action="append", default=[])
     p.add_argument("--factors", default="1,2,4,8", help="resampling factors of the native point count")
     p.add_argument("--drag-coeff", type=number(0.0), default=0.4)
@@ -58,6 +59,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("results/gap"))
     add_sweep_args(p)
     args = parse_sweep_args(p, argv)
+    if args.racetracks is None:
+        p.error("the following arguments are required: --racetracks")
     family = load_assets().car("Porsche 911 GT3")
     config = family.configure("Slick", family.spoiler_options[-1])
     options = config.lap_options(drag_coeff_kg_per_m=args.drag_coeff, power_w=args.power_kw * 1e3, combined_grip=True)
@@ -73,19 +76,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     outcome = run_sweep(gap_case, cases, args.out, jobs=args.jobs, scheduler=args.scheduler,
                         resume=args.resume is not None, progress=not args.quiet)
     rows = outcome.records
-    print(f"{'circuit':<14} {'x':>2} {'points':>6} {'spacing m':>9} {'optimum s':>11} {'DP s':>11} {'gap':>9}  status")
+    print(f"{'circuit':<14} {'x':>2} {'points':>6} {'spacing m':>9} {'optimum s (proven interval)':>27} "
+          f"{'width':>8} {'DP s':>11} {'DP gap (proven)':>21}  status")
     for r in rows:
         if r["error"] is not None:
             print(f"{r['case_key']:<17} case failed: {r['error']}")
             continue
-        gap = r.get("gap_to_optimum")
-        print(f"{r['circuit']:<14} {r['factor']:>2} {r['points']:>6} {r['mean_spacing_m']:9.3f} "
-              f"{fmt(r['optimum_s'], '11.5f')} {fmt(r['dp_s'], '11.5f')} {fmt(gap, '9.2e'):>9}  {r['solver_status']}"
+        interval = f"[{fmt(r.get('lap_time_lower_s'), '.7f')}, {fmt(r.get('lap_time_upper_s'), '.7f')}]"
+        gap = f"[{fmt(r.get('dp_gap_lower'), '.3e')}, {fmt(r.get('dp_gap_upper'), '.3e')}]"
+        print(f"{r['circuit']:<14} {r['factor']:>2} {r['points']:>6} {r['mean_spacing_m']:9.3f} {interval:>27} "
+              f"{fmt(r.get('width_rel'), '8.1e')} {fmt(r['dp_s'], '11.5f')} {gap:>21}  {r['solver_status']}"
               f"{'' if r['certified'] else ' (not certified)'}")
-    ok = [r for r in rows if r["error"] is None and r.get("gap_to_optimum") is not None and r["gap_to_optimum"] > 0]
+    certified = [r for r in rows if r["error"] is None and r["certified"]]
+    print(f"certified (a verified certificate of width <= 1e-7): {len(certified)} of {len(rows)}; widest "
+          f"{max((r['width_rel'] for r in certified), default=float('nan')):.2e}")
+    # the fit runs on the proven interval's midpoint (its width, <= 1e-7 relative, is far below the gaps)
+    for r in certified:
+        if r.get("dp_gap_lower") is not None:
+            r["gap_proven_mid"] = 0.5 * (r["dp_gap_lower"] + r["dp_gap_upper"])
+    ok = [r for r in certified if r.get("gap_proven_mid") is not None and r["dp_gap_lower"] > 0]  # provably suboptimal
     fit = None
     if len(ok) >= 2:
-        slope, intercept = np.polyfit(np.log([r["mean_spacing_m"] for r in ok]), np.log([r["gap_to_optimum"] for r in ok]), 1)
+        slope, intercept = np.polyfit(np.log([r["mean_spacing_m"] for r in ok]), np.log([r["gap_proven_mid"] for r in ok]), 1)
         fit = {"order": float(slope), "intercept": float(intercept), "points": len(ok)}
         print(f"fitted order: gap ~ spacing^{slope:.2f} over {len(ok)} certified cases")
     (args.out / "gap.json").write_text(json.dumps({"config": config.label, "options": repr(options), "fit": fit,
@@ -100,13 +112,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         ax = fig.subplots()
         for name in dict.fromkeys(r["circuit"] for r in ok):
             sub = [r for r in ok if r["circuit"] == name]
-            ax.loglog([r["mean_spacing_m"] for r in sub], [r["gap_to_optimum"] for r in sub], "o-", lw=0.8, ms=3,
+            ax.loglog([r["mean_spacing_m"] for r in sub], [r["gap_proven_mid"] for r in sub], "o-", lw=0.8, ms=3,
                       label=name if len(names) <= 10 else None)
         if fit:
             s = np.array([min(r["mean_spacing_m"] for r in ok), max(r["mean_spacing_m"] for r in ok)])
             ax.loglog(s, np.exp(fit["intercept"]) * s ** fit["order"], "k--", label=f"fit: order {fit['order']:.2f}")
         ax.set_xlabel("mean spacing [m]")
-        ax.set_ylabel("DP lap-time gap to the certified optimum")
+        ax.set_ylabel("DP lap-time gap to the optimum (proven, midpoint)")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
         fig.savefig(args.out / "gap_vs_spacing.png", dpi=110)
