@@ -154,11 +154,11 @@ def _exact_dual_bound(conic, y, lo, hi) -> Fraction | float:
             r[j] += Fraction(float(v)) * Fraction(float(y[i]))
     total = -sum((Fraction(float(h)) * Fraction(float(v)) for h, v in zip(conic.h, y, strict=True) if v != 0),
                  Fraction(0))
-    for rj, l, u in zip(r, lo, hi, strict=True):
+    for rj, low, up in zip(r, lo, hi, strict=True):
         if rj == 0:
             continue
         ends = [rj * Fraction(float(e)) if math.isfinite(e) else (-math.inf if (rj > 0) == (e < 0) else math.inf)
-                for e in (l, u)]
+                for e in (low, up)]
         best = min(ends)
         if best == -math.inf:
             return -math.inf
