@@ -47,9 +47,7 @@ def dual_vector(conic: ConicProblem, rows: dict[str, cp.Constraint]) -> np.ndarr
         if conic.block_cones[name] == "soc3":
             head, tail = con.dual_value
             z[block] = np.column_stack([np.asarray(head), np.asarray(tail)]).ravel()
-        elif conic.block_cones[name] == "zero":
-            z[block] = -np.asarray(con.dual_value)  # CVXPY's sign on A x == h is the opposite of z's
-        else:
+        else:  # CVXPY's sign on A x == h and A x <= h is z's (checked: test_start_bounds_below_dp0)
             z[block] = np.asarray(con.dual_value)
     return z
 

@@ -91,3 +91,14 @@ def test_racetracks_circuit_through_the_cli(capsys, shared):
                        "--car", "Ferrari", "--json")
     rec = json.loads(out)
     assert code == 0 and rec["track"] == "Monza" and 0 < rec["dp0_mps"] <= 300
+
+
+def test_resample_flag_on_profile_and_safe_speed(capsys):
+    base = ["--track", "Cherry", "--car", "BMW", "--json", "--resample", "300"]
+    assert main(["profile", *base]) == 0
+    assert len(json.loads(capsys.readouterr().out)["speed_mps"]) == 300
+    assert main(["safe-speed", *base]) == 0
+    assert json.loads(capsys.readouterr().out)["status"] == "solved"
+    with pytest.raises(SystemExit) as stop:
+        main(["profile", "--track", "Cherry", "--car", "BMW", "--resample", "0"])
+    assert stop.value.code == 2 and "--resample" in capsys.readouterr().err

@@ -16,6 +16,8 @@ VARIANTS = [SpeedOptions(), SpeedOptions(accel_limited=True), SpeedOptions(close
 
 def _agree_profile(p, res, dp, rtol_point, rtol_time):
     assert res.success, res.message
+    assert res.certified, res.message  # a verified certificate of width <= 1e-7 (MODEL.md §8)
+    assert res.extras["proof"].lower <= dp.lap_time_s <= res.extras["proof"].upper * (1 + 1e-12)
     np.testing.assert_allclose(res.speed_mps, dp.speed_mps, rtol=rtol_point)
     assert res.lap_time_s == pytest.approx(dp.lap_time_s, rel=rtol_time)
 
@@ -27,6 +29,8 @@ def test_convex_v0_equals_dp0_and_certificate_matches_on_all_seed_cases(assets, 
         dp, res = solve(p, "dp", "max"), solve(p, method, "max")
         assert res.success, (config.label, track.name, res.message)
         assert abs(res.initial_speed_mps - dp.initial_speed_mps) <= 1e-6 * dp.initial_speed_mps
+        proof = res.extras["proof"]  # P_max's optimum is dp[0] exactly (MODEL.md §5): inside the proven interval
+        assert res.certified and proof.lower <= dp.initial_speed_mps <= proof.upper, res.message
         cert = res.extras["certificate"]
         assert cert["matches_dp"], (config.label, track.name, cert["binding_lateral"])
         assert cert["binding_lateral"] == [dp.extras["limiting_index"]]
