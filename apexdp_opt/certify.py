@@ -258,8 +258,9 @@ def dual_bound(conic: ConicProblem, y: np.ndarray, lo: np.ndarray, hi: np.ndarra
         terms = _dn(np.where(np.isnan(corners), -np.inf, corners).min(axis=0))
     # a column whose every row has y = 0 and q_j = 0 has r_j = 0 exactly: its term is 0 whatever
     # its box (P_max's t, free, once the time and power rows' entries are 0)
-    exact_zero = (abs(at) @ (y != 0).astype(float) == 0) & (conic.q == 0)
-    terms[exact_zero] = 0.0
+    if np.any(np.isnan(corners)):
+        exact_zero = (abs(at) @ (y != 0).astype(float) == 0) & (conic.q == 0)
+        terms[exact_zero] = 0.0
     if np.any(np.isneginf(terms)):
         return -math.inf
     return float(_dn(_fsum_dn(terms) - _fsum_up(_up(conic.h * y))))
@@ -420,13 +421,12 @@ def _point_x(problem: SpeedProblem, conic: ConicProblem, b: np.ndarray) -> tuple
         lo[sl], hi[sl] = times.lo, times.hi
     x = Iv(lo, hi)  # the shares are 0 here
     shares = [(share, block) for share, block in (("p", "braking"), ("q", "accel")) if share in col]
-    if shares:
-        without = matvec(conic.csr, x)
-        for share, block in shares:
-            rows, sh = conic.blocks[block], conic.column(share, m)
-            coeff = -conic.csr[rows][:, sh].diagonal()  # > 0: the share's coefficient in its row
-            need = (without[rows] - Iv.point(conic.h[rows])).divide_positive(Iv.point(coeff))
-            x.lo[sh] = x.hi[sh] = np.maximum(0.0, _up(_up(need.hi) * (1 + 2.0 ** -48)))
+    for share, block in shares:
+        rows, sh = conic.blocks[block], conic.column(share, m)
+        sub = conic.block_csr[block]
+        coeff = -sub[:, sh].diagonal()  # > 0: the share's coefficient in its row
+        need = (matvec(sub, x) - Iv.point(conic.h[rows])).divide_positive(Iv.point(coeff))  # x's shares are 0 here
+        x.lo[sh] = x.hi[sh] = np.maximum(0.0, _up(_up(need.hi) * (1 + 2.0 ** -48)))
     return x, times
 
 
@@ -555,25 +555,29 @@ def _objective_bounds(conic: ConicProblem, dual_lower: float, feasible: Feasibil
     return max(lower, 0.0), upper
 
 
-def proven_bounds(problem: SpeedProblem, conic: ConicProblem, y: np.ndarray, b: np.ndarray, lo: np.ndarray,
-                  hi: np.ndarray) -> tuple[float, float, str]:
-    """(lower, upper, failure) that the dual y, the box and the feasible profile b prove, each
-    checked first (failure "" when all hold): the checker's core, run on rebuilt rows by `verify`
-    and on the solve's own rows by `prove`."""
-    feasible = check_profile(problem, conic, b)
+def proven_bounds(problem: SpeedProblem, conic: ConicProblem, y: np.ndarray, b: np.ndarray,
+                  box_lo_hi: tuple[np.ndarray, np.ndarray] | None = None,
+                  feasible: Feasibility | None = None) -> tuple[float, float, str, np.ndarray, np.ndarray]:
+    """(lower, upper, failure, lo, hi): what the dual y, the box and the feasible profile b prove,
+    each checked first (failure "" when all hold): the checker's core. `verify` passes the file's
+    box, which must contain the one the rows imply; `prove` passes none (the implied box is used)
+    and its own check of b (`feasible`, computed by this module's check_profile on the same b)."""
+    feasible = check_profile(problem, conic, b) if feasible is None else feasible
     if not feasible.ok:
-        return 0.0 if conic.kind == "max" else -math.inf, math.inf, f"the feasible profile fails: {feasible.failure}"
+        return (0.0 if conic.kind == "max" else -math.inf, math.inf, f"the feasible profile fails: {feasible.failure}",
+                np.zeros(0), np.zeros(0))
     need_lo, need_hi = box(problem, conic, feasible.objective)
+    lo, hi = (need_lo, need_hi) if box_lo_hi is None else box_lo_hi
     loose = (lo > need_lo) | (hi < need_hi)
     if np.any(loose):
         k = int(np.argmax(loose))
         return -math.inf, math.inf, (f"box entry {k} [{lo[k]:.6g}, {hi[k]:.6g}] is not implied by the rows "
-                                     f"(they give [{need_lo[k]:.6g}, {need_hi[k]:.6g}])")
+                                     f"(they give [{need_lo[k]:.6g}, {need_hi[k]:.6g}])"), lo, hi
     bad = dual_cone_violation(conic, y)
     if bad is not None:
-        return -math.inf, math.inf, f"the dual vector is not in K*: {bad}"
+        return -math.inf, math.inf, f"the dual vector is not in K*: {bad}", lo, hi
     lower, upper = _objective_bounds(conic, dual_bound(conic, y, lo, hi), feasible)
-    return lower, upper, ""
+    return lower, upper, "", lo, hi
 
 
 def prove(problem: SpeedProblem, conic: ConicProblem, z: np.ndarray, candidates: dict[str, np.ndarray],
@@ -594,8 +598,7 @@ def prove(problem: SpeedProblem, conic: ConicProblem, z: np.ndarray, candidates:
         if feasible.ok:
             break
     y = project_dual(conic, z)
-    lo, hi = box(problem, conic, feasible.objective if feasible.ok else math.inf)
-    lower, upper, failure = proven_bounds(problem, conic, y, b, lo, hi)
+    lower, upper, failure, lo, hi = proven_bounds(problem, conic, y, b, feasible=feasible)
     if not (math.isfinite(lower) and math.isfinite(upper)) and not failure:
         failure = "the dual bound is unbounded (a box side is infinite where the reduced cost is negative)"
     return Certificate(conic.kind, lower, upper, dp_value, solver_status, conic.unit_mps, y, lo, hi, b, source,  # type: ignore[arg-type]
@@ -710,7 +713,7 @@ def verify(doc: dict[str, Any], where: str = "certificate") -> Verdict:
     b = _array(doc, "feasible_b", problem.n, where)
     lo = _array(doc, "box.lo", total, where, -math.inf)
     hi = _array(doc, "box.hi", total, where, math.inf)
-    lower, upper, failure = proven_bounds(problem, conic, y, b, lo, hi)
+    lower, upper, failure, _, _ = proven_bounds(problem, conic, y, b, (lo, hi))
     if failure:
         return Verdict(False, failure)
     names = ("lap_time_lower_s", "lap_time_upper_s", "s") if kind == "time" else (

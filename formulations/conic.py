@@ -47,6 +47,11 @@ class ConicProblem:
         return self.a.tocsr()
 
     @cached_property
+    def block_csr(self) -> dict[str, sp.csr_matrix]:
+        """Each row block of A by rows (computed once)."""
+        return {name: self.csr[rows] for name, rows in self.blocks.items()}
+
+    @cached_property
     def csr_t(self) -> sp.csr_matrix:
         """Aᵀ by rows (computed once)."""
         return self.a.T.tocsr()
