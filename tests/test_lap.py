@@ -224,3 +224,28 @@ def test_profile_cli_done_when_on_monza(shared, capsys):
     assert dp["lap_time_s"] >= direct["lap_time_s"] and dp["gap_to_optimum"] > 0
     assert dp["gap_to_optimum"] == pytest.approx((dp["lap_time_s"] - direct["lap_time_s"]) / direct["lap_time_s"],
                                                  rel=1e-6)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_dp_with_drag_is_the_greatest_profile_its_rows_allow(data):
+    """With drag but no ellipse or power every §7 step is monotone, so the forward-backward profile
+    is the greatest feasible one (MODEL.md §7): no point can rise by 1e-7 without breaking a row.
+    The rows are the conic build's (read off SpeedProblem's arithmetic), not the kernels' steps: a
+    braking step with (1 - delta) for (1 + delta) brakes too early and fails here."""
+    from apexdp_opt import certify
+    from apexdp_opt.formulations.conic import build
+    from conftest import problems
+
+    base = data.draw(problems(closed=data.draw(st.booleans()), accel=data.draw(st.booleans())))
+    drag = 0.5 * base.mass_kg / float(np.max(base.segment_length_m))
+    p = build_problem(base.car, Track("drag", base.xy_m, closed=base.closed),
+                      SpeedOptions(accel_limited=base.options.accel_limited, closed=base.closed,
+                                   drag_coeff_kg_per_m=min(0.6, drag)))
+    conic = build(p, "max", 1.0)  # unit 1: the rows in m²/s²
+    b, check = certify.shrink_to_feasible(p, conic, greatest_profile_sq(p))
+    assert check.ok, check.failure
+    for i in range(p.n):
+        raised = b.copy()
+        raised[i] *= 1 + 1e-7
+        assert not certify.check_profile(p, conic, raised).ok, f"point {i} can rise: the DP is not the greatest"
