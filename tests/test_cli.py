@@ -102,3 +102,17 @@ def test_resample_flag_on_profile_and_safe_speed(capsys):
     with pytest.raises(SystemExit) as stop:
         main(["profile", "--track", "Cherry", "--car", "BMW", "--resample", "0"])
     assert stop.value.code == 2 and "--resample" in capsys.readouterr().err
+
+
+def test_explain_names_the_binding_rows_and_their_match_with_the_dp(capsys):
+    base = ["safe-speed", "--track", "Cherry", "--car", "BMW", "--method", "clarabel-direct", "--explain"]
+    assert main([*base, "--json"]) == 0
+    rec = json.loads(capsys.readouterr().out)
+    cert = rec["certificate"]
+    assert cert["matches_dp"] is True and cert["binding_lateral"] == [rec["limiting_index"]]
+    assert cert["binding_braking"] == list(range(rec["limiting_index"]))
+    assert main(base) == 0
+    out = capsys.readouterr().out
+    assert f"binding lateral/cap rows: [{rec['limiting_index']}]" in out
+    assert f"binding braking rows: 0-{rec['limiting_index'] - 1}" in out
+    assert "matches DP limiting corner and braking chain: True" in out

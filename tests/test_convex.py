@@ -34,6 +34,7 @@ def test_convex_v0_equals_dp0_and_certificate_matches_on_all_seed_cases(assets, 
         cert = res.extras["certificate"]
         assert cert["matches_dp"], (config.label, track.name, cert["binding_lateral"])
         assert cert["binding_lateral"] == [dp.extras["limiting_index"]]
+        assert cert["binding_braking"] == list(range(dp.extras["limiting_index"]))  # the braking chain to j*
 
 
 @pytest.mark.parametrize("method", CONVEX)
@@ -118,3 +119,21 @@ def test_p_time_in_numerical_trouble_is_solved_again_at_the_retry_units(assets, 
     assert res.status == "solved" and res.iterations == first["iterations"] + second["iterations"]
     assert "InsufficientProgress at 0.01 m/s" in res.message
     np.testing.assert_allclose(res.speed_mps, solve(p, "dp", "time").speed_mps, rtol=1e-6)
+
+
+def test_binding_rows_match_the_dp_only_with_its_whole_braking_chain(assets):
+    """The P_max check reads both the bound rows and the braking rows: the right corner with a
+    missing or extra braking row is not a match."""
+    p = build_problem(assets.car("BMW").configure(), assets.track("Cherry"))
+    j = solve(p, "dp", "max").extras["limiting_index"]
+    assert j > 1
+    bound = np.zeros(p.n)
+    bound[j] = 1.0
+    chain = np.zeros(len(p.segment_length_m))
+    chain[:j] = 1.0
+    assert common.binding_rows(p, bound, chain)["matches_dp"]
+    for braking in (np.zeros_like(chain), np.where(np.arange(chain.size) == j - 1, 0.0, chain),
+                    np.where(np.arange(chain.size) == j, 1.0, chain)):
+        rows = common.binding_rows(p, bound, braking)
+        assert rows["binding_braking"] == [int(k) for k in np.flatnonzero(braking)]
+        assert not rows["matches_dp"]

@@ -31,6 +31,16 @@ def test_collinear_points_have_zero_curvature_and_repeats_are_rejected():
     assert line_defect(repeated, closed=False) == (3, "point repeats the previous one (within 1e-09 m)")
 
 
+@pytest.mark.parametrize("angle", [1e-8, 1e-10])
+def test_a_tiny_turn_keeps_its_curvature_and_only_below_1e_12_rad_is_straight(angle):
+    """MODEL.md §2: collinear means a turning angle below 1e-12 rad (scale-free), nothing coarser:
+    unit segments turning by `angle` have curvature 2 sin(angle)/|AC| = angle (to first order)."""
+    xy = np.array([[0.0, 0.0], [1.0, 0.0], [1.0 + math.cos(angle), math.sin(angle)]])
+    assert curvature_per_m(xy, closed=False)[1] == pytest.approx(angle, rel=1e-6)
+    flat = np.array([[0.0, 0.0], [1.0, 0.0], [1.0 + math.cos(1e-13), math.sin(1e-13)]])
+    assert curvature_per_m(flat, closed=False)[1] == 0
+
+
 def test_closed_lap_uses_wrapped_neighbours_and_closing_segment():
     square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
     np.testing.assert_allclose(segment_lengths_m(square, closed=True), [1, 1, 1, 1])
