@@ -22,7 +22,7 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check apexdp_opt formulations experiments tests
-	$(BIN)/mypy apexdp_opt formulations
+	$(BIN)/mypy apexdp_opt experiments  # formulations/ as apexdp_opt.formulations (the symlink)
 
 bench: $(STAMP)
 	$(BIN)/python experiments/bench.py $(ARGS)

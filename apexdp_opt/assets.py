@@ -12,6 +12,7 @@ import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -192,7 +193,10 @@ def _check_keys(data: dict, text: str, path: Path, valid: tuple[str, ...]) -> No
             raise AssetError(path, f"unknown key; valid keys: {', '.join(valid)}", _line_of(text, key), key)
 
 
-def _field(data: dict, text: str, path: Path, key: str, kind: type, default: object = ...) -> object:
+T = TypeVar("T")
+
+
+def _field(data: dict, text: str, path: Path, key: str, kind: type[T], default: Any = ...) -> T:
     """A TOML value checked for its type (never coerced: `"false"` is not a bool, 1 is not one)."""
     line = _line_of(text, key)
     if key not in data:
@@ -203,7 +207,7 @@ def _field(data: dict, text: str, path: Path, key: str, kind: type, default: obj
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise AssetError(path, f"expected a finite number, got {value!r}", line, key)
-        return _checked(float(value), path, line, key)
+        return _checked(float(value), path, line, key)  # type: ignore[return-value]  # kind is float here
     if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
         raise AssetError(path, f"expected a {'boolean (true or false)' if kind is bool else kind.__name__}, "
                                f"got {value!r}", line, key)
@@ -216,7 +220,7 @@ def load_car_toml(path: Path) -> CarFamily:
     values = {k: _field(data, text, path, k, float) for k in CAR_FIELDS}
     options: dict[str, tuple[str, ...]] = {}
     for k in ("tire_options", "spoiler_options"):
-        opts: tuple[str, ...] = tuple(_field(data, text, path, k, list, [MAIN]))  # type: ignore[arg-type]
+        opts: tuple[str, ...] = tuple(_field(data, text, path, k, list, [MAIN]))
         if not opts or opts[0] != MAIN or not all(isinstance(o, str) and o.strip() for o in opts):
             raise AssetError(path, f"must be a list of names starting with {MAIN!r}", _line_of(text, k), k)
         lower = [o.lower() for o in opts]
@@ -225,11 +229,13 @@ def load_car_toml(path: Path) -> CarFamily:
             raise AssetError(path, f"duplicate option {dup!r}", _line_of(text, k), k)
         options[k] = opts
     drag = _field(data, text, path, "drag_coeff_kg_per_m", float, 0.0)
-    power = _field(data, text, path, "power_kw", float, None)
-    if power is not None and not power > 0:  # type: ignore[operator]
+    power: float | None = _field(data, text, path, "power_kw", float, None)
+    if power is not None and not power > 0:
         raise AssetError(path, f"must be positive, got {power}", _line_of(text, "power_kw"), "power_kw")
+    # **values holds the float fields (CAR_FIELDS) and **options the two name lists; mypy checks each
+    # against every parameter of CarFamily, so the unpacking needs the ignore
     return CarFamily(name=str(_field(data, text, path, "name", str)), **values, **options,  # type: ignore[arg-type]
-                     drag_coeff_kg_per_m=drag, power_kw=power)  # type: ignore[arg-type]
+                     drag_coeff_kg_per_m=drag, power_kw=power)
 
 
 def load_track_dir(directory: Path) -> Track:
@@ -238,7 +244,7 @@ def load_track_dir(directory: Path) -> Track:
     _check_keys(data, text, path, TRACK_KEYS)
     closed = bool(_field(data, text, path, "closed", bool, False))
     racing = read_points(directory / str(_field(data, text, path, "racing_line", str)), closed=closed)
-    width = float(_field(data, text, path, "road_width_m", float))  # type: ignore[arg-type]
+    width = _field(data, text, path, "road_width_m", float)
     center, right, left = None, None, None
     if "centerline" in data:
         cpath = directory / str(_field(data, text, path, "centerline", str))
@@ -249,7 +255,7 @@ def load_track_dir(directory: Path) -> Track:
         half = np.full(len(center), width / 2)
         right, left = (arr[:, 2], arr[:, 3]) if width_cols else (half, half)
     return Track(name=str(_field(data, text, path, "name", str)), racing_line_m=racing,
-                 surface_grip=float(_field(data, text, path, "surface_grip", float)),  # type: ignore[arg-type]
+                 surface_grip=_field(data, text, path, "surface_grip", float),
                  road_width_m=width, centerline_m=center, width_right_m=right, width_left_m=left, closed=closed,
                  source=str(directory))
 

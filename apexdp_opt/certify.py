@@ -601,7 +601,7 @@ def prove(problem: SpeedProblem, conic: ConicProblem, z: np.ndarray, candidates:
     lower, upper, failure, lo, hi = proven_bounds(problem, conic, y, b, feasible=feasible)
     if not (math.isfinite(lower) and math.isfinite(upper)) and not failure:
         failure = "the dual bound is unbounded (a box side is infinite where the reduced cost is negative)"
-    return Certificate(conic.kind, lower, upper, dp_value, solver_status, conic.unit_mps, y, lo, hi, b, source,  # type: ignore[arg-type]
+    return Certificate(conic.kind, lower, upper, dp_value, solver_status, conic.unit_mps, y, lo, hi, b, source,
                        verified=not failure, failure=failure)
 
 

@@ -90,13 +90,13 @@ class CarConfig:
     power_w: float | None = None
 
     def lap_options(self, drag_coeff_kg_per_m: float | None = None, power_w: float | None = None,
-                    **options: object) -> SpeedOptions:
+                    **options: Any) -> SpeedOptions:
         """SpeedOptions for the lap-time problem with this car's own drag and power unless given."""
         drag = self.drag_coeff_kg_per_m if drag_coeff_kg_per_m is None else drag_coeff_kg_per_m
         power = self.power_w if power_w is None else power_w
         accel = bool(options.pop("accel_limited", True))
         return SpeedOptions(accel_limited=accel, drag_coeff_kg_per_m=drag, power_w=power if accel else None,
-                            **options)  # type: ignore[arg-type]
+                            **options)
 
     @property
     def label(self) -> str:
@@ -484,19 +484,19 @@ class SpeedProfile:
 
     @classmethod
     def of(cls, problem: SpeedProblem, method: str, kind: Kind, status: Status, message: str,
-           speed_mps: np.ndarray | None = None, lap_time_s: float | None = None, **fields: object) -> SpeedProfile:
+           speed_mps: np.ndarray | None = None, lap_time_s: float | None = None, **fields: Any) -> SpeedProfile:
         """A result for `problem`: speeds are kept only for a solved or inaccurate status; the lap
         time comes from the problem (`problem.lap_time_s`, unless the caller summed that formula
         already: the batch DP kernel); a profile that stands still somewhere is `stalled`."""
         if status not in ("solved", "inaccurate") or speed_mps is None:
-            return cls(method, kind, status, message, None, None, **fields)  # type: ignore[arg-type]
+            return cls(method, kind, status, message, None, None, **fields)
         speed = np.asarray(speed_mps, dtype=float)
         lap = problem.lap_time_s(speed) if lap_time_s is None else lap_time_s
         if not math.isfinite(lap):
             k = int(np.argmax(speed[problem.seg_from] + speed[problem.seg_to] <= 0))
             return cls(method, kind, "stalled", f"stalled: the profile stands still on segment {k} (from point "
-                       f"{problem.seg_from[k]}), the lap time is unbounded", speed, None, **fields)  # type: ignore[arg-type]
-        return cls(method, kind, status, message, speed, lap, **fields)  # type: ignore[arg-type]
+                       f"{problem.seg_from[k]}), the lap time is unbounded", speed, None, **fields)
+        return cls(method, kind, status, message, speed, lap, **fields)
 
     @property
     def success(self) -> bool:

@@ -20,14 +20,16 @@ def agreement(res: SpeedProfile, ref: SpeedProfile, kind: Kind, tol: float,
         return {"within_tol": False, "reason": f"{res.status}: {res.message}"}
     if not ref.success:
         return {"within_tol": False, "reason": f"reference {ref.method} {ref.status}: {ref.message}"}
-    row: dict = {"abs_diff_mps": abs(res.initial_speed_mps - ref.initial_speed_mps)}  # type: ignore[operator]
-    row["rel_diff"] = row["abs_diff_mps"] / ref.initial_speed_mps
+    assert res.speed_mps is not None and ref.speed_mps is not None, "a solved result has its speeds"
+    assert res.lap_time_s is not None and ref.lap_time_s is not None, "and its lap time"
+    row: dict[str, Any] = {"abs_diff_mps": abs(float(res.speed_mps[0]) - float(ref.speed_mps[0]))}
+    row["rel_diff"] = row["abs_diff_mps"] / float(ref.speed_mps[0])
     if kind == "max":
         row["within_tol"] = row["rel_diff"] <= tol
         row["reason"] = "" if row["within_tol"] else f"v0 differs by {row['rel_diff']:.3g} > {tol:g}"
         return row
-    row["lap_rel_diff"] = abs(res.lap_time_s - ref.lap_time_s) / ref.lap_time_s  # type: ignore[operator]
-    row["max_point_rel_diff"] = float(np.max(np.abs(res.speed_mps - ref.speed_mps) / ref.speed_mps))  # type: ignore[operator]
+    row["lap_rel_diff"] = abs(res.lap_time_s - ref.lap_time_s) / ref.lap_time_s
+    row["max_point_rel_diff"] = float(np.max(np.abs(res.speed_mps - ref.speed_mps) / ref.speed_mps))
     row["within_tol"] = row["lap_rel_diff"] <= tol and row["max_point_rel_diff"] <= point_factor * tol
     row["reason"] = "" if row["within_tol"] else (
         f"lap time differs from {ref.method} by {row['lap_rel_diff']:.3g} (tol {tol:g}), worst point by "
@@ -55,7 +57,8 @@ def gap_record(problem: SpeedProblem, dp: SpeedProfile, optimum: SpeedProfile, t
         return {"within_tol": False, "reason": f"{dp.status}: {dp.message}"}
     gap = relative_gap(dp, optimum, "time")
     assert gap is not None, "gap_record needs a solved optimum"
-    deficit = optimum.speed_mps - dp.speed_mps  # type: ignore[operator]
+    assert optimum.speed_mps is not None and dp.speed_mps is not None, "solved results have speeds"
+    deficit = optimum.speed_mps - dp.speed_mps
     worst = int(np.argmax(deficit))
     ok = gap >= -tol
     proof = optimum.extras.get("proof")  # certify.Certificate: the DP's proven gap interval (MODEL.md §8)

@@ -266,10 +266,11 @@ def _run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: P
     run_id = uuid.uuid4().hex[:12]  # task keys unique on a shared scheduler
     try:
         pids = client.run(os.getpid)
-        (out / CLUSTER_FILE).write_text(json.dumps({"scheduler": client.scheduler.address,
+        address = client.scheduler.address if client.scheduler is not None else str(scheduler)
+        (out / CLUSTER_FILE).write_text(json.dumps({"scheduler": address,
                                                     "dashboard": client.dashboard_link, "worker_pids": pids,
                                                     "worker_threads": client.run(worker_threads)}))
-        sys.stderr.write(f"dask: {len(pids)} workers at {client.scheduler.address}; dashboard {client.dashboard_link}\n")
+        sys.stderr.write(f"dask: {len(pids)} workers at {address}; dashboard {client.dashboard_link}\n")
         futures.update({client.submit(attempt, fn, c, key=f"apexdp-case-{k}-{run_id}", pure=False): c
                         for k, c in enumerate(todo)})
         for fut in as_completed(futures):

@@ -17,8 +17,11 @@ import json
 import platform
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -34,19 +37,33 @@ from apexdp_opt.sweep import Case, run_sweep
 DEFAULT_RACETRACKS = Path(__file__).resolve().parent.parent.parent / "shared" / "racetracks"
 
 
-def _timed(fn):
+T = TypeVar("T")
+
+
+def _timed(fn: Callable[[], T]) -> tuple[T, float]:
     t0 = time.perf_counter()
     value = fn()
     return value, time.perf_counter() - t0
 
 
-def _best(fn, repeat: int = 5) -> tuple[object, float]:
+def _best(fn: Callable[[], T], repeat: int = 5) -> tuple[T, float]:
     """(value, min wall time of `repeat` calls): the machine is noisy, the minimum is the cost."""
-    best, value = float("inf"), None
-    for _ in range(repeat):
+    value, best = _timed(fn)
+    for _ in range(repeat - 1):
         value, t = _timed(fn)
         best = min(best, t)
     return value, best
+
+
+def _linear_passes(u: np.ndarray, c: np.ndarray, a: np.ndarray, closed: bool, ob: np.ndarray | None = None,
+                   of: np.ndarray | None = None) -> np.ndarray:
+    """The compiled linear backward then forward pass (into ob, of when given)."""
+    return forward_sq(backward_sq(u, c, closed, out=ob), a, closed, out=of)
+
+
+def _loop_passes(u: np.ndarray, c: np.ndarray, a: np.ndarray, closed: bool) -> np.ndarray:
+    """The reference loops of the same passes."""
+    return forward_loop_linear_sq(backward_loop_linear_sq(u, c, closed), a, closed)
 
 
 def _dp_row(method: str, problem_name: str, n: int, seconds: float, **extra) -> dict:
@@ -61,18 +78,16 @@ def bench_dp(track, config, n: int) -> list[dict]:
     for closed in (False, True):
         p = build_problem(config, tr, SpeedOptions(accel_limited=True, closed=closed))
         u, c, a = p.upper_bound_sq(), p.braking_rhs_m2ps2, p.accel_rhs_m2ps2
-        kern, t_kern = _best(lambda u=u, c=c, a=a, closed=closed: forward_sq(backward_sq(u, c, closed), a, closed))
+        kern, t_kern = _best(partial(_linear_passes, u, c, a, closed))
         label = "closed" if closed else "open"
         extra = {}
         if n <= 100_000:
-            loop, t_loop = _timed(lambda u=u, c=c, a=a, closed=closed:
-                                  forward_loop_linear_sq(backward_loop_linear_sq(u, c, closed), a, closed))
+            loop, t_loop = _timed(partial(_loop_passes, u, c, a, closed))
             extra = {"speedup_vs_loop": t_loop / t_kern, "max_rel_diff_vs_loop": float(np.max(np.abs(kern - loop) / loop))}
         rows.append(_dp_row("dp-kernel", f"linear-{label}", n, t_kern, **extra))
         # the same passes into reused outputs (out=): without a fresh array's page faults
         ob, of = np.empty_like(u), np.empty_like(u)
-        _, t_out = _best(lambda u=u, c=c, a=a, closed=closed, ob=ob, of=of:
-                         forward_sq(backward_sq(u, c, closed, out=ob), a, closed, out=of))
+        _, t_out = _best(partial(_linear_passes, u, c, a, closed, ob, of))
         rows.append(_dp_row("dp-kernel out=", f"linear-{label}", n, t_out))
     p = build_problem(config, tr, config.lap_options(drag_coeff_kg_per_m=0.4, power_w=300e3, combined_grip=True))
     ext, t_ext = _best(lambda: greatest_profile_sq(p))
@@ -187,8 +202,7 @@ def bench_sweep(tasks: int = 200) -> list[dict]:
         for count in (1, tasks + 1):
             with tempfile.TemporaryDirectory() as out:
                 cases = [Case(f"t{k}", ([("k", k)],)) for k in range(count)]
-                _, t = _timed(lambda cases=cases, out=out, jobs=jobs:
-                              run_sweep(dict, cases, Path(out), jobs=jobs, progress=False))
+                _, t = _timed(partial(run_sweep, dict, cases, Path(out), jobs=jobs, progress=False))
                 times.append(t)
         label = "in-process" if jobs == 1 else "LocalCluster x2"
         rows.append({"group": "sweep", "method": f"run_sweep {label}", "problem": f"{tasks} trivial tasks",

@@ -30,7 +30,7 @@ from apexdp_opt.reportfiles import fmt
 from apexdp_opt.sweep import Case, add_sweep_args, open_run, parse_sweep_args, run_sweep
 
 # ½ rho c_x A for a road car (rho 1.2 kg/m³, c_x 0.33, A 2.0 m²) and two power levels
-MODELS = {"plain": {}, "drag": {"drag_coeff_kg_per_m": 0.4},
+MODELS: dict[str, dict[str, Any]] = {"plain": {}, "drag": {"drag_coeff_kg_per_m": 0.4},
           "drag+300kW": {"drag_coeff_kg_per_m": 0.4, "power_w": 300e3},
           "drag+60kW": {"drag_coeff_kg_per_m": 0.4, "power_w": 60e3},
           "ellipse": {"combined_grip": True},
@@ -49,8 +49,9 @@ def extension_case(config: CarConfig, track: Track, closed: bool | None) -> dict
                "cold_status": cold.solver_status, "warm_status": warm.solver_status}
         for key, res in (("cold", cold), ("warm", warm)):
             row[f"{key}_rel"] = relative_gap(res, dp, "time")
-        both = warm.success and dp.success and warm.speed_mps is not None and dp.speed_mps is not None
-        row["max_abs_dv_warm_mps"] = float(np.max(np.abs(warm.speed_mps - dp.speed_mps))) if both else None
+        row["max_abs_dv_warm_mps"] = (float(np.max(np.abs(warm.speed_mps - dp.speed_mps)))
+                                      if warm.success and dp.success and warm.speed_mps is not None
+                                      and dp.speed_mps is not None else None)
         rows.append(row)
     return {"rows": rows}
 

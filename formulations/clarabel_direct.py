@@ -10,7 +10,7 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from ..model import SpeedProblem, SpeedProfile
+from ..model import Kind, SpeedProblem, SpeedProfile
 from .common import CLARABEL_SETTINGS, clarabel_status, classify, speed_unit_mps
 from .conic import Cone, build
 from .outcome import convex_result
@@ -32,7 +32,7 @@ RETRY_UNITS_MPS = (90.0, 30.0)
 RETRY_STATUSES = ("AlmostSolved", "NumericalError", "InsufficientProgress")
 
 
-def solve_direct(problem: SpeedProblem, kind: str = "time", settings: dict | None = None) -> SpeedProfile:
+def solve_direct(problem: SpeedProblem, kind: Kind = "time", settings: dict | None = None) -> SpeedProfile:
     """Solve with Clarabel directly; reports Clarabel's status, iterations and residuals.
 
     `settings` overrides fields of clarabel.DefaultSettings after CLARABEL_SETTINGS (e.g. {"max_iter": 50}).
@@ -59,7 +59,7 @@ def solve_direct(problem: SpeedProblem, kind: str = "time", settings: dict | Non
                    iterations=sum(a.iterations or 0 for a in attempts), extras=last.extras | {"attempts": record})
 
 
-def _solve_at(problem: SpeedProblem, kind: str, settings: dict | None, unit: float) -> SpeedProfile:
+def _solve_at(problem: SpeedProblem, kind: Kind, settings: dict | None, unit: float) -> SpeedProfile:
     """One Clarabel solve with speeds in `unit` [m/s]."""
     t0 = time.perf_counter()
     conic = build(problem, kind, unit)

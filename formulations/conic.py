@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from ..model import SpeedProblem
+from ..model import Kind, SpeedProblem
 from .common import affine, speed_unit_mps
 
 Cone = tuple[str, int]  # ("zero" | "nonneg" | "soc", dimension)
@@ -31,7 +31,7 @@ class ConicProblem:
     cone list in row order, each named row block's rows and each variable block's first column
     (`columns`, with "total"); `unit_mps` is the speed unit of b and r."""
 
-    kind: str
+    kind: Kind
     unit_mps: float
     q: np.ndarray
     a: sp.csc_matrix
@@ -102,7 +102,7 @@ class _Rows:
         return a, np.concatenate(self.rhs)
 
 
-def _layout(problem: SpeedProblem, kind: str) -> dict[str, int]:
+def _layout(problem: SpeedProblem, kind: Kind) -> dict[str, int]:
     """First column of each variable block (absent blocks are not in the dict) and the total."""
     n, m = problem.n, len(problem.segment_length_m)
     cols, at = {"b": 0}, n
@@ -119,7 +119,7 @@ def _layout(problem: SpeedProblem, kind: str) -> dict[str, int]:
     return cols
 
 
-def build(problem: SpeedProblem, kind: str, unit: float | None = None) -> ConicProblem:
+def build(problem: SpeedProblem, kind: Kind, unit: float | None = None) -> ConicProblem:
     """The conic form of P_max ('max') or P_time ('time') for `problem`, speeds in `unit` [m/s]
     (default common.speed_unit_mps(kind)). Deterministic: the same problem gives the same arrays,
     bit for bit (what a certificate's fingerprint relies on)."""
@@ -136,8 +136,9 @@ def build(problem: SpeedProblem, kind: str, unit: float | None = None) -> ConicP
     long_plus = [(seg, i, ci), (seg, j, cj)]
     long_minus = [(seg, i, -ci), (seg, j, -cj)]
     rows = _Rows()
-    if problem.options.start == "exactly":
-        rows.add("start", 1, [(np.array([0]), np.array([0]), 1.0)], problem.start_bound_sq / sq, "zero")
+    start = problem.start_bound_sq  # None when the start is free
+    if start is not None and problem.options.start == "exactly":
+        rows.add("start", 1, [(np.array([0]), np.array([0]), 1.0)], start / sq, "zero")
     # lateral and cap in one row per point: b_i <= L_i² (the lateral row divided by its positive
     # coefficient kappa_i - mu C/m, then the minimum with V_cap²): n rows instead of n + corners
     rows.add("bound", n, [(pts, pts, 1.0)], problem.limit_sq() / sq)
@@ -159,8 +160,8 @@ def build(problem: SpeedProblem, kind: str, unit: float | None = None) -> ConicP
     if problem.has_power:
         # power: F_k d_k <= P t_k, i.e. 2dF/m - 2 P t_k / m <= 0
         rows.add("power", m, long_plus + [(seg, col["t"] + seg, -problem.power_rhs_m2ps2(1.0) / sq)], 0.0)
-    if problem.options.start == "at_most":
-        rows.add("start", 1, [(np.array([0]), np.array([0]), 1.0)], problem.start_bound_sq / sq)
+    if start is not None and problem.options.start == "at_most":
+        rows.add("start", 1, [(np.array([0]), np.array([0]), 1.0)], start / sq)
     q = np.zeros(col["total"])
     if kind == "max":
         q[0] = -1.0  # maximise b_0

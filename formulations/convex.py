@@ -9,12 +9,12 @@ import time
 import cvxpy as cp
 import numpy as np
 
-from ..model import SpeedProblem, SpeedProfile
+from ..model import Kind, SpeedProblem, SpeedProfile, Status
 from .common import CLARABEL_SETTINGS, classify
 from .conic import ConicProblem, build
 from .outcome import convex_result
 
-CVXPY_STATUS = {cp.OPTIMAL: "solved", cp.OPTIMAL_INACCURATE: "inaccurate", cp.INFEASIBLE: "infeasible",
+CVXPY_STATUS: dict[str, Status] = {cp.OPTIMAL: "solved", cp.OPTIMAL_INACCURATE: "inaccurate", cp.INFEASIBLE: "infeasible",
                 cp.INFEASIBLE_INACCURATE: "infeasible"}
 
 
@@ -52,7 +52,7 @@ def dual_vector(conic: ConicProblem, rows: dict[str, cp.Constraint]) -> np.ndarr
     return z
 
 
-def solve_cvxpy(problem: SpeedProblem, kind: str = "time") -> SpeedProfile:
+def solve_cvxpy(problem: SpeedProblem, kind: Kind = "time") -> SpeedProfile:
     """Solve with CVXPY + Clarabel. Build time includes CVXPY's canonicalisation."""
     t0 = time.perf_counter()
     conic = build(problem, kind)
@@ -66,7 +66,7 @@ def solve_cvxpy(problem: SpeedProblem, kind: str = "time") -> SpeedProfile:
     stats = prob.solver_stats
     # CVXPY reports its own status names, not Clarabel's; residuals are not passed through
     raw = prob.status if failure is None else "solver_error"
-    status = classify(problem, CVXPY_STATUS.get(raw, "failed"))  # type: ignore[arg-type]
+    status = classify(problem, CVXPY_STATUS.get(raw, "failed"))
     solve_t = float(stats.solve_time) if stats is not None and stats.solve_time is not None else wall
     timing = dict(build_time_s=wall - solve_t, solve_time_s=solve_t, solver_status=raw,
                   iterations=None if stats is None else stats.num_iters)

@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 
 from ..dp import greatest_profile_sq
-from ..model import G_MPS2, SpeedProblem, SpeedProfile
+from ..model import G_MPS2, Kind, SpeedProblem, SpeedProfile, Status
 from .common import classify, status_message
 
 # The NLP's variables are v / NLP_SPEED_UNIT_MPS (IPOPT's settings below were measured with it).
@@ -39,11 +39,11 @@ IPOPT_OPTIONS: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "i
 # Monza 10^5 P_time accel-limited 12.6 -> 8.4 s, P_max 16.2 -> 10.7 s.
 WARM_OPTIONS: dict[str, Any] = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3, "ipopt.warm_start_bound_push": 1e-3,
                 "ipopt.warm_start_mult_bound_push": 1e-3}
-IPOPT_STATUS = {"Solve_Succeeded": "solved", "Solved_To_Acceptable_Level": "inaccurate",
+IPOPT_STATUS: dict[str, Status] = {"Solve_Succeeded": "solved", "Solved_To_Acceptable_Level": "inaccurate",
                 "Infeasible_Problem_Detected": "infeasible"}
 
 
-def formulate(problem: SpeedProblem, kind: str) -> tuple[dict, dict]:
+def formulate(problem: SpeedProblem, kind: Kind) -> tuple[dict, dict]:
     """The NLP {x, f, g} in v / NLP_SPEED_UNIT_MPS and its bounds {lbx, ubx, lbg, ubg}."""
     n, i, j = problem.n, problem.seg_from, problem.seg_to
     d, m = problem.segment_length_m, problem.mass_kg
@@ -79,7 +79,7 @@ def formulate(problem: SpeedProblem, kind: str) -> tuple[dict, dict]:
         row(longitudinal * (vi + vj), -np.inf, problem.power_rhs_m2ps2(2 * d) + np.zeros(nseg))
     lbx = np.full(n, SPEED_FLOOR_MPS / NLP_SPEED_UNIT_MPS)
     ubx = np.full(n, problem.speed_cap_mps / NLP_SPEED_UNIT_MPS)
-    if problem.start_bound_sq is not None:
+    if problem.start_bound_sq is not None and problem.options.initial_speed_mps is not None:
         v0 = problem.options.initial_speed_mps / NLP_SPEED_UNIT_MPS
         ubx[0] = min(ubx[0], v0)
         if problem.options.start == "exactly":
@@ -116,7 +116,7 @@ def _violation(value: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float
     return float(np.max(np.nan_to_num(over, nan=0.0, neginf=0.0), initial=0.0))
 
 
-def solve_nlp(problem: SpeedProblem, kind: str = "time", warm_start: bool = False) -> SpeedProfile:
+def solve_nlp(problem: SpeedProblem, kind: Kind = "time", warm_start: bool = False) -> SpeedProfile:
     """Solve with IPOPT. Only Solve_Succeeded counts; Solved_To_Acceptable_Level is inaccurate."""
     t0 = time.perf_counter()
     nlp, bounds = formulate(problem, kind)
@@ -128,17 +128,17 @@ def solve_nlp(problem: SpeedProblem, kind: str = "time", warm_start: bool = Fals
     solve_t = time.perf_counter() - t1
     stats = solver.stats()
     raw = str(stats["return_status"])
-    status = classify(problem, IPOPT_STATUS.get(raw, "failed"))  # type: ignore[arg-type]
+    status = classify(problem, IPOPT_STATUS.get(raw, "failed"))
     g = np.asarray(sol["g"]).ravel()
     x = np.asarray(sol["x"]).ravel()
     violation = max(_violation(g, bounds["lbg"], bounds["ubg"]), _violation(x, bounds["lbx"], bounds["ubx"]))
-    common = dict(build_time_s=build_t, solve_time_s=solve_t, solver_status=raw,
+    common: dict[str, Any] = dict(build_time_s=build_t, solve_time_s=solve_t, solver_status=raw,
                   iterations=int(stats.get("iter_count", -1)), primal_residual=violation,
                   objective=float(sol["f"]), extras={"warm_start": warm_start, "constraint_violation": violation})
     message = status_message(problem, status, raw, "ipopt")
     if status != "solved":
-        return SpeedProfile.of(problem, "ipopt", kind, status, message, **common)  # type: ignore[arg-type]
+        return SpeedProfile.of(problem, "ipopt", kind, status, message, **common)
     speed = NLP_SPEED_UNIT_MPS * x
     if kind == "max":
         common["objective"] = float(speed[0])
-    return SpeedProfile.of(problem, "ipopt", kind, status, message, speed, **common)  # type: ignore[arg-type]
+    return SpeedProfile.of(problem, "ipopt", kind, status, message, speed, **common)

@@ -45,13 +45,13 @@ def convex_result(problem: SpeedProblem, conic: ConicProblem, method: str, label
     message = status_message(problem, status, raw, label)
     usable = x is not None and z is not None and np.all(np.isfinite(x)) and np.all(np.isfinite(z))
     if status == "infeasible" or not usable:
-        return SpeedProfile.of(problem, method, kind, status, message, **timing)  # type: ignore[arg-type]
+        return SpeedProfile.of(problem, method, kind, status, message, **timing)
     assert x is not None and z is not None
     t0 = time.perf_counter()
     cert = certificate_of(problem, conic, x, z, raw)
     cert.extras["time_s"] = time.perf_counter() - t0
     if status != "solved" and not cert.certified:
-        return SpeedProfile.of(problem, method, kind, status, f"{message}; {_verdict(cert)}",  # type: ignore[arg-type]
+        return SpeedProfile.of(problem, method, kind, status, f"{message}; {_verdict(cert)}",
                                extras={"proof": cert}, **timing)
     unit = conic.unit_mps
     speed = unit * np.sqrt(np.maximum(x[: problem.n], 0.0))
@@ -63,7 +63,7 @@ def convex_result(problem: SpeedProblem, conic: ConicProblem, method: str, label
     objective = float(speed[0]) if kind == "max" else float(conic.q @ x)
     if status != "solved":
         message = f"{label}: {raw}, but its dual proves the optimum"
-    return SpeedProfile.of(problem, method, kind, "solved", f"{message}; {_verdict(cert)}", speed,  # type: ignore[arg-type]
+    return SpeedProfile.of(problem, method, kind, "solved", f"{message}; {_verdict(cert)}", speed,
                            objective=objective, extras=extras, relaxation_slack=slack, certified=cert.certified,
                            **timing)
 
