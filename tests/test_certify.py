@@ -91,7 +91,7 @@ def _largest(values: list, rows: slice) -> int:
 def test_verify_rejects_every_tampering(lap_certificate):
     _, doc = lap_certificate
     assert certify.verify(doc).ok
-    p = certify._problem_of(doc, "test")
+    p = certify.problem_of(doc, "test")
     conic = build(p, doc["kind"], doc["speed_unit_mps"])
     width = doc["lap_time_upper_s"] - doc["lap_time_lower_s"]
     braking = _largest(doc["dual"], conic.blocks["braking"])

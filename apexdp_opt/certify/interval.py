@@ -1,0 +1,167 @@
+"""Outward-rounded interval arithmetic on numpy arrays, and the compiled interval mat-vec.
+
+Every elementary operation is done in float64 and widened outward by one ulp (`np.nextafter`),
+which contains the exact result of a round-to-nearest operation, subnormals included; where
+TwoSum or a power-of-two coefficient shows an operation exact, it is not widened. Row sums use
+the γ_k bound (Higham, Accuracy and Stability of Numerical Algorithms, §3.1), long sums
+`math.fsum` (correctly rounded) and one more ulp.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+
+UNIT_ROUNDOFF = 2.0 ** -53
+
+
+def down(x: np.ndarray | float) -> np.ndarray:
+    return np.nextafter(x, -np.inf)
+
+
+def up(x: np.ndarray | float) -> np.ndarray:
+    return np.nextafter(x, np.inf)
+
+
+def _two_sum(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lo, hi) around the exact a + b: fl(a + b) and, by Knuth's TwoSum (error-free in round to
+    nearest), one ulp on the side where the rounding error lies; no widening where it is exact."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        s = a + b
+        bb = s - a
+        err = (a - (s - bb)) + (b - bb)
+    err = np.where(np.isfinite(s), err, 0.0)
+    return np.where(err < 0, down(s), s), np.where(err > 0, up(s), s), s
+
+
+def _exact_product(v: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Where v·x is exact: a factor is 0, or v is ±2^k and the product stays normal."""
+    mant = np.frexp(v)[0]
+    with np.errstate(over="ignore", under="ignore"):
+        prod = np.abs(v * x)
+    normal = (prod >= np.finfo(float).tiny) & np.isfinite(prod)
+    return (v == 0) | (x == 0) | ((np.abs(mant) == 0.5) & normal)
+
+
+@dataclass(frozen=True)
+class Iv:
+    """Interval arrays [lo, hi] (elementwise lo <= exact <= hi)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @staticmethod
+    def point(x: np.ndarray | float) -> Iv:
+        x = np.asarray(x, dtype=float)
+        return Iv(x, x)
+
+    def __add__(self, o: Iv) -> Iv:
+        return Iv(_two_sum(self.lo, o.lo)[0], _two_sum(self.hi, o.hi)[1])
+
+    def __sub__(self, o: Iv) -> Iv:
+        return Iv(_two_sum(self.lo, -o.hi)[0], _two_sum(self.hi, -o.lo)[1])
+
+    def __mul__(self, o: Iv) -> Iv:
+        with np.errstate(invalid="ignore"):
+            c = np.stack([self.lo * o.lo, self.lo * o.hi, self.hi * o.lo, self.hi * o.hi])
+        lo, hi = c.min(axis=0), c.max(axis=0)
+        exact = (self.lo == self.hi) & (o.lo == o.hi) & (_exact_product(self.lo, o.lo) | _exact_product(o.lo, self.lo))
+        return Iv(np.where(exact, lo, down(lo)), np.where(exact, hi, up(hi)))
+
+    def divide_positive(self, o: Iv) -> Iv:
+        """self / o for o > 0 elementwise (the caller checks o.lo > 0)."""
+        c = np.stack([self.lo / o.lo, self.lo / o.hi, self.hi / o.lo, self.hi / o.hi])
+        return Iv(down(c.min(axis=0)), up(c.max(axis=0)))
+
+    def sqrt(self) -> Iv:
+        """sqrt of a nonnegative interval (lo clamped at 0; sqrt(0) = 0 exactly)."""
+        lo, hi = np.maximum(self.lo, 0.0), np.maximum(self.hi, 0.0)
+        return Iv(np.where(lo == 0, 0.0, np.maximum(0.0, down(np.sqrt(lo)))), np.where(hi == 0, 0.0, up(np.sqrt(hi))))
+
+    def __getitem__(self, idx: Any) -> Iv:
+        return Iv(self.lo[idx], self.hi[idx])
+
+
+def _gamma(k: int) -> float:
+    """γ_k = k u / (1 - k u): the relative error bound of a k-term float sum or dot product."""
+    return k * UNIT_ROUNDOFF / (1 - k * UNIT_ROUNDOFF)
+
+
+@numba.njit(cache=True)
+def _exact_term(v: float, x: float) -> bool:
+    """v·x is exact: a factor is 0, or v is ±2^k and the product stays normal."""
+    if v == 0.0 or x == 0.0:
+        return True
+    prod = abs(v * x)
+    return math.frexp(v)[0] in (0.5, -0.5) and 2.2250738585072014e-308 <= prod < np.inf
+
+
+@numba.njit(cache=True)
+def _sub_exact(a: float, b: float) -> tuple[float, float]:
+    """[lo, hi] around a - b: fl(a - b) widened by one ulp on the side of its rounding error
+    (Knuth's TwoSum, error-free in round to nearest), not at all when it is exact."""
+    s = a - b
+    bb = s - a
+    err = (a - (s - bb)) + (-b - bb)
+    if not np.isfinite(s) or err == 0.0:
+        return s, s
+    return (np.nextafter(s, -np.inf), s) if err < 0 else (s, np.nextafter(s, np.inf))
+
+
+@numba.njit(cache=True)
+def _matvec_into(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, xl: np.ndarray, xh: np.ndarray,
+                 gamma: float, lo: np.ndarray, hi: np.ndarray, h: np.ndarray) -> None:
+    """lo, hi <- A x (h empty) or h - A x (h given, one entry per row)."""
+    slack = len(h) > 0
+    for row in range(len(indptr) - 1):
+        sl, sh, mag, terms = 0.0, 0.0, 0.0, 0
+        for k in range(indptr[row], indptr[row + 1]):
+            v, a, b = data[k], xl[indices[k]], xh[indices[k]]
+            pl, ph = (v * a, v * b) if v >= 0 else (v * b, v * a)
+            if not (a == b and _exact_term(v, a)):
+                pl, ph = np.nextafter(pl, -np.inf), np.nextafter(ph, np.inf)
+            if pl != 0.0 or ph != 0.0:
+                terms += 1
+            sl += pl
+            sh += ph
+            mag += max(abs(pl), abs(ph))
+        if terms > 1:
+            err = np.nextafter(2.0 * gamma * mag, np.inf)
+            sl, sh = np.nextafter(sl - err, -np.inf), np.nextafter(sh + err, np.inf)
+        if slack:
+            lo[row], hi[row] = _sub_exact(h[row], sh)[0], _sub_exact(h[row], sl)[1]
+        else:
+            lo[row], hi[row] = sl, sh
+
+
+def slack(a: sp.csr_matrix, h: np.ndarray, x: Iv) -> Iv:
+    """h - A x for interval x, outward rounded (see `matvec`)."""
+    return _matvec(a, x, np.ascontiguousarray(h, dtype=float))
+
+
+def matvec(a: sp.csr_matrix, x: Iv) -> Iv:
+    """A x for interval x, outward rounded: per nonzero an interval product (exact where a factor
+    is 0 or the coefficient a power of two), per row a float sum widened by 2 γ_k Σ|terms| (k the
+    longest row; the factor 2 covers the rounding of Σ|terms| itself) and one ulp, unless the row
+    has at most one nonzero term (then the sum is that term). Compiled: one pass over A."""
+    return _matvec(a, x, np.empty(0))
+
+
+def _matvec(a: sp.csr_matrix, x: Iv, h: np.ndarray) -> Iv:
+    k = int(np.max(np.diff(a.indptr), initial=1))
+    lo, hi = np.empty(a.shape[0]), np.empty(a.shape[0])
+    _matvec_into(a.indptr, a.indices, a.data, np.ascontiguousarray(x.lo, dtype=float),
+                 np.ascontiguousarray(x.hi, dtype=float), _gamma(k), lo, hi, h)
+    return Iv(lo, hi)
+
+
+def fsum_down(x: np.ndarray) -> float:
+    return float(down(math.fsum(x.tolist())))
+
+
+def fsum_up(x: np.ndarray) -> float:
+    return float(up(math.fsum(x.tolist())))
