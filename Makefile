@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: compare test bench peers lint install clean
+.PHONY: compare test bench peers lint docs install clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -24,6 +24,17 @@ lint: $(STAMP)
 	$(BIN)/ruff check apexdp_opt formulations experiments tests
 	$(BIN)/mypy apexdp_opt experiments  # formulations/ as apexdp_opt.formulations (the symlink)
 
+DOCS_STAMP := $(VENV)/.docs-installed
+
+$(DOCS_STAMP): $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[docs]'
+	touch $(DOCS_STAMP)
+
+# The documentation site (docs/ + the API reference from the docstrings) into site/; strict: a
+# broken link or reference fails the build
+docs: $(DOCS_STAMP)
+	$(BIN)/mkdocs build --strict --quiet
+
 bench: $(STAMP)
 	$(BIN)/python experiments/bench.py $(ARGS)
 
@@ -34,4 +45,4 @@ peers: $(STAMP)
 	$(BIN)/python -m pip install --quiet quadprog==0.1.14 "toppra>=0.6.3"
 
 clean:
-	rm -rf $(VENV) results build *.egg-info
+	rm -rf $(VENV) results build site *.egg-info

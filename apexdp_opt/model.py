@@ -505,7 +505,7 @@ class SpeedProfile:
 
     @property
     def initial_speed_mps(self) -> float | None:
-        """speed_mps[0] [m/s] (for P_max the answer), or None without a profile."""
+        """The first speed, speed_mps[0], in m/s (for P_max the answer), or None without a profile."""
         return None if self.speed_mps is None else float(self.speed_mps[0])
 
     def to_record(self, speeds: bool = False) -> dict[str, Any]:

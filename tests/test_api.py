@@ -1,5 +1,5 @@
-"""The documented Python API: every Python block of the README runs as written, and every public
-name (apexdp_opt.__all__) exists and says what it is."""
+"""The documented Python API: every Python block of the README and of docs/api.md runs as written,
+and every public name (apexdp_opt.__all__) exists and says what it is."""
 import inspect
 import os
 import re
@@ -9,11 +9,13 @@ import pytest
 import apexdp_opt
 from conftest import REPO
 
-BLOCKS = re.findall(r"```python\n(.*?)```", (REPO / "README.md").read_text(encoding="utf-8"), flags=re.S)
+# the README's example first (test_first_example reads it), then the API page's
+BLOCKS = [block for page in ("README.md", "docs/api.md") for block in
+          re.findall(r"```python\n(.*?)```", (REPO / page).read_text(encoding="utf-8"), flags=re.S)]
 
 
-def test_readme_has_the_three_examples():
-    assert len(BLOCKS) >= 3
+def test_readme_and_api_page_have_their_examples():
+    assert len(BLOCKS) >= 4
 
 
 @pytest.mark.parametrize("k", range(len(BLOCKS)))
@@ -23,7 +25,7 @@ def test_readme_python_block_runs(k, shared, tmp_path, monkeypatch, capsys):
     work.mkdir()
     os.symlink(shared, tmp_path / "shared")
     monkeypatch.chdir(work)
-    exec(compile(BLOCKS[k], f"README.md python block {k + 1}", "exec"), {"__name__": "__readme__"})
+    exec(compile(BLOCKS[k], f"python block {k + 1} (README.md, then docs/api.md)", "exec"), {"__name__": "__readme__"})
     assert capsys.readouterr().out.strip(), "an example should show its result"
 
 
