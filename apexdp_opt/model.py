@@ -6,6 +6,7 @@ Clarabel and IPOPT each translate it and return a `SpeedProfile`.
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal, TypeAlias
 
@@ -392,6 +393,27 @@ class SpeedProblem:
         return f"{self.car.label} on {self.track_name}"
 
 
+# A line's geometry (its defect check, segment lengths and curvature), computed once per racing-line
+# array and open/closed: compare.py builds each case's problem for every option set and once more
+# for its figures, and at 10^7 points one geometry costs ~2.6 s. Keyed by the array's identity
+# (Track keeps its racing line as a read-only array) and dropped with it.
+_GEOMETRY: dict[tuple[int, bool], tuple[weakref.ref, tuple[int, str] | None, np.ndarray, np.ndarray]] = {}
+
+
+def _geometry(xy: np.ndarray, closed: bool) -> tuple[tuple[int, str] | None, np.ndarray, np.ndarray]:
+    """(line_defect, segment lengths, curvature) of a line; lengths and curvature read-only."""
+    key = (id(xy), closed)
+    hit = _GEOMETRY.get(key)
+    if hit is not None and hit[0]() is xy:
+        return hit[1], hit[2], hit[3]
+    defect = line_defect(xy, closed)
+    d, kappa = (np.empty(0), np.empty(0)) if defect is not None else (
+        _frozen(segment_lengths_m(xy, closed)), _frozen(curvature_per_m(xy, closed)))
+    if not xy.flags.writeable:  # only a frozen line can be trusted to stay the same
+        _GEOMETRY[key] = (weakref.ref(xy, lambda _: _GEOMETRY.pop(key, None)), defect, d, kappa)
+    return defect, d, kappa
+
+
 def build_problem(car: CarConfig, track: Track, options: SpeedOptions | None = None) -> SpeedProblem:
     """Geometry and limits of (car, track, options), checked for values the model rejects."""
     options = options or SpeedOptions()
@@ -401,7 +423,7 @@ def build_problem(car: CarConfig, track: Track, options: SpeedOptions | None = N
     xy = np.asarray(track.racing_line_m, dtype=float)
     if xy.ndim != 2 or xy.shape[1] != 2:
         raise ModelError(f"track {track.name!r}: racing line must be an array of (x, y) points")
-    defect = line_defect(xy, closed)
+    defect, d, kappa = _geometry(xy, closed)
     if defect is not None:
         raise ModelError(f"track {track.name!r}: racing line point {defect[0]}: {defect[1]}")
     check_car(car)
@@ -409,7 +431,6 @@ def build_problem(car: CarConfig, track: Track, options: SpeedOptions | None = N
         raise ModelError(f"track {track.name!r}: surface_grip must be a finite number > 0, got {track.surface_grip}")
     if options.combined_grip and not (car.braking_decel_mps2 > 0 and car.accel_mps2 > 0):
         raise ModelError(f"{car.label}: combined grip needs braking and acceleration limits > 0")
-    d = segment_lengths_m(xy, closed)
     drag_bound = car.mass_kg / float(np.max(d))
     if not options.drag_coeff_kg_per_m < drag_bound:
         # beyond it the discretised braking row (1 - k d/m) b_i <= ... changes sign: drag alone
@@ -417,7 +438,6 @@ def build_problem(car: CarConfig, track: Track, options: SpeedOptions | None = N
         raise ModelError(f"drag_coeff_kg_per_m = {options.drag_coeff_kg_per_m:g} is not below m / d_max = "
                          f"{drag_bound:.6g} kg/m for {car.label} on {track.name!r} (longest segment "
                          f"{np.max(d):.6g} m): resample the line finer or lower the drag")
-    kappa = curvature_per_m(xy, closed)
     return SpeedProblem(car=car, track_name=track.name, options=options, xy_m=xy, segment_length_m=d,
                         curvature_per_m=kappa, grip=car.tire_grip_total * track.surface_grip)
 

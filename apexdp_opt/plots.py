@@ -16,6 +16,15 @@ from .model import G_MPS2, KMH_PER_MPS, SpeedProblem, Track
 from .simulate import SimulationResult
 
 KMH = KMH_PER_MPS
+# One colour per method in every panel of every figure (the speed panel and the difference panel
+# below it, the lap-gap figure): names as the methods and the figures spell them.
+METHOD_COLOURS = {"dp": "tab:blue", "DP": "tab:blue", "clarabel": "tab:orange", "clarabel-direct": "tab:green",
+                  "ipopt": "tab:red"}
+# Figures draw at most this many segments or points per line: a PNG is ~2000 pixels across, so
+# more cannot show, and at 10^6 points a LineCollection of one Path per segment took 48 s. What is
+# dropped never hides an extreme: each bin keeps its smallest and largest value (lines) or is
+# coloured by its smallest (the map: the slowest point of a stretch is the one that matters).
+MAX_DRAWN = 4000
 STATE_COLOURS = {"Braking": "tab:red", "Accelerating": "tab:green", "Coasting": "tab:gray",
                  "Finished": "tab:gray", "Failed": "black", "Stalled": "black"}
 
@@ -39,14 +48,43 @@ def display_max_kmh(problem: SpeedProblem, speeds_mps: list[np.ndarray]) -> floa
     return float(np.max(below if below.size else v)) * KMH
 
 
+def method_colour(name: str, k: int) -> str:
+    """The method's own colour, or the k-th of matplotlib's cycle for other names."""
+    return METHOD_COLOURS.get(name, f"C{4 + k % 6}")
+
+
+def envelope_indices(columns: list[np.ndarray], max_points: int = MAX_DRAWN) -> np.ndarray:
+    """Indices (sorted) that keep, in each of about max_points/2 equal bins, the position of every
+    column's smallest and largest value: a line drawn through them shows every extreme."""
+    n = len(columns[0]) if columns else 0
+    bins = max(1, max_points // (2 * max(1, len(columns))))
+    if n <= max_points:
+        return np.arange(n)
+    edges = np.linspace(0, n, bins + 1).astype(int)
+    keep = [np.array([0, n - 1])]
+    for col in columns:
+        starts = edges[:-1]
+        keep.append(starts + np.array([np.argmin(col[a:b]) for a, b in zip(edges[:-1], edges[1:], strict=True)]))
+        keep.append(starts + np.array([np.argmax(col[a:b]) for a, b in zip(edges[:-1], edges[1:], strict=True)]))
+    return np.unique(np.concatenate(keep))
+
+
 def coloured_line(ax: Axes, xy_m: np.ndarray, values: np.ndarray, cmap: str = "viridis", closed: bool = False,
                   vmin: float | None = None, vmax: float | None = None, width: float = 3.0) -> LineCollection:
-    """A polyline whose segments are coloured by `values` (one per point)."""
+    """A polyline whose segments are coloured by `values` (one per point). Above MAX_DRAWN
+    segments, consecutive points are binned into one segment per bin (first to last point,
+    coloured by the bin's smallest value)."""
     pts = np.vstack([xy_m, xy_m[:1]]) if closed else xy_m
     vals = np.append(values, values[:1]) if closed else values
-    segs = np.stack([pts[:-1], pts[1:]], axis=1)
+    seg_vals = 0.5 * (vals[:-1] + vals[1:])
+    if len(seg_vals) > MAX_DRAWN:
+        edges = np.linspace(0, len(seg_vals), MAX_DRAWN + 1).astype(int)
+        segs = np.stack([pts[edges[:-1]], pts[edges[1:]]], axis=1)
+        seg_vals = np.minimum.reduceat(seg_vals, edges[:-1])
+    else:
+        segs = np.stack([pts[:-1], pts[1:]], axis=1)
     lc = LineCollection(list(segs), cmap=cmap, linewidths=width)
-    lc.set_array(0.5 * (vals[:-1] + vals[1:]))
+    lc.set_array(seg_vals)
     lc.set_clim(vmin if vmin is not None else float(np.min(vals)), vmax if vmax is not None else float(np.max(vals)))
     ax.add_collection(lc)
     return lc
@@ -99,19 +137,29 @@ def plot_speeds(ax: Axes, problem: SpeedProblem, profiles: dict[str, np.ndarray]
     """Speed [km/h] along distance: the local limit L, any named profiles, and a simulation
     shaded by its acceleration state."""
     s = problem.distance_m
+    limit_kmh = problem.local_limit_mps() * KMH
+    keep = envelope_indices([limit_kmh] * limit + list(profiles.values()))
     if limit:
-        ax.plot(s, problem.local_limit_mps() * KMH, color="0.7", lw=1, label="local limit L")
+        ax.plot(s[keep], limit_kmh[keep], color="0.7", lw=1, label="local limit L")
     styles = ["-", "--", ":", "-."]
     for k, (name, v) in enumerate(profiles.items()):
-        ax.plot(s, v * KMH, ls=styles[k % len(styles)], lw=1.6, label=name)
+        ax.plot(s[keep], v[keep] * KMH, ls=styles[k % len(styles)], lw=1.6, label=name, color=method_colour(name, k))
     if simulation is not None:
         frames = simulation.frames[: problem.n]
         idx = np.array([f.index for f in frames])
         v = np.array([f.speed_mps for f in frames]) * KMH
-        ax.plot(s[idx], v, color="black", lw=1.2, label=f"simulated from {simulation.initial_speed_mps * KMH:.1f} km/h")
-        for f in frames[:-1]:
-            if f.index + 1 < problem.n:
-                ax.axvspan(s[f.index], s[f.index + 1], color=STATE_COLOURS[f.state], alpha=0.12, lw=0)
+        drawn = envelope_indices([v])
+        ax.plot(s[idx[drawn]], v[drawn], color="black", lw=1.2,
+                label=f"simulated from {simulation.initial_speed_mps * KMH:.1f} km/h")
+        # one span per run of frames in the same state (not one per frame)
+        states = [f.state for f in frames]
+        start = 0
+        for k in range(1, len(frames) + 1):
+            if k == len(frames) or states[k] != states[start]:
+                last = min(int(idx[k - 1]) + 1, problem.n - 1)
+                if last > idx[start]:
+                    ax.axvspan(s[idx[start]], s[last], color=STATE_COLOURS[states[start]], alpha=0.12, lw=0)
+                start = k
         if simulation.failed_index is not None:
             ax.axvline(s[simulation.failed_index], color="tab:red", ls="--", label="failure")
     shown = list(profiles.values()) + ([np.array([simulation.initial_speed_mps])] if simulation else [])
@@ -125,8 +173,10 @@ def plot_speeds(ax: Axes, problem: SpeedProblem, profiles: dict[str, np.ndarray]
 def plot_differences(ax: Axes, problem: SpeedProblem, reference: np.ndarray, others: dict[str, np.ndarray]) -> None:
     """|v - v_ref| [m/s] on a log scale along distance."""
     s = problem.distance_m
-    for name, v in others.items():
-        ax.semilogy(s, np.maximum(np.abs(v - reference), 1e-16), lw=1, label=f"|{name} - DP|")
+    diffs = {name: np.maximum(np.abs(v - reference), 1e-16) for name, v in others.items()}
+    keep = envelope_indices(list(diffs.values())) if diffs else np.arange(len(s))
+    for k, (name, d) in enumerate(diffs.items()):
+        ax.semilogy(s[keep], d[keep], lw=1, label=f"|{name} - DP|", color=method_colour(name, k))
     ax.set_xlabel("distance [m]")
     ax.set_ylabel("|difference| [m/s]")
     ax.legend(loc="best", fontsize=8)

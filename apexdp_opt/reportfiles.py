@@ -154,7 +154,7 @@ def make_figures(out: Path, records: list[dict[str, Any]], configs: Sequence[Car
     the lap problem's DP deficit, the map; over all cases: dp[0] against each solver's v0."""
     from matplotlib.figure import Figure
 
-    from .plots import plot_differences, plot_speeds, plot_track_map, save
+    from .plots import METHOD_COLOURS, envelope_indices, plot_differences, plot_speeds, plot_track_map, save
 
     paths = []
     shown = next((p for p in ("time-accel", "time") if p in problems), None)
@@ -180,9 +180,11 @@ def make_figures(out: Path, records: list[dict[str, Any]], configs: Sequence[Car
             s_m, opt, dpv = lap_problem.distance_m, np.array(lap_speeds[ref]) * KMH, np.array(lap_speeds["dp"]) * KMH
             fig = Figure(figsize=(10, 5), layout="constrained")
             ax = fig.subplots()
-            ax.plot(s_m, opt, lw=1.2, label=f"certified optimum ({ref})")
-            ax.plot(s_m, dpv, lw=1.0, ls="--", label="DP forward-backward")
-            ax.fill_between(s_m, dpv, opt, where=opt > dpv, color="tab:red", alpha=0.35, label="DP deficit")
+            keep = envelope_indices([opt, dpv, opt - dpv])
+            s_m, opt, dpv = s_m[keep], opt[keep], dpv[keep]
+            ax.plot(s_m, opt, lw=1.2, label=f"certified optimum ({ref})", color=METHOD_COLOURS[ref])
+            ax.plot(s_m, dpv, lw=1.0, ls="--", label="DP forward-backward", color=METHOD_COLOURS["dp"])
+            ax.fill_between(s_m, dpv, opt, where=opt > dpv, color="0.4", alpha=0.35, label="DP deficit")
             ax.set_xlabel("distance [m]")
             ax.set_ylabel("speed [km/h]")
             gap = rec["results"]["lap/dp"].get("gap_to_optimum")
@@ -206,7 +208,7 @@ def make_figures(out: Path, records: list[dict[str, Any]], configs: Sequence[Car
                  and r["results"][f"max/{method}"]["initial_speed_mps"] is not None]
         if pairs:
             x, y = np.array(pairs).T * KMH
-            ax.plot(x, y, marker, mfc="none", label=method)
+            ax.plot(x, y, marker, mfc="none", label=method, color=METHOD_COLOURS[method])
     if ax.lines:
         lo = min(float(np.min(ln.get_xdata())) for ln in ax.lines) * 0.97
         hi = max(float(np.max(ln.get_xdata())) for ln in ax.lines) * 1.03

@@ -110,17 +110,19 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         fig = Figure(figsize=(7, 5), layout="constrained")
         ax = fig.subplots()
-        for name in dict.fromkeys(r["circuit"] for r in ok):
+        circuits = list(dict.fromkeys(r["circuit"] for r in ok))
+        colours = matplotlib.colormaps["tab20"]
+        for k, name in enumerate(circuits):  # every circuit labelled: 20 colours x 3 markers
             sub = [r for r in ok if r["circuit"] == name]
-            ax.loglog([r["mean_spacing_m"] for r in sub], [r["gap_proven_mid"] for r in sub], "o-", lw=0.8, ms=3,
-                      label=name if len(names) <= 10 else None)
+            ax.loglog([r["mean_spacing_m"] for r in sub], [r["gap_proven_mid"] for r in sub], lw=0.8, ms=4,
+                      marker="osD"[k // 20 % 3], color=colours(k % 20), label=name)
         if fit:
             s = np.array([min(r["mean_spacing_m"] for r in ok), max(r["mean_spacing_m"] for r in ok)])
             ax.loglog(s, np.exp(fit["intercept"]) * s ** fit["order"], "k--", label=f"fit: order {fit['order']:.2f}")
         ax.set_xlabel("mean spacing [m]")
         ax.set_ylabel("DP lap-time gap to the optimum (proven, midpoint)")
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=6, ncol=2, loc="lower right")
         fig.savefig(args.out / "gap_vs_spacing.png", dpi=110)
     if outcome.interrupted:
         return 130

@@ -109,3 +109,15 @@ def test_curvature_agrees_with_tumftm_reference_profiles(shared, name):
     assert np.median(rel) < 0.02
     assert np.max(np.abs(ours - ref)) < 6e-3
     np.testing.assert_allclose(segment_lengths_m(xy, closed=True).sum(), data[-1, 7], rtol=2e-3)
+
+
+def test_problems_on_one_track_share_its_geometry():
+    """build_problem computes a line's geometry once (compare builds each case for every option
+    set): the second problem gets the same read-only arrays, bit for bit what a fresh build gives."""
+    xy = np.column_stack([np.linspace(0, 100, 50), np.sin(np.linspace(0, 3, 50))])
+    track = Track("shared", xy)
+    first = build_problem(car(), track)
+    second = build_problem(car(), track, SpeedOptions(accel_limited=True))
+    assert second.curvature_per_m is first.curvature_per_m and second.segment_length_m is first.segment_length_m
+    np.testing.assert_array_equal(first.curvature_per_m, curvature_per_m(track.racing_line_m, False))
+    assert build_problem(car(), track, SpeedOptions(closed=True)).curvature_per_m is not first.curvature_per_m

@@ -207,3 +207,25 @@ def test_viewer_in_a_real_window(x_display, tmp_path):
         top = cy + canvas_h - (y + h)
         region = screen[int(top):int(top + h), int(cx + x):int(cx + x + w)]
         assert region.size and (region < 128).mean() > 0.002, f"{name} looks empty in the screenshot"
+
+
+def test_figures_draw_a_bounded_number_of_segments_and_keep_every_extreme():
+    """At 10^6 points a LineCollection of one path per segment took 48 s: figures draw at most
+    MAX_DRAWN segments per line, and what they drop never hides a minimum or a maximum."""
+    from matplotlib.figure import Figure
+
+    from apexdp_opt.plots import MAX_DRAWN, coloured_line, envelope_indices
+
+    rng = np.random.default_rng(5)
+    n = 200_003
+    a, b = rng.standard_normal(n), np.cumsum(rng.standard_normal(n))
+    keep = envelope_indices([a, b])
+    assert len(keep) <= MAX_DRAWN + 2 and np.all(np.diff(keep) > 0)
+    for col in (a, b):
+        assert np.argmin(col) in keep and np.argmax(col) in keep
+    assert np.array_equal(envelope_indices([a[:100]]), np.arange(100))  # small lines are drawn whole
+    xy = np.column_stack([np.linspace(0, 1, n), np.zeros(n)])
+    ax = Figure().subplots()
+    lc = coloured_line(ax, xy, a)
+    assert len(lc.get_segments()) <= MAX_DRAWN
+    assert lc.get_array().min() == (0.5 * (a[:-1] + a[1:])).min()  # the slowest stretch keeps its colour
