@@ -11,7 +11,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import signal
+import threading
+import time
 import sys
 import uuid
 from collections.abc import Callable, Sequence
@@ -22,6 +26,7 @@ from typing import Any
 from tqdm import tqdm
 
 from .errors import ApexError
+from .budget import deadline
 from .model import json_safe_dict
 from .report import check_out_dir
 
@@ -31,7 +36,12 @@ CLUSTER_FILE = "cluster.json"
 
 
 # flags that say how to run, not what: the only ones --resume takes (the rest come from run.json)
-HOW_FLAGS = ("--resume", "--jobs", "--scheduler", "--quiet")
+HOW_FLAGS = ("--resume", "--jobs", "--scheduler", "--quiet", "--case-timeout")
+# A case's budget (--case-timeout): its solvers get what is left of it as their own time limits;
+# a case still running this long past it (a stall in Python, a solver ignoring its limit) is stopped
+# (in-process by SIGALRM, on Dask by restarting its worker) and recorded as a timeout.
+DEFAULT_CASE_TIMEOUT_S = 600.0
+GRACE_S = 2.0
 
 
 def add_sweep_args(p: argparse.ArgumentParser) -> None:
@@ -42,6 +52,9 @@ def add_sweep_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", type=Path, metavar="DIR",
                    help="finish the run in DIR: its arguments from DIR/run.json, only the cases not in DIR/cases.jsonl")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--case-timeout", type=float, default=DEFAULT_CASE_TIMEOUT_S, metavar="S",
+                   help=f"budget per case [s] (default {DEFAULT_CASE_TIMEOUT_S:g}): solvers get its remainder as "
+                        "their time limits; a case over it is recorded as status timeout and the sweep goes on")
 
 
 def parse_sweep_args(p: argparse.ArgumentParser, argv: Sequence[str] | None,
@@ -67,6 +80,8 @@ def parse_sweep_args(p: argparse.ArgumentParser, argv: Sequence[str] | None,
             setattr(args, name, getattr(how, name))
     if args.jobs < 1:
         p.error("--jobs needs N >= 1")
+    if not (args.case_timeout > 0 and math.isfinite(args.case_timeout)):
+        p.error(f"--case-timeout needs a finite number of seconds > 0, got {args.case_timeout:g}")
     if args.scheduler is not None and args.jobs != 1:
         p.error("--jobs starts an embedded cluster; with --scheduler the cluster's own workers run the cases")
     return args
@@ -154,18 +169,49 @@ class CaseLog:
         self._fh.close()
 
 
-def attempt(fn: Callable[..., dict[str, Any]], case: Case) -> dict[str, Any]:
-    """Run one case; an exception becomes a failed record (the sweep goes on)."""
+class CaseTimeout(Exception):
+    """Raised in a case that runs GRACE_S past its budget (in-process runs, by SIGALRM)."""
+
+
+def _raise_timeout(signum: int, frame: Any) -> None:
+    raise CaseTimeout
+
+
+def attempt(fn: Callable[..., dict[str, Any]], case: Case, timeout_s: float | None = None) -> dict[str, Any]:
+    """Run one case within `timeout_s` [s] (None: no budget); an exception becomes a failed record,
+    a case over its budget a timeout record (the sweep goes on)."""
+    t0 = time.monotonic()
+    alarm = timeout_s is not None and threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGALRM, _raise_timeout) if alarm else None
+    if alarm:
+        assert timeout_s is not None
+        signal.setitimer(signal.ITIMER_REAL, timeout_s + GRACE_S)
     try:
-        result = json_safe_dict(fn(*case.args))
+        with deadline(timeout_s):
+            result = json_safe_dict(fn(*case.args))
+    except CaseTimeout:
+        return timeout_record(case, timeout_s, time.monotonic() - t0)
     except Exception as exc:  # a failed case is a result, named in the report
         return failed_record(case, f"{type(exc).__name__}: {exc}")
-    return {"case_key": case.key, **case.fields, **result, "error": None, "retried": False}
+    finally:
+        if alarm:
+            signal.setitimer(signal.ITIMER_REAL, 0.0)
+            signal.signal(signal.SIGALRM, previous)
+    elapsed = time.monotonic() - t0
+    if timeout_s is not None and elapsed > timeout_s:
+        return timeout_record(case, timeout_s, elapsed)
+    return {"case_key": case.key, **case.fields, **result, "error": None, "status": "ok", "retried": False}
 
 
-def failed_record(case: Case, error: str) -> dict[str, Any]:
-    """The record of a case that produced nothing but its error."""
-    return json_safe_dict({"case_key": case.key, **case.fields, "error": error, "retried": False})
+def failed_record(case: Case, error: str, status: str = "failed") -> dict[str, Any]:
+    """The record of a case that produced nothing but its error (`status` failed or timeout)."""
+    return json_safe_dict({"case_key": case.key, **case.fields, "error": error, "status": status, "retried": False})
+
+
+def timeout_record(case: Case, timeout_s: float | None, elapsed_s: float) -> dict[str, Any]:
+    """The record of a case stopped by its budget."""
+    return failed_record(case, f"timeout: the case ran {elapsed_s:.1f} s, over its budget of {timeout_s:g} s "
+                               "(--case-timeout)", status="timeout")
 
 
 def _suspicious(dask_scheduler: Any, keys: list[str]) -> dict[str, int]:
@@ -175,9 +221,11 @@ def _suspicious(dask_scheduler: Any, keys: list[str]) -> dict[str, int]:
 
 def run_sweep(fn: Callable[..., dict[str, Any]], cases: Sequence[Case], out: Path, jobs: int = 1,
               scheduler: str | None = None, resume: bool = False, progress: bool = True,
-              on_record: Callable[[dict[str, Any]], None] | None = None) -> SweepOutcome:
+              on_record: Callable[[dict[str, Any]], None] | None = None,
+              case_timeout_s: float | None = DEFAULT_CASE_TIMEOUT_S) -> SweepOutcome:
     """Run every case not yet in out/cases.jsonl (all of them unless `resume`), appending each
-    record as it finishes. Ctrl-C stops the sweep: the finished records stay, `interrupted` is set."""
+    record as it finishes, each within `case_timeout_s` [s]. Ctrl-C stops the sweep: the finished
+    records stay, `interrupted` is set."""
     path = Path(out) / CASES_FILE
     done, torn = read_cases(path) if resume else ([], None)
     if not resume and path.exists() and path.stat().st_size:
@@ -213,9 +261,9 @@ def run_sweep(fn: Callable[..., dict[str, Any]], cases: Sequence[Case], out: Pat
     try:
         if jobs == 1 and scheduler is None:
             for case in todo:
-                finish(attempt(fn, case))
+                finish(attempt(fn, case, case_timeout_s))
         else:
-            _run_on_dask(fn, todo, Path(out), jobs, scheduler, finish)
+            _run_on_dask(fn, todo, Path(out), jobs, scheduler, finish, case_timeout_s)
     except KeyboardInterrupt:
         outcome.interrupted = True
     finally:
@@ -251,9 +299,15 @@ def worker_threads() -> dict[str, Any]:
     return {"numba": numba.get_num_threads(), **{var: os.environ.get(var) for var in THREAD_VARIABLES}}
 
 
+def _executing(dask_worker: Any) -> list[str]:
+    """On a worker: the keys of the tasks it is running now."""
+    return [str(ts.key) for ts in dask_worker.state.executing]
+
+
 def _run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: Path, jobs: int,
-                 scheduler: str | None, finish: Callable[[dict[str, Any]], None]) -> None:
-    from distributed import Client, LocalCluster, as_completed
+                 scheduler: str | None, finish: Callable[[dict[str, Any]], None],
+                 case_timeout_s: float | None = None) -> None:
+    from distributed import Client, LocalCluster, wait
 
     cluster = None
     if scheduler is None:  # processes with one thread each: the solvers hold the GIL
@@ -271,17 +325,25 @@ def _run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: P
                                                     "dashboard": client.dashboard_link, "worker_pids": pids,
                                                     "worker_threads": client.run(worker_threads)}))
         sys.stderr.write(f"dask: {len(pids)} workers at {address}; dashboard {client.dashboard_link}\n")
-        futures.update({client.submit(attempt, fn, c, key=f"apexdp-case-{k}-{run_id}", pure=False): c
+        futures.update({client.submit(attempt, fn, c, case_timeout_s, key=f"apexdp-case-{k}-{run_id}", pure=False): c
                         for k, c in enumerate(todo)})
-        for fut in as_completed(futures):
-            case = futures[fut]
-            deaths = client.run_on_scheduler(_suspicious, keys=[fut.key]).get(fut.key, 0)
+        pending, started = set(futures), dict[str, float]()
+        while pending:
             try:
-                rec = fut.result()
-            except Exception as exc:
-                rec = failed_record(case, f"{type(exc).__name__}: {exc}")
-            rec["retried"] = deaths > 0
-            finish(rec)
+                done, pending = wait(pending, timeout=1.0, return_when="FIRST_COMPLETED")
+            except TimeoutError:  # nothing finished within the second: look for stuck cases
+                done = set()
+            for fut in done:
+                case = futures[fut]
+                deaths = client.run_on_scheduler(_suspicious, keys=[fut.key]).get(fut.key, 0)
+                try:
+                    rec = fut.result()
+                except Exception as exc:
+                    rec = failed_record(case, f"{type(exc).__name__}: {exc}")
+                rec["retried"] = deaths > 0
+                finish(rec)
+            if case_timeout_s is not None and pending:
+                pending -= _stop_stuck(client, futures, pending, started, case_timeout_s, finish)
     except KeyboardInterrupt:
         client.cancel(list(futures))
         raise
@@ -289,3 +351,27 @@ def _run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: P
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _stop_stuck(client: Any, futures: dict[Any, Case], pending: set[Any], started: dict[str, float],
+                case_timeout_s: float, finish: Callable[[dict[str, Any]], None]) -> set[Any]:
+    """The futures whose case has run GRACE_S past its budget on its worker (a worker thread
+    cannot be interrupted): each is cancelled, its worker restarted and a timeout recorded."""
+    now = time.monotonic()
+    try:
+        running = client.run(_executing)
+    except Exception:  # a worker restarting or gone: look again next time
+        return set()
+    by_key = {f.key: f for f in pending}
+    stuck: set[Any] = set()
+    for worker, keys in running.items():
+        for key in keys:
+            started.setdefault(key, now)
+            if key in by_key and now - started[key] > case_timeout_s + GRACE_S:
+                fut = by_key[key]
+                client.cancel([fut])
+                client.restart_workers([worker], raise_for_error=False)
+                finish(timeout_record(futures[fut], case_timeout_s, now - started[key]))
+                stuck.add(fut)
+    return stuck
+

@@ -148,7 +148,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     cases = plan(args, configs, tracks)
     try:
         outcome = run_sweep(run_case, cases, out, jobs=args.jobs, scheduler=args.scheduler,
-                            resume=args.resume is not None, progress=not args.quiet)
+                            resume=args.resume is not None, progress=not args.quiet,
+                            case_timeout_s=args.case_timeout)
     except ApexError as exc:
         return _fail(str(exc))
     if outcome.torn_line is not None:

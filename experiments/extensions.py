@@ -81,7 +81,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     cases = [Case(f"{t.name} {'closed' if c or t.closed else 'open'} @{len(t.racing_line_m)}", (config, t, c),
                   {"track": t.name}) for t, c in tracks]
     outcome = run_sweep(extension_case, cases, args.out, jobs=args.jobs, scheduler=args.scheduler,
-                        resume=args.resume is not None, progress=not args.quiet)
+                        resume=args.resume is not None, progress=not args.quiet,
+                        case_timeout_s=args.case_timeout)
     print(f"{config.label}, P_time with acceleration limits; relative differences of IPOPT from the DP")
     print(f"{'track':<16} {'lap':<6} {'model':<18} {'DP lap s':>9} {'cold lap s':>10} {'cold rel':>9} {'warm lap s':>10}"
           f" {'warm rel':>9} {'max |dv| m/s':>12}  statuses")

@@ -74,7 +74,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     cases = [Case(f"{name} x{factor}", (config, options, args.racetracks, name, factor), {"circuit": name})
              for name in names for factor in factors]
     outcome = run_sweep(gap_case, cases, args.out, jobs=args.jobs, scheduler=args.scheduler,
-                        resume=args.resume is not None, progress=not args.quiet)
+                        resume=args.resume is not None, progress=not args.quiet,
+                        case_timeout_s=args.case_timeout)
     rows = outcome.records
     print(f"{'circuit':<14} {'x':>2} {'points':>6} {'spacing m':>9} {'optimum s (proven interval)':>27} "
           f"{'width':>8} {'DP s':>11} {'DP gap (proven)':>21}  status")

@@ -10,6 +10,7 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
+from ..budget import remaining_s
 from ..model import Kind, SpeedProblem, SpeedProfile
 from .common import CLARABEL_SETTINGS, clarabel_status, classify, speed_unit_mps
 from .conic import Cone, build
@@ -65,7 +66,8 @@ def _solve_at(problem: SpeedProblem, kind: Kind, settings: dict | None, unit: fl
     conic = build(problem, kind, unit)
     config = clarabel.DefaultSettings()
     config.verbose = False
-    for key, value in (CLARABEL_SETTINGS | (settings or {})).items():
+    left = remaining_s()
+    for key, value in (CLARABEL_SETTINGS | ({} if left is None else {"time_limit": left}) | (settings or {})).items():
         setattr(config, key, value)
     size = conic.columns["total"]
     solver = clarabel.DefaultSolver(sp.csc_matrix((size, size)), conic.q, conic.a, conic.h,

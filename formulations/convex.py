@@ -9,6 +9,7 @@ import time
 import cvxpy as cp
 import numpy as np
 
+from ..budget import remaining_s
 from ..model import Kind, SpeedProblem, SpeedProfile, Status
 from .common import CLARABEL_SETTINGS, classify
 from .conic import ConicProblem, build
@@ -58,7 +59,8 @@ def solve_cvxpy(problem: SpeedProblem, kind: Kind = "time") -> SpeedProfile:
     conic = build(problem, kind)
     prob, x, rows = formulate(conic)
     try:
-        prob.solve(solver=cp.CLARABEL, **CLARABEL_SETTINGS)
+        left = remaining_s()
+        prob.solve(solver=cp.CLARABEL, **CLARABEL_SETTINGS, **({} if left is None else {"time_limit": left}))
         failure = None
     except cp.error.SolverError as exc:
         failure = str(exc)

@@ -16,6 +16,7 @@ import casadi as ca
 import numpy as np
 
 from ..dp import greatest_profile_sq
+from ..budget import remaining_s
 from ..model import G_MPS2, Kind, SpeedProblem, SpeedProfile, Status
 from .common import classify, status_message
 
@@ -120,7 +121,9 @@ def solve_nlp(problem: SpeedProblem, kind: Kind = "time", warm_start: bool = Fal
     """Solve with IPOPT. Only Solve_Succeeded counts; Solved_To_Acceptable_Level is inaccurate."""
     t0 = time.perf_counter()
     nlp, bounds = formulate(problem, kind)
-    solver = ca.nlpsol("apexdp", "ipopt", nlp, IPOPT_OPTIONS | (WARM_OPTIONS if warm_start else {}))
+    left = remaining_s()
+    solver = ca.nlpsol("apexdp", "ipopt", nlp, IPOPT_OPTIONS | (WARM_OPTIONS if warm_start else {})
+                       | ({} if left is None else {"ipopt.max_wall_time": left}))
     x0 = np.clip(initial_guess_mps(problem, warm_start) / NLP_SPEED_UNIT_MPS, bounds["lbx"], bounds["ubx"])
     build_t = time.perf_counter() - t0
     t1 = time.perf_counter()

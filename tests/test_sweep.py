@@ -175,3 +175,44 @@ def test_worker_env_shares_the_cores_and_keeps_what_the_user_set(monkeypatch):
     assert worker_env(16, {}) == dict.fromkeys(THREAD_VARIABLES, "1")
     assert worker_env(2, {"OMP_NUM_THREADS": "3"}) == {"NUMBA_NUM_THREADS": "4", "OMP_NUM_THREADS": "3",
                                                        "OPENBLAS_NUM_THREADS": "4"}
+
+
+def sleepy(seconds: float) -> dict:
+    """A case that stalls in Python (time.sleep), as a stuck case would."""
+    time.sleep(seconds)
+    return {"slept": seconds}
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_a_case_past_its_timeout_is_recorded_as_timeout_and_the_sweep_goes_on(tmp_path, jobs):
+    """--case-timeout 2: the 60 s case ends as `timeout` within budget + grace + polling (in-process
+    by SIGALRM, on Dask by restarting its worker); the other cases finish."""
+    cases = [Case("quick-1", (0.1,)), Case("stuck", (60.0,)), Case("quick-2", (0.1,))]
+    t0 = time.monotonic()
+    outcome = run_sweep(sleepy, cases, tmp_path, jobs=jobs, progress=False, case_timeout_s=2.0)
+    elapsed = time.monotonic() - t0
+    by_key = {r["case_key"]: r for r in outcome.records}
+    assert by_key["stuck"]["status"] == "timeout" and "timeout" in by_key["stuck"]["error"]
+    assert by_key["quick-1"]["slept"] == 0.1 and by_key["quick-2"]["status"] == "ok"
+    assert elapsed < 30, elapsed  # far below the stuck case's 60 s (Dask start-up included)
+    assert len(read_cases(tmp_path / CASES_FILE)[0]) == 3
+
+
+def test_solvers_take_their_limits_from_the_case_budget(assets):
+    """Within a budget Clarabel and IPOPT get the remainder as their own time limits: a budget
+    far too small for Monza at 2·10^4 points ends each solve with its solver's time-limit status."""
+    from apexdp_opt import resampled, solve
+    from apexdp_opt.budget import deadline
+    from apexdp_opt.model import build_problem
+    from conftest import SHARED
+
+    if not SHARED.is_dir():
+        pytest.skip("needs ../shared")
+    from apexdp_opt import load_tumftm
+    config = assets.car("Porsche").configure("Slick", "RS")
+    p = build_problem(config, resampled(load_tumftm(SHARED / "racetracks", "Monza"), 20_000),
+                      config.lap_options(combined_grip=True, drag_coeff_kg_per_m=0.4, power_w=300e3))
+    with deadline(0.3):
+        direct, nlp = solve(p, "clarabel-direct", "time"), solve(p, "ipopt", "time")
+    assert direct.solver_status == "MaxTime" and not direct.success
+    assert nlp.solver_status == "Maximum_WallTime_Exceeded" and not nlp.success
