@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import os
 import signal
@@ -311,8 +312,17 @@ def _run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: P
 
     cluster = None
     if scheduler is None:  # processes with one thread each: the solvers hold the GIL
-        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               env=worker_env(jobs))
+        # The workers leave Ctrl-C to this process: started with SIGINT ignored, which they inherit
+        # (and which keeps Python and asyncio from installing their handlers), they do not print
+        # a traceback each when a terminal sends SIGINT to the whole process group; this process
+        # cancels their cases and closes them. Their logs below ERROR stay quiet (cancelled tasks
+        # warn otherwise).
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                   env=worker_env(jobs), silence_logs=logging.ERROR)
+        finally:
+            signal.signal(signal.SIGINT, previous)
         client = Client(cluster)
     else:
         client = Client(scheduler)

@@ -216,3 +216,22 @@ def test_solvers_take_their_limits_from_the_case_budget(assets):
         direct, nlp = solve(p, "clarabel-direct", "time"), solve(p, "ipopt", "time")
     assert direct.solver_status == "MaxTime" and not direct.success
     assert nlp.solver_status == "Maximum_WallTime_Exceeded" and not nlp.success
+
+
+def test_a_process_group_ctrl_c_on_dask_is_quiet_and_resumable(reference, tmp_path):
+    """A terminal's Ctrl-C reaches every process of the group, workers included: they leave it to
+    the client, so stderr holds at most two lines and no traceback; exit 130; --resume completes."""
+    _, ref = reference
+    out = tmp_path / "R"
+    proc = subprocess.Popen([*COMPARE, *SMALL, "--jobs", "2", "--out", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    while lines_of(out / CASES_FILE) < 2 and proc.poll() is None:
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr[-2000:]
+    assert len(stderr.splitlines()) <= 2 and "Traceback" not in stderr, stderr
+    assert "--resume completes the run" in stdout
+    run = subprocess.run([*COMPARE, "--resume", str(out), "--quiet"], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert_same_values(json.loads((out / "summary.json").read_text()), ref)
