@@ -214,6 +214,14 @@ def _field(data: dict, text: str, path: Path, key: str, kind: type[T], default: 
     return value
 
 
+def _name(data: dict, text: str, path: Path) -> str:
+    """The `name` field: a string with something in it (an empty name cannot be selected)."""
+    name = _field(data, text, path, "name", str)
+    if not name.strip():
+        raise AssetError(path, "must not be empty", _line_of(text, "name"), "name")
+    return name
+
+
 def load_car_toml(path: Path) -> CarFamily:
     data, text = _toml(path)
     _check_keys(data, text, path, CAR_KEYS)
@@ -234,7 +242,7 @@ def load_car_toml(path: Path) -> CarFamily:
         raise AssetError(path, f"must be positive, got {power}", _line_of(text, "power_kw"), "power_kw")
     # **values holds the float fields (CAR_FIELDS) and **options the two name lists; mypy checks each
     # against every parameter of CarFamily, so the unpacking needs the ignore
-    return CarFamily(name=str(_field(data, text, path, "name", str)), **values, **options,  # type: ignore[arg-type]
+    return CarFamily(name=_name(data, text, path), **values, **options,  # type: ignore[arg-type]
                      drag_coeff_kg_per_m=drag, power_kw=power)
 
 
@@ -254,7 +262,7 @@ def load_track_dir(directory: Path) -> Track:
         center = arr[:, :2]
         half = np.full(len(center), width / 2)
         right, left = (arr[:, 2], arr[:, 3]) if width_cols else (half, half)
-    return Track(name=str(_field(data, text, path, "name", str)), racing_line_m=racing,
+    return Track(name=_name(data, text, path), racing_line_m=racing,
                  surface_grip=_field(data, text, path, "surface_grip", float),
                  road_width_m=width, centerline_m=center, width_right_m=right, width_left_m=left, closed=closed,
                  source=str(directory))
@@ -352,7 +360,10 @@ def load_seed_car(path: Path) -> tuple[CarFamily, dict]:
     if len(lines) > len(SEED_CAR_LINES):
         raise AssetError(path, f"unexpected extra line {lines[len(SEED_CAR_LINES)][1]!r}",
                          lines[len(SEED_CAR_LINES)][0])
-    (_, tire), (l2, tbtn), (_, spoiler), (l4, sbtn) = lines[:4]
+    (l1, tire), (l2, tbtn), (l3, spoiler), (l4, sbtn) = lines[:4]
+    for line, option, field in ((l1, tire, SEED_CAR_LINES[0]), (l3, spoiler, SEED_CAR_LINES[2])):
+        if option.lower() == MAIN.lower():  # the base configuration is always there: it would repeat
+            raise AssetError(path, f"option {option!r} repeats the base configuration {MAIN!r}", line, field)
     gui = {"tire_button_xy": _pair(tbtn, path, l2, SEED_CAR_LINES[1]),
            "spoiler_button_xy": _pair(sbtn, path, l4, SEED_CAR_LINES[3])}
     nums = {f: _checked(_number(t, path, ln, f), path, ln, f)
@@ -454,6 +465,23 @@ def tumftm_names(directory: Path) -> list[str]:
     if not race.is_dir():
         raise AssetError(directory, "not a TUMFTM racetrack folder: expected racelines/ and tracks/")
     return sorted(p.stem for p in race.glob("*.csv") if (directory / "tracks" / p.name).exists())
+
+
+def match_tumftm(directory: Path, name: str) -> str:
+    """The circuit `name` names (as match_name); a circuit with only one of its two files is
+    named with the file it lacks."""
+    names = tumftm_names(directory)
+    try:
+        return match_name(name, names, "circuit")
+    except ModelError:
+        partial = sorted({p.stem for sub in ("racelines", "tracks") for p in (directory / sub).glob("*.csv")}
+                         - set(names))
+        found = [x for x in partial if x.lower() == name.strip().lower()]
+        if found:
+            lacking = next(directory / sub / f"{found[0]}.csv" for sub in ("racelines", "tracks")
+                           if not (directory / sub / f"{found[0]}.csv").exists())
+            raise AssetError(lacking, f"file not found (circuit {found[0]!r} needs both racelines/ and tracks/)") from None
+        raise
 
 
 def load_tumftm(directory: Path, name: str, surface_grip: float = 1.0) -> Track:

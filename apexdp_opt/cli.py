@@ -13,7 +13,7 @@ from pathlib import Path
 from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
-from .assets import (AssetSet, load_assets, load_bare_line, load_seed_with_gui, load_tumftm, match_name,
+from .assets import (AssetSet, load_assets, load_bare_line, load_seed_with_gui, load_tumftm, match_tumftm,
                      tumftm_names, write_project)
 from .errors import ApexError, SolverError
 from .geometry import band_check, segment_lengths_m
@@ -103,8 +103,13 @@ def select_track(args: argparse.Namespace, assets: AssetSet) -> Track:
     if args.surface_grip is not None:
         raise ApexError("--surface-grip applies to --racing-line and --racetracks only; a named track has its own")
     if args.racetracks is not None:
-        name = match_name(_need(args.track, "--track"), tumftm_names(args.racetracks), "circuit")
-        return load_tumftm(args.racetracks, name, grip)
+        track = load_tumftm(args.racetracks, match_tumftm(args.racetracks, _need(args.track, "--track")), grip)
+        band = band_check(track)
+        if band.get("points_outside", 0) > len(track.racing_line_m) // 2:  # another circuit's file, most likely
+            sys.stderr.write(f"apexdp: warning: {track.name}: {band['points_outside']} of {len(track.racing_line_m)} "
+                             f"racing-line points lie outside the track's band (up to {band['max_excess_m']:.1f} m): "
+                             "is it this circuit's raceline? (apexdp check-track)\n")
+        return track
     return assets.track(_need(args.track, "--track"))
 
 
@@ -167,9 +172,13 @@ def cmd_cars(args: argparse.Namespace) -> int:
 
 def cmd_tracks(args: argparse.Namespace) -> int:
     assets = load_assets(args.assets)
-    tracks = list(assets.tracks)
-    if args.racetracks is not None:
-        tracks += [load_tumftm(args.racetracks, n, args.surface_grip) for n in tumftm_names(args.racetracks)]
+    if args.racing_line is not None or args.track is not None:  # the one line or track the flags name
+        tracks = [select_track(args, assets)]
+    else:
+        tracks = list(assets.tracks)
+        if args.racetracks is not None:
+            tracks += [load_tumftm(args.racetracks, n, 1.0 if args.surface_grip is None else args.surface_grip)
+                       for n in tumftm_names(args.racetracks)]
     rows = []
     for t in tracks:
         d = float(segment_lengths_m(t.racing_line_m, t.closed).sum())  # a closed lap includes its closing segment

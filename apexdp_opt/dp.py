@@ -244,6 +244,11 @@ def solve_dp(problem: SpeedProblem, kind: Kind = "time") -> SpeedProfile:
     t0 = time.perf_counter()
     upper = problem.upper_bound_sq()
     backward = backward_profile_sq(problem, upper)
+    if unsustainable(problem):
+        return SpeedProfile.of(problem, "dp", kind, "stalled", "stalled: no lap can be sustained: with zero "
+                               "acceleration and drag > 0 the car slows on every segment, so every lap starts "
+                               "slower than the last (the only closed-lap profile stands still)",
+                               solve_time_s=time.perf_counter() - t0, solver_status="stalled")
     try:
         b = forward_profile_sq(problem, backward)
     except SolverError as exc:
@@ -256,6 +261,14 @@ def solve_dp(problem: SpeedProblem, kind: Kind = "time") -> SpeedProfile:
     limiter = int(np.argmax(backward >= upper))
     return _dp_result(problem, kind, float(b[0]), np.sqrt(np.maximum(b, 0.0)), limiter, float(upper[limiter]),
                       elapsed)
+
+
+def unsustainable(problem: SpeedProblem) -> bool:
+    """A closed lap that no positive speed can sustain: acceleration-limited with alpha = 0 and
+    drag > 0 (every segment only slows the car: the forward pass would lower the start speed lap
+    after lap towards 0 instead of settling)."""
+    o = problem.options
+    return problem.closed and o.accel_limited and problem.accel_mps2 == 0 and o.drag_coeff_kg_per_m > 0
 
 
 def _dp_result(problem: SpeedProblem, kind: Kind, first_sq: float, speed: np.ndarray, limiter: int,

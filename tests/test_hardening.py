@@ -280,3 +280,51 @@ def test_seed_centerline_starting_in_the_unit_square_keeps_its_points(tmp_path, 
     assert len(track.centerline_m) == len(xs) and gui["image_anchors"] == [[0.2, 0.9], [0.7, 0.1]]
     for seed in ("1", "2"):  # the seed tracks keep their anchors
         assert len(load_seed_track(shared / "seed-assets" / "Tracks" / seed)[1]["image_anchors"]) == 2
+
+
+def test_loose_ends_of_the_hostile_input_run(tmp_path, capsys, shared):
+    """Each of issue 20's remaining hostile inputs gets a clear answer instead of silence."""
+    import shutil
+
+    from apexdp_opt import SpeedOptions, Track, build_problem, solve
+    from apexdp_opt.assets import load_car_toml, load_seed_car
+    from apexdp_opt.cli import main
+    from apexdp_opt.errors import AssetError
+    from conftest import car
+
+    # tracks --racing-line FILE lists that line (it used to ignore the flag)
+    line = tmp_path / "line.csv"
+    line.write_text("x_m,y_m\n0,0\n10,0\n20,5\n30,15\n")
+    assert main(["tracks", "--racing-line", str(line), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["points"] for r in rows] == [4]
+    # an empty name is refused, naming the file, line and field
+    toml = tmp_path / "car.toml"
+    toml.write_text('name = ""\nwidth_m = 2.0\nmass_kg = 1500.0\ntire_grip = 1.0\nbraking_decel_mps2 = 9.0\n'
+                    'accel_mps2 = 5.0\ndownforce_coeff_kg_per_m = 0.5\n')
+    with pytest.raises(AssetError, match=r"car.toml:1 \(name\): must not be empty"):
+        load_car_toml(toml)
+    # a seed car whose option repeats Main would give a duplicate configuration
+    spec = tmp_path / "spec.txt"
+    spec.write_text("Main\n0 0\nNone\n-1 -1\n2.0\nCar\n1500\n1.0\n9.0\n5.0\n0.5\n")
+    with pytest.raises(AssetError, match="repeats the base configuration"):
+        load_seed_car(spec)
+    # a closed lap that cannot be sustained is stalled, saying why (it used to fail after 200 laps)
+    xy = 50.0 * np.column_stack([np.cos(np.linspace(0, 2 * np.pi, 40, endpoint=False)),
+                                 np.sin(np.linspace(0, 2 * np.pi, 40, endpoint=False))])
+    p = build_problem(car(alpha=0.0), Track("ring", xy, closed=True),
+                      SpeedOptions(accel_limited=True, drag_coeff_kg_per_m=0.4))
+    res = solve(p, "dp", "time")
+    assert res.status == "stalled" and "no lap can be sustained" in res.message
+    # a racetrack folder missing one circuit's raceline names that file
+    rt = tmp_path / "rt"
+    (rt / "racelines").mkdir(parents=True)
+    shutil.copytree(shared / "racetracks" / "tracks", rt / "tracks")
+    shutil.copy(shared / "racetracks" / "racelines" / "Spielberg.csv", rt / "racelines")
+    assert main(["profile", "--racetracks", str(rt), "--track", "Monza", "--car", "BMW"]) == 2
+    err = capsys.readouterr().err
+    assert "racelines/Monza.csv" in err and "file not found" in err
+    # another circuit's raceline on this circuit's band: solved, with a warning on stderr
+    shutil.copy(shared / "racetracks" / "racelines" / "Spielberg.csv", rt / "racelines" / "Monza.csv")
+    assert main(["safe-speed", "--racetracks", str(rt), "--track", "Monza", "--car", "BMW"]) == 0
+    assert "outside the track's band" in capsys.readouterr().err
