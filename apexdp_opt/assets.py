@@ -393,6 +393,10 @@ def load_seed_track(folder: Path) -> tuple[Track, dict]:
     width = _checked(_number(width_text, path, lw, "road_width_m"), path, lw, "road_width_m")
     grip = _checked(_number(grip_text, path, lg, "surface_grip"), path, lg, "surface_grip")
     gui = {"image_anchors": [_pair(t, path, ln, "image anchor x y") for ln, t in anchors]}
+    if anchors and len(points) < 3:
+        raise AssetError(path, f"lines {anchors[0][0]} and {anchors[1][0]} were taken as the GUI's image anchors "
+                               f"(x y in [0,1]); {len(points)} centerline points remain, at least 3 are needed",
+                         points[-1][0] if points else anchors[-1][0], "centerline x y")
     center = np.array([_pair(t, path, ln, "centerline x y") for ln, t in points]).reshape(-1, 2)
     _check_points(center, [ln for ln, _ in points], path, closed=False)
     racing = read_points(folder / "RacingPoints.txt", header=False)

@@ -329,6 +329,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_import_seed(args: argparse.Namespace) -> int:
     check_out_dir(args.out, "--out")
     assets, gui = load_seed_with_gui(args.dir)
+    for track in assets.tracks:
+        anchors = gui.get(track.name, {}).get("image_anchors", [])
+        if anchors:  # the original loader's rule, kept; said so that a misread centerline shows
+            print(f"{track.source}/TrackSpec.txt: the two lines beside the surface grip, "
+                  f"{' and '.join(f'{x:g} {y:g}' for x, y in anchors)}, read as the GUI's image anchors")
     written = write_project(assets, args.out, gui)
     print(f"wrote {len(assets.cars)} cars ({len(assets.configurations())} configurations) and "
           f"{len(assets.tracks)} tracks: {len(written)} files under {args.out}")

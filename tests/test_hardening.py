@@ -328,3 +328,15 @@ def test_loose_ends_of_the_hostile_input_run(tmp_path, capsys, shared):
     shutil.copy(shared / "racetracks" / "racelines" / "Spielberg.csv", rt / "racelines" / "Monza.csv")
     assert main(["safe-speed", "--racetracks", str(rt), "--track", "Monza", "--car", "BMW"]) == 0
     assert "outside the track's band" in capsys.readouterr().err
+
+
+def test_seed_track_left_with_too_few_points_after_its_anchors_is_refused(tmp_path):
+    from apexdp_opt.assets import load_seed_track
+    from apexdp_opt.errors import AssetError
+
+    folder = tmp_path / "1"
+    folder.mkdir()
+    (folder / "TrackSpec.txt").write_text("Tiny\n10\n0.1 0.2\n0.3 0.4\n1.0\n5 5\n9 9\n")
+    (folder / "RacingPoints.txt").write_text("0 0\n1 0\n2 1\n")
+    with pytest.raises(AssetError, match=r"lines 3 and 4 were taken as the GUI's image anchors .* 2 centerline points"):
+        load_seed_track(folder)
