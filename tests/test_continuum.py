@@ -1,0 +1,172 @@
+"""The continuous limit: analytic lap times of the continuous model, derived here, against the
+certified discrete optimum (MODEL.md §7, §8) as the spacing h goes to 0.
+
+Continuous model on the §7 car (combined grip, downforce): the lateral limit L² = mu g /
+(1/R - mu C/m); along a straight the tyre's longitudinal capacity is the friction ellipse with no
+lateral demand, F <= m alpha (1 + w b) driving and m beta (1 + w b) braking, w = C/(m g), so that
+without drag db/ds = 2 alpha (1 + w b) out of a corner and -2 beta (1 + w b) into the next; with
+drag k v² and power P, m dv/dt = min(m alpha (1 + w v²), P/v) - k v². The observed orders are
+asserted in stated bands; a sign error in the ellipse or a wrong load scaling moves the discrete
+optimum by far more than the asserted errors (checked by applying each)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from apexdp_opt import Track, build_problem, load_assets, solve
+from apexdp_opt.model import G_MPS2
+from test_certify import stadium
+
+
+@pytest.fixture(scope="module")
+def porsche():
+    return load_assets().car("Porsche 911 GT3").configure("Slick", "RS")
+
+
+def lateral_limit_sq(car, radius_m: float) -> float:
+    """L² [m²/s²] on a circle of radius R with downforce."""
+    mu, c, m = car.tire_grip_total, car.downforce_coeff_kg_per_m, car.mass_kg
+    return mu * G_MPS2 / (1 / radius_m - mu * c / m)
+
+
+def time_on_exponential_branch(b0: float, k: float, inv_w: float, length_m: float) -> float:
+    """∫_0^length ds / sqrt(b(s)) for b(s) = (b0 + 1/w) e^{k s} - 1/w (db/ds = k (1 + w b)):
+    (2 / (k sqrt(1/w))) [arctan(sqrt(b(s) w))]_0^length."""
+    a = b0 + inv_w
+    u0, u1 = math.sqrt(a - inv_w), math.sqrt(a * math.exp(k * length_m) - inv_w)
+    root = math.sqrt(inv_w)
+    return 2 / (k * root) * (math.atan(u1 / root) - math.atan(u0 / root))
+
+
+def stadium_lap_s(car, straight_m: float, radius_m: float) -> float:
+    """Two straights and two semicircles: the arcs at L, each straight driving out of one arc and
+    braking into the next; the branches meet where alpha s = beta (S - s)."""
+    w = car.downforce_coeff_kg_per_m / (car.mass_kg * G_MPS2)
+    l2, alpha, beta = lateral_limit_sq(car, radius_m), car.accel_mps2, car.braking_decel_mps2
+    meet = beta * straight_m / (alpha + beta)
+    straight = (time_on_exponential_branch(l2, 2 * alpha * w, 1 / w, meet)
+                + time_on_exponential_branch(l2, 2 * beta * w, 1 / w, straight_m - meet))
+    return 2 * math.pi * radius_m / math.sqrt(l2) + 2 * straight
+
+
+def orders(spacings: list[float], errors: list[float]) -> np.ndarray:
+    """The observed order between consecutive spacings: log(e1/e2) / log(h1/h2)."""
+    e, h = np.abs(errors), np.asarray(spacings)
+    return np.log(e[:-1] / e[1:]) / np.log(h[:-1] / h[1:])
+
+
+def richardson(values: list[float], ratio: float, order: float) -> tuple[float, float]:
+    """(estimate, error estimate) of the limit from the last two values at spacings h·ratio, h."""
+    coarse, fine = values[-2], values[-1]
+    step = (fine - coarse) / (ratio ** order - 1)
+    return fine + step, abs(step)
+
+
+def certified_time(problem) -> float:
+    res = solve(problem, "clarabel-direct", "time")
+    proof = res.extras["proof"]
+    assert res.certified and proof.width_rel <= 1e-7, res.message
+    return 0.5 * (proof.lower + proof.upper)
+
+
+def test_circle_lap_converges_at_second_order_to_two_pi_r_over_l(porsche):
+    """On a circle the car sits at L all the way: T = 2 pi R / L. Points on the circle give the
+    exact curvature (circumscribed circle), so the discrete lap is n chords at L:
+    T_h = 2 n R sin(pi/n) / L, a relative error of -pi²/(6 n²) + O(n^-4): order 2."""
+    radius = 50.0
+    exact = 2 * math.pi * radius / math.sqrt(lateral_limit_sq(porsche, radius))
+    counts, times = [100, 200, 400], []
+    for n in counts:
+        theta = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        p = build_problem(porsche, Track("circle", radius * np.column_stack([np.cos(theta), np.sin(theta)]),
+                                         closed=True), porsche.lap_options(combined_grip=True))
+        times.append(certified_time(p))
+        chords = 2 * n * radius * math.sin(math.pi / n) / math.sqrt(lateral_limit_sq(porsche, radius))
+        assert times[-1] == pytest.approx(chords, rel=1e-7)
+    errors = [(t - exact) / exact for t in times]
+    assert all(e < 0 for e in errors)  # chords are shorter than the arc
+    assert np.all((orders([1 / n for n in counts], errors) > 1.95) & (orders([1 / n for n in counts], errors) < 2.05))
+    estimate, bar = richardson(times, 2.0, 2.0)
+    assert abs(estimate - exact) <= bar
+
+
+def test_straights_and_arcs_converge_at_first_order_to_the_closed_form(porsche):
+    """The stadium (arcs of length 200 m, so that every curvature jump sits on a sample point):
+    §7 checks the braking ellipse at a segment's exit and the driving ellipse at its entry, so the
+    segment entering a saturated arc cannot brake and the one leaving it cannot drive: each jump
+    costs about one segment, first order. Richardson at the observed order lands within its error
+    estimate of the closed form."""
+    straight, radius = 200.0, 200.0 / math.pi
+    exact = stadium_lap_s(porsche, straight, radius)
+    counts = [400, 800, 1600]
+    spacings = [800.0 / n for n in counts]
+    times = [certified_time(build_problem(porsche, Track("stadium", stadium(straight, radius, h), closed=True),
+                                          porsche.lap_options(combined_grip=True))) for h in spacings]
+    errors = [(t - exact) / exact for t in times]
+    assert all(0 < e < 1e-3 for e in errors), errors  # the discrete lap is slower, and close
+    observed = orders(spacings, errors)
+    assert np.all((observed > 0.85) & (observed < 1.15)), observed
+    estimate, bar = richardson(times, 2.0, float(observed[-1]))
+    assert abs(estimate - exact) <= bar, (estimate, exact, bar)
+
+
+def test_straight_with_drag_and_power_converges_to_the_integrated_lap(porsche):
+    """1500 m of straight from 5 m/s with k = 0.4 kg/m and 300 kW: dv/ds = a(v)/v with
+    m a = min(m alpha (1 + w v²), P/v) - k v², integrated to 1e-12 (scipy, DOP853); its terminal
+    speed (P/k)^(1/3) = 90.9 m/s is approached, not reached, in 1500 m. First order (the driving
+    ellipse and the power row are each evaluated at one end of the segment)."""
+    power, drag, length, v0 = 300e3, 0.4, 1500.0, 5.0
+    m, alpha = porsche.mass_kg, porsche.accel_mps2
+    w = porsche.downforce_coeff_kg_per_m / (m * G_MPS2)
+
+    def rhs(_s: float, y: np.ndarray) -> list[float]:
+        v = y[0]
+        accel = min(alpha * (1 + w * v * v), power / (m * v)) - drag * v * v / m
+        return [accel / v, 1 / v]
+
+    sol = solve_ivp(rhs, (0.0, length), [v0, 0.0], method="DOP853", rtol=1e-12, atol=1e-12)
+    exact, end_speed = float(sol.y[1, -1]), float(sol.y[0, -1])
+    assert end_speed < (power / drag) ** (1 / 3)
+    counts = [751, 1501, 3001]
+    spacings = [length / (n - 1) for n in counts]
+    times, ends = [], []
+    for n in counts:
+        xy = np.column_stack([np.linspace(0.0, length, n), np.zeros(n)])
+        p = build_problem(porsche, Track("straight", xy), porsche.lap_options(
+            combined_grip=True, drag_coeff_kg_per_m=drag, power_w=power, start="exactly", initial_speed_mps=v0))
+        times.append(certified_time(p))
+        ends.append(float(solve(p, "dp", "time").speed_mps[-1]))
+    errors = [(t - exact) / exact for t in times]
+    assert all(0 < e < 3e-4 for e in errors), errors
+    observed = orders(spacings, errors)
+    assert np.all((observed > 0.85) & (observed < 1.15)), observed
+    estimate, bar = richardson(times, 2.0, float(observed[-1]))
+    assert abs(estimate - exact) <= bar, (estimate, exact, bar)
+    assert abs(ends[-1] - end_speed) < 1e-3 * end_speed
+
+
+def test_seed_model_maximum_safe_speed_converges_to_braking_into_the_arc(porsche):
+    """MODEL.md §5 (no extensions): 100 m of straight into a semicircle of radius 20 m, P_max.
+    Continuously v0² = L² + 2 beta D. Discretely the junction point sees a circumscribed circle
+    through a straight neighbour, so the first point at 1/R is one segment further: v0² = L² +
+    2 beta (D + chord), an error linear in h."""
+    straight, radius = 100.0, 20.0
+    l2, beta = lateral_limit_sq(porsche, radius), porsche.braking_decel_mps2
+    exact = math.sqrt(l2 + 2 * beta * straight)
+    spacings, speeds = [2.0, 1.0, 0.5], []
+    for h in spacings:
+        line = np.column_stack([np.arange(0.0, straight, h), np.full(int(round(straight / h)), -radius)])
+        angles = np.arange(0.0, math.pi, h / radius) - math.pi / 2
+        arc = np.column_stack([straight + radius * np.cos(angles), radius * np.sin(angles)])
+        p = build_problem(porsche, Track("hairpin", np.vstack([line, arc])))
+        res = solve(p, "clarabel-direct", "max")
+        assert res.certified, res.message
+        speeds.append(res.extras["proof"].upper)
+        chord = 2 * radius * math.sin(h / (2 * radius))
+        assert speeds[-1] == pytest.approx(math.sqrt(l2 + 2 * beta * (straight + chord)), rel=1e-8)
+    errors = [(v - exact) / exact for v in speeds]
+    observed = orders(spacings, errors)
+    assert np.all((observed > 0.95) & (observed < 1.05)), observed
