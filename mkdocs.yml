@@ -8,6 +8,7 @@ nav:
   - The model: model.md
   - Certificates: certificates.md
   - The lap-time problem: lap.md
+  - The continuous limit: limit.md
   - The report: report.md
   - The command line: cli.md
   - Python API: api.md

@@ -1,0 +1,170 @@
+"""Study: how far each discrete lap time is from the continuous model it discretises.
+
+    python experiments/limit.py --racetracks ../shared/racetracks --jobs 2            # all 20 circuits
+    python experiments/limit.py --racetracks ../shared/racetracks --track Monza --spacings 1,0.5,0.25
+    python experiments/limit.py --racing-line line.csv --closed --surface-grip 1.1 --car Porsche --json
+
+For every circuit (or a bare line), its racing line is resampled (a periodic spline on a closed
+lap, the same curve at every spacing) to each `--spacings` value in metres, and the §7 lap problem
+(combined grip, drag, power; `--drag-coeff`, `--power-kw`) is solved by direct Clarabel, whose
+certificate (MODEL.md §8) proves the discrete optimum to <= 1e-7, and by the DP. From the three
+finest spacings (a constant ratio r): the observed order p = log((T1 - T2)/(T2 - T3)) / log r, a
+Richardson estimate of the continuous lap time T3 + (T3 - T2)/(r^p - 1) with the size of that
+correction as its error estimate, and the DP's proven gap at each spacing. On the analytic cases
+of tests/test_continuum.py the estimate lands within its error bar of the exact value.
+One task per circuit (apexdp_opt.sweep: --jobs, --scheduler, --resume, --case-timeout); cases.jsonl,
+limit.json, a figure of both errors against spacing, and the printed table go to --out.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from apexdp_opt import ApexError, build_problem, load_assets, solve
+from apexdp_opt.assets import load_bare_line, load_tumftm, tumftm_names
+from apexdp_opt.cli import number
+from apexdp_opt.geometry import segment_lengths_m
+from apexdp_opt.model import CarConfig, SpeedOptions, Track, resampled
+from apexdp_opt.reportfiles import fmt
+from apexdp_opt.sweep import HOW_FLAGS, Case, add_sweep_args, open_run, parse_sweep_args, run_sweep
+
+
+def observed_order(times: Sequence[float], ratio: float) -> float | None:
+    """p from the last three lap times at spacings h·r², h·r, h (None when the differences do not
+    shrink monotonically: no asymptotic range yet)."""
+    d1, d2 = times[-3] - times[-2], times[-2] - times[-1]
+    if d1 == 0 or d2 == 0 or (d1 > 0) != (d2 > 0) or abs(d2) >= abs(d1):
+        return None
+    return math.log(d1 / d2) / math.log(ratio)
+
+
+def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings: list[float]) -> dict[str, Any]:
+    """One line at every spacing: the certified discrete lap time, the DP's proven gap, and the
+    continuous estimate."""
+    length = float(np.sum(segment_lengths_m(track.racing_line_m, track.closed)))
+    rows = []
+    for h in spacings:
+        line = resampled(track, max(3, int(round(length / h))))
+        problem = build_problem(config, line, options)
+        opt, dp = solve(problem, "clarabel-direct", "time"), solve(problem, "dp", "time")
+        proof = opt.extras.get("proof")
+        rows.append({"spacing_m": h, "points": problem.n, "certified": bool(opt.certified),
+                     "solver_status": opt.solver_status, "dp_lap_s": dp.lap_time_s,
+                     **({} if proof is None else proof.record())})
+    times = [0.5 * (r["lap_time_lower_s"] + r["lap_time_upper_s"]) if r["certified"] else math.nan for r in rows]
+    ratio = spacings[-2] / spacings[-1]
+    order = observed_order(times, ratio) if all(math.isfinite(t) for t in times[-3:]) else None
+    estimate = error = None
+    if order is not None:
+        step = (times[-1] - times[-2]) / (ratio ** order - 1)
+        estimate, error = times[-1] + step, abs(step)
+    return {"circuit": track.name, "length_m": length, "spacings_m": spacings, "lap_times_s": times,
+            "observed_order": order, "continuous_estimate_s": estimate, "continuous_error_s": error, "rows": rows}
+
+
+def _spacings(text: str) -> list[float]:
+    values = [float(v) for v in text.split(",")]
+    if len(values) < 3 or any(not (v > 0 and math.isfinite(v)) for v in values) or values != sorted(values, reverse=True):
+        raise argparse.ArgumentTypeError(f"expected >= 3 decreasing spacings in metres, e.g. 2,1,0.5; got {text!r}")
+    ratios = [a / b for a, b in zip(values[-3:-1], values[-2:], strict=True)]
+    if abs(ratios[0] - ratios[1]) > 1e-9 * ratios[0]:
+        raise argparse.ArgumentTypeError(f"the three finest spacings need a constant ratio, got {text!r}")
+    return values
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--racetracks", type=Path, help="TUMFTM racetrack-database folder")
+    p.add_argument("--track", action="append", default=[], help="circuit name (repeatable; default all)")
+    p.add_argument("--racing-line", type=Path, help="a bare points file instead of the circuits")
+    p.add_argument("--closed", action="store_true", help="with --racing-line: a closed lap")
+    p.add_argument("--surface-grip", type=number(0.0, low_open=True), default=1.0)
+    p.add_argument("--car", default="Porsche 911 GT3")
+    p.add_argument("--tires", default="Slick")
+    p.add_argument("--spoiler", default="RS")
+    p.add_argument("--spacings", type=_spacings, default=[2.0, 1.0, 0.5], help="metres, decreasing (default 2,1,0.5)")
+    p.add_argument("--drag-coeff", type=number(0.0), default=0.4)
+    p.add_argument("--power-kw", type=number(0.0, low_open=True), default=300.0)
+    p.add_argument("--json", action="store_true", help="print limit.json's cases on stdout")
+    p.add_argument("--out", type=Path, default=Path("results/limit"))
+    add_sweep_args(p)
+    args = parse_sweep_args(p, argv, (*HOW_FLAGS, "--json"))
+    try:
+        if (args.racetracks is None) == (args.racing_line is None):
+            raise ApexError("give --racetracks DIR or --racing-line FILE")
+        config = load_assets().car(args.car).configure(args.tires, args.spoiler)
+        options = config.lap_options(drag_coeff_kg_per_m=args.drag_coeff, power_w=args.power_kw * 1e3,
+                                     combined_grip=True)
+        if args.racing_line is not None:
+            tracks = [load_bare_line(args.racing_line, args.surface_grip, closed=args.closed)]
+        else:
+            tracks = [load_tumftm(args.racetracks, n, args.surface_grip) for n in (args.track or tumftm_names(args.racetracks))]
+        open_run(args.out, {"argv": args.argv}, args.resume is not None)
+    except (ApexError, ValueError) as exc:
+        sys.stderr.write(f"limit.py: error: {exc}\n")
+        return 2
+    cases = [Case(t.name, (config, options, t, args.spacings), {"circuit": t.name}) for t in tracks]
+    outcome = run_sweep(limit_case, cases, args.out, jobs=args.jobs, scheduler=args.scheduler,
+                        resume=args.resume is not None, progress=not args.quiet, case_timeout_s=args.case_timeout)
+    records = outcome.records
+    summary = {"config": config.label, "options": repr(options), "spacings_m": args.spacings, "cases": records,
+               "complete": not outcome.interrupted and len(records) == len(cases)}
+    (args.out / "limit.json").write_text(json.dumps(summary, indent=2, allow_nan=False), encoding="utf-8")
+    if args.json:
+        print(json.dumps(records, indent=2, allow_nan=False))
+    else:
+        print(f"{'circuit':<14} {'lap times s (certified), coarse to fine':<40} {'order':>6} {'continuous s':>13} "
+              f"{'+-':>8} {'DP gap at finest (proven)':>26}")
+        for r in records:
+            if r["error"] is not None:
+                print(f"{r['case_key']:<14} case failed: {r['error']}")
+                continue
+            finest = r["rows"][-1]
+            print(f"{r['circuit']:<14} {', '.join(fmt(t, '.4f') for t in r['lap_times_s']):<40} "
+                  f"{fmt(r['observed_order'], '6.2f')} {fmt(r['continuous_estimate_s'], '13.4f')} "
+                  f"{fmt(r['continuous_error_s'], '8.1e')} [{fmt(finest.get('dp_gap_lower'), '.2e')}, "
+                  f"{fmt(finest.get('dp_gap_upper'), '.2e')}]")
+    _figure(args.out, [r for r in records if r["error"] is None and r["continuous_estimate_s"] is not None])
+    if outcome.interrupted:
+        return 130
+    return 1 if outcome.failed else 0
+
+
+def _figure(out: Path, records: list[dict[str, Any]]) -> None:
+    """Both errors against spacing: the discrete optimum's from the continuous estimate, and the
+    DP's proven gap (midpoint), one colour per circuit."""
+    if not records:
+        return
+    import matplotlib
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 5), layout="constrained")
+    left, right = fig.subplots(1, 2, sharex=True)
+    colours = matplotlib.colormaps["tab20"]
+    for k, r in enumerate(records):
+        h = r["spacings_m"]
+        model = [abs(t - r["continuous_estimate_s"]) / r["continuous_estimate_s"] for t in r["lap_times_s"]]
+        gap = [0.5 * (row["dp_gap_lower"] + row["dp_gap_upper"]) for row in r["rows"]]
+        style = dict(color=colours(k % 20), marker="osD"[k // 20 % 3], lw=0.8, ms=4, label=r["circuit"])
+        left.loglog(h, model, **style)
+        right.loglog(h, gap, **style)
+    left.set_title("discrete optimum vs continuous (Richardson) lap time")
+    right.set_title("DP's proven gap to the discrete optimum")
+    for ax in (left, right):
+        ax.set_xlabel("spacing [m]")
+        ax.grid(alpha=0.3, which="both")
+    left.set_ylabel("relative error")
+    right.legend(fontsize=6, ncol=2, loc="lower right")
+    fig.savefig(out / "limit_vs_spacing.png", dpi=110)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
