@@ -42,13 +42,23 @@ HOW_FLAGS = ("--resume", "--jobs", "--scheduler", "--quiet", "--case-timeout")
 # a case still running this long past it (a stall in Python, a solver ignoring its limit) is stopped
 # (in-process by SIGALRM, on Dask by restarting its worker) and recorded as a timeout.
 DEFAULT_CASE_TIMEOUT_S = 600.0
+# --jobs auto: an embedded cluster (one worker per core) once the planned work pays for its start,
+# else this process. Work is counted in point-solves (points x solver runs, the DP not counted).
+# Measured 2026-12-16 on this 2-core machine, compare.py on 601-point seed tracks, 3 solvers x 3
+# problems: 4 cases 6.1 s in-process vs 8.1 s on 2 workers; 24 cases 12.2 vs 12.9 s; 48 cases
+# 17.5 vs 14.9 s: break-even near 28 cases, 28 x 601 x 9 = 1.5e5 point-solves.
+AUTO_MIN_WORK = 1.5e5
+# The studies' cases (a circuit at thousands of points, several certified solves each) take
+# seconds apiece: with more than one case, auto always starts the cluster.
+STUDY_WORK = math.inf
 GRACE_S = 2.0
 
 
 def add_sweep_args(p: argparse.ArgumentParser) -> None:
     """--jobs, --scheduler, --resume and --quiet, the same for compare.py and the studies."""
-    p.add_argument("--jobs", type=int, default=1,
-                   help="N > 1: an embedded Dask LocalCluster of N worker processes (default 1: this process)")
+    p.add_argument("--jobs", type=_jobs, default="auto",
+                   help="N > 1: an embedded Dask LocalCluster of N worker processes; 1: this process; auto "
+                        "(default): one worker per core when the planned work pays for the cluster's start")
     p.add_argument("--scheduler", metavar="ADDRESS", help="run the cases on this Dask scheduler (tcp://host:8786)")
     p.add_argument("--resume", type=Path, metavar="DIR",
                    help="finish the run in DIR: its arguments from DIR/run.json, only the cases not in DIR/cases.jsonl")
@@ -79,13 +89,32 @@ def parse_sweep_args(p: argparse.ArgumentParser, argv: Sequence[str] | None,
         for flag in how_flags:
             name = flag.lstrip("-").replace("-", "_")
             setattr(args, name, getattr(how, name))
-    if args.jobs < 1:
-        p.error("--jobs needs N >= 1")
+    if args.jobs != "auto" and args.jobs < 1:
+        p.error("--jobs needs N >= 1 or auto")
     if not (args.case_timeout > 0 and math.isfinite(args.case_timeout)):
         p.error(f"--case-timeout needs a finite number of seconds > 0, got {args.case_timeout:g}")
-    if args.scheduler is not None and args.jobs != 1:
+    if args.scheduler is not None and args.jobs not in (1, "auto"):
         p.error("--jobs starts an embedded cluster; with --scheduler the cluster's own workers run the cases")
     return args
+
+
+def _jobs(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of worker processes or auto, got {text!r}") from None
+
+
+def resolve_jobs(jobs: int | str, planned_work: float, scheduler: str | None = None) -> int:
+    """--jobs as a number: `auto` is one worker per core from AUTO_MIN_WORK point-solves up (or
+    with a scheduler, whose own workers run the cases), else 1."""
+    if jobs != "auto":
+        return int(jobs)
+    if scheduler is not None:
+        return 1
+    return max(1, os.cpu_count() or 1) if planned_work >= AUTO_MIN_WORK else 1
 
 
 def open_run(out: Path, settings: dict[str, Any], resume: bool) -> None:

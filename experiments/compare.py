@@ -36,7 +36,8 @@ from apexdp_opt.crossval import (DEFAULT_PROBLEMS, LAP_DRAG_KG_PER_M, LAP_POWER_
 from apexdp_opt.methods import METHODS
 from apexdp_opt.model import CarConfig, Track, json_safe_dict, resampled
 from apexdp_opt.reportfiles import case_table, make_figures, summary_lines, write_csv, write_markdown
-from apexdp_opt.sweep import CASES_FILE, HOW_FLAGS, Case, add_sweep_args, open_run, parse_sweep_args, run_sweep
+from apexdp_opt.sweep import (CASES_FILE, HOW_FLAGS, Case, add_sweep_args, open_run, parse_sweep_args, resolve_jobs,
+                              run_sweep)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -146,6 +147,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ApexError as exc:
         return _fail(str(exc))
     cases = plan(args, configs, tracks)
+    solvers = sum(m != "dp" for m in args.methods) * len(args.problems)
+    args.jobs = resolve_jobs(args.jobs, sum(c.fields["n_points"] for c in cases) * solvers, args.scheduler)
     try:
         outcome = run_sweep(run_case, cases, out, jobs=args.jobs, scheduler=args.scheduler,
                             resume=args.resume is not None, progress=not args.quiet,

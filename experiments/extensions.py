@@ -27,7 +27,7 @@ from apexdp_opt.assets import load_tumftm
 from apexdp_opt.model import CarConfig, Track, resampled
 from apexdp_opt.report import relative_gap
 from apexdp_opt.reportfiles import fmt
-from apexdp_opt.sweep import Case, add_sweep_args, open_run, parse_sweep_args, run_sweep
+from apexdp_opt.sweep import Case, STUDY_WORK, add_sweep_args, open_run, parse_sweep_args, resolve_jobs, run_sweep
 
 # ½ rho c_x A for a road car (rho 1.2 kg/m³, c_x 0.33, A 2.0 m²) and two power levels
 MODELS: dict[str, dict[str, Any]] = {"plain": {}, "drag": {"drag_coeff_kg_per_m": 0.4},
@@ -80,7 +80,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     cases = [Case(f"{t.name} {'closed' if c or t.closed else 'open'} @{len(t.racing_line_m)}", (config, t, c),
                   {"track": t.name}) for t, c in tracks]
-    outcome = run_sweep(extension_case, cases, args.out, jobs=args.jobs, scheduler=args.scheduler,
+    jobs = resolve_jobs(args.jobs, STUDY_WORK if len(cases) > 1 else 0, args.scheduler)
+    outcome = run_sweep(extension_case, cases, args.out, jobs=jobs,
+                        scheduler=args.scheduler,
                         resume=args.resume is not None, progress=not args.quiet,
                         case_timeout_s=args.case_timeout)
     print(f"{config.label}, P_time with acceleration limits; relative differences of IPOPT from the DP")

@@ -30,7 +30,7 @@ from apexdp_opt.cli import number
 from apexdp_opt.model import CarConfig, SpeedOptions, resampled
 from apexdp_opt.report import gap_record
 from apexdp_opt.reportfiles import fmt
-from apexdp_opt.sweep import Case, add_sweep_args, open_run, parse_sweep_args, run_sweep
+from apexdp_opt.sweep import Case, STUDY_WORK, add_sweep_args, open_run, parse_sweep_args, resolve_jobs, run_sweep
 
 
 def gap_case(config: CarConfig, options: SpeedOptions, racetracks: Path, name: str, factor: int) -> dict[str, Any]:
@@ -73,7 +73,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     cases = [Case(f"{name} x{factor}", (config, options, args.racetracks, name, factor), {"circuit": name})
              for name in names for factor in factors]
-    outcome = run_sweep(gap_case, cases, args.out, jobs=args.jobs, scheduler=args.scheduler,
+    jobs = resolve_jobs(args.jobs, STUDY_WORK if len(cases) > 1 else 0, args.scheduler)
+    outcome = run_sweep(gap_case, cases, args.out, jobs=jobs,
+                        scheduler=args.scheduler,
                         resume=args.resume is not None, progress=not args.quiet,
                         case_timeout_s=args.case_timeout)
     rows = outcome.records

@@ -33,7 +33,7 @@ from apexdp_opt.cli import number
 from apexdp_opt.geometry import segment_lengths_m
 from apexdp_opt.model import CarConfig, SpeedOptions, Track, resampled
 from apexdp_opt.reportfiles import fmt
-from apexdp_opt.sweep import HOW_FLAGS, Case, add_sweep_args, open_run, parse_sweep_args, run_sweep
+from apexdp_opt.sweep import Case, HOW_FLAGS, STUDY_WORK, add_sweep_args, open_run, parse_sweep_args, resolve_jobs, run_sweep
 
 
 def observed_order(times: Sequence[float], ratio: float) -> float | None:
@@ -111,7 +111,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f"limit.py: error: {exc}\n")
         return 2
     cases = [Case(t.name, (config, options, t, args.spacings), {"circuit": t.name}) for t in tracks]
-    outcome = run_sweep(limit_case, cases, args.out, jobs=args.jobs, scheduler=args.scheduler,
+    jobs = resolve_jobs(args.jobs, STUDY_WORK if len(cases) > 1 else 0, args.scheduler)
+    outcome = run_sweep(limit_case, cases, args.out, jobs=jobs,
+                        scheduler=args.scheduler,
                         resume=args.resume is not None, progress=not args.quiet, case_timeout_s=args.case_timeout)
     records = outcome.records
     summary = {"config": config.label, "options": repr(options), "spacings_m": args.spacings, "cases": records,

@@ -235,3 +235,15 @@ def test_a_process_group_ctrl_c_on_dask_is_quiet_and_resumable(reference, tmp_pa
     run = subprocess.run([*COMPARE, "--resume", str(out), "--quiet"], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]
     assert_same_values(json.loads((out / "summary.json").read_text()), ref)
+
+
+def test_jobs_auto_starts_a_cluster_only_when_the_work_pays_for_it(monkeypatch):
+    from apexdp_opt.sweep import AUTO_MIN_WORK, resolve_jobs
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    assert resolve_jobs("auto", AUTO_MIN_WORK) == 2 and resolve_jobs("auto", AUTO_MIN_WORK - 1) == 1
+    assert resolve_jobs("auto", 1e12, scheduler="tcp://x:8786") == 1  # the scheduler's workers run them
+    assert resolve_jobs(3, 0) == 3
+    # make compare's 48 seed cases (601 points, 3 solvers x 3 problems) are above the threshold, a
+    # single configuration's 2 cases below it
+    assert 48 * 601 * 9 >= AUTO_MIN_WORK > 2 * 601 * 9
