@@ -26,7 +26,6 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, NoReturn
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from apexdp_opt import ApexError, load_assets
 from apexdp_opt.assets import load_tumftm, tumftm_names

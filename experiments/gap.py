@@ -22,7 +22,6 @@ from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from apexdp_opt import ApexError, build_problem, load_assets, solve
 from apexdp_opt.assets import load_tumftm, tumftm_names
