@@ -3,7 +3,7 @@ records (cases.jsonl): the printed tables, cases.csv, report.md and the figures.
 from __future__ import annotations
 
 import csv
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +18,14 @@ from .model import CarConfig, SpeedOptions, Track, build_problem
 def fmt(v: float | None, spec: str) -> str:
     """`v` formatted by `spec`, or "-" when there is no value."""
     return "-" if v is None else format(v, spec)
+
+
+def print_table(records: list[dict[str, Any]], header: str, line: Callable[[dict[str, Any]], str]) -> None:
+    """A study's printed table: the header, then one line per case record (`line`), a failed
+    case's line naming its error."""
+    print(header)
+    for r in records:
+        print(f"{r['case_key']:<17} case failed: {r['error']}" if r["error"] is not None else line(r))
 
 
 def _kmh(v_mps: float | None) -> float | None:

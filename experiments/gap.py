@@ -28,7 +28,7 @@ from apexdp_opt.assets import load_tumftm, tumftm_names
 from apexdp_opt.cli import number
 from apexdp_opt.model import CarConfig, SpeedOptions, resampled
 from apexdp_opt.report import gap_record
-from apexdp_opt.reportfiles import fmt
+from apexdp_opt.reportfiles import fmt, print_table
 from apexdp_opt.sweep import Case, STUDY_WORK, add_sweep_args, open_run, parse_sweep_args, resolve_jobs, run_sweep
 
 
@@ -78,17 +78,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                         resume=args.resume is not None, progress=not args.quiet,
                         case_timeout_s=args.case_timeout)
     rows = outcome.records
-    print(f"{'circuit':<14} {'x':>2} {'points':>6} {'spacing m':>9} {'optimum s (proven interval)':>27} "
-          f"{'width':>8} {'DP s':>11} {'DP gap (proven)':>21}  status")
-    for r in rows:
-        if r["error"] is not None:
-            print(f"{r['case_key']:<17} case failed: {r['error']}")
-            continue
+    def line(r: dict[str, Any]) -> str:
         interval = f"[{fmt(r.get('lap_time_lower_s'), '.7f')}, {fmt(r.get('lap_time_upper_s'), '.7f')}]"
         gap = f"[{fmt(r.get('dp_gap_lower'), '.3e')}, {fmt(r.get('dp_gap_upper'), '.3e')}]"
-        print(f"{r['circuit']:<14} {r['factor']:>2} {r['points']:>6} {r['mean_spacing_m']:9.3f} {interval:>27} "
-              f"{fmt(r.get('width_rel'), '8.1e')} {fmt(r['dp_s'], '11.5f')} {gap:>21}  {r['solver_status']}"
-              f"{'' if r['certified'] else ' (not certified)'}")
+        return (f"{r['circuit']:<14} {r['factor']:>2} {r['points']:>6} {r['mean_spacing_m']:9.3f} {interval:>27} "
+                f"{fmt(r.get('width_rel'), '8.1e')} {fmt(r['dp_s'], '11.5f')} {gap:>21}  {r['solver_status']}"
+                f"{'' if r['certified'] else ' (not certified)'}")
+
+    print_table(rows, f"{'circuit':<14} {'x':>2} {'points':>6} {'spacing m':>9} {'optimum s (proven interval)':>27} "
+                      f"{'width':>8} {'DP s':>11} {'DP gap (proven)':>21}  status", line)
     certified = [r for r in rows if r["error"] is None and r["certified"]]
     print(f"certified (a verified certificate of width <= 1e-7): {len(certified)} of {len(rows)}; widest "
           f"{max((r['width_rel'] for r in certified), default=float('nan')):.2e}")

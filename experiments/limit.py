@@ -32,7 +32,7 @@ from apexdp_opt.assets import load_bare_line, load_tumftm, tumftm_names
 from apexdp_opt.cli import number
 from apexdp_opt.geometry import segment_lengths_m
 from apexdp_opt.model import CarConfig, SpeedOptions, Track, resampled
-from apexdp_opt.reportfiles import fmt
+from apexdp_opt.reportfiles import fmt, print_table
 from apexdp_opt.sweep import Case, HOW_FLAGS, STUDY_WORK, add_sweep_args, open_run, parse_sweep_args, resolve_jobs, run_sweep
 
 
@@ -122,17 +122,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         print(json.dumps(records, indent=2, allow_nan=False))
     else:
-        print(f"{'circuit':<14} {'lap times s (certified), coarse to fine':<40} {'order':>6} {'continuous s':>13} "
-              f"{'+-':>8} {'DP gap at finest (proven)':>26}")
-        for r in records:
-            if r["error"] is not None:
-                print(f"{r['case_key']:<14} case failed: {r['error']}")
-                continue
+        def line(r: dict[str, Any]) -> str:
             finest = r["rows"][-1]
-            print(f"{r['circuit']:<14} {', '.join(fmt(t, '.4f') for t in r['lap_times_s']):<40} "
-                  f"{fmt(r['observed_order'], '6.2f')} {fmt(r['continuous_estimate_s'], '13.4f')} "
-                  f"{fmt(r['continuous_error_s'], '8.1e')} [{fmt(finest.get('dp_gap_lower'), '.2e')}, "
-                  f"{fmt(finest.get('dp_gap_upper'), '.2e')}]")
+            return (f"{r['circuit']:<14} {', '.join(fmt(t, '.4f') for t in r['lap_times_s']):<40} "
+                    f"{fmt(r['observed_order'], '6.2f')} {fmt(r['continuous_estimate_s'], '13.4f')} "
+                    f"{fmt(r['continuous_error_s'], '8.1e')} [{fmt(finest.get('dp_gap_lower'), '.2e')}, "
+                    f"{fmt(finest.get('dp_gap_upper'), '.2e')}]")
+
+        print_table(records, f"{'circuit':<14} {'lap times s (certified), coarse to fine':<40} {'order':>6} "
+                             f"{'continuous s':>13} {'+-':>8} {'DP gap at finest (proven)':>26}", line)
     _figure(args.out, [r for r in records if r["error"] is None and r["continuous_estimate_s"] is not None])
     if outcome.interrupted:
         return 130
