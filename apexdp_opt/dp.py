@@ -7,8 +7,11 @@ A closed lap is the passes' fixed point, pinned at its slowest point.
 """
 from __future__ import annotations
 
+import statistics
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
+from typing import TypeVar
 
 import numba
 import numpy as np
@@ -152,9 +155,52 @@ def _ext_params(problem: SpeedProblem, accel_mps2: float) -> Params:
             float(accel_mps2), bool(problem.options.combined_grip), bool(problem.has_power))
 
 
-def _parts(n: int, parts: int | None, min_points: int) -> int:
-    """Chunks for a pass of n points: `parts`, else one per numba thread from `min_points` up."""
-    return parts if parts is not None else (numba.get_num_threads() if n >= min_points else 1)
+class ChunkChooser:
+    """Parallel chunks or one sequential pass, by the measured cost of recent calls: the median
+    seconds per point of each mode over its last WINDOW calls, the other mode tried every EXPLORE
+    calls. Chunks wait for every thread, and beside busy processes the OS deschedules some.
+    Measured side by side (`make bench ARGS="--groups load --sizes 10000,100000"`, 2026-12-16, 2
+    cores, the §7 lap on Monza, median / 99th percentile of 200 calls): idle at 10^5, chosen 2.68 /
+    4.91 ms, always chunks 2.62 / 2.85, always sequential 5.45 / 6.66; beside one busy process per
+    core, chosen 9.32 / 23.4, chunks 24.0 / 28.0, sequential 9.16 / 14.9; at 10^4 beside busy,
+    chosen 0.52 / 16.0, chunks 0.29 / 23.2, sequential 0.51 / 4.6. Results are bitwise the same
+    either way (the chunked passes are exact)."""
+
+    WINDOW = 5
+    EXPLORE = 32
+
+    def __init__(self) -> None:
+        self.samples: dict[bool, deque[float]] = {True: deque(maxlen=self.WINDOW), False: deque(maxlen=self.WINDOW)}
+        self.calls = 0
+
+    def parallel(self) -> bool:
+        """Whether the next call runs in chunks."""
+        self.calls += 1
+        chunks, sequential = self.samples[True], self.samples[False]
+        if len(chunks) < self.WINDOW or len(sequential) < self.WINDOW:
+            return len(chunks) <= len(sequential)
+        best = statistics.median(chunks) <= statistics.median(sequential)
+        return (not best) if self.calls % self.EXPLORE == 0 else best
+
+    def record(self, parallel: bool, seconds_per_point: float) -> None:
+        self.samples[parallel].append(seconds_per_point)
+
+
+# one per pass kind: their costs per point differ (the §7 driving pass solves a cubic per point)
+CHOICES = {kind: ChunkChooser() for kind in ("linear backward", "linear forward", "brake", "drive")}
+T = TypeVar("T")
+
+
+def _chunked(choice: ChunkChooser, n: int, parts: int | None, min_points: int, run: Callable[[int], T]) -> T:
+    """run(parts): with `parts` given as asked; below `min_points` sequentially; else in chunks
+    (one per numba thread) or sequentially as `choice` has measured faster."""
+    if parts is not None or n < min_points:
+        return run(1 if parts is None else parts)
+    chunks = choice.parallel()
+    t0 = time.perf_counter()
+    out = run(numba.get_num_threads() if chunks else 1)
+    choice.record(chunks, (time.perf_counter() - t0) / n)
+    return out
 
 
 def _arrays(bound_sq: np.ndarray, out: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -182,16 +228,18 @@ def backward_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool, par
     """Compiled backward pass of the linear model: B_i = min(U_i, B_{i+1} + 2 beta d_i); on large
     lines in `parts` chunks in parallel (bitwise the same result). `out`: an array to reuse (at
     10^7 points a fresh output's page faults cost ~1 ns/pt per pass)."""
-    return _pass(kern.LINEAR, _linear_params(braking_rhs), upper_sq, closed, True,
-                 _parts(len(upper_sq), parts, PARALLEL_MIN_POINTS), out)
+    params = _linear_params(braking_rhs)
+    return _chunked(CHOICES["linear backward"], len(upper_sq), parts, PARALLEL_MIN_POINTS,
+                    lambda k: _pass(kern.LINEAR, params, upper_sq, closed, True, k, out))
 
 
 def forward_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: bool, parts: int | None = None,
                out: np.ndarray | None = None) -> np.ndarray:
     """Compiled forward pass of the linear model: F_{i+1} = min(B_{i+1}, F_i + 2 alpha d_i); on
     large lines in `parts` chunks in parallel (bitwise the same result). `out`: as backward_sq."""
-    return _pass(kern.LINEAR, _linear_params(accel_rhs), bound_sq, closed, False,
-                 _parts(len(bound_sq), parts, PARALLEL_MIN_POINTS), out)
+    params = _linear_params(accel_rhs)
+    return _chunked(CHOICES["linear forward"], len(bound_sq), parts, PARALLEL_MIN_POINTS,
+                    lambda k: _pass(kern.LINEAR, params, bound_sq, closed, False, k, out))
 
 
 def limiting_indices(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:
@@ -206,8 +254,9 @@ def backward_profile_sq(problem: SpeedProblem, upper: np.ndarray | None = None, 
     the §7 steps in chunks from EXT_PARALLEL_MIN_POINTS up (or `parts`)."""
     upper = problem.upper_bound_sq() if upper is None else upper
     if problem.has_extensions:
-        return _pass(kern.BRAKE, _ext_params(problem, problem.braking_decel_mps2), upper, problem.closed, True,
-                     _parts(len(upper), parts, EXT_PARALLEL_MIN_POINTS))
+        params = _ext_params(problem, problem.braking_decel_mps2)
+        return _chunked(CHOICES["brake"], len(upper), parts, EXT_PARALLEL_MIN_POINTS,
+                        lambda k: _pass(kern.BRAKE, params, upper, problem.closed, True, k))
     return backward_sq(upper, problem.braking_rhs_m2ps2, problem.closed, parts)
 
 
@@ -218,8 +267,9 @@ def forward_profile_sq(problem: SpeedProblem, backward_sq_profile: np.ndarray, p
         return backward_sq_profile
     if problem.has_extensions:
         bnd, f = _arrays(backward_sq_profile, None)
-        laps = kern.forward_laps_into(_ext_params(problem, problem.accel_mps2), bnd, problem.closed, MAX_LAPS,
-                                      _parts(len(bnd), parts, EXT_PARALLEL_MIN_POINTS), f)
+        params = _ext_params(problem, problem.accel_mps2)
+        laps = _chunked(CHOICES["drive"], len(bnd), parts, EXT_PARALLEL_MIN_POINTS,
+                        lambda k: kern.forward_laps_into(params, bnd, problem.closed, MAX_LAPS, k, f))
         if laps > MAX_LAPS:
             raise SolverError(f"closed-lap forward pass did not settle in {MAX_LAPS} laps")
         return f

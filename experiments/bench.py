@@ -39,19 +39,39 @@ DEFAULT_RACETRACKS = Path(__file__).resolve().parent.parent.parent / "shared" / 
 T = TypeVar("T")
 
 
-def _timed(fn: Callable[[], T]) -> tuple[T, float]:
+class Timing(float):
+    """A wall time [s]: the minimum of its calls (the cost on a noisy machine), carrying their
+    median and 99th percentile (what a user waits for; every row reports all three)."""
+
+    median_s: float
+    p99_s: float
+
+    @classmethod
+    def of(cls, samples: list[float]) -> Timing:
+        t = cls(min(samples))
+        t.median_s, t.p99_s = float(np.median(samples)), float(np.percentile(samples, 99))
+        return t
+
+
+def _timed(fn: Callable[[], T]) -> tuple[T, Timing]:
     t0 = time.perf_counter()
     value = fn()
-    return value, time.perf_counter() - t0
+    return value, Timing.of([time.perf_counter() - t0])
 
 
-def _best(fn: Callable[[], T], repeat: int = 5) -> tuple[T, float]:
-    """(value, min wall time of `repeat` calls): the machine is noisy, the minimum is the cost."""
-    value, best = _timed(fn)
-    for _ in range(repeat - 1):
-        value, t = _timed(fn)
-        best = min(best, t)
-    return value, best
+def _best(fn: Callable[[], T], repeat: int = 21) -> tuple[T, Timing]:
+    """(value, the Timing of `repeat` calls)."""
+    samples = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        value = fn()
+        samples.append(time.perf_counter() - t0)
+    return value, Timing.of(samples)
+
+
+def _spread(seconds: float | None) -> dict[str, float | None]:
+    """The median and 99th percentile of a Timing (None for a single number)."""
+    return {"median_s": getattr(seconds, "median_s", None), "p99_s": getattr(seconds, "p99_s", None)}
 
 
 def _linear_passes(u: np.ndarray, c: np.ndarray, a: np.ndarray, closed: bool, ob: np.ndarray | None = None,
@@ -67,7 +87,8 @@ def _loop_passes(u: np.ndarray, c: np.ndarray, a: np.ndarray, closed: bool) -> n
 
 def _dp_row(method: str, problem_name: str, n: int, seconds: float, **extra) -> dict:
     return {"group": "dp", "method": method, "problem": problem_name, "status": "solved", "build_s": 0.0,
-            "solve_s": seconds, "total_s": seconds, "iterations": None, "ns_per_point": 1e9 * seconds / n, **extra}
+            "solve_s": seconds, "total_s": seconds, "iterations": None, "ns_per_point": 1e9 * seconds / n,
+            **_spread(seconds), **extra}
 
 
 def bench_dp(track, config, n: int) -> list[dict]:
@@ -117,7 +138,7 @@ TOPPRA_MAX_N = 30_000
 def _peer_row(method: str, problem_name: str, n: int, seconds: float | None, status: str, **extra) -> dict:
     return {"group": "peers", "method": method, "problem": problem_name, "status": status, "build_s": 0.0,
             "solve_s": seconds, "total_s": seconds, "iterations": None,
-            "ns_per_point": None if seconds is None else 1e9 * seconds / n, **extra}
+            "ns_per_point": None if seconds is None else 1e9 * seconds / n, **_spread(seconds), **extra}
 
 
 def bench_peers(track, config, n: int) -> list[dict]:
@@ -255,9 +276,50 @@ def bench_size(track, config, n: int, groups: set[str]) -> list[dict]:
     return rows
 
 
+def bench_load(track, config, sizes: list[int], calls: int = 200) -> list[dict]:
+    """The DP's passes (dp.greatest_profile_sq, what solve(problem, "dp", ...) runs) on the §7 lap,
+    idle and beside one busy process per core, for
+    each chunking: as chosen by measurement (dp.ChunkChooser, the default), always in chunks, always
+    sequential; 50 warm-up calls, then `calls` timed. Target (issue 20): beside the busy processes
+    the default's median within 1.3x of its fair share ((cores + 1)/cores x its idle median) and its
+    99th percentile within 3x of its median."""
+    import os
+    import subprocess
+
+    from apexdp_opt import dp as dpm
+
+    cores = os.cpu_count() or 1
+    rows = []
+    for n in sizes:
+        p = build_problem(config, resampled(track, n), config.lap_options(drag_coeff_kg_per_m=0.4, power_w=300e3,
+                                                                           combined_grip=True))
+        idle: dict[str, float] = {}
+        for loaded in (False, True):
+            busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(cores if loaded else 0)]
+            try:
+                time.sleep(0.5 if loaded else 0.0)
+                for mode, parts in (("chosen", None), ("chunks", dpm.numba.get_num_threads()), ("sequential", 1)):
+                    run = partial(dpm.greatest_profile_sq, p, parts)  # what solve(p, "dp", ...) runs
+                    for _ in range(50):
+                        run()
+                    _, t = _best(run, calls)
+                    if not loaded:
+                        idle[mode] = t.median_s
+                    row = _dp_row(f"dp {mode}", "lap-§7 " + ("beside busy" if loaded else "idle"), n, t) | {"n": n}
+                    if loaded:
+                        fair = (cores + 1) / cores * idle["chosen"]
+                        row.update(median_vs_fair_share=t.median_s / fair, p99_vs_median=t.p99_s / t.median_s,
+                                   median_vs_idle=t.median_s / idle["chosen"])
+                    rows.append(row)
+            finally:
+                for proc in busy:
+                    proc.kill()
+    return rows
+
+
 def print_table(rows: list[dict]) -> None:
     head = (f"{'n':>9} {'method':<20} {'problem':<14} {'status':<16} {'build s':>9} {'solve s':>9} {'total s':>9} "
-            f"{'iter':>5} {'ns/pt':>8} {'rel diff':>9}  ratio")
+            f"{'median s':>9} {'p99 s':>9} {'iter':>5} {'ns/pt':>8} {'rel diff':>9}  ratio")
     print(head)
     for r in rows:
         ratio = next((f"{k.replace('speedup_vs_', 'x vs ')}={v:.2f}" for k, v in r.items() if k.startswith("speedup")), "")
@@ -268,7 +330,8 @@ def print_table(rows: list[dict]) -> None:
         diff = r.get("max_rel_diff_vs_dp", r.get("max_rel_diff_vs_loop"))
         it = r["iterations"] if r["iterations"] is not None else "-"
         ns = format(r["ns_per_point"], ".2f") if r.get("ns_per_point") is not None else "-"
-        times = " ".join("        -" if r[k] is None else f"{r[k]:9.4f}" for k in ("build_s", "solve_s", "total_s"))
+        times = " ".join("        -" if r.get(k) is None else f"{r[k]:9.4f}"
+                         for k in ("build_s", "solve_s", "total_s", "median_s", "p99_s"))
         print(f"{r['n']:>9} {r['method']:<20} {r['problem']:<14} {r.get('solver_status', r['status']):<16} "
               f"{times} {it:>5} {ns:>8} "
               f"{'-' if diff is None else format(diff, '.1e'):>9}  {ratio}")
@@ -280,7 +343,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--racetracks", type=Path, default=DEFAULT_RACETRACKS)
     p.add_argument("--track", default="Monza")
     p.add_argument("--car", default="Porsche 911 GT3")
-    p.add_argument("--groups", default="dp,convex,nlp", help="subset of dp,peers,convex,nlp,sweep")
+    p.add_argument("--groups", default="dp,convex,nlp", help="subset of dp,peers,convex,nlp,sweep,load")
     p.add_argument("--out", type=Path, default=Path("results/bench.json"))
     args = p.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",") if s]
@@ -302,7 +365,16 @@ def main(argv: list[str] | None = None) -> int:
         for r in new:
             print(f"  {r['method']}: start-up {r['startup_s']:.2f} s, {r['per_task_ms']:.2f} ms per task")
         rows += new
-    for n in sizes:
+    if "load" in groups:
+        new = bench_load(track, config, [n for n in sizes if n >= 10_000] or [10_000])
+        print_table(new)
+        for r in new:
+            if "median_vs_fair_share" in r:
+                print(f"  {r['method']} n={r['n']}: median {r['median_vs_fair_share']:.2f}x fair share "
+                      f"({r['median_vs_idle']:.2f}x idle), p99 {r['p99_vs_median']:.2f}x median")
+        rows += new
+        groups = groups - {"load"}
+    for n in sizes if groups else []:
         new = bench_size(track, config, n, groups)
         print_table(new)
         sys.stdout.flush()

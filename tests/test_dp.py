@@ -204,3 +204,20 @@ def test_chunked_argmin_is_the_first_smallest(values, parts):
     from apexdp_opt import _kernels as kern
     a = np.array(values)
     assert kern._argmin_chunked(a, parts) == int(np.argmin(a)) == kern._argmin(a)
+
+
+def test_chunk_chooser_follows_the_measured_faster_mode_and_keeps_trying_the_other():
+    from apexdp_opt.dp import ChunkChooser
+
+    choice = ChunkChooser()
+    picks = []
+    for _ in range(2 * ChunkChooser.WINDOW):  # both modes measured first, alternately
+        chunks = choice.parallel()
+        picks.append(chunks)
+        choice.record(chunks, 1.0 if chunks else 3.0)  # chunks 3x faster (an idle machine)
+    assert picks.count(True) == picks.count(False) == ChunkChooser.WINDOW
+    after = [choice.parallel() for _ in range(ChunkChooser.EXPLORE * 2)]
+    assert after.count(False) == 2  # sequential only on the exploring calls
+    for _ in range(ChunkChooser.WINDOW):  # the machine got busy: chunks now 10x slower than before
+        choice.record(True, 10.0)
+    assert not choice.parallel()
