@@ -24,31 +24,12 @@ from apexdp_opt import certify
 from apexdp_opt.cli import main
 from apexdp_opt.dp import greatest_profile_sq
 from apexdp_opt.formulations.conic import build
+from apexdp_opt.references import stadium_points as stadium
 from conftest import REPO, car
 from test_lap import lap_problems
 
 LAP_FLAGS = ["--track", "Cherry", "--car", "Porsche", "--tires", "Slick", "--spoiler", "RS", "--accel-limited",
              "--combined-grip", "--drag-coeff", "0.4", "--power-kw", "300", "--closed"]
-
-
-def stadium(straight_m: float, radius_m: float, spacing_m: float) -> np.ndarray:
-    """Two straights joined by two exact semicircles, sampled on the curve every ~spacing_m (closed)."""
-    perimeter = 2 * straight_m + 2 * math.pi * radius_m
-    n = int(round(perimeter / spacing_m))
-    s = np.arange(n) * perimeter / n
-    out = np.empty((n, 2))
-    for k, sk in enumerate(s):
-        if sk < straight_m:
-            out[k] = (sk, -radius_m)
-        elif sk < straight_m + math.pi * radius_m:
-            a = (sk - straight_m) / radius_m - math.pi / 2
-            out[k] = (straight_m + radius_m * math.cos(a), radius_m * math.sin(a))
-        elif sk < 2 * straight_m + math.pi * radius_m:
-            out[k] = (straight_m - (sk - straight_m - math.pi * radius_m), radius_m)
-        else:
-            a = (sk - 2 * straight_m - math.pi * radius_m) / radius_m + math.pi / 2
-            out[k] = (radius_m * math.cos(a), radius_m * math.sin(a))
-    return out
 
 
 def porsche():

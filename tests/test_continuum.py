@@ -1,5 +1,6 @@
-"""The continuous limit: analytic lap times of the continuous model, derived here, against the
-certified discrete optimum (MODEL.md §7, §8) as the spacing h goes to 0.
+"""The continuous limit: analytic lap times of the continuous model (derived in
+apexdp_opt/references.py and here) against the certified discrete optimum (MODEL.md §7, §8) as the
+spacing h goes to 0.
 
 Continuous model on the §7 car (combined grip, downforce): the lateral limit L² = mu g /
 (1/R - mu C/m); along a straight the tyre's longitudinal capacity is the friction ellipse with no
@@ -18,51 +19,13 @@ from scipy.integrate import solve_ivp
 
 from apexdp_opt import Track, build_problem, load_assets, solve
 from apexdp_opt.model import G_MPS2
-from test_certify import stadium
+from apexdp_opt.references import (lateral_limit_sq, orders, richardson, stadium_lap_s,
+                                   stadium_points as stadium)
 
 
 @pytest.fixture(scope="module")
 def porsche():
     return load_assets().car("Porsche 911 GT3").configure("Slick", "RS")
-
-
-def lateral_limit_sq(car, radius_m: float) -> float:
-    """L² [m²/s²] on a circle of radius R with downforce."""
-    mu, c, m = car.tire_grip_total, car.downforce_coeff_kg_per_m, car.mass_kg
-    return mu * G_MPS2 / (1 / radius_m - mu * c / m)
-
-
-def time_on_exponential_branch(b0: float, k: float, inv_w: float, length_m: float) -> float:
-    """∫_0^length ds / sqrt(b(s)) for b(s) = (b0 + 1/w) e^{k s} - 1/w (db/ds = k (1 + w b)):
-    (2 / (k sqrt(1/w))) [arctan(sqrt(b(s) w))]_0^length."""
-    a = b0 + inv_w
-    u0, u1 = math.sqrt(a - inv_w), math.sqrt(a * math.exp(k * length_m) - inv_w)
-    root = math.sqrt(inv_w)
-    return 2 / (k * root) * (math.atan(u1 / root) - math.atan(u0 / root))
-
-
-def stadium_lap_s(car, straight_m: float, radius_m: float) -> float:
-    """Two straights and two semicircles: the arcs at L, each straight driving out of one arc and
-    braking into the next; the branches meet where alpha s = beta (S - s)."""
-    w = car.downforce_coeff_kg_per_m / (car.mass_kg * G_MPS2)
-    l2, alpha, beta = lateral_limit_sq(car, radius_m), car.accel_mps2, car.braking_decel_mps2
-    meet = beta * straight_m / (alpha + beta)
-    straight = (time_on_exponential_branch(l2, 2 * alpha * w, 1 / w, meet)
-                + time_on_exponential_branch(l2, 2 * beta * w, 1 / w, straight_m - meet))
-    return 2 * math.pi * radius_m / math.sqrt(l2) + 2 * straight
-
-
-def orders(spacings: list[float], errors: list[float]) -> np.ndarray:
-    """The observed order between consecutive spacings: log(e1/e2) / log(h1/h2)."""
-    e, h = np.abs(errors), np.asarray(spacings)
-    return np.log(e[:-1] / e[1:]) / np.log(h[:-1] / h[1:])
-
-
-def richardson(values: list[float], ratio: float, order: float) -> tuple[float, float]:
-    """(estimate, error estimate) of the limit from the last two values at spacings h·ratio, h."""
-    coarse, fine = values[-2], values[-1]
-    step = (fine - coarse) / (ratio ** order - 1)
-    return fine + step, abs(step)
 
 
 def certified_time(problem) -> float:
