@@ -32,6 +32,7 @@ from apexdp_opt.assets import load_bare_line, load_tumftm, tumftm_names
 from apexdp_opt.cli import number
 from apexdp_opt.geometry import segment_lengths_m
 from apexdp_opt.model import CarConfig, SpeedOptions, Track, resampled
+from apexdp_opt.references import richardson
 from apexdp_opt.reportfiles import fmt, print_table
 from apexdp_opt.sweep import Case, HOW_FLAGS, STUDY_WORK, add_sweep_args, open_run, parse_sweep_args, resolve_jobs, run_sweep
 
@@ -63,8 +64,7 @@ def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings:
     order = observed_order(times, ratio) if all(math.isfinite(t) for t in times[-3:]) else None
     estimate = error = None
     if order is not None:
-        step = (times[-1] - times[-2]) / (ratio ** order - 1)
-        estimate, error = times[-1] + step, abs(step)
+        estimate, error = richardson(times, ratio, order)
     return {"circuit": track.name, "length_m": length, "spacings_m": spacings, "lap_times_s": times,
             "observed_order": order, "continuous_estimate_s": estimate, "continuous_error_s": error, "rows": rows}
 
@@ -91,7 +91,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--spoiler", default="RS")
     p.add_argument("--spacings", type=_spacings, default=[2.0, 1.0, 0.5], help="metres, decreasing (default 2,1,0.5)")
     p.add_argument("--drag-coeff", type=number(0.0), default=0.4)
-    p.add_argument("--power-kw", type=number(0.0, low_open=True), default=300.0)
+    p.add_argument("--power-kw", type=number(0.0), default=300.0, help="power limit [kW]; 0: none")
     p.add_argument("--json", action="store_true", help="print limit.json's cases on stdout")
     p.add_argument("--out", type=Path, default=Path("results/limit"))
     add_sweep_args(p)
@@ -100,8 +100,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if (args.racetracks is None) == (args.racing_line is None):
             raise ApexError("give --racetracks DIR or --racing-line FILE")
         config = load_assets().car(args.car).configure(args.tires, args.spoiler)
-        options = config.lap_options(drag_coeff_kg_per_m=args.drag_coeff, power_w=args.power_kw * 1e3,
-                                     combined_grip=True)
+        options = config.lap_options(drag_coeff_kg_per_m=args.drag_coeff, combined_grip=True,
+                                     power_w=args.power_kw * 1e3 if args.power_kw > 0 else None)
         if args.racing_line is not None:
             tracks = [load_bare_line(args.racing_line, args.surface_grip, closed=args.closed)]
         else:

@@ -133,3 +133,22 @@ def test_seed_model_maximum_safe_speed_converges_to_braking_into_the_arc(porsche
     errors = [(v - exact) / exact for v in speeds]
     observed = orders(spacings, errors)
     assert np.all((observed > 0.95) & (observed < 1.05)), observed
+
+
+def test_the_limit_study_lands_within_its_error_bar_on_the_stadium(porsche):
+    """experiments/limit.py on a bare line (the stadium sampled every 0.5 m, resampled through its
+    periodic spline at 2, 1, 0.5 m): its Richardson estimate is within its own error estimate of
+    the closed form."""
+    import sys
+
+    from conftest import REPO
+
+    sys.path.insert(0, str(REPO / "experiments"))
+    import limit
+
+    straight, radius = 200.0, 200.0 / math.pi
+    line = Track("stadium", stadium(straight, radius, 0.5), closed=True)
+    case = limit.limit_case(porsche, porsche.lap_options(combined_grip=True), line, [2.0, 1.0, 0.5])
+    exact = stadium_lap_s(porsche, straight, radius)
+    assert case["observed_order"] is not None and all(r["certified"] for r in case["rows"])
+    assert abs(case["continuous_estimate_s"] - exact) <= case["continuous_error_s"], case
