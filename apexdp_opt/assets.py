@@ -489,7 +489,13 @@ def match_tumftm(directory: Path, name: str) -> str:
 
 
 def load_tumftm(directory: Path, name: str, surface_grip: float = 1.0) -> Track:
-    """A TUMFTM circuit as a closed lap (last point not repeated); grip 1.0 unless given."""
+    """A TUMFTM circuit as a closed lap (last point not repeated); grip 1.0 unless given.
+
+    :param directory: the racetrack-database folder, holding racelines/<name>.csv and tracks/<name>.csv
+    :param name: the circuit's file stem, e.g. "Monza" (exact; `match_tumftm` resolves prefixes)
+    :param surface_grip: mu_surface [-], > 0
+    :returns: a closed Track: racing line shape (n, 2) [m], centerline (c, 2) [m] with right and
+        left widths (c,) [m]"""
     racing = read_points(directory / "racelines" / f"{name}.csv", closed=True)
     widths = ("w_tr_right_m", "w_tr_left_m")
     band = read_points(directory / "tracks" / f"{name}.csv", ("x_m", "y_m") + widths, closed=True, positive=widths)
@@ -499,7 +505,12 @@ def load_tumftm(directory: Path, name: str, surface_grip: float = 1.0) -> Track:
 
 
 def load_bare_line(path: Path, surface_grip: float = 1.0, closed: bool = False) -> Track:
-    """A bare points file (x y per line, optional header) as a track without a band."""
+    """A bare points file (x y per line, optional header) as a track without a band.
+
+    :param path: one `x_m,y_m` (or whitespace-separated) row per point [m]
+    :param surface_grip: mu_surface [-], > 0
+    :param closed: a closed lap (the last point joins the first; it must not repeat it)
+    :returns: a Track whose racing line has shape (n, 2) [m]"""
     racing = read_points(path, closed=closed)
     return Track(name=Path(path).stem, racing_line_m=racing, surface_grip=surface_grip, closed=closed,
                  source=str(path))

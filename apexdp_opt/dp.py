@@ -283,14 +283,22 @@ def greatest_profile_sq(problem: SpeedProblem, parts: int | None = None) -> np.n
 
 
 def safe_target_mps(problem: SpeedProblem) -> np.ndarray:
-    """dp: the maximum safe speed at every point (braking only, no start condition)."""
+    """dp: the maximum safe speed at every point (braking only, no start condition).
+
+    :param problem: any SpeedProblem (its §7 options are ignored: MODEL.md §3)
+    :returns: shape (n,) [m/s]; dp[0] is the maximum safe initial speed"""
     upper = problem.limit_sq()
     return np.sqrt(backward_sq(upper, problem.braking_rhs_m2ps2, problem.closed))
 
 
 def solve_dp(problem: SpeedProblem, kind: Kind = "time") -> SpeedProfile:
     """DP answer to P_max or P_time; also the limiting corner j* of point 0 and the braking
-    distance to it (extras)."""
+    distance to it (extras).
+
+    :param problem: the problem (n points; n - 1 segments open, n closed)
+    :param kind: "max" (P_max: speed_mps[0] is the answer) or "time" (P_time: the whole profile)
+    :returns: a SpeedProfile with speed_mps shape (n,) [m/s], lap_time_s [s], extras
+        limiting_index (j*), braking_distance_m [m], limiting_speed_mps [m/s]"""
     t0 = time.perf_counter()
     upper = problem.upper_bound_sq()
     backward = backward_profile_sq(problem, upper)

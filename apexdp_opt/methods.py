@@ -42,6 +42,12 @@ METHODS = tuple(REGISTRY)
 def solve(problem: SpeedProblem, method: str = "dp", kind: str = "time", **options: object) -> SpeedProfile:
     """Solve P_max (`kind='max'`) or P_time (`kind='time'`) with the named method.
 
+    :param problem: the one problem definition every method takes (n points)
+    :param method: "dp", "clarabel" (CVXPY), "clarabel-direct" or "ipopt"
+    :param kind: "max" or "time"
+    :returns: a SpeedProfile: speed_mps shape (n,) [m/s] when solved, lap_time_s [s], the
+        solver's status and times; the convex methods add extras["proof"] (a certify.Certificate)
+
     Method-specific options (e.g. `warm_start=True` for ipopt) pass through; an option the
     method does not take is an error, not ignored.
     """

@@ -128,7 +128,11 @@ class Track:
 
 def resampled(track: Track, n_points: int, closed: bool | None = None) -> Track:
     """The track with its racing line resampled to n_points by a smooth spline (closed: a
-    periodic one; `closed` overrides the track's own flag, e.g. to study a seed line as a lap)."""
+    periodic one; `closed` overrides the track's own flag, e.g. to study a seed line as a lap).
+
+    :param track: any Track
+    :param n_points: points of the new racing line (>= 3), shape (n_points, 2) [m]
+    :param closed: None (the track's own flag), or force open / closed"""
     is_closed = track.closed if closed is None else closed
     return replace(track, racing_line_m=resample(track.racing_line_m, n_points, is_closed))
 
@@ -415,7 +419,14 @@ def _geometry(xy: np.ndarray, closed: bool) -> tuple[tuple[int, str] | None, np.
 
 
 def build_problem(car: CarConfig, track: Track, options: SpeedOptions | None = None) -> SpeedProblem:
-    """Geometry and limits of (car, track, options), checked for values the model rejects."""
+    """Geometry and limits of (car, track, options), checked for values the model rejects.
+
+    :param car: one configuration (mass [kg], grip [-], beta, alpha [m/s²], C [kg/m])
+    :param track: its racing line, shape (n, 2) [m], and surface grip
+    :param options: how the problem is posed (default: braking only, free start)
+    :returns: a SpeedProblem with segment_length_m shape (n - 1,) open or (n,) closed [m] and
+        curvature_per_m shape (n,) [1/m]; a line's geometry is computed once per track array
+    :raises ModelError: naming the track, point or field the model rejects"""
     options = options or SpeedOptions()
     closed = track.closed if options.closed is None else options.closed
     if closed != options.closed:

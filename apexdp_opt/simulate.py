@@ -49,7 +49,7 @@ class SimulationResult:
 
 
 def simulate(problem: SpeedProblem, initial_speed_mps: float) -> SimulationResult:
-    """Drive the line from `initial_speed_mps`, braking/accelerating toward the DP target.
+    """Drive the line from `initial_speed_mps` [m/s, >= 0], braking/accelerating toward the DP target.
 
     A closed lap also drives the closing segment back to point 0.
     """
