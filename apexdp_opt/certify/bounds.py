@@ -9,7 +9,7 @@ import numpy as np
 
 from ..formulations.conic import ConicProblem
 from ..model import SpeedProblem
-from .interval import Iv, down, fsum_down, fsum_up, matvec, slack, up
+from .interval import Iv, down, fsum_down, fsum_up, matvec, outside_soc, slack, up
 
 
 def project_dual(conic: ConicProblem, z: np.ndarray) -> np.ndarray:
@@ -47,9 +47,7 @@ def dual_cone_violation(conic: ConicProblem, y: np.ndarray) -> str | None:
             return f"dual entry {rows.start + k} ({name} row {k}) is {part[k]:.3g} < 0 on a nonnegative row"
         if cone == "soc3":
             c = part.reshape(-1, 3)
-            sq = Iv.point(c[:, 0]) * Iv.point(c[:, 0])
-            rest = Iv.point(c[:, 1]) * Iv.point(c[:, 1]) + Iv.point(c[:, 2]) * Iv.point(c[:, 2])
-            bad = (c[:, 0] < 0) | ((sq.lo < rest.hi) & ((c[:, 1] != 0) | (c[:, 2] != 0)))
+            bad = outside_soc(c, c)
             if np.any(bad):
                 k = int(np.argmax(bad))
                 return (f"dual entries {rows.start + 3 * k}-{rows.start + 3 * k + 2} ({name} cone {k}) are not in the "
@@ -126,7 +124,7 @@ def _envelope_pass(bound: np.ndarray, target: np.ndarray, other: np.ndarray, a_t
 
 def _row_coefficients(conic: ConicProblem, block: str, cols: list[np.ndarray]) -> list[np.ndarray]:
     """Per row of `block`, the coefficient in column cols[c][row] for each c."""
-    sub = conic.csr[conic.blocks[block]]
+    sub = conic.block_csr[block]
     rows = np.arange(sub.shape[0])
     return [np.asarray(sub[rows, c]).ravel() for c in cols]
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..formulations.conic import ConicProblem
 from ..model import SpeedProblem
-from .interval import Iv, fsum_up, matvec, slack, up
+from .interval import Iv, fsum_up, matvec, outside_soc, slack, up
 
 # The feasible side shrinks a candidate profile by these factors until every row holds with its
 # rounding on the safe side: uniform scaling b -> (1 - eps) b keeps every §7 row (MODEL.md §8;
@@ -85,12 +85,7 @@ def check_profile(problem: SpeedProblem, conic: ConicProblem, b: np.ndarray) -> 
         elif cone == "nonneg":
             bad = s.lo < 0
         else:
-            lo3, hi3 = s.lo.reshape(-1, 3), s.hi.reshape(-1, 3)
-            head = Iv(np.maximum(lo3[:, 0], 0.0), hi3[:, 0])
-            tail = [Iv(np.where(lo3[:, c] * hi3[:, c] > 0, np.minimum(np.abs(lo3[:, c]), np.abs(hi3[:, c])), 0.0),
-                       np.maximum(np.abs(lo3[:, c]), np.abs(hi3[:, c]))) for c in (1, 2)]
-            need = tail[0] * tail[0] + tail[1] * tail[1]
-            bad = np.repeat((lo3[:, 0] < 0) | ((head * head).lo < need.hi), 3)
+            bad = np.repeat(outside_soc(s.lo.reshape(-1, 3), s.hi.reshape(-1, 3)), 3)
         if np.any(bad):
             k = int(np.argmax(bad))
             if cone == "soc3":

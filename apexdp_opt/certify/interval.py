@@ -70,7 +70,9 @@ class Iv:
             c = np.stack([self.lo * o.lo, self.lo * o.hi, self.hi * o.lo, self.hi * o.hi])
         lo, hi = c.min(axis=0), c.max(axis=0)
         exact = (self.lo == self.hi) & (o.lo == o.hi) & (_exact_product(self.lo, o.lo) | _exact_product(o.lo, self.lo))
-        return Iv(np.where(exact, lo, down(lo)), np.where(exact, hi, up(hi)))
+        # a product of nonnegative factors is nonnegative: widening (or underflow) never takes it below 0
+        floor = np.where((self.lo >= 0) & (o.lo >= 0), 0.0, -np.inf)
+        return Iv(np.maximum(np.where(exact, lo, down(lo)), floor), np.where(exact, hi, up(hi)))
 
     def divide_positive(self, o: Iv) -> Iv:
         """self / o for o > 0 elementwise (the caller checks o.lo > 0)."""
@@ -84,6 +86,16 @@ class Iv:
 
     def __getitem__(self, idx: Any) -> Iv:
         return Iv(self.lo[idx], self.hi[idx])
+
+
+def outside_soc(lo3: np.ndarray, hi3: np.ndarray) -> np.ndarray:
+    """Per row of interval triples (lo3, hi3, shape (k, 3)): True unless every point of the box
+    provably lies in the second-order cone x0 >= ||(x1, x2)|| (rounding on the safe side)."""
+    head = Iv(np.maximum(lo3[:, 0], 0.0), hi3[:, 0])
+    tail = [Iv(np.where(lo3[:, c] * hi3[:, c] > 0, np.minimum(np.abs(lo3[:, c]), np.abs(hi3[:, c])), 0.0),
+               np.maximum(np.abs(lo3[:, c]), np.abs(hi3[:, c]))) for c in (1, 2)]
+    need = tail[0] * tail[0] + tail[1] * tail[1]
+    return (lo3[:, 0] < 0) | ((head * head).lo < need.hi)
 
 
 def _gamma(k: int) -> float:
