@@ -357,3 +357,57 @@ def test_weak_duality_holds_for_scaled_duals_on_a_few_segments():
         bound = certify.dual_bound(conic, proof.dual * factor, proof.box_lo, proof.box_hi)
         assert bound <= proof.upper and bound <= res.lap_time_s * (1 + 1e-7)
         assert bound < proof.lower  # and it is weaker than the solver's own dual
+
+
+def test_second_order_cone_checks_on_both_sides():
+    """The dual side: a cone whose head is made negative is not in K*. The feasible side: with
+    combined grip a braking point raised above the DP's profile needs more share than its ellipse
+    gives (its braking row is met by the share chosen for it), so the ellipse row is what fails."""
+    config = porsche()
+    from apexdp_opt import load_assets
+
+    p = build_problem(config, load_assets().track("Cherry"), config.lap_options(combined_grip=True))
+    conic = build(p, "time")
+    res = solve(p, "clarabel-direct", "time")
+    y = res.extras["proof"].dual.copy()
+    rows = conic.blocks["brake_ellipse"]
+    k = max(range(rows.start, rows.stop, 3), key=lambda r: abs(y[r + 1]) + abs(y[r + 2]))
+    y[k] = -y[k]
+    assert "second-order cone" in certify.dual_cone_violation(conic, y)
+    b, check = certify.shrink_to_feasible(p, conic, greatest_profile_sq(p) / conic.unit_mps ** 2)
+    assert check.ok
+    failures = []
+    for i in range(p.n):
+        raised = b.copy()
+        raised[i] *= 1 + 1e-6
+        failures.append(certify.check_profile(p, conic, raised).failure)
+    assert any("brake_ellipse" in f for f in failures), set(f.split(" ")[1] for f in failures if f)
+
+
+def test_a_fixed_start_speed_is_checked_exactly():
+    """The zero-cone row b_0 = v0²: a feasible profile must meet it to the last bit."""
+    from apexdp_opt import load_assets
+
+    config = porsche()
+    p = build_problem(config, load_assets().track("Cherry"), SpeedOptions(start="exactly", initial_speed_mps=10.0))
+    conic = build(p, "max")
+    b, check = certify.shrink_to_feasible(p, conic, greatest_profile_sq(p) / conic.unit_mps ** 2)
+    assert check.ok and b[0] == conic.h[conic.blocks["start"]][0]
+    off = b.copy()
+    off[0] = np.nextafter(b[0], 0.0)
+    assert "row start" in certify.check_profile(p, conic, off).failure
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.data())
+def test_speed_envelope_is_the_greatest_profile_on_the_linear_model(data):
+    """Without the §7 extensions the braking and driving passes of the envelope are the DP's own
+    passes (MODEL.md §5: the forward-backward profile bounds every feasible one), rounded up: the
+    envelope sits on the DP's profile to rounding, neither pass left out."""
+    from conftest import problems
+
+    p = data.draw(problems(closed=data.draw(st.booleans()), accel=True))
+    conic = build(p, "max", 1.0)
+    envelope, greatest = certify.speed_envelope(p, conic), greatest_profile_sq(p)
+    assert np.all(envelope >= greatest * (1 - 1e-15))
+    np.testing.assert_allclose(envelope, greatest, rtol=1e-12, atol=1e-9)

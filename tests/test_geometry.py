@@ -121,3 +121,10 @@ def test_problems_on_one_track_share_its_geometry():
     assert second.curvature_per_m is first.curvature_per_m and second.segment_length_m is first.segment_length_m
     np.testing.assert_array_equal(first.curvature_per_m, curvature_per_m(track.racing_line_m, False))
     assert build_problem(car(), track, SpeedOptions(closed=True)).curvature_per_m is not first.curvature_per_m
+    # a line that can still change is never cached: editing it in place changes the next problem
+    from apexdp_opt.model import _geometry
+
+    loose = xy.copy()
+    kappa = _geometry(loose, False)[2].copy()
+    loose[25, 1] += 1.0
+    assert not np.array_equal(_geometry(loose, False)[2], kappa)

@@ -316,6 +316,8 @@ def test_loose_ends_of_the_hostile_input_run(tmp_path, capsys, shared):
                       SpeedOptions(accel_limited=True, drag_coeff_kg_per_m=0.4))
     res = solve(p, "dp", "time")
     assert res.status == "stalled" and "no lap can be sustained" in res.message
+    coasting = build_problem(car(alpha=0.0), Track("ring", xy, closed=True), SpeedOptions(accel_limited=True))
+    assert solve(coasting, "dp", "time").status == "solved"  # without drag a lap at constant speed is sustained
     # a racetrack folder missing one circuit's raceline names that file
     rt = tmp_path / "rt"
     (rt / "racelines").mkdir(parents=True)
