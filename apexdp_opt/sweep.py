@@ -19,7 +19,8 @@ import threading
 import time
 import sys
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -337,7 +338,7 @@ def _executing(dask_worker: Any) -> list[str]:
 def _run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: Path, jobs: int,
                  scheduler: str | None, finish: Callable[[dict[str, Any]], None],
                  case_timeout_s: float | None = None) -> None:
-    from distributed import Client, LocalCluster, wait
+    from distributed import Client, LocalCluster
 
     cluster = None
     if scheduler is None:  # processes with one thread each: the solvers hold the GIL
@@ -367,22 +368,8 @@ def _run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: P
         futures.update({client.submit(attempt, fn, c, case_timeout_s, key=f"apexdp-case-{k}-{run_id}", pure=False): c
                         for k, c in enumerate(todo)})
         pending, started = set(futures), dict[str, float]()
-        while pending:
-            try:
-                done, pending = wait(pending, timeout=1.0, return_when="FIRST_COMPLETED")
-            except TimeoutError:  # nothing finished within the second: look for stuck cases
-                done = set()
-            for fut in done:
-                case = futures[fut]
-                deaths = client.run_on_scheduler(_suspicious, keys=[fut.key]).get(fut.key, 0)
-                try:
-                    rec = fut.result()
-                except Exception as exc:
-                    rec = failed_record(case, f"{type(exc).__name__}: {exc}")
-                rec["retried"] = deaths > 0
-                finish(rec)
-            if case_timeout_s is not None and pending:
-                pending -= _stop_stuck(client, futures, pending, started, case_timeout_s, finish)
+        with _ctrl_c_between_calls() as stop:
+            _collect(client, futures, pending, started, case_timeout_s, finish, stop)
     except KeyboardInterrupt:
         client.cancel(list(futures))
         raise
@@ -390,6 +377,53 @@ def _run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: P
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+@contextmanager
+def _ctrl_c_between_calls() -> Iterator[threading.Event]:
+    """Ctrl-C sets the event instead of raising inside a Dask call (distributed's sync() then
+    logs a traceback of its own); the loop raises KeyboardInterrupt between calls, within a
+    second. A second Ctrl-C raises at once."""
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield stop
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _collect(client: Any, futures: dict[Any, Case], pending: set[Any], started: dict[str, float],
+             case_timeout_s: float | None, finish: Callable[[dict[str, Any]], None], stop: threading.Event) -> None:
+    """Record each case as it finishes; stop stuck ones; raise KeyboardInterrupt once `stop` is set."""
+    from distributed import wait
+
+    while pending:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        try:
+            done, pending = wait(pending, timeout=1.0, return_when="FIRST_COMPLETED")
+        except TimeoutError:  # nothing finished within the second: look for stuck cases
+            done = set()
+        for fut in done:
+            case = futures[fut]
+            deaths = client.run_on_scheduler(_suspicious, keys=[fut.key]).get(fut.key, 0)
+            try:
+                rec = fut.result()
+            except Exception as exc:
+                rec = failed_record(case, f"{type(exc).__name__}: {exc}")
+            rec["retried"] = deaths > 0
+            finish(rec)
+        if case_timeout_s is not None and pending:
+            pending -= _stop_stuck(client, futures, pending, started, case_timeout_s, finish)
 
 
 def _stop_stuck(client: Any, futures: dict[Any, Case], pending: set[Any], started: dict[str, float],
