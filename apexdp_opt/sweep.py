@@ -208,10 +208,13 @@ def _raise_timeout(signum: int, frame: Any) -> None:
     raise CaseTimeout
 
 
-def attempt(fn: Callable[..., dict[str, Any]], case: Case, timeout_s: float | None = None) -> dict[str, Any]:
-    """Run one case within `timeout_s` [s] (None: no budget); an exception becomes a failed record,
-    a case over its budget a timeout record (the sweep goes on)."""
+def attempt(fn: Callable[..., dict[str, Any]], case: Case, timeout_s: float | None = None,
+            threads: int | None = None) -> dict[str, Any]:
+    """Run one case within `timeout_s` [s] (None: no budget) with numba on `threads` threads (None:
+    as it is); an exception becomes a failed record, a case over its budget a timeout record (the
+    sweep goes on)."""
     t0 = time.monotonic()
+    use_threads(threads)
     alarm = timeout_s is not None and threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGALRM, _raise_timeout) if alarm else None
     if alarm:
@@ -311,22 +314,42 @@ def run_sweep(fn: Callable[..., dict[str, Any]], cases: Sequence[Case], out: Pat
 # Thread pools a worker process would start on every core: numba's (the chunked DP passes),
 # OpenMP's and OpenBLAS's (MUMPS inside IPOPT). Measured (2026-12-15, 2 cores): two processes
 # each solving the §7 DP on Monza 10^5 in a loop, 23.0-23.6 ms per solve with numba's default
-# 2 threads each, 6.98 ms with 1 each.
-THREAD_VARIABLES = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+# 2 threads each, 6.98 ms with 1 each. numba's share is set in the task's thread
+# (numba.set_num_threads), not by NUMBA_NUM_THREADS: a worker spawned from a script re-imports
+# the script, and numba with it, before the Nanny sets the worker's environment, so the variable
+# changed under an imported numba and its next compilation raised "Cannot set NUMBA_NUM_THREADS
+# to a different value" (every case of `make compare` failed on a fresh clone's cold cache).
+# OpenMP and OpenBLAS read theirs when their library loads: effective for casadi's, which loads
+# at a worker's first IPOPT solve; numpy's may already be loaded by that re-import.
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+def core_share(jobs: int) -> int:
+    """Each of `jobs` worker processes' share of the cores (at least 1)."""
+    return max(1, (os.cpu_count() or 1) // jobs)
 
 
 def worker_env(jobs: int, environ: dict[str, str] | None = None) -> dict[str, str]:
     """The embedded cluster's worker environment: each of `jobs` processes gets its share of the
-    cores for every thread pool (at least 1), unless the variable is already set."""
+    cores for the OpenMP and OpenBLAS pools, unless the variable is already set."""
     environ = dict(os.environ) if environ is None else environ
-    share = str(max(1, (os.cpu_count() or 1) // jobs))
-    return {var: environ.get(var, share) for var in THREAD_VARIABLES}
+    return {var: environ.get(var, str(core_share(jobs))) for var in THREAD_VARIABLES}
 
 
-def worker_threads() -> dict[str, Any]:
-    """What a worker runs with: numba's thread count and the thread variables it sees."""
+def use_threads(threads: int | None) -> None:
+    """Run this thread's numba parallel loops on `threads` threads (None: leave as is), at most
+    the pool numba started."""
+    if threads is not None:
+        import numba
+
+        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+
+
+def worker_threads(threads: int | None) -> dict[str, Any]:
+    """What a case on this worker runs with: numba's thread count and the thread variables."""
     import numba
 
+    use_threads(threads)
     return {"numba": numba.get_num_threads(), **{var: os.environ.get(var) for var in THREAD_VARIABLES}}
 
 
@@ -340,7 +363,7 @@ def _run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: P
                  case_timeout_s: float | None = None) -> None:
     from distributed import Client, LocalCluster
 
-    cluster = None
+    cluster, threads = None, None
     if scheduler is None:  # processes with one thread each: the solvers hold the GIL
         # The workers leave Ctrl-C to this process: started with SIGINT ignored, which they inherit
         # (and which keeps Python and asyncio from installing their handlers), they do not print
@@ -353,6 +376,7 @@ def _run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: P
                                    env=worker_env(jobs), silence_logs=logging.ERROR)
         finally:
             signal.signal(signal.SIGINT, previous)
+        threads = core_share(jobs)
         client = Client(cluster)
     else:
         client = Client(scheduler)
@@ -363,9 +387,9 @@ def _run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: P
         address = client.scheduler.address if client.scheduler is not None else str(scheduler)
         (out / CLUSTER_FILE).write_text(json.dumps({"scheduler": address,
                                                     "dashboard": client.dashboard_link, "worker_pids": pids,
-                                                    "worker_threads": client.run(worker_threads)}))
+                                                    "worker_threads": _threads_of_cases(client, threads)}))
         sys.stderr.write(f"dask: {len(pids)} workers at {address}; dashboard {client.dashboard_link}\n")
-        futures.update({client.submit(attempt, fn, c, case_timeout_s, key=f"apexdp-case-{k}-{run_id}", pure=False): c
+        futures.update({client.submit(attempt, fn, c, case_timeout_s, threads, key=f"apexdp-case-{k}-{run_id}", pure=False): c
                         for k, c in enumerate(todo)})
         pending, started = set(futures), dict[str, float]()
         with _ctrl_c_between_calls() as stop:
@@ -377,6 +401,14 @@ def _run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: P
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _threads_of_cases(client: Any, threads: int | None) -> dict[str, Any]:
+    """Per worker: what its cases run with, asked in a task (numba's count is per thread)."""
+    workers = list(client.scheduler_info()["workers"])
+    futures = [client.submit(worker_threads, threads, workers=[w], allow_other_workers=False, pure=False)
+               for w in workers]
+    return dict(zip(workers, client.gather(futures), strict=True))
 
 
 @contextmanager

@@ -16,8 +16,8 @@ sys.path.insert(0, str(REPO / "experiments"))
 import compare
 
 from apexdp_opt import ApexError
-from apexdp_opt.sweep import (CASES_FILE, CLUSTER_FILE, THREAD_VARIABLES, Case, read_cases, run_sweep,
-                               worker_env)
+from apexdp_opt.sweep import (CASES_FILE, CLUSTER_FILE, THREAD_VARIABLES, Case, core_share, read_cases,
+                               run_sweep, worker_env)
 
 SMALL = ["--car", "Porsche", "--methods", "dp,clarabel-direct", "--problems", "max,time-accel", "--quiet"]
 TIMING = {"build_time_s", "solve_time_s", "iterations", "primal_residual", "dual_residual"}
@@ -66,10 +66,10 @@ def test_jobs_and_an_external_scheduler_give_the_same_values(reference, tmp_path
     assert compare.main([*SMALL, "--jobs", "2", "--out", str(tmp_path / "j2")]) == 0
     cluster_file = json.loads((tmp_path / "j2" / CLUSTER_FILE).read_text())
     assert len(cluster_file["worker_pids"]) == 2
-    # each worker's thread pools get its share of the cores (numba read it at import)
+    # each worker's thread pools get its share of the cores
     share = worker_env(2)
     for threads in cluster_file["worker_threads"].values():
-        assert threads["numba"] == int(share["NUMBA_NUM_THREADS"])
+        assert threads["numba"] == core_share(2)
         assert {var: threads[var] for var in THREAD_VARIABLES} == share
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
         assert compare.main([*SMALL, "--scheduler", cluster.scheduler_address, "--out", str(tmp_path / "ext")]) == 0
@@ -171,10 +171,28 @@ def test_compare_exits_1_and_names_a_failed_case(tmp_path, capsys, monkeypatch):
 
 def test_worker_env_shares_the_cores_and_keeps_what_the_user_set(monkeypatch):
     monkeypatch.setattr(os, "cpu_count", lambda: 8)
+    assert (core_share(3), core_share(16)) == (2, 1)
     assert worker_env(3, {}) == dict.fromkeys(THREAD_VARIABLES, "2")
     assert worker_env(16, {}) == dict.fromkeys(THREAD_VARIABLES, "1")
-    assert worker_env(2, {"OMP_NUM_THREADS": "3"}) == {"NUMBA_NUM_THREADS": "4", "OMP_NUM_THREADS": "3",
-                                                       "OPENBLAS_NUM_THREADS": "4"}
+    assert worker_env(2, {"OMP_NUM_THREADS": "3"}) == {"OMP_NUM_THREADS": "3", "OPENBLAS_NUM_THREADS": "4"}
+
+
+def test_a_script_on_workers_compiles_with_a_cold_numba_cache(tmp_path):
+    """`python experiments/compare.py --jobs 2` on a fresh clone: the spawned workers re-import the
+    script (numba with it) before their environment is set, then compile the kernels. With the
+    share passed as NUMBA_NUM_THREADS every case failed there ("Cannot set NUMBA_NUM_THREADS to a
+    different value once the threads have been launched"); a warm cache hid it."""
+    out = tmp_path / "R"
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+    proc = subprocess.run([*COMPARE, "--car", "BMW", "--track", "Cherry", "--methods", "dp", "--problems", "max",
+                           "--jobs", "2", "--quiet", "--out", str(out)], env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    records = read_cases(out / CASES_FILE)[0]
+    assert len(records) == 4 and {r["status"] for r in records} == {"ok"}
+    assert any((tmp_path / "numba-cache").rglob("*.nbi")), "the kernels should have been compiled into the cache"
+    for threads in json.loads((out / CLUSTER_FILE).read_text())["worker_threads"].values():
+        assert threads["numba"] == core_share(2)
 
 
 def sleepy(seconds: float) -> dict:
