@@ -342,7 +342,8 @@ def use_threads(threads: int | None) -> None:
     if threads is not None:
         import numba
 
-        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+        pool = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]  # set at runtime from the environment
+        numba.set_num_threads(max(1, min(threads, pool)))
 
 
 def worker_threads(threads: int | None) -> dict[str, Any]:
