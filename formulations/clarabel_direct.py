@@ -2,7 +2,9 @@
 canonicalisation; for large n)."""
 from __future__ import annotations
 
+import hashlib
 import time
+from collections import OrderedDict
 from dataclasses import replace
 from typing import Any
 
@@ -13,7 +15,7 @@ import scipy.sparse as sp
 from ..budget import remaining_s
 from ..model import Kind, SpeedProblem, SpeedProfile
 from .common import CLARABEL_SETTINGS, clarabel_status, classify, speed_unit_mps
-from .conic import Cone, build
+from .conic import Cone, ConicProblem, build
 from .outcome import convex_result
 
 _CONES = {"zero": clarabel.ZeroConeT, "nonneg": clarabel.NonnegativeConeT, "soc": clarabel.SecondOrderConeT}
@@ -69,9 +71,7 @@ def _solve_at(problem: SpeedProblem, kind: Kind, settings: dict | None, unit: fl
     left = remaining_s()
     for key, value in (CLARABEL_SETTINGS | ({} if left is None else {"time_limit": left}) | (settings or {})).items():
         setattr(config, key, value)
-    size = conic.columns["total"]
-    solver = clarabel.DefaultSolver(sp.csc_matrix((size, size)), conic.q, conic.a, conic.h,
-                                    clarabel_cones(conic.cones), config)
+    solver = _solver_for(conic, config)
     build_t = time.perf_counter() - t0
     t1 = time.perf_counter()
     sol = solver.solve()
@@ -83,3 +83,36 @@ def _solve_at(problem: SpeedProblem, kind: Kind, settings: dict | None, unit: fl
                          build_time_s=build_t, solve_time_s=solve_t, solver_status=raw,
                          iterations=int(sol.iterations), primal_residual=float(sol.r_prim),
                          dual_residual=float(sol.r_dual))
+
+
+# One Clarabel solver per constraint matrix (A with its cones), updated in place (DefaultSolver
+# .update: q, b, settings) when only those change, as between the cars of a sweep without drag or
+# combined grip (A's entries are then 0 and ±1): Clarabel keeps its symbolic analysis of the KKT
+# system. Measured (2026-12-16, 24 cars on Highway Rise, 601 points, twice each): P_time
+# accel-limited 0.594/0.559 -> 0.465/0.481 s, P_max 0.127/0.124 -> 0.101/0.100 s, every iterate the
+# same bit for bit (tested). A's values are not updated: Clarabel keeps the first data's
+# equilibration, so an updated A gave answers 1e-8 off a new solver's (the §7 lap problem). A few
+# entries: a 10^5-point solver holds its factorisation (~10^2 MB).
+_SOLVERS: OrderedDict[bytes, Any] = OrderedDict()
+SOLVER_CACHE_SIZE = 4
+
+
+def _solver_for(conic: ConicProblem, config: Any) -> Any:
+    """A Clarabel solver holding this conic problem: a cached one with the same A and cones, given
+    this q, h and `config`, or a new one."""
+    a = conic.a
+    digest = hashlib.blake2b(repr((a.shape, conic.cones)).encode(), digest_size=16)
+    for part in (a.indptr, a.indices, a.data):
+        digest.update(np.ascontiguousarray(part).tobytes())
+    key = digest.digest()
+    solver = _SOLVERS.pop(key, None)
+    if solver is not None and solver.is_data_update_allowed():
+        solver.update(q=conic.q, b=conic.h, settings=config)
+    else:
+        size = conic.columns["total"]
+        solver = clarabel.DefaultSolver(sp.csc_matrix((size, size)), conic.q, a, conic.h,
+                                        clarabel_cones(conic.cones), config)
+    _SOLVERS[key] = solver
+    while len(_SOLVERS) > SOLVER_CACHE_SIZE:
+        _SOLVERS.popitem(last=False)
+    return solver

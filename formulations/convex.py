@@ -19,6 +19,14 @@ CVXPY_STATUS: dict[str, Status] = {cp.OPTIMAL: "solved", cp.OPTIMAL_INACCURATE: 
                 cp.INFEASIBLE_INACCURATE: "infeasible"}
 
 
+# Not parametrised (DPP): measured side by side (2026-12-16, the 24 configurations on one seed
+# track, 601 points, twice): with q and h as cp.Parameters (A is the same for every car without
+# drag or combined grip) the first solve compiles for 0.7-1.4 s and each later one takes 31 ms
+# against 52 ms, so P_time accel-limited took 1.48/2.13 s for the 24 against 1.25/1.26 s
+# unparametrised (P_max 0.17 against 0.30 s); with A's entries as a sparse Parameter as well (the
+# lap problem's A changes with the car) the first solve took 2.0-2.4 s and each later one 39 ms
+# (CVXPY densifies the sparse values on every solve). The break-even lies beyond the 24
+# configurations a track has here; the answers were the same bit for bit either way.
 def formulate(conic: ConicProblem) -> tuple[cp.Problem, cp.Variable, dict[str, cp.Constraint]]:
     """The CVXPY problem of a conic build: min qᵀx with, per row block, h - A x in its cone
     (zero: ==, nonnegative: >=, second-order: cp.SOC over consecutive triples)."""

@@ -117,6 +117,11 @@ def _violation(value: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float
     return float(np.max(np.nan_to_num(over, nan=0.0, neginf=0.0), initial=0.0))
 
 
+# One nlpsol per problem, not one per track with the car's numbers as parameters: building
+# (formulate + nlpsol) took 0.72/0.89 s of 5.9/7.6 s for the 144 seed solves of `make compare`
+# (measured 2026-12-16, one process), which bounds what a cached solver could save; IPOPT's
+# iterations are the rest. expand=True (SX) made that build 7.3 s and the solves 5.6-5.8 s
+# against 5.0-6.4 s (answers within 5e-14): not kept.
 def solve_nlp(problem: SpeedProblem, kind: Kind = "time", warm_start: bool = False) -> SpeedProfile:
     """Solve with IPOPT. Only Solve_Succeeded counts; Solved_To_Acceptable_Level is inaccurate."""
     t0 = time.perf_counter()

@@ -7,6 +7,7 @@ from apexdp_opt import SpeedOptions, build_problem, solve
 from apexdp_opt.formulations.clarabel_direct import solve_direct
 from apexdp_opt.formulations import common
 from apexdp_opt.formulations.common import clarabel_status
+from apexdp_opt.formulations.conic import build
 from conftest import all_cases, problems
 
 CONVEX = ["clarabel", "clarabel-direct"]
@@ -137,3 +138,29 @@ def test_binding_rows_match_the_dp_only_with_its_whole_braking_chain(assets):
         rows = common.binding_rows(p, bound, braking)
         assert rows["binding_braking"] == [int(k) for k in np.flatnonzero(braking)]
         assert not rows["matches_dp"]
+
+
+@pytest.mark.parametrize("options", [SpeedOptions(accel_limited=True),
+                                     SpeedOptions(accel_limited=True, combined_grip=True, drag_coeff_kg_per_m=0.4,
+                                                  power_w=3e5)])
+def test_a_cached_solver_updated_to_another_car_gives_a_fresh_solvers_answer_bit_for_bit(assets, options):
+    """clarabel_direct keeps one solver per constraint matrix and updates q, b and the settings in
+    place between cars: the answer is a new solver's, bit for bit. Where A changes with the car
+    (drag, combined grip) it builds a new one."""
+    from apexdp_opt.formulations import clarabel_direct
+
+    track = assets.tracks[0]
+    first, second = (build_problem(c, track, options) for c in assets.configurations()[:2])
+    assert first.car != second.car
+    clarabel_direct._SOLVERS.clear()
+    solve_direct(first, "time")
+    updated = solve_direct(second, "time")
+    same_matrix = np.array_equal(build(first, "time").a.data, build(second, "time").a.data)
+    assert same_matrix == (options.drag_coeff_kg_per_m == 0 and not options.combined_grip)
+    assert len(clarabel_direct._SOLVERS) == (1 if same_matrix else 2)  # reused, or a second one
+    clarabel_direct._SOLVERS.clear()
+    fresh = solve_direct(second, "time")
+    assert updated.success and fresh.success
+    assert np.array_equal(updated.speed_mps, fresh.speed_mps)
+    assert (updated.lap_time_s, updated.iterations) == (fresh.lap_time_s, fresh.iterations)
+    assert updated.extras["proof"].lower == fresh.extras["proof"].lower
