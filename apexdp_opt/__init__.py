@@ -11,7 +11,7 @@ from .assets import AssetSet, load_assets, load_bare_line, load_tumftm, tumftm_n
 from .dp import safe_target_mps, solve_dp, solve_dp_batch
 from .errors import ApexError, AssetError, ModelError, SolverError
 from .methods import METHODS, solve
-from .model import (KMH_PER_MPS, CarConfig, CarFamily, SpeedOptions, SpeedProblem, SpeedProfile, Track, build_problem,
+from .model import (KMH_PER_MPS, CarConfig, CarFamily, LapModel, SpeedOptions, SpeedProblem, SpeedProfile, Track, build_problem,
                     build_problems, resampled)
 from .simulate import SimulationResult, simulate
 
@@ -22,7 +22,7 @@ __all__ = [
     "AssetSet", "CarFamily", "CarConfig", "Track", "load_assets", "load_tumftm", "tumftm_names", "load_bare_line",
     "resampled",
     # the problem and its solutions
-    "SpeedOptions", "SpeedProblem", "build_problem", "build_problems", "METHODS", "solve", "solve_dp",
+    "SpeedOptions", "LapModel", "SpeedProblem", "build_problem", "build_problems", "METHODS", "solve", "solve_dp",
     "solve_dp_batch", "safe_target_mps", "SpeedProfile", "simulate", "SimulationResult", "KMH_PER_MPS",
     # errors
     "ApexError", "AssetError", "ModelError", "SolverError",

@@ -5,14 +5,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import time
 from importlib import metadata
 from pathlib import Path
-from collections.abc import Callable, Sequence
-from typing import Any, NoReturn
+from collections.abc import Sequence
+from typing import Any
 
+from .cliargs import Parser, number, positive_int, run_guarded
 from .assets import (AssetSet, load_assets, load_bare_line, load_seed_with_gui, load_tumftm, match_tumftm,
                      tumftm_names, write_project)
 from .errors import ApexError, SolverError
@@ -23,37 +23,6 @@ from .model import MAIN, Kind, SpeedProblem, SpeedProfile, Track, build_problem,
 from .dp import solve_dp_batch
 from .report import check_out_dir, check_out_file, relative_gap
 from .simulate import simulate
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:  # one line, exit 2
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
-def number(low: float = -math.inf, high: float = math.inf, low_open: bool = False) -> Callable[[str], float]:
-    """argparse type: a finite float in [low, high] (or (low, high]); the error names the value,
-    and argparse names the flag."""
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        if not math.isfinite(value) or value < low or value > high or (low_open and value == low):
-            bound = f"{'>' if low_open else '>='} {low:g}" + (f" and <= {high:g}" if math.isfinite(high) else "")
-            raise argparse.ArgumentTypeError(f"must be a finite number {bound}, got {text!r}")
-        return value
-    return parse
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
-    return value
 
 
 def _selection_args(p: argparse.ArgumentParser, car: bool = True) -> None:
@@ -79,7 +48,7 @@ def _problem_args(p: argparse.ArgumentParser) -> None:
 
 
 def _physics_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--resample", type=_positive_int, metavar="N",
+    p.add_argument("--resample", type=positive_int, metavar="N",
                    help="resample the racing line to N points (smooth spline; periodic on a closed lap)")
     p.add_argument("--accel-limited", action="store_true", help="add the acceleration limit (forward pass)")
     p.add_argument("--closed", action="store_true", help="treat the line as a closed lap")
@@ -453,8 +422,8 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="apexdp", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser = Parser(prog="apexdp", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     p = sub.add_parser("cars", help="list car families and options")
     p.add_argument("--assets", type=Path)
     p.add_argument("--json", action="store_true")
@@ -508,7 +477,7 @@ def build_parser() -> argparse.ArgumentParser:
     _selection_args(p)
     p.add_argument("--speed-kmh", type=number(0.0), required=True)
     p.add_argument("--out", type=Path, required=True, help="run.gif or run.mp4")
-    p.add_argument("--fps", type=_positive_int, default=20, help="frames per second (integer)")
+    p.add_argument("--fps", type=positive_int, default=20, help="frames per second (integer)")
     p.add_argument("--speedup", type=number(0.0, 1e4, low_open=True), default=1.0,
                    help="simulated seconds per real second")
     p.set_defaults(func=cmd_animate)
@@ -525,17 +494,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one command; bad input prints one line and returns 2, never a traceback."""
     args = build_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except ApexError as exc:
-        sys.stderr.write(f"apexdp: error: {exc}\n")
-        return 2
-    except BrokenPipeError:  # output piped into e.g. `head`: stop quietly
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 1
-    except OSError as exc:  # an output that cannot be written after all
-        sys.stderr.write(f"apexdp: error: {exc.filename or ''}: {exc.strerror or exc}\n")
-        return 2
+    return run_guarded("apexdp", lambda: args.func(args))
 
 
 if __name__ == "__main__":

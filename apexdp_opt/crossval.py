@@ -11,6 +11,7 @@ DP), and the DP's gap to it is reported with its proven interval.
 from __future__ import annotations
 
 import platform
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib import metadata
 from typing import Any
@@ -19,32 +20,61 @@ import numpy as np
 
 from .methods import solve
 from .model import KMH_PER_MPS as KMH
-from .model import CarConfig, Kind, SpeedOptions, Track, build_problem
+from .model import CarConfig, Kind, LapModel, SpeedOptions, Track, build_problem
 from .report import agreement, gap_record
 
 PROBLEMS: dict[str, tuple[Kind, bool]] = {"max": ("max", False), "time": ("time", False),
                                           "time-accel": ("time", True), "lap": ("time", True)}
 DEFAULT_PROBLEMS = ["max", "time", "time-accel"]  # lap: --problems lap (IPOPT on combined grip takes seconds)
 CONVEX_REFERENCES = ("clarabel-direct", "clarabel")  # the certified optimum of the lap problem, in this order
-# the lap problem's defaults: k_d = ½ rho c_x A for rho 1.2 kg/m³, c_x 0.33, A 2.0 m²; a 300 kW engine
-LAP_DRAG_KG_PER_M = 0.4
-LAP_POWER_KW = 300.0
 # The per-point profile tolerance is this many times the method's tolerance on v0 / lap time
 # (the test suites use 1e-5 and 1e-4 per point for Clarabel and IPOPT).
 POINT_TOL_FACTOR = 10.0
 SCHEMA_VERSION = 2  # 2: rows are SpeedProfile.to_record (initial_speed_mps), cases carry case_key/error/retried
 
 
-def tolerance(method: str, tols: dict[str, float]) -> float:
-    """The relative tolerance a method's answers are held to (0 for the reference DP)."""
-    return 0.0 if method == "dp" else tols["ipopt" if method == "ipopt" else "clarabel"]
+@dataclass(frozen=True)
+class Tolerances:
+    """The relative tolerance on v0 and lap time each solver is held to against the reference."""
+
+    clarabel: float = 1e-6
+    ipopt: float = 1e-5
+
+    def of(self, method: str) -> float:
+        """A method's tolerance (0 for the reference DP)."""
+        return 0.0 if method == "dp" else self.ipopt if method == "ipopt" else self.clarabel
 
 
-def options_for(name: str, config: CarConfig, lap: dict[str, float]) -> SpeedOptions:
-    """The SpeedOptions of one compare problem; `lap` holds drag [kg/m] and power_w [W]."""
+def options_for(name: str, config: CarConfig, lap: LapModel) -> SpeedOptions:
+    """The SpeedOptions of one compare problem."""
     if name == "lap":
-        return config.lap_options(drag_coeff_kg_per_m=lap["drag"], power_w=lap["power_w"], combined_grip=True)
+        return lap.options(config)
     return SpeedOptions(accel_limited=PROBLEMS[name][1])
+
+
+@dataclass(frozen=True)
+class CaseSpec:
+    """One compare case: a configuration on a track, the methods and problems to run, the
+    tolerances and lap model, and whether to keep the P_time profiles (for the figures)."""
+
+    config: CarConfig
+    track: Track
+    methods: tuple[str, ...]
+    problems: tuple[str, ...]
+    tolerances: Tolerances = Tolerances()
+    lap: LapModel = LapModel()
+    keep_speeds: bool = False
+
+    @property
+    def key(self) -> str:
+        """What identifies the case in cases.jsonl (resume matches on it)."""
+        return case_key(self.config, self.track)
+
+    @property
+    def fields(self) -> dict[str, Any]:
+        """What names the case in its record, also when it fails."""
+        return {"car": self.config.car, "tires": self.config.tires, "spoiler": self.config.spoiler,
+                "track": self.track.name, "closed": self.track.closed, "n_points": len(self.track.racing_line_m)}
 
 
 def case_key(config: CarConfig, track: Track) -> str:
@@ -52,19 +82,17 @@ def case_key(config: CarConfig, track: Track) -> str:
     return f"{config.car} {config.tires}/{config.spoiler} on {track.name} @{len(track.racing_line_m)}"
 
 
-def run_case(config: CarConfig, track: Track, methods: list[str], problems: list[str], tols: dict[str, float],
-             lap: dict[str, float], keep_speeds: bool = False) -> dict[str, Any]:
-    """Every method on every problem of one case. `keep_speeds`: also the P_time profiles (for figures)."""
-    record: dict[str, Any] = {"car": config.car, "tires": config.tires, "spoiler": config.spoiler,
-                              "track": track.name, "closed": track.closed, "n_points": len(track.racing_line_m),
-                              "results": {}}
+def run_case(spec: CaseSpec) -> dict[str, Any]:
+    """Every method on every problem of one case."""
+    config, track, tols = spec.config, spec.track, spec.tolerances
+    record: dict[str, Any] = {**spec.fields, "results": {}}
     speeds: dict[str, dict[str, list[float]]] = {}
     safe = solve(build_problem(config, track), "dp", "max")
     record["dp0_mps"], record["limiting_index"] = safe.initial_speed_mps, safe.extras.get("limiting_index")
-    for name in problems:
+    for name in spec.problems:
         kind = PROBLEMS[name][0]
-        problem = build_problem(config, track, options_for(name, config, lap))
-        results = {method: solve(problem, method, kind) for method in methods}
+        problem = build_problem(config, track, options_for(name, config, spec.lap))
+        results = {method: solve(problem, method, kind) for method in spec.methods}
         ref = (next((results[m] for m in CONVEX_REFERENCES if m in results), None) if name == "lap"
                else results["dp"])
         for method, res in results.items():
@@ -73,15 +101,15 @@ def run_case(config: CarConfig, track: Track, methods: list[str], problems: list
                 row["within_tol"], row["reason"] = False, ("no certified convex optimum to compare with: "
                                                            + ("no convex method run" if ref is None else ref.message))
             elif ref is not None and name == "lap" and method == "dp":
-                row.update(gap_record(problem, res, ref, tols["clarabel"]))
+                row.update(gap_record(problem, res, ref, tols.clarabel))
             elif ref is not None and method != "dp":
-                row.update(agreement(res, ref, kind, tolerance(method, tols), POINT_TOL_FACTOR))
+                row.update(agreement(res, ref, kind, tols.of(method), POINT_TOL_FACTOR))
             else:
                 row["within_tol"], row["reason"] = res.success, "" if res.success else f"{res.status}: {res.message}"
-            if keep_speeds and res.success and kind == "time" and res.speed_mps is not None:
+            if spec.keep_speeds and res.success and kind == "time" and res.speed_mps is not None:
                 speeds.setdefault(name, {})[method] = res.speed_mps.tolist()
             record["results"][f"{name}/{method}"] = row
-    if keep_speeds:
+    if spec.keep_speeds:
         record["speeds"] = speeds
     return record
 

@@ -174,6 +174,29 @@ class SpeedOptions:
 
 
 @dataclass(frozen=True)
+class LapModel:
+    """The lap-time problem's model beyond the car (MODEL.md §7), the same for every car of a run:
+    drag k_d [kg/m], power P [W] (None: each car's own) and combined grip, with acceleration
+    limits. The defaults, stated here once: k_d = ½ rho c_x A for rho 1.2 kg/m³, c_x 0.33 and
+    A 2.0 m²; a 300 kW engine; the friction ellipse."""
+
+    drag_coeff_kg_per_m: float = 0.4
+    power_w: float | None = 300e3
+    combined_grip: bool = True
+
+    def options(self, config: CarConfig, **options: Any) -> SpeedOptions:
+        """The SpeedOptions of the lap problem for `config` (further SpeedOptions fields as keywords)."""
+        return config.lap_options(drag_coeff_kg_per_m=self.drag_coeff_kg_per_m, power_w=self.power_w,
+                                  combined_grip=self.combined_grip, **options)
+
+    def record(self) -> dict[str, Any]:
+        """How reports state it: drag [kg/m], power [kW], combined grip, accel-limited."""
+        return {"drag_coeff_kg_per_m": self.drag_coeff_kg_per_m,
+                "power_kw": None if self.power_w is None else self.power_w / 1e3,
+                "combined_grip": self.combined_grip, "accel_limited": True}
+
+
+@dataclass(frozen=True)
 class SpeedProblem:
     """The canonical problem (MODEL.md §2, §5): per-point lateral rows and per-segment
     braking/acceleration rows, in squared-speed form, plus everything needed to report.

@@ -12,7 +12,7 @@ import numpy as np
 from .crossval import config_name, options_for
 from .dp import solve_dp
 from .model import KMH_PER_MPS as KMH
-from .model import CarConfig, SpeedOptions, Track, build_problem
+from .model import CarConfig, LapModel, SpeedOptions, Track, build_problem
 
 
 def fmt(v: float | None, spec: str) -> str:
@@ -157,7 +157,7 @@ def write_markdown(path: Path, summary: dict[str, Any], figures: list[Path]) -> 
 
 
 def make_figures(out: Path, records: list[dict[str, Any]], configs: Sequence[CarConfig], tracks: Sequence[Track],
-                 problems: list[str], lap: dict[str, float]) -> list[Path]:
+                 problems: list[str], lap: LapModel) -> list[Path]:
     """Per track, from the case that kept its speeds: the P_time profiles and their differences,
     the lap problem's DP deficit, the map; over all cases: dp[0] against each solver's v0."""
     from matplotlib.figure import Figure

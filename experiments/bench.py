@@ -12,7 +12,6 @@ within one run, each pair timed back to back. Not a test: prints a table and wri
 """
 from __future__ import annotations
 
-import argparse
 import json
 import platform
 import sys
@@ -30,7 +29,8 @@ from apexdp_opt import SpeedOptions, build_problem, load_assets, solve
 from apexdp_opt.assets import load_tumftm
 from apexdp_opt.dp import (backward_loop_linear_sq, backward_loop_sq, backward_sq, extension_steps,
                            forward_loop_linear_sq, forward_loop_sq, forward_sq, greatest_profile_sq, solve_dp_batch)
-from apexdp_opt.model import G_MPS2, build_problems, resampled
+from apexdp_opt.cliargs import Parser, add_car_args, config_of
+from apexdp_opt.model import G_MPS2, LapModel, build_problems, resampled
 from apexdp_opt.sweep import Case, run_sweep
 
 DEFAULT_RACETRACKS = Path(__file__).resolve().parent.parent.parent / "shared" / "racetracks"
@@ -109,7 +109,7 @@ def bench_dp(track, config, n: int) -> list[dict]:
         ob, of = np.empty_like(u), np.empty_like(u)
         _, t_out = _best(partial(_linear_passes, u, c, a, closed, ob, of))
         rows.append(_dp_row("dp-kernel out=", f"linear-{label}", n, t_out))
-    p = build_problem(config, tr, config.lap_options(drag_coeff_kg_per_m=0.4, power_w=300e3, combined_grip=True))
+    p = build_problem(config, tr, LapModel().options(config))
     ext, t_ext = _best(lambda: greatest_profile_sq(p))
     extra = {}
     if n <= 10_000:
@@ -249,7 +249,7 @@ def bench_size(track, config, n: int, groups: set[str]) -> list[dict]:
         rows += bench_dp(track, config, n)
     if "peers" in groups:
         rows += bench_peers(track, config, n)
-    lap = config.lap_options(drag_coeff_kg_per_m=0.4, power_w=300e3, combined_grip=True)
+    lap = LapModel().options(config)
     for name, options in (("max", SpeedOptions()), ("time-accel", SpeedOptions(accel_limited=True)), ("lap", lap)):
         if not ({"convex", "nlp"} & groups):
             break
@@ -291,8 +291,7 @@ def bench_load(track, config, sizes: list[int], calls: int = 200) -> list[dict]:
     cores = os.cpu_count() or 1
     rows = []
     for n in sizes:
-        p = build_problem(config, resampled(track, n), config.lap_options(drag_coeff_kg_per_m=0.4, power_w=300e3,
-                                                                           combined_grip=True))
+        p = build_problem(config, resampled(track, n), LapModel().options(config))
         idle: dict[str, float] = {}
         for loaded in (False, True):
             busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(cores if loaded else 0)]
@@ -338,22 +337,21 @@ def print_table(rows: list[dict]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = Parser(description=__doc__.split("\n\n")[0])
     p.add_argument("--sizes", default="1000,10000,100000")
     p.add_argument("--racetracks", type=Path, default=DEFAULT_RACETRACKS)
     p.add_argument("--track", default="Monza")
-    p.add_argument("--car", default="Porsche 911 GT3")
+    add_car_args(p)
     p.add_argument("--groups", default="dp,convex,nlp", help="subset of dp,peers,convex,nlp,sweep,load")
     p.add_argument("--out", type=Path, default=Path("results/bench.json"))
     args = p.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",") if s]
     groups = set(args.groups.split(","))
     assets = load_assets()
-    config = assets.car(args.car).configure("Slick", assets.car(args.car).spoiler_options[-1])
+    config = config_of(args)
     track = load_tumftm(args.racetracks, args.track) if args.racetracks.is_dir() else assets.tracks[0]
     # first calls load (or, on a fresh clone, compile) the numba kernels: reported, not hidden
-    small = build_problem(config, resampled(track, 200), config.lap_options(drag_coeff_kg_per_m=0.4, power_w=300e3,
-                                                                            combined_grip=True))
+    small = build_problem(config, resampled(track, 200), LapModel().options(config))
     _, t_first = _timed(lambda: (greatest_profile_sq(small), solve(small, "dp", "time"),
                                  solve_dp_batch(build_problems([config, config], resampled(track, 200)))))
     print(f"first DP calls (numba cache load or compile): {t_first:.2f} s")

@@ -21,57 +21,40 @@ import json
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
+from dataclasses import asdict
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, NoReturn
-
+from typing import Any
 
 from apexdp_opt import ApexError, load_assets
 from apexdp_opt.assets import load_tumftm, tumftm_names
-from apexdp_opt.cli import number
-from apexdp_opt.crossval import (DEFAULT_PROBLEMS, LAP_DRAG_KG_PER_M, LAP_POWER_KW, PROBLEMS, case_key, run_case,
-                                 summarise)
+from apexdp_opt.cliargs import (HOW_FLAGS, Parser, add_lap_args, add_sweep_args, csv_list, lap_model_of, number,
+                                parse_sweep_args, run_guarded)
+from apexdp_opt.crossval import DEFAULT_PROBLEMS, PROBLEMS, CaseSpec, Tolerances, run_case, summarise
 from apexdp_opt.methods import METHODS
 from apexdp_opt.model import CarConfig, Track, json_safe_dict, resampled
 from apexdp_opt.reportfiles import case_table, make_figures, summary_lines, write_csv, write_markdown
-from apexdp_opt.sweep import (CASES_FILE, HOW_FLAGS, Case, add_sweep_args, open_run, parse_sweep_args, resolve_jobs,
-                              run_sweep)
+from apexdp_opt.runstore import CASES_FILE, open_run
+from apexdp_opt.sweep import Case, resolve_jobs, run_sweep
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        sys.stderr.write(f"compare.py: error: {message}\n")
-        raise SystemExit(2)
-
-
-def _csv_list(valid: Sequence[str]) -> Callable[[str], list[str]]:
-    def parse(text: str) -> list[str]:
-        items = [t.strip() for t in text.split(",") if t.strip()]
-        bad = [t for t in items if t not in valid]
-        if bad or not items:
-            raise argparse.ArgumentTypeError(f"unknown {bad or text!r}; valid: {','.join(valid)}")
-        return items
-    return parse
-
-
-def _parser() -> _Parser:
-    p = _Parser(description=__doc__.split("\n\n")[0])
+def _parser() -> Parser:
+    p = Parser(description=__doc__.split("\n\n")[0])
     p.add_argument("--assets", type=Path, help="asset folder (project or seed format); default: built-in")
     p.add_argument("--track", action="append", default=[], help="track filter (prefix, repeatable)")
     p.add_argument("--car", action="append", default=[], help="car filter (prefix, repeatable)")
     p.add_argument("--tires", action="append", default=[], help="tire option filter (repeatable)")
     p.add_argument("--spoiler", action="append", default=[], help="spoiler option filter (repeatable)")
-    p.add_argument("--methods", type=_csv_list(METHODS), default=list(METHODS))
-    p.add_argument("--problems", type=_csv_list(tuple(PROBLEMS)), default=list(DEFAULT_PROBLEMS))
-    p.add_argument("--drag-coeff", type=number(0.0), default=LAP_DRAG_KG_PER_M,
-                   help=f"lap problem: drag k_d [kg/m] (default {LAP_DRAG_KG_PER_M})")
-    p.add_argument("--power-kw", type=number(0.0, low_open=True), default=LAP_POWER_KW,
-                   help=f"lap problem: power [kW] (default {LAP_POWER_KW:g})")
+    p.add_argument("--methods", type=csv_list(METHODS), default=list(METHODS))
+    p.add_argument("--problems", type=csv_list(tuple(PROBLEMS)), default=list(DEFAULT_PROBLEMS))
+    add_lap_args(p)
     p.add_argument("--resample", type=int, metavar="N", help="resample each racing line to N points (spline)")
     p.add_argument("--racetracks", type=Path, help="add TUMFTM-format circuits (closed laps)")
-    p.add_argument("--tol-clarabel", type=number(0.0, 1.0), default=1e-6, help="relative tolerance on v0 and lap time")
-    p.add_argument("--tol-ipopt", type=number(0.0, 1.0), default=1e-5, help="relative tolerance on v0 and lap time")
+    p.add_argument("--tol-clarabel", type=number(0.0, 1.0), default=Tolerances.clarabel,
+                   help="relative tolerance on v0 and lap time")
+    p.add_argument("--tol-ipopt", type=number(0.0, 1.0), default=Tolerances.ipopt,
+                   help="relative tolerance on v0 and lap time")
     p.add_argument("--out", type=Path, help="report folder; default results/compare-<UTC timestamp>")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout instead of the tables")
     add_sweep_args(p)
@@ -114,52 +97,43 @@ def select_cases(args: argparse.Namespace) -> tuple[list[CarConfig], list[Track]
 def settings_of(args: argparse.Namespace) -> dict[str, Any]:
     """What the run computes (run.json; summary.json repeats it): enough to resume it."""
     return {"argv": args.argv, "methods": args.methods, "problems": args.problems, "resample": args.resample,
-            "tolerances": {"clarabel": args.tol_clarabel, "ipopt": args.tol_ipopt},
-            "lap_model": {"drag_coeff_kg_per_m": args.drag_coeff, "power_kw": args.power_kw, "combined_grip": True,
-                          "accel_limited": True}}
+            "tolerances": asdict(tolerances_of(args)), "lap_model": lap_model_of(args).record()}
+
+
+def tolerances_of(args: argparse.Namespace) -> Tolerances:
+    return Tolerances(clarabel=args.tol_clarabel, ipopt=args.tol_ipopt)
 
 
 def plan(args: argparse.Namespace, configs: list[CarConfig], tracks: list[Track]) -> list[Case]:
     """One task per case, tracks outermost; the first configuration on each track keeps its
     speed profiles for the figures."""
-    tols = {"clarabel": args.tol_clarabel, "ipopt": args.tol_ipopt}
-    lap = {"drag": args.drag_coeff, "power_w": args.power_kw * 1e3}
-    return [Case(case_key(c, t), (c, t, args.methods, args.problems, tols, lap, k == 0),
-                 {"car": c.car, "tires": c.tires, "spoiler": c.spoiler, "track": t.name, "closed": t.closed,
-                  "n_points": len(t.racing_line_m)})
-            for t in tracks for k, c in enumerate(configs)]
-
-
-def _fail(message: str) -> int:
-    sys.stderr.write(f"compare.py: error: {message}\n")
-    return 2
+    tols, lap = tolerances_of(args), lap_model_of(args)
+    specs = [CaseSpec(c, t, tuple(args.methods), tuple(args.problems), tols, lap, keep_speeds=k == 0)
+             for t in tracks for k, c in enumerate(configs)]
+    return [Case(spec.key, (spec,), spec.fields) for spec in specs]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
+    return run_guarded("compare.py", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     out = args.out or Path("results") / f"compare-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}"
     settings = settings_of(args)
-    try:
-        configs, tracks = select_cases(args)
-        open_run(out, settings, args.resume is not None)
-    except ApexError as exc:
-        return _fail(str(exc))
+    configs, tracks = select_cases(args)
+    open_run(out, settings, args.resume is not None)
     cases = plan(args, configs, tracks)
     solvers = sum(m != "dp" for m in args.methods) * len(args.problems)
     args.jobs = resolve_jobs(args.jobs, sum(c.fields["n_points"] for c in cases) * solvers, args.scheduler)
-    try:
-        outcome = run_sweep(run_case, cases, out, jobs=args.jobs, scheduler=args.scheduler,
-                            resume=args.resume is not None, progress=not args.quiet,
-                            case_timeout_s=args.case_timeout)
-    except ApexError as exc:
-        return _fail(str(exc))
+    outcome = run_sweep(run_case, cases, out, jobs=args.jobs, scheduler=args.scheduler,
+                        resume=args.resume is not None, progress=not args.quiet, case_timeout_s=args.case_timeout)
     if outcome.torn_line is not None:
         then = "--resume runs its case again" if outcome.interrupted else "its case was run again"
         sys.stderr.write(f"compare.py: {out / CASES_FILE}:{outcome.torn_line}: torn last line (an interrupted "
                          f"write); {then}\n")
-    figures = make_figures(out, outcome.records, configs, tracks, args.problems,
-                           {"drag": args.drag_coeff, "power_w": args.power_kw * 1e3})
+    figures = make_figures(out, outcome.records, configs, tracks, args.problems, lap_model_of(args))
     sweep = {"planned": len(cases), "resumed": outcome.resumed, "retried": outcome.retried,
              "interrupted": outcome.interrupted, "torn_line": outcome.torn_line, "jobs": args.jobs,
              "scheduler": args.scheduler}

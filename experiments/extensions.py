@@ -13,27 +13,28 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-
-from apexdp_opt import ApexError, SpeedOptions, build_problem, load_assets, solve
+from apexdp_opt import SpeedOptions, build_problem, load_assets, solve
 from apexdp_opt.assets import load_tumftm
-from apexdp_opt.model import CarConfig, Track, resampled
+from apexdp_opt.cliargs import Parser, add_car_args, add_sweep_args, config_of, parse_sweep_args, run_guarded, sweep_status
+from apexdp_opt.model import CarConfig, LapModel, Track, resampled
 from apexdp_opt.report import relative_gap
 from apexdp_opt.reportfiles import fmt
-from apexdp_opt.sweep import Case, STUDY_WORK, add_sweep_args, open_run, parse_sweep_args, resolve_jobs, run_sweep
+from apexdp_opt.runstore import open_run
+from apexdp_opt.sweep import STUDY_WORK, Case, resolve_jobs, run_sweep
 
-# ½ rho c_x A for a road car (rho 1.2 kg/m³, c_x 0.33, A 2.0 m²) and two power levels
-MODELS: dict[str, dict[str, Any]] = {"plain": {}, "drag": {"drag_coeff_kg_per_m": 0.4},
-          "drag+300kW": {"drag_coeff_kg_per_m": 0.4, "power_w": 300e3},
-          "drag+60kW": {"drag_coeff_kg_per_m": 0.4, "power_w": 60e3},
-          "ellipse": {"combined_grip": True},
-          "ellipse+drag+300kW": {"combined_grip": True, "drag_coeff_kg_per_m": 0.4, "power_w": 300e3}}
+# The lap model's drag and power (LapModel's defaults: a road car's ½ rho c_x A, 300 kW), one at a
+# time and together, a weaker engine, and the friction ellipse
+_DRAG = {"drag_coeff_kg_per_m": LapModel().drag_coeff_kg_per_m}
+_POWER = {"power_w": LapModel().power_w}
+MODELS: dict[str, dict[str, Any]] = {"plain": {}, "drag": _DRAG, "drag+300kW": _DRAG | _POWER,
+                                     "drag+60kW": _DRAG | {"power_w": 60e3}, "ellipse": {"combined_grip": True},
+                                     "ellipse+drag+300kW": {"combined_grip": True} | _DRAG | _POWER}
 
 
 def extension_case(config: CarConfig, track: Track, closed: bool | None) -> dict[str, Any]:
@@ -56,27 +57,25 @@ def extension_case(config: CarConfig, track: Track, closed: bool | None) -> dict
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = Parser(description=__doc__.split("\n\n")[0])
     p.add_argument("--racetracks", type=Path)
     p.add_argument("--track", action="append", default=[])
-    p.add_argument("--car", default="Porsche 911 GT3")
+    add_car_args(p)
     p.add_argument("--resample", type=int, metavar="N", help="resample every line to N points (spline)")
     p.add_argument("--out", type=Path, default=Path("results/extensions"))
     add_sweep_args(p)
     args = parse_sweep_args(p, argv)
-    try:
-        assets = load_assets()
-        family = assets.car(args.car)
-        config = family.configure("Slick", family.spoiler_options[-1])
-        tracks = [(t, closed) for t in assets.tracks for closed in (None, True)]
-        if args.racetracks:
-            tracks = [(load_tumftm(args.racetracks, name), None) for name in args.track or ["Monza"]]
-        if args.resample:
-            tracks = [(resampled(t, args.resample, t.closed or bool(c)), c) for t, c in tracks]
-        open_run(args.out, {"argv": args.argv}, args.resume is not None)
-    except ApexError as exc:
-        sys.stderr.write(f"extensions.py: error: {exc}\n")
-        return 2
+    return run_guarded("extensions.py", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
+    config = config_of(args)
+    tracks = [(t, closed) for t in load_assets().tracks for closed in (None, True)]
+    if args.racetracks:
+        tracks = [(load_tumftm(args.racetracks, name), None) for name in args.track or ["Monza"]]
+    if args.resample:
+        tracks = [(resampled(t, args.resample, t.closed or bool(c)), c) for t, c in tracks]
+    open_run(args.out, {"argv": args.argv}, args.resume is not None)
     cases = [Case(f"{t.name} {'closed' if c or t.closed else 'open'} @{len(t.racing_line_m)}", (config, t, c),
                   {"track": t.name}) for t, c in tracks]
     jobs = resolve_jobs(args.jobs, STUDY_WORK if len(cases) > 1 else 0, args.scheduler)
@@ -100,9 +99,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"  {row['cold_status']}/{row['warm_status']}")
     (args.out / "extensions.json").write_text(json.dumps({"config": config.label, "rows": rows}, indent=2,
                                                          allow_nan=False))
-    if outcome.interrupted:
-        return 130
-    return 1 if outcome.failed else 0
+    return sweep_status(outcome.interrupted, bool(outcome.failed))
 
 
 if __name__ == "__main__":

@@ -15,21 +15,22 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-
-from apexdp_opt import ApexError, build_problem, load_assets, solve
+from apexdp_opt import build_problem, solve
 from apexdp_opt.assets import load_tumftm, tumftm_names
-from apexdp_opt.cli import number
+from apexdp_opt.cliargs import (Parser, add_car_args, add_lap_args, add_sweep_args, config_of, lap_model_of,
+                                parse_sweep_args, positive_ints, run_guarded, sweep_status)
+from apexdp_opt.crossval import Tolerances
 from apexdp_opt.model import CarConfig, SpeedOptions, resampled
 from apexdp_opt.report import gap_record
 from apexdp_opt.reportfiles import fmt, print_table
-from apexdp_opt.sweep import Case, STUDY_WORK, add_sweep_args, open_run, parse_sweep_args, resolve_jobs, run_sweep
+from apexdp_opt.runstore import open_run
+from apexdp_opt.sweep import STUDY_WORK, Case, resolve_jobs, run_sweep
 
 
 def gap_case(config: CarConfig, options: SpeedOptions, racetracks: Path, name: str, factor: int) -> dict[str, Any]:
@@ -44,32 +45,32 @@ def gap_case(config: CarConfig, options: SpeedOptions, racetracks: Path, name: s
            "dp_s": dp.lap_time_s, "message": opt.message, "attempts": len(opt.extras.get("attempts", [])) or 1,
            "solve_time_s": opt.solve_time_s, **(opt.extras["proof"].record() if "proof" in opt.extras else {})}
     if opt.success and opt.certified and dp.success:
-        row.update(gap_record(problem, dp, opt, 1e-6))
+        row.update(gap_record(problem, dp, opt, Tolerances().clarabel))
     return row
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = Parser(description=__doc__.split("\n\n")[0])
     p.add_argument("--racetracks", type=Path, help="TUMFTM racetrack-database folder (required; --resume takes it from run.json)")
     p.add_argument("--track", action="append", default=[])
-    p.add_argument("--factors", default="1,2,4,8", help="resampling factors of the native point count")
-    p.add_argument("--drag-coeff", type=number(0.0), default=0.4)
-    p.add_argument("--power-kw", type=number(0.0, low_open=True), default=300.0)
+    p.add_argument("--factors", type=positive_ints, default=[1, 2, 4, 8],
+                   help="resampling factors of the native point count (default 1,2,4,8)")
+    add_car_args(p)
+    add_lap_args(p)
     p.add_argument("--out", type=Path, default=Path("results/gap"))
     add_sweep_args(p)
     args = parse_sweep_args(p, argv)
     if args.racetracks is None:
         p.error("the following arguments are required: --racetracks")
-    family = load_assets().car("Porsche 911 GT3")
-    config = family.configure("Slick", family.spoiler_options[-1])
-    options = config.lap_options(drag_coeff_kg_per_m=args.drag_coeff, power_w=args.power_kw * 1e3, combined_grip=True)
-    try:
-        names = args.track or tumftm_names(args.racetracks)
-        factors = [int(f) for f in args.factors.split(",")]
-        open_run(args.out, {"argv": args.argv}, args.resume is not None)
-    except (ApexError, ValueError) as exc:
-        sys.stderr.write(f"gap.py: error: {exc}\n")
-        return 2
+    return run_guarded("gap.py", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
+    config = config_of(args)
+    options = lap_model_of(args).options(config)
+    names = args.track or tumftm_names(args.racetracks)
+    factors = args.factors
+    open_run(args.out, {"argv": args.argv}, args.resume is not None)
     cases = [Case(f"{name} x{factor}", (config, options, args.racetracks, name, factor), {"circuit": name})
              for name in names for factor in factors]
     jobs = resolve_jobs(args.jobs, STUDY_WORK if len(cases) > 1 else 0, args.scheduler)
@@ -124,9 +125,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=6, ncol=2, loc="lower right")
         fig.savefig(args.out / "gap_vs_spacing.png", dpi=110)
-    if outcome.interrupted:
-        return 130
-    return 1 if outcome.failed else 0
+    return sweep_status(outcome.interrupted, bool(outcome.failed))
 
 
 if __name__ == "__main__":

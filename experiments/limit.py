@@ -20,21 +20,22 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from apexdp_opt import ApexError, build_problem, load_assets, solve
+from apexdp_opt import ApexError, build_problem, solve
 from apexdp_opt.assets import load_bare_line, load_tumftm, tumftm_names
-from apexdp_opt.cli import number
+from apexdp_opt.cliargs import (HOW_FLAGS, Parser, add_car_args, add_lap_args, add_sweep_args, config_of, lap_model_of,
+                                number, parse_sweep_args, run_guarded, sweep_status)
 from apexdp_opt.geometry import segment_lengths_m
 from apexdp_opt.model import CarConfig, SpeedOptions, Track, resampled
 from apexdp_opt.references import richardson
 from apexdp_opt.reportfiles import fmt, print_table
-from apexdp_opt.sweep import Case, HOW_FLAGS, STUDY_WORK, add_sweep_args, open_run, parse_sweep_args, resolve_jobs, run_sweep
+from apexdp_opt.runstore import open_run
+from apexdp_opt.sweep import STUDY_WORK, Case, resolve_jobs, run_sweep
 
 
 def observed_order(times: Sequence[float], ratio: float) -> float | None:
@@ -80,36 +81,32 @@ def _spacings(text: str) -> list[float]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = Parser(description=__doc__.split("\n\n")[0])
     p.add_argument("--racetracks", type=Path, help="TUMFTM racetrack-database folder")
     p.add_argument("--track", action="append", default=[], help="circuit name (repeatable; default all)")
     p.add_argument("--racing-line", type=Path, help="a bare points file instead of the circuits")
     p.add_argument("--closed", action="store_true", help="with --racing-line: a closed lap")
     p.add_argument("--surface-grip", type=number(0.0, low_open=True), default=1.0)
-    p.add_argument("--car", default="Porsche 911 GT3")
-    p.add_argument("--tires", default="Slick")
-    p.add_argument("--spoiler", default="RS")
+    add_car_args(p)
     p.add_argument("--spacings", type=_spacings, default=[2.0, 1.0, 0.5], help="metres, decreasing (default 2,1,0.5)")
-    p.add_argument("--drag-coeff", type=number(0.0), default=0.4)
-    p.add_argument("--power-kw", type=number(0.0), default=300.0, help="power limit [kW]; 0: none")
+    add_lap_args(p, power_zero_is_none=True)
     p.add_argument("--json", action="store_true", help="print limit.json's cases on stdout")
     p.add_argument("--out", type=Path, default=Path("results/limit"))
     add_sweep_args(p)
     args = parse_sweep_args(p, argv, (*HOW_FLAGS, "--json"))
-    try:
-        if (args.racetracks is None) == (args.racing_line is None):
-            raise ApexError("give --racetracks DIR or --racing-line FILE")
-        config = load_assets().car(args.car).configure(args.tires, args.spoiler)
-        options = config.lap_options(drag_coeff_kg_per_m=args.drag_coeff, combined_grip=True,
-                                     power_w=args.power_kw * 1e3 if args.power_kw > 0 else None)
-        if args.racing_line is not None:
-            tracks = [load_bare_line(args.racing_line, args.surface_grip, closed=args.closed)]
-        else:
-            tracks = [load_tumftm(args.racetracks, n, args.surface_grip) for n in (args.track or tumftm_names(args.racetracks))]
-        open_run(args.out, {"argv": args.argv}, args.resume is not None)
-    except (ApexError, ValueError) as exc:
-        sys.stderr.write(f"limit.py: error: {exc}\n")
-        return 2
+    return run_guarded("limit.py", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
+    if (args.racetracks is None) == (args.racing_line is None):
+        raise ApexError("give --racetracks DIR or --racing-line FILE")
+    config = config_of(args)
+    options = lap_model_of(args).options(config)
+    if args.racing_line is not None:
+        tracks = [load_bare_line(args.racing_line, args.surface_grip, closed=args.closed)]
+    else:
+        tracks = [load_tumftm(args.racetracks, n, args.surface_grip) for n in (args.track or tumftm_names(args.racetracks))]
+    open_run(args.out, {"argv": args.argv}, args.resume is not None)
     cases = [Case(t.name, (config, options, t, args.spacings), {"circuit": t.name}) for t in tracks]
     jobs = resolve_jobs(args.jobs, STUDY_WORK if len(cases) > 1 else 0, args.scheduler)
     outcome = run_sweep(limit_case, cases, args.out, jobs=jobs,
@@ -132,9 +129,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print_table(records, f"{'circuit':<14} {'lap times s (certified), coarse to fine':<40} {'order':>6} "
                              f"{'continuous s':>13} {'+-':>8} {'DP gap at finest (proven)':>26}", line)
     _figure(args.out, [r for r in records if r["error"] is None and r["continuous_estimate_s"] is not None])
-    if outcome.interrupted:
-        return 130
-    return 1 if outcome.failed else 0
+    return sweep_status(outcome.interrupted, bool(outcome.failed))
 
 
 def _figure(out: Path, records: list[dict[str, Any]]) -> None:

@@ -25,7 +25,7 @@ from apexdp_opt import Track, build_problem, load_assets
 from apexdp_opt.formulations.clarabel_direct import clarabel_cones
 from apexdp_opt.formulations.common import CLARABEL_SETTINGS
 from apexdp_opt.formulations.conic import ConicProblem, build
-from apexdp_opt.model import G_MPS2, SpeedProblem
+from apexdp_opt.model import G_MPS2, LapModel, SpeedProblem
 from apexdp_opt.references import lateral_limit_sq, orders, stadium_lap_s, stadium_points
 
 
@@ -85,7 +85,8 @@ def main() -> int:
                       [np.cos(np.linspace(0, 2 * np.pi, round(2 * math.pi * r / h), endpoint=False)),
                        np.sin(np.linspace(0, 2 * np.pi, round(2 * math.pi * r / h), endpoint=False))]), closed=True),
                       car.lap_options(combined_grip=True))))
-    power, drag, length, v0 = 300e3, 0.4, 1500.0, 5.0
+    lap = LapModel()  # its drag and power on a straight
+    power, drag, length, v0 = lap.power_w, lap.drag_coeff_kg_per_m, 1500.0, 5.0
 
     def rhs(_s: float, y: np.ndarray) -> list[float]:
         v = y[0]

@@ -16,8 +16,9 @@ sys.path.insert(0, str(REPO / "experiments"))
 import compare
 
 from apexdp_opt import ApexError
-from apexdp_opt.sweep import (CASES_FILE, CLUSTER_FILE, THREAD_VARIABLES, Case, core_share, read_cases,
-                               run_sweep, worker_env)
+from apexdp_opt.cluster import THREAD_VARIABLES, core_share, worker_env
+from apexdp_opt.runstore import CASES_FILE, CLUSTER_FILE, read_cases
+from apexdp_opt.sweep import Case, run_sweep
 
 SMALL = ["--car", "Porsche", "--methods", "dp,clarabel-direct", "--problems", "max,time-accel", "--quiet"]
 TIMING = {"build_time_s", "solve_time_s", "iterations", "primal_residual", "dual_residual"}
