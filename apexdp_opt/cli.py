@@ -1,115 +1,31 @@
 """The `apexdp` command line. Errors in input print one line and exit 2; a solver that does
-not solve prints its status and exits 1."""
+not solve prints its status and exits 1.
+
+Over 350 lines because it is the one place each of the 12 commands is handled and printed, each
+handler a screen or less; what the flags select is apexdp_opt.cliselect, the plumbing cliargs."""
 from __future__ import annotations
 
 import argparse
 import json
 import math
-import sys
 import time
 from importlib import metadata
 from pathlib import Path
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from .cliargs import Parser, number, positive_int, run_guarded
-from .assets import (AssetSet, load_assets, load_bare_line, load_seed_with_gui, load_tumftm, match_tumftm,
-                     tumftm_names, write_project)
-from .errors import ApexError, SolverError
+from .cliselect import (physics_args, problem_args, select_case, select_problem, select_problem_and_track, select_track,
+                        selection_args)
+from .assets import load_assets, load_seed_with_gui, load_tumftm, tumftm_names, write_project
+from .errors import SolverError
 from .geometry import band_check, segment_lengths_m
-from .methods import METHODS, solve
+from .methods import solve
 from .model import KMH_PER_MPS as KMH
-from .model import MAIN, Kind, SpeedProblem, SpeedProfile, Track, build_problem, build_problems, json_safe, resampled
+from .model import Kind, SpeedProblem, SpeedProfile, build_problems, json_safe
 from .dp import solve_dp_batch
 from .report import check_out_dir, check_out_file, relative_gap
 from .simulate import simulate
-
-
-def _selection_args(p: argparse.ArgumentParser, car: bool = True) -> None:
-    p.add_argument("--assets", type=Path, help="asset folder (project or seed format); default: built-in")
-    p.add_argument("--track", help="track name (case-insensitive, unambiguous prefix)")
-    p.add_argument("--racing-line", type=Path, help="bare points file (x y per line) instead of a named track")
-    p.add_argument("--surface-grip", type=number(0.0, low_open=True),
-                   help="surface grip for --racing-line/--racetracks (default 1.0; named tracks carry their own)")
-    p.add_argument("--racetracks", type=Path, help="TUMFTM racetrack-database folder (closed laps)")
-    if car:
-        p.add_argument("--car", help="car name (case-insensitive, unambiguous prefix)")
-        p.add_argument("--tires", default=MAIN)
-        p.add_argument("--spoiler", default=MAIN)
-    p.add_argument("--json", action="store_true", help="machine-readable output")
-
-
-def _problem_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--method", choices=METHODS, default="dp")
-    p.add_argument("--warm-start", action="store_true", help="ipopt: start from the DP profile")
-    p.add_argument("--vs", choices=[m for m in METHODS if m != "dp"],
-                   help="with --method dp: also solve with this method and report the DP's gap to it")
-    _physics_args(p)
-
-
-def _physics_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--resample", type=positive_int, metavar="N",
-                   help="resample the racing line to N points (smooth spline; periodic on a closed lap)")
-    p.add_argument("--accel-limited", action="store_true", help="add the acceleration limit (forward pass)")
-    p.add_argument("--closed", action="store_true", help="treat the line as a closed lap")
-    p.add_argument("--initial-speed-kmh", type=number(0.0), help="start exactly at this speed")
-    p.add_argument("--drag-coeff", type=number(0.0), help="drag k = ½ rho c_x A [kg/m] (default: the car's own, else 0)")
-    p.add_argument("--power-kw", type=number(0.0, low_open=True),
-                   help="power limit [kW], needs --accel-limited (default: the car's own, else none)")
-    p.add_argument("--combined-grip", action="store_true", help="friction ellipse, MODEL.md §7")
-
-
-def _need(value: str | None, flag: str) -> str:
-    if value is None:
-        raise ApexError(f"{flag} is required")
-    return value
-
-
-def select_track(args: argparse.Namespace, assets: AssetSet) -> Track:
-    grip = 1.0 if args.surface_grip is None else args.surface_grip
-    if args.racing_line is not None:
-        return load_bare_line(args.racing_line, grip, closed=bool(getattr(args, "closed", False)))
-    if args.surface_grip is not None:
-        raise ApexError("--surface-grip applies to --racing-line and --racetracks only; a named track has its own")
-    if args.racetracks is not None:
-        track = load_tumftm(args.racetracks, match_tumftm(args.racetracks, _need(args.track, "--track")), grip)
-        band = band_check(track)
-        if band.get("points_outside", 0) > len(track.racing_line_m) // 2:  # another circuit's file, most likely
-            sys.stderr.write(f"apexdp: warning: {track.name}: {band['points_outside']} of {len(track.racing_line_m)} "
-                             f"racing-line points lie outside the track's band (up to {band['max_excess_m']:.1f} m): "
-                             "is it this circuit's raceline? (apexdp check-track)\n")
-        return track
-    return assets.track(_need(args.track, "--track"))
-
-
-def select_problem(args: argparse.Namespace) -> tuple[AssetSet, SpeedProblem]:
-    assets, _, problem = select_case(args)
-    return assets, problem
-
-
-def select_case(args: argparse.Namespace) -> tuple[AssetSet, Track, SpeedProblem]:
-    """The assets, the track (resampled when --resample N is given) and the problem the flags name."""
-    assets = load_assets(args.assets)
-    car = assets.car(_need(args.car, "--car")).configure(args.tires, args.spoiler)
-    track = select_track(args, assets)
-    if getattr(args, "resample", None) is not None:
-        track = resampled(track, args.resample, closed=True if getattr(args, "closed", False) else None)
-    v0 = getattr(args, "initial_speed_kmh", None)
-    accel = getattr(args, "accel_limited", False)
-    if getattr(args, "power_kw", None) is not None and not accel:
-        raise ApexError("--power-kw needs --accel-limited (the power row limits driving: MODEL.md §7)")
-    if getattr(args, "warm_start", False) and getattr(args, "method", None) != "ipopt":
-        raise ApexError(f"--warm-start applies to --method ipopt only, not {args.method}")
-    if getattr(args, "vs", None) is not None and getattr(args, "method", None) != "dp":
-        raise ApexError(f"--vs compares the dp with another method; it needs --method dp, not {args.method}")
-    power = getattr(args, "power_kw", None)
-    options = car.lap_options(
-        accel_limited=accel, drag_coeff_kg_per_m=getattr(args, "drag_coeff", None),
-        power_w=None if power is None else power * 1e3,
-        closed=True if getattr(args, "closed", False) else None,
-        start="free" if v0 is None else "exactly", initial_speed_mps=None if v0 is None else v0 / KMH,
-        combined_grip=getattr(args, "combined_grip", False))
-    return assets, track, build_problem(car, track, options)
 
 
 def _ident(problem: SpeedProblem) -> dict:
@@ -330,18 +246,13 @@ def cmd_check_track(args: argparse.Namespace) -> int:
     return 0
 
 
-def _selection_with_track(args: argparse.Namespace) -> tuple[SpeedProblem, Track]:
-    assets, problem = select_problem(args)
-    return problem, select_track(args, assets)
-
-
 def cmd_plot(args: argparse.Namespace) -> int:
     import matplotlib
     matplotlib.use("Agg")
     from .plots import save, static_figure
 
     check_out_file(args.out, "--out")
-    problem, track = _selection_with_track(args)
+    problem, track = select_problem_and_track(args)
     sim = None if args.speed_kmh is None else simulate(problem, args.speed_kmh / KMH)
     fig = static_figure(problem, track, args.kind, sim)
     print(f"wrote {save(fig, args.out)}")
@@ -354,7 +265,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
     from .animation import save_animation
 
     check_out_file(args.out, "--out")
-    problem, track = _selection_with_track(args)
+    problem, track = select_problem_and_track(args)
     sim = simulate(problem, args.speed_kmh / KMH)
     frames = save_animation(problem, track, sim, args.out, args.fps, args.speedup)
     print(f"wrote {args.out}: {frames} frames at {args.fps} fps, speed-up {args.speedup:g}; {sim.message}")
@@ -421,73 +332,63 @@ def cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
+def _no_car(p: argparse.ArgumentParser) -> None:
+    selection_args(p, car=False)
+
+
 def build_parser() -> argparse.ArgumentParser:
+    """The `apexdp` parser: one subcommand per cmd_* function."""
     parser = Parser(prog="apexdp", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
-    p = sub.add_parser("cars", help="list car families and options")
+
+    def command(name: str, func: Callable[[argparse.Namespace], int], help: str,
+                *groups: Callable[[argparse.ArgumentParser], None]) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help)
+        for add in groups:
+            add(p)
+        p.set_defaults(func=func)
+        return p
+
+    p = command("cars", cmd_cars, "list car families and options")
     p.add_argument("--assets", type=Path)
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=cmd_cars)
-    p = sub.add_parser("tracks", help="list tracks")
-    _selection_args(p, car=False)
-    p.set_defaults(func=cmd_tracks)
-    p = sub.add_parser("safe-speed", help="maximum safe initial speed dp[0]")
-    _selection_args(p)
-    _problem_args(p)
+    command("tracks", cmd_tracks, "list tracks", _no_car)
+    p = command("safe-speed", cmd_safe_speed, "maximum safe initial speed dp[0]", selection_args, problem_args)
     p.add_argument("--explain", action="store_true", help="clarabel: binding constraints from the duals")
-    p.set_defaults(func=cmd_safe_speed)
-    p = sub.add_parser("profile", help="minimum-time speed profile")
-    _selection_args(p)
-    _problem_args(p)
-    p.set_defaults(func=cmd_profile)
-    p = sub.add_parser("certify", help="prove an interval around the optimum (MODEL.md §8) and write a certificate")
-    _selection_args(p)
-    _physics_args(p)
+    command("profile", cmd_profile, "minimum-time speed profile", selection_args, problem_args)
+    p = command("certify", cmd_certify, "prove an interval around the optimum (MODEL.md §8) and write a certificate",
+                selection_args, physics_args)
     p.add_argument("--kind", choices=("time", "max"), default="time", help="P_time (lap time) or P_max (initial speed)")
     p.add_argument("--method", choices=("clarabel-direct", "clarabel"), default="clarabel-direct",
                    help="the solve whose dual vector gives the bound")
     p.add_argument("--out", type=Path, required=True, help="certificate file (JSON; gzip when it ends in .gz)")
-    p.set_defaults(func=cmd_certify)
-    p = sub.add_parser("verify", help="re-check a certificate file without any solver")
+    p = command("verify", cmd_verify, "re-check a certificate file without any solver")
     p.add_argument("file", type=Path)
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=cmd_verify)
-    p = sub.add_parser("table", help="dp[0] for every configuration x track")
-    _selection_args(p, car=False)
-    p.set_defaults(func=cmd_table)
-    p = sub.add_parser("simulate", help="forward simulation from an initial speed")
-    _selection_args(p)
+    command("table", cmd_table, "dp[0] for every configuration x track", _no_car)
+    p = command("simulate", cmd_simulate, "forward simulation from an initial speed", selection_args)
     p.add_argument("--speed-kmh", type=number(0.0), required=True)
     p.add_argument("--frames", action="store_true", help="include every frame in --json output")
-    p.set_defaults(func=cmd_simulate)
-    p = sub.add_parser("import-seed", help="convert an original ApexDP folder to the project format")
+    p = command("import-seed", cmd_import_seed, "convert an original ApexDP folder to the project format")
     p.add_argument("dir", type=Path)
     p.add_argument("--out", type=Path, required=True)
-    p.set_defaults(func=cmd_import_seed)
-    p = sub.add_parser("check-track", help="how far the racing line strays from the centerline band")
-    _selection_args(p, car=False)
-    p.set_defaults(func=cmd_check_track)
-    p = sub.add_parser("plot", help="static figures: track map, speed along distance, lateral grip")
-    _selection_args(p)
+    command("check-track", cmd_check_track, "how far the racing line strays from the centerline band", _no_car)
+    p = command("plot", cmd_plot, "static figures: track map, speed along distance, lateral grip", selection_args)
     p.add_argument("--speed-kmh", type=number(0.0), help="also simulate from this initial speed")
     p.add_argument("--kind", choices=("all", "map", "speed", "lateral"), default="all")
     p.add_argument("--out", type=Path, required=True, help="output file; format by extension (png, svg, pdf)")
-    p.set_defaults(func=cmd_plot)
-    p = sub.add_parser("animate", help="animate the forward simulation (GIF, or MP4 with ffmpeg)")
-    _selection_args(p)
+    p = command("animate", cmd_animate, "animate the forward simulation (GIF, or MP4 with ffmpeg)", selection_args)
     p.add_argument("--speed-kmh", type=number(0.0), required=True)
     p.add_argument("--out", type=Path, required=True, help="run.gif or run.mp4")
     p.add_argument("--fps", type=positive_int, default=20, help="frames per second (integer)")
     p.add_argument("--speedup", type=number(0.0, 1e4, low_open=True), default=1.0,
                    help="simulated seconds per real second")
-    p.set_defaults(func=cmd_animate)
-    p = sub.add_parser("view", help="interactive viewer window (needs a display)")
+    p = command("view", cmd_view, "interactive viewer window (needs a display)")
     p.add_argument("--assets", type=Path)
     p.add_argument("--car")
     p.add_argument("--track")
     p.add_argument("--speed-kmh", type=number(0.0))
     p.add_argument("--speedup", type=number(0.0, 1e4, low_open=True), default=1.0)
-    p.set_defaults(func=cmd_view)
     return parser
 
 
