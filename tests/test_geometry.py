@@ -122,7 +122,7 @@ def test_problems_on_one_track_share_its_geometry():
     np.testing.assert_array_equal(first.curvature_per_m, curvature_per_m(track.racing_line_m, False))
     assert build_problem(car(), track, SpeedOptions(closed=True)).curvature_per_m is not first.curvature_per_m
     # a line that can still change is never cached: editing it in place changes the next problem
-    from apexdp_opt.model import _geometry
+    from apexdp_opt.problem import _geometry
 
     loose = xy.copy()
     kappa = _geometry(loose, False)[2].copy()
