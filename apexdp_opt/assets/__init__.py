@@ -1,0 +1,34 @@
+"""Reading and writing cars and tracks.
+
+Three sources, one module each: the project's own format (`project.py`; `assets/`, documented in
+assets/README.md), the original ApexDP seed layout (`seed.py`) and TUMFTM racetrack-database CSVs
+(`tumftm.py`, closed laps). Every error names the file, the line and the field (`text.py`).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..errors import AssetError
+from .assetset import AssetSet, match_name
+from .project import load_car_toml, load_project, load_track_dir, write_project
+from .seed import load_seed, load_seed_car, load_seed_track, load_seed_with_gui
+from .text import read_points
+from .tumftm import load_bare_line, load_tumftm, match_tumftm, tumftm_names
+
+BUILTIN_ASSETS = Path(__file__).resolve().parent.parent.parent / "assets"
+
+__all__ = ["BUILTIN_ASSETS", "AssetSet", "match_name", "load_assets", "load_car_toml", "load_project",
+           "load_track_dir", "write_project", "load_seed", "load_seed_car", "load_seed_track", "load_seed_with_gui",
+           "read_points", "load_bare_line", "load_tumftm", "match_tumftm", "tumftm_names"]
+
+
+def load_assets(directory: Path | str | None = None) -> AssetSet:
+    """Cars and tracks from a project asset folder or a seed folder (detected by layout)."""
+    directory = Path(directory) if directory is not None else BUILTIN_ASSETS
+    for cars, tracks, loader in (("cars", "tracks", load_project), ("Cars", "Tracks", load_seed)):
+        if (directory / cars).is_dir():
+            if not (directory / tracks).is_dir():
+                raise AssetError(directory, f"has {cars}/ but no {tracks}/ folder")
+            return loader(directory)
+    raise AssetError(directory, "not an asset folder: expected cars/ and tracks/ (project format) "
+                                "or Cars/ and Tracks/ (seed format)")

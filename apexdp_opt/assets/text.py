@@ -1,0 +1,99 @@
+"""Numbers and points as every asset format reads them: each value checked (finite, the right
+sign), each points file checked for the defects the model rejects, every error naming the file,
+the line and the field."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import AssetError
+from ..geometry import line_defect
+
+POSITIVE = {"width_m", "mass_kg", "tire_grip", "road_width_m", "surface_grip", "power_kw"}
+
+
+def _number(text: str, path: Path, line: int, field: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise AssetError(path, f"expected a number, got {text!r}", line, field) from None
+    if not math.isfinite(value):
+        raise AssetError(path, f"value must be finite, got {text!r}", line, field)
+    return value
+
+
+def _checked(value: float, path: Path, line: int | None, field: str) -> float:
+    if field in POSITIVE and not value > 0:
+        raise AssetError(path, f"must be positive, got {value}", line, field)
+    if field not in POSITIVE and not value >= 0:
+        raise AssetError(path, f"must be >= 0, got {value}", line, field)
+    return value
+
+
+def _check_points(xy: np.ndarray, lines: list[int], path: Path, closed: bool) -> np.ndarray:
+    """The geometry module's rule (MODEL.md §2), with the point mapped back to its line."""
+    defect = line_defect(xy, closed)
+    if defect is not None:
+        k, reason = defect
+        raise AssetError(path, reason, lines[k] if 0 <= k < len(lines) else (lines[-1] if lines else None), "x y")
+    return xy
+
+
+def _fields(line: str) -> list[str]:
+    """A row's fields: comma-separated when the row has a comma, else whitespace-separated."""
+    return [p.strip() for p in line.split(",")] if "," in line else line.split()
+
+
+def read_points(path: Path, columns: tuple[str, ...] = ("x_m", "y_m"), closed: bool = False,
+                header: bool | None = None, positive: tuple[str, ...] = ()) -> np.ndarray:
+    """Rows of numbers from a CSV (comma) or whitespace file, exactly len(columns) per row.
+
+    Lines starting with '#' are comments and a UTF-8 BOM is stripped. The first row is a header
+    when none of its fields is a number (`header=None`), always (`True`) or never (`False`).
+    Every other field must be a finite number; points are checked by `geometry.line_defect` on
+    the first two columns; `positive` columns must be > 0. Returns an array (rows, len(columns)).
+    """
+    text = _read_text(path)
+    rows: list[int] = []
+    numbers: list[list[float]] = []
+    for lineno, raw in enumerate(text.splitlines(), start=1):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = _fields(line)
+        if not rows and header is not False and (header or not any(map(_is_float, parts))):
+            header = False
+            continue
+        header = False
+        if len(parts) != len(columns):
+            hint = " (decimal commas are not accepted: use '.')" if "," in line and len(parts) > len(columns) else ""
+            raise AssetError(path, f"expected {len(columns)} values ({', '.join(columns)}), found {len(parts)}{hint}",
+                             lineno, columns[min(len(parts), len(columns) - 1)])
+        row = [_number(p, path, lineno, c) for p, c in zip(parts, columns, strict=True)]
+        for value, c in zip(row, columns, strict=True):
+            if c in positive and not value > 0:
+                raise AssetError(path, f"must be positive, got {value}", lineno, c)
+        numbers.append(row)
+        rows.append(lineno)
+    arr = np.array(numbers, dtype=float).reshape(-1, len(columns))
+    _check_points(arr[:, :2], rows, path, closed)
+    return arr
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return Path(path).read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise AssetError(path, "file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise AssetError(path, f"cannot read: {exc}") from None
