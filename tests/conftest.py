@@ -79,3 +79,28 @@ def problems(draw, closed: bool = False, accel: bool | None = None):
     track = Track("random", xy, surface_grip=draw(st.sampled_from([0.6, 1.0])), closed=closed)
     accel = draw(st.booleans()) if accel is None else accel
     return build_problem(c, track, SpeedOptions(accel_limited=accel))
+
+
+def circle(radius: float, n: int) -> np.ndarray:
+    """n points of a circle of `radius` [m] about the origin, shape (n, 2), not closing."""
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return radius * np.column_stack([np.cos(t), np.sin(t)])
+
+
+def run(capsys, *args):
+    """`apexdp args...` in this process: (exit status, stdout, stderr); argparse's exits included."""
+    from apexdp_opt.cli import main
+
+    try:
+        code = main(list(args))
+    except SystemExit as exc:
+        code = exc.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def strict(text: str):
+    """Parse JSON, failing the test on NaN or Infinity (which a strict parser refuses)."""
+    import json
+
+    return json.loads(text, parse_constant=lambda c: pytest.fail(f"non-strict JSON constant {c}"))

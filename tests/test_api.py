@@ -58,3 +58,10 @@ def test_public_names_exist_and_have_docstrings():
 def test_unknown_attribute_is_an_attribute_error():
     with pytest.raises(AttributeError, match="no attribute 'nothing_here'"):
         apexdp_opt.nothing_here  # noqa: B018
+
+
+def test_formulations_ship_inside_the_package_and_depend_one_way():
+    import apexdp_opt.formulations as f
+    assert f.__name__ == "apexdp_opt.formulations"
+    for path in (REPO / "formulations").glob("*.py"):
+        assert "methods" not in path.read_text(), path  # the core never sees who calls it

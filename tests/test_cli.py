@@ -5,13 +5,10 @@ import sys
 
 import pytest
 
+import numpy as np
+
 from apexdp_opt.cli import main
-
-
-def run(capsys, *args):
-    code = main(list(args))
-    out = capsys.readouterr()
-    return code, out.out, out.err
+from conftest import run, strict
 
 
 def test_table_json_has_48_rows_with_the_documented_keys(capsys):
@@ -116,3 +113,10 @@ def test_explain_names_the_binding_rows_and_their_match_with_the_dp(capsys):
     assert f"binding lateral/cap rows: [{rec['limiting_index']}]" in out
     assert f"binding braking rows: 0-{rec['limiting_index'] - 1}" in out
     assert "matches DP limiting corner and braking chain: True" in out
+
+
+def test_tracks_length_of_a_closed_lap_includes_its_closing_segment(shared, capsys):
+    code, out, _ = run(capsys, "tracks", "--racetracks", str(shared / "racetracks"), "--json")
+    monza = next(r for r in strict(out) if r["track"] == "Monza")
+    xy = np.loadtxt(shared / "racetracks" / "racelines" / "Monza.csv", delimiter=",", comments="#")
+    assert monza["length_m"] == pytest.approx(np.sum(np.hypot(*(np.roll(xy, -1, axis=0) - xy).T)), rel=1e-12)
