@@ -16,17 +16,8 @@ import math
 import numpy as np
 from numba import get_thread_id, njit, prange, types
 
-from .geometry import EPS
+from ._steps import brake_step, drive_step, ellipse_share, limit_sq_into, power_root
 
-NEWTON_ITERATIONS = 60  # the power root converges in < 10; the cap only guards a NaN input
-# Newton from above on the power row's cubic f (convex, and f' >= 2(1+delta) v (v_i + v) where
-# f > 0): the error after a step of size s is at most about (f''/2f') s² <= 1.5 s²/v, so once
-# s <= 2^-30 v what is left is below 2^-59 v and one more evaluation would only confirm it
-# (the loop used to end with that evaluation and a division that made no progress: 1.7 divisions
-# per root on Monza 10^5 at 300 kW, now 1.1). Measured side by side: the driving pass 38.8 -> 31.6
-# ns/pt sequential, 20.5 -> 17.2 with 2 threads; the profile moved by at most 3.7e-13 (rounding
-# carried along the chain), the lap time by 4e-14.
-CONVERGED_STEP = 2.0**-30
 SETTLE_REL = 1e-14  # a closed lap's forward pass is settled when its start value moves less
 
 
@@ -37,69 +28,6 @@ def _argmin(a: np.ndarray) -> int:
         if a[i] < a[k]:
             k = i
     return k
-
-
-@njit(cache=True, error_model="numpy")
-def limit_sq_into(kappa: np.ndarray, shift: float, rhs: float, cap_sq: float, out: np.ndarray) -> None:
-    """out_i = L_i² (SpeedProblem.limit_sq): rhs / (kappa_i - shift) where kappa_i > EPS and the
-    difference > EPS, else cap_sq; never above cap_sq. One pass (numpy took eight)."""
-    for i in range(kappa.shape[0]):
-        coeff = kappa[i] - shift
-        v = rhs / coeff if (kappa[i] > EPS and coeff > EPS) else cap_sq
-        out[i] = v if v < cap_sq else cap_sq
-
-
-# --- MODEL.md §7 steps (see apexdp_opt.dp.extension_steps) -----------------------------------
-@njit(cache=True)
-def _ellipse_share(b: float, kappa_g: float, df_w: float, combined: bool) -> float:
-    """SpeedProblem.ellipse_share: sqrt((1 + (w - k) b)(1 + (w + k) b)), w = df_w, k = kappa_g."""
-    if not combined:
-        return 1.0
-    return math.sqrt(max(0.0, (1 + (df_w - kappa_g) * b) * (1 + (df_w + kappa_g) * b)))
-
-
-@njit(cache=True)
-def power_root(b_from: float, v_from: float, b_high: float, one_plus: float, one_minus: float,
-               rhs: float) -> tuple[float, float]:
-    """(b_j, v_j): the largest b_j <= b_high meeting the power row from b_i = b_from (see
-    dp.power_root_sq), and sqrt(b_j) when it came out of the root, else -1. v_from: sqrt(b_from)
-    when the chain has it (sqrt(fl(v·v)) = v in binary floating point), else -1."""
-    longitudinal = b_high * one_plus - b_from * one_minus
-    # (v_i + v_j)² <= 2 (b_i + b_j): when even that bound meets the row, b_high is the answer
-    # without a square root (the common case: power binds only at high speed)
-    if longitudinal <= 0 or longitudinal * longitudinal * 2 * (b_from + b_high) <= rhs * rhs:
-        return b_high, -1.0
-    if v_from < 0:
-        v_from = math.sqrt(b_from)
-    # Start from above: one Newton step from v_i. The row's left side is convex in v_j >= 0, so
-    # its tangent at v_i lies below it and the tangent's root is >= the root; from there Newton
-    # descends monotonically (1-2 steps on a short segment; 4-6 from v_high; it stops once a step
-    # is below CONVERGED_STEP of v). The start needs only v_i, so it runs beside the driving row's
-    # ellipse; compared by its square, so that sqrt(b_high) is only taken when it does not apply.
-    v = -1.0
-    if v_from > 0:
-        longitudinal = b_from * (one_plus - one_minus)
-        slope = 4 * v_from * one_plus * v_from + longitudinal
-        v_start = v_from - (longitudinal * (2 * v_from) - rhs) / slope
-        if v_start * v_start < b_high:
-            v = v_start
-    if v < 0:
-        v = math.sqrt(b_high)
-    for _ in range(NEWTON_ITERATIONS):
-        longitudinal = v * v * one_plus - b_from * one_minus
-        excess = longitudinal * (v_from + v) - rhs
-        if excess <= 0:
-            break
-        slope = 2 * v * one_plus * (v_from + v) + longitudinal
-        step = excess / slope
-        v_next = v - step
-        if v_next >= v:
-            break
-        v = v_next
-        if step <= v * CONVERGED_STEP:
-            break
-    b = min(b_high, v * v)
-    return b, (v if b == v * v else -1.0)
 
 
 # --- one pass for every step: linear (MODEL.md §3, §5) or the §7 braking and driving steps -----
@@ -136,12 +64,10 @@ def _step(mode: int, b: float, v: float, seg: int, known: int, params: tuple) ->
         return b + 2 * accel * c[seg], -1.0
     delta = drag * c[seg] / mass
     two_d = 2 * c[seg]
-    share = _ellipse_share(b, kappa[known] / mu_g, df_w, combined)
+    share = ellipse_share(b, kappa[known] / mu_g, df_w, combined)
     if mode == BRAKE:
-        inv_one_minus = 1 / (1 - delta)
-        return b * ((1 + delta) * inv_one_minus) + (two_d * accel * inv_one_minus) * share, -1.0
-    inv_one_plus = 1 / (1 + delta)
-    b_next = max(0.0, b * ((1 - delta) * inv_one_plus) + (two_d * accel * inv_one_plus) * share)
+        return brake_step(b, delta, two_d, accel, share), -1.0
+    b_next = drive_step(b, delta, two_d, accel, share)
     if has_power:
         return power_root(b, v, b_next, 1 + delta, 1 - delta, two_power * two_d / mass)
     return b_next, -1.0
@@ -355,42 +281,26 @@ def forward_laps_into(params: tuple, bnd: np.ndarray, closed: bool, max_laps: in
 
 
 @njit(cache=True)
-def _limiting_run(u: np.ndarray, c: np.ndarray, lim: np.ndarray, start: int, stop: int, nxt: float,
-                  who: int) -> tuple[float, int]:
-    """limiting_linear over i = start down to stop + 1, carrying (B_{i+1}, its limit)."""
-    for i in range(start, stop, -1):
-        v = nxt + c[i]
-        if u[i] <= v:
-            nxt, who = u[i], i
-        else:
-            nxt = v
-        lim[i] = who
-    return nxt, who
-
-
-@njit(cache=True)
-def limiting_linear(u: np.ndarray, c: np.ndarray, closed: bool) -> np.ndarray:
-    """lim[i] = i where U_i <= B_{i+1} + c_i (the point is its own limit, nearest first), else lim[i+1]."""
-    n = u.shape[0]
-    lim = np.empty(n, dtype=np.int64)
-    last = _argmin(u) if closed else n - 1
-    lim[last] = last
-    nxt, who = _limiting_run(u, c, lim, last - 1, -1, u[last], last)
-    if closed:  # on round: point n-1 brakes into point 0, then down to last + 1
-        _limiting_run(u, c, lim, n - 1, last, nxt, who)
-    return lim
+def first_on_bound(back: np.ndarray, u: np.ndarray) -> int:
+    """j*: the first point of the braking chain from point 0 that sits on its own bound (B_j >= U_j;
+    both passes end in a min with U, so B_j = U_j there). Never behind point 0, even on a closed
+    lap, since the backward trip ends at argmin U (which is on its bound)."""
+    j = 0
+    while j < back.shape[0] - 1 and back[j] < u[j]:
+        j += 1
+    return j
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
 def batch_linear_into(kappa: np.ndarray, shift: np.ndarray, rhs: np.ndarray, cap_sq: np.ndarray,
                       start_sq: np.ndarray, beta: np.ndarray, alpha: np.ndarray, d: np.ndarray, closed: bool,
-                      scratch: np.ndarray, speed: np.ndarray, lap: np.ndarray, limiter: np.ndarray,
-                      limiter_upper: np.ndarray, first_sq: np.ndarray) -> None:
+                      scratch: np.ndarray, speed: np.ndarray, limiter: np.ndarray, limiter_upper: np.ndarray,
+                      first_sq: np.ndarray) -> None:
     """Many configurations on one geometry, one per thread, everything fused: the bounds U
     (limit_sq_into, then start_sq >= 0 folded into U_0), the backward and forward passes (alpha < 0: no forward
-    pass), speeds, lap time (summed in order), the limiting point j* (first B_i >= U_i) with U_j*
+    pass), speeds, the limiting point j* (first_on_bound) with U_j*
     and the squared start speed. `scratch`: (threads, 3, n) work space; kappa and d read-only."""
-    p_count, n, m = shift.shape[0], kappa.shape[0], d.shape[0]
+    p_count, n = shift.shape[0], kappa.shape[0]
     for p in prange(p_count):
         work = scratch[get_thread_id()]
         u, back, f = work[0], work[1], work[2]
@@ -398,9 +308,7 @@ def batch_linear_into(kappa: np.ndarray, shift: np.ndarray, rhs: np.ndarray, cap
         if start_sq[p] >= 0 and start_sq[p] < u[0]:
             u[0] = start_sq[p]
         _sequential(LINEAR, (d, kappa, 0.0, 1.0, 1.0, 0.0, 0.0, beta[p], False, False), u, closed, -1, back)
-        j = 0
-        while j < n - 1 and back[j] < u[j]:
-            j += 1
+        j = first_on_bound(back, u)
         limiter[p], limiter_upper[p] = j, u[j]
         if alpha[p] >= 0:
             _sequential(LINEAR, (d, kappa, 0.0, 1.0, 1.0, 0.0, 0.0, alpha[p], False, False), back, closed, 1, f)
@@ -409,9 +317,5 @@ def batch_linear_into(kappa: np.ndarray, shift: np.ndarray, rhs: np.ndarray, cap
         first_sq[p] = f[0]
         for i in range(n):
             speed[p, i] = math.sqrt(f[i] if f[i] > 0.0 else 0.0)
-        total = 0.0
-        for k in range(m):
-            total += 2 * d[k] / (speed[p, k] + speed[p, k + 1 if k + 1 < n else 0])
-        lap[p] = total
 
 

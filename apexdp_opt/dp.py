@@ -1,8 +1,8 @@
 """Backward dynamic programming and the forward pass (MODEL.md §3, §5, §7).
 
 Everything works in squared speeds b = v². Each pass has a plain-Python reference loop (the
-readable definition, with steps written from the SpeedProblem's §7 rows) and a compiled kernel
-(`apexdp_opt._kernels`) doing the same arithmetic in the same order; tests check they agree.
+readable definition of the pass) and a compiled kernel (`apexdp_opt._kernels`); both take their
+steps from `apexdp_opt._steps`, stated once, and tests check they agree bitwise.
 A closed lap is the passes' fixed point, pinned at its slowest point.
 """
 from __future__ import annotations
@@ -17,6 +17,7 @@ import numba
 import numpy as np
 
 from . import _kernels as kern
+from . import _steps as steps
 from .errors import SolverError
 from .model import Kind, SpeedProblem, SpeedProfile
 
@@ -97,31 +98,26 @@ def power_root_sq(problem: SpeedProblem, b_from: float, b_high: float, seg: int)
     # t_k (v_i + v_j) = 2 d_k, so the row reads longitudinal·(v_i + v_j) <= power_rhs(2 d_k)
     rhs = problem.power_rhs_m2ps2(2 * problem.segment_length_m[seg])
     delta = problem.drag_share[seg]
-    return float(kern.power_root(b_from, -1.0, b_high, 1 + delta, 1 - delta, rhs)[0])
+    return float(steps.power_root(b_from, -1.0, b_high, 1 + delta, 1 - delta, rhs)[0])
 
 
 def extension_steps(problem: SpeedProblem) -> tuple[Step, Step]:
-    """The §7 braking and driving steps as scalar functions (the reference for the kernels).
-
-    Braking on segment k (i -> j), b_j known: the braking row  longitudinal(b_i, b_j) >=
-    -2 d_k a_brake(b_j)  is linear in b_i, so the largest b_i is explicit. Driving, b_i known: the
-    driving row  longitudinal <= 2 d_k a_drive(b_i)  gives b_j explicitly, then the power row, when
-    present, lowers it to its root. The tyre's share of its limit: `ellipse_share` (MODEL.md §7).
-    Both explicit steps are written  b·keep + gain·share  with the per-segment ratios keep, gain
-    taken once (dividing by 1 ± delta as a multiplication by its reciprocal): the kernels'
-    arithmetic, exactly, and a chain of one square root, one multiply and one add per point."""
-    delta = problem.drag_share
-    inv_one_plus, inv_one_minus = 1 / (1 + delta), 1 / (1 - delta)
-    two_d, kappa = 2 * problem.segment_length_m, problem.curvature_per_m
+    """The §7 braking and driving steps of `problem` as functions step(b, k) of segment k, for the
+    reference loops: apexdp_opt._steps' brake_step and drive_step (the kernels' own steps) on the
+    segment's drag share, length and the tyre's ellipse share at the known end (MODEL.md §7), the
+    power row's root after a driving step."""
+    delta, two_d, kappa = problem.drag_share, 2 * problem.segment_length_m, problem.curvature_per_m
     i_of, j_of = problem.seg_from, problem.seg_to
-    keep_brake, gain_brake = (1 + delta) * inv_one_minus, two_d * problem.braking_decel_mps2 * inv_one_minus
-    keep_drive, gain_drive = (1 - delta) * inv_one_plus, two_d * problem.accel_mps2 * inv_one_plus
+    mu_g, w, combined = problem.lateral_rhs_mps2, problem.normal_load_slope, problem.options.combined_grip
+    beta, alpha = problem.braking_decel_mps2, problem.accel_mps2
 
     def brake(b_next: float, seg: int) -> float:
-        return b_next * keep_brake[seg] + gain_brake[seg] * float(problem.ellipse_share(b_next, kappa[j_of[seg]]))
+        share = steps.ellipse_share(b_next, kappa[j_of[seg]] / mu_g, w, combined)
+        return steps.brake_step(b_next, delta[seg], two_d[seg], beta, share)
 
     def drive(b: float, seg: int) -> float:
-        b_next = max(0.0, b * keep_drive[seg] + gain_drive[seg] * float(problem.ellipse_share(b, kappa[i_of[seg]])))
+        b_next = steps.drive_step(b, delta[seg], two_d[seg], alpha, steps.ellipse_share(b, kappa[i_of[seg]] / mu_g, w,
+                                                                                         combined))
         return power_root_sq(problem, b, b_next, seg) if problem.has_power else b_next
 
     return brake, drive
@@ -242,11 +238,11 @@ def forward_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: bool, parts:
                     lambda k: _pass(kern.LINEAR, params, bound_sq, closed, False, k, out))
 
 
-def limiting_indices(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> np.ndarray:
-    """For every point i, the point j >= i whose bound propagates back to i by full braking
-    (the nearest j attaining min_{j>=i}(U_j + S_j), S the prefix sums of 2 beta d)."""
-    return kern.limiting_linear(np.ascontiguousarray(upper_sq, dtype=float),
-                                np.ascontiguousarray(braking_rhs, dtype=float), closed)
+def limiting_point(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool) -> int:
+    """j*: the point whose bound limits point 0 by full braking (kernels.first_on_bound of the
+    backward pass), the one definition solve_dp, the batch DP, the duals' check and the figures use."""
+    upper = np.ascontiguousarray(upper_sq, dtype=float)
+    return int(kern.first_on_bound(backward_sq(upper, braking_rhs, closed), upper))
 
 
 def backward_profile_sq(problem: SpeedProblem, upper: np.ndarray | None = None, parts: int | None = None) -> np.ndarray:
@@ -313,10 +309,7 @@ def solve_dp(problem: SpeedProblem, kind: Kind = "time") -> SpeedProfile:
         return SpeedProfile.of(problem, "dp", kind, "failed", str(exc), solve_time_s=time.perf_counter() - t0,
                                solver_status="not settled")
     elapsed = time.perf_counter() - t0
-    # j*: the first point of the braking chain from point 0 that sits on its own bound (B_j = U_j
-    # exactly: both passes end in a min with U). It is never behind point 0, even on a closed
-    # lap, since the backward trip ends at argmin U.
-    limiter = int(np.argmax(backward >= upper))
+    limiter = int(kern.first_on_bound(backward, upper))
     return _dp_result(problem, kind, float(b[0]), np.sqrt(np.maximum(b, 0.0)), limiter, float(upper[limiter]),
                       elapsed)
 
@@ -330,9 +323,9 @@ def unsustainable(problem: SpeedProblem) -> bool:
 
 
 def _dp_result(problem: SpeedProblem, kind: Kind, first_sq: float, speed: np.ndarray, limiter: int,
-               limiter_upper: float, elapsed: float, lap_time_s: float | None = None) -> SpeedProfile:
+               limiter_upper: float, elapsed: float) -> SpeedProfile:
     """The SpeedProfile of a DP solve from its forward profile's b_0 and speeds and its limiting
-    point j* with U_j*; `lap_time_s` when the batch kernel summed it."""
+    point j* with U_j*."""
     extras = {"limiting_index": limiter,
               "braking_distance_m": float(np.sum(problem.segment_length_m[:limiter])),
               "limiting_speed_mps": float(np.sqrt(limiter_upper))}
@@ -344,7 +337,7 @@ def _dp_result(problem: SpeedProblem, kind: Kind, first_sq: float, speed: np.nda
                                solver_status="infeasible", solve_time_s=elapsed, extras=extras)
     message = ("forward-backward heuristic (MODEL.md §7 extensions: feasible, not proven optimal)"
                if problem.has_extensions else "exact (greatest feasible profile)")
-    return SpeedProfile.of(problem, "dp", kind, "solved", message, speed, lap_time_s=lap_time_s,
+    return SpeedProfile.of(problem, "dp", kind, "solved", message, speed,
                            solver_status="solved", objective=float(speed[0]), solve_time_s=elapsed, extras=extras)
 
 
@@ -364,7 +357,7 @@ def solve_dp_batch(problems: Sequence[SpeedProblem], kind: Kind = "time") -> lis
             raise SolverError("solve_dp_batch: linear problems must share one geometry (use build_problems)")
         column = lambda f: np.array([f(p) for p in linear], dtype=float)
         count, n = len(linear), first.n
-        speed, lap, limiter = np.empty((count, n)), np.empty(count), np.empty(count, dtype=np.int64)
+        speed, limiter = np.empty((count, n)), np.empty(count, dtype=np.int64)
         limiter_upper, first_sq = np.empty(count), np.empty(count)
         scratch = np.empty((numba.get_num_threads(), 3, n))  # one work space per thread (get_thread_id)
         kern.batch_linear_into(
@@ -372,10 +365,9 @@ def solve_dp_batch(problems: Sequence[SpeedProblem], kind: Kind = "time") -> lis
             column(lambda p: p.lateral_rhs_mps2), column(lambda p: p.speed_cap_mps ** 2),
             column(lambda p: -1.0 if p.start_bound_sq is None else p.start_bound_sq),
             column(lambda p: p.braking_decel_mps2), column(lambda p: p.accel_mps2 if p.options.accel_limited else -1.0),
-            _read_only(first.segment_length_m), first.closed, scratch, speed, lap, limiter, limiter_upper,
-            first_sq)
+            _read_only(first.segment_length_m), first.closed, scratch, speed, limiter, limiter_upper, first_sq)
         each = (time.perf_counter() - t0) / len(linear)
         for k, p in enumerate(linear):
             out[id(p)] = _dp_result(p, kind, float(first_sq[k]), speed[k], int(limiter[k]), float(limiter_upper[k]),
-                                    each, float(lap[k]))
+                                    each)
     return [out[id(p)] if id(p) in out else solve_dp(p, kind) for p in problems]

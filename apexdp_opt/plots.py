@@ -202,10 +202,10 @@ def plot_lateral(ax: Axes, problem: SpeedProblem, speed_mps: np.ndarray) -> None
 def static_figure(problem: SpeedProblem, track: Track | None, kind: str = "all",
                   simulation: SimulationResult | None = None) -> Figure:
     """`apexdp plot`: track map, speed along distance and lateral grip side by side (or one)."""
-    from .dp import greatest_profile_sq, limiting_indices, safe_target_mps
+    from .dp import greatest_profile_sq, limiting_point, safe_target_mps
 
     target = safe_target_mps(problem)
-    limiter = int(limiting_indices(problem.limit_sq(), problem.braking_rhs_m2ps2, problem.closed)[0])
+    limiter = limiting_point(problem.limit_sq(), problem.braking_rhs_m2ps2, problem.closed)
     fb = np.sqrt(greatest_profile_sq(replace(problem, options=replace(problem.options, accel_limited=True,
                                                                             power_w=None))))
     kinds = ["map", "speed", "lateral"] if kind == "all" else [kind]

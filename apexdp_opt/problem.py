@@ -159,7 +159,7 @@ class SpeedProblem:
     def normal_load_slope(self) -> float:
         """C / (m g) [s²/m²]: how much each unit of squared speed adds to N / (m g). Stated once:
         the ellipse amplifies any rounding difference near its edge, so every route (the loads,
-        ellipse_share, the compiled DP) uses this same number."""
+        the DP's ellipse share in apexdp_opt._steps) uses this same number."""
         return self.downforce_coeff_kg_per_m / (self.mass_kg * G_MPS2)
 
     def normal_load_ratio(self, b: Expr) -> Expr:
@@ -174,16 +174,6 @@ class SpeedProblem:
     def lateral_usage(self, b: Expr, curvature_per_m: Expr) -> Expr:
         """Y / (mu N): the lateral share of the friction ellipse (1 on the pure-lateral limit)."""
         return self.lateral_load_ratio(b, curvature_per_m) / self.normal_load_ratio(b)
-
-    def ellipse_share(self, b: Expr, curvature_per_m: Expr) -> Expr:
-        """|F| / (m·limit) the tyre still has at squared speed b [-] (MODEL.md §7): with combined
-        grip sqrt((N/mg)² - (Y/(mu m g))²), the ellipse below solved for |F|; else 1. Written as
-        sqrt((1 + (w - k) b)(1 + (w + k) b)), w = C/(m g), k = kappa/(mu g): the same number without
-        the cancellation of s² - r² near the ellipse's edge, and the order the compiled DP uses."""
-        if not self.options.combined_grip:
-            return 1.0 + 0 * b
-        w, k = self.normal_load_slope, curvature_per_m / self.lateral_rhs_mps2
-        return np.sqrt(np.maximum(0.0, (1 + (w - k) * b) * (1 + (w + k) * b)))
 
     def ellipse_excess(self, accel_mps2: Expr, limit_mps2: float, b: Expr, curvature_per_m: Expr) -> Expr:
         """(a/limit)² + (Y/(mu m g))² - (N/mg)² <= 0: the friction ellipse ||((g/limit) F, Y/mu)|| <= N
@@ -211,7 +201,7 @@ class SpeedProblem:
         """L_i² [m²/s²]: mu g / (kappa_i - mu C/m) at cornering points (kappa_i > EPS and
         kappa_i - mu C/m > EPS), else V_cap²; never above V_cap² (the convex box 0 <= b <= V_cap²
         bounds every point, so L is capped the same way)."""
-        from ._kernels import limit_sq_into  # compiled: one pass instead of numpy's eight
+        from ._steps import limit_sq_into  # compiled: one pass instead of numpy's eight
 
         u = np.empty(self.n)
         limit_sq_into(self.curvature_per_m, self.downforce_relief_per_m, self.lateral_rhs_mps2,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..dp import limiting_indices
+from ..dp import limiting_point
 from ..model import SpeedProblem, Status
 
 # The convex builds' speed unit, per problem kind: b in its square. P_time at 60 m/s (b in [0, 25]
@@ -129,7 +129,7 @@ def binding_rows(problem: SpeedProblem, bound_dual: np.ndarray, braking_dual: np
     The DP predicts: bound binds at j* only, braking binds on segments 0 .. j*-1.
     """
     upper = problem.upper_bound_sq()
-    j_star = int(limiting_indices(upper, problem.braking_rhs_m2ps2, problem.closed)[0])
+    j_star = limiting_point(upper, problem.braking_rhs_m2ps2, problem.closed)
     lateral = [int(i) for i in np.flatnonzero(bound_dual > BINDING_DUAL)]
     braking = [int(k) for k in np.flatnonzero(braking_dual > BINDING_DUAL)]
     return {"binding_lateral": lateral, "binding_braking": braking, "dp_limiting_index": j_star,

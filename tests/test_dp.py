@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from apexdp_opt import SolverError, SpeedOptions, Track, build_problem, build_problems, safe_target_mps, solve_dp
 from apexdp_opt.dp import (backward_loop_linear_sq, backward_sq, extension_steps, forward_loop_linear_sq,
-                           forward_sq, greatest_profile_sq, limiting_indices, solve_dp_batch)
+                           forward_sq, greatest_profile_sq, limiting_point, solve_dp_batch)
 from conftest import all_cases, car, problems
 
 arrays = st.integers(2, 80).flatmap(lambda n: st.tuples(
@@ -25,7 +25,7 @@ def test_dp_by_hand_three_points():
     # forward with a = [50, 50]: F0 = 200, F1 = min(100, 250) = 100, F2 = min(900, 150) = 150
     np.testing.assert_array_equal(forward_sq(np.array([200.0, 100.0, 900.0]), np.array([50.0, 50.0]), False),
                                   [200.0, 100.0, 150.0])
-    assert list(limiting_indices(upper, c, closed=False)) == [1, 1, 2]
+    assert limiting_point(upper, c, closed=False) == 1  # B0 = U1 + c0: point 1 limits point 0
 
 
 def test_closed_lap_by_hand():
@@ -33,7 +33,7 @@ def test_closed_lap_by_hand():
     upper, c = np.array([900.0, 900.0, 100.0, 900.0]), np.full(4, 100.0)
     # B2 = 100, B1 = 200, B0 = 300, B3 = min(900, B0 + 100) = 400
     np.testing.assert_array_equal(backward_sq(upper, c, closed=True), [300.0, 200.0, 100.0, 400.0])
-    assert list(limiting_indices(upper, c, closed=True)) == [2, 2, 2, 2]
+    assert limiting_point(upper, c, closed=True) == 2
 
 
 @pytest.mark.parametrize("closed", [False, True])
@@ -136,11 +136,18 @@ def test_drag_slows_acceleration_and_helps_braking():
 
 @settings(max_examples=40)
 @given(p=st.booleans().flatmap(lambda closed: problems(closed=closed)))
-def test_limiting_corner_two_routes_agree(p):
-    """solve_dp walks the braking chain (first B_j = U_j); limiting_indices takes the argmin of U_j + S_j."""
+def test_limiting_corner_is_the_nearest_argmin_of_bound_plus_braking_distance(p):
+    """j* (solve_dp, limiting_point: the first point of the braking chain on its bound) against its
+    closed form on the linear model: the nearest j >= 0 attaining min_j (U_j + S_j), S_j the
+    braking budget 2 beta (d_0 + ... + d_{j-1}) (never past argmin U, also on a closed lap)."""
     j_star = solve_dp(p, "max").extras["limiting_index"]
     upper = p.upper_bound_sq()
-    assert j_star == limiting_indices(upper, p.braking_rhs_m2ps2, p.closed)[0]
+    assert j_star == limiting_point(upper, p.braking_rhs_m2ps2, p.closed)
+    budget = np.concatenate([[0.0], np.cumsum(p.braking_rhs_m2ps2)])[: p.n]
+    reach = upper + budget
+    # the prefix sums round differently from the chain: j* attains the minimum to 1e-12 (which of
+    # two points within rounding of each other comes first is the hand examples' business)
+    assert reach[j_star] <= reach.min() * (1 + 1e-12)
 
 
 @pytest.mark.parametrize("options", [SpeedOptions(), SpeedOptions(accel_limited=True),
