@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import get_thread_id, njit, prange, types
 
-from ._steps import brake_step, drive_step, ellipse_share, limit_sq_into, power_root
+from ._steps import brake_step, drive_step, ellipse_share, lap_time_s, limit_sq_into, power_root
 
 SETTLE_REL = 1e-14  # a closed lap's forward pass is settled when its start value moves less
 
@@ -294,11 +294,11 @@ def first_on_bound(back: np.ndarray, u: np.ndarray) -> int:
 @njit(parallel=True, cache=True, error_model="numpy")
 def batch_linear_into(kappa: np.ndarray, shift: np.ndarray, rhs: np.ndarray, cap_sq: np.ndarray,
                       start_sq: np.ndarray, beta: np.ndarray, alpha: np.ndarray, d: np.ndarray, closed: bool,
-                      scratch: np.ndarray, speed: np.ndarray, limiter: np.ndarray, limiter_upper: np.ndarray,
-                      first_sq: np.ndarray) -> None:
+                      scratch: np.ndarray, speed: np.ndarray, lap: np.ndarray, limiter: np.ndarray,
+                      limiter_upper: np.ndarray, first_sq: np.ndarray) -> None:
     """Many configurations on one geometry, one per thread, everything fused: the bounds U
     (limit_sq_into, then start_sq >= 0 folded into U_0), the backward and forward passes (alpha < 0: no forward
-    pass), speeds, the limiting point j* (first_on_bound) with U_j*
+    pass), speeds, lap time (_steps.lap_time_s), the limiting point j* (first_on_bound) with U_j*
     and the squared start speed. `scratch`: (threads, 3, n) work space; kappa and d read-only."""
     p_count, n = shift.shape[0], kappa.shape[0]
     for p in prange(p_count):
@@ -317,5 +317,6 @@ def batch_linear_into(kappa: np.ndarray, shift: np.ndarray, rhs: np.ndarray, cap
         first_sq[p] = f[0]
         for i in range(n):
             speed[p, i] = math.sqrt(f[i] if f[i] > 0.0 else 0.0)
+        lap[p] = lap_time_s(speed[p], d, closed)
 
 

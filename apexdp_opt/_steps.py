@@ -109,3 +109,21 @@ def power_root(b_from: float, v_from: float, b_high: float, one_plus: float, one
             break
     b = min(b_high, v * v)
     return b, (v if b == v * v else -1.0)
+
+
+@njit(cache=True, error_model="numpy")
+def lap_time_s(speed: np.ndarray, d: np.ndarray, closed: bool) -> float:
+    """Σ_k 2 d_k / (v_k + v_{k+1}) [s] (uniform acceleration on each segment; v_n = v_0 on a closed
+    lap), summed with Neumaier's compensation (error ~ one rounding of the total at any n); inf
+    when the car stands still on a segment."""
+    n = speed.shape[0]
+    total, carry = 0.0, 0.0
+    for k in range(d.shape[0]):
+        term = 2 * d[k] / (speed[k] + speed[k + 1 if k + 1 < n else 0])
+        t = total + term
+        if abs(total) >= abs(term):
+            carry += (total - t) + term
+        else:
+            carry += (term - t) + total
+        total = t
+    return total + carry if math.isfinite(total) else total  # an inf term makes the carry NaN

@@ -323,9 +323,9 @@ def unsustainable(problem: SpeedProblem) -> bool:
 
 
 def _dp_result(problem: SpeedProblem, kind: Kind, first_sq: float, speed: np.ndarray, limiter: int,
-               limiter_upper: float, elapsed: float) -> SpeedProfile:
+               limiter_upper: float, elapsed: float, lap_time_s: float | None = None) -> SpeedProfile:
     """The SpeedProfile of a DP solve from its forward profile's b_0 and speeds and its limiting
-    point j* with U_j*."""
+    point j* with U_j*; `lap_time_s` when the batch kernel took it (_steps.lap_time_s, the one route)."""
     extras = {"limiting_index": limiter,
               "braking_distance_m": float(np.sum(problem.segment_length_m[:limiter])),
               "limiting_speed_mps": float(np.sqrt(limiter_upper))}
@@ -337,7 +337,7 @@ def _dp_result(problem: SpeedProblem, kind: Kind, first_sq: float, speed: np.nda
                                solver_status="infeasible", solve_time_s=elapsed, extras=extras)
     message = ("forward-backward heuristic (MODEL.md §7 extensions: feasible, not proven optimal)"
                if problem.has_extensions else "exact (greatest feasible profile)")
-    return SpeedProfile.of(problem, "dp", kind, "solved", message, speed,
+    return SpeedProfile.of(problem, "dp", kind, "solved", message, speed, lap_time_s=lap_time_s,
                            solver_status="solved", objective=float(speed[0]), solve_time_s=elapsed, extras=extras)
 
 
@@ -357,7 +357,7 @@ def solve_dp_batch(problems: Sequence[SpeedProblem], kind: Kind = "time") -> lis
             raise SolverError("solve_dp_batch: linear problems must share one geometry (use build_problems)")
         column = lambda f: np.array([f(p) for p in linear], dtype=float)
         count, n = len(linear), first.n
-        speed, limiter = np.empty((count, n)), np.empty(count, dtype=np.int64)
+        speed, lap, limiter = np.empty((count, n)), np.empty(count), np.empty(count, dtype=np.int64)
         limiter_upper, first_sq = np.empty(count), np.empty(count)
         scratch = np.empty((numba.get_num_threads(), 3, n))  # one work space per thread (get_thread_id)
         kern.batch_linear_into(
@@ -365,9 +365,9 @@ def solve_dp_batch(problems: Sequence[SpeedProblem], kind: Kind = "time") -> lis
             column(lambda p: p.lateral_rhs_mps2), column(lambda p: p.speed_cap_mps ** 2),
             column(lambda p: -1.0 if p.start_bound_sq is None else p.start_bound_sq),
             column(lambda p: p.braking_decel_mps2), column(lambda p: p.accel_mps2 if p.options.accel_limited else -1.0),
-            _read_only(first.segment_length_m), first.closed, scratch, speed, limiter, limiter_upper, first_sq)
+            _read_only(first.segment_length_m), first.closed, scratch, speed, lap, limiter, limiter_upper, first_sq)
         each = (time.perf_counter() - t0) / len(linear)
         for k, p in enumerate(linear):
             out[id(p)] = _dp_result(p, kind, float(first_sq[k]), speed[k], int(limiter[k]), float(limiter_upper[k]),
-                                    each)
+                                    each, float(lap[k]))
     return [out[id(p)] if id(p) in out else solve_dp(p, kind) for p in problems]

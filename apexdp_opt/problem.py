@@ -220,12 +220,11 @@ class SpeedProblem:
         return u
 
     def lap_time_s(self, speed_mps: np.ndarray) -> float:
-        """Σ 2 d_k / (v_from + v_to) [s]: uniform acceleration on each segment; inf when the car
-        stands still on a segment (a stalled profile)."""
-        v = np.asarray(speed_mps)
-        v_to = np.append(v[1:], v[:1]) if self.closed else v[1:]  # v[seg_to] without the index arrays
-        with np.errstate(divide="ignore"):
-            return float(np.sum(self.segment_time_s(v[: len(v_to)], v_to)))
+        """Σ 2 d_k / (v_from + v_to) [s] (segment_time_s summed, compensated: apexdp_opt._steps,
+        the one lap-time route of every method); inf when the car stands still on a segment."""
+        from ._steps import lap_time_s
+
+        return float(lap_time_s(np.ascontiguousarray(speed_mps, dtype=float), self.segment_length_m, self.closed))
 
     @property
     def label(self) -> str:

@@ -48,14 +48,14 @@ class SpeedProfile:
 
     @classmethod
     def of(cls, problem: SpeedProblem, method: str, kind: Kind, status: Status, message: str,
-           speed_mps: np.ndarray | None = None, **fields: Any) -> SpeedProfile:
+           speed_mps: np.ndarray | None = None, lap_time_s: float | None = None, **fields: Any) -> SpeedProfile:
         """A result for `problem`: speeds are kept only for a solved or inaccurate status; the lap
-        time is the problem's (`problem.lap_time_s`, the one route for every method); a profile
-        that stands still somewhere is `stalled`."""
+        time is `problem.lap_time_s` (the batch DP passes the same function's value, taken in its
+        kernel); a profile that stands still somewhere is `stalled`."""
         if status not in ("solved", "inaccurate") or speed_mps is None:
             return cls(method, kind, status, message, None, None, **fields)
         speed = np.asarray(speed_mps, dtype=float)
-        lap = problem.lap_time_s(speed)
+        lap = problem.lap_time_s(speed) if lap_time_s is None else lap_time_s
         if not math.isfinite(lap):
             k = int(np.argmax(speed[problem.seg_from] + speed[problem.seg_to] <= 0))
             return cls(method, kind, "stalled", f"stalled: the profile stands still on segment {k} (from point "

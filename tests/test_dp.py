@@ -164,7 +164,7 @@ def test_batch_equals_one_by_one(assets, options):
                 assert (batch.status, batch.message, batch.extras) == (one.status, one.message, one.extras)
                 if one.speed_mps is not None:
                     np.testing.assert_array_equal(batch.speed_mps, one.speed_mps)
-                    assert batch.lap_time_s == pytest.approx(one.lap_time_s, rel=1e-13)
+                    assert batch.lap_time_s == one.lap_time_s  # one lap-time route: _steps.lap_time_s
 
 
 def test_batch_runs_extension_problems_one_by_one_and_refuses_mixed_geometry(assets):
@@ -228,3 +228,27 @@ def test_chunk_chooser_follows_the_measured_faster_mode_and_keeps_trying_the_oth
     for _ in range(ChunkChooser.WINDOW):  # the machine got busy: chunks now 10x slower than before
         choice.record(True, 10.0)
     assert not choice.parallel()
+
+
+@settings(max_examples=60)
+@given(p=st.booleans().flatmap(lambda closed: problems(closed=closed)), data=st.data())
+def test_lap_time_is_the_correctly_rounded_sum_of_segment_times(p, data):
+    """problem.lap_time_s (compensated) against math.fsum of segment_time_s (the exactly rounded
+    sum of the rounded terms): within one rounding; inf where the car stands still."""
+    v = np.array(data.draw(st.lists(st.floats(0.5, 300.0), min_size=p.n, max_size=p.n)))
+    exact = math.fsum(p.segment_time_s(v[p.seg_from], v[p.seg_to]))
+    assert abs(p.lap_time_s(v) - exact) <= 2 * np.finfo(float).eps * exact
+    v[p.seg_from[0]] = v[p.seg_to[0]] = 0.0
+    assert p.lap_time_s(v) == math.inf
+
+
+def test_lap_time_stays_correctly_rounded_at_a_million_segments():
+    """Where a plain running sum drifts (10^6 positive terms: ~1e-13 relative), the compensated
+    one stays within one rounding of math.fsum."""
+    rng = np.random.default_rng(7)
+    n = 1_000_000
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    p = build_problem(car(), Track("ring", 500.0 * np.column_stack([np.cos(t), np.sin(t)]), closed=True))
+    v = rng.uniform(20.0, 80.0, n)
+    exact = math.fsum(p.segment_time_s(v[p.seg_from], v[p.seg_to]))
+    assert abs(p.lap_time_s(v) - exact) <= 2 * np.finfo(float).eps * exact
