@@ -7,16 +7,14 @@ A closed lap is the passes' fixed point, pinned at its slowest point.
 """
 from __future__ import annotations
 
-import statistics
 import time
-from collections import deque
 from collections.abc import Callable, Sequence
-from typing import TypeVar
 
 import numba
 import numpy as np
 
 from . import _kernels as kern
+from .chunking import CHOICES, chunked
 from . import _steps as steps
 from .errors import SolverError
 from .model import Kind, SpeedProblem, SpeedProfile
@@ -151,54 +149,6 @@ def _ext_params(problem: SpeedProblem, accel_mps2: float) -> Params:
             float(accel_mps2), bool(problem.options.combined_grip), bool(problem.has_power))
 
 
-class ChunkChooser:
-    """Parallel chunks or one sequential pass, by the measured cost of recent calls: the median
-    seconds per point of each mode over its last WINDOW calls, the other mode tried every EXPLORE
-    calls. Chunks wait for every thread, and beside busy processes the OS deschedules some.
-    Measured side by side (`make bench ARGS="--groups load --sizes 10000,100000"`, 2026-12-16, 2
-    cores, the §7 lap on Monza, median / 99th percentile of 200 calls): idle at 10^5, chosen 2.68 /
-    4.91 ms, always chunks 2.62 / 2.85, always sequential 5.45 / 6.66; beside one busy process per
-    core, chosen 9.32 / 23.4, chunks 24.0 / 28.0, sequential 9.16 / 14.9; at 10^4 beside busy,
-    chosen 0.52 / 16.0, chunks 0.29 / 23.2, sequential 0.51 / 4.6. Results are bitwise the same
-    either way (the chunked passes are exact)."""
-
-    WINDOW = 5
-    EXPLORE = 32
-
-    def __init__(self) -> None:
-        self.samples: dict[bool, deque[float]] = {True: deque(maxlen=self.WINDOW), False: deque(maxlen=self.WINDOW)}
-        self.calls = 0
-
-    def parallel(self) -> bool:
-        """Whether the next call runs in chunks."""
-        self.calls += 1
-        chunks, sequential = self.samples[True], self.samples[False]
-        if len(chunks) < self.WINDOW or len(sequential) < self.WINDOW:
-            return len(chunks) <= len(sequential)
-        best = statistics.median(chunks) <= statistics.median(sequential)
-        return (not best) if self.calls % self.EXPLORE == 0 else best
-
-    def record(self, parallel: bool, seconds_per_point: float) -> None:
-        self.samples[parallel].append(seconds_per_point)
-
-
-# one per pass kind: their costs per point differ (the §7 driving pass solves a cubic per point)
-CHOICES = {kind: ChunkChooser() for kind in ("linear backward", "linear forward", "brake", "drive")}
-T = TypeVar("T")
-
-
-def _chunked(choice: ChunkChooser, n: int, parts: int | None, min_points: int, run: Callable[[int], T]) -> T:
-    """run(parts): with `parts` given as asked; below `min_points` sequentially; else in chunks
-    (one per numba thread) or sequentially as `choice` has measured faster."""
-    if parts is not None or n < min_points:
-        return run(1 if parts is None else parts)
-    chunks = choice.parallel()
-    t0 = time.perf_counter()
-    out = run(numba.get_num_threads() if chunks else 1)
-    choice.record(chunks, (time.perf_counter() - t0) / n)
-    return out
-
-
 def _arrays(bound_sq: np.ndarray, out: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """The bounds and output of a pass as the kernels take them: `out`, checked, or a
     numpy-allocated array (transparent huge pages, see apexdp_opt._kernels)."""
@@ -225,7 +175,7 @@ def backward_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, closed: bool, par
     lines in `parts` chunks in parallel (bitwise the same result). `out`: an array to reuse (at
     10^7 points a fresh output's page faults cost ~1 ns/pt per pass)."""
     params = _linear_params(braking_rhs)
-    return _chunked(CHOICES["linear backward"], len(upper_sq), parts, PARALLEL_MIN_POINTS,
+    return chunked(CHOICES["linear backward"], len(upper_sq), parts, PARALLEL_MIN_POINTS,
                     lambda k: _pass(kern.LINEAR, params, upper_sq, closed, True, k, out))
 
 
@@ -234,7 +184,7 @@ def forward_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: bool, parts:
     """Compiled forward pass of the linear model: F_{i+1} = min(B_{i+1}, F_i + 2 alpha d_i); on
     large lines in `parts` chunks in parallel (bitwise the same result). `out`: as backward_sq."""
     params = _linear_params(accel_rhs)
-    return _chunked(CHOICES["linear forward"], len(bound_sq), parts, PARALLEL_MIN_POINTS,
+    return chunked(CHOICES["linear forward"], len(bound_sq), parts, PARALLEL_MIN_POINTS,
                     lambda k: _pass(kern.LINEAR, params, bound_sq, closed, False, k, out))
 
 
@@ -251,7 +201,7 @@ def backward_profile_sq(problem: SpeedProblem, upper: np.ndarray | None = None, 
     upper = problem.upper_bound_sq() if upper is None else upper
     if problem.has_extensions:
         params = _ext_params(problem, problem.braking_decel_mps2)
-        return _chunked(CHOICES["brake"], len(upper), parts, EXT_PARALLEL_MIN_POINTS,
+        return chunked(CHOICES["brake"], len(upper), parts, EXT_PARALLEL_MIN_POINTS,
                         lambda k: _pass(kern.BRAKE, params, upper, problem.closed, True, k))
     return backward_sq(upper, problem.braking_rhs_m2ps2, problem.closed, parts)
 
@@ -264,7 +214,7 @@ def forward_profile_sq(problem: SpeedProblem, backward_sq_profile: np.ndarray, p
     if problem.has_extensions:
         bnd, f = _arrays(backward_sq_profile, None)
         params = _ext_params(problem, problem.accel_mps2)
-        laps = _chunked(CHOICES["drive"], len(bnd), parts, EXT_PARALLEL_MIN_POINTS,
+        laps = chunked(CHOICES["drive"], len(bnd), parts, EXT_PARALLEL_MIN_POINTS,
                         lambda k: kern.forward_laps_into(params, bnd, problem.closed, MAX_LAPS, k, f))
         if laps > MAX_LAPS:
             raise SolverError(f"closed-lap forward pass did not settle in {MAX_LAPS} laps")

@@ -9,6 +9,9 @@ A real circuit (TUMFTM Monza from ../shared/racetracks, or --track/--racetracks)
 each n with a smooth spline. Rows: DP (loop reference vs vectorised), CVXPY+Clarabel vs direct
 Clarabel (P_max and P_time with acceleration limits), IPOPT cold vs warm start. Ratios are taken
 within one run, each pair timed back to back. Not a test: prints a table and writes JSON.
+
+Over 350 lines because every group (dp, peers, convex, nlp, sweep, load) lives here, so that their
+rows share one table, one timer and one JSON file.
 """
 from __future__ import annotations
 
@@ -279,7 +282,7 @@ def bench_size(track, config, n: int, groups: set[str]) -> list[dict]:
 def bench_load(track, config, sizes: list[int], calls: int = 200) -> list[dict]:
     """The DP's passes (dp.greatest_profile_sq, what solve(problem, "dp", ...) runs) on the §7 lap,
     idle and beside one busy process per core, for
-    each chunking: as chosen by measurement (dp.ChunkChooser, the default), always in chunks, always
+    each chunking: as chosen by measurement (chunking.ChunkChooser, the default), always in chunks, always
     sequential; 50 warm-up calls, then `calls` timed. Target (issue 20): beside the busy processes
     the default's median within 1.3x of its fair share ((cores + 1)/cores x its idle median) and its
     99th percentile within 3x of its median."""
@@ -350,6 +353,8 @@ def main(argv: list[str] | None = None) -> int:
     assets = load_assets()
     config = config_of(args)
     track = load_tumftm(args.racetracks, args.track) if args.racetracks.is_dir() else assets.tracks[0]
+    print(f"track: {track.name} ({len(track.racing_line_m)} points, resampled to each n)"
+          + ("" if args.racetracks.is_dir() else f"; {args.racetracks} not found, so the first built-in track"))
     # first calls load (or, on a fresh clone, compile) the numba kernels: reported, not hidden
     small = build_problem(config, resampled(track, 200), LapModel().options(config))
     _, t_first = _timed(lambda: (greatest_profile_sq(small), solve(small, "dp", "time"),

@@ -214,7 +214,7 @@ def test_chunked_argmin_is_the_first_smallest(values, parts):
 
 
 def test_chunk_chooser_follows_the_measured_faster_mode_and_keeps_trying_the_other():
-    from apexdp_opt.dp import ChunkChooser
+    from apexdp_opt.chunking import ChunkChooser
 
     choice = ChunkChooser()
     picks = []
