@@ -294,7 +294,13 @@ def _dp_result(problem: SpeedProblem, kind: Kind, first_sq: float, speed: np.nda
 def solve_dp_batch(problems: Sequence[SpeedProblem], kind: Kind = "time") -> list[SpeedProfile]:
     """DP on many problems at once (e.g. every configuration on one track, `build_problems`):
     linear-model problems of one geometry run in one compiled call (bounds, passes, speeds and
-    lap times fused, one configuration per thread), the rest one by one."""
+    lap times fused, one configuration per thread), the rest one by one.
+
+    :param problems: the problems; the linear-model ones must share one geometry
+    :param kind: "max" or "time", as solve_dp
+    :returns: one SpeedProfile per problem, in order, equal to solve_dp's (speeds shape (n,) [m/s],
+        lap_time_s [s], extras with j*)
+    :raises SolverError: linear problems on different geometries"""
     linear = [p for p in problems if not p.has_extensions]
     out: dict[int, SpeedProfile] = {}
     if linear:

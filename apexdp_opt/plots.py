@@ -109,7 +109,15 @@ def move_line_ahead(lc: LineCollection, problem: SpeedProblem, ratio: np.ndarray
 
 def plot_track_map(ax: Axes, problem: SpeedProblem, track: Track | None, speed_mps: np.ndarray,
                    limiting_index: int | None = None, failure_index: int | None = None) -> LineCollection:
-    """Centerline band, racing line coloured by speed (km/h), start, limiting corner, failure."""
+    """Centerline band, racing line coloured by speed (km/h), start, limiting corner, failure.
+
+    :param ax: the matplotlib Axes to draw on
+    :param problem: the problem whose line (xy_m, shape (n, 2) [m]) is drawn
+    :param track: its Track, for the centerline band (None: the line alone)
+    :param speed_mps: the speeds that colour the line, shape (n,) [m/s]
+    :param limiting_index: j*, marked with a star (None: not marked)
+    :param failure_index: where a simulation failed, marked with a cross (None: not marked)
+    :returns: the LineCollection (for a colorbar); at most MAX_DRAWN segments, extremes kept"""
     edges = band_edges_m(track) if track is not None else None
     if track is not None and track.centerline_m is not None and edges is not None:
         for edge in edges:
@@ -135,7 +143,13 @@ def plot_track_map(ax: Axes, problem: SpeedProblem, track: Track | None, speed_m
 def plot_speeds(ax: Axes, problem: SpeedProblem, profiles: dict[str, np.ndarray], limit: bool = True,
                 simulation: SimulationResult | None = None) -> None:
     """Speed [km/h] along distance: the local limit L, any named profiles, and a simulation
-    shaded by its acceleration state."""
+    shaded by its acceleration state.
+
+    :param ax: the matplotlib Axes to draw on
+    :param problem: the problem (distance_m, shape (n,) [m], is the x axis)
+    :param profiles: label -> speeds, each shape (n,) [m/s] (each method in its METHOD_COLOURS)
+    :param limit: also draw the local limit L
+    :param simulation: a SimulationResult to draw, shaded by state (None: none)"""
     s = problem.distance_m
     limit_kmh = problem.local_limit_mps() * KMH
     keep = envelope_indices([limit_kmh] * limit + list(profiles.values()))
@@ -201,7 +215,13 @@ def plot_lateral(ax: Axes, problem: SpeedProblem, speed_mps: np.ndarray) -> None
 
 def static_figure(problem: SpeedProblem, track: Track | None, kind: str = "all",
                   simulation: SimulationResult | None = None) -> Figure:
-    """`apexdp plot`: track map, speed along distance and lateral grip side by side (or one)."""
+    """`apexdp plot`: track map, speed along distance and lateral grip side by side (or one).
+
+    :param problem: the problem (n points)
+    :param track: its Track, for the centerline band (None: the line alone)
+    :param kind: "all", "map", "speed" or "lateral"
+    :param simulation: a forward simulation to draw as well (None: none)
+    :returns: a matplotlib Figure (save with plots.save)"""
     from .dp import greatest_profile_sq, limiting_point, safe_target_mps
 
     target = safe_target_mps(problem)

@@ -290,7 +290,13 @@ def build_problem(car: CarConfig, track: Track, options: SpeedOptions | None = N
 
 def build_problems(cars: list[CarConfig], track: Track, options: SpeedOptions | None = None) -> list[SpeedProblem]:
     """One problem per car configuration on one track, the geometry computed and checked once
-    (what `solve_dp_batch` and `apexdp table` use)."""
+    (what `solve_dp_batch` and `apexdp table` use).
+
+    :param cars: the configurations, in order
+    :param track: the track they share (racing line shape (n, 2) [m])
+    :param options: the options they share (default: braking only, free start)
+    :returns: one SpeedProblem per car, sharing one read-only geometry (as build_problem)
+    :raises ModelError: as build_problem, naming the car"""
     if not cars:
         return []
     first = build_problem(cars[0], track, options)

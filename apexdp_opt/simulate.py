@@ -49,10 +49,16 @@ class SimulationResult:
 
 
 def simulate(problem: SpeedProblem, initial_speed_mps: float) -> SimulationResult:
-    """Drive the line from `initial_speed_mps` [m/s, >= 0], braking/accelerating toward the DP target.
+    """Drive the line from `initial_speed_mps`, braking/accelerating toward the DP target.
 
     A closed lap also drives the closing segment back to point 0.
-    """
+
+    :param problem: the problem (n points); its DP target is safe_target_mps(problem)
+    :param initial_speed_mps: the start speed [m/s], finite and >= 0
+    :returns: a SimulationResult: success, the state it ended in ("ok", "braking", ..., "failed",
+        "stalled"), failed_index (the point where a too-fast car leaves its limit, else None),
+        total_time_s [s] and one frame per point (speed [m/s], time [s], state)
+    :raises ModelError: a NaN, infinite or negative initial speed"""
     if not (initial_speed_mps >= 0 and math.isfinite(initial_speed_mps)):
         raise ModelError(f"initial speed must be a finite number >= 0 m/s, got {initial_speed_mps}")
     limit = problem.local_limit_mps()

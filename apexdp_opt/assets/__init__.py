@@ -23,7 +23,13 @@ __all__ = ["BUILTIN_ASSETS", "AssetSet", "match_name", "load_assets", "load_car_
 
 
 def load_assets(directory: Path | str | None = None) -> AssetSet:
-    """Cars and tracks from a project asset folder or a seed folder (detected by layout)."""
+    """Cars and tracks from a project asset folder or a seed folder (detected by layout).
+
+    :param directory: a folder with cars/ and tracks/ (project format) or Cars/ and Tracks/ (seed
+        format); None: the built-in assets (7 cars, 24 configurations, 2 tracks)
+    :returns: an AssetSet: car families (masses [kg], grip [-], limits [m/s²], downforce [kg/m])
+        and tracks (racing lines shape (n, 2) [m])
+    :raises AssetError: naming the file, line and field of the first thing it cannot read"""
     directory = Path(directory) if directory is not None else BUILTIN_ASSETS
     for cars, tracks, loader in (("cars", "tracks", load_project), ("Cars", "Tracks", load_seed)):
         if (directory / cars).is_dir():

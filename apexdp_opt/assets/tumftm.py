@@ -12,7 +12,10 @@ from .assetset import match_name
 from .text import read_points
 
 def tumftm_names(directory: Path) -> list[str]:
-    """Circuit names with both a racing line and a centerline file."""
+    """Circuit names with both a racing line and a centerline file.
+
+    :param directory: a TUMFTM racetrack-database folder (racelines/ and tracks/ of CSV files)
+    :returns: the circuits' file stems, sorted (e.g. "Monza"), each loadable by load_tumftm"""
     race = directory / "racelines"
     if not race.is_dir():
         raise AssetError(directory, "not a TUMFTM racetrack folder: expected racelines/ and tracks/")
