@@ -2,7 +2,7 @@
 
 Everything works in squared speeds b = v². Each pass has a plain-Python reference loop (the
 readable definition of the pass) and a compiled kernel (`apexdp_opt._kernels`); both take their
-steps from `apexdp_opt._steps`, stated once, and tests check they agree bitwise.
+steps from `apexdp_opt._kernels`, stated once, and tests check they agree bitwise.
 A closed lap is the passes' fixed point, pinned at its slowest point.
 """
 from __future__ import annotations
@@ -15,7 +15,6 @@ import numpy as np
 
 from . import _kernels as kern
 from .chunking import CHOICES, chunked
-from . import _steps as steps
 from .errors import SolverError
 from .model import Kind, SpeedProblem, SpeedProfile
 
@@ -96,12 +95,12 @@ def power_root_sq(problem: SpeedProblem, b_from: float, b_high: float, seg: int)
     # t_k (v_i + v_j) = 2 d_k, so the row reads longitudinal·(v_i + v_j) <= power_rhs(2 d_k)
     rhs = problem.power_rhs_m2ps2(2 * problem.segment_length_m[seg])
     delta = problem.drag_share[seg]
-    return float(steps.power_root(b_from, -1.0, b_high, 1 + delta, 1 - delta, rhs)[0])
+    return float(kern.power_root(b_from, -1.0, b_high, 1 + delta, 1 - delta, rhs)[0])
 
 
 def extension_steps(problem: SpeedProblem) -> tuple[Step, Step]:
     """The §7 braking and driving steps of `problem` as functions step(b, k) of segment k, for the
-    reference loops: apexdp_opt._steps' brake_step and drive_step (the kernels' own steps) on the
+    reference loops: apexdp_opt._kernels' brake_step and drive_step (the passes' own steps) on the
     segment's drag share, length and the tyre's ellipse share at the known end (MODEL.md §7), the
     power row's root after a driving step."""
     delta, two_d, kappa = problem.drag_share, 2 * problem.segment_length_m, problem.curvature_per_m
@@ -110,11 +109,11 @@ def extension_steps(problem: SpeedProblem) -> tuple[Step, Step]:
     beta, alpha = problem.braking_decel_mps2, problem.accel_mps2
 
     def brake(b_next: float, seg: int) -> float:
-        share = steps.ellipse_share(b_next, kappa[j_of[seg]] / mu_g, w, combined)
-        return steps.brake_step(b_next, delta[seg], two_d[seg], beta, share)
+        share = kern.ellipse_share(b_next, kappa[j_of[seg]] / mu_g, w, combined)
+        return kern.brake_step(b_next, delta[seg], two_d[seg], beta, share)
 
     def drive(b: float, seg: int) -> float:
-        b_next = steps.drive_step(b, delta[seg], two_d[seg], alpha, steps.ellipse_share(b, kappa[i_of[seg]] / mu_g, w,
+        b_next = kern.drive_step(b, delta[seg], two_d[seg], alpha, kern.ellipse_share(b, kappa[i_of[seg]] / mu_g, w,
                                                                                          combined))
         return power_root_sq(problem, b, b_next, seg) if problem.has_power else b_next
 
@@ -275,7 +274,7 @@ def unsustainable(problem: SpeedProblem) -> bool:
 def _dp_result(problem: SpeedProblem, kind: Kind, first_sq: float, speed: np.ndarray, limiter: int,
                limiter_upper: float, elapsed: float, lap_time_s: float | None = None) -> SpeedProfile:
     """The SpeedProfile of a DP solve from its forward profile's b_0 and speeds and its limiting
-    point j* with U_j*; `lap_time_s` when the batch kernel took it (_steps.lap_time_s, the one route)."""
+    point j* with U_j*; `lap_time_s` when the batch kernel took it (_kernels.lap_time_s, the one route)."""
     extras = {"limiting_index": limiter,
               "braking_distance_m": float(np.sum(problem.segment_length_m[:limiter])),
               "limiting_speed_mps": float(np.sqrt(limiter_upper))}

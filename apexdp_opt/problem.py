@@ -159,7 +159,7 @@ class SpeedProblem:
     def normal_load_slope(self) -> float:
         """C / (m g) [s²/m²]: how much each unit of squared speed adds to N / (m g). Stated once:
         the ellipse amplifies any rounding difference near its edge, so every route (the loads,
-        the DP's ellipse share in apexdp_opt._steps) uses this same number."""
+        the DP's ellipse share in apexdp_opt._kernels) uses this same number."""
         return self.downforce_coeff_kg_per_m / (self.mass_kg * G_MPS2)
 
     def normal_load_ratio(self, b: Expr) -> Expr:
@@ -201,7 +201,7 @@ class SpeedProblem:
         """L_i² [m²/s²]: mu g / (kappa_i - mu C/m) at cornering points (kappa_i > EPS and
         kappa_i - mu C/m > EPS), else V_cap²; never above V_cap² (the convex box 0 <= b <= V_cap²
         bounds every point, so L is capped the same way)."""
-        from ._steps import limit_sq_into  # compiled: one pass instead of numpy's eight
+        from ._kernels import limit_sq_into  # compiled: one pass instead of numpy's eight
 
         u = np.empty(self.n)
         limit_sq_into(self.curvature_per_m, self.downforce_relief_per_m, self.lateral_rhs_mps2,
@@ -220,9 +220,9 @@ class SpeedProblem:
         return u
 
     def lap_time_s(self, speed_mps: np.ndarray) -> float:
-        """Σ 2 d_k / (v_from + v_to) [s] (segment_time_s summed, compensated: apexdp_opt._steps,
+        """Σ 2 d_k / (v_from + v_to) [s] (segment_time_s summed, compensated: apexdp_opt._kernels,
         the one lap-time route of every method); inf when the car stands still on a segment."""
-        from ._steps import lap_time_s
+        from ._kernels import lap_time_s
 
         return float(lap_time_s(np.ascontiguousarray(speed_mps, dtype=float), self.segment_length_m, self.closed))
 

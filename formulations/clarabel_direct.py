@@ -14,7 +14,7 @@ import scipy.sparse as sp
 
 from ..budget import remaining_s
 from ..model import Kind, SpeedProblem, SpeedProfile
-from .common import CLARABEL_SETTINGS, clarabel_status, classify, speed_unit_mps
+from .common import CLARABEL_SETTINGS, REFINE_SETTINGS, clarabel_status, classify, speed_unit_mps
 from .conic import Cone, ConicProblem, build
 from .outcome import convex_result
 
@@ -39,27 +39,38 @@ def solve_direct(problem: SpeedProblem, kind: Kind = "time", settings: dict | No
     """Solve with Clarabel directly; reports Clarabel's status, iterations and residuals.
 
     `settings` overrides fields of clarabel.DefaultSettings after CLARABEL_SETTINGS (e.g. {"max_iter": 50}).
-    P_time that ends in RETRY_STATUSES without a certificate of width <= CERTIFY_WIDTH (its dual
-    often proves the optimum anyway, MODEL.md §8) is solved again at RETRY_UNITS_MPS until one
-    attempt does not; the result is the last attempt's, with every attempt's time and iterations summed and each
-    attempt listed in extras["attempts"] and the message."""
-    units = (speed_unit_mps(kind), *RETRY_UNITS_MPS) if kind == "time" else (speed_unit_mps(kind),)
+    A solve without a certificate of width <= CERTIFY_WIDTH (MODEL.md §8) is tried again: P_time
+    that ends in RETRY_STATUSES at RETRY_UNITS_MPS, in order; a Solved one once more with
+    common.REFINE_SETTINGS. The result is the first certified attempt's, else the last Solved
+    one's, else the last one's, with every attempt's time and iterations summed and each attempt
+    listed in extras["attempts"] and the message."""
+    units = [*RETRY_UNITS_MPS] if kind == "time" else []
     attempts: list[SpeedProfile] = []
     record: list[dict[str, Any]] = []
-    for unit in units:
-        attempts.append(_solve_at(problem, kind, settings, unit))
-        record.append({"speed_unit_mps": unit, "solver_status": attempts[-1].solver_status,
-                       "iterations": attempts[-1].iterations})
-        if attempts[-1].solver_status not in RETRY_STATUSES or attempts[-1].certified:
+    unit, refined = speed_unit_mps(kind), False
+    while True:
+        attempts.append(_solve_at(problem, kind, (settings or {}) | (REFINE_SETTINGS if refined else {}), unit))
+        last = attempts[-1]
+        record.append({"speed_unit_mps": unit, "solver_status": last.solver_status, "iterations": last.iterations,
+                       "refined": refined})
+        if last.certified:
             break
-    last = attempts[-1]
+        if last.solver_status in RETRY_STATUSES and units:
+            unit = units.pop(0)
+        elif last.success and not refined:
+            unit, refined = speed_unit_mps(kind), True
+        else:
+            break
     if len(attempts) == 1:
-        return last
-    tried = ", ".join(f"{r['solver_status']} at {r['speed_unit_mps']:g} m/s" for r in record)
-    return replace(last, message=f"{last.message} (attempts: {tried})",
+        return attempts[0]
+    chosen = next((a for a in attempts if a.certified), None) or next(
+        (a for a in reversed(attempts) if a.success), attempts[-1])
+    tried = ", ".join(f"{r['solver_status']} at {r['speed_unit_mps']:g} m/s{' refined' if r['refined'] else ''}"
+                      for r in record)
+    return replace(chosen, message=f"{chosen.message} (attempts: {tried})",
                    build_time_s=sum(a.build_time_s for a in attempts),
                    solve_time_s=sum(a.solve_time_s for a in attempts),
-                   iterations=sum(a.iterations or 0 for a in attempts), extras=last.extras | {"attempts": record})
+                   iterations=sum(a.iterations or 0 for a in attempts), extras=chosen.extras | {"attempts": record})
 
 
 def _solve_at(problem: SpeedProblem, kind: Kind, settings: dict | None, unit: float) -> SpeedProfile:
@@ -69,9 +80,10 @@ def _solve_at(problem: SpeedProblem, kind: Kind, settings: dict | None, unit: fl
     config = clarabel.DefaultSettings()
     config.verbose = False
     left = remaining_s()
-    for key, value in (CLARABEL_SETTINGS | ({} if left is None else {"time_limit": left}) | (settings or {})).items():
+    chosen = CLARABEL_SETTINGS | (settings or {})
+    for key, value in (chosen | ({} if left is None else {"time_limit": left})).items():
         setattr(config, key, value)
-    solver = _solver_for(conic, config)
+    solver = _solver_for(conic, config, chosen)
     build_t = time.perf_counter() - t0
     t1 = time.perf_counter()
     sol = solver.solve()
@@ -97,11 +109,12 @@ _SOLVERS: OrderedDict[bytes, Any] = OrderedDict()
 SOLVER_CACHE_SIZE = 4
 
 
-def _solver_for(conic: ConicProblem, config: Any) -> Any:
-    """A Clarabel solver holding this conic problem: a cached one with the same A and cones, given
-    this q, h and `config`, or a new one."""
+def _solver_for(conic: ConicProblem, config: Any, chosen: dict[str, Any]) -> Any:
+    """A Clarabel solver holding this conic problem: a cached one with the same A, cones and
+    `chosen` settings (some cannot be updated, e.g. equilibrate_enable), given this q, h and
+    `config` (its time limit), or a new one."""
     a = conic.a
-    digest = hashlib.blake2b(repr((a.shape, conic.cones)).encode(), digest_size=16)
+    digest = hashlib.blake2b(repr((a.shape, conic.cones, sorted(chosen.items()))).encode(), digest_size=16)
     for part in (a.indptr, a.indices, a.data):
         digest.update(np.ascontiguousarray(part).tobytes())
     key = digest.digest()

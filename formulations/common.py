@@ -47,6 +47,14 @@ BINDING_DUAL = 1e-6
 # without), lap times within 6e-11. (Faer instead of QDLDL: 22 s; equilibration off: 18.6 s.)
 CLARABEL_SETTINGS = {"tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9, "iterative_refinement_enable": False}
 
+# A solve whose dual does not prove its optimum to CERTIFY_WIDTH (MODEL.md §8) is solved once more
+# with Clarabel's feasibility tolerance at 1e-10 (globally it turned some solves AlmostSolved,
+# above). Found by hypothesis (2026-12-16): a 5-point closed lap with a 1.25 m segment beside
+# 750 m ones, P_time accel-limited, Solved in 13 iterations with a proven interval of width
+# 2.7e-7 at 60 m/s; with tol_feas 1e-10, 14 iterations, width 3.4e-10 (at 30 and 90 m/s: 1.5e-9,
+# 3.8e-10).
+REFINE_SETTINGS = {"tol_feas": 1e-10}
+
 INFEASIBLE_START = "infeasible: initial speed above the maximum safe speed"
 
 CLARABEL_STATUS: dict[str, Status] = {

@@ -5,13 +5,15 @@ the same computation as on the direct path."""
 from __future__ import annotations
 
 import time
+from dataclasses import replace
+from typing import Any
 
 import cvxpy as cp
 import numpy as np
 
 from ..budget import remaining_s
 from ..model import Kind, SpeedProblem, SpeedProfile, Status
-from .common import CLARABEL_SETTINGS, classify
+from .common import CLARABEL_SETTINGS, REFINE_SETTINGS, classify
 from .conic import ConicProblem, build
 from .outcome import convex_result
 
@@ -62,13 +64,30 @@ def dual_vector(conic: ConicProblem, rows: dict[str, cp.Constraint]) -> np.ndarr
 
 
 def solve_cvxpy(problem: SpeedProblem, kind: Kind = "time") -> SpeedProfile:
-    """Solve with CVXPY + Clarabel. Build time includes CVXPY's canonicalisation."""
+    """Solve with CVXPY + Clarabel. Build time includes CVXPY's canonicalisation. A solved result
+    without a certificate of width <= CERTIFY_WIDTH is solved once more with
+    common.REFINE_SETTINGS (the same problem object); the certified one is kept, else the first,
+    the times summed and the message naming both."""
     t0 = time.perf_counter()
     conic = build(problem, kind)
     prob, x, rows = formulate(conic)
+    first = _solve_once(problem, conic, prob, x, rows, {}, t0)
+    if not first.success or first.certified:
+        return first
+    refined = _solve_once(problem, conic, prob, x, rows, REFINE_SETTINGS, time.perf_counter())
+    chosen = refined if refined.certified else first
+    return replace(chosen, message=f"{chosen.message} (attempts: {first.solver_status}, {refined.solver_status} "
+                                   f"refined)", build_time_s=first.build_time_s + refined.build_time_s,
+                   solve_time_s=first.solve_time_s + refined.solve_time_s,
+                   iterations=(first.iterations or 0) + (refined.iterations or 0))
+
+
+def _solve_once(problem: SpeedProblem, conic: ConicProblem, prob: cp.Problem, x: cp.Variable,
+                rows: dict[str, cp.Constraint], extra: dict[str, Any], t0: float) -> SpeedProfile:
+    """One prob.solve with CLARABEL_SETTINGS | extra, timed from t0."""
     try:
         left = remaining_s()
-        prob.solve(solver=cp.CLARABEL, **CLARABEL_SETTINGS, **({} if left is None else {"time_limit": left}))
+        prob.solve(solver=cp.CLARABEL, **(CLARABEL_SETTINGS | extra), **({} if left is None else {"time_limit": left}))
         failure = None
     except cp.error.SolverError as exc:
         failure = str(exc)

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 
-from apexdp_opt import SpeedOptions, build_problem, solve
+from apexdp_opt import SpeedOptions, Track, build_problem, solve
 from apexdp_opt.formulations.clarabel_direct import solve_direct
 from apexdp_opt.formulations import common
 from apexdp_opt.formulations.common import clarabel_status
@@ -164,3 +164,18 @@ def test_a_cached_solver_updated_to_another_car_gives_a_fresh_solvers_answer_bit
     assert np.array_equal(updated.speed_mps, fresh.speed_mps)
     assert (updated.lap_time_s, updated.iterations) == (fresh.lap_time_s, fresh.iterations)
     assert updated.extras["proof"].lower == fresh.extras["proof"].lower
+
+
+@pytest.mark.parametrize("method", CONVEX)
+def test_a_solve_its_dual_cannot_prove_is_refined_until_certified(method):
+    """Found by hypothesis: a 5-point closed lap with a 1.25 m segment beside 750 m ones, Solved at
+    Clarabel's defaults with a proven interval of width 2.7e-7 (a lower bound only); solved again
+    with feasibility 1e-10 it is certified, around the DP's exact lap time."""
+    from conftest import car
+
+    xy = np.array([[0, 0], [1.25, 0], [751.25, 0], [751.25, 60], [-30, 60]], dtype=float)
+    p = build_problem(car(mass=800.0, grip=1.2, beta=8.0, alpha=4.0, downforce=0.0), Track("random", xy, closed=True),
+                      SpeedOptions(accel_limited=True, closed=True))
+    res, dp = solve(p, method, "time"), solve(p, "dp", "time")
+    assert res.certified and "refined" in res.message, res.message
+    assert res.extras["proof"].lower <= dp.lap_time_s <= res.extras["proof"].upper * (1 + 1e-12)

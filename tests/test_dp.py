@@ -164,7 +164,7 @@ def test_batch_equals_one_by_one(assets, options):
                 assert (batch.status, batch.message, batch.extras) == (one.status, one.message, one.extras)
                 if one.speed_mps is not None:
                     np.testing.assert_array_equal(batch.speed_mps, one.speed_mps)
-                    assert batch.lap_time_s == one.lap_time_s  # one lap-time route: _steps.lap_time_s
+                    assert batch.lap_time_s == one.lap_time_s  # one lap-time route: _kernels.lap_time_s
 
 
 def test_batch_runs_extension_problems_one_by_one_and_refuses_mixed_geometry(assets):

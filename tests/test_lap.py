@@ -11,7 +11,6 @@ from hypothesis import strategies as st
 
 from apexdp_opt import SpeedOptions, Track, build_problem, solve
 from apexdp_opt import _kernels as kern
-from apexdp_opt import _steps as steps
 from apexdp_opt.cli import main
 from apexdp_opt.dp import (_ext_params, backward_loop_sq, backward_profile_sq, extension_steps, forward_loop_sq,
                            forward_profile_sq, greatest_profile_sq, power_root_sq)
@@ -156,7 +155,7 @@ def test_compiled_extension_passes_equal_the_reference_loops(p):
 def test_ellipse_share_is_the_friction_ellipse_solved_for_the_longitudinal_force(p, b):
     """sqrt((1 + (w - k) b)(1 + (w + k) b)) against sqrt(s² - r²) with s = N/(m g), r = Y/(mu m g)."""
     kappa = p.curvature_per_m
-    share = np.array([steps.ellipse_share(b, k / p.lateral_rhs_mps2, p.normal_load_slope, p.options.combined_grip)
+    share = np.array([kern.ellipse_share(b, k / p.lateral_rhs_mps2, p.normal_load_slope, p.options.combined_grip)
                       for k in kappa])
     if not p.options.combined_grip:
         assert np.all(share == 1.0)
