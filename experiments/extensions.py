@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from apexdp_opt import SpeedOptions, build_problem, load_assets, solve
-from apexdp_opt.assets import load_tumftm
+from apexdp_opt.assets import load_tumftm, match_tumftm
 from apexdp_opt.cliargs import Parser, add_car_args, add_sweep_args, config_of, parse_sweep_args, run_guarded, sweep_status
 from apexdp_opt.model import CarConfig, LapModel, Track, resampled
 from apexdp_opt.report import relative_gap
@@ -72,7 +72,7 @@ def _run(args: argparse.Namespace) -> int:
     config = config_of(args)
     tracks = [(t, closed) for t in load_assets().tracks for closed in (None, True)]
     if args.racetracks:
-        tracks = [(load_tumftm(args.racetracks, name), None) for name in args.track or ["Monza"]]
+        tracks = [(load_tumftm(args.racetracks, match_tumftm(args.racetracks, name)), None) for name in args.track or ["Monza"]]
     if args.resample:
         tracks = [(resampled(t, args.resample, t.closed or bool(c)), c) for t, c in tracks]
     open_run(args.out, {"argv": args.argv}, args.resume is not None)

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from apexdp_opt import build_problem, solve
-from apexdp_opt.assets import load_tumftm, tumftm_names
+from apexdp_opt.assets import load_tumftm, match_tumftm, tumftm_names
 from apexdp_opt.cliargs import (Parser, add_car_args, add_lap_args, add_sweep_args, config_of, lap_model_of,
                                 parse_sweep_args, positive_ints, run_guarded, sweep_status)
 from apexdp_opt.crossval import Tolerances
@@ -68,7 +68,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _run(args: argparse.Namespace) -> int:
     config = config_of(args)
     options = lap_model_of(args).options(config)
-    names = args.track or tumftm_names(args.racetracks)
+    # named circuits checked before any case runs (an unknown one is bad input, not 2 failed cases)
+    names = [match_tumftm(args.racetracks, t) for t in args.track] or tumftm_names(args.racetracks)
     factors = args.factors
     open_run(args.out, {"argv": args.argv}, args.resume is not None)
     cases = [Case(f"{name} x{factor}", (config, options, args.racetracks, name, factor), {"circuit": name})

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from apexdp_opt import ApexError, build_problem, solve
-from apexdp_opt.assets import load_bare_line, load_tumftm, tumftm_names
+from apexdp_opt.assets import load_bare_line, load_tumftm, match_tumftm, tumftm_names
 from apexdp_opt.cliargs import (HOW_FLAGS, Parser, add_car_args, add_lap_args, add_sweep_args, config_of, lap_model_of,
                                 number, parse_sweep_args, run_guarded, sweep_status)
 from apexdp_opt.geometry import segment_lengths_m
@@ -105,7 +105,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.racing_line is not None:
         tracks = [load_bare_line(args.racing_line, args.surface_grip, closed=args.closed)]
     else:
-        tracks = [load_tumftm(args.racetracks, n, args.surface_grip) for n in (args.track or tumftm_names(args.racetracks))]
+        names = [match_tumftm(args.racetracks, t) for t in args.track] or tumftm_names(args.racetracks)
+        tracks = [load_tumftm(args.racetracks, n, args.surface_grip) for n in names]
     open_run(args.out, {"argv": args.argv}, args.resume is not None)
     cases = [Case(t.name, (config, options, t, args.spacings), {"circuit": t.name}) for t in tracks]
     jobs = resolve_jobs(args.jobs, STUDY_WORK if len(cases) > 1 else 0, args.scheduler)

@@ -77,3 +77,20 @@ def test_tracks_with_a_racing_line_lists_that_line(tmp_path, capsys):
     assert main(["tracks", "--racing-line", str(line), "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
     assert [r["points"] for r in rows] == [4]
+
+
+@pytest.mark.parametrize("script", ["gap", "limit", "extensions"])
+def test_a_study_refuses_an_unknown_circuit_before_running_a_case(script, shared, tmp_path, capsys):
+    """gap.py used to run two cases that each failed on a missing file, then exit 1."""
+    import importlib
+
+    sys.path.insert(0, str(REPO / "experiments"))
+    try:
+        study = importlib.import_module(script)
+    finally:
+        sys.path.remove(str(REPO / "experiments"))
+    code = study.main(["--racetracks", str(shared / "racetracks"), "--track", "Spa", "--out", str(tmp_path / "r"),
+                       "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and f"{script}.py: error: unknown circuit 'Spa'; valid: Austin" in err
+    assert not (tmp_path / "r" / "cases.jsonl").exists()
