@@ -17,6 +17,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from .errors import ApexError
 from .runstore import CLUSTER_FILE
 from .tasks import GRACE_S, Case, attempt, failed_record, timeout_record, use_threads
 
@@ -70,12 +71,16 @@ def run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: Pa
         # a traceback each when a terminal sends SIGINT to the whole process group; this process
         # cancels their cases and closes them. Their logs below ERROR stay quiet (cancelled tasks
         # warn otherwise).
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        # (signal handlers can only be set from the main thread; a sweep started from another
+        # thread leaves SIGINT as it is)
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
         try:
             cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=":0",
                                    env=worker_env(jobs), silence_logs=logging.ERROR)
         finally:
-            signal.signal(signal.SIGINT, previous)
+            if main:
+                signal.signal(signal.SIGINT, previous)
         threads = core_share(jobs)
         client = Client(cluster)
     else:
@@ -89,6 +94,7 @@ def run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: Pa
                                                     "dashboard": client.dashboard_link, "worker_pids": pids,
                                                     "worker_threads": _threads_of_cases(client, threads)}))
         sys.stderr.write(f"dask: {len(pids)} workers at {address}; dashboard {client.dashboard_link}\n")
+        _check_loadable(client, fn, todo[:1])
         futures.update({client.submit(attempt, fn, c, case_timeout_s, threads, key=f"apexdp-case-{k}-{run_id}", pure=False): c
                         for k, c in enumerate(todo)})
         pending, started = set(futures), dict[str, float]()
@@ -101,6 +107,32 @@ def run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: Pa
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _loadable(blob: bytes) -> str | None:
+    """On a worker: None when the pickled task (function and a case's arguments) loads here, else why not."""
+    import pickle
+
+    try:
+        pickle.loads(blob)
+    except Exception as exc:  # the reason is the answer
+        return f"{type(exc).__name__}: {exc}"
+    return None
+
+
+def _check_loadable(client: Any, fn: Callable[..., Any], sample: Sequence[Case]) -> None:
+    """Raise ApexError unless every worker can load the task function and a case: a worker that
+    cannot (a function from a module only this process imports) loses its link to the scheduler
+    while it is sent the task, and the case then hangs with no worker executing it (seen: a
+    study run in-process from a test, whose module the spawned workers could not import)."""
+    import cloudpickle
+
+    blob = cloudpickle.dumps((fn, [c.args for c in sample]))
+    failures = {worker: why for worker, why in client.run(_loadable, blob).items() if why is not None}
+    if failures:
+        worker, why = next(iter(failures.items()))
+        raise ApexError(f"the Dask workers cannot load the case function {fn.__module__}.{fn.__qualname__} "
+                        f"({len(failures)} of them; {worker}: {why}): define it in a module they can import")
 
 
 def _threads_of_cases(client: Any, threads: int | None) -> dict[str, Any]:

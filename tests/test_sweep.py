@@ -3,6 +3,7 @@ cluster, cases.jsonl streamed and resumable, a killed worker, an interrupted run
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -266,3 +267,33 @@ def test_jobs_auto_starts_a_cluster_only_when_the_work_pays_for_it(monkeypatch):
     # make compare's 48 seed cases (601 points, 3 solvers x 3 problems) are above the threshold, a
     # single configuration's 2 cases below it
     assert 48 * 601 * 9 >= AUTO_MIN_WORK > 2 * 601 * 9
+
+
+def test_a_case_function_the_workers_cannot_import_is_refused_not_hung(tmp_path):
+    """A task function from a module only this process can import: the spawned workers lost their
+    link to the scheduler while being sent it and the sweep waited forever (no worker executing
+    the case, so no timeout). It is now an error naming the function, before any case is sent."""
+    import importlib
+
+    (tmp_path / "only_here.py").write_text("def task(x):\n    return {'x': x}\n")
+    sys.path.insert(0, str(tmp_path))
+    try:
+        task = importlib.import_module("only_here").task
+    finally:
+        sys.path.remove(str(tmp_path))
+    import threading
+
+    raised: list[BaseException] = []
+
+    def sweep() -> None:
+        try:
+            run_sweep(task, [Case("a", (1,)), Case("b", (2,))], tmp_path / "R", jobs=2, progress=False)
+        except BaseException as exc:  # what the sweep raised is the result
+            raised.append(exc)
+
+    runner = threading.Thread(target=sweep, daemon=True)  # a hang fails the test instead of stalling the suite
+    runner.start()
+    runner.join(timeout=120)
+    assert not runner.is_alive(), "the sweep hung"
+    assert len(raised) == 1 and isinstance(raised[0], ApexError), raised
+    assert re.search(r"cannot load the case function only_here\.task .*No module named 'only_here'", str(raised[0]))
