@@ -94,7 +94,7 @@ def run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: Pa
                                                     "dashboard": client.dashboard_link, "worker_pids": pids,
                                                     "worker_threads": _threads_of_cases(client, threads)}))
         sys.stderr.write(f"dask: {len(pids)} workers at {address}; dashboard {client.dashboard_link}\n")
-        _check_loadable(client, fn, todo[:1])
+        _check_loadable(client, fn)
         futures.update({client.submit(attempt, fn, c, case_timeout_s, threads, key=f"apexdp-case-{k}-{run_id}", pure=False): c
                         for k, c in enumerate(todo)})
         pending, started = set(futures), dict[str, float]()
@@ -110,7 +110,7 @@ def run_on_dask(fn: Callable[..., dict[str, Any]], todo: Sequence[Case], out: Pa
 
 
 def _loadable(blob: bytes) -> str | None:
-    """On a worker: None when the pickled task (function and a case's arguments) loads here, else why not."""
+    """On a worker: None when the pickled task function loads here, else why not."""
     import pickle
 
     try:
@@ -120,15 +120,16 @@ def _loadable(blob: bytes) -> str | None:
     return None
 
 
-def _check_loadable(client: Any, fn: Callable[..., Any], sample: Sequence[Case]) -> None:
-    """Raise ApexError unless every worker can load the task function and a case: a worker that
-    cannot (a function from a module only this process imports) loses its link to the scheduler
-    while it is sent the task, and the case then hangs with no worker executing it (seen: a
-    study run in-process from a test, whose module the spawned workers could not import)."""
+def _check_loadable(client: Any, fn: Callable[..., Any]) -> None:
+    """Raise ApexError unless every worker can load the task function: a worker that cannot (a
+    function from a module only this process imports) loses its link to the scheduler while it is
+    sent the task, and the case then hangs with no worker executing it (seen: a study run
+    in-process from a test, whose module the spawned workers could not import). The cases'
+    arguments are the package's own types (and can be large: a 10^7-point track), so only the
+    function is sent."""
     import cloudpickle
 
-    blob = cloudpickle.dumps((fn, [c.args for c in sample]))
-    failures = {worker: why for worker, why in client.run(_loadable, blob).items() if why is not None}
+    failures = {worker: why for worker, why in client.run(_loadable, cloudpickle.dumps(fn)).items() if why is not None}
     if failures:
         worker, why = next(iter(failures.items()))
         raise ApexError(f"the Dask workers cannot load the case function {fn.__module__}.{fn.__qualname__} "

@@ -5,7 +5,6 @@ from __future__ import annotations
 import hashlib
 import time
 from collections import OrderedDict
-from dataclasses import replace
 from typing import Any
 
 import clarabel
@@ -16,7 +15,7 @@ from ..budget import remaining_s
 from ..model import Kind, SpeedProblem, SpeedProfile
 from .common import CLARABEL_SETTINGS, REFINE_SETTINGS, clarabel_status, classify, speed_unit_mps
 from .conic import Cone, ConicProblem, build
-from .outcome import convex_result
+from .outcome import convex_result, merged
 
 _CONES = {"zero": clarabel.ZeroConeT, "nonneg": clarabel.NonnegativeConeT, "soc": clarabel.SecondOrderConeT}
 
@@ -67,10 +66,7 @@ def solve_direct(problem: SpeedProblem, kind: Kind = "time", settings: dict | No
         (a for a in reversed(attempts) if a.success), attempts[-1])
     tried = ", ".join(f"{r['solver_status']} at {r['speed_unit_mps']:g} m/s{' refined' if r['refined'] else ''}"
                       for r in record)
-    return replace(chosen, message=f"{chosen.message} (attempts: {tried})",
-                   build_time_s=sum(a.build_time_s for a in attempts),
-                   solve_time_s=sum(a.solve_time_s for a in attempts),
-                   iterations=sum(a.iterations or 0 for a in attempts), extras=chosen.extras | {"attempts": record})
+    return merged(chosen, attempts, tried, {"attempts": record})
 
 
 def _solve_at(problem: SpeedProblem, kind: Kind, settings: dict | None, unit: float) -> SpeedProfile:
@@ -104,16 +100,27 @@ def _solve_at(problem: SpeedProblem, kind: Kind, settings: dict | None, unit: fl
 # accel-limited 0.594/0.559 -> 0.465/0.481 s, P_max 0.127/0.124 -> 0.101/0.100 s, every iterate the
 # same bit for bit (tested). A's values are not updated: Clarabel keeps the first data's
 # equilibration, so an updated A gave answers 1e-8 off a new solver's (the §7 lap problem). A few
-# entries: a 10^5-point solver holds its factorisation (~10^2 MB).
+# entries (compare interleaves three problem kinds per car), and only solvers of at most
+# CACHE_MAX_COLUMNS variables (10^4 points or so): a 10^5-point solver holds its factorisation
+# (~10^2 MB), and the P_time retries at other units would otherwise keep up to four of them alive,
+# to save an analysis that is a small part of such a solve.
 _SOLVERS: OrderedDict[bytes, Any] = OrderedDict()
 SOLVER_CACHE_SIZE = 4
+CACHE_MAX_COLUMNS = 50_000
 
 
 def _solver_for(conic: ConicProblem, config: Any, chosen: dict[str, Any]) -> Any:
     """A Clarabel solver holding this conic problem: a cached one with the same A, cones and
     `chosen` settings (some cannot be updated, e.g. equilibrate_enable), given this q, h and
     `config` (its time limit), or a new one."""
-    a = conic.a
+    a, size = conic.a, conic.columns["total"]
+
+    def new() -> Any:
+        return clarabel.DefaultSolver(sp.csc_matrix((size, size)), conic.q, a, conic.h, clarabel_cones(conic.cones),
+                                      config)
+
+    if size > CACHE_MAX_COLUMNS:
+        return new()
     digest = hashlib.blake2b(repr((a.shape, conic.cones, sorted(chosen.items()))).encode(), digest_size=16)
     for part in (a.indptr, a.indices, a.data):
         digest.update(np.ascontiguousarray(part).tobytes())
@@ -122,9 +129,7 @@ def _solver_for(conic: ConicProblem, config: Any, chosen: dict[str, Any]) -> Any
     if solver is not None and solver.is_data_update_allowed():
         solver.update(q=conic.q, b=conic.h, settings=config)
     else:
-        size = conic.columns["total"]
-        solver = clarabel.DefaultSolver(sp.csc_matrix((size, size)), conic.q, a, conic.h,
-                                        clarabel_cones(conic.cones), config)
+        solver = new()
     _SOLVERS[key] = solver
     while len(_SOLVERS) > SOLVER_CACHE_SIZE:
         _SOLVERS.popitem(last=False)

@@ -5,7 +5,6 @@ the same computation as on the direct path."""
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 from typing import Any
 
 import cvxpy as cp
@@ -15,7 +14,7 @@ from ..budget import remaining_s
 from ..model import Kind, SpeedProblem, SpeedProfile, Status
 from .common import CLARABEL_SETTINGS, REFINE_SETTINGS, classify
 from .conic import ConicProblem, build
-from .outcome import convex_result
+from .outcome import convex_result, merged
 
 CVXPY_STATUS: dict[str, Status] = {cp.OPTIMAL: "solved", cp.OPTIMAL_INACCURATE: "inaccurate", cp.INFEASIBLE: "infeasible",
                 cp.INFEASIBLE_INACCURATE: "infeasible"}
@@ -76,10 +75,7 @@ def solve_cvxpy(problem: SpeedProblem, kind: Kind = "time") -> SpeedProfile:
         return first
     refined = _solve_once(problem, conic, prob, x, rows, REFINE_SETTINGS, time.perf_counter())
     chosen = refined if refined.certified else first
-    return replace(chosen, message=f"{chosen.message} (attempts: {first.solver_status}, {refined.solver_status} "
-                                   f"refined)", build_time_s=first.build_time_s + refined.build_time_s,
-                   solve_time_s=first.solve_time_s + refined.solve_time_s,
-                   iterations=(first.iterations or 0) + (refined.iterations or 0))
+    return merged(chosen, [first, refined], f"{first.solver_status}, {refined.solver_status} refined")
 
 
 def _solve_once(problem: SpeedProblem, conic: ConicProblem, prob: cp.Problem, x: cp.Variable,

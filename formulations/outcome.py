@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -77,3 +78,13 @@ def _verdict(cert: Certificate) -> str:
         return f"certified: {proven}"
     bound = "lower" if cert.kind == "time" else "upper"
     return f"not certified ({proven} > {CERTIFY_WIDTH:g}): a proven {bound} bound only"
+
+
+def merged(chosen: SpeedProfile, tries: list[SpeedProfile], tried: str,
+           extras: dict[str, Any] | None = None) -> SpeedProfile:
+    """`chosen` (one of `tries`) reporting every attempt: their times and iterations summed,
+    `tried` (what each attempt was) in the message, `extras` added."""
+    return replace(chosen, message=f"{chosen.message} (attempts: {tried})",
+                   build_time_s=sum(a.build_time_s for a in tries),
+                   solve_time_s=sum(a.solve_time_s for a in tries),
+                   iterations=sum(a.iterations or 0 for a in tries), extras=chosen.extras | (extras or {}))

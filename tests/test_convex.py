@@ -179,3 +179,13 @@ def test_a_solve_its_dual_cannot_prove_is_refined_until_certified(method):
     res, dp = solve(p, method, "time"), solve(p, "dp", "time")
     assert res.certified and "refined" in res.message, res.message
     assert res.extras["proof"].lower <= dp.lap_time_s <= res.extras["proof"].upper * (1 + 1e-12)
+
+
+def test_a_large_direct_solve_keeps_no_solver(assets, monkeypatch):
+    """Above CACHE_MAX_COLUMNS the solver (a 10^5-point one holds ~10^2 MB) is not kept after the solve."""
+    from apexdp_opt.formulations import clarabel_direct
+
+    clarabel_direct._SOLVERS.clear()
+    monkeypatch.setattr(clarabel_direct, "CACHE_MAX_COLUMNS", 10)
+    assert solve_direct(build_problem(assets.configurations()[0], assets.tracks[0]), "time").success
+    assert not clarabel_direct._SOLVERS
