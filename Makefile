@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: compare test bench peers lint docs install clean
+.PHONY: compare test bench peers lint docs install clean wheel-check
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -34,6 +34,18 @@ $(DOCS_STAMP): $(STAMP)
 # broken link or reference fails the build
 docs: $(DOCS_STAMP)
 	$(BIN)/mkdocs build --strict --quiet
+
+# The wheel as a user without -e gets it: built, installed with no deps into an empty folder, and
+# run from outside the repo (the built-in assets must come from the wheel's package data)
+WHEEL_DIR := build/wheel-check
+wheel-check: $(STAMP)
+	rm -rf $(WHEEL_DIR) && mkdir -p $(WHEEL_DIR)
+	$(BIN)/python -m pip wheel --quiet --no-deps --wheel-dir $(WHEEL_DIR)/dist .
+	$(BIN)/python -m pip install --quiet --no-deps --target $(WHEEL_DIR)/site $(WHEEL_DIR)/dist/*.whl
+	cd $(WHEEL_DIR) && PYTHONPATH=site $(abspath $(BIN))/python -c "import apexdp_opt; print(apexdp_opt.__file__)" \
+	  | grep -q "$(WHEEL_DIR)/site/apexdp_opt/"
+	cd $(WHEEL_DIR) && PYTHONPATH=site site/bin/apexdp cars
+	cd $(WHEEL_DIR) && PYTHONPATH=site site/bin/apexdp safe-speed --track Cherry --car Porsche
 
 bench: $(STAMP)
 	$(BIN)/python experiments/bench.py $(ARGS)

@@ -12,6 +12,7 @@ from matplotlib.figure import Figure
 
 from .errors import ApexError
 from .model import SpeedProblem, Track
+from .outfiles import VIDEO_FORMATS, check_format, write_with
 from .playback import Playback
 from .plots import KMH, band_edges_m, line_ahead, move_line_ahead
 from .simulate import SimulationResult
@@ -73,17 +74,14 @@ def save_animation(problem: SpeedProblem, track: Track | None, simulation: Simul
     out = Path(out)
     if fps <= 0 or speedup <= 0:
         raise ApexError("--fps and --speedup must be positive")
-    suffix = out.suffix.lower()
+    suffix = check_format(out, VIDEO_FORMATS)
     writer: animation.AbstractMovieWriter
-    if suffix == ".gif":
+    if suffix == "gif":
         writer = animation.PillowWriter(fps=fps)
-    elif suffix == ".mp4":
-        writer = animation.FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])
     else:
-        raise ApexError(f"{out}: unknown animation format {suffix!r}; use .gif or .mp4")
+        writer = animation.FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])
     fig, anim, n_frames = build_animation(problem, track, simulation, fps, speedup)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    bundled = suffix == ".mp4" and not animation.writers.is_available("ffmpeg")
+    bundled = suffix == "mp4" and not animation.writers.is_available("ffmpeg")
     with matplotlib.rc_context({"animation.ffmpeg_path": imageio_ffmpeg.get_ffmpeg_exe()} if bundled else {}):
-        anim.save(out, writer=writer, dpi=80)
+        write_with(out, lambda tmp: anim.save(tmp, writer=writer, dpi=80))
     return n_frames

@@ -26,6 +26,7 @@ from .model import Kind, SpeedProblem, SpeedProfile, build_problems, json_safe
 from .dp import solve_dp_batch
 from .report import check_out_dir, check_out_file, relative_gap
 from .simulate import simulate
+from .outfiles import FIGURE_FORMATS, VIDEO_FORMATS, check_format
 
 
 def _ident(problem: SpeedProblem) -> dict:
@@ -251,6 +252,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     from .plots import save, static_figure
 
+    check_format(args.out, FIGURE_FORMATS)
     check_out_file(args.out, "--out")
     problem, track = select_problem_and_track(args)
     sim = None if args.speed_kmh is None else simulate(problem, args.speed_kmh / KMH)
@@ -264,6 +266,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     from .animation import save_animation
 
+    check_format(args.out, VIDEO_FORMATS)
     check_out_file(args.out, "--out")
     problem, track = select_problem_and_track(args)
     sim = simulate(problem, args.speed_kmh / KMH)
@@ -376,10 +379,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("plot", cmd_plot, "static figures: track map, speed along distance, lateral grip", selection_args)
     p.add_argument("--speed-kmh", type=number(0.0), help="also simulate from this initial speed")
     p.add_argument("--kind", choices=("all", "map", "speed", "lateral"), default="all")
-    p.add_argument("--out", type=Path, required=True, help="output file; format by extension (png, svg, pdf)")
+    p.add_argument("--out", type=Path, required=True, help="output file; format by extension (" + ", ".join(FIGURE_FORMATS) + ")")
     p = command("animate", cmd_animate, "animate the forward simulation (GIF, or MP4 with ffmpeg)", selection_args)
     p.add_argument("--speed-kmh", type=number(0.0), required=True)
-    p.add_argument("--out", type=Path, required=True, help="run.gif or run.mp4")
+    p.add_argument("--out", type=Path, required=True, help="video file; format by extension (" + ", ".join(VIDEO_FORMATS) + ")")
     p.add_argument("--fps", type=positive_int, default=20, help="frames per second (integer)")
     p.add_argument("--speedup", type=number(0.0, 1e4, low_open=True), default=1.0,
                    help="simulated seconds per real second")

@@ -13,6 +13,7 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
 from .model import G_MPS2, KMH_PER_MPS, SpeedProblem, Track
+from .outfiles import FIGURE_FORMATS, check_format, write_with
 from .simulate import SimulationResult
 
 KMH = KMH_PER_MPS
@@ -255,6 +256,6 @@ def static_figure(problem: SpeedProblem, track: Track | None, kind: str = "all",
 def save(fig: Figure, path: Path | str) -> Path:
     """Save by extension (png, svg, pdf)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    fmt = check_format(path, FIGURE_FORMATS)
+    write_with(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format=fmt))
     return path

@@ -13,6 +13,7 @@ from .crossval import config_name, options_for
 from .dp import solve_dp
 from .model import KMH_PER_MPS as KMH
 from .model import CarConfig, LapModel, SpeedOptions, Track, build_problem
+from .outfiles import replacing, write_text
 
 
 def fmt(v: float | None, spec: str) -> str:
@@ -100,7 +101,7 @@ CSV_FIELDS = ["car", "tires", "spoiler", "track", "closed", "n_points", "problem
 
 def write_csv(path: Path, summary: dict[str, Any]) -> None:
     """cases.csv: one row per case, problem and method (a failed case: one row with its error)."""
-    with path.open("w", newline="") as fh:
+    with replacing(path) as tmp, tmp.open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
         w.writeheader()
         for rec in summary["cases"]:
@@ -153,7 +154,7 @@ def write_markdown(path: Path, summary: dict[str, Any], figures: list[Path]) -> 
                                                     f"{fmt(dp.get('dp_gap_upper'), '.3e')}]"]
             lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "## Figures", "", *[f"![{p.stem}]({p.name})" for p in figures], ""]
-    path.write_text("\n".join(lines), encoding="utf-8")
+    write_text(path, "\n".join(lines))
 
 
 def make_figures(out: Path, records: list[dict[str, Any]], configs: Sequence[CarConfig], tracks: Sequence[Track],

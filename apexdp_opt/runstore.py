@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ApexError
+from .outfiles import write_text
 from .report import check_out_dir
 
 CASES_FILE = "cases.jsonl"
@@ -24,7 +25,7 @@ def open_run(out: Path, settings: dict[str, Any], resume: bool) -> None:
         raise ApexError(f"{out / CASES_FILE} exists: resume it (--resume {out}) or choose another --out")
     if not resume:
         out.mkdir(parents=True, exist_ok=True)
-        (out / RUN_FILE).write_text(json.dumps(settings, indent=2), encoding="utf-8")
+        write_text(out / RUN_FILE, json.dumps(settings, indent=2))
 
 
 def read_cases(path: Path) -> tuple[list[dict[str, Any]], int | None]:

@@ -34,6 +34,7 @@ from apexdp_opt.dp import (backward_loop_linear_sq, backward_loop_sq, backward_s
                            forward_loop_linear_sq, forward_loop_sq, forward_sq, greatest_profile_sq, solve_dp_batch)
 from apexdp_opt.cliargs import Parser, add_car_args, config_of
 from apexdp_opt.model import G_MPS2, LapModel, build_problems, resampled
+from apexdp_opt.outfiles import write_text
 from apexdp_opt.sweep import Case, run_sweep
 
 DEFAULT_RACETRACKS = Path(__file__).resolve().parent.parent.parent / "shared" / "racetracks"
@@ -382,10 +383,9 @@ def main(argv: list[str] | None = None) -> int:
         print_table(new)
         sys.stdout.flush()
         rows += new
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"track": track.name, "closed": track.closed, "config": config.label,
-                                    "platform": platform.platform(), "python": platform.python_version(),
-                                    "rows": rows}, indent=2))
+    write_text(args.out, json.dumps({"track": track.name, "closed": track.closed, "config": config.label,
+                                "platform": platform.platform(), "python": platform.python_version(),
+                                "rows": rows}, indent=2))
     print(f"\nwrote {args.out}")
     return 0
 

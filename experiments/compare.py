@@ -34,6 +34,7 @@ from apexdp_opt.cliargs import (HOW_FLAGS, Parser, add_lap_args, add_sweep_args,
 from apexdp_opt.crossval import DEFAULT_PROBLEMS, PROBLEMS, CaseSpec, Tolerances, run_case, summarise
 from apexdp_opt.methods import METHODS
 from apexdp_opt.model import CarConfig, Track, json_safe_dict, resampled
+from apexdp_opt.outfiles import write_text
 from apexdp_opt.reportfiles import case_table, make_figures, summary_lines, write_csv, write_markdown
 from apexdp_opt.runstore import CASES_FILE, open_run
 from apexdp_opt.sweep import Case, resolve_jobs, run_sweep
@@ -139,7 +140,7 @@ def _run(args: argparse.Namespace) -> int:
              "scheduler": args.scheduler}
     summary = json_safe_dict({**summarise(outcome.records, settings, time.perf_counter() - t0, sweep),
                               "figures": [p.name for p in figures]})
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False), encoding="utf-8")
+    write_text(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False))
     write_csv(out / "cases.csv", summary)
     write_markdown(out / "report.md", summary, figures)
     try:

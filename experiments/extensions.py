@@ -23,6 +23,7 @@ from apexdp_opt import SpeedOptions, build_problem, load_assets, solve
 from apexdp_opt.assets import load_tumftm, match_tumftm
 from apexdp_opt.cliargs import Parser, add_car_args, add_sweep_args, config_of, parse_sweep_args, run_guarded, sweep_status
 from apexdp_opt.model import CarConfig, LapModel, Track, resampled
+from apexdp_opt.outfiles import write_text
 from apexdp_opt.report import relative_gap
 from apexdp_opt.reportfiles import fmt
 from apexdp_opt.runstore import open_run
@@ -97,8 +98,8 @@ def _run(args: argparse.Namespace) -> int:
                   f"{fmt(row['dp_lap_s'], '9.4f')} {fmt(row['cold_lap_s'], '10.4f')} {fmt(row['cold_rel'], '9.1e')} "
                   f"{fmt(row['warm_lap_s'], '10.4f')} {fmt(row['warm_rel'], '9.1e')} {fmt(row['max_abs_dv_warm_mps'], '12.1e')}"
                   f"  {row['cold_status']}/{row['warm_status']}")
-    (args.out / "extensions.json").write_text(json.dumps({"config": config.label, "rows": rows}, indent=2,
-                                                         allow_nan=False))
+    write_text(args.out / "extensions.json", json.dumps({"config": config.label, "rows": rows}, indent=2,
+                                                        allow_nan=False))
     return sweep_status(outcome.interrupted, bool(outcome.failed))
 
 

@@ -27,6 +27,7 @@ from apexdp_opt.cliargs import (Parser, add_car_args, add_lap_args, add_sweep_ar
                                 parse_sweep_args, positive_ints, run_guarded, sweep_status)
 from apexdp_opt.crossval import Tolerances
 from apexdp_opt.model import CarConfig, SpeedOptions, resampled
+from apexdp_opt.outfiles import write_text, write_with
 from apexdp_opt.report import gap_record
 from apexdp_opt.reportfiles import fmt, print_table
 from apexdp_opt.runstore import open_run
@@ -102,9 +103,9 @@ def _run(args: argparse.Namespace) -> int:
         slope, intercept = np.polyfit(np.log([r["mean_spacing_m"] for r in ok]), np.log([r["gap_proven_mid"] for r in ok]), 1)
         fit = {"order": float(slope), "intercept": float(intercept), "points": len(ok)}
         print(f"fitted order: gap ~ spacing^{slope:.2f} over {len(ok)} certified cases")
-    (args.out / "gap.json").write_text(json.dumps({"config": config.label, "options": repr(options), "fit": fit,
-                                                   "complete": not outcome.interrupted and len(rows) == len(cases),
-                                                   "rows": rows}, indent=2, allow_nan=False, default=str))
+    write_text(args.out / "gap.json", json.dumps({"config": config.label, "options": repr(options), "fit": fit,
+                                                  "complete": not outcome.interrupted and len(rows) == len(cases),
+                                                  "rows": rows}, indent=2, allow_nan=False, default=str))
     if ok:
         import matplotlib
         matplotlib.use("Agg")
@@ -125,7 +126,7 @@ def _run(args: argparse.Namespace) -> int:
         ax.set_ylabel("DP lap-time gap to the optimum (proven, midpoint)")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=6, ncol=2, loc="lower right")
-        fig.savefig(args.out / "gap_vs_spacing.png", dpi=110)
+        write_with(args.out / "gap_vs_spacing.png", lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     return sweep_status(outcome.interrupted, bool(outcome.failed))
 
 

@@ -32,6 +32,7 @@ from apexdp_opt.cliargs import (HOW_FLAGS, Parser, add_car_args, add_lap_args, a
                                 number, parse_sweep_args, run_guarded, sweep_status)
 from apexdp_opt.geometry import segment_lengths_m
 from apexdp_opt.model import CarConfig, SpeedOptions, Track, resampled
+from apexdp_opt.outfiles import write_text, write_with
 from apexdp_opt.references import richardson
 from apexdp_opt.reportfiles import fmt, print_table
 from apexdp_opt.runstore import open_run
@@ -116,7 +117,7 @@ def _run(args: argparse.Namespace) -> int:
     records = outcome.records
     summary = {"config": config.label, "options": repr(options), "spacings_m": args.spacings, "cases": records,
                "complete": not outcome.interrupted and len(records) == len(cases)}
-    (args.out / "limit.json").write_text(json.dumps(summary, indent=2, allow_nan=False), encoding="utf-8")
+    write_text(args.out / "limit.json", json.dumps(summary, indent=2, allow_nan=False))
     if args.json:
         print(json.dumps(records, indent=2, allow_nan=False))
     else:
@@ -159,7 +160,7 @@ def _figure(out: Path, records: list[dict[str, Any]]) -> None:
         ax.grid(alpha=0.3, which="both")
     left.set_ylabel("relative error")
     right.legend(fontsize=6, ncol=2, loc="lower right")
-    fig.savefig(out / "limit_vs_spacing.png", dpi=110)
+    write_with(out / "limit_vs_spacing.png", lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
 
 
 if __name__ == "__main__":

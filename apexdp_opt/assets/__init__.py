@@ -15,7 +15,9 @@ from .seed import load_seed, load_seed_car, load_seed_track, load_seed_with_gui
 from .text import read_points
 from .tumftm import load_bare_line, load_tumftm, match_tumftm, tumftm_names
 
-BUILTIN_ASSETS = Path(__file__).resolve().parent.parent.parent / "assets"
+# The built-in cars and tracks: the repo's top-level assets/ (their one source), reached through
+# the symlink apexdp_opt/assets/builtin so that a wheel carries them as package data
+BUILTIN_ASSETS = Path(__file__).parent / "builtin"
 
 __all__ = ["BUILTIN_ASSETS", "AssetSet", "match_name", "load_assets", "load_car_toml", "load_project",
            "load_track_dir", "write_project", "load_seed", "load_seed_car", "load_seed_track", "load_seed_with_gui",

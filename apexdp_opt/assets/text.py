@@ -14,9 +14,20 @@ from ..geometry import line_defect
 POSITIVE = {"width_m", "mass_kg", "tire_grip", "road_width_m", "surface_grip", "power_kw"}
 
 
+def parse_float(text: str) -> float:
+    """A number as Python writes one: a decimal literal (`float`) or a hexadecimal one
+    (`float.fromhex`, only with its 0x prefix: "1a" is not 26). ValueError otherwise."""
+    try:
+        return float(text)
+    except ValueError:
+        if text.strip().lstrip("+-")[:2].lower() == "0x":
+            return float.fromhex(text)
+        raise
+
+
 def _number(text: str, path: Path, line: int, field: str) -> float:
     try:
-        value = float(text)
+        value = parse_float(text)
     except ValueError:
         raise AssetError(path, f"expected a number, got {text!r}", line, field) from None
     if not math.isfinite(value):
@@ -50,9 +61,12 @@ def read_points(path: Path, columns: tuple[str, ...] = ("x_m", "y_m"), closed: b
                 header: bool | None = None, positive: tuple[str, ...] = ()) -> np.ndarray:
     """Rows of numbers from a CSV (comma) or whitespace file, exactly len(columns) per row.
 
-    Lines starting with '#' are comments and a UTF-8 BOM is stripped. The first row is a header
-    when none of its fields is a number (`header=None`), always (`True`) or never (`False`).
-    Every other field must be a finite number; points are checked by `geometry.line_defect` on
+    Lines starting with '#' are comments and a UTF-8 BOM is stripped. A number is what Python
+    reads as one (`parse_float`: decimal or 0x-hexadecimal). The first row (`header=None`) is a
+    header when it is names: no field reads as a number and every field starts with a letter or
+    '_' (`x_m`, `y`); a first row with a number in it is data; a first row that is neither (`1.O
+    2.O`) is an error naming its line, never a silently dropped row. `header=True`: the first row is
+    always a header; `False`: never. Every other field must be a finite number; points are checked by `geometry.line_defect` on
     the first two columns; `positive` columns must be > 0. Returns an array (rows, len(columns)).
     """
     text = _read_text(path)
@@ -63,9 +77,10 @@ def read_points(path: Path, columns: tuple[str, ...] = ("x_m", "y_m"), closed: b
         if not line or line.startswith("#"):
             continue
         parts = _fields(line)
-        if not rows and header is not False and (header or not any(map(_is_float, parts))):
-            header = False
-            continue
+        if not rows and header is not False:
+            if header or _is_header(parts, path, lineno, columns):
+                header = False
+                continue
         header = False
         if len(parts) != len(columns):
             hint = " (decimal commas are not accepted: use '.')" if "," in line and len(parts) > len(columns) else ""
@@ -84,9 +99,22 @@ def read_points(path: Path, columns: tuple[str, ...] = ("x_m", "y_m"), closed: b
 
 def _is_float(text: str) -> bool:
     try:
-        float(text)
+        parse_float(text)
     except ValueError:
         return False
+    return True
+
+
+def _is_header(parts: list[str], path: Path, line: int, columns: tuple[str, ...]) -> bool:
+    """Whether a first row is a header (see read_points); AssetError when it is neither numbers
+    nor names."""
+    if any(map(_is_float, parts)):
+        return False
+    for k, part in enumerate(parts):
+        if not (part[:1].isalpha() or part[:1] == "_"):
+            raise AssetError(path, f"first row is neither data (no field reads as a number) nor a header of names "
+                                   f"(field {part!r} does not start with a letter)", line,
+                             columns[min(k, len(columns) - 1)])
     return True
 
 

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ApexError
+from ..outfiles import write_text, write_with
 from ..formulations.conic import ConicProblem, build
 from ..model import CarConfig, SpeedOptions, SpeedProblem, Track, build_problem, json_safe
 from .proof import Certificate, proven_bounds
@@ -56,10 +57,9 @@ def write(path: Path, doc: dict[str, Any]) -> None:
     """Write a certificate document (gzip when the name ends in .gz)."""
     text = json.dumps(json_safe(doc), allow_nan=False)
     if path.suffix == ".gz":
-        with gzip.open(path, "wt", encoding="utf-8") as fh:
-            fh.write(text)
+        write_with(path, lambda tmp: tmp.write_bytes(gzip.compress(text.encode("utf-8"), mtime=0)))
     else:
-        path.write_text(text, encoding="utf-8")
+        write_text(path, text)
 
 
 def read(path: Path) -> dict[str, Any]:
