@@ -2,14 +2,13 @@
 certificate (MODEL.md §8): the CVXPY path and the direct Clarabel path both end here."""
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from ..certify import CERTIFY_WIDTH, Certificate, prove
+from ..certify import CERTIFY_WIDTH, Certificate, dp_value, prove
 from ..dp import backward_profile_sq, forward_profile_sq, greatest_profile_sq
 from ..model import SpeedProblem, SpeedProfile, Status
 from .common import binding_rows, relaxation_slack, status_message
@@ -27,13 +26,11 @@ def certificate_of(problem: SpeedProblem, conic: ConicProblem, x: np.ndarray, z:
                    solver_status: str) -> Certificate:
     """The certificate of one solve: its dual z, and for the feasible side the best of the DP's
     profile and the solver's profile repaired."""
-    dp_sq = greatest_profile_sq(problem)
-    dp_value = problem.lap_time_s(np.sqrt(dp_sq)) if conic.kind == "time" else math.sqrt(dp_sq[0])
     b_m2 = conic.unit_mps ** 2 * x[: problem.n]
-    candidates = {"dp": dp_sq}
+    candidates = {"dp": greatest_profile_sq(problem)}
     if np.all(np.isfinite(b_m2)):
         candidates["solver (repaired)"] = repaired_sq(problem, b_m2)
-    return prove(problem, conic, z, candidates, dp_value, solver_status)
+    return prove(problem, conic, z, candidates, dp_value(problem, conic.kind), solver_status)
 
 
 def convex_result(problem: SpeedProblem, conic: ConicProblem, method: str, label: str, raw: str, status: Status,

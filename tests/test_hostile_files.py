@@ -34,6 +34,27 @@ def test_bom_is_stripped_and_a_header_needs_no_numeric_field(tmp_path):
     assert read_points(path).shape == (3, 2)
 
 
+@pytest.mark.parametrize("first, rows", [
+    ("0x0p0 0x0p0", 59),  # hexadecimal floats, as float.hex writes them: data, every row kept
+    ("-0x1.8p1 0x0p0", 59),
+    ("x_m y_m", 58),  # names: a header
+    ("_x y", 58),
+])
+def test_a_first_row_python_reads_as_numbers_is_data(tmp_path, first, rows):
+    path = tmp_path / "line.txt"
+    body = "".join(f"{(k * 1.5).hex()} {float(k % 3).hex()}\n" for k in range(1, 59))
+    path.write_text(f"{first}\n{body}")
+    assert read_points(path).shape == (rows, 2)
+
+
+@pytest.mark.parametrize("first", ["1.O 2.O", "1a 2b", "-x y"])
+def test_a_first_row_neither_numbers_nor_names_is_an_error_not_a_header(tmp_path, first):
+    path = tmp_path / "line.txt"
+    path.write_text(f"{first}\n0 0\n1 0\n2 1\n")
+    with pytest.raises(AssetError, match=f"{re.escape(str(path))}:1 .*neither data"):
+        read_points(path)
+
+
 def _project(tmp_path, track_toml: str, extra_car: str | None = None):
     root = tmp_path / "p"
     (root / "cars").mkdir(parents=True)

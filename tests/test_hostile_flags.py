@@ -94,3 +94,15 @@ def test_a_study_refuses_an_unknown_circuit_before_running_a_case(script, shared
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and f"{script}.py: error: unknown circuit 'Spa'; valid: Austin" in err
     assert not (tmp_path / "r" / "cases.jsonl").exists()
+
+
+@pytest.mark.parametrize("command, out, supported", [
+    (["plot", "--track", "Cherry", "--car", "Porsche"], "x.xyz", ".png, .svg, .pdf"),
+    (["plot", "--track", "Cherry", "--car", "Porsche"], "noformat", ".png, .svg, .pdf"),
+    (["animate", "--track", "Cherry", "--car", "Porsche", "--speed-kmh", "80"], "run.png", ".gif, .mp4"),
+])
+def test_an_unsupported_picture_or_video_format_is_one_line_before_any_work(capsys, tmp_path, command, out,
+                                                                          supported):
+    code, _, err = run(capsys, *command, "--out", str(tmp_path / out))
+    assert code == 2 and err.count("\n") == 1 and "unsupported format" in err and supported in err
+    assert not list(tmp_path.iterdir())

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from ..dp import greatest_profile_sq
 from ..formulations.conic import ConicProblem
 from ..model import Kind, SpeedProblem
 from .bounds import box, dual_bound, dual_cone_violation, project_dual
@@ -53,13 +54,7 @@ class Certificate:
     @property
     def dp_gap(self) -> tuple[float, float]:
         """(lower, upper) of the DP's relative gap to the optimum, rounded outward."""
-        d = self.dp_value
-        if self.kind == "time":
-            lo, hi = d / self.upper - 1, (d / self.lower - 1 if self.lower > 0 else math.inf)
-        else:
-            lo, hi = 1 - d / self.lower if self.lower > 0 else -math.inf, 1 - d / self.upper
-        pad = 4 * UNIT_ROUNDOFF
-        return float(down(lo - pad)), float(up(hi + pad))
+        return gap_interval(self.kind, self.dp_value, self.lower, self.upper)
 
     def record(self) -> dict[str, Any]:
         """The proven bounds and the DP's gap interval under the CLI's JSON keys (what result rows carry)."""
@@ -73,6 +68,24 @@ class Certificate:
         return {names[0]: self.lower, names[1]: self.upper, "width_rel": self.width_rel, names[2]: self.dp_value,
                 "dp_gap_lower": gap_lo, "dp_gap_upper": gap_hi, "solver_status": self.solver_status,
                 "verified": self.verified, "certified": self.certified}
+
+
+def gap_interval(kind: Kind, dp: float, lower: float, upper: float) -> tuple[float, float]:
+    """(lower, upper) of the DP's relative gap to an optimum proven in [lower, upper] (positive: the
+    DP is slower; for P_max, lower), rounded outward: what a certificate claims and verify re-derives."""
+    if kind == "time":
+        lo, hi = dp / upper - 1, (dp / lower - 1 if lower > 0 else math.inf)
+    else:
+        lo, hi = 1 - dp / lower if lower > 0 else -math.inf, 1 - dp / upper
+    pad = 4 * UNIT_ROUNDOFF
+    return float(down(lo - pad)), float(up(hi + pad))
+
+
+def dp_value(problem: SpeedProblem, kind: Kind) -> float:
+    """The DP's lap time [s] (P_time) or initial speed [m/s] (P_max): the value whose gap a
+    certificate proves. The DP is part of the checker's trusted code (no solver)."""
+    dp_sq = greatest_profile_sq(problem)
+    return problem.lap_time_s(np.sqrt(dp_sq)) if kind == "time" else math.sqrt(dp_sq[0])
 
 
 def _objective_bounds(conic: ConicProblem, dual_lower: float, feasible: Feasibility) -> tuple[float, float]:
