@@ -10,6 +10,7 @@ DP), and the DP's gap to it is reported with its proven interval.
 """
 from __future__ import annotations
 
+import math
 import platform
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -102,8 +103,12 @@ def run_case(spec: CaseSpec) -> dict[str, Any]:
                                                            + ("no convex method run" if ref is None else ref.message))
             elif ref is not None and name == "lap" and method == "dp":
                 row.update(gap_record(problem, res, ref, tols.clarabel))
+            elif ref is not None and name == "lap" and res is ref:
+                row["reference"], row["within_tol"], row["reason"] = True, True, ""  # certified: it is the interval
             elif ref is not None and method != "dp":
                 row.update(agreement(res, ref, kind, tols.of(method), POINT_TOL_FACTOR))
+                if name == "lap":
+                    row["to_interval_rel"] = interval_distance(res.lap_time_s, ref.extras["proof"])
             else:
                 row["within_tol"], row["reason"] = res.success, "" if res.success else f"{res.status}: {res.message}"
             if spec.keep_speeds and res.success and kind == "time" and res.speed_mps is not None:
@@ -112,6 +117,19 @@ def run_case(spec: CaseSpec) -> dict[str, Any]:
     if spec.keep_speeds:
         record["speeds"] = speeds
     return record
+
+
+def interval_distance(lap_time_s: float | None, proof: Any) -> float | None:
+    """A lap time's relative distance to a proven interval [lower, upper]: 0 inside, (T - upper) /
+    upper above it (slower than the optimum can be), (T - lower) / lower below it (negative: faster
+    than the optimum can be, so not feasible for the discrete problem)."""
+    if lap_time_s is None or not math.isfinite(lap_time_s):
+        return None
+    if lap_time_s > proof.upper:
+        return (lap_time_s - proof.upper) / proof.upper
+    if lap_time_s < proof.lower:
+        return (lap_time_s - proof.lower) / proof.lower
+    return 0.0
 
 
 def config_name(rec: dict[str, Any]) -> str:
@@ -145,8 +163,8 @@ def summarise(records: list[dict[str, Any]], settings: dict[str, Any], elapsed_s
                              "reason": f"case failed: {rec['error']}"})
             continue
         for key, row in rec["results"].items():
-            if row["method"] == "dp" and row["problem"] != "lap":
-                continue
+            if row["method"] == "dp" and row["problem"] != "lap" or row.get("reference"):
+                continue  # the reference itself: nothing to compare it with
             label = key.replace("/", " / ")
             value = row.get("max_point_rel_diff", row.get("rel_diff"))
             if row["method"] != "dp":
@@ -162,7 +180,7 @@ def summarise(records: list[dict[str, Any]], settings: dict[str, Any], elapsed_s
                                  "reason": row["reason"]})
     solved = [r for r in records if r["error"] is None]
     per_track = {}
-    for name in dict.fromkeys(r["track"] for r in solved):
+    for name in dict.fromkeys(r["track"] for r in solved if "max" in settings["problems"]):
         sub = [r for r in solved if r["track"] == name and r["dp0_mps"] is not None]
         if sub:
             lo, hi = min(sub, key=lambda r: r["dp0_mps"]), max(sub, key=lambda r: r["dp0_mps"])

@@ -51,10 +51,44 @@ def case_table(summary: dict[str, Any], markdown: bool = False) -> list[str]:
                       fmt(r.get("rel_diff"), ".1e"), r["solver_status"],
                       f"{1e3 * (r['build_time_s'] + r['solve_time_s']):.0f}"]
         lines.append(cells)
+    return _table(head, lines, markdown)
+
+
+def _table(head: list[str], lines: list[list[str]], markdown: bool) -> list[str]:
     if markdown:
         return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + ["| " + " | ".join(c) + " |" for c in lines]
     widths = [max(len(str(x)) for x in col) for col in zip(head, *lines, strict=True)] if lines else [len(h) for h in head]
     return ["  ".join(str(x).ljust(w) for x, w in zip(row, widths, strict=True)) for row in [head, *lines]]
+
+
+def lap_table(summary: dict[str, Any], markdown: bool = False) -> list[str]:
+    """The lap problem (§7) per case: the proven interval of the optimum (MODEL.md §8) and the
+    method whose certificate proves it, the DP's lap and proven gap, and every other method's lap
+    time with its relative distance to the interval (0 inside; negative below it)."""
+    others = [m for m in summary["methods"] if m != "dp"]
+    head = ["configuration", "track", "points", "optimum s [lower, upper]", "width", "proven by", "DP lap s",
+            "DP gap [lower, upper]", *(f"{m} lap s (to interval)" for m in others)]
+    lines = []
+    for rec in summary["cases"]:
+        results = rec.get("results", {})
+        if rec["error"] is not None or "lap/dp" not in results:
+            continue
+        ref = next((m for m in others if results[f"lap/{m}"].get("reference")), None)
+        cells = [config_name(rec), rec["track"], str(rec["n_points"])]
+        if ref is None:
+            cells += ["not proven", "-", "-"]
+        else:
+            r = results[f"lap/{ref}"]
+            cells += [f"[{fmt(r.get('lap_time_lower_s'), '.9f')}, {fmt(r.get('lap_time_upper_s'), '.9f')}]",
+                      fmt(r.get("width_rel"), ".1e"), f"{ref} ({r['solver_status']})"]
+        dp = results["lap/dp"]
+        cells += [fmt(dp["lap_time_s"], ".6f"), f"[{fmt(dp.get('dp_gap_lower'), '.3e')}, {fmt(dp.get('dp_gap_upper'), '.3e')}]"]
+        for m in others:
+            r = results[f"lap/{m}"]
+            cells.append("proves it" if m == ref else f"{fmt(r.get('lap_time_s'), '.6f')} "
+                         f"({fmt(r.get('to_interval_rel'), '+.1e')}" + ("" if r["within_tol"] else f", {r['status']}") + ")")
+        lines.append(cells)
+    return _table(head, lines, markdown)
 
 
 def summary_lines(summary: dict[str, Any]) -> list[str]:
@@ -113,19 +147,23 @@ def write_csv(path: Path, summary: dict[str, Any]) -> None:
 
 
 def write_markdown(path: Path, summary: dict[str, Any], figures: list[Path]) -> None:
-    """report.md: the summary, the P_max table, the P_time agreement per case and the figures."""
+    """report.md: the summary, then a section per problem that was run (the P_max table, the P_time
+    agreement per case, the lap problem's proven intervals), and the figures."""
     lines = ["# apexdp-opt cross-validation report", "",
              f"Generated {summary['generated_utc']} by `{summary['command']}` on {summary['platform']['system']}"
              f" (Python {summary['platform']['python']}).", "",
              "Versions: " + ", ".join(f"{k} {v}" for k, v in summary["versions"].items()), "",
-             "## Summary", "", "```", *summary_lines(summary), "```", "",
-             "## Maximum safe initial speed per case (P_max)", "", *case_table(summary, markdown=True), ""]
+             "## Summary", "", "```", *summary_lines(summary), "```", ""]
+    if "max" in summary["problems"]:
+        lines += ["## Maximum safe initial speed per case (P_max)", "", *case_table(summary, markdown=True), ""]
     others = [m for m in summary["methods"] if m != "dp"]
-    lines += ["## Minimum-time profiles (P_time)", "", "| configuration | track | problem | DP lap s | "
-              + " | ".join(f"{m} worst point rel / lap rel" for m in others) + " |",
-              "|---|---|---|---|" + "---|" * len(others)]
+    timed = [p for p in ("time", "time-accel") if p in summary["problems"]]
+    if timed:
+        lines += ["## Minimum-time profiles (P_time)", "", "| configuration | track | problem | DP lap s | "
+                  + " | ".join(f"{m} worst point rel / lap rel" for m in others) + " |",
+                  "|---|---|---|---|" + "---|" * len(others)]
     for rec in summary["cases"]:
-        for prob in ("time", "time-accel", "lap"):
+        for prob in timed:
             if rec["error"] is not None or f"{prob}/dp" not in rec["results"]:
                 continue
             cells = [config_name(rec), rec["track"], prob, fmt(rec["results"][f"{prob}/dp"]["lap_time_s"], ".4f")]
@@ -134,25 +172,11 @@ def write_markdown(path: Path, summary: dict[str, Any], figures: list[Path]) -> 
                 cells.append(f"{fmt(r.get('max_point_rel_diff'), '.1e')} / {fmt(r.get('lap_rel_diff'), '.1e')}"
                              + ("" if r["within_tol"] else f" **{r['status']}**"))
             lines.append("| " + " | ".join(cells) + " |")
-    lap = [(rec, rec["results"]) for rec in summary["cases"] if rec["error"] is None and "lap/dp" in rec["results"]]
-    if lap:
-        convex = [m for m in ("clarabel-direct", "clarabel") if m in summary["methods"]]
+    if "lap" in summary["problems"]:
         lines += ["", "## Lap problem (§7): proven intervals (MODEL.md §8)", "",
-                  "Certified: a certificate verified without the solver, width <= 1e-7. The DP's gap interval is "
-                  "proven by the first convex method's certificate.", "",
-                  "| configuration | track | " + " | ".join(f"{m} lap s [lower, upper] (width, status)" for m in convex)
-                  + " | DP lap s | DP gap [lower, upper] |", "|---|---|" + "---|" * len(convex) + "---|---|"]
-        for rec, results in lap:
-            cells = [config_name(rec), rec["track"]]
-            for m in convex:
-                r = results[f"lap/{m}"]
-                cells.append(f"[{fmt(r.get('lap_time_lower_s'), '.10f')}, {fmt(r.get('lap_time_upper_s'), '.10f')}] "
-                             f"({fmt(r.get('width_rel'), '.1e')}, {r['solver_status']}"
-                             f"{'' if r.get('certified') else ', not certified'})")
-            dp = results["lap/dp"]
-            cells += [fmt(dp["lap_time_s"], ".4f"), f"[{fmt(dp.get('dp_gap_lower'), '.3e')}, "
-                                                    f"{fmt(dp.get('dp_gap_upper'), '.3e')}]"]
-            lines.append("| " + " | ".join(cells) + " |")
+                  "The optimum's interval is proven by the first certified convex method (a certificate verified "
+                  "without the solver, width <= 1e-7); the DP's gap interval follows from it, and every other "
+                  "method's lap time is placed against it.", "", *lap_table(summary, markdown=True)]
     lines += ["", "## Figures", "", *[f"![{p.stem}]({p.name})" for p in figures], ""]
     write_text(path, "\n".join(lines))
 

@@ -35,7 +35,7 @@ from apexdp_opt.crossval import DEFAULT_PROBLEMS, PROBLEMS, CaseSpec, Tolerances
 from apexdp_opt.methods import METHODS
 from apexdp_opt.model import CarConfig, Track, json_safe_dict, resampled
 from apexdp_opt.outfiles import write_text
-from apexdp_opt.reportfiles import case_table, make_figures, summary_lines, write_csv, write_markdown
+from apexdp_opt.reportfiles import case_table, lap_table, make_figures, summary_lines, write_csv, write_markdown
 from apexdp_opt.runstore import CASES_FILE, open_run
 from apexdp_opt.sweep import Case, resolve_jobs, run_sweep
 
@@ -154,8 +154,10 @@ def _print_report(summary: dict[str, Any], out: Path, as_json: bool) -> None:
     if as_json:
         print(json.dumps(summary, indent=2, allow_nan=False))
     else:
-        print("\n".join(case_table(summary)))
-        print()
+        for problem, table in (("max", case_table), ("lap", lap_table)):
+            if problem in summary["problems"]:
+                print("\n".join(table(summary)))
+                print()
         print("\n".join(summary_lines(summary)))
         print(f"report: {out}/report.md")
 

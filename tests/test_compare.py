@@ -66,3 +66,28 @@ def test_closed_real_circuit_resampled(shared, tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert code == 0 and summary["n_cases"] == 1 and summary["cases"][0]["closed"] is True
     assert summary["cases"][0]["n_points"] == 400
+
+
+def test_a_lap_run_reports_the_lap_problem_not_p_max(shared, tmp_path, capsys):
+    code = compare.main(["--racetracks", str(shared / "racetracks"), "--problems", "lap", "--track", "Spielberg",
+                         "--car", "Porsche", "--tires", "Slick", "--spoiler", "RS", "--resample", "500", "--quiet",
+                         "--out", str(tmp_path)])
+    printed = capsys.readouterr().out
+    assert code == 0
+    assert "dp[0]" not in printed and "v0 km/h" not in printed  # no P_max table or free-start speed line
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    row = summary["cases"][0]["results"]
+    ref = row["lap/clarabel-direct"]
+    assert ref["reference"] and ref["certified"]
+    lo, hi = ref["lap_time_lower_s"], ref["lap_time_upper_s"]
+    # the table's interval, the DP's lap and gap, and each other method against the interval
+    assert f"[{lo:.9f}, {hi:.9f}]" in printed and f"{row['lap/dp']['lap_time_s']:.6f}" in printed
+    assert f"{row['lap/dp']['dp_gap_lower']:.3e}" in printed
+    assert "lap / clarabel-direct" not in printed  # the certified reference is not compared with itself
+    for m in ("clarabel", "ipopt"):
+        t, d = row[f"lap/{m}"]["lap_time_s"], row[f"lap/{m}"]["to_interval_rel"]
+        expected = 0.0 if lo <= t <= hi else (t - hi) / hi if t > hi else (t - lo) / lo
+        assert d == pytest.approx(expected, abs=1e-15) and abs(d) < 1e-7
+        assert f"lap / {m}" in printed
+    report = (tmp_path / "report.md").read_text()
+    assert "P_max" not in report and "Lap problem" in report and "proves it" in report
