@@ -35,6 +35,8 @@ REGISTRY = {m.name: m for m in (
     Method("clarabel-direct", ".formulations.clarabel_direct", "solve_direct", ("settings",),
            "the same SOCP built directly as Clarabel matrices"),
     Method("ipopt", ".formulations.nlp", "solve_nlp", ("warm_start",), "CasADi NLP in speeds, IPOPT"),
+    Method("structured", ".formulations.ipm", "solve_structured", ("settings",),
+           "the same SOCP by our interior-point method, its Newton systems solved in O(n) (MODEL.md §9)"),
 )}
 METHODS = tuple(REGISTRY)
 
@@ -43,7 +45,7 @@ def solve(problem: SpeedProblem, method: str = "dp", kind: str = "time", **optio
     """Solve P_max (`kind='max'`) or P_time (`kind='time'`) with the named method.
 
     :param problem: the one problem definition every method takes (n points)
-    :param method: "dp", "clarabel" (CVXPY), "clarabel-direct" or "ipopt"
+    :param method: "dp", "clarabel" (CVXPY), "clarabel-direct", "ipopt" or "structured"
     :param kind: "max" or "time"
     :returns: a SpeedProfile: speed_mps shape (n,) [m/s] when solved, lap_time_s [s], the
         solver's status and times; the convex methods add extras["proof"] (a certify.Certificate)

@@ -1,0 +1,366 @@
+"""P_max and P_time by the toolkit's own primal-dual interior-point method on the conic rows of
+formulations/conic.py, its Newton systems solved in O(n) by formulations/ipm_kkt.py (MODEL.md §9).
+
+    min qᵀx  s.t.  G x + s = h, s ∈ K (nonnegative and 3-dimensional second-order cones),  Aeq x = beq
+
+The algorithm is the path-following method of CVXOPT's coneqp (Vandenberghe, "The CVXOPT linear and
+quadratic cone program solvers", 2010) for a linear objective: an infeasible start (the two
+least-squares problems of §3.3 there, shifted into the cone), Nesterov–Todd scaling W per cone
+(λ = W z = W⁻ᵀ s), and Mehrotra's predictor–corrector: an affine step, the centring σ = (1 - α)³,
+and the second-order correction (W⁻ᵀ Δs_a) ∘ (W Δz_a). Each Newton system is reduced to the normal
+form (Gᵀ W⁻² G + δ I) Δx = ... and solved by the band/border factorisation, then refined against
+the unregularised system. Nothing it returns is trusted for itself: the result is `solved` only
+when its dual proves the optimum to CERTIFY_WIDTH (MODEL.md §8), like every convex method here.
+
+Statuses (Clarabel's names, so that one map serves both): Solved (its own tolerances met),
+AlmostSolved (100 times looser met when progress stopped), PrimalInfeasible (a Farkas ray: z in K,
+Gᵀz + Aeqᵀy = 0 to 1e-8 relative, hᵀz + beqᵀy < 0), MaxIterations, MaxTime (the case budget),
+NumericalError (a non-finite iterate or factor), InsufficientProgress (steps too short).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from ..budget import remaining_s
+from ..model import Kind, SpeedProblem, SpeedProfile
+from .common import clarabel_status, classify, speed_unit_mps
+from .conic import ConicProblem, build
+from .ipm_kkt import KKTSolver, KKTStructure, structure_of
+from .outcome import convex_result
+
+# Tolerances as Clarabel's under common.CLARABEL_SETTINGS (feasibility 1e-8 relative there; here the
+# residuals are also relative, to max(1, ||h||∞) and max(1, ||q||∞)). Measured (see docs/methods.md).
+IPM_SETTINGS: dict[str, float] = {"max_iter": 200, "tol_feas": 1e-9, "tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10,
+                                  "static_reg": 1e-11, "step_fraction": 0.99, "refine_steps": 2,
+                                  "time_limit": math.inf}
+
+
+@dataclass
+class IPMOutcome:
+    """What one run of the method returns: its raw status, the final x, the dual z over every row
+    of A (zero-cone rows included, in conic row order), iteration count and residuals."""
+
+    status: str
+    x: np.ndarray
+    z: np.ndarray
+    iterations: int
+    primal_residual: float
+    dual_residual: float
+    gap: float
+    time_s: float
+    history: list[dict[str, float]] = field(default_factory=list)
+
+
+class Cones:
+    """The cone algebra on vectors over G's rows: n_lin nonnegative entries, then n_soc triples."""
+
+    def __init__(self, n_lin: int, n_soc: int) -> None:
+        self.n_lin, self.n_soc = n_lin, n_soc
+        self.degree = n_lin + n_soc
+        self.e = np.concatenate([np.ones(n_lin), np.tile([1.0, 0.0, 0.0], n_soc)])
+
+    def split(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return v[: self.n_lin], v[self.n_lin:].reshape(-1, 3)
+
+    def join(self, lin: np.ndarray, soc: np.ndarray) -> np.ndarray:
+        return np.concatenate([lin, soc.ravel()])
+
+    def violation(self, v: np.ndarray) -> float:
+        """max over cones of how far v is outside (>= 0 outside; < 0: that far inside)."""
+        lin, soc = self.split(v)
+        worst = -np.inf
+        if lin.size:
+            worst = max(worst, float(np.max(-lin)))
+        if soc.size:
+            worst = max(worst, float(np.max(np.hypot(soc[:, 1], soc[:, 2]) - soc[:, 0])))
+        return worst
+
+    def product(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """u ∘ v (Jordan product)."""
+        ul, us = self.split(u)
+        vl, vs = self.split(v)
+        soc = np.column_stack([np.sum(us * vs, axis=1), us[:, :1] * vs[:, 1:] + vs[:, :1] * us[:, 1:]])
+        return self.join(ul * vl, soc)
+
+    def divide(self, lam: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """u with lam ∘ u = v."""
+        ll, ls = self.split(lam)
+        vl, vs = self.split(v)
+        det = ls[:, 0] ** 2 - ls[:, 1] ** 2 - ls[:, 2] ** 2
+        u0 = (ls[:, 0] * vs[:, 0] - ls[:, 1] * vs[:, 1] - ls[:, 2] * vs[:, 2]) / det
+        u1 = (vs[:, 1:] - u0[:, None] * ls[:, 1:]) / ls[:, :1]
+        return self.join(vl / ll, np.column_stack([u0, u1]))
+
+    def max_step(self, x: np.ndarray, d: np.ndarray) -> float:
+        """The largest alpha with x + alpha d in the cone (x inside; inf when d never leaves)."""
+        xl, xs = self.split(x)
+        dl, ds = self.split(d)
+        step = math.inf
+        neg = dl < 0
+        if np.any(neg):
+            step = float(np.min(-xl[neg] / dl[neg]))
+        if xs.size:
+            a = ds[:, 0] ** 2 - ds[:, 1] ** 2 - ds[:, 2] ** 2
+            b = 2.0 * (xs[:, 0] * ds[:, 0] - xs[:, 1] * ds[:, 1] - xs[:, 2] * ds[:, 2])
+            c = np.maximum(xs[:, 0] ** 2 - xs[:, 1] ** 2 - xs[:, 2] ** 2, 0.0)
+            disc = np.maximum(b * b - 4 * a * c, 0.0)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                qq = -0.5 * (b + np.copysign(np.sqrt(disc), b))
+                r1, r2 = qq / a, c / qq
+                lin = np.where(b < 0, -c / b, np.inf)
+            roots = np.stack([np.where(np.abs(a) > 0, r1, np.inf), np.where(qq != 0, r2, np.inf)])
+            roots = np.where(roots > 0, roots, np.inf)
+            first = np.where(np.abs(a) > 0, roots.min(axis=0), lin)
+            # d inside the cone (a > 0 and d0 > 0): never leaves
+            first = np.where((a > 0) & (ds[:, 0] > 0), np.inf, first)
+            step = min(step, float(np.min(first)))
+        return step
+
+
+@dataclass
+class Scaling:
+    """Nesterov–Todd scaling of one iterate: W diag(w_lin) on the nonnegative rows, W = beta (2 w wᵀ
+    - J) on each cone (w with wᵀJw = 1), and λ = W z = W⁻¹ s."""
+
+    cones: Cones
+    w_lin: np.ndarray
+    w_soc: np.ndarray
+    beta: np.ndarray
+    lam: np.ndarray
+
+    @classmethod
+    def of(cls, cones: Cones, s: np.ndarray, z: np.ndarray) -> Scaling:
+        sl, ss = cones.split(s)
+        zl, zs = cones.split(z)
+        s_det = ss[:, 0] ** 2 - ss[:, 1] ** 2 - ss[:, 2] ** 2
+        z_det = zs[:, 0] ** 2 - zs[:, 1] ** 2 - zs[:, 2] ** 2
+        if np.any(s_det <= 0) or np.any(z_det <= 0) or np.any(sl <= 0) or np.any(zl <= 0):
+            raise FloatingPointError("an iterate left the interior of the cone")
+        sn, zn = np.sqrt(s_det), np.sqrt(z_det)
+        sb, zb = ss / sn[:, None], zs / zn[:, None]
+        gamma = np.sqrt((1.0 + np.sum(sb * zb, axis=1)) / 2.0)
+        # w̄ = (s̄ + J z̄) / (2γ), then the hyperbolic reflection's v = (w̄ + e) / sqrt(2 (w̄₀ + 1))
+        wbar = np.column_stack([sb[:, 0] + zb[:, 0], sb[:, 1:] - zb[:, 1:]]) / (2.0 * gamma[:, None])
+        w = wbar.copy()
+        w[:, 0] += 1.0
+        w /= np.sqrt(2.0 * (wbar[:, 0] + 1.0))[:, None]
+        beta = np.sqrt(sn / zn)
+        w_lin = np.sqrt(sl / zl)
+        scaling = cls(cones, w_lin, w, beta, np.zeros(0))
+        scaling.lam = scaling.apply(z)
+        return scaling
+
+    def apply(self, v: np.ndarray) -> np.ndarray:
+        """W v."""
+        vl, vs = self.cones.split(v)
+        wv = np.sum(self.w_soc * vs, axis=1)
+        jv = np.column_stack([vs[:, 0], -vs[:, 1:]])
+        return self.cones.join(self.w_lin * vl, self.beta[:, None] * (2.0 * self.w_soc * wv[:, None] - jv))
+
+    def apply_inv(self, v: np.ndarray) -> np.ndarray:
+        """W⁻¹ v = (2 Jw wᵀJ - J) v / beta."""
+        vl, vs = self.cones.split(v)
+        jw = np.column_stack([self.w_soc[:, 0], -self.w_soc[:, 1:]])
+        jv = np.column_stack([vs[:, 0], -vs[:, 1:]])
+        wjv = np.sum(self.w_soc * jv, axis=1)
+        return self.cones.join(vl / self.w_lin, (2.0 * jw * wjv[:, None] - jv) / self.beta[:, None])
+
+    def inv_sq(self, v: np.ndarray) -> np.ndarray:
+        """W⁻² v = (WᵀW)⁻¹ v (W is symmetric)."""
+        return self.apply_inv(self.apply_inv(v))
+
+    @property
+    def d_lin(self) -> np.ndarray:
+        return 1.0 / self.w_lin ** 2
+
+
+@dataclass(frozen=True)
+class SplitRows:
+    """The conic rows split: G, h (cone rows), Aeq, beq (zero rows), and where each sits in A."""
+
+    g: Any
+    g_t: Any
+    h: np.ndarray
+    aeq: Any
+    aeq_t: Any
+    beq: np.ndarray
+    cone_rows: np.ndarray
+    zero_rows: np.ndarray
+
+
+def split_rows(conic: ConicProblem) -> SplitRows:
+    zero = np.concatenate([np.arange(r.start, r.stop) for name, r in conic.blocks.items()
+                           if conic.block_cones[name] == "zero"] or [np.zeros(0, dtype=np.int64)]).astype(np.int64)
+    cone = np.setdiff1d(np.arange(conic.a.shape[0]), zero)
+    g, aeq = conic.csr[cone], conic.csr[zero]
+    return SplitRows(g, g.T.tocsr(), conic.h[cone], aeq, aeq.T.tocsr(), conic.h[zero], cone, zero)
+
+
+class _Newton:
+    """One iteration's factorised Newton system and the solve of CVXOPT's (Δx, Δy, Δz, Δs) for a
+    complementarity right-hand side d_s: λ ∘ (W Δz + W⁻¹ Δs) = d_s."""
+
+    def __init__(self, rows: SplitRows, st: KKTStructure, cones: Cones, sc: Scaling, delta: float,
+                 refine_steps: int) -> None:
+        self.rows, self.cones, self.sc, self.refine_steps = rows, cones, sc, refine_steps
+        self.kkt = KKTSolver(st, sc.d_lin, sc.w_soc, sc.beta, delta)
+
+    def step(self, rx: np.ndarray, ry: np.ndarray, rz: np.ndarray, d_s: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(Δx, Δy, Δz, Δs) for the residuals (rx, ry, rz) and the complementarity right-hand side d_s.
+
+        Δz is kept as an unknown of its own and refined incrementally: recomputing it as
+        W⁻²(G Δx + c) from a refined Δx multiplies the rounding of G Δx by W⁻², which reaches 1e16
+        on the active rows near the optimum (the dual residual then grew from 1e-10 to 1e-1 in four
+        iterations, measured); a correction δ of Δx moves Δz by W⁻² G δ, a product of small terms."""
+        rows, sc = self.rows, self.sc
+        c = rz + sc.apply(self.cones.divide(sc.lam, d_s))  # G Δx - W² Δz = -c
+        dx, dy = self.kkt.solve(-rx - rows.g_t @ sc.inv_sq(c), -ry)
+        dz = sc.inv_sq(rows.g @ dx + c)
+        scale = max(1.0, float(np.max(np.abs(rx), initial=0.0)))
+        for _ in range(self.refine_steps):
+            e1 = rx + rows.g_t @ dz + rows.aeq_t @ dy  # the dual equation's residual
+            e2 = ry + rows.aeq @ dx
+            if max(float(np.max(np.abs(e1), initial=0.0)), float(np.max(np.abs(e2), initial=0.0))) <= 1e-15 * scale:
+                break
+            cx, cy = self.kkt.solve(-e1, -e2)
+            dx, dy, dz = dx + cx, dy + cy, dz + sc.inv_sq(rows.g @ cx)
+        ds = -rz - rows.g @ dx
+        return dx, dy, dz, ds
+
+
+def _initial_point(rows: SplitRows, st: KKTStructure, cones: Cones, q: np.ndarray, delta: float
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """CVXOPT's starting point: x, s from min ||s|| s.t. G x + s = h, Aeq x = beq; z, y from min
+    ||z|| s.t. Gᵀz + Aeqᵀy + q = 0; s and z shifted into the cone's interior (by 1 + their
+    violation) when they are not in it."""
+    n_soc = cones.n_soc
+    unit = Scaling(cones, np.ones(cones.n_lin), np.tile([1.0, 0.0, 0.0], (n_soc, 1)), np.ones(n_soc), np.zeros(0))
+    kkt = KKTSolver(st, unit.d_lin, unit.w_soc, unit.beta, delta)
+    x, _ = kkt.solve(rows.g_t @ rows.h, rows.beq)
+    s = rows.h - rows.g @ x
+    u, y = kkt.solve(-q, np.zeros(len(rows.beq)))
+    z = rows.g @ u
+    for v in (s, z):
+        shift = cones.violation(v)
+        if shift >= -1e-8:
+            v += (1.0 + shift) * cones.e
+    return x, y, s, z
+
+
+def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, settings: dict[str, float] | None = None
+                   ) -> IPMOutcome:
+    """Run the method on one conic problem (its structure `st`, its rows split); see the module
+    docstring for the algorithm and the statuses."""
+    opt = IPM_SETTINGS | (settings or {})
+    t0 = time.perf_counter()
+    cones = Cones(st.n_lin, st.n_soc)
+    q, h, beq = conic.q, rows.h, rows.beq
+    delta = opt["static_reg"]
+    x, y, s, z = _initial_point(rows, st, cones, q, delta)
+    h_scale, q_scale = max(1.0, float(np.max(np.abs(h), initial=0.0)), float(np.max(np.abs(beq), initial=0.0))), \
+        max(1.0, float(np.max(np.abs(q), initial=0.0)))
+    history: list[dict[str, float]] = []
+    status, it = "MaxIterations", 0
+    pres = dres = gap = math.inf
+    best_loose: tuple[np.ndarray, ...] | None = None
+    stalls = 0
+    for it in range(int(opt["max_iter"]) + 1):
+        rx = q + rows.g_t @ z + rows.aeq_t @ y
+        ry = rows.aeq @ x - beq
+        rz = rows.g @ x + s - h
+        gap = float(s @ z)
+        pcost = float(q @ x)
+        pres = max(float(np.max(np.abs(rz), initial=0.0)), float(np.max(np.abs(ry), initial=0.0))) / h_scale
+        dres = float(np.max(np.abs(rx), initial=0.0)) / q_scale
+        history.append({"pres": pres, "dres": dres, "gap": gap, "pcost": pcost})
+        if not (math.isfinite(pres) and math.isfinite(dres) and math.isfinite(gap)):
+            status = "NumericalError"
+            break
+        gap_ok = gap <= opt["tol_gap_abs"] or gap <= opt["tol_gap_rel"] * max(1.0, abs(pcost))
+        if pres <= opt["tol_feas"] and dres <= opt["tol_feas"] and gap_ok:
+            status = "Solved"
+            break
+        if (pres <= 100 * opt["tol_feas"] and dres <= 100 * opt["tol_feas"]
+                and (gap <= 100 * opt["tol_gap_abs"] or gap <= 100 * opt["tol_gap_rel"] * max(1.0, abs(pcost)))):
+            best_loose = (x.copy(), y.copy(), s.copy(), z.copy())
+        ray = -(float(h @ z) + float(beq @ y))
+        if ray > 0 and float(np.max(np.abs(rows.g_t @ z + rows.aeq_t @ y), initial=0.0)) <= 1e-8 * ray:
+            status = "PrimalInfeasible"
+            break
+        if it == opt["max_iter"]:
+            status = "MaxIterations"
+            break
+        left = remaining_s()
+        if time.perf_counter() - t0 > min(opt["time_limit"], math.inf if left is None else left):
+            status = "MaxTime"
+            break
+        try:
+            sc = Scaling.of(cones, s, z)
+            newton = _Newton(rows, st, cones, sc, delta, int(opt["refine_steps"]))
+            if not newton.kkt.stable:
+                raise FloatingPointError("the factorisation is not finite")
+            mu = gap / cones.degree
+            lam_sq = cones.product(sc.lam, sc.lam)
+            dx, dy, dz, ds = newton.step(rx, ry, rz, -lam_sq)
+            alpha = min(1.0, cones.max_step(s, ds), cones.max_step(z, dz))
+            sigma = min(1.0, max(0.0, 1.0 - alpha)) ** 3
+            corr = cones.product(sc.apply_inv(ds), sc.apply(dz))
+            dx, dy, dz, ds = newton.step(rx, ry, rz, -lam_sq + sigma * mu * cones.e - corr)
+            alpha = min(1.0, opt["step_fraction"] * min(cones.max_step(s, ds), cones.max_step(z, dz)))
+        except (FloatingPointError, np.linalg.LinAlgError, ZeroDivisionError):
+            status = "NumericalError"
+            break
+        if not (alpha > 0 and np.all(np.isfinite(dx)) and np.all(np.isfinite(dz))):
+            status = "NumericalError"
+            break
+        stalls = stalls + 1 if alpha < 1e-8 else 0
+        if stalls >= 3:
+            status = "InsufficientProgress"
+            break
+        x, y, s, z = x + alpha * dx, y + alpha * dy, s + alpha * ds, z + alpha * dz
+    if status in ("NumericalError", "InsufficientProgress", "MaxIterations", "MaxTime") and best_loose is not None:
+        x, y, s, z = best_loose
+        status = "AlmostSolved" if status in ("NumericalError", "InsufficientProgress") else status
+    z_full = np.empty(conic.a.shape[0])
+    z_full[rows.cone_rows] = z
+    z_full[rows.zero_rows] = y
+    return IPMOutcome(status, x, z_full, it, pres, dres, gap, time.perf_counter() - t0, history)
+
+
+def solve_structured(problem: SpeedProblem, kind: Kind = "time", settings: dict[str, float] | None = None
+                     ) -> SpeedProfile:
+    """Solve P_max ('max') or P_time ('time') with the structured interior-point method.
+
+    :param problem: any SpeedProblem (n points; open or closed, every row family of §5/§7)
+    :param kind: "max" or "time"
+    :param settings: overrides of IPM_SETTINGS (e.g. {"max_iter": 50})
+    :returns: a SpeedProfile (speed_mps shape (n,) [m/s]) that is `solved` only when its dual proves
+        the optimum to CERTIFY_WIDTH (extras["proof"]); a status met by its own tolerances alone is
+        reported as inaccurate, never as a result
+    :raises SolverError: when the conic rows do not have the per-point structure (MODEL.md §9)"""
+    t0 = time.perf_counter()
+    unit = speed_unit_mps(kind)
+    conic = build(problem, kind, unit)
+    st = structure_of(conic, problem.n, problem.closed)
+    rows = split_rows(conic)
+    build_t = time.perf_counter() - t0
+    out = interior_point(conic, st, rows, settings)
+    extras = {"ipm_seconds_per_iteration": out.time_s / max(out.iterations, 1), "ipm_band_width": st.width}
+    result = convex_result(problem, conic, "structured", "structured IPM", out.status,
+                           classify(problem, clarabel_status(out.status)), out.x, out.z, build_time_s=build_t,
+                           solve_time_s=out.time_s, solver_status=out.status, iterations=out.iterations,
+                           primal_residual=out.primal_residual, dual_residual=out.dual_residual)
+    result = replace(result, extras=result.extras | extras)
+    if result.status == "solved" and not result.certified:
+        cert = result.extras["proof"]
+        return replace(result, status="inaccurate", speed_mps=result.speed_mps,
+                       message=f"structured IPM: {out.status} by its own tolerances, but its certificate does not "
+                               f"prove the optimum ({result.message.split('; ', 1)[-1]}); not counted as a solution",
+                       certified=False) if cert is not None else result
+    return result
