@@ -20,7 +20,7 @@ from .cliselect import (physics_args, problem_args, select_case, select_problem,
 from .assets import load_assets, load_seed_with_gui, load_tumftm, tumftm_names, write_project
 from .errors import SolverError
 from .geometry import band_check, segment_lengths_m
-from .methods import solve
+from .methods import CONVEX_METHODS, solve
 from .model import KMH_PER_MPS as KMH
 from .model import Kind, SpeedProblem, SpeedProfile, build_problems, json_safe
 from .dp import solve_dp_batch
@@ -362,9 +362,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("certify", cmd_certify, "prove an interval around the optimum (MODEL.md §8) and write a certificate",
                 selection_args, physics_args)
     p.add_argument("--kind", choices=("time", "max"), default="time", help="P_time (lap time) or P_max (initial speed)")
-    p.add_argument("--method", choices=("clarabel-direct", "clarabel"), default="clarabel-direct",
+    p.add_argument("--method", choices=CONVEX_METHODS, default="clarabel-direct",
                    help="the solve whose dual vector gives the bound")
-    p.add_argument("--out", type=Path, required=True, help="certificate file (JSON; gzip when it ends in .gz)")
+    p.add_argument("--out", type=Path, required=True, help="certificate file: .json, .json.gz (gzip) or .npz (binary, for large problems)")
     p = command("verify", cmd_verify, "re-check a certificate file without any solver")
     p.add_argument("file", type=Path)
     p.add_argument("--json", action="store_true")

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from .methods import solve
+from .methods import CONVEX_METHODS, solve
 from .model import KMH_PER_MPS as KMH
 from .model import CarConfig, Kind, LapModel, SpeedOptions, Track, build_problem
 from .report import agreement, gap_record
@@ -27,7 +27,7 @@ from .report import agreement, gap_record
 PROBLEMS: dict[str, tuple[Kind, bool]] = {"max": ("max", False), "time": ("time", False),
                                           "time-accel": ("time", True), "lap": ("time", True)}
 DEFAULT_PROBLEMS = ["max", "time", "time-accel"]  # lap: --problems lap (IPOPT on combined grip takes seconds)
-CONVEX_REFERENCES = ("clarabel-direct", "clarabel")  # the certified optimum of the lap problem, in this order
+CONVEX_REFERENCES = CONVEX_METHODS  # the certified optimum of the lap problem: the first of these run
 # The per-point profile tolerance is this many times the method's tolerance on v0 / lap time
 # (the test suites use 1e-5 and 1e-4 per point for Clarabel and IPOPT).
 POINT_TOL_FACTOR = 10.0

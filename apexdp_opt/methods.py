@@ -39,6 +39,8 @@ REGISTRY = {m.name: m for m in (
            "the same SOCP by our interior-point method, its Newton systems solved in O(n) (MODEL.md §9)"),
 )}
 METHODS = tuple(REGISTRY)
+# The methods that solve the conic rows and return a dual, so a certificate (MODEL.md §8)
+CONVEX_METHODS = ("clarabel-direct", "clarabel", "structured")
 
 
 def solve(problem: SpeedProblem, method: str = "dp", kind: str = "time", **options: object) -> SpeedProfile:

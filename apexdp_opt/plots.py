@@ -20,7 +20,7 @@ KMH = KMH_PER_MPS
 # One colour per method in every panel of every figure (the speed panel and the difference panel
 # below it, the lap-gap figure): names as the methods and the figures spell them.
 METHOD_COLOURS = {"dp": "tab:blue", "DP": "tab:blue", "clarabel": "tab:orange", "clarabel-direct": "tab:green",
-                  "ipopt": "tab:red"}
+                  "ipopt": "tab:red", "structured": "tab:purple"}
 # Figures draw at most this many segments or points per line: a PNG is ~2000 pixels across, so
 # more cannot show, and at 10^6 points a LineCollection of one Path per segment took 48 s. What is
 # dropped never hides an extreme: each bin keeps its smallest and largest value (lines) or is

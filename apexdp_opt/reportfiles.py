@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from .crossval import config_name, options_for
+from .crossval import CONVEX_REFERENCES, config_name, options_for
 from .dp import solve_dp
 from .model import KMH_PER_MPS as KMH
 from .model import CarConfig, LapModel, SpeedOptions, Track, build_problem
@@ -207,7 +207,7 @@ def make_figures(out: Path, records: list[dict[str, Any]], configs: Sequence[Car
             plot_differences(bottom, problem, speeds["dp"], {m: v for m, v in speeds.items() if m != "dp"})
             paths.append(save(fig, out / f"speed_{slug}.png"))
         lap_speeds = rec["speeds"].get("lap", {})
-        ref = next((m for m in ("clarabel-direct", "clarabel") if m in lap_speeds), None)
+        ref = next((m for m in CONVEX_REFERENCES if m in lap_speeds), None)
         if "dp" in lap_speeds and ref is not None:
             lap_problem = build_problem(config, track, options_for("lap", config, lap))
             s_m, opt, dpv = lap_problem.distance_m, np.array(lap_speeds[ref]) * KMH, np.array(lap_speeds["dp"]) * KMH
@@ -235,7 +235,7 @@ def make_figures(out: Path, records: list[dict[str, Any]], configs: Sequence[Car
             paths.append(save(fig, out / f"map_{slug}.png"))
     fig = Figure(figsize=(6.5, 6))
     ax = fig.subplots()
-    for method, marker in (("clarabel", "o"), ("clarabel-direct", "s"), ("ipopt", "x")):
+    for method, marker in (("clarabel", "o"), ("clarabel-direct", "s"), ("ipopt", "x"), ("structured", "^")):
         pairs = [(r["results"]["max/dp"]["initial_speed_mps"], r["results"][f"max/{method}"]["initial_speed_mps"])
                  for r in records if r["error"] is None and f"max/{method}" in r["results"]
                  and r["results"][f"max/{method}"]["initial_speed_mps"] is not None]

@@ -29,6 +29,7 @@ import numpy as np
 from ..budget import remaining_s
 from ..model import Kind, SpeedProblem, SpeedProfile
 from .common import clarabel_status, classify, speed_unit_mps
+from . import ipm_cones as cone_ops
 from .conic import ConicProblem, build
 from .ipm_kkt import KKTSolver, KKTStructure, structure_of
 from .outcome import convex_result
@@ -57,69 +58,29 @@ class IPMOutcome:
 
 
 class Cones:
-    """The cone algebra on vectors over G's rows: n_lin nonnegative entries, then n_soc triples."""
+    """The cone algebra (formulations/ipm_cones.py) on vectors over G's rows: n_lin nonnegative
+    entries, then n_soc triples."""
 
     def __init__(self, n_lin: int, n_soc: int) -> None:
         self.n_lin, self.n_soc = n_lin, n_soc
         self.degree = n_lin + n_soc
         self.e = np.concatenate([np.ones(n_lin), np.tile([1.0, 0.0, 0.0], n_soc)])
 
-    def split(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return v[: self.n_lin], v[self.n_lin:].reshape(-1, 3)
-
-    def join(self, lin: np.ndarray, soc: np.ndarray) -> np.ndarray:
-        return np.concatenate([lin, soc.ravel()])
-
     def violation(self, v: np.ndarray) -> float:
         """max over cones of how far v is outside (>= 0 outside; < 0: that far inside)."""
-        lin, soc = self.split(v)
-        worst = -np.inf
-        if lin.size:
-            worst = max(worst, float(np.max(-lin)))
-        if soc.size:
-            worst = max(worst, float(np.max(np.hypot(soc[:, 1], soc[:, 2]) - soc[:, 0])))
-        return worst
+        return float(cone_ops.violation(v, self.n_lin))
 
     def product(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """u ∘ v (Jordan product)."""
-        ul, us = self.split(u)
-        vl, vs = self.split(v)
-        soc = np.column_stack([np.sum(us * vs, axis=1), us[:, :1] * vs[:, 1:] + vs[:, :1] * us[:, 1:]])
-        return self.join(ul * vl, soc)
+        return cone_ops.product(u, v, self.n_lin)
 
     def divide(self, lam: np.ndarray, v: np.ndarray) -> np.ndarray:
         """u with lam ∘ u = v."""
-        ll, ls = self.split(lam)
-        vl, vs = self.split(v)
-        det = ls[:, 0] ** 2 - ls[:, 1] ** 2 - ls[:, 2] ** 2
-        u0 = (ls[:, 0] * vs[:, 0] - ls[:, 1] * vs[:, 1] - ls[:, 2] * vs[:, 2]) / det
-        u1 = (vs[:, 1:] - u0[:, None] * ls[:, 1:]) / ls[:, :1]
-        return self.join(vl / ll, np.column_stack([u0, u1]))
+        return cone_ops.divide(lam, v, self.n_lin)
 
     def max_step(self, x: np.ndarray, d: np.ndarray) -> float:
         """The largest alpha with x + alpha d in the cone (x inside; inf when d never leaves)."""
-        xl, xs = self.split(x)
-        dl, ds = self.split(d)
-        step = math.inf
-        neg = dl < 0
-        if np.any(neg):
-            step = float(np.min(-xl[neg] / dl[neg]))
-        if xs.size:
-            a = ds[:, 0] ** 2 - ds[:, 1] ** 2 - ds[:, 2] ** 2
-            b = 2.0 * (xs[:, 0] * ds[:, 0] - xs[:, 1] * ds[:, 1] - xs[:, 2] * ds[:, 2])
-            c = np.maximum(xs[:, 0] ** 2 - xs[:, 1] ** 2 - xs[:, 2] ** 2, 0.0)
-            disc = np.maximum(b * b - 4 * a * c, 0.0)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                qq = -0.5 * (b + np.copysign(np.sqrt(disc), b))
-                r1, r2 = qq / a, c / qq
-                lin = np.where(b < 0, -c / b, np.inf)
-            roots = np.stack([np.where(np.abs(a) > 0, r1, np.inf), np.where(qq != 0, r2, np.inf)])
-            roots = np.where(roots > 0, roots, np.inf)
-            first = np.where(np.abs(a) > 0, roots.min(axis=0), lin)
-            # d inside the cone (a > 0 and d0 > 0): never leaves
-            first = np.where((a > 0) & (ds[:, 0] > 0), np.inf, first)
-            step = min(step, float(np.min(first)))
-        return step
+        return float(cone_ops.max_step(x, d, self.n_lin))
 
 
 @dataclass
@@ -135,44 +96,24 @@ class Scaling:
 
     @classmethod
     def of(cls, cones: Cones, s: np.ndarray, z: np.ndarray) -> Scaling:
-        sl, ss = cones.split(s)
-        zl, zs = cones.split(z)
-        s_det = ss[:, 0] ** 2 - ss[:, 1] ** 2 - ss[:, 2] ** 2
-        z_det = zs[:, 0] ** 2 - zs[:, 1] ** 2 - zs[:, 2] ** 2
-        if np.any(s_det <= 0) or np.any(z_det <= 0) or np.any(sl <= 0) or np.any(zl <= 0):
+        w_lin, w_soc, beta = np.empty(cones.n_lin), np.empty((cones.n_soc, 3)), np.empty(cones.n_soc)
+        if not cone_ops.nt_scaling(s, z, cones.n_lin, w_lin, w_soc, beta):
             raise FloatingPointError("an iterate left the interior of the cone")
-        sn, zn = np.sqrt(s_det), np.sqrt(z_det)
-        sb, zb = ss / sn[:, None], zs / zn[:, None]
-        gamma = np.sqrt((1.0 + np.sum(sb * zb, axis=1)) / 2.0)
-        # w̄ = (s̄ + J z̄) / (2γ), then the hyperbolic reflection's v = (w̄ + e) / sqrt(2 (w̄₀ + 1))
-        wbar = np.column_stack([sb[:, 0] + zb[:, 0], sb[:, 1:] - zb[:, 1:]]) / (2.0 * gamma[:, None])
-        w = wbar.copy()
-        w[:, 0] += 1.0
-        w /= np.sqrt(2.0 * (wbar[:, 0] + 1.0))[:, None]
-        beta = np.sqrt(sn / zn)
-        w_lin = np.sqrt(sl / zl)
-        scaling = cls(cones, w_lin, w, beta, np.zeros(0))
+        scaling = cls(cones, w_lin, w_soc, beta, np.zeros(0))
         scaling.lam = scaling.apply(z)
         return scaling
 
     def apply(self, v: np.ndarray) -> np.ndarray:
         """W v."""
-        vl, vs = self.cones.split(v)
-        wv = np.sum(self.w_soc * vs, axis=1)
-        jv = np.column_stack([vs[:, 0], -vs[:, 1:]])
-        return self.cones.join(self.w_lin * vl, self.beta[:, None] * (2.0 * self.w_soc * wv[:, None] - jv))
+        return cone_ops.scale(self.w_lin, self.w_soc, self.beta, v, self.cones.n_lin, 1)
 
     def apply_inv(self, v: np.ndarray) -> np.ndarray:
-        """W⁻¹ v = (2 Jw wᵀJ - J) v / beta."""
-        vl, vs = self.cones.split(v)
-        jw = np.column_stack([self.w_soc[:, 0], -self.w_soc[:, 1:]])
-        jv = np.column_stack([vs[:, 0], -vs[:, 1:]])
-        wjv = np.sum(self.w_soc * jv, axis=1)
-        return self.cones.join(vl / self.w_lin, (2.0 * jw * wjv[:, None] - jv) / self.beta[:, None])
+        """W⁻¹ v."""
+        return cone_ops.scale(self.w_lin, self.w_soc, self.beta, v, self.cones.n_lin, -1)
 
     def inv_sq(self, v: np.ndarray) -> np.ndarray:
         """W⁻² v = (WᵀW)⁻¹ v (W is symmetric)."""
-        return self.apply_inv(self.apply_inv(v))
+        return cone_ops.scale(self.w_lin, self.w_soc, self.beta, v, self.cones.n_lin, -2)
 
     @property
     def d_lin(self) -> np.ndarray:
@@ -196,8 +137,10 @@ class SplitRows:
 def split_rows(conic: ConicProblem) -> SplitRows:
     zero = np.concatenate([np.arange(r.start, r.stop) for name, r in conic.blocks.items()
                            if conic.block_cones[name] == "zero"] or [np.zeros(0, dtype=np.int64)]).astype(np.int64)
-    cone = np.setdiff1d(np.arange(conic.a.shape[0]), zero)
-    g, aeq = conic.csr[cone], conic.csr[zero]
+    keep = np.ones(conic.a.shape[0], dtype=bool)
+    keep[zero] = False
+    cone = np.flatnonzero(keep)
+    g, aeq = (conic.csr[cone] if len(zero) else conic.csr), conic.csr[zero]
     return SplitRows(g, g.T.tocsr(), conic.h[cone], aeq, aeq.T.tocsr(), conic.h[zero], cone, zero)
 
 
@@ -206,8 +149,8 @@ class _Newton:
     complementarity right-hand side d_s: λ ∘ (W Δz + W⁻¹ Δs) = d_s."""
 
     def __init__(self, rows: SplitRows, st: KKTStructure, cones: Cones, sc: Scaling, delta: float,
-                 refine_steps: int) -> None:
-        self.rows, self.cones, self.sc, self.refine_steps = rows, cones, sc, refine_steps
+                 refine_steps: int, tol: float) -> None:
+        self.rows, self.cones, self.sc, self.refine_steps, self.tol = rows, cones, sc, refine_steps, tol
         self.kkt = KKTSolver(st, sc.d_lin, sc.w_soc, sc.beta, delta)
 
     def step(self, rx: np.ndarray, ry: np.ndarray, rz: np.ndarray, d_s: np.ndarray
@@ -222,11 +165,13 @@ class _Newton:
         c = rz + sc.apply(self.cones.divide(sc.lam, d_s))  # G Δx - W² Δz = -c
         dx, dy = self.kkt.solve(-rx - rows.g_t @ sc.inv_sq(c), -ry)
         dz = sc.inv_sq(rows.g @ dx + c)
-        scale = max(1.0, float(np.max(np.abs(rx), initial=0.0)))
+        # refined only while its error is not small against what the step is to remove (the
+        # residual rx, or the tolerance): early iterations need none, the last ones need it
+        good_enough = 0.01 * max(float(np.max(np.abs(rx), initial=0.0)), self.tol)
         for _ in range(self.refine_steps):
             e1 = rx + rows.g_t @ dz + rows.aeq_t @ dy  # the dual equation's residual
             e2 = ry + rows.aeq @ dx
-            if max(float(np.max(np.abs(e1), initial=0.0)), float(np.max(np.abs(e2), initial=0.0))) <= 1e-15 * scale:
+            if max(float(np.max(np.abs(e1), initial=0.0)), float(np.max(np.abs(e2), initial=0.0))) <= good_enough:
                 break
             cx, cy = self.kkt.solve(-e1, -e2)
             dx, dy, dz = dx + cx, dy + cy, dz + sc.inv_sq(rows.g @ cx)
@@ -302,7 +247,7 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
             break
         try:
             sc = Scaling.of(cones, s, z)
-            newton = _Newton(rows, st, cones, sc, delta, int(opt["refine_steps"]))
+            newton = _Newton(rows, st, cones, sc, delta, int(opt["refine_steps"]), 1e-3 * opt["tol_feas"] * q_scale)
             if not newton.kkt.stable:
                 raise FloatingPointError("the factorisation is not finite")
             mu = gap / cones.degree

@@ -83,8 +83,9 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     zero_rows = np.concatenate([np.arange(r.start, r.stop) for name, r in conic.blocks.items()
                                 if conic.block_cones[name] == "zero"] or [np.zeros(0, dtype=np.int64)])
     csr = conic.csr
-    cone_rows = np.setdiff1d(np.arange(csr.shape[0]), zero_rows)
-    g = csr[cone_rows]
+    keep = np.ones(csr.shape[0], dtype=bool)
+    keep[zero_rows] = False
+    g = csr[np.flatnonzero(keep)] if len(zero_rows) else csr
     n_soc = sum(1 for name, dim in conic.cones if name == "soc")
     n_lin = g.shape[0] - 3 * n_soc
     if any(dim != 3 for name, dim in conic.cones if name == "soc"):
@@ -132,10 +133,10 @@ def soc_inv_sq(w: np.ndarray, beta: float, out: np.ndarray) -> None:
 
 @numba.njit(cache=True)
 def _add(ab: np.ndarray, border: np.ndarray, nb: int, c1: int, c2: int, val: float) -> None:
-    """H[c1, c2] += val for c1 >= c2: the band (lower, LAPACK layout ab[c1 - c2, c2]) or the border
+    """H[c1, c2] += val for c1 >= c2: the band (lower, by columns: ab[c2, c1 - c2]) or the border
     (`border` rows nb.., columns: band and border columns)."""
     if c1 < nb:
-        ab[c1 - c2, c2] += val
+        ab[c2, c1 - c2] += val
     else:
         border[c1 - nb, c2] += val
 
@@ -144,12 +145,12 @@ def _add(ab: np.ndarray, border: np.ndarray, nb: int, c1: int, c2: int, val: flo
 def assemble(st_indptr: np.ndarray, st_pc: np.ndarray, st_data: np.ndarray, n_lin: int, n_soc: int,
              d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray, delta: float, nb: int,
              ab: np.ndarray, border: np.ndarray) -> None:
-    """H = Gᵀ M G + delta I into the band `ab` (width + 1, nb) and the border rows `border`
+    """H = Gᵀ M G + delta I into the band `ab` (nb, width + 1) and the border rows `border`
     (n_border_x, nb + n_border_x), both overwritten: a nonnegative row contributes d (a aᵀ), a
     second-order cone G_cᵀ W_c⁻² G_c. Only the lower triangle is formed."""
     ab[:, :] = 0.0
     border[:, :] = 0.0
-    ab[0, :] = delta
+    ab[:, 0] = delta
     for k in range(border.shape[0]):
         border[k, nb + k] = delta
     for r in range(n_lin):
@@ -176,56 +177,48 @@ def assemble(st_indptr: np.ndarray, st_pc: np.ndarray, st_data: np.ndarray, n_li
 
 
 @numba.njit(cache=True)
-def band_cholesky(ab: np.ndarray, pivot_floor: float) -> int:
+def band_cholesky(ab: np.ndarray) -> int:
     """In place: the lower band Cholesky factor of the symmetric positive definite band matrix in
-    ab (LAPACK lower layout, half-width ab.shape[0] - 1). A pivot below pivot_floor times its
-    diagonal entry's original value (or below 1e-300) is replaced by that floor (dynamic
-    regularisation); returns how many were."""
-    w = ab.shape[0] - 1
-    n = ab.shape[1]
+    ab, stored by columns (ab[j, d] = H[j + d, j], half-width ab.shape[1] - 1, each column's band
+    contiguous); the diagonal is stored inverted (1 / L_jj: the solves multiply, a division costs
+    as much as the rest of a row). A pivot that is not positive (a matrix the regularisation did
+    not keep definite) is replaced by 1e-300 and counted; the count is returned (the caller treats
+    any as a failure)."""
+    n, w = ab.shape[0], ab.shape[1] - 1
     bumped = 0
     for j in range(n):
-        ajj = ab[0, j]
+        ajj = ab[j, 0]
         if not ajj > 1e-300:
-            ajj = 1e-300 if not ajj == ajj else max(abs(ajj), 1e-300)
+            ajj = 1e-300
             bumped += 1
-        ajj = np.sqrt(ajj)
-        ab[0, j] = ajj
+        inv = 1.0 / np.sqrt(ajj)
+        ab[j, 0] = inv
         m = min(w, n - 1 - j)
         for i in range(1, m + 1):
-            ab[i, j] /= ajj
+            ab[j, i] *= inv
         # the trailing update: column j's contribution to the next m columns (the Schur complement)
         for k in range(1, m + 1):
-            lk = ab[k, j]
+            lk = ab[j, k]
             if lk != 0.0:
                 for i in range(k, m + 1):
-                    ab[i - k, j + k] -= ab[i, j] * lk
+                    ab[j + k, i - k] -= ab[j, i] * lk
     return bumped
 
 
 @numba.njit(cache=True)
-def band_solve(ab: np.ndarray, rhs: np.ndarray) -> None:
-    """In place: rhs <- (L Lᵀ)⁻¹ rhs for the factor in ab; rhs (n,) or (n, k)."""
-    w = ab.shape[0] - 1
-    n = ab.shape[1]
-    x = rhs.reshape(n, -1)
-    k = x.shape[1]
-    for j in range(n):  # L y = rhs
-        for c in range(k):
-            x[j, c] /= ab[0, j]
-        m = min(w, n - 1 - j)
-        for i in range(1, m + 1):
-            lij = ab[i, j]
-            for c in range(k):
-                x[j + i, c] -= lij * x[j, c]
+def band_solve(ab: np.ndarray, x: np.ndarray) -> None:
+    """In place: x <- (L Lᵀ)⁻¹ x for the factor in ab (band_cholesky's layout); x of shape (n,)."""
+    n, w = ab.shape[0], ab.shape[1] - 1
+    for j in range(n):  # L y = x
+        xj = x[j] * ab[j, 0]
+        x[j] = xj
+        for i in range(1, min(w, n - 1 - j) + 1):
+            x[j + i] -= ab[j, i] * xj
     for j in range(n - 1, -1, -1):  # Lᵀ x = y
-        m = min(w, n - 1 - j)
-        for i in range(1, m + 1):
-            lij = ab[i, j]
-            for c in range(k):
-                x[j, c] -= lij * x[j + i, c]
-        for c in range(k):
-            x[j, c] /= ab[0, j]
+        acc = x[j]
+        for i in range(1, min(w, n - 1 - j) + 1):
+            acc -= ab[j, i] * x[j + i]
+        x[j] = acc * ab[j, 0]
 
 
 class KKTSolver:
@@ -233,10 +226,10 @@ class KKTSolver:
     (dx, dy) for [[H, Aeqᵀ], [Aeq, 0]] [dx; dy] = [f; g], f and dx in the problem's column order."""
 
     def __init__(self, st: KKTStructure, d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray,
-                 delta: float, pivot_floor: float = 1e-14) -> None:
+                 delta: float) -> None:
         self.st = st
         nb, kx = st.nb, st.n_border_x
-        self.ab = np.empty((st.width + 1, nb))
+        self.ab = np.empty((nb, st.width + 1))
         rows = np.empty((kx, nb + kx))
         assemble(st.g_indptr, st.g_indices, st.g_data, st.n_lin, st.n_soc, d_lin, w_soc, beta_soc, delta, nb,
                  self.ab, rows)
@@ -255,13 +248,16 @@ class KKTSolver:
                 else:
                     f[c - nb, kx + r] += v
                     f[kx + r, c - nb] += v
-        self.bumped = band_cholesky(self.ab, pivot_floor)
+        self.bumped = band_cholesky(self.ab)
         self.e = e
         if k:
-            self.x = e.copy()
-            band_solve(self.ab, self.x)
+            self.x = np.array(e.T)  # B⁻¹ E, one column at a time (rows of its transpose)
+            for col in self.x:
+                band_solve(self.ab, col)
+            self.x = self.x.T
             self.schur = f - e.T @ self.x
-        self.stable = bool(np.all(np.isfinite(self.ab))) and (k == 0 or bool(np.all(np.isfinite(self.schur))))
+        self.stable = (self.bumped == 0 and bool(np.all(np.isfinite(self.ab)))
+                       and (k == 0 or bool(np.all(np.isfinite(self.schur)))))
 
     def solve(self, f: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         st = self.st

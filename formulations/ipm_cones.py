@@ -1,0 +1,137 @@
+"""The cone algebra of formulations/ipm.py, compiled: vectors over G's rows hold n_lin nonnegative
+entries, then one triple (x0, x1, x2) per 3-dimensional second-order cone {x0 >= ||(x1, x2)||}.
+
+Jordan product u ∘ v: (u v) on nonnegative entries, (uᵀv, u0 v1 + v0 u1) on a cone; identity e = 1,
+(1, 0, 0). Nesterov–Todd scaling of (s, z): W = diag(sqrt(s/z)) on nonnegative entries and
+W = beta (2 w wᵀ - J) on a cone, J = diag(1, -1, -1), wᵀJw = 1, with λ = W z = W⁻¹ s
+(Vandenberghe 2010, §4: s̄, z̄ normalised, γ, w̄ = (s̄ + J z̄)/(2γ), w = (w̄ + e)/sqrt(2(w̄0 + 1)),
+beta = ((sᵀJs)/(zᵀJz))^(1/4)). One loop per operation: numpy's column operations on (n, 3)
+arrays cost 11 ms per W⁻¹ v at 3·10^4 points (measured; 70 % of an iteration)."""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True)
+def product(u: np.ndarray, v: np.ndarray, n_lin: int) -> np.ndarray:
+    out = np.empty_like(u)
+    for i in range(n_lin):
+        out[i] = u[i] * v[i]
+    for k in range(n_lin, len(u), 3):
+        out[k] = u[k] * v[k] + u[k + 1] * v[k + 1] + u[k + 2] * v[k + 2]
+        out[k + 1] = u[k] * v[k + 1] + v[k] * u[k + 1]
+        out[k + 2] = u[k] * v[k + 2] + v[k] * u[k + 2]
+    return out
+
+
+@numba.njit(cache=True)
+def divide(lam: np.ndarray, v: np.ndarray, n_lin: int) -> np.ndarray:
+    """u with lam ∘ u = v (lam inside the cone)."""
+    out = np.empty_like(v)
+    for i in range(n_lin):
+        out[i] = v[i] / lam[i]
+    for k in range(n_lin, len(v), 3):
+        l0, l1, l2 = lam[k], lam[k + 1], lam[k + 2]
+        u0 = (l0 * v[k] - l1 * v[k + 1] - l2 * v[k + 2]) / ((l0 - l1) * (l0 + l1) - l2 * l2)
+        out[k] = u0
+        out[k + 1] = (v[k + 1] - u0 * l1) / l0
+        out[k + 2] = (v[k + 2] - u0 * l2) / l0
+    return out
+
+
+@numba.njit(cache=True)
+def violation(v: np.ndarray, n_lin: int) -> float:
+    """max over cones of how far v is outside (< 0: that far inside)."""
+    worst = -np.inf
+    for i in range(n_lin):
+        worst = max(worst, -v[i])
+    for k in range(n_lin, len(v), 3):
+        worst = max(worst, math.hypot(v[k + 1], v[k + 2]) - v[k])
+    return worst
+
+
+@numba.njit(cache=True)
+def max_step(x: np.ndarray, d: np.ndarray, n_lin: int) -> float:
+    """The largest alpha with x + alpha d in the cone (x inside; inf when d never leaves it): a
+    ratio test on nonnegative entries, the first positive root of (x0 + a d0)² - ||x1 + a d1||²
+    on a cone."""
+    step = np.inf
+    for i in range(n_lin):
+        if d[i] < 0:
+            step = min(step, -x[i] / d[i])
+    for k in range(n_lin, len(x), 3):
+        x0, x1, x2, d0, d1, d2 = x[k], x[k + 1], x[k + 2], d[k], d[k + 1], d[k + 2]
+        a = d0 * d0 - d1 * d1 - d2 * d2
+        b = 2.0 * (x0 * d0 - x1 * d1 - x2 * d2)
+        c = max((x0 - x1) * (x0 + x1) - x2 * x2, 0.0)
+        if a > 0 and d0 > 0:
+            continue  # d inside the cone
+        if a == 0.0:
+            if b < 0:
+                step = min(step, -c / b)
+            continue
+        disc = max(b * b - 4.0 * a * c, 0.0)
+        q = -0.5 * (b + math.copysign(math.sqrt(disc), b))
+        first = np.inf
+        for root in (q / a, c / q if q != 0.0 else np.inf):
+            if root > 0:
+                first = min(first, root)
+        step = min(step, first)
+    return step
+
+
+@numba.njit(cache=True)
+def nt_scaling(s: np.ndarray, z: np.ndarray, n_lin: int, w_lin: np.ndarray, w_soc: np.ndarray,
+               beta: np.ndarray) -> bool:
+    """Fill the scaling of (s, z) in place; False when an iterate is not strictly inside the cone."""
+    for i in range(n_lin):
+        if not (s[i] > 0 and z[i] > 0):
+            return False
+        w_lin[i] = math.sqrt(s[i] / z[i])
+    for c in range(len(beta)):
+        k = n_lin + 3 * c
+        s_det = (s[k] - s[k + 1]) * (s[k] + s[k + 1]) - s[k + 2] * s[k + 2]
+        z_det = (z[k] - z[k + 1]) * (z[k] + z[k + 1]) - z[k + 2] * z[k + 2]
+        if not (s_det > 0 and z_det > 0 and s[k] > 0 and z[k] > 0):
+            return False
+        sn, zn = math.sqrt(s_det), math.sqrt(z_det)
+        sb0, sb1, sb2 = s[k] / sn, s[k + 1] / sn, s[k + 2] / sn
+        zb0, zb1, zb2 = z[k] / zn, z[k + 1] / zn, z[k + 2] / zn
+        gamma = math.sqrt((1.0 + sb0 * zb0 + sb1 * zb1 + sb2 * zb2) / 2.0)
+        wb0, wb1, wb2 = (sb0 + zb0) / (2 * gamma), (sb1 - zb1) / (2 * gamma), (sb2 - zb2) / (2 * gamma)
+        norm = math.sqrt(2.0 * (wb0 + 1.0))
+        w_soc[c, 0], w_soc[c, 1], w_soc[c, 2] = (wb0 + 1.0) / norm, wb1 / norm, wb2 / norm
+        beta[c] = math.sqrt(sn / zn)
+    return True
+
+
+@numba.njit(cache=True)
+def scale(w_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, v: np.ndarray, n_lin: int,
+          times: int) -> np.ndarray:
+    """W v (times = 1), W⁻¹ v (times = -1) or W⁻² v (times = -2); W⁻¹ = (2 Jw wᵀJ - J) / beta."""
+    out = np.empty_like(v)
+    for i in range(n_lin):
+        if times == 1:
+            out[i] = v[i] * w_lin[i]
+        elif times == -1:
+            out[i] = v[i] / w_lin[i]
+        else:
+            out[i] = v[i] / (w_lin[i] * w_lin[i])
+    for c in range(len(beta)):
+        k = n_lin + 3 * c
+        w0, w1, w2 = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2]
+        v0, v1, v2 = v[k], v[k + 1], v[k + 2]
+        if times == 1:
+            wv = w0 * v0 + w1 * v1 + w2 * v2
+            out[k], out[k + 1], out[k + 2] = (beta[c] * (2 * w0 * wv - v0), beta[c] * (2 * w1 * wv + v1),
+                                              beta[c] * (2 * w2 * wv + v2))
+            continue
+        for _ in range(-times):
+            wjv = w0 * v0 - w1 * v1 - w2 * v2
+            v0, v1, v2 = ((2 * w0 * wjv - v0) / beta[c], (-2 * w1 * wjv + v1) / beta[c],
+                          (-2 * w2 * wjv + v2) / beta[c])
+        out[k], out[k + 1], out[k + 2] = v0, v1, v2
+    return out
