@@ -31,7 +31,7 @@ from ..model import Kind, SpeedProblem, SpeedProfile
 from .common import clarabel_status, classify, speed_unit_mps
 from . import ipm_cones as cone_ops
 from .conic import ConicProblem, build
-from .ipm_kkt import KKTSolver, KKTStructure, structure_of
+from .ipm_kkt import KKTSolver, KKTStructure, structure_of, zero_rows_of
 from .outcome import convex_result
 
 # Tolerances as Clarabel's under common.CLARABEL_SETTINGS (feasibility 1e-8 relative there; here the
@@ -122,10 +122,9 @@ class Scaling:
 
 @dataclass(frozen=True)
 class SplitRows:
-    """The conic rows split: G, h (cone rows), Aeq, beq (zero rows), and where each sits in A."""
+    """The conic rows split: h over the cone rows (G is held by the KKTStructure), Aeq, beq (zero
+    rows), and where each sits in A."""
 
-    g: Any
-    g_t: Any
     h: np.ndarray
     aeq: Any
     aeq_t: Any
@@ -135,13 +134,12 @@ class SplitRows:
 
 
 def split_rows(conic: ConicProblem) -> SplitRows:
-    zero = np.concatenate([np.arange(r.start, r.stop) for name, r in conic.blocks.items()
-                           if conic.block_cones[name] == "zero"] or [np.zeros(0, dtype=np.int64)]).astype(np.int64)
+    zero = zero_rows_of(conic)
     keep = np.ones(conic.a.shape[0], dtype=bool)
     keep[zero] = False
     cone = np.flatnonzero(keep)
-    g, aeq = (conic.csr[cone] if len(zero) else conic.csr), conic.csr[zero]
-    return SplitRows(g, g.T.tocsr(), conic.h[cone], aeq, aeq.T.tocsr(), conic.h[zero], cone, zero)
+    aeq = conic.csr[zero]
+    return SplitRows(conic.h[cone], aeq, aeq.T.tocsr(), conic.h[zero], cone, zero)
 
 
 class _Newton:
@@ -163,19 +161,20 @@ class _Newton:
         iterations, measured); a correction δ of Δx moves Δz by W⁻² G δ, a product of small terms."""
         rows, sc = self.rows, self.sc
         c = rz + sc.apply(self.cones.divide(sc.lam, d_s))  # G Δx - W² Δz = -c
-        dx, dy = self.kkt.solve(-rx - rows.g_t @ sc.inv_sq(c), -ry)
-        dz = sc.inv_sq(rows.g @ dx + c)
+        st = self.kkt.st
+        dx, dy = self.kkt.solve(-rx - st.gt_mul(sc.inv_sq(c)), -ry)
+        dz = sc.inv_sq(st.g_mul(dx) + c)
         # refined only while its error is not small against what the step is to remove (the
         # residual rx, or the tolerance): early iterations need none, the last ones need it
         good_enough = 0.01 * max(float(np.max(np.abs(rx), initial=0.0)), self.tol)
         for _ in range(self.refine_steps):
-            e1 = rx + rows.g_t @ dz + rows.aeq_t @ dy  # the dual equation's residual
+            e1 = rx + st.gt_mul(dz) + rows.aeq_t @ dy  # the dual equation's residual
             e2 = ry + rows.aeq @ dx
             if max(float(np.max(np.abs(e1), initial=0.0)), float(np.max(np.abs(e2), initial=0.0))) <= good_enough:
                 break
             cx, cy = self.kkt.solve(-e1, -e2)
-            dx, dy, dz = dx + cx, dy + cy, dz + sc.inv_sq(rows.g @ cx)
-        ds = -rz - rows.g @ dx
+            dx, dy, dz = dx + cx, dy + cy, dz + sc.inv_sq(st.g_mul(cx))
+        ds = -rz - st.g_mul(dx)
         return dx, dy, dz, ds
 
 
@@ -187,10 +186,10 @@ def _initial_point(rows: SplitRows, st: KKTStructure, cones: Cones, q: np.ndarra
     n_soc = cones.n_soc
     unit = Scaling(cones, np.ones(cones.n_lin), np.tile([1.0, 0.0, 0.0], (n_soc, 1)), np.ones(n_soc), np.zeros(0))
     kkt = KKTSolver(st, unit.d_lin, unit.w_soc, unit.beta, delta)
-    x, _ = kkt.solve(rows.g_t @ rows.h, rows.beq)
-    s = rows.h - rows.g @ x
+    x, _ = kkt.solve(st.gt_mul(rows.h), rows.beq)
+    s = rows.h - st.g_mul(x)
     u, y = kkt.solve(-q, np.zeros(len(rows.beq)))
-    z = rows.g @ u
+    z = st.g_mul(u)
     for v in (s, z):
         shift = cones.violation(v)
         if shift >= -1e-8:
@@ -216,9 +215,9 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
     best_loose: tuple[np.ndarray, ...] | None = None
     stalls = 0
     for it in range(int(opt["max_iter"]) + 1):
-        rx = q + rows.g_t @ z + rows.aeq_t @ y
+        rx = q + st.gt_mul(z) + rows.aeq_t @ y
         ry = rows.aeq @ x - beq
-        rz = rows.g @ x + s - h
+        rz = st.g_mul(x) + s - h
         gap = float(s @ z)
         pcost = float(q @ x)
         pres = max(float(np.max(np.abs(rz), initial=0.0)), float(np.max(np.abs(ry), initial=0.0))) / h_scale
@@ -235,7 +234,7 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
                 and (gap <= 100 * opt["tol_gap_abs"] or gap <= 100 * opt["tol_gap_rel"] * max(1.0, abs(pcost)))):
             best_loose = (x.copy(), y.copy(), s.copy(), z.copy())
         ray = -(float(h @ z) + float(beq @ y))
-        if ray > 0 and float(np.max(np.abs(rows.g_t @ z + rows.aeq_t @ y), initial=0.0)) <= 1e-8 * ray:
+        if ray > 0 and float(np.max(np.abs(st.gt_mul(z) + rows.aeq_t @ y), initial=0.0)) <= 1e-8 * ray:
             status = "PrimalInfeasible"
             break
         if it == opt["max_iter"]:

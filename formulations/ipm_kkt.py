@@ -37,26 +37,44 @@ MAX_BAND = 8  # the §5/§7 rows need 5; a wider band means a matrix this solver
 @dataclass(frozen=True)
 class KKTStructure:
     """How one conic problem's Newton system is laid out: `pcol[j]` is column j's place (band
-    columns 0..nb-1 point by point, then border columns), G and Aeq by rows with permuted columns."""
+    columns 0..nb-1 point by point, then border columns). G is held cone by cone: each cone's
+    distinct columns `cols` (original numbering, in decreasing `pcol`, -1 padded to k) with its
+    dense coefficients (`lin_coef` (n_lin, k) for a nonnegative row, `soc_coef` (n_soc, 3, k) for a
+    second-order cone): what the assembly, G x and Gᵀ v read, one pass each. Aeq stays sparse."""
 
     n_cols: int
     nb: int
     n_border_x: int
-    n_eq: int
     width: int
     pcol: np.ndarray
-    g_indptr: np.ndarray
-    g_indices: np.ndarray  # permuted column of each entry
-    g_data: np.ndarray
     n_lin: int
     n_soc: int
-    eq_indptr: np.ndarray
-    eq_indices: np.ndarray
-    eq_data: np.ndarray
+    cols: np.ndarray
+    lin_coef: np.ndarray
+    soc_coef: np.ndarray
+    aeq: sp.csr_matrix
+
+    @property
+    def n_eq(self) -> int:
+        return self.aeq.shape[0]
 
     @property
     def n_border(self) -> int:
         return self.n_border_x + self.n_eq
+
+    def g_mul(self, x: np.ndarray) -> np.ndarray:
+        """G x (one entry per cone row)."""
+        return _g_mul(self.cols, self.lin_coef, self.soc_coef, x)
+
+    def gt_mul(self, v: np.ndarray) -> np.ndarray:
+        """Gᵀ v (one entry per column)."""
+        return _gt_mul(self.cols, self.lin_coef, self.soc_coef, v, self.n_cols)
+
+
+def zero_rows_of(conic: ConicProblem) -> np.ndarray:
+    """The rows of conic's zero cones (an exact start), in order."""
+    return np.concatenate([np.arange(r.start, r.stop) for name, r in conic.blocks.items()
+                           if conic.block_cones[name] == "zero"] or [np.zeros(0, dtype=np.int64)]).astype(np.int64)
 
 
 def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructure:
@@ -80,100 +98,189 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     pcol[band_order] = np.arange(len(band_order))
     pcol[border_order] = len(band_order) + np.arange(len(border_order))
     nb = len(band_order)
-    zero_rows = np.concatenate([np.arange(r.start, r.stop) for name, r in conic.blocks.items()
-                                if conic.block_cones[name] == "zero"] or [np.zeros(0, dtype=np.int64)])
-    csr = conic.csr
-    keep = np.ones(csr.shape[0], dtype=bool)
-    keep[zero_rows] = False
-    g = csr[np.flatnonzero(keep)] if len(zero_rows) else csr
-    n_soc = sum(1 for name, dim in conic.cones if name == "soc")
-    n_lin = g.shape[0] - 3 * n_soc
     if any(dim != 3 for name, dim in conic.cones if name == "soc"):
         raise SolverError("structured solver: only 3-dimensional second-order cones are supported")
-    g_pc = pcol[g.indices]
-    width = _band_width(g.indptr, g_pc, n_lin, n_soc, nb)
+    zero = zero_rows_of(conic)
+    csr = conic.csr
+    keep = np.ones(csr.shape[0], dtype=bool)
+    keep[zero] = False
+    g = csr[np.flatnonzero(keep)] if len(zero) else csr
+    n_soc = sum(1 for name, dim in conic.cones if name == "soc")
+    n_lin = g.shape[0] - 3 * n_soc
+    indptr, indices, data = g.indptr.astype(np.int64), g.indices.astype(np.int64), g.data.astype(float)
+    k = _max_columns(indptr, indices, n_lin, n_soc)
+    cone_cols = np.full((n_lin + n_soc, k), -1, dtype=np.int64)
+    lin_coef, soc_coef = np.zeros((n_lin, k)), np.zeros((n_soc, 3, k))
+    _fill_blocks(indptr, indices, data, n_lin, pcol, cone_cols, lin_coef, soc_coef)
+    width = _band_width(cone_cols, pcol, nb)
     if width > MAX_BAND:
         raise SolverError(f"structured solver: the rows couple columns {width} apart in point order "
                           f"(at most {MAX_BAND} for the per-point structure of MODEL.md §9); not this problem family")
-    eq = csr[zero_rows]
-    return KKTStructure(total, nb, int(border.sum()), len(zero_rows), width, pcol, g.indptr.astype(np.int64),
-                        g_pc, g.data.astype(float), n_lin, n_soc, eq.indptr.astype(np.int64),
-                        pcol[eq.indices], eq.data.astype(float))
+    return KKTStructure(total, nb, int(border.sum()), width, pcol, n_lin, n_soc, cone_cols, lin_coef, soc_coef,
+                        csr[zero])
+
+
+@numba.njit(cache=True, inline="always")
+def _cone_rows(c: int, n_lin: int) -> tuple[int, int]:
+    return (c, c + 1) if c < n_lin else (n_lin + 3 * (c - n_lin), n_lin + 3 * (c - n_lin) + 3)
 
 
 @numba.njit(cache=True)
-def _band_width(indptr: np.ndarray, pc: np.ndarray, n_lin: int, n_soc: int, nb: int) -> int:
-    """Largest distance between two band columns that one cone (a row, or three rows) touches."""
+def _max_columns(indptr: np.ndarray, indices: np.ndarray, n_lin: int, n_soc: int) -> int:
+    """The most distinct columns one cone touches."""
+    k = 1
+    for c in range(n_lin + n_soc):
+        r0, r1 = _cone_rows(c, n_lin)
+        seen = np.unique(indices[indptr[r0]:indptr[r1]])
+        k = max(k, len(seen))
+    return k
+
+
+@numba.njit(cache=True)
+def _fill_blocks(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, n_lin: int, pcol: np.ndarray,
+                 cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray) -> None:
+    """Each cone's distinct columns in decreasing pcol and its dense coefficients (duplicates summed)."""
+    for c in range(cone_cols.shape[0]):
+        r0, r1 = _cone_rows(c, n_lin)
+        seen = np.unique(indices[indptr[r0]:indptr[r1]])
+        order = np.argsort(-pcol[seen])
+        for a in range(len(seen)):
+            cone_cols[c, a] = seen[order[a]]
+        for r in range(r0, r1):
+            for e in range(indptr[r], indptr[r + 1]):
+                a = 0
+                while cone_cols[c, a] != indices[e]:
+                    a += 1
+                if c < n_lin:
+                    lin_coef[c, a] += data[e]
+                else:
+                    soc_coef[c - n_lin, r - r0, a] += data[e]
+
+
+@numba.njit(cache=True)
+def _band_width(cone_cols: np.ndarray, pcol: np.ndarray, nb: int) -> int:
+    """Largest distance between two band columns that one cone touches."""
     width = 0
-    n_cones = n_lin + n_soc
-    for c in range(n_cones):
-        r0, r1 = (c, c + 1) if c < n_lin else (n_lin + 3 * (c - n_lin), n_lin + 3 * (c - n_lin) + 3)
+    for c in range(cone_cols.shape[0]):
         lo, hi = nb, -1
-        for e in range(indptr[r0], indptr[r1]):
-            if pc[e] < nb:
-                lo = min(lo, pc[e])
-                hi = max(hi, pc[e])
+        for a in range(cone_cols.shape[1]):
+            j = cone_cols[c, a]
+            if j >= 0 and pcol[j] < nb:
+                lo = min(lo, pcol[j])
+                hi = max(hi, pcol[j])
         if hi >= 0:
             width = max(width, hi - lo)
     return width
 
 
+@numba.njit(cache=True, parallel=True)
+def _g_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, x: np.ndarray) -> np.ndarray:
+    n_lin, n_soc, k = lin_coef.shape[0], soc_coef.shape[0], cone_cols.shape[1]
+    out = np.empty(n_lin + 3 * n_soc)
+    for c in numba.prange(n_lin):
+        acc = 0.0
+        for a in range(k):
+            j = cone_cols[c, a]
+            if j >= 0:
+                acc += lin_coef[c, a] * x[j]
+        out[c] = acc
+    for c in numba.prange(n_soc):
+        for r in range(3):
+            acc = 0.0
+            for a in range(k):
+                j = cone_cols[n_lin + c, a]
+                if j >= 0:
+                    acc += soc_coef[c, r, a] * x[j]
+            out[n_lin + 3 * c + r] = acc
+    return out
+
+
 @numba.njit(cache=True)
+def _gt_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, v: np.ndarray,
+            n_cols: int) -> np.ndarray:
+    n_lin, n_soc, k = lin_coef.shape[0], soc_coef.shape[0], cone_cols.shape[1]
+    out = np.zeros(n_cols)
+    for c in range(n_lin):
+        for a in range(k):
+            j = cone_cols[c, a]
+            if j >= 0:
+                out[j] += lin_coef[c, a] * v[c]
+    for c in range(n_soc):
+        base = n_lin + 3 * c
+        for a in range(k):
+            j = cone_cols[n_lin + c, a]
+            if j >= 0:
+                out[j] += soc_coef[c, 0, a] * v[base] + soc_coef[c, 1, a] * v[base + 1] + soc_coef[c, 2, a] * v[base + 2]
+    return out
+
+
+@numba.njit(cache=True, inline="always")
 def soc_inv_sq(w: np.ndarray, beta: float, out: np.ndarray) -> None:
     """out = (WᵀW)⁻¹ = W⁻² for the NT scaling W = beta (2 w wᵀ - J) (wᵀJw = 1): with u = Jw,
     W⁻² = (4 (wᵀw) u uᵀ - 2 u wᵀ - 2 w uᵀ + I) / beta²."""
-    u0, u1, u2 = w[0], -w[1], -w[2]
-    ww = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-    u = (u0, u1, u2)
-    inv_b2 = 1.0 / (beta * beta)
-    for a in range(3):
-        for b in range(3):
-            out[a, b] = (4.0 * ww * u[a] * u[b] - 2.0 * u[a] * w[b] - 2.0 * w[a] * u[b] + (1.0 if a == b else 0.0)) * inv_b2
+    w0, w1, w2 = w[0], w[1], w[2]
+    u0, u1, u2 = w0, -w1, -w2
+    f = 4.0 * (w0 * w0 + w1 * w1 + w2 * w2)
+    ib = 1.0 / (beta * beta)
+    out[0, 0] = (f * u0 * u0 - 4.0 * u0 * w0 + 1.0) * ib
+    out[1, 1] = (f * u1 * u1 - 4.0 * u1 * w1 + 1.0) * ib
+    out[2, 2] = (f * u2 * u2 - 4.0 * u2 * w2 + 1.0) * ib
+    out[0, 1] = out[1, 0] = (f * u0 * u1 - 2.0 * (u0 * w1 + w0 * u1)) * ib
+    out[0, 2] = out[2, 0] = (f * u0 * u2 - 2.0 * (u0 * w2 + w0 * u2)) * ib
+    out[1, 2] = out[2, 1] = (f * u1 * u2 - 2.0 * (u1 * w2 + w1 * u2)) * ib
 
 
 @numba.njit(cache=True)
-def _add(ab: np.ndarray, border: np.ndarray, nb: int, c1: int, c2: int, val: float) -> None:
-    """H[c1, c2] += val for c1 >= c2: the band (lower, by columns: ab[c2, c1 - c2]) or the border
-    (`border` rows nb.., columns: band and border columns)."""
-    if c1 < nb:
-        ab[c2, c1 - c2] += val
-    else:
-        border[c1 - nb, c2] += val
-
-
-@numba.njit(cache=True)
-def assemble(st_indptr: np.ndarray, st_pc: np.ndarray, st_data: np.ndarray, n_lin: int, n_soc: int,
+def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, pcol: np.ndarray,
              d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray, delta: float, nb: int,
              ab: np.ndarray, border: np.ndarray) -> None:
-    """H = Gᵀ M G + delta I into the band `ab` (nb, width + 1) and the border rows `border`
-    (n_border_x, nb + n_border_x), both overwritten: a nonnegative row contributes d (a aᵀ), a
-    second-order cone G_cᵀ W_c⁻² G_c. Only the lower triangle is formed."""
+    """H = Gᵀ M G + delta I into the band `ab` (nb, width + 1: ab[c2, c1 - c2] = H[c1, c2]) and the
+    border rows `border` (n_border_x, nb + n_border_x: border[c1 - nb, c2]), both overwritten: a nonnegative row contributes d a aᵀ, a
+    second-order cone C_cᵀ W_c⁻² C_c (C_c its dense 3 x k block). A cone's columns are in
+    decreasing pcol, so (a, b >= a) is always the lower triangle."""
     ab[:, :] = 0.0
     border[:, :] = 0.0
     ab[:, 0] = delta
     for k in range(border.shape[0]):
         border[k, nb + k] = delta
-    for r in range(n_lin):
-        d = d_lin[r]
-        for e1 in range(st_indptr[r], st_indptr[r + 1]):
-            c1, v1 = st_pc[e1], st_data[e1] * d
-            for e2 in range(st_indptr[r], st_indptr[r + 1]):
-                c2 = st_pc[e2]
-                if c1 >= c2:
-                    _add(ab, border, nb, c1, c2, v1 * st_data[e2])
+    n_lin, n_soc, kk = lin_coef.shape[0], soc_coef.shape[0], cone_cols.shape[1]
+    for c in range(n_lin):
+        d = d_lin[c]
+        for a in range(kk):
+            ja = cone_cols[c, a]
+            if ja < 0:
+                break
+            va = lin_coef[c, a] * d
+            for b in range(a, kk):
+                jb = cone_cols[c, b]
+                if jb < 0:
+                    break
+                c1, c2 = pcol[ja], pcol[jb]  # c1 >= c2: the lower triangle, in the band or the border
+                if c1 < nb:
+                    ab[c2, c1 - c2] += va * lin_coef[c, b]
+                else:
+                    border[c1 - nb, c2] += va * lin_coef[c, b]
     m = np.empty((3, 3))
+    mc = np.empty((3, kk))
     for c in range(n_soc):
         soc_inv_sq(w_soc[c], beta_soc[c], m)
-        base = n_lin + 3 * c
-        for a in range(3):
-            for e1 in range(st_indptr[base + a], st_indptr[base + a + 1]):
-                c1, v1 = st_pc[e1], st_data[e1]
-                for b in range(3):
-                    mab = m[a, b] * v1
-                    for e2 in range(st_indptr[base + b], st_indptr[base + b + 1]):
-                        c2 = st_pc[e2]
-                        if c1 >= c2:
-                            _add(ab, border, nb, c1, c2, mab * st_data[e2])
+        for r in range(3):
+            for b in range(kk):
+                mc[r, b] = m[r, 0] * soc_coef[c, 0, b] + m[r, 1] * soc_coef[c, 1, b] + m[r, 2] * soc_coef[c, 2, b]
+        for a in range(kk):
+            ja = cone_cols[n_lin + c, a]
+            if ja < 0:
+                break
+            for b in range(a, kk):
+                jb = cone_cols[n_lin + c, b]
+                if jb < 0:
+                    break
+                val = soc_coef[c, 0, a] * mc[0, b] + soc_coef[c, 1, a] * mc[1, b] + soc_coef[c, 2, a] * mc[2, b]
+                c1, c2 = pcol[ja], pcol[jb]
+                if c1 < nb:
+                    ab[c2, c1 - c2] += val
+                else:
+                    border[c1 - nb, c2] += val
 
 
 @numba.njit(cache=True)
@@ -207,13 +314,15 @@ def band_cholesky(ab: np.ndarray) -> int:
 
 @numba.njit(cache=True)
 def band_solve(ab: np.ndarray, x: np.ndarray) -> None:
-    """In place: x <- (L Lᵀ)⁻¹ x for the factor in ab (band_cholesky's layout); x of shape (n,)."""
+    """In place: x <- (L Lᵀ)⁻¹ x for the factor in ab (band_cholesky's layout); x of shape (n,).
+    The forward sweep in dot-product form (each x_j accumulated in a register from the w before
+    it), the backward one likewise: 2.3 -> measured in docs/methods.md."""
     n, w = ab.shape[0], ab.shape[1] - 1
     for j in range(n):  # L y = x
-        xj = x[j] * ab[j, 0]
-        x[j] = xj
-        for i in range(1, min(w, n - 1 - j) + 1):
-            x[j + i] -= ab[j, i] * xj
+        acc = x[j]
+        for i in range(1, min(w, j) + 1):
+            acc -= ab[j - i, i] * x[j - i]
+        x[j] = acc * ab[j, 0]
     for j in range(n - 1, -1, -1):  # Lᵀ x = y
         acc = x[j]
         for i in range(1, min(w, n - 1 - j) + 1):
@@ -231,8 +340,7 @@ class KKTSolver:
         nb, kx = st.nb, st.n_border_x
         self.ab = np.empty((nb, st.width + 1))
         rows = np.empty((kx, nb + kx))
-        assemble(st.g_indptr, st.g_indices, st.g_data, st.n_lin, st.n_soc, d_lin, w_soc, beta_soc, delta, nb,
-                 self.ab, rows)
+        assemble(st.cols, st.lin_coef, st.soc_coef, st.pcol, d_lin, w_soc, beta_soc, delta, nb, self.ab, rows)
         k = st.n_border
         # E (nb, k): the band rows of the border columns: x-border columns, then Aeq's rows transposed
         e = np.zeros((nb, k))
@@ -240,9 +348,10 @@ class KKTSolver:
         e[:, :kx] = rows[:, :nb].T
         f[:kx, :kx] = np.tril(rows[:, nb:])
         f[:kx, :kx] += np.tril(f[:kx, :kx], -1).T
+        aeq = st.aeq
         for r in range(st.n_eq):
-            for at in range(st.eq_indptr[r], st.eq_indptr[r + 1]):
-                c, v = st.eq_indices[at], st.eq_data[at]
+            for at in range(aeq.indptr[r], aeq.indptr[r + 1]):
+                c, v = st.pcol[aeq.indices[at]], aeq.data[at]
                 if c < nb:
                     e[c, kx + r] += v
                 else:
@@ -273,8 +382,3 @@ class KKTSolver:
             u -= self.x @ v
         xp = np.concatenate([u, v[:kx]])
         return xp[st.pcol], v[kx:]
-
-
-def normal_matvec(g: sp.csr_matrix, g_t: sp.csr_matrix, apply_m, v: np.ndarray) -> np.ndarray:
-    """Gᵀ M G v (no regularisation): the matrix iterative refinement measures against."""
-    return g_t @ apply_m(g @ v)
