@@ -364,7 +364,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kind", choices=("time", "max"), default="time", help="P_time (lap time) or P_max (initial speed)")
     p.add_argument("--method", choices=CONVEX_METHODS, default="clarabel-direct",
                    help="the solve whose dual vector gives the bound")
-    p.add_argument("--out", type=Path, required=True, help="certificate file: .json, .json.gz (gzip) or .npz (binary, for large problems)")
+    p.add_argument("--out", type=Path, required=True,
+                   help="certificate file: .json, .json.gz (gzip) or .npz (binary, for large problems)")
     p = command("verify", cmd_verify, "re-check a certificate file without any solver")
     p.add_argument("file", type=Path)
     p.add_argument("--json", action="store_true")

@@ -112,6 +112,14 @@ def add_car_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spoiler", default=spoiler, help=f"spoiler option (default {spoiler})")
 
 
+def add_convex_method_arg(p: argparse.ArgumentParser) -> None:
+    """--method: the convex method whose certified optimum a study uses (default clarabel-direct)."""
+    from .methods import CONVEX_METHODS
+
+    p.add_argument("--method", choices=CONVEX_METHODS, default=CONVEX_METHODS[0],
+                   help=f"the certified optimum's method (default {CONVEX_METHODS[0]})")
+
+
 def config_of(args: argparse.Namespace) -> CarConfig:
     """The configuration --car, --tires and --spoiler name, from the built-in assets."""
     return load_assets().car(args.car).configure(args.tires, args.spoiler)

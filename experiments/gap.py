@@ -23,8 +23,8 @@ import numpy as np
 
 from apexdp_opt import build_problem, solve
 from apexdp_opt.assets import load_tumftm, match_tumftm, tumftm_names
-from apexdp_opt.cliargs import (Parser, add_car_args, add_lap_args, add_sweep_args, config_of, lap_model_of,
-                                parse_sweep_args, positive_ints, run_guarded, sweep_status)
+from apexdp_opt.cliargs import (Parser, add_car_args, add_convex_method_arg, add_lap_args, add_sweep_args, config_of,
+                                lap_model_of, parse_sweep_args, positive_ints, run_guarded, sweep_status)
 from apexdp_opt.crossval import Tolerances
 from apexdp_opt.model import CarConfig, SpeedOptions, resampled
 from apexdp_opt.outfiles import write_text, write_with
@@ -34,13 +34,14 @@ from apexdp_opt.runstore import open_run
 from apexdp_opt.sweep import STUDY_WORK, Case, resolve_jobs, run_sweep
 
 
-def gap_case(config: CarConfig, options: SpeedOptions, racetracks: Path, name: str, factor: int) -> dict[str, Any]:
-    """One circuit at one refinement: the certified optimum, the DP and the DP's gap to it."""
+def gap_case(config: CarConfig, options: SpeedOptions, racetracks: Path, name: str, factor: int,
+             method: str = "clarabel-direct") -> dict[str, Any]:
+    """One circuit at one refinement: the certified optimum (by `method`), the DP and the DP's gap to it."""
     base = load_tumftm(racetracks, name)
     track = base if factor == 1 else resampled(base, factor * len(base.racing_line_m))
     problem = build_problem(config, track, options)
-    opt, dp = solve(problem, "clarabel-direct", "time"), solve(problem, "dp", "time")
-    row = {"circuit": name, "factor": factor, "points": problem.n,
+    opt, dp = solve(problem, method, "time"), solve(problem, "dp", "time")
+    row = {"circuit": name, "factor": factor, "points": problem.n, "method": method,
            "mean_spacing_m": float(np.mean(problem.segment_length_m)), "status": opt.status,
            "solver_status": opt.solver_status, "certified": opt.certified, "optimum_s": opt.lap_time_s,
            "dp_s": dp.lap_time_s, "message": opt.message, "attempts": len(opt.extras.get("attempts", [])) or 1,
@@ -58,6 +59,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="resampling factors of the native point count (default 1,2,4,8)")
     add_car_args(p)
     add_lap_args(p)
+    add_convex_method_arg(p)
     p.add_argument("--out", type=Path, default=Path("results/gap"))
     add_sweep_args(p)
     args = parse_sweep_args(p, argv)
@@ -73,7 +75,7 @@ def _run(args: argparse.Namespace) -> int:
     names = [match_tumftm(args.racetracks, t) for t in args.track] or tumftm_names(args.racetracks)
     factors = args.factors
     open_run(args.out, {"argv": args.argv}, args.resume is not None)
-    cases = [Case(f"{name} x{factor}", (config, options, args.racetracks, name, factor), {"circuit": name})
+    cases = [Case(f"{name} x{factor}", (config, options, args.racetracks, name, factor, args.method), {"circuit": name})
              for name in names for factor in factors]
     jobs = resolve_jobs(args.jobs, STUDY_WORK if len(cases) > 1 else 0, args.scheduler)
     outcome = run_sweep(gap_case, cases, args.out, jobs=jobs,

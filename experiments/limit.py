@@ -28,8 +28,8 @@ import numpy as np
 
 from apexdp_opt import ApexError, build_problem, solve
 from apexdp_opt.assets import load_bare_line, load_tumftm, match_tumftm, tumftm_names
-from apexdp_opt.cliargs import (HOW_FLAGS, Parser, add_car_args, add_lap_args, add_sweep_args, config_of, lap_model_of,
-                                number, parse_sweep_args, run_guarded, sweep_status)
+from apexdp_opt.cliargs import (HOW_FLAGS, Parser, add_car_args, add_convex_method_arg, add_lap_args, add_sweep_args,
+                                config_of, lap_model_of, number, parse_sweep_args, run_guarded, sweep_status)
 from apexdp_opt.geometry import segment_lengths_m
 from apexdp_opt.model import CarConfig, SpeedOptions, Track, resampled
 from apexdp_opt.outfiles import write_text, write_with
@@ -48,15 +48,16 @@ def observed_order(times: Sequence[float], ratio: float) -> float | None:
     return math.log(d1 / d2) / math.log(ratio)
 
 
-def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings: list[float]) -> dict[str, Any]:
-    """One line at every spacing: the certified discrete lap time, the DP's proven gap, and the
-    continuous estimate."""
+def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings: list[float],
+               method: str = "clarabel-direct") -> dict[str, Any]:
+    """One line at every spacing: the certified discrete lap time (by `method`), the DP's proven
+    gap, and the continuous estimate."""
     length = float(np.sum(segment_lengths_m(track.racing_line_m, track.closed)))
     rows = []
     for h in spacings:
         line = resampled(track, max(3, int(round(length / h))))
         problem = build_problem(config, line, options)
-        opt, dp = solve(problem, "clarabel-direct", "time"), solve(problem, "dp", "time")
+        opt, dp = solve(problem, method, "time"), solve(problem, "dp", "time")
         proof = opt.extras.get("proof")
         rows.append({"spacing_m": h, "points": problem.n, "certified": bool(opt.certified),
                      "solver_status": opt.solver_status, "dp_lap_s": dp.lap_time_s,
@@ -91,6 +92,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_car_args(p)
     p.add_argument("--spacings", type=_spacings, default=[2.0, 1.0, 0.5], help="metres, decreasing (default 2,1,0.5)")
     add_lap_args(p, power_zero_is_none=True)
+    add_convex_method_arg(p)
     p.add_argument("--json", action="store_true", help="print limit.json's cases on stdout")
     p.add_argument("--out", type=Path, default=Path("results/limit"))
     add_sweep_args(p)
@@ -109,7 +111,7 @@ def _run(args: argparse.Namespace) -> int:
         names = [match_tumftm(args.racetracks, t) for t in args.track] or tumftm_names(args.racetracks)
         tracks = [load_tumftm(args.racetracks, n, args.surface_grip) for n in names]
     open_run(args.out, {"argv": args.argv}, args.resume is not None)
-    cases = [Case(t.name, (config, options, t, args.spacings), {"circuit": t.name}) for t in tracks]
+    cases = [Case(t.name, (config, options, t, args.spacings, args.method), {"circuit": t.name}) for t in tracks]
     jobs = resolve_jobs(args.jobs, STUDY_WORK if len(cases) > 1 else 0, args.scheduler)
     outcome = run_sweep(limit_case, cases, args.out, jobs=jobs,
                         scheduler=args.scheduler,

@@ -235,7 +235,8 @@ def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, 
              d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray, delta: float, nb: int,
              ab: np.ndarray, border: np.ndarray) -> None:
     """H = Gᵀ M G + delta I into the band `ab` (nb, width + 1: ab[c2, c1 - c2] = H[c1, c2]) and the
-    border rows `border` (n_border_x, nb + n_border_x: border[c1 - nb, c2]), both overwritten: a nonnegative row contributes d a aᵀ, a
+    border rows `border` (n_border_x, nb + n_border_x: border[c1 - nb, c2]), both overwritten: a
+    nonnegative row contributes d a aᵀ, a
     second-order cone C_cᵀ W_c⁻² C_c (C_c its dense 3 x k block). A cone's columns are in
     decreasing pcol, so (a, b >= a) is always the lower triangle."""
     ab[:, :] = 0.0
