@@ -4,6 +4,7 @@
     python experiments/bench.py --sizes 1000,10000 --out results/bench.json
     python experiments/bench.py --groups dp,peers --sizes 100000,1000000,10000000   # peers: `make peers` first
     python experiments/bench.py --groups sweep --sizes ""                         # the sweep engine's overhead
+    python experiments/bench.py --groups structured --sizes 10000,100000,1000000  # our IPM vs direct Clarabel
 
 A real circuit (TUMFTM Monza from ../shared/racetracks, or --track/--racetracks) is resampled to
 each n with a smooth spline. Rows: DP (loop reference vs vectorised), CVXPY+Clarabel vs direct
@@ -246,6 +247,41 @@ def _row(group: str, method: str, problem_name: str, res, ref_speed: np.ndarray 
     return row
 
 
+# Direct Clarabel beside the structured IPM up to here: at 10^6 points it would need ~18 GB and
+# ~10 min (extrapolated from 10^5: 1.8 GB, 31 s; docs/benchmarks.md), more than this machine has.
+STRUCTURED_CLARABEL_MAX_N = 100_000
+
+
+def _structured_row(method: str, name: str, res, **extra) -> dict:
+    proof = res.extras.get("proof")
+    return {**_row("structured", method, name, res, None, **extra),
+            "s_per_iteration": res.solve_time_s / max(res.iterations or 1, 1), "certified": res.certified,
+            "width_rel": None if proof is None else proof.width_rel,
+            "lap_time_s": res.lap_time_s, "proof_s": None if proof is None else proof.extras.get("time_s")}
+
+
+def bench_structured(track, config, n: int) -> list[dict]:
+    """The structured IPM and direct Clarabel side by side (issue 26): P_time on the linear model
+    with acceleration limits, and the §7 lap (LapModel: drag, power, combined grip); iterations, time
+    per iteration, the certificate's width. Clarabel only up to STRUCTURED_CLARABEL_MAX_N points."""
+    tr = resampled(track, n)
+    rows = []
+    for name, options in (("time-accel", SpeedOptions(accel_limited=True)), ("lap", LapModel().options(config))):
+        problem = build_problem(config, tr, options)
+        ours = solve(problem, "structured", "time")
+        if n > STRUCTURED_CLARABEL_MAX_N:
+            rows.append(_structured_row("structured", name, ours))
+            rows.append({"group": "structured", "method": "clarabel-direct", "problem": name,
+                         "status": f"not run (n > {STRUCTURED_CLARABEL_MAX_N}: ~18 GB at 10^6)", "build_s": None,
+                         "solve_s": None, "total_s": None, "iterations": None})
+            continue
+        theirs = solve(problem, "clarabel-direct", "time")  # back to back: the same machine load
+        rows.append(_structured_row("structured", name, ours, speedup_vs_clarabel=(
+            theirs.solve_time_s + theirs.build_time_s) / (ours.solve_time_s + ours.build_time_s)))
+        rows.append(_structured_row("clarabel-direct", name, theirs))
+    return rows
+
+
 def bench_size(track, config, n: int, groups: set[str]) -> list[dict]:
     tr = resampled(track, n)
     rows = []
@@ -253,6 +289,8 @@ def bench_size(track, config, n: int, groups: set[str]) -> list[dict]:
         rows += bench_dp(track, config, n)
     if "peers" in groups:
         rows += bench_peers(track, config, n)
+    if "structured" in groups:
+        rows += bench_structured(track, config, n)
     lap = LapModel().options(config)
     for name, options in (("max", SpeedOptions()), ("time-accel", SpeedOptions(accel_limited=True)), ("lap", lap)):
         if not ({"convex", "nlp"} & groups):
@@ -330,6 +368,9 @@ def print_table(rows: list[dict]) -> None:
             ratio = f"apexdp {r['ours_faster_x']:.0f}x faster; lap {r['lap_time_s']:.4f} s ({r['lap_rel_diff_vs_ours']:+.1e})"
         elif r["group"] == "peers" and r.get("lap_time_s") is not None:
             ratio = f"lap {r['lap_time_s']:.4f} s"
+        elif r["group"] == "structured" and r.get("s_per_iteration") is not None:
+            ratio = (f"{r['s_per_iteration']:.4f} s/iter, width {r['width_rel']:.1e}"
+                     f"{'' if r['certified'] else ' NOT certified'}" + (f", {ratio}" if ratio else ""))
         diff = r.get("max_rel_diff_vs_dp", r.get("max_rel_diff_vs_loop"))
         it = r["iterations"] if r["iterations"] is not None else "-"
         ns = format(r["ns_per_point"], ".2f") if r.get("ns_per_point") is not None else "-"
@@ -346,7 +387,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--racetracks", type=Path, default=DEFAULT_RACETRACKS)
     p.add_argument("--track", default="Monza")
     add_car_args(p)
-    p.add_argument("--groups", default="dp,convex,nlp", help="subset of dp,peers,convex,nlp,sweep,load")
+    p.add_argument("--groups", default="dp,convex,nlp",
+                   help="subset of dp,peers,convex,nlp,structured,sweep,load")
     p.add_argument("--out", type=Path, default=Path("results/bench.json"))
     args = p.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",") if s]

@@ -133,13 +133,13 @@ class SplitRows:
     zero_rows: np.ndarray
 
 
-def split_rows(conic: ConicProblem) -> SplitRows:
+def split_rows(conic: ConicProblem, st: KKTStructure) -> SplitRows:
+    """conic's rows split for the method (Aeq's columns in the structure's numbering)."""
     zero = zero_rows_of(conic)
     keep = np.ones(conic.a.shape[0], dtype=bool)
     keep[zero] = False
     cone = np.flatnonzero(keep)
-    aeq = conic.csr[zero]
-    return SplitRows(conic.h[cone], aeq, aeq.T.tocsr(), conic.h[zero], cone, zero)
+    return SplitRows(conic.h[cone], st.aeq, st.aeq.T.tocsr(), conic.h[zero], cone, zero)
 
 
 class _Newton:
@@ -204,7 +204,7 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
     opt = IPM_SETTINGS | (settings or {})
     t0 = time.perf_counter()
     cones = Cones(st.n_lin, st.n_soc)
-    q, h, beq = conic.q, rows.h, rows.beq
+    q, h, beq = st.to_perm(conic.q), rows.h, rows.beq
     delta = opt["static_reg"]
     x, y, s, z = _initial_point(rows, st, cones, q, delta)
     h_scale, q_scale = max(1.0, float(np.max(np.abs(h), initial=0.0)), float(np.max(np.abs(beq), initial=0.0))), \
@@ -274,7 +274,7 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
     z_full = np.empty(conic.a.shape[0])
     z_full[rows.cone_rows] = z
     z_full[rows.zero_rows] = y
-    return IPMOutcome(status, x, z_full, it, pres, dres, gap, time.perf_counter() - t0, history)
+    return IPMOutcome(status, st.from_perm(x), z_full, it, pres, dres, gap, time.perf_counter() - t0, history)
 
 
 def solve_structured(problem: SpeedProblem, kind: Kind = "time", settings: dict[str, float] | None = None
@@ -292,7 +292,7 @@ def solve_structured(problem: SpeedProblem, kind: Kind = "time", settings: dict[
     unit = speed_unit_mps(kind)
     conic = build(problem, kind, unit)
     st = structure_of(conic, problem.n, problem.closed)
-    rows = split_rows(conic)
+    rows = split_rows(conic, st)
     build_t = time.perf_counter() - t0
     out = interior_point(conic, st, rows, settings)
     extras = {"ipm_seconds_per_iteration": out.time_s / max(out.iterations, 1), "ipm_band_width": st.width}

@@ -37,8 +37,9 @@ MAX_BAND = 8  # the §5/§7 rows need 5; a wider band means a matrix this solver
 @dataclass(frozen=True)
 class KKTStructure:
     """How one conic problem's Newton system is laid out: `pcol[j]` is column j's place (band
-    columns 0..nb-1 point by point, then border columns). G is held cone by cone: each cone's
-    distinct columns `cols` (original numbering, in decreasing `pcol`, -1 padded to k) with its
+    columns 0..nb-1 point by point, then border columns), `order` its inverse; the method works in
+    that numbering throughout (`to_perm`, `from_perm` at its ends). G is held cone by cone: each
+    cone's distinct columns `cols` (permuted numbering, decreasing, -1 padded to k) with its
     dense coefficients (`lin_coef` (n_lin, k) for a nonnegative row, `soc_coef` (n_soc, 3, k) for a
     second-order cone): what the assembly, G x and Gᵀ v read, one pass each. Aeq stays sparse."""
 
@@ -47,12 +48,21 @@ class KKTStructure:
     n_border_x: int
     width: int
     pcol: np.ndarray
+    order: np.ndarray
     n_lin: int
     n_soc: int
     cols: np.ndarray
     lin_coef: np.ndarray
     soc_coef: np.ndarray
     aeq: sp.csr_matrix
+
+    def to_perm(self, v: np.ndarray) -> np.ndarray:
+        """A vector over the columns in the method's numbering."""
+        return v[self.order]
+
+    def from_perm(self, v: np.ndarray) -> np.ndarray:
+        """Back to conic.build's numbering."""
+        return v[self.pcol]
 
     @property
     def n_eq(self) -> int:
@@ -112,12 +122,14 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     cone_cols = np.full((n_lin + n_soc, k), -1, dtype=np.int64)
     lin_coef, soc_coef = np.zeros((n_lin, k)), np.zeros((n_soc, 3, k))
     _fill_blocks(indptr, indices, data, n_lin, pcol, cone_cols, lin_coef, soc_coef)
-    width = _band_width(cone_cols, pcol, nb)
+    cone_cols = np.where(cone_cols >= 0, pcol[np.maximum(cone_cols, 0)], -1)
+    width = _band_width(cone_cols, nb)
     if width > MAX_BAND:
         raise SolverError(f"structured solver: the rows couple columns {width} apart in point order "
                           f"(at most {MAX_BAND} for the per-point structure of MODEL.md §9); not this problem family")
-    return KKTStructure(total, nb, int(border.sum()), width, pcol, n_lin, n_soc, cone_cols, lin_coef, soc_coef,
-                        csr[zero])
+    order = np.argsort(pcol)
+    return KKTStructure(total, nb, int(border.sum()), width, pcol, order, n_lin, n_soc, cone_cols, lin_coef, soc_coef,
+                        csr[zero][:, order].tocsr())
 
 
 @numba.njit(cache=True, inline="always")
@@ -129,10 +141,20 @@ def _cone_rows(c: int, n_lin: int) -> tuple[int, int]:
 def _max_columns(indptr: np.ndarray, indices: np.ndarray, n_lin: int, n_soc: int) -> int:
     """The most distinct columns one cone touches."""
     k = 1
+    seen = np.empty(indptr[-1] - indptr[0] + 1, dtype=np.int64)
     for c in range(n_lin + n_soc):
         r0, r1 = _cone_rows(c, n_lin)
-        seen = np.unique(indices[indptr[r0]:indptr[r1]])
-        k = max(k, len(seen))
+        count = 0
+        for e in range(indptr[r0], indptr[r1]):
+            new = True
+            for a in range(count):
+                if seen[a] == indices[e]:
+                    new = False
+                    break
+            if new:
+                seen[count] = indices[e]
+                count += 1
+        k = max(k, count)
     return k
 
 
@@ -140,16 +162,29 @@ def _max_columns(indptr: np.ndarray, indices: np.ndarray, n_lin: int, n_soc: int
 def _fill_blocks(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, n_lin: int, pcol: np.ndarray,
                  cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray) -> None:
     """Each cone's distinct columns in decreasing pcol and its dense coefficients (duplicates summed)."""
+    k = cone_cols.shape[1]
     for c in range(cone_cols.shape[0]):
         r0, r1 = _cone_rows(c, n_lin)
-        seen = np.unique(indices[indptr[r0]:indptr[r1]])
-        order = np.argsort(-pcol[seen])
-        for a in range(len(seen)):
-            cone_cols[c, a] = seen[order[a]]
+        count = 0
+        for e in range(indptr[r0], indptr[r1]):  # insert each new column, keeping decreasing pcol
+            j = indices[e]
+            new = True
+            for a in range(count):
+                if cone_cols[c, a] == j:
+                    new = False
+                    break
+            if not new:
+                continue
+            at = count
+            while at > 0 and pcol[cone_cols[c, at - 1]] < pcol[j]:
+                cone_cols[c, at] = cone_cols[c, at - 1]
+                at -= 1
+            cone_cols[c, at] = j
+            count += 1
         for r in range(r0, r1):
             for e in range(indptr[r], indptr[r + 1]):
                 a = 0
-                while cone_cols[c, a] != indices[e]:
+                while a < k - 1 and cone_cols[c, a] != indices[e]:
                     a += 1
                 if c < n_lin:
                     lin_coef[c, a] += data[e]
@@ -158,39 +193,43 @@ def _fill_blocks(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, n_li
 
 
 @numba.njit(cache=True)
-def _band_width(cone_cols: np.ndarray, pcol: np.ndarray, nb: int) -> int:
-    """Largest distance between two band columns that one cone touches."""
+def _band_width(cone_cols: np.ndarray, nb: int) -> int:
+    """Largest distance between two band columns that one cone touches (permuted numbering)."""
     width = 0
     for c in range(cone_cols.shape[0]):
         lo, hi = nb, -1
         for a in range(cone_cols.shape[1]):
             j = cone_cols[c, a]
-            if j >= 0 and pcol[j] < nb:
-                lo = min(lo, pcol[j])
-                hi = max(hi, pcol[j])
+            if 0 <= j < nb:
+                lo = min(lo, j)
+                hi = max(hi, j)
         if hi >= 0:
             width = max(width, hi - lo)
     return width
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True)
 def _g_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """G x. Serial: with prange it was 4x slower beside a busy second core (a sweep's other
+    worker), measured at 10^5 points; serial it is within 1.3x of scipy's CSR product."""
     n_lin, n_soc, k = lin_coef.shape[0], soc_coef.shape[0], cone_cols.shape[1]
     out = np.empty(n_lin + 3 * n_soc)
-    for c in numba.prange(n_lin):
+    for c in range(n_lin):
         acc = 0.0
         for a in range(k):
             j = cone_cols[c, a]
             if j >= 0:
                 acc += lin_coef[c, a] * x[j]
         out[c] = acc
-    for c in numba.prange(n_soc):
+    xs = np.zeros(k)
+    for c in range(n_soc):
+        for a in range(k):
+            j = cone_cols[n_lin + c, a]
+            xs[a] = x[j] if j >= 0 else 0.0
         for r in range(3):
             acc = 0.0
             for a in range(k):
-                j = cone_cols[n_lin + c, a]
-                if j >= 0:
-                    acc += soc_coef[c, r, a] * x[j]
+                acc += soc_coef[c, r, a] * xs[a]
             out[n_lin + 3 * c + r] = acc
     return out
 
@@ -231,14 +270,14 @@ def soc_inv_sq(w: np.ndarray, beta: float, out: np.ndarray) -> None:
 
 
 @numba.njit(cache=True)
-def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, pcol: np.ndarray,
+def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
              d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray, delta: float, nb: int,
              ab: np.ndarray, border: np.ndarray) -> None:
     """H = Gᵀ M G + delta I into the band `ab` (nb, width + 1: ab[c2, c1 - c2] = H[c1, c2]) and the
     border rows `border` (n_border_x, nb + n_border_x: border[c1 - nb, c2]), both overwritten: a
     nonnegative row contributes d a aᵀ, a
     second-order cone C_cᵀ W_c⁻² C_c (C_c its dense 3 x k block). A cone's columns are in
-    decreasing pcol, so (a, b >= a) is always the lower triangle."""
+    decreasing order, so (a, b >= a) is always the lower triangle."""
     ab[:, :] = 0.0
     border[:, :] = 0.0
     ab[:, 0] = delta
@@ -256,7 +295,7 @@ def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, 
                 jb = cone_cols[c, b]
                 if jb < 0:
                     break
-                c1, c2 = pcol[ja], pcol[jb]  # c1 >= c2: the lower triangle, in the band or the border
+                c1, c2 = ja, jb  # c1 >= c2: the lower triangle, in the band or the border
                 if c1 < nb:
                     ab[c2, c1 - c2] += va * lin_coef[c, b]
                 else:
@@ -277,7 +316,7 @@ def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, 
                 if jb < 0:
                     break
                 val = soc_coef[c, 0, a] * mc[0, b] + soc_coef[c, 1, a] * mc[1, b] + soc_coef[c, 2, a] * mc[2, b]
-                c1, c2 = pcol[ja], pcol[jb]
+                c1, c2 = ja, jb
                 if c1 < nb:
                     ab[c2, c1 - c2] += val
                 else:
@@ -333,7 +372,7 @@ def band_solve(ab: np.ndarray, x: np.ndarray) -> None:
 
 class KKTSolver:
     """The factorised Newton system of one iteration (MODEL.md §9): `solve(f, g)` returns
-    (dx, dy) for [[H, Aeqᵀ], [Aeq, 0]] [dx; dy] = [f; g], f and dx in the problem's column order."""
+    (dx, dy) for [[H, Aeqᵀ], [Aeq, 0]] [dx; dy] = [f; g], f and dx in the structure's numbering."""
 
     def __init__(self, st: KKTStructure, d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray,
                  delta: float) -> None:
@@ -341,7 +380,7 @@ class KKTSolver:
         nb, kx = st.nb, st.n_border_x
         self.ab = np.empty((nb, st.width + 1))
         rows = np.empty((kx, nb + kx))
-        assemble(st.cols, st.lin_coef, st.soc_coef, st.pcol, d_lin, w_soc, beta_soc, delta, nb, self.ab, rows)
+        assemble(st.cols, st.lin_coef, st.soc_coef, d_lin, w_soc, beta_soc, delta, nb, self.ab, rows)
         k = st.n_border
         # E (nb, k): the band rows of the border columns: x-border columns, then Aeq's rows transposed
         e = np.zeros((nb, k))
@@ -352,7 +391,7 @@ class KKTSolver:
         aeq = st.aeq
         for r in range(st.n_eq):
             for at in range(aeq.indptr[r], aeq.indptr[r + 1]):
-                c, v = st.pcol[aeq.indices[at]], aeq.data[at]
+                c, v = aeq.indices[at], aeq.data[at]
                 if c < nb:
                     e[c, kx + r] += v
                 else:
@@ -372,14 +411,11 @@ class KKTSolver:
     def solve(self, f: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         st = self.st
         nb, kx = st.nb, st.n_border_x
-        fp = np.empty(st.n_cols)
-        fp[st.pcol] = f
-        u = fp[:nb].copy()
+        u = f[:nb].copy()
         band_solve(self.ab, u)
         v = np.zeros(0)
         if st.n_border:
-            rhs = np.concatenate([fp[nb:], g]) - self.e.T @ u
+            rhs = np.concatenate([f[nb:], g]) - self.e.T @ u
             v = np.linalg.solve(self.schur, rhs)
             u -= self.x @ v
-        xp = np.concatenate([u, v[:kx]])
-        return xp[st.pcol], v[kx:]
+        return np.concatenate([u, v[:kx]]), v[kx:]

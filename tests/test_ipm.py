@@ -77,7 +77,7 @@ def test_the_structured_newton_solve_equals_a_sparse_direct_solve(case, seed):
     problem, kind = case
     conic = build(problem, kind)
     kkt_st = structure_of(conic, problem.n, problem.closed)
-    rows = ipm.split_rows(conic)
+    rows = ipm.split_rows(conic, kkt_st)
     rng = np.random.default_rng(seed)
     cones = ipm.Cones(kkt_st.n_lin, kkt_st.n_soc)
     sc = ipm.Scaling.of(cones, _interior(rng, cones.n_lin, cones.n_soc), _interior(rng, cones.n_lin, cones.n_soc))
@@ -87,9 +87,11 @@ def test_the_structured_newton_solve_equals_a_sparse_direct_solve(case, seed):
     g = conic.csr[rows.cone_rows]
     m = sp.block_diag([sp.diags(sc.d_lin)] + [np.linalg.inv(w.T @ w) for w in _dense_w(sc)])
     h = g.T @ m @ g + delta * sp.eye(g.shape[1])
-    kkt = sp.bmat([[h, rows.aeq.T], [rows.aeq, None]], format="csc")
-    f, e = rng.normal(size=g.shape[1]), rng.normal(size=rows.aeq.shape[0])
-    dx, dy = solver.solve(f, e)
+    aeq = conic.csr[rows.zero_rows]
+    kkt = sp.bmat([[h, aeq.T], [aeq, None]], format="csc")
+    f, e = rng.normal(size=g.shape[1]), rng.normal(size=aeq.shape[0])
+    dx, dy = solver.solve(kkt_st.to_perm(f), e)
+    dx = kkt_st.from_perm(dx)
     ref = spl.spsolve(kkt, np.concatenate([f, e]))
     scale = np.max(np.abs(ref))
     np.testing.assert_allclose(np.concatenate([dx, dy]), ref, rtol=0, atol=1e-7 * scale)
@@ -101,12 +103,12 @@ def test_the_structured_newton_solve_equals_a_sparse_direct_solve(case, seed):
 def test_products_with_g_equal_scipys(lap_problem):
     conic = build(lap_problem, "time")
     kkt_st = structure_of(conic, lap_problem.n, lap_problem.closed)
-    rows = ipm.split_rows(conic)
+    rows = ipm.split_rows(conic, kkt_st)
     rng = np.random.default_rng(1)
     x, v = rng.normal(size=conic.a.shape[1]), rng.normal(size=len(rows.cone_rows))
     g = conic.csr[rows.cone_rows]
-    np.testing.assert_allclose(kkt_st.g_mul(x), g @ x, rtol=1e-13, atol=1e-13)
-    np.testing.assert_allclose(kkt_st.gt_mul(v), g.T @ v, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(kkt_st.g_mul(kkt_st.to_perm(x)), g @ x, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(kkt_st.from_perm(kkt_st.gt_mul(v)), g.T @ v, rtol=1e-13, atol=1e-13)
 
 
 @pytest.fixture(scope="module")
