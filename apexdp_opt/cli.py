@@ -292,7 +292,8 @@ def cmd_certify(args: argparse.Namespace) -> int:
     verify_s = time.perf_counter() - t0
     rec = {**_ident(problem), "kind": args.kind, "method": args.method, "n_points": problem.n, **cert.claims(),
            "verified": verdict.ok, "certified": verdict.ok and cert.certified, "certificate_file": str(args.out),
-           "message": verdict.message, "solve_time_s": result.solve_time_s, "proof_time_s": cert.extras.get("time_s"),
+           "message": verdict.message, "iterations": result.iterations, "solve_time_s": result.solve_time_s,
+           "proof_time_s": cert.extras.get("time_s"),
            "verify_time_s": verify_s}
     if args.json:
         _print(rec)
