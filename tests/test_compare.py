@@ -23,11 +23,11 @@ def test_subset_writes_every_report_file_with_the_documented_structure(tmp_path,
     assert set(summary) >= {"schema_version", "tolerances", "versions", "platform", "worst", "within_tolerance",
                             "dp0_per_track", "total_time_s", "cases", "figures", "methods", "problems"}
     case = summary["cases"][0]
-    assert set(case["results"]) == {f"{p}/{m}" for p in compare.DEFAULT_PROBLEMS for m in compare.METHODS}
+    assert set(case["results"]) == {f"{p}/{m}" for p in compare.DEFAULT_PROBLEMS for m in compare.DEFAULT_METHODS}
     row = case["results"]["max/clarabel"]
     assert row["status"] == "solved" and row["rel_diff"] <= 1e-6 and row["within_tol"]
     rows = list(csv.DictReader((out / "cases.csv").open()))
-    assert len(rows) == 4 * len(compare.DEFAULT_PROBLEMS) * len(compare.METHODS)
+    assert len(rows) == 4 * len(compare.DEFAULT_PROBLEMS) * len(compare.DEFAULT_METHODS)
     report = (out / "report.md").read_text()
     for fig in summary["figures"]:
         assert (out / fig).stat().st_size > 10_000 and f"]({fig})" in report
