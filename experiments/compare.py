@@ -33,15 +33,16 @@ from apexdp_opt.cliargs import (HOW_FLAGS, Parser, add_lap_args, add_sweep_args,
                                 parse_sweep_args, run_guarded)
 from apexdp_opt.crossval import DEFAULT_PROBLEMS, PROBLEMS, CaseSpec, Tolerances, run_case, summarise
 from apexdp_opt.methods import METHODS
-
-# The main job's methods. The structured IPM is not among them: it made `make compare` 14 % slower
-# (16.2 and 16.8 s against 14.7 and 14.2 s, alternately, 2026-12-18), over the 10 % allowed, while
-# every one of its 144 answers agreed with the DP and was certified (docs/methods.md).
-DEFAULT_METHODS = tuple(m for m in METHODS if m != "structured")from apexdp_opt.model import CarConfig, Track, json_safe_dict, resampled
+from apexdp_opt.model import CarConfig, Track, json_safe_dict, resampled
 from apexdp_opt.outfiles import write_text
 from apexdp_opt.reportfiles import case_table, lap_table, make_figures, summary_lines, write_csv, write_markdown
 from apexdp_opt.runstore import CASES_FILE, open_run
 from apexdp_opt.sweep import Case, resolve_jobs, run_sweep
+
+# The main job's methods. The structured IPM is not among them: it made `make compare` 14 % slower
+# (16.2 and 16.8 s against 14.7 and 14.2 s, alternately, 2026-12-18), over the 10 % allowed, while
+# every one of its 144 answers agreed with the DP and was certified (docs/methods.md).
+DEFAULT_METHODS = tuple(m for m in METHODS if m != "structured")
 
 
 def _parser() -> Parser:

@@ -38,7 +38,8 @@ from .ipm_kkt import KKTSolver, KKTStructure, structure_of, zero_rows_of
 from .outcome import convex_result
 
 # Tolerances as Clarabel's under common.CLARABEL_SETTINGS (feasibility 1e-8 relative there; here the
-# residuals are also relative, to max(1, ||h||∞) and max(1, ||q||∞)). Measured (see docs/methods.md).
+# residuals are also relative, to max(1, ||h||∞) and max(1, ||q||∞)). Measured: the docs page
+# "Methods and numerical choices".
 IPM_SETTINGS: dict[str, float] = {"max_iter": 200, "tol_feas": 1e-9, "tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10,
                                   "static_reg": 1e-11, "step_fraction": 0.99, "refine_steps": 2,
                                   "time_limit": math.inf}

@@ -356,7 +356,7 @@ def band_cholesky(ab: np.ndarray) -> int:
 def band_solve(ab: np.ndarray, x: np.ndarray) -> None:
     """In place: x <- (L Lᵀ)⁻¹ x for the factor in ab (band_cholesky's layout); x of shape (n,).
     The forward sweep in dot-product form (each x_j accumulated in a register from the w before
-    it), the backward one likewise: 2.3 -> measured in docs/methods.md."""
+    it), the backward one likewise."""
     n, w = ab.shape[0], ab.shape[1] - 1
     for j in range(n):  # L y = x
         acc = x[j]
