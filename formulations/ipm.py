@@ -167,7 +167,8 @@ class _Newton:
         c = rz + sc.apply(self.cones.divide(sc.lam, d_s))  # G Δx - W² Δz = -c
         st = self.kkt.st
         dx, dy = self.kkt.solve(-rx - st.gt_mul(sc.inv_sq(c)), -ry)
-        dz = sc.inv_sq(st.g_mul(dx) + c)
+        gdx = st.g_mul(dx)
+        dz = sc.inv_sq(gdx + c)
         # refined only while its error is not small against what the step is to remove (the
         # residual rx, or the tolerance): early iterations need none, the last ones need it
         good_enough = 0.01 * max(float(np.max(np.abs(rx), initial=0.0)), self.tol)
@@ -177,8 +178,9 @@ class _Newton:
             if max(float(np.max(np.abs(e1), initial=0.0)), float(np.max(np.abs(e2), initial=0.0))) <= good_enough:
                 break
             cx, cy = self.kkt.solve(-e1, -e2)
-            dx, dy, dz = dx + cx, dy + cy, dz + sc.inv_sq(st.g_mul(cx))
-        ds = -rz - st.g_mul(dx)
+            gcx = st.g_mul(cx)
+            dx, dy, dz, gdx = dx + cx, dy + cy, dz + sc.inv_sq(gcx), gdx + gcx
+        ds = -rz - gdx
         return dx, dy, dz, ds
 
 
@@ -219,7 +221,8 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
     best_loose: tuple[np.ndarray, ...] | None = None
     stalls = 0
     for it in range(int(opt["max_iter"]) + 1):
-        rx = q + st.gt_mul(z) + rows.aeq_t @ y
+        gtz = st.gt_mul(z) + rows.aeq_t @ y
+        rx = q + gtz
         ry = rows.aeq @ x - beq
         rz = st.g_mul(x) + s - h
         gap = float(s @ z)
@@ -238,7 +241,7 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
                 and (gap <= 100 * opt["tol_gap_abs"] or gap <= 100 * opt["tol_gap_rel"] * max(1.0, abs(pcost)))):
             best_loose = (x.copy(), y.copy(), s.copy(), z.copy())
         ray = -(float(h @ z) + float(beq @ y))
-        if ray > 0 and float(np.max(np.abs(st.gt_mul(z) + rows.aeq_t @ y), initial=0.0)) <= 1e-8 * ray:
+        if ray > 0 and float(np.max(np.abs(gtz), initial=0.0)) <= 1e-8 * ray:
             status = "PrimalInfeasible"
             break
         if it == opt["max_iter"]:

@@ -122,7 +122,8 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     cone_cols = np.full((n_lin + n_soc, k), -1, dtype=np.int64)
     lin_coef, soc_coef = np.zeros((n_lin, k)), np.zeros((n_soc, 3, k))
     _fill_blocks(indptr, indices, data, n_lin, pcol, cone_cols, lin_coef, soc_coef)
-    cone_cols = np.where(cone_cols >= 0, pcol[np.maximum(cone_cols, 0)], -1)
+    # int32: the products and the assembly stream these every pass (int64 was 1/3 of their bytes)
+    cone_cols = np.where(cone_cols >= 0, pcol[np.maximum(cone_cols, 0)], -1).astype(np.int32)
     width = _band_width(cone_cols, nb)
     if width > MAX_BAND:
         raise SolverError(f"structured solver: the rows couple columns {width} apart in point order "
@@ -370,6 +371,27 @@ def band_solve(ab: np.ndarray, x: np.ndarray) -> None:
         x[j] = acc * ab[j, 0]
 
 
+@numba.njit(cache=True)
+def band_solve_columns(ab: np.ndarray, x: np.ndarray) -> None:
+    """In place: x <- (L Lᵀ)⁻¹ x for x of shape (n, k), each row's k entries together."""
+    n, w = ab.shape[0], ab.shape[1] - 1
+    k = x.shape[1]
+    for j in range(n):
+        for i in range(1, min(w, j) + 1):
+            lij = ab[j - i, i]
+            for c in range(k):
+                x[j, c] -= lij * x[j - i, c]
+        for c in range(k):
+            x[j, c] *= ab[j, 0]
+    for j in range(n - 1, -1, -1):
+        for i in range(1, min(w, n - 1 - j) + 1):
+            lij = ab[j, i]
+            for c in range(k):
+                x[j, c] -= lij * x[j + i, c]
+        for c in range(k):
+            x[j, c] *= ab[j, 0]
+
+
 class KKTSolver:
     """The factorised Newton system of one iteration (MODEL.md §9): `solve(f, g)` returns
     (dx, dy) for [[H, Aeqᵀ], [Aeq, 0]] [dx; dy] = [f; g], f and dx in the structure's numbering."""
@@ -400,10 +422,8 @@ class KKTSolver:
         self.bumped = band_cholesky(self.ab)
         self.e = e
         if k:
-            self.x = np.array(e.T)  # B⁻¹ E, one column at a time (rows of its transpose)
-            for col in self.x:
-                band_solve(self.ab, col)
-            self.x = self.x.T
+            self.x = e.copy()
+            band_solve_columns(self.ab, self.x)  # B⁻¹ E: the factor read once for all k columns
             self.schur = f - e.T @ self.x
         self.stable = (self.bumped == 0 and bool(np.all(np.isfinite(self.ab)))
                        and (k == 0 or bool(np.all(np.isfinite(self.schur)))))
