@@ -170,7 +170,9 @@ class _Newton:
         gdx = st.g_mul(dx)
         dz = sc.inv_sq(gdx + c)
         # refined only while its error is not small against what the step is to remove (the
-        # residual rx, or the tolerance): early iterations need none, the last ones need it
+        # residual rx, or the tolerance): early iterations need none, the last ones need it. Always
+        # checked: gating the check on rx (below 1e-8) let the drift start above it and grow
+        # (a 7-point lap, dual residual 2e-8 -> 12 in 15 iterations, NumericalError; measured)
         good_enough = 0.01 * max(float(np.max(np.abs(rx), initial=0.0)), self.tol)
         for _ in range(self.refine_steps):
             e1 = rx + st.gt_mul(dz) + rows.aeq_t @ dy  # the dual equation's residual

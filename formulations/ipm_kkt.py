@@ -93,7 +93,7 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     total = cols["total"]
     stage = np.empty(total, dtype=np.int64)  # the point each column belongs to
     slot = np.empty(total, dtype=np.int64)  # its place within the point's group
-    names = [name for name in ("b", "r", "t", "p", "q") if name in cols]
+    names: list[str] = [name for name in ("b", "r", "t", "p", "q") if name in cols]
     bounds = sorted((cols[name], name) for name in names) + [(total, "")]
     for (start, name), (stop, _) in zip(bounds[:-1], bounds[1:], strict=True):
         stage[start:stop] = np.arange(stop - start)
@@ -371,27 +371,6 @@ def band_solve(ab: np.ndarray, x: np.ndarray) -> None:
         x[j] = acc * ab[j, 0]
 
 
-@numba.njit(cache=True)
-def band_solve_columns(ab: np.ndarray, x: np.ndarray) -> None:
-    """In place: x <- (L Lᵀ)⁻¹ x for x of shape (n, k), each row's k entries together."""
-    n, w = ab.shape[0], ab.shape[1] - 1
-    k = x.shape[1]
-    for j in range(n):
-        for i in range(1, min(w, j) + 1):
-            lij = ab[j - i, i]
-            for c in range(k):
-                x[j, c] -= lij * x[j - i, c]
-        for c in range(k):
-            x[j, c] *= ab[j, 0]
-    for j in range(n - 1, -1, -1):
-        for i in range(1, min(w, n - 1 - j) + 1):
-            lij = ab[j, i]
-            for c in range(k):
-                x[j, c] -= lij * x[j + i, c]
-        for c in range(k):
-            x[j, c] *= ab[j, 0]
-
-
 class KKTSolver:
     """The factorised Newton system of one iteration (MODEL.md §9): `solve(f, g)` returns
     (dx, dy) for [[H, Aeqᵀ], [Aeq, 0]] [dx; dy] = [f; g], f and dx in the structure's numbering."""
@@ -422,8 +401,12 @@ class KKTSolver:
         self.bumped = band_cholesky(self.ab)
         self.e = e
         if k:
-            self.x = e.copy()
-            band_solve_columns(self.ab, self.x)  # B⁻¹ E: the factor read once for all k columns
+            # B⁻¹ E column by column (one pass over the factor for k columns at once was slower: 24
+            # against 2 x 9.6 ms at 10^5 points, its inner loop over k not vectorised)
+            cols = np.array(e.T)
+            for col in cols:
+                band_solve(self.ab, col)
+            self.x = cols.T
             self.schur = f - e.T @ self.x
         self.stable = (self.bumped == 0 and bool(np.all(np.isfinite(self.ab)))
                        and (k == 0 or bool(np.all(np.isfinite(self.schur)))))

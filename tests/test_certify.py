@@ -411,3 +411,32 @@ def test_speed_envelope_is_the_greatest_profile_on_the_linear_model(data):
     envelope, greatest = certify.speed_envelope(p, conic), greatest_profile_sq(p)
     assert np.all(envelope >= greatest * (1 - 1e-15))
     np.testing.assert_allclose(envelope, greatest, rtol=1e-12, atol=1e-9)
+
+
+# A line hypothesis found (tests/test_ipm.py): its optimum has speeds equal to the last ulp on
+# consecutive points, so braking rows hold with equality
+EQUAL_SPEEDS_LINE = [[0.0, 0.0], [20.362760641979822, 1.3874862161298374], [40.34910448701127, 5.5242964209478576],
+                     [59.589573009056075, 12.333959409284036], [77.72849559644271, 21.690594826532475],
+                     [94.43056431816487, 33.42124013603626], [132.6958954790416, 79.7744736292816],
+                     [149.84869064616083, 137.38210716934066], [143.17135826775228, 197.11711412873711],
+                     [113.72181700273575, 249.51541890485535], [66.16588509038783, 286.27533136502063],
+                     [8.038054579520498, 301.57281953238873], [-51.4522308456157, 292.98423617034854],
+                     [-102.87966787389246, 261.8703077003929], [-103.79899423515013, 261.0233489992175],
+                     [-104.7183205964078, 260.17639029804207], [-115.26183748294926, 253.86175863851372],
+                     [-127.44804909737496, 252.26909802785667], [-139.26027591797555, 255.6619756960001],
+                     [-148.74372865595416, 263.4789089500856], [-154.32900366587103, 274.4262841786918],
+                     [-155.09180141215265, 286.6924352021616], [-140.86785302891852, 385.6756625307909],
+                     [-126.64390464568437, 484.6588898594201], [-112.41995626245023, 583.6421171880494]]
+
+
+def test_a_profile_whose_rows_hold_with_equality_is_feasible():
+    """Equal speeds on a segment without drag: its braking row holds with equality (F = 0, no share
+    needed) and rounding widened that 0 to [-4.9e-324, ...]; scaling b keeps it at 0. The share's
+    margin keeps it provable. Before it, the structured IPM's repaired optimum here was rejected at
+    every shrink and the DP's slower profile gave the upper side: a 5.3e-3 wide interval instead
+    of 2.2e-11 (and Clarabel's profile passed by the luck of its last digits)."""
+    p = build_problem(car(mass=900.0, grip=0.9, beta=13.0, alpha=4.0, downforce=3.0),
+                      Track("random", np.array(EQUAL_SPEEDS_LINE)), SpeedOptions(accel_limited=True, combined_grip=True))
+    for method in ("structured", "clarabel-direct"):
+        res = solve(p, method, "time")
+        assert res.certified and res.extras["proof"].feasible_source == "solver (repaired)", res.message
