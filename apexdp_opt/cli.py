@@ -285,6 +285,10 @@ def cmd_certify(args: argparse.Namespace) -> int:
     if cert is None:
         print(f"{problem.label}: {args.method} gave no dual vector to certify with: {result.status}: {result.message}")
         return 1
+    if not cert.verified:  # nothing proven: no file (it could not be re-checked), the reason, exit 1
+        print(f"{problem.label}: no certificate written: {cert.failure} ({args.method}: {result.solver_status}, "
+              f"{result.status})")
+        return 1
     resampling = None if args.resample is None else {"points": args.resample, "source": track.source}
     certify.write(args.out, certify.document(problem, cert, track.surface_grip, _version(), resampling))
     t0 = time.perf_counter()

@@ -267,6 +267,8 @@ def bench_structured(track, config, n: int) -> list[dict]:
     tr = resampled(track, n)
     rows = []
     for name, options in (("time-accel", SpeedOptions(accel_limited=True)), ("lap", LapModel().options(config))):
+        # its kernels' first call in a process loads numba's cache (or compiles): not timed
+        solve(build_problem(config, resampled(track, 200), options), "structured", "time")
         problem = build_problem(config, tr, options)
         ours = solve(problem, "structured", "time")
         if n > STRUCTURED_CLARABEL_MAX_N:

@@ -278,3 +278,27 @@ def test_a_certificate_overwritten_by_a_killed_writer_survives(lap_doc, tmp_path
                           timeout=120)
     assert done.returncode == -signal.SIGKILL, done.stderr
     assert certify.verify(certify.read(target)).ok
+
+
+def test_certify_writes_no_file_when_nothing_is_proven(tmp_path, monkeypatch, capsys):
+    """A proof that fails (here: its dual replaced by NaN) is reported with its reason, exit 1, and
+    no file is written (an unverified certificate could not be re-checked: verify would refuse it)."""
+    import dataclasses
+
+    import apexdp_opt.cli as cli
+
+    real = cli.solve
+
+    def broken(problem, method, kind):
+        res = real(problem, method, kind)
+        proof = res.extras["proof"]
+        bad = certify.prove(problem, __import__("apexdp_opt.formulations.conic", fromlist=["build"]).build(
+            problem, kind, proof.unit_mps), np.full_like(proof.dual, np.nan), {"dp": proof.feasible_b * proof.unit_mps ** 2},
+            proof.dp_value, proof.solver_status)
+        return dataclasses.replace(res, extras={**res.extras, "proof": bad})
+
+    monkeypatch.setattr(cli, "solve", broken)
+    out = tmp_path / "none.cert.json"
+    assert main(["certify", *LAP_FLAGS[:-2], "--out", str(out)]) == 1
+    printed = capsys.readouterr().out
+    assert "no certificate written" in printed and not out.exists()
