@@ -37,10 +37,11 @@ from .conic import ConicProblem, build
 from .ipm_kkt import KKTSolver, KKTStructure, structure_of, zero_rows_of
 from .outcome import convex_result
 
-# Tolerances as Clarabel's under common.CLARABEL_SETTINGS (feasibility 1e-8 relative there; here the
-# residuals are also relative, to max(1, ||h||∞) and max(1, ||q||∞)). Measured: the docs page
-# "Methods and numerical choices".
-IPM_SETTINGS: dict[str, float] = {"max_iter": 200, "tol_feas": 1e-9, "tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10,
+# Tolerances: the gap as Clarabel's under common.CLARABEL_SETTINGS (1e-9), the residuals 1e-9
+# relative to max(1, ||h||∞) and max(1, ||q||∞). A gap of 1e-10 took Monza's 10^6-point lap into
+# NumericalError at gap 3.4e-8 (cones within 1e-15 of their boundary), its fallback iterate then
+# certified at 8.7e-9 only after a second look; the certificate, not this, decides what counts.
+IPM_SETTINGS: dict[str, float] = {"max_iter": 200, "tol_feas": 1e-9, "tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9,
                                   "static_reg": 1e-11, "step_fraction": 0.99, "refine_steps": 2,
                                   "time_limit": math.inf}
 

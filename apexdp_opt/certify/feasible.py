@@ -60,13 +60,15 @@ def _point_x(problem: SpeedProblem, conic: ConicProblem, b: np.ndarray) -> tuple
         sub = conic.block_csr[block]
         coeff = -sub[:, sh].diagonal()  # > 0: the share's coefficient in its row
         need = (matvec(sub, x) - Iv.point(conic.h[rows])).divide_positive(Iv.point(coeff))  # x's shares are 0 here
-        # plus a margin of 2^-40 of the row's other terms: a row that holds with equality in exact
-        # arithmetic (b_i = b_j, no drag: F = 0 and no share needed) has an interval slack of
-        # [-4.9e-324, ...] from the rounding of its terms, and scaling b keeps it at 0 (found: a
-        # repaired optimum with two equal speeds, rejected at every shrink; the DP's profile used)
+        # at least a margin of 2^-50 of the row's other terms (their rounding is a few ulps of
+        # them): a row that holds with equality in exact arithmetic (b_i = b_j, no drag: F = 0, no
+        # share needed) has an interval slack of [-4.9e-324, ...], and scaling b keeps it at 0
+        # (found: a repaired optimum with two equal speeds, rejected at every shrink). Only a
+        # floor: added to every share, 2^-40 of them was 1.6e-8 of a tight ellipse's share at 10^6
+        # points (2βd/unit² ~ 4e-5), more than the shrinks leave in it, and the DP's profile failed
         size = abs(sub) @ np.maximum(np.abs(x.lo), np.abs(x.hi))
-        margin = up(up(size * 2.0 ** -40) / coeff)
-        x.lo[sh] = x.hi[sh] = up(np.maximum(0.0, up(up(need.hi) * (1 + 2.0 ** -48))) + margin)
+        floor = up(up(size * 2.0 ** -50) / coeff)
+        x.lo[sh] = x.hi[sh] = np.maximum(floor, up(up(need.hi) * (1 + 2.0 ** -48)))
     return x, times
 
 
