@@ -106,3 +106,14 @@ def test_an_unsupported_picture_or_video_format_is_one_line_before_any_work(caps
     code, _, err = run(capsys, *command, "--out", str(tmp_path / out))
     assert code == 2 and err.count("\n") == 1 and "unsupported format" in err and supported in err
     assert not list(tmp_path.iterdir())
+
+
+def test_running_out_of_memory_is_one_line_not_a_traceback(capsys, monkeypatch):
+    import apexdp_opt.cli as cli
+
+    def too_big(*args, **kwargs):
+        raise MemoryError("Unable to allocate 2.68 GiB for an array with shape (40000000, 3, 3)")
+
+    monkeypatch.setattr(cli, "solve", too_big)
+    code, _, err = run(capsys, "profile", "--track", "Highway", "--car", "BMW", "--method", "structured")
+    assert code == 1 and err.count("\n") == 1 and "out of memory" in err
