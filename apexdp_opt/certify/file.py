@@ -57,13 +57,20 @@ class CertificateError(ApexError):
 
 
 def fingerprint(conic: ConicProblem) -> str:
-    """SHA-256 of the exact arrays (q, A, h, cones): the rows a certificate was made for."""
+    """SHA-256 of the exact arrays (q, A, h) and the cones of each row block: the rows a
+    certificate was made for."""
     a = conic.a.tocsc()
     a.sort_indices()
     digest = hashlib.sha256()
-    for arr in (conic.q, a.indptr.astype(np.int64), a.indices.astype(np.int64), a.data, conic.h):
-        digest.update(np.ascontiguousarray(arr).tobytes())
-    digest.update(json.dumps([conic.kind, conic.unit_mps, conic.cones]).encode())
+    # indices as little-endian int32 whatever scipy chose (int64 past 2^31 entries): a third fewer
+    # bytes to hash than int64 everywhere, the same digest on every platform
+    index = np.dtype("<i4") if a.nnz < 2 ** 31 else np.dtype("<i8")
+    for arr in (conic.q, a.indptr.astype(index), a.indices.astype(index), a.data, conic.h):
+        digest.update(memoryview(np.ascontiguousarray(arr)))
+    # the cones by row block (each block one cone family: they determine the cone list); the list
+    # itself as JSON took 1.2 s at 10^6 points (4·10^6 entries), a tenth of `verify`
+    blocks = [[name, rows.start, rows.stop, conic.block_cones[name]] for name, rows in conic.blocks.items()]
+    digest.update(json.dumps([conic.kind, conic.unit_mps, blocks]).encode())
     return digest.hexdigest()
 
 
