@@ -211,3 +211,25 @@ def test_a_matrix_without_the_per_point_structure_is_refused(lap_problem):
 def test_an_iteration_limit_is_reported_not_passed_off(lap_problem):
     res = solve(lap_problem, "structured", "time", settings={"max_iter": 5})
     assert res.status != "solved" and res.solver_status == "MaxIterations" and res.speed_mps is None
+
+
+def test_the_gap_study_takes_it_and_agrees_with_clarabel(shared, tmp_path):
+    """experiments/gap.py --method structured: certified, its interval overlapping Clarabel's."""
+    import json
+    import sys
+
+    from conftest import REPO
+
+    sys.path.insert(0, str(REPO / "experiments"))
+    import gap
+
+    rows = {}
+    for method in ("structured", "clarabel-direct"):
+        out = tmp_path / method
+        assert gap.main(["--racetracks", str(shared / "racetracks"), "--track", "Spielberg", "--factors", "1",
+                         "--method", method, "--quiet", "--out", str(out)]) == 0
+        (row,) = json.loads((out / "gap.json").read_text())["rows"]
+        assert row["method"] == method and row["certified"], row
+        rows[method] = row
+    a, b = rows["structured"], rows["clarabel-direct"]
+    assert max(a["lap_time_lower_s"], b["lap_time_lower_s"]) <= min(a["lap_time_upper_s"], b["lap_time_upper_s"])
