@@ -30,6 +30,8 @@ from typing import Any
 import numpy as np
 
 from ..budget import remaining_s
+from ..certify.feasible import point_x
+from ..dp import greatest_profile_sq
 from ..model import Kind, SpeedProblem, SpeedProfile
 from .common import clarabel_status, classify, speed_unit_mps
 from . import ipm_cones as cone_ops
@@ -43,7 +45,7 @@ from .outcome import convex_result
 # certified at 8.7e-9 only after a second look; the certificate, not this, decides what counts.
 IPM_SETTINGS: dict[str, float] = {"max_iter": 200, "tol_feas": 1e-9, "tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9,
                                   "static_reg": 1e-11, "step_fraction": 0.99, "refine_steps": 2,
-                                  "time_limit": math.inf}
+                                  "time_limit": math.inf, "warm_start": 1.0, "warm_shift": 0.1}
 
 
 @dataclass
@@ -206,16 +208,25 @@ def _initial_point(rows: SplitRows, st: KKTStructure, cones: Cones, q: np.ndarra
     return x, y, s, z
 
 
-def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, settings: dict[str, float] | None = None
-                   ) -> IPMOutcome:
+def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, settings: dict[str, float] | None = None,
+                   x0: np.ndarray | None = None) -> IPMOutcome:
     """Run the method on one conic problem (its structure `st`, its rows split); see the module
-    docstring for the algorithm and the statuses."""
+    docstring for the algorithm and the statuses. `x0` (conic.build's numbering): a primal start,
+    its slacks shifted into the cone by settings["warm_shift"] (x10 until inside)."""
     opt = IPM_SETTINGS | (settings or {})
     t0 = time.perf_counter()
     cones = Cones(st.n_lin, st.n_soc)
     q, h, beq = st.to_perm(conic.q), rows.h, rows.beq
     delta = opt["static_reg"]
     x, y, s, z = _initial_point(rows, st, cones, q, delta)
+    if x0 is not None and np.all(np.isfinite(x0)):
+        xw = st.to_perm(x0)
+        sw = h - st.g_mul(xw)
+        shift = opt["warm_shift"]
+        while cones.violation(sw + shift * cones.e) >= 0 and shift < 1e3:
+            shift *= 10
+        if shift < 1e3:
+            x, s = xw, sw + shift * cones.e
     h_scale, q_scale = max(1.0, float(np.max(np.abs(h), initial=0.0)), float(np.max(np.abs(beq), initial=0.0))), \
         max(1.0, float(np.max(np.abs(q), initial=0.0)))
     history: list[dict[str, float]] = []
@@ -287,6 +298,18 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
     return IPMOutcome(status, st.from_perm(x), z_full, it, pres, dres, gap, time.perf_counter() - t0, history)
 
 
+def _dp_start(problem: SpeedProblem, conic: ConicProblem) -> np.ndarray | None:
+    """The DP's profile as a primal start (a hair inside: b (1 - 1e-6)), with the r, t and shares
+    the certificate builds for a profile; None where it stands still. Measured, Monza §7: 30 -> 26
+    iterations at 10^4 points, 39 -> 26 at 10^5 (13.4 -> 8.6 s); the certificate, not the start,
+    is what makes a result trustworthy."""
+    built = point_x(problem, conic, greatest_profile_sq(problem) / conic.unit_mps ** 2 * (1 - 1e-6))
+    if isinstance(built, str):
+        return None
+    x, _ = built
+    return 0.5 * (x.lo + x.hi)
+
+
 @contextmanager
 def _heap_kept() -> Iterator[None]:
     """glibc only: while the method runs, big arrays come from the heap and freed memory stays
@@ -329,9 +352,10 @@ def solve_structured(problem: SpeedProblem, kind: Kind = "time", settings: dict[
     conic = build(problem, kind, unit)
     st = structure_of(conic, problem.n, problem.closed)
     rows = split_rows(conic, st)
-    build_t = time.perf_counter() - t0
+    x0 = _dp_start(problem, conic) if (IPM_SETTINGS | (settings or {}))["warm_start"] else None
+    build_t = time.perf_counter() - t0  # the DP's start included
     with _heap_kept():
-        out = interior_point(conic, st, rows, settings)
+        out = interior_point(conic, st, rows, settings, x0)
     extras = {"ipm_seconds_per_iteration": out.time_s / max(out.iterations, 1), "ipm_band_width": st.width}
     result = convex_result(problem, conic, "structured", "structured IPM", out.status,
                            classify(problem, clarabel_status(out.status)), out.x, out.z, build_time_s=build_t,

@@ -31,7 +31,7 @@ class Feasibility:
     failure: str = ""
 
 
-def _point_x(problem: SpeedProblem, conic: ConicProblem, b: np.ndarray) -> tuple[Iv, Iv | None] | str:
+def point_x(problem: SpeedProblem, conic: ConicProblem, b: np.ndarray) -> tuple[Iv, Iv | None] | str:
     """x as intervals for squared speeds b (unit²): r = sqrt b, t the exact segment times, the
     ellipse shares the least each braking / driving row needs (rounded up); and the time interval."""
     n, m = problem.n, len(problem.segment_length_m)
@@ -78,7 +78,7 @@ def check_profile(problem: SpeedProblem, conic: ConicProblem, b: np.ndarray) -> 
     b = np.asarray(b, dtype=float)
     if b.shape != (problem.n,) or not np.all(np.isfinite(b)) or np.any(b < 0):
         return Feasibility(False, math.nan, "the profile is not n finite squared speeds >= 0")
-    built = _point_x(problem, conic, b)
+    built = point_x(problem, conic, b)
     if isinstance(built, str):
         return Feasibility(False, math.nan, built)
     x, times = built
