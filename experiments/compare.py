@@ -41,7 +41,8 @@ from apexdp_opt.sweep import Case, resolve_jobs, run_sweep
 
 # The main job's methods. The structured IPM is not among them: it made `make compare` 14 % slower
 # (16.2 and 16.8 s against 14.7 and 14.2 s, alternately, 2026-12-18), over the 10 % allowed, while
-# every one of its 144 answers agreed with the DP and was certified (docs/methods.md).
+# every one of its 144 answers agreed with the DP and was certified (docs/methods.md); with its
+# warm start 18.8 and 18.3 s against 18.5 and 15.4 (+9 %, within this machine's noise of the limit).
 DEFAULT_METHODS = tuple(m for m in METHODS if m != "structured")
 
 
