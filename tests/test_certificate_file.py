@@ -302,3 +302,33 @@ def test_certify_writes_no_file_when_nothing_is_proven(tmp_path, monkeypatch, ca
     assert main(["certify", *LAP_FLAGS[:-2], "--out", str(out)]) == 1
     printed = capsys.readouterr().out
     assert "no certificate written" in printed and not out.exists()
+
+
+@pytest.mark.parametrize("dtype", ["<i8", ">f8"])
+def test_an_npz_array_of_another_type_is_refused(lap_npz, tmp_path, capsys, dtype):
+    """The right shape and byte count, but not little-endian float64: refused, never reinterpreted."""
+    shape = np.load(lap_npz)["feasible_b.npy"].shape
+    bad = tmp_path / "typed.npz"
+    _npz_with(lap_npz, bad, "feasible_b.npy", lambda fh: np.lib.format.write_array(fh, np.ones(shape, dtype=dtype)))
+    assert main(["verify", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "'feasible_b'" in err and "dtype" in err
+
+
+def test_an_npz_with_another_member_or_an_oversized_line_is_refused_unread(lap_npz, tmp_path, capsys):
+    extra = tmp_path / "extra.npz"
+    with zipfile.ZipFile(lap_npz) as zin, zipfile.ZipFile(extra, "w") as zout:
+        for name in zin.namelist():
+            zout.writestr(name, zin.read(name))
+        zout.writestr("payload.pkl", b"not read")
+    assert main(["verify", str(extra)]) == 2
+    assert "payload.pkl" in capsys.readouterr().err
+
+    def huge(fh):  # a header promising 3·10^7 points over a few bytes: refused by its shape first
+        np.lib.format.write_array_header_1_0(fh, {"descr": "<f8", "fortran_order": False, "shape": (30_000_000, 2)})
+        fh.write(b"\0" * 16)
+
+    big = tmp_path / "big.npz"
+    _npz_with(lap_npz, big, "inputs.points_m.npy", huge)
+    assert main(["verify", str(big)]) == 2
+    assert "n <= 20000000" in capsys.readouterr().err

@@ -91,3 +91,14 @@ def test_a_lap_run_reports_the_lap_problem_not_p_max(shared, tmp_path, capsys):
         assert f"lap / {m}" in printed
     report = (tmp_path / "report.md").read_text()
     assert "P_max" not in report and "Lap problem" in report and "proves it" in report
+
+
+def test_interval_distance_by_hand():
+    from types import SimpleNamespace
+
+    from apexdp_opt.crossval import interval_distance
+
+    proof = SimpleNamespace(lower=10.0, upper=11.0)
+    assert interval_distance(12.0, proof) == pytest.approx(1.0 / 11.0)  # slower than any optimum can be
+    assert interval_distance(9.0, proof) == pytest.approx(-0.1)  # faster: not feasible
+    assert interval_distance(10.5, proof) == 0.0 and interval_distance(None, proof) is None

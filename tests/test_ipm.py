@@ -233,3 +233,14 @@ def test_the_gap_study_takes_it_and_agrees_with_clarabel(shared, tmp_path):
         rows[method] = row
     a, b = rows["structured"], rows["clarabel-direct"]
     assert max(a["lap_time_lower_s"], b["lap_time_lower_s"]) <= min(a["lap_time_upper_s"], b["lap_time_upper_s"])
+
+
+def test_the_dp_start_saves_iterations(lap_problem):
+    """The warm start from the DP's profile (the default) against the cold start of CVXOPT's rule,
+    same problem: fewer iterations, the same certified optimum."""
+    warm = solve(lap_problem, "structured", "time")
+    cold = solve(lap_problem, "structured", "time", settings={"warm_start": 0})
+    assert warm.certified and cold.certified
+    assert warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
+    a, b = warm.extras["proof"], cold.extras["proof"]
+    assert max(a.lower, b.lower) <= min(a.upper, b.upper)
