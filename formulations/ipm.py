@@ -24,7 +24,7 @@ import math
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -36,7 +36,7 @@ from ..model import Kind, SpeedProblem, SpeedProfile
 from .common import clarabel_status, classify, speed_unit_mps
 from . import ipm_cones as cone_ops
 from .conic import ConicProblem, build
-from .ipm_kkt import KKTSolver, KKTStructure, structure_of, zero_rows_of
+from .ipm_kkt import KKTSolver, KKTStructure, row_split, structure_of
 from .outcome import convex_result
 
 # Tolerances: the gap as Clarabel's under common.CLARABEL_SETTINGS (1e-9), the residuals 1e-9
@@ -61,7 +61,6 @@ class IPMOutcome:
     dual_residual: float
     gap: float
     time_s: float
-    history: list[dict[str, float]] = field(default_factory=list)
 
 
 class Cones:
@@ -142,10 +141,7 @@ class SplitRows:
 
 def split_rows(conic: ConicProblem, st: KKTStructure) -> SplitRows:
     """conic's rows split for the method (Aeq's columns in the structure's numbering)."""
-    zero = zero_rows_of(conic)
-    keep = np.ones(conic.a.shape[0], dtype=bool)
-    keep[zero] = False
-    cone = np.flatnonzero(keep)
+    cone, zero = row_split(conic)
     return SplitRows(conic.h[cone], st.aeq, st.aeq.T.tocsr(), conic.h[zero], cone, zero)
 
 
@@ -229,7 +225,6 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
             x, s = xw, sw + shift * cones.e
     h_scale, q_scale = max(1.0, float(np.max(np.abs(h), initial=0.0)), float(np.max(np.abs(beq), initial=0.0))), \
         max(1.0, float(np.max(np.abs(q), initial=0.0)))
-    history: list[dict[str, float]] = []
     status, it = "MaxIterations", 0
     pres = dres = gap = math.inf
     best_loose: tuple[np.ndarray, ...] | None = None
@@ -243,7 +238,6 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
         pcost = float(q @ x)
         pres = max(float(np.max(np.abs(rz), initial=0.0)), float(np.max(np.abs(ry), initial=0.0))) / h_scale
         dres = float(np.max(np.abs(rx), initial=0.0)) / q_scale
-        history.append({"pres": pres, "dres": dres, "gap": gap, "pcost": pcost})
         if not (math.isfinite(pres) and math.isfinite(dres) and math.isfinite(gap)):
             status = "NumericalError"
             break
@@ -295,7 +289,7 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
     z_full = np.empty(conic.a.shape[0])
     z_full[rows.cone_rows] = z
     z_full[rows.zero_rows] = y
-    return IPMOutcome(status, st.from_perm(x), z_full, it, pres, dres, gap, time.perf_counter() - t0, history)
+    return IPMOutcome(status, st.from_perm(x), z_full, it, pres, dres, gap, time.perf_counter() - t0)
 
 
 def _dp_start(problem: SpeedProblem, conic: ConicProblem) -> np.ndarray | None:

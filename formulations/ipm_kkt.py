@@ -81,10 +81,13 @@ class KKTStructure:
         return _gt_mul(self.cols, self.lin_coef, self.soc_coef, v, self.n_cols)
 
 
-def zero_rows_of(conic: ConicProblem) -> np.ndarray:
-    """The rows of conic's zero cones (an exact start), in order."""
-    return np.concatenate([np.arange(r.start, r.stop) for name, r in conic.blocks.items()
+def row_split(conic: ConicProblem) -> tuple[np.ndarray, np.ndarray]:
+    """(cone rows, zero rows) of conic: the rows of G and of Aeq, each in order."""
+    zero = np.concatenate([np.arange(r.start, r.stop) for name, r in conic.blocks.items()
                            if conic.block_cones[name] == "zero"] or [np.zeros(0, dtype=np.int64)]).astype(np.int64)
+    keep = np.ones(conic.a.shape[0], dtype=bool)
+    keep[zero] = False
+    return np.flatnonzero(keep), zero
 
 
 def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructure:
@@ -110,11 +113,9 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     nb = len(band_order)
     if any(dim != 3 for name, dim in conic.cones if name == "soc"):
         raise SolverError("structured solver: only 3-dimensional second-order cones are supported")
-    zero = zero_rows_of(conic)
+    cone_rows, zero = row_split(conic)
     csr = conic.csr
-    keep = np.ones(csr.shape[0], dtype=bool)
-    keep[zero] = False
-    g = csr[np.flatnonzero(keep)] if len(zero) else csr
+    g = csr[cone_rows] if len(zero) else csr
     n_soc = sum(1 for name, dim in conic.cones if name == "soc")
     n_lin = g.shape[0] - 3 * n_soc
     indptr, indices, data = g.indptr.astype(np.int64), g.indices.astype(np.int64), g.data.astype(float)
@@ -276,8 +277,8 @@ def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
              ab: np.ndarray, border: np.ndarray) -> None:
     """H = Gᵀ M G + delta I into the band `ab` (nb, width + 1: ab[c2, c1 - c2] = H[c1, c2]) and the
     border rows `border` (n_border_x, nb + n_border_x: border[c1 - nb, c2]), both overwritten: a
-    nonnegative row contributes d a aᵀ, a
-    second-order cone C_cᵀ W_c⁻² C_c (C_c its dense 3 x k block). A cone's columns are in
+    nonnegative row contributes d a aᵀ, a second-order cone C_cᵀ W_c⁻² C_c (C_c its dense 3 x k
+    block). A cone's columns are in
     decreasing order, so (a, b >= a) is always the lower triangle."""
     ab[:, :] = 0.0
     border[:, :] = 0.0

@@ -27,10 +27,11 @@ def certificate_of(problem: SpeedProblem, conic: ConicProblem, x: np.ndarray, z:
     """The certificate of one solve: its dual z, and for the feasible side the best of the DP's
     profile and the solver's profile repaired."""
     b_m2 = conic.unit_mps ** 2 * x[: problem.n]
-    candidates = {"dp": greatest_profile_sq(problem)}
+    dp_sq = greatest_profile_sq(problem)
+    candidates = {"dp": dp_sq}
     if np.all(np.isfinite(b_m2)):
         candidates["solver (repaired)"] = repaired_sq(problem, b_m2)
-    return prove(problem, conic, z, candidates, dp_value(problem, conic.kind), solver_status)
+    return prove(problem, conic, z, candidates, dp_value(problem, conic.kind, dp_sq), solver_status)
 
 
 def convex_result(problem: SpeedProblem, conic: ConicProblem, method: str, label: str, raw: str, status: Status,

@@ -20,7 +20,7 @@ import numpy as np
 from ..errors import ApexError
 from ..outfiles import write_text, write_with
 from ..formulations.conic import ConicProblem, build
-from ..model import CarConfig, SpeedOptions, SpeedProblem, Track, build_problem, json_safe
+from ..model import CarConfig, SpeedOptions, SpeedProblem, Track, build_problem, json_safe, json_safe_dict
 from .proof import Certificate, dp_value, gap_interval, proven_bounds
 
 FORMAT = "apexdp-certificate/2"
@@ -109,10 +109,9 @@ def _set(doc: dict[str, Any], key: str, value: Any) -> None:
 
 
 def _without_arrays(doc: dict[str, Any]) -> dict[str, Any]:
-    out = json.loads(json.dumps(json_safe({k: v for k, v in doc.items() if k not in ("inputs", "box", "dual",
-                                                                                     "feasible_b")})))
-    out["inputs"] = {k: json_safe(v) for k, v in doc["inputs"].items() if k != "points_m"}
-    return out
+    """document.json of an .npz: every field but ARRAY_FIELDS."""
+    rest = {k: v for k, v in doc.items() if k not in ("inputs", "box", "dual", "feasible_b")}
+    return json_safe_dict({**rest, "inputs": {k: v for k, v in doc["inputs"].items() if k != "points_m"}})
 
 
 def write(path: Path, doc: dict[str, Any]) -> None:

@@ -81,10 +81,11 @@ def gap_interval(kind: Kind, dp: float, lower: float, upper: float) -> tuple[flo
     return float(down(lo - pad)), float(up(hi + pad))
 
 
-def dp_value(problem: SpeedProblem, kind: Kind) -> float:
+def dp_value(problem: SpeedProblem, kind: Kind, dp_sq: np.ndarray | None = None) -> float:
     """The DP's lap time [s] (P_time) or initial speed [m/s] (P_max): the value whose gap a
-    certificate proves. The DP is part of the checker's trusted code (no solver)."""
-    dp_sq = greatest_profile_sq(problem)
+    certificate proves; `dp_sq` the DP's profile [m²/s²] when already computed. The DP is part of
+    the checker's trusted code (no solver)."""
+    dp_sq = greatest_profile_sq(problem) if dp_sq is None else dp_sq
     return problem.lap_time_s(np.sqrt(dp_sq)) if kind == "time" else math.sqrt(dp_sq[0])
 
 
