@@ -56,6 +56,12 @@ class ConicProblem:
         """Aᵀ by rows (computed once)."""
         return self.a.T.tocsr()
 
+    def drop_views(self) -> None:
+        """Free the cached row views (csr, block_csr, csr_t); they are recomputed when next read.
+        At 10^6 points each is as large as A (0.3 GB), and the structured method needs none."""
+        for name in ("csr", "block_csr", "csr_t"):
+            self.__dict__.pop(name, None)
+
     def column(self, name: str, count: int) -> slice:
         """The columns of variable block `name` (count entries), e.g. column("t", m)."""
         return slice(self.columns[name], self.columns[name] + count)
@@ -97,8 +103,16 @@ class _Rows:
         self.count += n_rows
 
     def matrix(self, n_vars: int) -> tuple[sp.csc_matrix, np.ndarray]:
-        a = sp.csc_matrix((np.concatenate(self.vals), (np.concatenate(self.rows), np.concatenate(self.cols))),
-                          shape=(self.count, n_vars))
+        # int32 triplets (the CSC matrix has int32 indices anyway), each list freed once joined: at
+        # 10^6 points the build peaked at 2.0 GB with int64 ones (measured)
+        index = np.int32 if max(self.count, n_vars) < 2 ** 31 else np.int64
+        rows = np.concatenate(self.rows, dtype=index, casting="same_kind")
+        self.rows = []
+        cols = np.concatenate(self.cols, dtype=index, casting="same_kind")
+        self.cols = []
+        vals = np.concatenate(self.vals)
+        self.vals = []
+        a = sp.csc_matrix((vals, (rows, cols)), shape=(self.count, n_vars))
         return a, np.concatenate(self.rhs)
 
 

@@ -78,52 +78,57 @@ class Cones:
 
     def product(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """u ∘ v (Jordan product)."""
-        return cone_ops.product(u, v, self.n_lin)
-
-    def divide(self, lam: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """u with lam ∘ u = v."""
-        return cone_ops.divide(lam, v, self.n_lin)
+        out = np.empty_like(u)
+        cone_ops.product(u, v, self.n_lin, out)
+        return out
 
     def max_step(self, x: np.ndarray, d: np.ndarray) -> float:
         """The largest alpha with x + alpha d in the cone (x inside; inf when d never leaves)."""
         return float(cone_ops.max_step(x, d, self.n_lin))
 
 
-@dataclass
 class Scaling:
-    """Nesterov–Todd scaling of one iterate: W diag(w_lin) on the nonnegative rows, W = beta (2 w wᵀ
-    - J) on each cone (w with wᵀJw = 1), and λ = W z = W⁻¹ s."""
+    """Nesterov–Todd scaling of one iterate, its arrays reused from iteration to iteration: W =
+    diag(w_lin) on the nonnegative rows, W = beta (2 w wᵀ - J) on each cone (w with wᵀJw = 1), and
+    λ = W z = W⁻¹ s."""
 
-    cones: Cones
-    w_lin: np.ndarray
-    w_soc: np.ndarray
-    beta: np.ndarray
-    lam: np.ndarray
+    def __init__(self, cones: Cones) -> None:
+        self.cones = cones
+        self.w_lin, self.d_lin = np.empty(cones.n_lin), np.empty(cones.n_lin)
+        self.w_soc, self.beta = np.empty((cones.n_soc, 3)), np.empty(cones.n_soc)
+        self.lam = np.empty(cones.n_lin + 3 * cones.n_soc)
+
+    def update(self, s: np.ndarray, z: np.ndarray) -> Scaling:
+        """The scaling of (s, z) (both strictly inside the cone, else FloatingPointError)."""
+        if not cone_ops.nt_scaling(s, z, self.cones.n_lin, self.w_lin, self.w_soc, self.beta, self.lam):
+            raise FloatingPointError("an iterate left the interior of the cone")
+        np.divide(1.0, self.w_lin, out=self.d_lin)
+        self.d_lin *= self.d_lin
+        return self
 
     @classmethod
     def of(cls, cones: Cones, s: np.ndarray, z: np.ndarray) -> Scaling:
-        w_lin, w_soc, beta = np.empty(cones.n_lin), np.empty((cones.n_soc, 3)), np.empty(cones.n_soc)
-        if not cone_ops.nt_scaling(s, z, cones.n_lin, w_lin, w_soc, beta):
-            raise FloatingPointError("an iterate left the interior of the cone")
-        scaling = cls(cones, w_lin, w_soc, beta, np.zeros(0))
-        scaling.lam = scaling.apply(z)
-        return scaling
+        return cls(cones).update(s, z)
+
+    @classmethod
+    def unit(cls, cones: Cones) -> Scaling:
+        """W = I (λ left empty)."""
+        sc = cls(cones)
+        sc.w_lin[:], sc.d_lin[:], sc.w_soc[:], sc.beta[:] = 1.0, 1.0, (1.0, 0.0, 0.0), 1.0
+        return sc
+
+    def _times(self, v: np.ndarray, times: int) -> np.ndarray:
+        out = np.empty_like(v)
+        cone_ops.scale(self.w_lin, self.w_soc, self.beta, v, self.cones.n_lin, times, out)
+        return out
 
     def apply(self, v: np.ndarray) -> np.ndarray:
         """W v."""
-        return cone_ops.scale(self.w_lin, self.w_soc, self.beta, v, self.cones.n_lin, 1)
+        return self._times(v, 1)
 
     def apply_inv(self, v: np.ndarray) -> np.ndarray:
         """W⁻¹ v."""
-        return cone_ops.scale(self.w_lin, self.w_soc, self.beta, v, self.cones.n_lin, -1)
-
-    def inv_sq(self, v: np.ndarray) -> np.ndarray:
-        """W⁻² v = (WᵀW)⁻¹ v (W is symmetric)."""
-        return cone_ops.scale(self.w_lin, self.w_soc, self.beta, v, self.cones.n_lin, -2)
-
-    @property
-    def d_lin(self) -> np.ndarray:
-        return 1.0 / self.w_lin ** 2
+        return self._times(v, -1)
 
 
 @dataclass(frozen=True)
@@ -142,47 +147,62 @@ class SplitRows:
 def split_rows(conic: ConicProblem, st: KKTStructure) -> SplitRows:
     """conic's rows split for the method (Aeq's columns in the structure's numbering)."""
     cone, zero = row_split(conic)
-    return SplitRows(conic.h[cone], st.aeq, st.aeq.T.tocsr(), conic.h[zero], cone, zero)
+    return SplitRows(conic.h[len(zero):], st.aeq, st.aeq.T.tocsr(), conic.h[zero], cone, zero)  # zero rows first
+
+
+def _max_abs(v: np.ndarray) -> float:
+    return float(np.max(np.abs(v), initial=0.0))
 
 
 class _Newton:
-    """One iteration's factorised Newton system and the solve of CVXOPT's (Δx, Δy, Δz, Δs) for a
-    complementarity right-hand side d_s: λ ∘ (W Δz + W⁻¹ Δs) = d_s."""
+    """The Newton systems of the method, their buffers allocated once: `factor(sc)` per iteration,
+    then `step` for CVXOPT's (Δx, Δy, Δz, Δs) for a complementarity right-hand side d_s:
+    λ ∘ (W Δz + W⁻¹ Δs) = d_s."""
 
-    def __init__(self, rows: SplitRows, st: KKTStructure, cones: Cones, sc: Scaling, delta: float,
-                 refine_steps: int, tol: float) -> None:
-        self.rows, self.cones, self.sc, self.refine_steps, self.tol = rows, cones, sc, refine_steps, tol
-        self.kkt = KKTSolver(st, sc.d_lin, sc.w_soc, sc.beta, delta)
+    def __init__(self, rows: SplitRows, st: KKTStructure, delta: float, refine_steps: int, tol: float) -> None:
+        self.rows, self.st, self.refine_steps, self.tol = rows, st, refine_steps, tol
+        self.kkt = KKTSolver(st, delta)
+        self.f, self.cx = np.empty(st.n_cols), np.empty(st.n_cols)
+        self.sc: Scaling | None = None
 
-    def step(self, rx: np.ndarray, ry: np.ndarray, rz: np.ndarray, d_s: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(Δx, Δy, Δz, Δs) for the residuals (rx, ry, rz) and the complementarity right-hand side d_s.
+    def factor(self, sc: Scaling) -> bool:
+        self.sc = sc
+        return self.kkt.factor(sc.d_lin, sc.w_soc, sc.beta)
+
+    def step(self, rx: np.ndarray, ry: np.ndarray, rz: np.ndarray, d_s: np.ndarray, dx: np.ndarray,
+             dz: np.ndarray, ds: np.ndarray) -> np.ndarray:
+        """(Δx, Δz, Δs) into dx, dz, ds for the residuals (rx, ry, rz) and the complementarity
+        right-hand side d_s (overwritten); returns Δy.
 
         Δz is kept as an unknown of its own and refined incrementally: recomputing it as
         W⁻²(G Δx + c) from a refined Δx multiplies the rounding of G Δx by W⁻², which reaches 1e16
         on the active rows near the optimum (the dual residual then grew from 1e-10 to 1e-1 in four
         iterations, measured); a correction δ of Δx moves Δz by W⁻² G δ, a product of small terms."""
-        rows, sc = self.rows, self.sc
-        c = rz + sc.apply(self.cones.divide(sc.lam, d_s))  # G Δx - W² Δz = -c
-        st = self.kkt.st
-        dx, dy = self.kkt.solve(-rx - st.gt_mul(sc.inv_sq(c)), -ry)
-        gdx = st.g_mul(dx)
-        dz = sc.inv_sq(gdx + c)
+        rows, st, sc, f, cx = self.rows, self.st, self.sc, self.f, self.cx
+        assert sc is not None
+        u = d_s  # W⁻² c, c = rz + W (λ \ d_s): G Δx - W² Δz = -c
+        cone_ops.newton_rhs(sc.lam, sc.w_lin, sc.w_soc, sc.beta, rz, d_s, sc.cones.n_lin, u)
+        st.gt_mul(u, -1.0, rx, out=f)  # -rx - Gᵀ W⁻² c
+        _, dy = self.kkt.solve(f, -ry, out=dx)
+        st.g_step(sc.w_lin, sc.w_soc, sc.beta, dx, u, rz, dz, ds, False)
         # refined only while its error is not small against what the step is to remove (the
         # residual rx, or the tolerance): early iterations need none, the last ones need it. Always
         # checked: gating the check on rx (below 1e-8) let the drift start above it and grow
         # (a 7-point lap, dual residual 2e-8 -> 12 in 15 iterations, NumericalError; measured)
-        good_enough = 0.01 * max(float(np.max(np.abs(rx), initial=0.0)), self.tol)
+        good_enough = 0.01 * max(_max_abs(rx), self.tol)
         for _ in range(self.refine_steps):
-            e1 = rx + st.gt_mul(dz) + rows.aeq_t @ dy  # the dual equation's residual
+            st.gt_mul(dz, 1.0, rx, out=f)  # the dual equation's residual
+            if st.n_eq:
+                f += rows.aeq_t @ dy
             e2 = ry + rows.aeq @ dx
-            if max(float(np.max(np.abs(e1), initial=0.0)), float(np.max(np.abs(e2), initial=0.0))) <= good_enough:
+            if max(_max_abs(f), _max_abs(e2)) <= good_enough:
                 break
-            cx, cy = self.kkt.solve(-e1, -e2)
-            gcx = st.g_mul(cx)
-            dx, dy, dz, gdx = dx + cx, dy + cy, dz + sc.inv_sq(gcx), gdx + gcx
-        ds = -rz - gdx
-        return dx, dy, dz, ds
+            f *= -1.0
+            _, cy = self.kkt.solve(f, -e2, out=cx)
+            st.g_step(sc.w_lin, sc.w_soc, sc.beta, cx, u, rz, dz, ds, True)
+            dx += cx
+            dy = dy + cy
+        return dy
 
 
 def _initial_point(rows: SplitRows, st: KKTStructure, cones: Cones, q: np.ndarray, delta: float
@@ -190,11 +210,11 @@ def _initial_point(rows: SplitRows, st: KKTStructure, cones: Cones, q: np.ndarra
     """CVXOPT's starting point: x, s from min ||s|| s.t. G x + s = h, Aeq x = beq; z, y from min
     ||z|| s.t. Gᵀz + Aeqᵀy + q = 0; s and z shifted into the cone's interior (by 1 + their
     violation) when they are not in it."""
-    n_soc = cones.n_soc
-    unit = Scaling(cones, np.ones(cones.n_lin), np.tile([1.0, 0.0, 0.0], (n_soc, 1)), np.ones(n_soc), np.zeros(0))
-    kkt = KKTSolver(st, unit.d_lin, unit.w_soc, unit.beta, delta)
+    unit = Scaling.unit(cones)
+    kkt = KKTSolver(st, delta)
+    kkt.factor(unit.d_lin, unit.w_soc, unit.beta)
     x, _ = kkt.solve(st.gt_mul(rows.h), rows.beq)
-    s = rows.h - st.g_mul(x)
+    s = st.g_mul(x, -1.0, rows.h)
     u, y = kkt.solve(-q, np.zeros(len(rows.beq)))
     z = st.g_mul(u)
     for v in (s, z):
@@ -208,7 +228,9 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
                    x0: np.ndarray | None = None) -> IPMOutcome:
     """Run the method on one conic problem (its structure `st`, its rows split); see the module
     docstring for the algorithm and the statuses. `x0` (conic.build's numbering): a primal start,
-    its slacks shifted into the cone by settings["warm_shift"] (x10 until inside)."""
+    its slacks shifted into the cone by settings["warm_shift"] (x10 until inside). Every vector of
+    an iteration lives in buffers allocated here once (at 10^6 points one vector over the cone rows
+    is 144 MB): eight over the cone rows, with the fallback's copy nine."""
     opt = IPM_SETTINGS | (settings or {})
     t0 = time.perf_counter()
     cones = Cones(st.n_lin, st.n_soc)
@@ -217,27 +239,32 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
     x, y, s, z = _initial_point(rows, st, cones, q, delta)
     if x0 is not None and np.all(np.isfinite(x0)):
         xw = st.to_perm(x0)
-        sw = h - st.g_mul(xw)
+        sw = st.g_mul(xw, -1.0, h)
         shift = opt["warm_shift"]
         while cones.violation(sw + shift * cones.e) >= 0 and shift < 1e3:
             shift *= 10
         if shift < 1e3:
             x, s = xw, sw + shift * cones.e
-    h_scale, q_scale = max(1.0, float(np.max(np.abs(h), initial=0.0)), float(np.max(np.abs(beq), initial=0.0))), \
-        max(1.0, float(np.max(np.abs(q), initial=0.0)))
+    h_scale = max(1.0, _max_abs(h), _max_abs(beq))
+    q_scale = max(1.0, _max_abs(q))
+    newton = _Newton(rows, st, delta, int(opt["refine_steps"]), 1e-3 * opt["tol_feas"] * q_scale)
+    sc = Scaling(cones)
+    rx, dx = np.empty(st.n_cols), np.empty(st.n_cols)
+    rz, d_s, dz, ds = (np.empty(st.n_rows) for _ in range(4))
     status, it = "MaxIterations", 0
     pres = dres = gap = math.inf
-    best_loose: tuple[np.ndarray, ...] | None = None
+    best_loose: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     stalls = 0
     for it in range(int(opt["max_iter"]) + 1):
-        gtz = st.gt_mul(z) + rows.aeq_t @ y
-        rx = q + gtz
+        st.gt_mul(z, 1.0, q, out=rx)
+        if st.n_eq:
+            rx += rows.aeq_t @ y
         ry = rows.aeq @ x - beq
-        rz = st.g_mul(x) + s - h
+        st.g_mul(x, 1.0, s, h, out=rz)
         gap = float(s @ z)
         pcost = float(q @ x)
-        pres = max(float(np.max(np.abs(rz), initial=0.0)), float(np.max(np.abs(ry), initial=0.0))) / h_scale
-        dres = float(np.max(np.abs(rx), initial=0.0)) / q_scale
+        pres = max(_max_abs(rz), _max_abs(ry)) / h_scale
+        dres = _max_abs(rx) / q_scale
         if not (math.isfinite(pres) and math.isfinite(dres) and math.isfinite(gap)):
             status = "NumericalError"
             break
@@ -247,9 +274,13 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
             break
         if (pres <= 100 * opt["tol_feas"] and dres <= 100 * opt["tol_feas"]
                 and (gap <= 100 * opt["tol_gap_abs"] or gap <= 100 * opt["tol_gap_rel"] * max(1.0, abs(pcost)))):
-            best_loose = (x.copy(), y.copy(), s.copy(), z.copy())
+            if best_loose is None:
+                best_loose = (x.copy(), y.copy(), z.copy())
+            else:
+                for keep, now in zip(best_loose, (x, y, z), strict=True):
+                    keep[:] = now
         ray = -(float(h @ z) + float(beq @ y))
-        if ray > 0 and float(np.max(np.abs(gtz), initial=0.0)) <= 1e-8 * ray:
+        if ray > 0 and _max_abs(rx - q) <= 1e-8 * ray:  # Gᵀz + Aeqᵀy = rx - q
             status = "PrimalInfeasible"
             break
         if it == opt["max_iter"]:
@@ -260,31 +291,34 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
             status = "MaxTime"
             break
         try:
-            sc = Scaling.of(cones, s, z)
-            newton = _Newton(rows, st, cones, sc, delta, int(opt["refine_steps"]), 1e-3 * opt["tol_feas"] * q_scale)
-            if not newton.kkt.stable:
+            sc.update(s, z)
+            if not newton.factor(sc):
                 raise FloatingPointError("the factorisation is not finite")
             mu = gap / cones.degree
-            lam_sq = cones.product(sc.lam, sc.lam)
-            dx, dy, dz, ds = newton.step(rx, ry, rz, -lam_sq)
+            cone_ops.complementarity_rhs(sc.lam, sc.w_lin, sc.w_soc, sc.beta, ds, dz, 0.0, False, cones.n_lin, d_s)
+            newton.step(rx, ry, rz, d_s, dx, dz, ds)
             alpha = min(1.0, cones.max_step(s, ds), cones.max_step(z, dz))
             sigma = min(1.0, max(0.0, 1.0 - alpha)) ** 3
-            corr = cones.product(sc.apply_inv(ds), sc.apply(dz))
-            dx, dy, dz, ds = newton.step(rx, ry, rz, -lam_sq + sigma * mu * cones.e - corr)
+            cone_ops.complementarity_rhs(sc.lam, sc.w_lin, sc.w_soc, sc.beta, ds, dz, sigma * mu, True, cones.n_lin,
+                                         d_s)
+            dy = newton.step(rx, ry, rz, d_s, dx, dz, ds)
             alpha = min(1.0, opt["step_fraction"] * min(cones.max_step(s, ds), cones.max_step(z, dz)))
         except (FloatingPointError, np.linalg.LinAlgError, ZeroDivisionError):
             status = "NumericalError"
             break
-        if not (alpha > 0 and np.all(np.isfinite(dx)) and np.all(np.isfinite(dz))):
+        if not (alpha > 0 and cone_ops.all_finite(dx) and cone_ops.all_finite(dz)):
             status = "NumericalError"
             break
         stalls = stalls + 1 if alpha < 1e-8 else 0
         if stalls >= 3:
             status = "InsufficientProgress"
             break
-        x, y, s, z = x + alpha * dx, y + alpha * dy, s + alpha * ds, z + alpha * dz
+        cone_ops.axpy(alpha, dx, x)
+        cone_ops.axpy(alpha, ds, s)
+        cone_ops.axpy(alpha, dz, z)
+        y = y + alpha * dy
     if status in ("NumericalError", "InsufficientProgress", "MaxIterations", "MaxTime") and best_loose is not None:
-        x, y, s, z = best_loose
+        x, y, z = best_loose
         status = "AlmostSolved" if status in ("NumericalError", "InsufficientProgress") else status
     z_full = np.empty(conic.a.shape[0])
     z_full[rows.cone_rows] = z
@@ -348,6 +382,7 @@ def solve_structured(problem: SpeedProblem, kind: Kind = "time", settings: dict[
     rows = split_rows(conic, st)
     x0 = _dp_start(problem, conic) if (IPM_SETTINGS | (settings or {}))["warm_start"] else None
     build_t = time.perf_counter() - t0  # the DP's start included
+    conic.drop_views()  # the certificate reads them again after the method
     with _heap_kept():
         out = interior_point(conic, st, rows, settings, x0)
     extras = {"ipm_seconds_per_iteration": out.time_s / max(out.iterations, 1), "ipm_band_width": st.width}

@@ -5,8 +5,9 @@ Jordan product u ∘ v: (u v) on nonnegative entries, (uᵀv, u0 v1 + v0 u1) on 
 (1, 0, 0). Nesterov–Todd scaling of (s, z): W = diag(sqrt(s/z)) on nonnegative entries and
 W = beta (2 w wᵀ - J) on a cone, J = diag(1, -1, -1), wᵀJw = 1, with λ = W z = W⁻¹ s
 (Vandenberghe 2010, §4: s̄, z̄ normalised, γ, w̄ = (s̄ + J z̄)/(2γ), w = (w̄ + e)/sqrt(2(w̄0 + 1)),
-beta = ((sᵀJs)/(zᵀJz))^(1/4)). One loop per operation: numpy's column operations on (n, 3)
-arrays cost 11 ms per W⁻¹ v at 3·10^4 points (measured; 70 % of an iteration)."""
+beta = ((sᵀJs)/(zᵀJz))^(1/4)). One loop per operation, each writing into `out` (which may be an
+input: every cone reads its entries before it writes them), so that an iteration allocates nothing;
+the method's two right-hand sides are one fused pass each (`newton_rhs`, `complementarity_rhs`)."""
 from __future__ import annotations
 
 import math
@@ -15,31 +16,56 @@ import numba
 import numpy as np
 
 
+@numba.njit(cache=True, inline="always")
+def _w_times(w0: float, w1: float, w2: float, beta: float, v0: float, v1: float, v2: float
+             ) -> tuple[float, float, float]:
+    """W v on one cone."""
+    wv = w0 * v0 + w1 * v1 + w2 * v2
+    return beta * (2 * w0 * wv - v0), beta * (2 * w1 * wv + v1), beta * (2 * w2 * wv + v2)
+
+
+@numba.njit(cache=True, inline="always")
+def _w_inv_times(w0: float, w1: float, w2: float, beta: float, v0: float, v1: float, v2: float
+                 ) -> tuple[float, float, float]:
+    """W⁻¹ v on one cone: W⁻¹ = (2 Jw wᵀJ - J) / beta."""
+    wjv = w0 * v0 - w1 * v1 - w2 * v2
+    return (2 * w0 * wjv - v0) / beta, (-2 * w1 * wjv + v1) / beta, (-2 * w2 * wjv + v2) / beta
+
+
+@numba.njit(cache=True, inline="always")
+def w_inv_sq_times(w0: float, w1: float, w2: float, beta: float, v0: float, v1: float, v2: float
+                   ) -> tuple[float, float, float]:
+    """W⁻² v on one cone."""
+    a0, a1, a2 = _w_inv_times(w0, w1, w2, beta, v0, v1, v2)
+    return _w_inv_times(w0, w1, w2, beta, a0, a1, a2)
+
+
+@numba.njit(cache=True, inline="always")
+def _lam_divide(l0: float, l1: float, l2: float, v0: float, v1: float, v2: float) -> tuple[float, float, float]:
+    """u with λ ∘ u = v on one cone."""
+    u0 = (l0 * v0 - l1 * v1 - l2 * v2) / ((l0 - l1) * (l0 + l1) - l2 * l2)
+    return u0, (v1 - u0 * l1) / l0, (v2 - u0 * l2) / l0
+
+
 @numba.njit(cache=True)
-def product(u: np.ndarray, v: np.ndarray, n_lin: int) -> np.ndarray:
-    out = np.empty_like(u)
+def product(u: np.ndarray, v: np.ndarray, n_lin: int, out: np.ndarray) -> None:
+    """out = u ∘ v."""
     for i in range(n_lin):
         out[i] = u[i] * v[i]
     for k in range(n_lin, len(u), 3):
-        out[k] = u[k] * v[k] + u[k + 1] * v[k + 1] + u[k + 2] * v[k + 2]
-        out[k + 1] = u[k] * v[k + 1] + v[k] * u[k + 1]
-        out[k + 2] = u[k] * v[k + 2] + v[k] * u[k + 2]
-    return out
+        o0 = u[k] * v[k] + u[k + 1] * v[k + 1] + u[k + 2] * v[k + 2]
+        o1 = u[k] * v[k + 1] + v[k] * u[k + 1]
+        o2 = u[k] * v[k + 2] + v[k] * u[k + 2]
+        out[k], out[k + 1], out[k + 2] = o0, o1, o2
 
 
 @numba.njit(cache=True)
-def divide(lam: np.ndarray, v: np.ndarray, n_lin: int) -> np.ndarray:
-    """u with lam ∘ u = v (lam inside the cone)."""
-    out = np.empty_like(v)
+def divide(lam: np.ndarray, v: np.ndarray, n_lin: int, out: np.ndarray) -> None:
+    """out = u with lam ∘ u = v (lam inside the cone)."""
     for i in range(n_lin):
         out[i] = v[i] / lam[i]
     for k in range(n_lin, len(v), 3):
-        l0, l1, l2 = lam[k], lam[k + 1], lam[k + 2]
-        u0 = (l0 * v[k] - l1 * v[k + 1] - l2 * v[k + 2]) / ((l0 - l1) * (l0 + l1) - l2 * l2)
-        out[k] = u0
-        out[k + 1] = (v[k + 1] - u0 * l1) / l0
-        out[k + 2] = (v[k + 2] - u0 * l2) / l0
-    return out
+        out[k], out[k + 1], out[k + 2] = _lam_divide(lam[k], lam[k + 1], lam[k + 2], v[k], v[k + 1], v[k + 2])
 
 
 @numba.njit(cache=True)
@@ -85,12 +111,14 @@ def max_step(x: np.ndarray, d: np.ndarray, n_lin: int) -> float:
 
 @numba.njit(cache=True)
 def nt_scaling(s: np.ndarray, z: np.ndarray, n_lin: int, w_lin: np.ndarray, w_soc: np.ndarray,
-               beta: np.ndarray) -> bool:
-    """Fill the scaling of (s, z) in place; False when an iterate is not strictly inside the cone."""
+               beta: np.ndarray, lam: np.ndarray) -> bool:
+    """Fill the scaling of (s, z) and λ = W z in place; False when an iterate is not strictly
+    inside the cone."""
     for i in range(n_lin):
         if not (s[i] > 0 and z[i] > 0):
             return False
         w_lin[i] = math.sqrt(s[i] / z[i])
+        lam[i] = math.sqrt(s[i] * z[i])
     for c in range(len(beta)):
         k = n_lin + 3 * c
         s_det = (s[k] - s[k + 1]) * (s[k] + s[k + 1]) - s[k + 2] * s[k + 2]
@@ -103,16 +131,17 @@ def nt_scaling(s: np.ndarray, z: np.ndarray, n_lin: int, w_lin: np.ndarray, w_so
         gamma = math.sqrt((1.0 + sb0 * zb0 + sb1 * zb1 + sb2 * zb2) / 2.0)
         wb0, wb1, wb2 = (sb0 + zb0) / (2 * gamma), (sb1 - zb1) / (2 * gamma), (sb2 - zb2) / (2 * gamma)
         norm = math.sqrt(2.0 * (wb0 + 1.0))
-        w_soc[c, 0], w_soc[c, 1], w_soc[c, 2] = (wb0 + 1.0) / norm, wb1 / norm, wb2 / norm
-        beta[c] = math.sqrt(sn / zn)
+        w0, w1, w2 = (wb0 + 1.0) / norm, wb1 / norm, wb2 / norm
+        b = math.sqrt(sn / zn)
+        w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c] = w0, w1, w2, b
+        lam[k], lam[k + 1], lam[k + 2] = _w_times(w0, w1, w2, b, z[k], z[k + 1], z[k + 2])
     return True
 
 
 @numba.njit(cache=True)
 def scale(w_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, v: np.ndarray, n_lin: int,
-          times: int) -> np.ndarray:
-    """W v (times = 1), W⁻¹ v (times = -1) or W⁻² v (times = -2); W⁻¹ = (2 Jw wᵀJ - J) / beta."""
-    out = np.empty_like(v)
+          times: int, out: np.ndarray) -> None:
+    """out = W v (times = 1), W⁻¹ v (times = -1) or W⁻² v (times = -2)."""
     for i in range(n_lin):
         if times == 1:
             out[i] = v[i] * w_lin[i]
@@ -122,16 +151,67 @@ def scale(w_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, v: np.ndarray,
             out[i] = v[i] / (w_lin[i] * w_lin[i])
     for c in range(len(beta)):
         k = n_lin + 3 * c
-        w0, w1, w2 = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2]
-        v0, v1, v2 = v[k], v[k + 1], v[k + 2]
+        w0, w1, w2, b = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c]
         if times == 1:
-            wv = w0 * v0 + w1 * v1 + w2 * v2
-            out[k], out[k + 1], out[k + 2] = (beta[c] * (2 * w0 * wv - v0), beta[c] * (2 * w1 * wv + v1),
-                                              beta[c] * (2 * w2 * wv + v2))
-            continue
-        for _ in range(-times):
-            wjv = w0 * v0 - w1 * v1 - w2 * v2
-            v0, v1, v2 = ((2 * w0 * wjv - v0) / beta[c], (-2 * w1 * wjv + v1) / beta[c],
-                          (-2 * w2 * wjv + v2) / beta[c])
-        out[k], out[k + 1], out[k + 2] = v0, v1, v2
-    return out
+            out[k], out[k + 1], out[k + 2] = _w_times(w0, w1, w2, b, v[k], v[k + 1], v[k + 2])
+        elif times == -1:
+            out[k], out[k + 1], out[k + 2] = _w_inv_times(w0, w1, w2, b, v[k], v[k + 1], v[k + 2])
+        else:
+            out[k], out[k + 1], out[k + 2] = w_inv_sq_times(w0, w1, w2, b, v[k], v[k + 1], v[k + 2])
+
+
+@numba.njit(cache=True)
+def complementarity_rhs(lam: np.ndarray, w_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, ds: np.ndarray,
+                        dz: np.ndarray, sigma_mu: float, corrector: bool, n_lin: int, out: np.ndarray) -> None:
+    """out = -λ ∘ λ (the affine step), or with `corrector` -λ ∘ λ + σμ e - (W⁻¹ Δs) ∘ (W Δz)
+    (Mehrotra's combined step, Δs, Δz the affine step's)."""
+    for i in range(n_lin):
+        v = -lam[i] * lam[i]
+        if corrector:
+            v += sigma_mu - (ds[i] / w_lin[i]) * (dz[i] * w_lin[i])
+        out[i] = v
+    for c in range(len(beta)):
+        k = n_lin + 3 * c
+        l0, l1, l2 = lam[k], lam[k + 1], lam[k + 2]
+        o0, o1, o2 = -(l0 * l0 + l1 * l1 + l2 * l2), -2.0 * l0 * l1, -2.0 * l0 * l2
+        if corrector:
+            w0, w1, w2, b = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c]
+            a0, a1, a2 = _w_inv_times(w0, w1, w2, b, ds[k], ds[k + 1], ds[k + 2])
+            c0, c1, c2 = _w_times(w0, w1, w2, b, dz[k], dz[k + 1], dz[k + 2])
+            o0 += sigma_mu - (a0 * c0 + a1 * c1 + a2 * c2)
+            o1 -= a0 * c1 + c0 * a1
+            o2 -= a0 * c2 + c0 * a2
+        out[k], out[k + 1], out[k + 2] = o0, o1, o2
+
+
+@numba.njit(cache=True)
+def newton_rhs(lam: np.ndarray, w_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, rz: np.ndarray,
+               d_s: np.ndarray, n_lin: int, out: np.ndarray) -> None:
+    """out = W⁻² rz + W⁻¹ (λ \\ d_s): W⁻² c for the c of the Newton system's reduced form
+    G Δx - W² Δz = -c, c = rz + W (λ \\ d_s). `out` may be `d_s`."""
+    for i in range(n_lin):
+        w = w_lin[i]
+        out[i] = rz[i] / (w * w) + d_s[i] / (lam[i] * w)
+    for c in range(len(beta)):
+        k = n_lin + 3 * c
+        w0, w1, w2, b = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c]
+        u0, u1, u2 = _lam_divide(lam[k], lam[k + 1], lam[k + 2], d_s[k], d_s[k + 1], d_s[k + 2])
+        a0, a1, a2 = w_inv_sq_times(w0, w1, w2, b, rz[k], rz[k + 1], rz[k + 2])
+        b0, b1, b2 = _w_inv_times(w0, w1, w2, b, u0, u1, u2)
+        out[k], out[k + 1], out[k + 2] = a0 + b0, a1 + b1, a2 + b2
+
+
+@numba.njit(cache=True)
+def axpy(alpha: float, d: np.ndarray, x: np.ndarray) -> None:
+    """x += alpha d, in place."""
+    for i in range(len(x)):
+        x[i] += alpha * d[i]
+
+
+@numba.njit(cache=True)
+def all_finite(v: np.ndarray) -> bool:
+    """Whether every entry is finite (one pass, no temporary)."""
+    for x in v:
+        if not math.isfinite(x):
+            return False
+    return True

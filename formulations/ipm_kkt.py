@@ -30,8 +30,14 @@ import scipy.sparse as sp
 
 from ..errors import SolverError
 from .conic import ConicProblem
+from .ipm_cones import w_inv_sq_times
 
-MAX_BAND = 8  # the §5/§7 rows need 5; a wider band means a matrix this solver was not written for
+MAX_BAND = 5  # what the §5/§7 rows need; the band kernels are written for it (a narrower band is padded)
+# the most distinct columns one cone of §5/§7 touches (a braking, driving or power row: b_i, b_j and
+# a share or t_k; a time cone: t_k, r_i, r_j): the products and the assembly are compiled for it,
+# fewer padded with -1 (a constant trip count lets the compiler unroll: 5.2 -> 4.0 ms for Gᵀ v at
+# 10^5 points, measured)
+CONE_COLUMNS = 3
 
 
 @dataclass(frozen=True)
@@ -72,13 +78,32 @@ class KKTStructure:
     def n_border(self) -> int:
         return self.n_border_x + self.n_eq
 
-    def g_mul(self, x: np.ndarray) -> np.ndarray:
-        """G x (one entry per cone row)."""
-        return _g_mul(self.cols, self.lin_coef, self.soc_coef, x)
+    @property
+    def n_rows(self) -> int:
+        return self.n_lin + 3 * self.n_soc
 
-    def gt_mul(self, v: np.ndarray) -> np.ndarray:
-        """Gᵀ v (one entry per column)."""
-        return _gt_mul(self.cols, self.lin_coef, self.soc_coef, v, self.n_cols)
+    def g_mul(self, x: np.ndarray, sign: float = 1.0, plus: np.ndarray | None = None,
+              minus: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray:
+        """sign G x + plus - minus (one entry per cone row), into `out` when given."""
+        out = np.empty(self.n_rows) if out is None else out
+        _g_mul(self.cols, self.lin_coef, self.soc_coef, x, sign, _NONE if plus is None else plus,
+               _NONE if minus is None else minus, out)
+        return out
+
+    def gt_mul(self, v: np.ndarray, sign: float = 1.0, base: np.ndarray | None = None,
+               out: np.ndarray | None = None) -> np.ndarray:
+        """sign (base + Gᵀ v) (one entry per column), into `out` when given."""
+        out = np.empty(self.n_cols) if out is None else out
+        _gt_mul(self.cols, self.lin_coef, self.soc_coef, v, sign, _NONE if base is None else base, out)
+        return out
+
+    def g_step(self, w_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, u: np.ndarray,
+               rz: np.ndarray, dz: np.ndarray, ds: np.ndarray, accumulate: bool) -> None:
+        """dz = W⁻² G dx + u, ds = -rz - G dx in place; with `accumulate` dz += W⁻² G dx, ds -= G dx."""
+        _g_step(self.cols, self.lin_coef, self.soc_coef, w_lin, w_soc, beta, dx, u, rz, dz, ds, accumulate)
+
+
+_NONE = np.zeros(0)
 
 
 def row_split(conic: ConicProblem) -> tuple[np.ndarray, np.ndarray]:
@@ -114,17 +139,23 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     if any(dim != 3 for name, dim in conic.cones if name == "soc"):
         raise SolverError("structured solver: only 3-dimensional second-order cones are supported")
     cone_rows, zero = row_split(conic)
+    if not np.array_equal(zero, np.arange(len(zero))):
+        raise SolverError("structured solver: the zero-cone rows must come first (conic.build's block order)")
     csr = conic.csr
-    g = csr[cone_rows] if len(zero) else csr
+    # G's rows are csr's after the zero rows: read in place (copies of them cost 0.7 GB at 10^6 points)
+    indptr, indices, data = csr.indptr[len(zero):], csr.indices, csr.data
     n_soc = sum(1 for name, dim in conic.cones if name == "soc")
-    n_lin = g.shape[0] - 3 * n_soc
-    indptr, indices, data = g.indptr.astype(np.int64), g.indices.astype(np.int64), g.data.astype(float)
+    n_lin = len(cone_rows) - 3 * n_soc
     k = _max_columns(indptr, indices, n_lin, n_soc)
-    cone_cols = np.full((n_lin + n_soc, k), -1, dtype=np.int64)
+    if k > CONE_COLUMNS:
+        raise SolverError(f"structured solver: a cone touches {k} columns (at most {CONE_COLUMNS} in the rows of "
+                          "MODEL.md §5/§7); not this problem family")
+    k = CONE_COLUMNS
+    # int32: the products and the assembly stream these every pass (int64 was 1/3 of their bytes)
+    cone_cols = np.full((n_lin + n_soc, k), -1, dtype=np.int32)
     lin_coef, soc_coef = np.zeros((n_lin, k)), np.zeros((n_soc, 3, k))
     _fill_blocks(indptr, indices, data, n_lin, pcol, cone_cols, lin_coef, soc_coef)
-    # int32: the products and the assembly stream these every pass (int64 was 1/3 of their bytes)
-    cone_cols = np.where(cone_cols >= 0, pcol[np.maximum(cone_cols, 0)], -1).astype(np.int32)
+    _renumber(cone_cols, pcol)
     width = _band_width(cone_cols, nb)
     if width > MAX_BAND:
         raise SolverError(f"structured solver: the rows couple columns {width} apart in point order "
@@ -142,8 +173,11 @@ def _cone_rows(c: int, n_lin: int) -> tuple[int, int]:
 @numba.njit(cache=True)
 def _max_columns(indptr: np.ndarray, indices: np.ndarray, n_lin: int, n_soc: int) -> int:
     """The most distinct columns one cone touches."""
-    k = 1
-    seen = np.empty(indptr[-1] - indptr[0] + 1, dtype=np.int64)
+    k, most = 1, 1
+    for c in range(n_lin + n_soc):
+        r0, r1 = _cone_rows(c, n_lin)
+        most = max(most, indptr[r1] - indptr[r0])
+    seen = np.empty(most, dtype=np.int64)
     for c in range(n_lin + n_soc):
         r0, r1 = _cone_rows(c, n_lin)
         count = 0
@@ -195,6 +229,15 @@ def _fill_blocks(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, n_li
 
 
 @numba.njit(cache=True)
+def _renumber(cone_cols: np.ndarray, pcol: np.ndarray) -> None:
+    """Columns to the method's numbering, in place (-1 padding kept)."""
+    for c in range(cone_cols.shape[0]):
+        for a in range(cone_cols.shape[1]):
+            if cone_cols[c, a] >= 0:
+                cone_cols[c, a] = pcol[cone_cols[c, a]]
+
+
+@numba.njit(cache=True)
 def _band_width(cone_cols: np.ndarray, nb: int) -> int:
     """Largest distance between two band columns that one cone touches (permuted numbering)."""
     width = 0
@@ -210,49 +253,107 @@ def _band_width(cone_cols: np.ndarray, nb: int) -> int:
     return width
 
 
+@numba.njit(cache=True, inline="always")
+def _gather(cone_cols: np.ndarray, c: int, x: np.ndarray) -> tuple[float, float, float]:
+    """x at cone c's CONE_COLUMNS columns (0 for padding)."""
+    j0, j1, j2 = cone_cols[c, 0], cone_cols[c, 1], cone_cols[c, 2]
+    return x[j0] if j0 >= 0 else 0.0, x[j1] if j1 >= 0 else 0.0, x[j2] if j2 >= 0 else 0.0
+
+
 @numba.njit(cache=True)
-def _g_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """G x. Serial: with prange it was 4x slower beside a busy second core (a sweep's other
-    worker), measured at 10^5 points; serial it is within 1.3x of scipy's CSR product."""
-    n_lin, n_soc, k = lin_coef.shape[0], soc_coef.shape[0], cone_cols.shape[1]
-    out = np.empty(n_lin + 3 * n_soc)
+def _g_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, x: np.ndarray, sign: float,
+           plus: np.ndarray, minus: np.ndarray, out: np.ndarray) -> None:
+    """out = sign G x + plus - minus (`plus`, `minus` empty for none). Serial: with prange it was
+    4x slower beside a busy second core (a sweep's other worker), measured at 10^5 points."""
+    n_lin, n_soc, k = lin_coef.shape[0], soc_coef.shape[0], CONE_COLUMNS
+    add, sub = len(plus) > 0, len(minus) > 0
     for c in range(n_lin):
         acc = 0.0
         for a in range(k):
             j = cone_cols[c, a]
             if j >= 0:
                 acc += lin_coef[c, a] * x[j]
+        acc *= sign
+        if add:
+            acc += plus[c]
+        if sub:
+            acc -= minus[c]
         out[c] = acc
-    xs = np.zeros(k)
     for c in range(n_soc):
-        for a in range(k):
-            j = cone_cols[n_lin + c, a]
-            xs[a] = x[j] if j >= 0 else 0.0
+        x0, x1, x2 = _gather(cone_cols, n_lin + c, x)
         for r in range(3):
-            acc = 0.0
-            for a in range(k):
-                acc += soc_coef[c, r, a] * xs[a]
-            out[n_lin + 3 * c + r] = acc
-    return out
+            acc = soc_coef[c, r, 0] * x0 + soc_coef[c, r, 1] * x1 + soc_coef[c, r, 2] * x2
+            at = n_lin + 3 * c + r
+            acc *= sign
+            if add:
+                acc += plus[at]
+            if sub:
+                acc -= minus[at]
+            out[at] = acc
 
 
 @numba.njit(cache=True)
-def _gt_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, v: np.ndarray,
-            n_cols: int) -> np.ndarray:
-    n_lin, n_soc, k = lin_coef.shape[0], soc_coef.shape[0], cone_cols.shape[1]
-    out = np.zeros(n_cols)
+def _g_step(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, w_lin: np.ndarray,
+            w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, u: np.ndarray, rz: np.ndarray, dz: np.ndarray,
+            ds: np.ndarray, accumulate: bool) -> None:
+    """With g = G dx per cone: dz = W⁻² g + u and ds = -rz - g, or with `accumulate` (a refinement's
+    correction dx) dz += W⁻² g and ds -= g. One pass where G dx, W⁻² and two updates were four."""
+    n_lin, n_soc, k = lin_coef.shape[0], soc_coef.shape[0], CONE_COLUMNS
+    for c in range(n_lin):
+        g = 0.0
+        for a in range(k):
+            j = cone_cols[c, a]
+            if j >= 0:
+                g += lin_coef[c, a] * dx[j]
+        w = w_lin[c]
+        if accumulate:
+            dz[c] += g / (w * w)
+            ds[c] -= g
+        else:
+            dz[c] = g / (w * w) + u[c]
+            ds[c] = -rz[c] - g
+    for c in range(n_soc):
+        x0, x1, x2 = _gather(cone_cols, n_lin + c, dx)
+        g0 = soc_coef[c, 0, 0] * x0 + soc_coef[c, 0, 1] * x1 + soc_coef[c, 0, 2] * x2
+        g1 = soc_coef[c, 1, 0] * x0 + soc_coef[c, 1, 1] * x1 + soc_coef[c, 1, 2] * x2
+        g2 = soc_coef[c, 2, 0] * x0 + soc_coef[c, 2, 1] * x1 + soc_coef[c, 2, 2] * x2
+        m0, m1, m2 = w_inv_sq_times(w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c], g0, g1, g2)
+        at = n_lin + 3 * c
+        if accumulate:
+            dz[at] += m0
+            dz[at + 1] += m1
+            dz[at + 2] += m2
+            ds[at] -= g0
+            ds[at + 1] -= g1
+            ds[at + 2] -= g2
+        else:
+            dz[at], dz[at + 1], dz[at + 2] = m0 + u[at], m1 + u[at + 1], m2 + u[at + 2]
+            ds[at], ds[at + 1], ds[at + 2] = -rz[at] - g0, -rz[at + 1] - g1, -rz[at + 2] - g2
+
+
+@numba.njit(cache=True)
+def _gt_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, v: np.ndarray, sign: float,
+            base: np.ndarray, out: np.ndarray) -> None:
+    """out = sign (base + Gᵀ v) (`base` empty for none)."""
+    n_lin, n_soc, k = lin_coef.shape[0], soc_coef.shape[0], CONE_COLUMNS
+    if len(base):
+        out[:] = base
+    else:
+        out[:] = 0.0
     for c in range(n_lin):
         for a in range(k):
             j = cone_cols[c, a]
             if j >= 0:
                 out[j] += lin_coef[c, a] * v[c]
     for c in range(n_soc):
-        base = n_lin + 3 * c
+        at = n_lin + 3 * c
         for a in range(k):
             j = cone_cols[n_lin + c, a]
             if j >= 0:
-                out[j] += soc_coef[c, 0, a] * v[base] + soc_coef[c, 1, a] * v[base + 1] + soc_coef[c, 2, a] * v[base + 2]
-    return out
+                out[j] += soc_coef[c, 0, a] * v[at] + soc_coef[c, 1, a] * v[at + 1] + soc_coef[c, 2, a] * v[at + 2]
+    if sign != 1.0:
+        for j in range(len(out)):
+            out[j] *= sign
 
 
 @numba.njit(cache=True, inline="always")
@@ -275,7 +376,7 @@ def soc_inv_sq(w: np.ndarray, beta: float, out: np.ndarray) -> None:
 def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
              d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray, delta: float, nb: int,
              ab: np.ndarray, border: np.ndarray) -> None:
-    """H = Gᵀ M G + delta I into the band `ab` (nb, width + 1: ab[c2, c1 - c2] = H[c1, c2]) and the
+    """H = Gᵀ M G + delta I into the band `ab` (nb, MAX_BAND + 1: ab[c2, c1 - c2] = H[c1, c2]) and the
     border rows `border` (n_border_x, nb + n_border_x: border[c1 - nb, c2]), both overwritten: a
     nonnegative row contributes d a aᵀ, a second-order cone C_cᵀ W_c⁻² C_c (C_c its dense 3 x k
     block). A cone's columns are in
@@ -285,7 +386,7 @@ def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
     ab[:, 0] = delta
     for k in range(border.shape[0]):
         border[k, nb + k] = delta
-    n_lin, n_soc, kk = lin_coef.shape[0], soc_coef.shape[0], cone_cols.shape[1]
+    n_lin, n_soc, kk = lin_coef.shape[0], soc_coef.shape[0], CONE_COLUMNS
     for c in range(n_lin):
         d = d_lin[c]
         for a in range(kk):
@@ -328,67 +429,109 @@ def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
 @numba.njit(cache=True)
 def band_cholesky(ab: np.ndarray) -> int:
     """In place: the lower band Cholesky factor of the symmetric positive definite band matrix in
-    ab, stored by columns (ab[j, d] = H[j + d, j], half-width ab.shape[1] - 1, each column's band
-    contiguous); the diagonal is stored inverted (1 / L_jj: the solves multiply, a division costs
-    as much as the rest of a row). A pivot that is not positive (a matrix the regularisation did
-    not keep definite) is replaced by 1e-300 and counted; the count is returned (the caller treats
-    any as a failure)."""
-    n, w = ab.shape[0], ab.shape[1] - 1
+    ab (n, MAX_BAND + 1), stored by columns (ab[j, d] = H[j + d, j], each column's band contiguous);
+    the diagonal is stored inverted (1 / L_jj: the solves multiply). Column j's five multipliers are
+    held in registers for its trailing update (written out for half-width 5: 18 -> 11 ms at
+    n = 5·10^5 against the loop over a variable width, measured). A pivot that is not a positive
+    finite number (a matrix the regularisation did not keep definite) is replaced by 1e-300 and
+    counted; the count is returned (the caller treats any as a failure)."""
+    n = ab.shape[0]
     bumped = 0
     for j in range(n):
         ajj = ab[j, 0]
-        if not ajj > 1e-300:
+        if not 1e-300 < ajj < np.inf:
             ajj = 1e-300
             bumped += 1
         inv = 1.0 / np.sqrt(ajj)
         ab[j, 0] = inv
-        m = min(w, n - 1 - j)
+        if j + 5 < n:
+            l1, l2, l3, l4, l5 = ab[j, 1] * inv, ab[j, 2] * inv, ab[j, 3] * inv, ab[j, 4] * inv, ab[j, 5] * inv
+            ab[j, 1], ab[j, 2], ab[j, 3], ab[j, 4], ab[j, 5] = l1, l2, l3, l4, l5
+            ab[j + 1, 0] -= l1 * l1
+            ab[j + 1, 1] -= l2 * l1
+            ab[j + 1, 2] -= l3 * l1
+            ab[j + 1, 3] -= l4 * l1
+            ab[j + 1, 4] -= l5 * l1
+            ab[j + 2, 0] -= l2 * l2
+            ab[j + 2, 1] -= l3 * l2
+            ab[j + 2, 2] -= l4 * l2
+            ab[j + 2, 3] -= l5 * l2
+            ab[j + 3, 0] -= l3 * l3
+            ab[j + 3, 1] -= l4 * l3
+            ab[j + 3, 2] -= l5 * l3
+            ab[j + 4, 0] -= l4 * l4
+            ab[j + 4, 1] -= l5 * l4
+            ab[j + 5, 0] -= l5 * l5
+            continue
+        m = n - 1 - j  # the last columns: the band runs off the matrix
         for i in range(1, m + 1):
             ab[j, i] *= inv
-        # the trailing update: column j's contribution to the next m columns (the Schur complement)
         for k in range(1, m + 1):
-            lk = ab[j, k]
-            if lk != 0.0:
-                for i in range(k, m + 1):
-                    ab[j + k, i - k] -= ab[j, i] * lk
+            for i in range(k, m + 1):
+                ab[j + k, i - k] -= ab[j, i] * ab[j, k]
     return bumped
 
 
 @numba.njit(cache=True)
 def band_solve(ab: np.ndarray, x: np.ndarray) -> None:
     """In place: x <- (L Lᵀ)⁻¹ x for the factor in ab (band_cholesky's layout); x of shape (n,).
-    The forward sweep in dot-product form (each x_j accumulated in a register from the w before
-    it), the backward one likewise."""
-    n, w = ab.shape[0], ab.shape[1] - 1
-    for j in range(n):  # L y = x
+    Each sweep keeps the last five unknowns in registers and subtracts the nearest last, so that
+    only one multiply-add waits on the unknown just found (10 -> 4.5 ms at n = 5·10^5, measured)."""
+    n = ab.shape[0]
+    w = 5
+    head = min(w, n)
+    for j in range(head):  # L y = x
         acc = x[j]
-        for i in range(1, min(w, j) + 1):
+        for i in range(1, j + 1):
             acc -= ab[j - i, i] * x[j - i]
         x[j] = acc * ab[j, 0]
-    for j in range(n - 1, -1, -1):  # Lᵀ x = y
+    if n > w:
+        x1, x2, x3, x4, x5 = x[4], x[3], x[2], x[1], x[0]
+        for j in range(w, n):
+            acc = x[j] - ab[j - 5, 5] * x5 - ab[j - 4, 4] * x4 - ab[j - 3, 3] * x3 - ab[j - 2, 2] * x2
+            v = (acc - ab[j - 1, 1] * x1) * ab[j, 0]
+            x[j] = v
+            x5, x4, x3, x2, x1 = x4, x3, x2, x1, v
+    for j in range(n - 1, n - 1 - head, -1):  # Lᵀ x = y
         acc = x[j]
-        for i in range(1, min(w, n - 1 - j) + 1):
+        for i in range(1, n - j):
             acc -= ab[j, i] * x[j + i]
         x[j] = acc * ab[j, 0]
+    if n > w:
+        x1, x2, x3, x4, x5 = x[n - 5], x[n - 4], x[n - 3], x[n - 2], x[n - 1]
+        for j in range(n - 1 - w, -1, -1):
+            acc = x[j] - ab[j, 5] * x5 - ab[j, 4] * x4 - ab[j, 3] * x3 - ab[j, 2] * x2
+            v = (acc - ab[j, 1] * x1) * ab[j, 0]
+            x[j] = v
+            x5, x4, x3, x2, x1 = x4, x3, x2, x1, v
 
 
 class KKTSolver:
-    """The factorised Newton system of one iteration (MODEL.md §9): `solve(f, g)` returns
-    (dx, dy) for [[H, Aeqᵀ], [Aeq, 0]] [dx; dy] = [f; g], f and dx in the structure's numbering."""
+    """The Newton system of one problem (MODEL.md §9), its buffers allocated once: `factor(...)` per
+    iteration, then `solve(f, g)` for (dx, dy) with [[H, Aeqᵀ], [Aeq, 0]] [dx; dy] = [f; g], f and dx
+    in the structure's numbering."""
 
-    def __init__(self, st: KKTStructure, d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray,
-                 delta: float) -> None:
-        self.st = st
+    def __init__(self, st: KKTStructure, delta: float) -> None:
+        self.st, self.delta = st, delta
+        nb, kx, k = st.nb, st.n_border_x, st.n_border
+        self.ab = np.empty((nb, MAX_BAND + 1))
+        self.rows = np.empty((kx, nb + kx))
+        self.e = np.zeros((nb, k))  # the band rows of the border columns: x-border columns, then Aeqᵀ
+        self.f = np.zeros((k, k))
+        self.x = np.zeros((nb, k))  # B⁻¹ E
+        self.schur = np.zeros((k, k))
+        self.stable = False
+
+    def factor(self, d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray) -> bool:
+        """Assemble and factorise H for the scaling (d_lin = 1 / w_lin², w_soc, beta); whether the
+        factorisation is finite and needed no pivot replaced (`stable`)."""
+        st, e, f = self.st, self.e, self.f
         nb, kx = st.nb, st.n_border_x
-        self.ab = np.empty((nb, st.width + 1))
-        rows = np.empty((kx, nb + kx))
-        assemble(st.cols, st.lin_coef, st.soc_coef, d_lin, w_soc, beta_soc, delta, nb, self.ab, rows)
-        k = st.n_border
-        # E (nb, k): the band rows of the border columns: x-border columns, then Aeq's rows transposed
-        e = np.zeros((nb, k))
-        f = np.zeros((k, k))
-        e[:, :kx] = rows[:, :nb].T
-        f[:kx, :kx] = np.tril(rows[:, nb:])
+        assemble(st.cols, st.lin_coef, st.soc_coef, d_lin, w_soc, beta_soc, self.delta, nb, self.ab, self.rows)
+        e[:, :] = 0.0
+        f[:, :] = 0.0
+        e[:, :kx] = self.rows[:, :nb].T
+        f[:kx, :kx] = np.tril(self.rows[:, nb:])
         f[:kx, :kx] += np.tril(f[:kx, :kx], -1).T
         aeq = st.aeq
         for r in range(st.n_eq):
@@ -399,27 +542,31 @@ class KKTSolver:
                 else:
                     f[c - nb, kx + r] += v
                     f[kx + r, c - nb] += v
-        self.bumped = band_cholesky(self.ab)
-        self.e = e
-        if k:
+        bumped = band_cholesky(self.ab)
+        if st.n_border:
             # B⁻¹ E column by column (one pass over the factor for k columns at once was slower: 24
             # against 2 x 9.6 ms at 10^5 points, its inner loop over k not vectorised)
             cols = np.array(e.T)
             for col in cols:
                 band_solve(self.ab, col)
-            self.x = cols.T
-            self.schur = f - e.T @ self.x
-        self.stable = (self.bumped == 0 and bool(np.all(np.isfinite(self.ab)))
-                       and (k == 0 or bool(np.all(np.isfinite(self.schur)))))
+            self.x[:, :] = cols.T
+            self.schur[:, :] = f - e.T @ self.x
+        self.stable = bumped == 0 and bool(np.all(np.isfinite(self.schur)))
+        return self.stable
 
-    def solve(self, f: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def solve(self, f: np.ndarray, g: np.ndarray, out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(dx, dy); dx into `out` when given (it may be f)."""
         st = self.st
         nb, kx = st.nb, st.n_border_x
-        u = f[:nb].copy()
+        dx = np.empty(st.n_cols) if out is None else out
+        tail = np.concatenate([f[nb:], g])
+        if dx is not f:
+            dx[:nb] = f[:nb]
+        u = dx[:nb]
         band_solve(self.ab, u)
-        v = np.zeros(0)
+        v: np.ndarray = np.zeros(0)
         if st.n_border:
-            rhs = np.concatenate([f[nb:], g]) - self.e.T @ u
-            v = np.linalg.solve(self.schur, rhs)
+            v = np.asarray(np.linalg.solve(self.schur, tail - self.e.T @ u), dtype=float)
             u -= self.x @ v
-        return np.concatenate([u, v[:kx]]), v[kx:]
+        dx[nb:] = v[:kx]
+        return dx, v[kx:]

@@ -82,7 +82,8 @@ def test_the_structured_newton_solve_equals_a_sparse_direct_solve(case, seed):
     cones = ipm.Cones(kkt_st.n_lin, kkt_st.n_soc)
     sc = ipm.Scaling.of(cones, _interior(rng, cones.n_lin, cones.n_soc), _interior(rng, cones.n_lin, cones.n_soc))
     delta = 1e-9
-    solver = KKTSolver(kkt_st, sc.d_lin, sc.w_soc, sc.beta, delta)
+    solver = KKTSolver(kkt_st, delta)
+    assert solver.factor(sc.d_lin, sc.w_soc, sc.beta)
     # the same system built independently: scipy's G and Aeq, each cone's (WᵀW)⁻¹ inverted densely
     g = conic.csr[rows.cone_rows]
     m = sp.block_diag([sp.diags(sc.d_lin)] + [np.linalg.inv(w.T @ w) for w in _dense_w(sc)])
