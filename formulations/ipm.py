@@ -70,11 +70,19 @@ class Cones:
     def __init__(self, n_lin: int, n_soc: int) -> None:
         self.n_lin, self.n_soc = n_lin, n_soc
         self.degree = n_lin + n_soc
-        self.e = np.concatenate([np.ones(n_lin), np.tile([1.0, 0.0, 0.0], n_soc)])
 
     def violation(self, v: np.ndarray) -> float:
         """max over cones of how far v is outside (>= 0 outside; < 0: that far inside)."""
         return float(cone_ops.violation(v, self.n_lin))
+
+    def violation_shifted(self, v: np.ndarray, shift: float) -> float:
+        """violation(v + shift e), e the cone's identity, without forming it."""
+        return float(cone_ops.violation_shifted(v, shift, self.n_lin))
+
+    def shift(self, v: np.ndarray, shift: float) -> None:
+        """v += shift e in place."""
+        v[:self.n_lin] += shift
+        v[self.n_lin::3] += shift
 
     def product(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """u ∘ v (Jordan product)."""
@@ -220,7 +228,7 @@ def _initial_point(rows: SplitRows, st: KKTStructure, cones: Cones, q: np.ndarra
     for v in (s, z):
         shift = cones.violation(v)
         if shift >= -1e-8:
-            v += (1.0 + shift) * cones.e
+            cones.shift(v, 1.0 + shift)
     return x, y, s, z
 
 
@@ -241,10 +249,11 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
         xw = st.to_perm(x0)
         sw = st.g_mul(xw, -1.0, h)
         shift = opt["warm_shift"]
-        while cones.violation(sw + shift * cones.e) >= 0 and shift < 1e3:
+        while cones.violation_shifted(sw, shift) >= 0 and shift < 1e3:
             shift *= 10
         if shift < 1e3:
-            x, s = xw, sw + shift * cones.e
+            cones.shift(sw, shift)
+            x, s = xw, sw
     h_scale = max(1.0, _max_abs(h), _max_abs(beq))
     q_scale = max(1.0, _max_abs(q))
     newton = _Newton(rows, st, delta, int(opt["refine_steps"]), 1e-3 * opt["tol_feas"] * q_scale)

@@ -69,14 +69,20 @@ def divide(lam: np.ndarray, v: np.ndarray, n_lin: int, out: np.ndarray) -> None:
 
 
 @numba.njit(cache=True)
-def violation(v: np.ndarray, n_lin: int) -> float:
-    """max over cones of how far v is outside (< 0: that far inside)."""
+def violation_shifted(v: np.ndarray, shift: float, n_lin: int) -> float:
+    """max over cones of how far v + shift e is outside (< 0: that far inside)."""
     worst = -np.inf
     for i in range(n_lin):
-        worst = max(worst, -v[i])
+        worst = max(worst, -(v[i] + shift))
     for k in range(n_lin, len(v), 3):
-        worst = max(worst, math.hypot(v[k + 1], v[k + 2]) - v[k])
+        worst = max(worst, math.hypot(v[k + 1], v[k + 2]) - (v[k] + shift))
     return worst
+
+
+@numba.njit(cache=True)
+def violation(v: np.ndarray, n_lin: int) -> float:
+    """max over cones of how far v is outside (< 0: that far inside)."""
+    return violation_shifted(v, 0.0, n_lin)
 
 
 @numba.njit(cache=True)
