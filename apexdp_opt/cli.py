@@ -18,7 +18,7 @@ from .cliargs import Parser, number, positive_int, run_guarded
 from .cliselect import (physics_args, problem_args, select_case, select_problem, select_problem_and_track, select_track,
                         selection_args)
 from .assets import load_assets, load_seed_with_gui, load_tumftm, tumftm_names, write_project
-from .errors import SolverError
+from .errors import ApexError, SolverError
 from .geometry import band_check, segment_lengths_m
 from .methods import CONVEX_METHODS, solve
 from .model import KMH_PER_MPS as KMH
@@ -311,6 +311,26 @@ def cmd_certify(args: argparse.Namespace) -> int:
     return 0 if verdict.ok else 1
 
 
+def cmd_continuous(args: argparse.Namespace) -> int:
+    from .continuous import ContinuousModel, continuous_optimum, spline_curve
+
+    if args.resample is not None:
+        raise ApexError("--resample does not apply: the continuous optimum is taken on the line's own spline")
+    _, track, problem = select_case(args)
+    o = problem.options
+    result = continuous_optimum(spline_curve(problem.xy_m, problem.closed, problem.track_name),
+                                ContinuousModel.of(problem.car, o, track.surface_grip), o.start, o.initial_speed_mps)
+    rec = {**_ident(problem), "closed": problem.closed, "n_given_points": problem.n, **result.record()}
+    if args.json:
+        _print(rec)
+    elif result.status == "solved":
+        print(f"{problem.label}: continuous optimum {result.lap_time_s:.10f} s (error {result.lap_time_error_s:.1e} s) "
+              f"over {result.length_m:.3f} m of the line's spline; {result.message}")
+    else:
+        print(f"{problem.label}: {result.status}: {result.message}")
+    return 0 if result.status == "solved" else 1
+
+
 def cmd_verify(args: argparse.Namespace) -> int:
     from . import certify
 
@@ -371,6 +391,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the solve whose dual vector gives the bound")
     p.add_argument("--out", type=Path, required=True,
                    help="certificate file: .json, .json.gz (gzip) or .npz (binary, for large problems)")
+    command("continuous", cmd_continuous, "the continuous optimum of the line's spline (MODEL.md §10)",
+            selection_args, physics_args)
     p = command("verify", cmd_verify, "re-check a certificate file without any solver")
     p.add_argument("file", type=Path)
     p.add_argument("--json", action="store_true")

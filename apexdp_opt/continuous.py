@@ -1,0 +1,651 @@
+"""The continuous optimum of MODEL.md §10, computed: the greatest feasible squared-speed profile
+b*(s) of the continuous §7 model along a smooth curve, from its switching points, and its lap time.
+
+Model (per unit arc length s, b = v²): (m/2) b' = F - k_d b, the tyre force F within the load-scaled
+ellipses ((g/β) max(0, -F))² + (m κ b / μ)² <= N², ((g/α) max(0, F))² + (m κ b / μ)² <= N² (N = m g
++ C b; without combined grip -m β <= F <= m α), power F √b <= P (with acceleration limits), and
+b <= L(s) = min(μ g / (κ - μ C / m), V_cap²). The lap time is ∫ ds / √b.
+
+Construction (MODEL.md §10): from a point p on the limit curve the maximum-driving arc integrated
+forward and the maximum-braking arc integrated backward bound b* from above (comparison of scalar
+ODEs), so b* = min(L, arcs from every point where b* touches L, arcs from the path's ends). b* can
+touch L at s only where a driving arc can arrive and a braking arc can leave:
+D(s) >= L'(s-) and L'(s+) >= B(s), D and B the largest and smallest slopes b' at b = L(s). With
+combined grip the tyre has no longitudinal room on L, so D = B = -2 k_d L / m and the rule is MODEL.md's
+sign change of g = L' + 2 k_d L / m from - to + (roots found by bracketing and Brent's method inside
+each piece, one-sided values at the pieces' ends). The superset of points found this way costs
+arcs, never correctness. Each arc is integrated by DOP853 piece by piece (the curve's curvature
+derivative jumps at its breakpoints: a spline's knots, a curvature function's stated jumps) until it
+rises above L; the envelope min(L, arcs) is split where its active member changes and integrated by
+20-point Gauss–Legendre on each smooth part. The result is reported with the difference between two
+tolerances (1e-10, 1e-12) as its error, and checked: every sample of the envelope must satisfy the
+model's slope bounds between samples, else the status says so.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from scipy.integrate import DOP853, OdeSolution
+from scipy.optimize import brentq
+
+from .errors import ModelError
+from .geometry import EPS
+from .inputs import G_MPS2, CarConfig, SpeedOptions
+
+Status = Literal["solved", "infeasible", "stalled", "inaccurate"]
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(20)
+SAMPLES_PER_PIECE = 16  # where g (or the two one-sided conditions) is sampled for sign changes
+# an arc stops once this far above L (relative): arcs leave a switching point tangent to L, within
+# the integration error of it (a threshold of 1e-9 stopped one at rtol 1e-10 and lost 3.5e-7 s on Monza)
+STOP_ABOVE = 1e-6
+FIRST_STEP = 1e-6  # an arc's first step, as a share of its first piece
+QUADRATURE_RTOL = 1e-15
+
+
+def _root(fn: Callable[[float], float], a: float, b: float) -> float:
+    """A sign change of fn in [a, b]: Brent's method, or bisection on the sign where fn jumps
+    (a kink of L at the speed cap, a non-finite side)."""
+    try:
+        return float(brentq(fn, a, b, xtol=1e-15 * max(1.0, abs(a)), rtol=1e-15))
+    except ValueError:
+        fa = fn(a) > 0
+        for _ in range(200):
+            mid = 0.5 * (a + b)
+            if mid in (a, b):
+                break
+            if (fn(mid) > 0) == fa:
+                a = mid
+            else:
+                b = mid
+        return 0.5 * (a + b)
+
+
+@dataclass(frozen=True)
+class Curve:
+    """A path as smooth pieces of a parameter u: piece k spans [breaks[k], breaks[k+1]]; on it
+    `evaluate(k, u)` gives (σ = ds/du [m per unit u], κ [1/m], dκ/du), smooth inside the piece.
+    u is arc length for a curvature function, the spline parameter for a spline."""
+
+    name: str
+    breaks: np.ndarray
+    closed: bool
+    evaluate: Callable[[int, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+    def piece_of(self, u: float) -> int:
+        """The piece holding u (the last one for its end)."""
+        at = int(np.searchsorted(self.breaks, u, side="right")) - 1
+        return min(max(at, 0), len(self.breaks) - 2)
+
+    @property
+    def length_m(self) -> float:
+        """Arc length [m] (Gauss–Legendre per piece)."""
+        return float(sum(self.piece_length_m(k) for k in range(len(self.breaks) - 1)))
+
+    def piece_length_m(self, k: int, lo: float | None = None, hi: float | None = None) -> float:
+        a = self.breaks[k] if lo is None else lo
+        b = self.breaks[k + 1] if hi is None else hi
+        u = 0.5 * (b - a) * _GL_X + 0.5 * (a + b)
+        sigma, _, _ = self.evaluate(k, u)
+        return float(0.5 * (b - a) * (_GL_W @ sigma))
+
+
+def curvature_curve(kappa: Callable[[np.ndarray], np.ndarray], length_m: float, closed: bool = True,
+                    breaks: list[float] | np.ndarray | None = None,
+                    dkappa: Callable[[np.ndarray], np.ndarray] | None = None, name: str = "curvature") -> Curve:
+    """A curve given by its unsigned curvature κ(s) [1/m] on [0, length_m], smooth between `breaks`
+    (arc lengths where κ or κ' jumps; 0 and length_m are added); dκ/ds from `dkappa`, else 0 (a
+    piecewise-constant κ). Vectorised callables: arrays of s in, arrays out."""
+    if not (length_m > 0 and math.isfinite(length_m)):
+        raise ModelError(f"curvature curve {name!r}: length must be a finite number > 0, got {length_m}")
+    cuts = np.unique(np.concatenate([[0.0, float(length_m)], np.asarray(breaks if breaks is not None else [], float)]))
+    if cuts[0] < 0 or cuts[-1] > length_m:
+        raise ModelError(f"curvature curve {name!r}: breaks must lie in [0, {length_m}]")
+
+    def evaluate(k: int, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        u = np.asarray(u, dtype=float)
+        # inside the piece: a jump at a break belongs to the side being integrated
+        inner = np.clip(u, cuts[k] + 1e-12 * length_m, cuts[k + 1] - 1e-12 * length_m)
+        kap = np.abs(np.broadcast_to(np.asarray(kappa(inner), dtype=float), u.shape))
+        dk = np.zeros_like(u) if dkappa is None else np.broadcast_to(np.asarray(dkappa(inner), dtype=float), u.shape)
+        return np.ones_like(u), kap, dk
+
+    return Curve(name, cuts, closed, evaluate)
+
+
+def spline_curve(xy_m: np.ndarray, closed: bool, name: str = "line") -> Curve:
+    """The interpolating cubic spline through the points that geometry.resample samples (chord-
+    length parameter, periodic on a closed lap), its curvature analytic: κ = |x'y'' - y'x''| / σ³."""
+    from scipy.interpolate import PPoly, splprep
+
+    pts = np.vstack([xy_m, xy_m[:1]]) if closed else np.asarray(xy_m, dtype=float)
+    chord = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))))
+    tck, _ = splprep(pts.T, u=chord / chord[-1], s=0.0, per=1 if closed else 0, k=3)
+    t, (cx, cy), deg = tck
+    px, py = PPoly.from_spline((t, cx, deg)), PPoly.from_spline((t, cy, deg))
+    keep = np.flatnonzero((px.x[:-1] >= -1e-15) & (px.x[1:] <= 1 + 1e-15) & (np.diff(px.x) > 0))
+    starts = px.x[keep]
+    breaks = np.concatenate([starts, [px.x[keep[-1] + 1]]])
+    ax, ay = px.c[:, keep], py.c[:, keep]  # local cubic coefficients, highest power first
+
+    def evaluate(k: int, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        d = np.asarray(u, dtype=float) - starts[k]
+        a3, a2, a1 = ax[0, k], ax[1, k], ax[2, k]
+        b3, b2, b1 = ay[0, k], ay[1, k], ay[2, k]
+        x1, y1 = (3 * a3 * d + 2 * a2) * d + a1, (3 * b3 * d + 2 * b2) * d + b1
+        x2, y2 = 6 * a3 * d + 2 * a2, 6 * b3 * d + 2 * b2
+        x3, y3 = 6 * a3, 6 * b3
+        sigma = np.hypot(x1, y1)
+        cross = x1 * y2 - y1 * x2
+        kap = cross / sigma ** 3
+        # d/du (cross / σ³) = (x1 y3 - y1 x3) / σ³ - 3 cross (x1 x2 + y1 y2) / σ⁵
+        dk = (x1 * y3 - y1 * x3) / sigma ** 3 - 3 * cross * (x1 * x2 + y1 * y2) / sigma ** 5
+        return sigma, np.abs(kap), np.sign(kap) * dk
+
+    return Curve(name, breaks, closed, evaluate)
+
+
+@dataclass(frozen=True)
+class ContinuousModel:
+    """The continuous §7 car: mass m [kg], grip μ (tyre x surface), downforce C [kg/m], braking β and
+    driving α [m/s²], drag k_d [kg/m], power P [W] (None: unlimited), the speed cap [m/s]."""
+
+    mass_kg: float
+    grip: float
+    downforce_kg_per_m: float
+    braking_mps2: float
+    accel_mps2: float
+    accel_limited: bool
+    combined_grip: bool
+    drag_kg_per_m: float
+    power_w: float | None
+    speed_cap_mps: float
+
+    @classmethod
+    def of(cls, car: CarConfig, options: SpeedOptions, surface_grip: float = 1.0) -> ContinuousModel:
+        """The model of `car` under `options` (the same numbers SpeedProblem uses)."""
+        return cls(car.mass_kg, car.tire_grip_total * surface_grip, car.downforce_coeff_kg_per_m,
+                   car.braking_decel_mps2, car.accel_mps2, options.accel_limited, options.combined_grip,
+                   options.drag_coeff_kg_per_m, options.power_w if options.accel_limited else None,
+                   options.speed_cap_mps)
+
+    @property
+    def relief(self) -> float:
+        return self.grip * self.downforce_kg_per_m / self.mass_kg
+
+    def lateral(self, kappa: np.ndarray) -> np.ndarray:
+        """μ g / (κ - μ C/m) where that is a cornering point (as SpeedProblem.limit_sq), else inf."""
+        coeff = kappa - self.relief
+        ok = (kappa > EPS) & (coeff > EPS)
+        return np.where(ok, self.grip * G_MPS2 / np.where(ok, coeff, 1.0), np.inf)
+
+    def limit(self, kappa: np.ndarray, dkappa_ds: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(L, dL/ds, on the lateral limit) at curvature κ with dκ/ds."""
+        lat = self.lateral(kappa)
+        cap = self.speed_cap_mps ** 2
+        on_lat = lat < cap
+        big_l = np.where(on_lat, lat, cap)
+        dl = np.where(on_lat, -np.where(on_lat, lat, 0.0) ** 2 / (self.grip * G_MPS2) * dkappa_ds, 0.0)
+        return big_l, dl, on_lat
+
+    def _room(self, kappa: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """sqrt(N² - (m κ b / μ)²) / (m g) [-] (0 at and above the lateral limit), factored as
+        (N - Y)(N + Y) with N - Y = (m/μ)(κ - μC/m)(L_lat - b) so that no cancellation occurs near L."""
+        m, mu = self.mass_kg, self.grip
+        n = m * G_MPS2 + self.downforce_kg_per_m * b
+        y = m * kappa * b / mu
+        coeff = kappa - self.relief
+        lat = self.lateral(kappa)
+        minus = np.where(np.isfinite(lat), (m / mu) * coeff * (np.where(np.isfinite(lat), lat, 0.0) - b), n - y)
+        return np.sqrt(np.maximum(minus, 0.0) * (n + y)) / (m * G_MPS2)
+
+    def _grip_drive(self, kappa: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """The largest driving force the tyres allow at b [N] (the ellipse, or m α)."""
+        if self.combined_grip:
+            return self.mass_kg * self.accel_mps2 * self._room(kappa, b)
+        return np.full_like(b, self.mass_kg * self.accel_mps2)
+
+    def power_margin(self, kappa: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Grip's driving force minus power's, P / √b [N]: > 0 where power binds."""
+        assert self.power_w is not None
+        return self._grip_drive(kappa, b) - self.power_w / np.sqrt(np.maximum(b, 1e-300))
+
+    def slopes(self, kappa: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(D, B): the largest and smallest db/ds at squared speed b [m/s² · 1]: (2/m)(F - k_d b)
+        for the largest driving and the largest braking force."""
+        m = self.mass_kg
+        b = np.maximum(b, 0.0)
+        drive = self._grip_drive(kappa, b)
+        brake = drive * (self.braking_mps2 / self.accel_mps2) if self.combined_grip and self.accel_mps2 > 0 else (
+            m * self.braking_mps2 * (self._room(kappa, b) if self.combined_grip else np.ones_like(b)))
+        if not self.accel_limited:
+            drive = np.full_like(b, np.inf)
+        elif self.power_w is not None:
+            drive = np.minimum(drive, self.power_w / np.sqrt(np.maximum(b, 1e-300)))
+        drag = self.drag_kg_per_m * b
+        return 2.0 / m * (drive - drag), 2.0 / m * (-brake - drag)
+
+
+@dataclass
+class _Arc:
+    """One maximum-driving (direction +1) or maximum-braking (direction -1, integrated backward)
+    arc: per piece it visited, each visit's (u_lo, u_hi, dense output); `end` its last (u, b) and
+    whether it stopped by rising above L."""
+
+    start_u: float
+    start_b: float
+    direction: int
+    pieces: dict[int, list[tuple[float, float, OdeSolution]]] = field(default_factory=dict)
+    end: tuple[float, float] = (math.nan, math.nan)
+    hit_limit: bool = False
+
+    def add(self, k: int, ts: list[float], interpolants: list[object]) -> None:
+        if not interpolants:
+            return
+        order = ts if self.direction > 0 else ts[::-1]
+        parts = interpolants if self.direction > 0 else interpolants[::-1]
+        self.pieces.setdefault(k, []).append((order[0], order[-1], OdeSolution(order, parts)))
+
+    def covers(self, k: int) -> tuple[float, float] | None:
+        visits = self.pieces.get(k)
+        if not visits:
+            return None
+        return min(v[0] for v in visits), max(v[1] for v in visits)
+
+    def value(self, k: int, u: np.ndarray) -> np.ndarray:
+        """b at u (inside its coverage of piece k; inf outside)."""
+        out = np.full(np.shape(u), np.inf)
+        for lo, hi, sol in self.pieces.get(k, []):
+            inside = (u >= lo) & (u <= hi)
+            if np.any(inside):
+                out[inside] = np.minimum(out[inside], np.asarray(sol(u[inside])).reshape(-1))
+        return out
+
+
+@dataclass(frozen=True)
+class ContinuousResult:
+    """The continuous optimum: status, lap time [s] with its error [s], the switching points where
+    b* touches L (s [m], speed [m/s]), the profile sampled (s [m], speed [m/s]), and b* [m²/s²] at
+    any curve parameters u (`squared_speed_at`; u is arc length on a curvature curve)."""
+
+    status: Status
+    lap_time_s: float
+    lap_time_error_s: float
+    switching_points: list[dict[str, float]]
+    s_m: np.ndarray
+    speed_mps: np.ndarray
+    length_m: float
+    message: str
+    arcs: int
+    squared_speed_at: Callable[[np.ndarray], np.ndarray] = field(repr=False, compare=False)
+
+    def record(self) -> dict[str, object]:
+        """The JSON fields."""
+        return {"status": self.status, "lap_time_s": self.lap_time_s, "lap_time_error_s": self.lap_time_error_s,
+                "length_m": self.length_m, "switching_points": self.switching_points, "arcs": self.arcs,
+                "message": self.message}
+
+
+class _Solver:
+    """One construction of b* at one tolerance."""
+
+    def __init__(self, curve: Curve, model: ContinuousModel, rtol: float, start: str, v0: float | None) -> None:
+        self.curve, self.model, self.rtol = curve, model, rtol
+        self.start, self.v0 = start, v0
+        self.n_pieces = len(curve.breaks) - 1
+        self.span = curve.breaks[-1] - curve.breaks[0]
+
+    # --- the limit curve in the parameter u ------------------------------------------------
+    def limit_u(self, k: int, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(L, dL/ds, D at L, B at L) on piece k."""
+        sigma, kap, dk = self.curve.evaluate(k, u)
+        big_l, dl, on_lat = self.model.limit(kap, dk / sigma)
+        d, b = self.model.slopes(kap, big_l)
+        if self.model.combined_grip:  # no longitudinal room on the lateral limit: exactly the drag slope
+            forced = -2.0 * self.model.drag_kg_per_m * big_l / self.model.mass_kg
+            d, b = np.where(on_lat, forced, d), np.where(on_lat, forced, b)
+        return big_l, dl, d, b
+
+    def _conditions(self, k: int, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        big_l, dl, d, b = self.limit_u(k, u)
+        scale = np.abs(dl) + np.abs(d) + np.abs(b) + 1e-12 * big_l
+        return (d - dl) / scale, (dl - b) / scale, big_l
+
+    def candidates(self) -> list[tuple[float, float]]:
+        """(u, b) where b* may touch L (a superset, see the module docstring); at a breakpoint b is
+        the lower of L's one-sided values (a jump of L: a driving arc arrives at, or a braking arc
+        leaves, the lower side freely)."""
+        out: list[tuple[float, float]] = []
+        tol = 1e-9
+        one = np.array([0.0])
+        for k in range(self.n_pieces):
+            lo, hi = self.curve.breaks[k], self.curve.breaks[k + 1]
+            u = np.linspace(lo, hi, SAMPLES_PER_PIECE + 1)
+            arrive, leave, big_l = self._conditions(k, u)
+            prev = k - 1 if k > 0 else (self.n_pieces - 1 if self.curve.closed else None)
+            if prev is None:
+                if leave[0] >= -tol:
+                    out.append((float(lo), float(big_l[0])))
+            else:
+                one[0] = self.curve.breaks[prev + 1]
+                arrive_left, _, left_l = self._conditions(prev, one)
+                b_here = min(float(left_l[0]), float(big_l[0]))
+                ok_in = left_l[0] > b_here * (1 + 1e-12) or arrive_left[0] >= -tol
+                ok_out = big_l[0] > b_here * (1 + 1e-12) or leave[0] >= -tol
+                if ok_in and ok_out and math.isfinite(b_here):
+                    out.append((float(lo), b_here))
+            for f, vals in ((0, arrive), (1, leave)):
+                for i in np.flatnonzero(np.sign(vals[:-1]) != np.sign(vals[1:])):
+                    def fn(x: float, f: int = f, k: int = k) -> float:
+                        return float(self._conditions(k, np.array([x]))[f][0])
+                    root = _root(fn, u[i], u[i + 1])
+                    a, c, b_root = self._conditions(k, np.array([root]))
+                    if a[0] >= -1e-6 and c[0] >= -1e-6 and math.isfinite(b_root[0]):
+                        out.append((float(root), float(b_root[0])))
+        if not self.curve.closed:
+            end = np.array([self.curve.breaks[-1]])
+            arrive, _, big_l = self._conditions(self.n_pieces - 1, end)
+            out.append((float(end[0]), float(big_l[0])))
+        return sorted(set(out))
+
+    # --- arcs --------------------------------------------------------------------------------
+    def _rhs(self, k: int, direction: int) -> Callable[[float, np.ndarray], np.ndarray]:
+        model = self.model
+
+        def f(u: float, y: np.ndarray) -> np.ndarray:
+            sigma, kap, _ = self.curve.evaluate(k, np.array([u]))
+            d, b = model.slopes(kap, np.array([y[0]]))
+            return (d if direction > 0 else b) * sigma
+
+        return f
+
+    def arc(self, u0: float, b0: float, direction: int, laps: int = 1) -> _Arc:
+        """Integrate from (u0, b0) in `direction` until the arc rises above L by 1e-9 relative, or
+        reaches the open path's end, or (closed) has gone once round (more laps when told)."""
+        arc = _Arc(u0, b0, direction)
+        breaks, closed = self.curve.breaks, self.curve.closed
+        k = self.curve.piece_of(u0)
+        if direction < 0 and u0 == breaks[k]:  # backward from a piece's start: into the piece before
+            if k == 0 and not closed:
+                return arc
+            k, u0 = (k - 1, u0) if k > 0 else (self.n_pieces - 1, breaks[-1])
+        if direction > 0 and u0 == breaks[k + 1]:  # forward from the path's end
+            if not closed:
+                return arc
+            k, u0 = 0, breaks[0]
+        u, b = u0, b0
+        travelled = 0.0
+        limit_span = laps * self.span
+        while True:
+            end = breaks[k + 1] if direction > 0 else breaks[k]
+            if u != end:
+                ts, parts, u_end, b, reason = self._piece(k, direction, u, b, end, travelled == 0)
+                arc.add(k, ts, parts)
+                travelled += abs(u_end - u)
+                u = u_end
+                arc.end = (u, b)
+                arc.hit_limit = reason == "limit"
+                if reason:
+                    return arc
+            if travelled >= limit_span * (1 - 1e-12):
+                return arc
+            if direction > 0:
+                if k + 1 < self.n_pieces:
+                    k += 1
+                elif closed:
+                    k, u = 0, breaks[0]
+                else:
+                    return arc
+            else:
+                if k > 0:
+                    k -= 1
+                elif closed:
+                    k, u = self.n_pieces - 1, breaks[-1]
+                else:
+                    return arc
+
+    def _piece(self, k: int, direction: int, u: float, b: float, end: float, first: bool
+               ) -> tuple[list[float], list[object], float, float, str]:
+        """Integrate one arc across piece k from (u, b) towards `end`: (step ends, interpolants,
+        where it stopped, b there, why: "" at `end`, "limit" above L, "rest" at b <= 0, "failed").
+        Where the power row starts or stops binding the driving force has a kink in b: the step is
+        cut there (root of the margin on the dense output) and the integration restarted, else
+        DOP853 carries an error of 5e-7 past it at rtol 1e-10 (Monza, measured)."""
+        ts: list[float] = [u]
+        parts: list[object] = []
+        one = np.array([0.0])
+
+        def margin(x: float, y: float) -> float:
+            one[0] = x
+            sigma, kap, _ = self.curve.evaluate(k, one)
+            return float(self.model.power_margin(kap, np.array([y]))[0])
+
+        watch = direction > 0 and self.model.power_w is not None and self.model.accel_limited
+        side = restarted = False
+        while True:
+            # off a switching point the room grows like sqrt(L - b) while f(u0) = 0: the default
+            # first step (from f and its first difference) is far too long there
+            solver = DOP853(self._rhs(k, direction), u, np.array([b]), end, rtol=self.rtol,
+                            atol=self.rtol * max(b, 1.0), first_step=FIRST_STEP * abs(end - u) if first else None)
+            first = False
+            side = (not side if restarted else margin(u, b) > 0) if watch else False
+            restarted = False
+            while solver.status == "running":
+                t_old, y_old = solver.t, solver.y.copy()
+                solver.step()
+                if solver.status == "failed":
+                    return ts, parts, solver.t, float(solver.y[0]), "failed"
+                dense = solver.dense_output()
+                t_new, b_new = solver.t, float(solver.y[0])
+                if watch and (margin(t_new, b_new) > 0) != side and not t_old == u == t_new:
+                    def cross(x: float, dense: object = dense) -> float:
+                        return margin(x, float(dense(x)[0]))  # type: ignore[operator]
+
+                    t_cut = _root(cross, min(t_old, t_new), max(t_old, t_new))
+                    # the step's stages straddled the kink: integrate again from its start to the cut
+                    sub = DOP853(self._rhs(k, direction), t_old, y_old, t_cut, rtol=self.rtol,
+                                 atol=self.rtol * max(float(y_old[0]), 1.0))
+                    while sub.status == "running":
+                        sub.step()
+                        if sub.status == "running" or sub.status == "finished":
+                            ts.append(sub.t)
+                            parts.append(sub.dense_output())
+                    if sub.status == "failed":
+                        return ts, parts, sub.t, float(sub.y[0]), "failed"
+                    u, b = sub.t, float(sub.y[0])
+                    restarted = True
+                    break
+                ts.append(t_new)
+                parts.append(dense)
+                big_l = self.limit_u(k, np.array([t_new]))[0][0]
+                if b_new > big_l * (1 + STOP_ABOVE):
+                    return ts, parts, t_new, b_new, "limit"
+                if b_new <= 0:
+                    return ts, parts, t_new, b_new, "rest"
+            if not restarted:
+                return ts, parts, solver.t, float(solver.y[0]), ""
+            if u == end:
+                return ts, parts, u, b, ""
+
+    def periodic_orbit(self) -> _Arc:
+        """A closed lap where b* touches L nowhere (a circle with drag): b* is the greatest periodic
+        maximum-driving arc, b(0) the fixed point of the one-lap return map (increasing in b(0)),
+        found by Brent's method below the smallest L."""
+        u0 = float(self.curve.breaks[0])
+        top = min(float(np.min(self.limit_u(k, np.linspace(self.curve.breaks[k], self.curve.breaks[k + 1], 5))[0]))
+                  for k in range(self.n_pieces))
+
+        def excess(b0: float) -> float:
+            arc = self.arc(u0, b0, +1)
+            return (arc.end[1] - b0) if not arc.hit_limit else 1.0
+
+        if excess(top) >= 0:
+            raise ModelError("continuous optimum: no switching point found, yet the car reaches the limit curve")
+        b0 = brentq(excess, 1e-9 * top, top, xtol=1e-15 * top, rtol=1e-15)
+        return self.arc(u0, b0, +1)
+
+    def limit_at(self, u: float) -> float:
+        k = self.curve.piece_of(u)
+        return float(self.limit_u(k, np.array([u]))[0][0])
+
+    # --- the envelope --------------------------------------------------------------------------
+    def envelope(self, arcs: list[_Arc], k: int, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(b*, which: -1 for L, else the arc's index) on piece k."""
+        big_l = self.limit_u(k, u)[0]
+        best, which = big_l.copy(), np.full(len(u), -1)
+        for i, a in enumerate(arcs):
+            if a.covers(k) is None:
+                continue
+            v = a.value(k, u)
+            better = v < best
+            best[better], which[better] = v[better], i
+        return best, which
+
+    def _gauss(self, arcs: list[_Arc], k: int, p0: float, p1: float) -> tuple[float, float]:
+        x = 0.5 * (p1 - p0) * _GL_X + 0.5 * (p0 + p1)
+        b_star, _ = self.envelope(arcs, k, x)
+        sigma = self.curve.evaluate(k, x)[0]
+        return 0.5 * (p1 - p0) * float(_GL_W @ (sigma / np.sqrt(np.maximum(b_star, 0.0)))), float(np.min(b_star))
+
+    def _quadrature(self, arcs: list[_Arc], k: int, p0: float, p1: float, whole: float | None = None,
+                    depth: int = 0) -> tuple[float, float]:
+        """∫ σ / √b* du over [p0, p1] (b* smooth there) by 20-point Gauss–Legendre, halved until the
+        halves agree with the whole to QUADRATURE_RTOL (one rule over a 300 m straight of the
+        stadium was 2.8e-9 s off: 1/√b varies fivefold along it); (value, smallest b* seen)."""
+        if whole is None:
+            whole, _ = self._gauss(arcs, k, p0, p1)
+        mid = 0.5 * (p0 + p1)
+        left, low_l = self._gauss(arcs, k, p0, mid)
+        right, low_r = self._gauss(arcs, k, mid, p1)
+        if abs(left + right - whole) <= QUADRATURE_RTOL * abs(left + right) or depth >= 40 or not math.isfinite(whole):
+            return left + right, min(low_l, low_r)
+        a, la = self._quadrature(arcs, k, p0, mid, left, depth + 1)
+        b, lb = self._quadrature(arcs, k, mid, p1, right, depth + 1)
+        return a + b, min(la, lb)
+
+    def lap_time(self, arcs: list[_Arc]) -> tuple[float, float, list[tuple[float, float]]]:
+        """(∫ σ / √b* du, min b*, samples (u, b*)) over every piece."""
+        total = 0.0
+        lowest = math.inf
+        samples: list[tuple[float, float]] = []
+        for k in range(self.n_pieces):
+            lo, hi = self.curve.breaks[k], self.curve.breaks[k + 1]
+            cuts = [lo, hi]
+            for a in arcs:
+                cov = a.covers(k)
+                if cov is not None:
+                    cuts += [c for c in cov if lo < c < hi]
+                    cuts += [s[0] for s in a.pieces[k] if lo < s[0] < hi]  # steps end where DOP853 chose
+            cuts = sorted(set(cuts))
+            for a0, a1 in zip(cuts[:-1], cuts[1:], strict=True):
+                grid = np.linspace(a0, a1, 9)
+                vals, which = self.envelope(arcs, k, grid)
+                parts = [a0]
+                for i in np.flatnonzero(which[:-1] != which[1:]):
+                    w0, w1 = which[i], which[i + 1]
+
+                    def diff(x: float, w0: int = w0, w1: int = w1, k: int = k) -> float:
+                        xs = np.array([x])
+                        f0 = self.limit_u(k, xs)[0][0] if w0 < 0 else arcs[w0].value(k, xs)[0]
+                        f1 = self.limit_u(k, xs)[0][0] if w1 < 0 else arcs[w1].value(k, xs)[0]
+                        return float(f0 - f1) if math.isfinite(f0 - f1) else (1.0 if f0 > f1 else -1.0)
+
+                    parts.append(_root(diff, grid[i], grid[i + 1]))
+                parts.append(a1)
+                for p0, p1 in zip(parts[:-1], parts[1:], strict=True):
+                    if p1 > p0:
+                        value, low = self._quadrature(arcs, k, p0, p1)
+                        total += value
+                        lowest = min(lowest, low)
+                samples += list(zip(grid[:-1].tolist(), vals[:-1].tolist(), strict=True))
+        samples.append((float(self.curve.breaks[-1]), float(self.envelope(arcs, self.n_pieces - 1,
+                                                                           np.array([self.curve.breaks[-1]]))[0][0])))
+        return total, lowest, samples
+
+    def solve(self) -> tuple[Status, float, list[_Arc], list[tuple[float, float]], list[tuple[float, float]], str]:
+        model = self.model
+        if not model.braking_mps2 > 0:
+            raise ModelError("continuous optimum: the car needs a braking limit > 0")
+        points = self.candidates()
+        arcs: list[_Arc] = []
+        u_start = float(self.curve.breaks[0])
+        if not self.curve.closed:
+            b0 = self.limit_at(u_start)
+            if self.start != "free" and self.v0 is not None:
+                b0 = min(b0, self.v0 ** 2) if self.start == "at_most" else self.v0 ** 2
+            if model.accel_limited:
+                arcs.append(self.arc(u_start, b0, +1))
+            elif self.start != "free":
+                arcs.append(_Arc(u_start, b0, +1))  # no driving limit: the start bounds only b(0)
+        if self.curve.closed and not points and model.accel_limited:
+            arcs.append(self.periodic_orbit())
+        for p, b in points:
+            if not math.isfinite(b):
+                continue
+            if model.accel_limited:
+                arcs.append(self.arc(p, b, +1))
+            arcs.append(self.arc(p, b, -1))
+        lap, lowest, samples = self.lap_time(arcs)
+        if self.start == "exactly" and self.v0 is not None and not self.curve.closed:
+            braking_bound = min([a.value(0, np.array([u_start]))[0] for a in arcs if a.direction < 0] + [math.inf])
+            if braking_bound < self.v0 ** 2 * (1 - 1e-9) or self.v0 ** 2 > self.limit_at(u_start) * (1 + 1e-12):
+                return ("infeasible", math.inf, arcs, points, samples,
+                        f"no feasible profile starts at exactly {self.v0} m/s: at most "
+                        f"{math.sqrt(max(min(braking_bound, self.limit_at(u_start)), 0.0)):.9g} m/s")
+        if not (math.isfinite(lap) and lowest > 0):
+            return ("stalled", math.inf, arcs, points, samples,
+                    "the car comes to rest on the line (no finite lap time)")
+        return "solved", lap, arcs, points, samples, ""
+
+
+def continuous_optimum(curve: Curve, model: ContinuousModel, start: str = "free", initial_speed_mps: float | None = None,
+                       tolerances: tuple[float, float] = (1e-10, 1e-12)) -> ContinuousResult:
+    """The continuous optimum of the §7 model on `curve` (MODEL.md §10).
+
+    :param curve: spline_curve(...) of a racing line, or curvature_curve(...) of a curvature function
+    :param model: ContinuousModel.of(car, options, surface_grip)
+    :param start: "free", "at_most" or "exactly" (an open path's start; a closed lap ignores it)
+    :param initial_speed_mps: the start speed [m/s] for "at_most"/"exactly"
+    :param tolerances: the two DOP853 relative tolerances; the lap time is the finer one's, its error
+        the difference
+    :returns: a ContinuousResult (lap time [s], its error [s], switching points, the sampled profile)"""
+    coarse, fine = (_Solver(curve, model, tol, start, initial_speed_mps).solve() for tol in tolerances)
+    status, lap, arcs, points, samples, message = fine
+    if status == "solved" and coarse[0] == "solved":
+        error = abs(fine[1] - coarse[1])
+    else:
+        error = math.inf
+        if status == "solved":
+            status, message = "inaccurate", f"the coarser tolerance ended {coarse[0]}: {coarse[5]}"
+    solver = _Solver(curve, model, tolerances[1], start, initial_speed_mps)
+    u = np.array([s for s, _ in samples])
+    b = np.array([v for _, v in samples])
+    lengths = np.array([curve.piece_length_m(k) for k in range(solver.n_pieces)])
+    starts = np.concatenate([[0.0], np.cumsum(lengths)])
+
+    def arc_length(x: float) -> float:
+        k = curve.piece_of(x)
+        return float(starts[k] + curve.piece_length_m(k, curve.breaks[k], x))
+
+    touching = []
+    for p, big_l in points:
+        k = curve.piece_of(p)
+        b_star = min([solver.envelope(arcs, k, np.array([p]))[0][0]]
+                     + [a.value(k - 1, np.array([p]))[0] for a in arcs if k > 0])
+        if math.isfinite(big_l) and b_star >= big_l * (1 - 1e-9):
+            touching.append({"s_m": arc_length(p), "speed_mps": math.sqrt(big_l)})
+    s_m = np.array([arc_length(x) for x in u])
+
+    def squared_speed_at(where: np.ndarray) -> np.ndarray:
+        where = np.atleast_1d(np.asarray(where, dtype=float))
+        out = np.empty(len(where))
+        for i, x in enumerate(where):
+            out[i] = solver.envelope(arcs, curve.piece_of(x), np.array([x]))[0][0]
+        return out
+
+    return ContinuousResult(status, lap, error, touching, s_m, np.sqrt(np.maximum(b, 0.0)), float(starts[-1]),
+                            message or f"{len(touching)} switching points, {len(arcs)} arcs", len(arcs),
+                            squared_speed_at)

@@ -1,0 +1,218 @@
+"""The continuous optimum (apexdp_opt/continuous.py, MODEL.md §10) against answers derived another
+way: closed forms (the circle, its steady state under drag and power, the exact-arc stadium), a
+time-domain integration of the straight, an independent clipped forward-backward that rides the
+limit curve where no tyre force is left, and §7's certified optima converging to it."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
+
+from apexdp_opt import SpeedOptions, Track, build_problem, solve
+from apexdp_opt.cli import main
+from apexdp_opt.continuous import ContinuousModel, continuous_optimum, curvature_curve, spline_curve
+from apexdp_opt.model import G_MPS2, resampled
+from apexdp_opt.references import orders, stadium_lap_s
+from conftest import car
+
+CAR = car(mass=1500.0, grip=1.2, beta=13.0, alpha=8.0, downforce=1.0)
+LAP = SpeedOptions(accel_limited=True, combined_grip=True, drag_coeff_kg_per_m=0.4, power_w=300e3)
+
+
+def _circle(radius: float):
+    return curvature_curve(lambda s: np.full(np.shape(s), 1 / radius), 2 * math.pi * radius, closed=True)
+
+
+def test_the_circle_without_drag_is_at_its_lateral_limit():
+    radius = 60.0
+    res = continuous_optimum(_circle(radius), ContinuousModel.of(CAR, SpeedOptions(accel_limited=True, combined_grip=True)))
+    m, mu, c = CAR.mass_kg, CAR.tire_grip_total, CAR.downforce_coeff_kg_per_m
+    exact = 2 * math.pi * radius / math.sqrt(mu * G_MPS2 / (1 / radius - mu * c / m))
+    assert res.status == "solved"
+    assert res.lap_time_s == pytest.approx(exact, rel=1e-13)
+
+
+def test_the_circle_with_drag_and_power_runs_at_its_steady_state():
+    """On the limit no force is left against drag: the car settles where the ellipse's (or the
+    power's) driving force equals drag, k_d b = min(m α room(b), P / √b), below L: no switching point."""
+    radius = 60.0
+    res = continuous_optimum(_circle(radius), ContinuousModel.of(CAR, LAP))
+    m, mu, c, a, kd, p = CAR.mass_kg, CAR.tire_grip_total, CAR.downforce_coeff_kg_per_m, CAR.accel_mps2, 0.4, 300e3
+
+    def excess(b: float) -> float:
+        n, y = m * G_MPS2 + c * b, m * b / radius / mu
+        return min(m * a * math.sqrt(max(n * n - y * y, 0.0)) / (m * G_MPS2), p / math.sqrt(b)) - kd * b
+
+    exact = 2 * math.pi * radius / math.sqrt(brentq(excess, 1.0, 5000.0, xtol=1e-14, rtol=1e-15))
+    assert res.status == "solved" and res.switching_points == []
+    assert res.lap_time_s == pytest.approx(exact, rel=1e-10)
+    assert abs(res.lap_time_s - exact) <= res.lap_time_error_s  # the error bar holds the truth
+
+
+def _stadium(straight: float, radius: float):
+    per = 2 * straight + 2 * math.pi * radius
+    arc_ends = [straight, straight + math.pi * radius, 2 * straight + math.pi * radius]
+
+    def kappa(s):
+        s = np.asarray(s)
+        return np.where(((s > arc_ends[0]) & (s < arc_ends[1])) | (s > arc_ends[2]), 1 / radius, 0.0)
+
+    return curvature_curve(kappa, per, closed=True, breaks=arc_ends, name="stadium")
+
+
+@pytest.mark.parametrize("straight, radius", [(200.0, 60.0), (500.0, 25.0)])
+def test_the_exact_arc_stadium_matches_its_closed_form(straight, radius):
+    res = continuous_optimum(_stadium(straight, radius), ContinuousModel.of(CAR, SpeedOptions(accel_limited=True,
+                                                                                               combined_grip=True)))
+    exact = stadium_lap_s(CAR, straight, radius)
+    assert res.status == "solved"
+    assert abs(res.lap_time_s - exact) <= 1e-9 * exact
+    assert abs(res.lap_time_s - exact) <= res.lap_time_error_s + 1e-13 * exact
+    # both arcs' ends are switching points: braking into each arc, driving out of it
+    assert len(res.switching_points) == 4
+
+
+def test_the_straight_with_drag_and_power_matches_a_time_domain_integration():
+    """An open straight from 10 m/s: m dv/dt = min(m α (1 + w v²), P / v) - k_d v², integrated in time
+    by Radau to the line's end (no braking: the end is free, the cap 300 m/s never reached)."""
+    length = 2000.0
+    curve = curvature_curve(lambda s: np.zeros(np.shape(s)), length, closed=False)
+    opts = SpeedOptions(accel_limited=True, combined_grip=True, drag_coeff_kg_per_m=0.4, power_w=300e3,
+                        start="exactly", initial_speed_mps=10.0)
+    res = continuous_optimum(curve, ContinuousModel.of(CAR, opts), "exactly", 10.0)
+    m, c, a, kd, p = CAR.mass_kg, CAR.downforce_coeff_kg_per_m, CAR.accel_mps2, 0.4, 300e3
+
+    def rhs(_t, y):
+        v = y[1]
+        force = min(m * a * (1 + c * v * v / (m * G_MPS2)), p / v) - kd * v * v
+        return [v, force / m]
+
+    def end(_t, y):
+        return y[0] - length
+    end.terminal = True
+    ref = solve_ivp(rhs, (0.0, 1e3), [0.0, 10.0], method="Radau", rtol=1e-13, atol=1e-12, events=end)
+    exact = float(ref.t_events[0][0])
+    assert res.status == "solved"
+    assert res.lap_time_s == pytest.approx(exact, rel=1e-9)
+
+
+def _corner_curve():
+    """An open line: straight, one long smooth corner (Gaussian curvature bump, apex at 600 m), straight;
+    its tangent point (L' = -2 k_d L / m) lies about k_d w² / m = 6 m before the apex."""
+    apex, width, k_max = 600.0, 150.0, 1 / 50.0
+
+    def kappa(s):
+        return k_max * np.exp(-((np.asarray(s) - apex) / width) ** 2)
+
+    def dkappa(s):
+        x = (np.asarray(s) - apex) / width
+        return -2 * x / width * k_max * np.exp(-x * x)
+
+    return curvature_curve(kappa, 1200.0, closed=False, dkappa=dkappa, name="corner"), kappa, apex
+
+
+def test_the_switching_point_rule_is_feasible_where_the_clipped_passes_are_not():
+    """With drag the profile may touch L only where L' = -2 k_d L / m, just before the apex. An
+    independent clipped forward-backward (RK4, 1 cm steps, each pass clipped to L) rides L from there
+    to the apex, where holding L needs a driving force the saturated tyre does not have; the
+    switching-point construction stays below L there and keeps every tyre force inside its ellipse."""
+    curve, kappa, apex = _corner_curve()
+    opts = SpeedOptions(accel_limited=True, combined_grip=True, drag_coeff_kg_per_m=0.4)
+    model = ContinuousModel.of(CAR, opts)
+    res = continuous_optimum(curve, model)
+    assert res.status == "solved"
+    m, mu, c, a, beta, kd = (CAR.mass_kg, CAR.tire_grip_total, CAR.downforce_coeff_kg_per_m, CAR.accel_mps2,
+                             CAR.braking_decel_mps2, 0.4)
+    h = 0.01
+    s = np.arange(0.0, 1200.0 + h / 2, h)
+    coeff = kappa(s) - mu * c / m
+    cap = 300.0 ** 2
+    big_l = np.minimum(np.where(coeff > 1e-9, mu * G_MPS2 / np.where(coeff > 1e-9, coeff, 1.0), cap), cap)
+
+    def room(si, b):  # sqrt(N² - Y²) / (m g), the ellipse's longitudinal share
+        n, y = m * G_MPS2 + c * b, m * float(kappa(si)) * b / mu
+        return math.sqrt(max(n * n - y * y, 0.0)) / (m * G_MPS2)
+
+    def slope(si, b, sign):
+        return 2 / m * (sign * m * (a if sign > 0 else beta) * room(si, b) - kd * b)
+
+    naive_back = np.empty_like(s)
+    naive_back[-1] = big_l[-1]
+    for i in range(len(s) - 1, 0, -1):  # backward, clipped
+        b, x = naive_back[i], s[i]
+        k1 = slope(x, b, -1)
+        k2 = slope(x - h / 2, b - h / 2 * k1, -1)
+        k3 = slope(x - h / 2, b - h / 2 * k2, -1)
+        k4 = slope(x - h, b - h * k3, -1)
+        naive_back[i - 1] = min(big_l[i - 1], b - h / 6 * (k1 + 2 * k2 + 2 * k3 + k4))
+    (switch,) = [p["s_m"] for p in res.switching_points if abs(p["s_m"] - apex) < 50]
+    assert switch < apex - 1.0  # before the apex, not at it
+    between = (s > switch + 1.0) & (s < apex - 1.0)
+    ours = res.squared_speed_at(s[between])
+    # the clipped pass rides L there ...
+    np.testing.assert_allclose(naive_back[between], big_l[between], rtol=1e-12)
+    # ... which needs F = (m/2) L' + k_d L > 0 of a tyre with no longitudinal room left
+    need = m / 2 * np.gradient(big_l, h)[between] + kd * big_l[between]
+    assert np.min(need) > 0 and np.max(need) > 10.0  # newtons
+    # ours stays below L and every force lies in its ellipse (central differences, every metre)
+    assert np.all(ours < big_l[between] * (1 - 1e-9))
+    fine = s[(s > 5) & (s < 1195)][::100]
+    step = 1e-5  # b* is accurate to ~1e-12 relative: slopes to ~3e-5, forces to ~0.03 N
+    b_fine = res.squared_speed_at(np.concatenate([fine - step, fine, fine + step]))
+    before, here, after = b_fine[:len(fine)], b_fine[len(fine):2 * len(fine)], b_fine[2 * len(fine):]
+    force = m / 2 * (after - before) / (2 * step) + kd * here
+    share = np.array([room(x, b) for x, b in zip(fine, here, strict=True)])
+    assert np.all(force <= m * a * share + 0.1)
+    assert np.all(-force <= m * beta * share + 0.1)
+    assert np.max(force / (m * a * share)) > 0.999 and np.max(-force / (m * beta * share)) > 0.999  # both used
+
+
+def _smooth_closed_line(spacing: float) -> np.ndarray:
+    """A smooth closed line r(θ) = 150 (1 + 0.35 cos 2θ + 0.1 sin 3θ), points about `spacing` apart."""
+    theta = np.linspace(0.0, 2 * np.pi, 200001)
+    r = 150 * (1 + 0.35 * np.cos(2 * theta) + 0.1 * np.sin(3 * theta))
+    xy = np.column_stack([r * np.cos(theta), r * np.sin(theta)])
+    length = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+    n = int(round(length / spacing))
+    t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    r = 150 * (1 + 0.35 * np.cos(2 * t) + 0.1 * np.sin(3 * t))
+    return np.column_stack([r * np.cos(t), r * np.sin(t)])
+
+
+def test_section_7_converges_to_it_at_first_order():
+    """§7's certified optimum on the line's spline resampled at 1, 0.5, 0.25 m (the line given every
+    5 m, so its spline is the one curve both see): above the continuous optimum, its error halving
+    with the spacing. Measured: errors 2.17e-2, 1.12e-2, 5.63e-3 s, orders 0.96, 0.99 (at 4 and 2 m
+    still 0.75, 0.90: not yet asymptotic)."""
+    xy = _smooth_closed_line(5.0)
+    ref = continuous_optimum(spline_curve(xy, closed=True), ContinuousModel.of(CAR, LAP))
+    assert ref.status == "solved" and ref.lap_time_error_s < 1e-8
+    track = Track("smooth", xy, closed=True)
+    spacings, errors = [1.0, 0.5, 0.25], []
+    for h in spacings:
+        p = build_problem(CAR, resampled(track, int(round(ref.length_m / h))), LAP)
+        res = solve(p, "structured", "time")
+        assert res.certified, res.message
+        errors.append(res.extras["proof"].lower - ref.lap_time_s)
+    assert all(e > 0 for e in errors)
+    p_obs = orders(spacings, errors)
+    assert np.all((p_obs > 0.9) & (p_obs < 1.1)), p_obs
+
+
+def test_the_cli_reports_it_and_refuses_a_resampling(tmp_path, capsys):
+    xy = _smooth_closed_line(2.0)
+    line = tmp_path / "line.txt"
+    np.savetxt(line, xy)
+    args = ["continuous", "--racing-line", str(line), "--closed", "--car", "BMW", "--accel-limited",
+            "--combined-grip", "--drag-coeff", "0.4", "--power-kw", "300"]
+    assert main(args + ["--json"]) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["status"] == "solved" and rec["closed"] and rec["lap_time_s"] > 0
+    assert 0 < rec["lap_time_error_s"] < 1e-7 and rec["switching_points"]
+    assert main(args + ["--resample", "1000"]) == 2
+    err = capsys.readouterr().err
+    assert "--resample" in err and len(err.strip().splitlines()) == 1
