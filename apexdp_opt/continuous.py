@@ -44,6 +44,7 @@ SAMPLES_PER_PIECE = 16  # where g (or the two one-sided conditions) is sampled f
 STOP_ABOVE = 1e-6
 FIRST_STEP = 1e-6  # an arc's first step, as a share of its first piece
 QUADRATURE_RTOL = 1e-15
+ROUNDING_FLOOR = 1e-13  # relative: the least lap_time_error_s claimed
 
 
 def _root(fn: Callable[[float], float], a: float, b: float) -> float:
@@ -182,14 +183,14 @@ class ContinuousModel:
         ok = (kappa > EPS) & (coeff > EPS)
         return np.where(ok, self.grip * G_MPS2 / np.where(ok, coeff, 1.0), np.inf)
 
-    def limit(self, kappa: np.ndarray, dkappa_ds: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(L, dL/ds, on the lateral limit) at curvature κ with dκ/ds."""
+    def limit(self, kappa: np.ndarray, dkappa_ds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(L [m²/s²], dL/ds [m/s²]) at curvature κ with dκ/ds."""
         lat = self.lateral(kappa)
         cap = self.speed_cap_mps ** 2
         on_lat = lat < cap
         big_l = np.where(on_lat, lat, cap)
         dl = np.where(on_lat, -np.where(on_lat, lat, 0.0) ** 2 / (self.grip * G_MPS2) * dkappa_ds, 0.0)
-        return big_l, dl, on_lat
+        return big_l, dl
 
     def _room(self, kappa: np.ndarray, b: np.ndarray) -> np.ndarray:
         """sqrt(N² - (m κ b / μ)²) / (m g) [-] (0 at and above the lateral limit), factored as
@@ -232,15 +233,13 @@ class ContinuousModel:
 @dataclass
 class _Arc:
     """One maximum-driving (direction +1) or maximum-braking (direction -1, integrated backward)
-    arc: per piece it visited, each visit's (u_lo, u_hi, dense output); `end` its last (u, b) and
-    whether it stopped by rising above L."""
+    arc: per piece it visited, each visit's (u_lo, u_hi, dense output); `end` its last (u, b)."""
 
     start_u: float
     start_b: float
     direction: int
     pieces: dict[int, list[tuple[float, float, OdeSolution]]] = field(default_factory=dict)
     end: tuple[float, float] = (math.nan, math.nan)
-    hit_limit: bool = False
 
     def add(self, k: int, ts: list[float], interpolants: list[object]) -> None:
         if not interpolants:
@@ -302,11 +301,10 @@ class _Solver:
     def limit_u(self, k: int, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(L, dL/ds, D at L, B at L) on piece k."""
         sigma, kap, dk = self.curve.evaluate(k, u)
-        big_l, dl, on_lat = self.model.limit(kap, dk / sigma)
+        big_l, dl = self.model.limit(kap, dk / sigma)
+        # with combined grip the room is exactly 0 on the lateral limit (ContinuousModel._room's
+        # factored form), so D = B = -2 k_d L / m there, the forced slope, with no rounding
         d, b = self.model.slopes(kap, big_l)
-        if self.model.combined_grip:  # no longitudinal room on the lateral limit: exactly the drag slope
-            forced = -2.0 * self.model.drag_kg_per_m * big_l / self.model.mass_kg
-            d, b = np.where(on_lat, forced, d), np.where(on_lat, forced, b)
         return big_l, dl, d, b
 
     def _conditions(self, k: int, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -362,7 +360,7 @@ class _Solver:
 
         return f
 
-    def arc(self, u0: float, b0: float, direction: int, laps: int = 1) -> _Arc:
+    def arc(self, u0: float, b0: float, direction: int, stop_above: bool = True) -> _Arc:
         """Integrate from (u0, b0) in `direction` until the arc rises above L by 1e-9 relative, or
         reaches the open path's end, or (closed) has gone once round (more laps when told)."""
         arc = _Arc(u0, b0, direction)
@@ -378,19 +376,17 @@ class _Solver:
             k, u0 = 0, breaks[0]
         u, b = u0, b0
         travelled = 0.0
-        limit_span = laps * self.span
         while True:
             end = breaks[k + 1] if direction > 0 else breaks[k]
             if u != end:
-                ts, parts, u_end, b, reason = self._piece(k, direction, u, b, end, travelled == 0)
+                ts, parts, u_end, b, reason = self._piece(k, direction, u, b, end, travelled == 0, stop_above)
                 arc.add(k, ts, parts)
                 travelled += abs(u_end - u)
                 u = u_end
                 arc.end = (u, b)
-                arc.hit_limit = reason == "limit"
                 if reason:
                     return arc
-            if travelled >= limit_span * (1 - 1e-12):
+            if travelled >= self.span * (1 - 1e-12):
                 return arc
             if direction > 0:
                 if k + 1 < self.n_pieces:
@@ -407,7 +403,7 @@ class _Solver:
                 else:
                     return arc
 
-    def _piece(self, k: int, direction: int, u: float, b: float, end: float, first: bool
+    def _piece(self, k: int, direction: int, u: float, b: float, end: float, first: bool, stop_above: bool = True
                ) -> tuple[list[float], list[object], float, float, str]:
         """Integrate one arc across piece k from (u, b) towards `end`: (step ends, interpolants,
         where it stopped, b there, why: "" at `end`, "limit" above L, "rest" at b <= 0, "failed").
@@ -461,7 +457,7 @@ class _Solver:
                 ts.append(t_new)
                 parts.append(dense)
                 big_l = self.limit_u(k, np.array([t_new]))[0][0]
-                if b_new > big_l * (1 + STOP_ABOVE):
+                if stop_above and b_new > big_l * (1 + STOP_ABOVE):
                     return ts, parts, t_new, b_new, "limit"
                 if b_new <= 0:
                     return ts, parts, t_new, b_new, "rest"
@@ -470,22 +466,28 @@ class _Solver:
             if u == end:
                 return ts, parts, u, b, ""
 
-    def periodic_orbit(self) -> _Arc:
-        """A closed lap where b* touches L nowhere (a circle with drag): b* is the greatest periodic
-        maximum-driving arc, b(0) the fixed point of the one-lap return map (increasing in b(0)),
-        found by Brent's method below the smallest L."""
-        u0 = float(self.curve.breaks[0])
-        top = min(float(np.min(self.limit_u(k, np.linspace(self.curve.breaks[k], self.curve.breaks[k + 1], 5))[0]))
-                  for k in range(self.n_pieces))
+    def periodic_orbit(self) -> _Arc | None:
+        """The greatest periodic maximum-driving arc of a closed lap that is below L where L is
+        least: an upper bound of b* (b* is periodic with b*' <= D, so the one-lap return map P,
+        increasing, has P(b*(u0)) >= b*(u0) and a fixed point between b*(u0) and L(u0) whenever
+        P(L(u0)) < L(u0)); it is b* itself where b* touches L nowhere (a circle with drag; IMS at
+        300 kW, where the arcs from the candidates, all above the car's top speed, ran a lap and were
+        still 3.5 % high). Found by Brent's method on P(b) - b, the arcs not stopped above L (the
+        comparison holds for the clamped ODE); None when P(L(u0)) >= L(u0)."""
+        starts = self.curve.breaks[:-1]
+        values = [self.limit_at(float(u)) for u in starts]
+        at = int(np.argmin(values))
+        u0, top = float(starts[at]), float(values[at])
+        if not math.isfinite(top):
+            return None
 
         def excess(b0: float) -> float:
-            arc = self.arc(u0, b0, +1)
-            return (arc.end[1] - b0) if not arc.hit_limit else 1.0
+            return self.arc(u0, b0, +1, stop_above=False).end[1] - b0
 
         if excess(top) >= 0:
-            raise ModelError("continuous optimum: no switching point found, yet the car reaches the limit curve")
+            return None
         b0 = brentq(excess, 1e-9 * top, top, xtol=1e-15 * top, rtol=1e-15)
-        return self.arc(u0, b0, +1)
+        return self.arc(u0, b0, +1, stop_above=False)
 
     def limit_at(self, u: float) -> float:
         k = self.curve.piece_of(u)
@@ -580,14 +582,16 @@ class _Solver:
                 arcs.append(self.arc(u_start, b0, +1))
             elif self.start != "free":
                 arcs.append(_Arc(u_start, b0, +1))  # no driving limit: the start bounds only b(0)
-        if self.curve.closed and not points and model.accel_limited:
-            arcs.append(self.periodic_orbit())
         for p, b in points:
             if not math.isfinite(b):
                 continue
             if model.accel_limited:
                 arcs.append(self.arc(p, b, +1))
             arcs.append(self.arc(p, b, -1))
+        if self.curve.closed and model.accel_limited:  # b* may touch L nowhere: its periodic orbit
+            orbit = self.periodic_orbit()
+            if orbit is not None:
+                arcs.append(orbit)
         lap, lowest, samples = self.lap_time(arcs)
         if self.start == "exactly" and self.v0 is not None and not self.curve.closed:
             braking_bound = min([a.value(0, np.array([u_start]))[0] for a in arcs if a.direction < 0] + [math.inf])
@@ -615,7 +619,8 @@ def continuous_optimum(curve: Curve, model: ContinuousModel, start: str = "free"
     coarse, fine = (_Solver(curve, model, tol, start, initial_speed_mps).solve() for tol in tolerances)
     status, lap, arcs, points, samples, message = fine
     if status == "solved" and coarse[0] == "solved":
-        error = abs(fine[1] - coarse[1])
+        # the two tolerances' difference, never below the rounding of the sum over the pieces
+        error = max(abs(fine[1] - coarse[1]), ROUNDING_FLOOR * fine[1])
     else:
         error = math.inf
         if status == "solved":

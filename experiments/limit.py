@@ -33,7 +33,8 @@ from apexdp_opt.cliargs import (HOW_FLAGS, Parser, add_car_args, add_convex_meth
 from apexdp_opt.geometry import segment_lengths_m
 from apexdp_opt.model import CarConfig, SpeedOptions, Track, resampled
 from apexdp_opt.outfiles import write_text, write_with
-from apexdp_opt.references import richardson
+from apexdp_opt.continuous import ContinuousModel, continuous_optimum, spline_curve
+from apexdp_opt.references import orders, richardson
 from apexdp_opt.reportfiles import fmt, print_table
 from apexdp_opt.runstore import open_run
 from apexdp_opt.sweep import STUDY_WORK, Case, resolve_jobs, run_sweep
@@ -50,26 +51,46 @@ def observed_order(times: Sequence[float], ratio: float) -> float | None:
 
 def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings: list[float],
                method: str = "clarabel-direct") -> dict[str, Any]:
-    """One line at every spacing: the certified discrete lap time (by `method`), the DP's proven
-    gap, and the continuous estimate."""
+    """One line at every spacing: the certified discrete lap time (by `method`), the DP's lap and
+    proven gap, each against the continuous optimum of the same spline (apexdp_opt.continuous), the
+    observed orders, and the Richardson estimate with its bar checked against that reference."""
     length = float(np.sum(segment_lengths_m(track.racing_line_m, track.closed)))
+    ref = continuous_optimum(spline_curve(track.racing_line_m, track.closed, track.name),
+                             ContinuousModel.of(config, options, track.surface_grip), options.start,
+                             options.initial_speed_mps)
+    exact = ref.lap_time_s if ref.status == "solved" else math.nan
     rows = []
     for h in spacings:
         line = resampled(track, max(3, int(round(length / h))))
         problem = build_problem(config, line, options)
         opt, dp = solve(problem, method, "time"), solve(problem, "dp", "time")
         proof = opt.extras.get("proof")
+        record = {} if proof is None else proof.record()
+        mid = 0.5 * (record["lap_time_lower_s"] + record["lap_time_upper_s"]) if opt.certified else math.nan
         rows.append({"spacing_m": h, "points": problem.n, "certified": bool(opt.certified),
                      "solver_status": opt.solver_status, "dp_lap_s": dp.lap_time_s,
-                     **({} if proof is None else proof.record())})
+                     "opt_minus_continuous_s": mid - exact, "dp_minus_continuous_s": dp.lap_time_s - exact, **record})
     times = [0.5 * (r["lap_time_lower_s"] + r["lap_time_upper_s"]) if r["certified"] else math.nan for r in rows]
     ratio = spacings[-2] / spacings[-1]
     order = observed_order(times, ratio) if all(math.isfinite(t) for t in times[-3:]) else None
     estimate = error = None
     if order is not None:
         estimate, error = richardson(times, ratio, order)
+    opt_err = [r["opt_minus_continuous_s"] for r in rows]
+    dp_err = [r["dp_minus_continuous_s"] for r in rows]
+    finite = all(math.isfinite(e) and e > 0 for e in opt_err + dp_err)
+    dp_rel = dp_err[-1] / exact if finite else math.nan
     return {"circuit": track.name, "length_m": length, "spacings_m": spacings, "lap_times_s": times,
-            "observed_order": order, "continuous_estimate_s": estimate, "continuous_error_s": error, "rows": rows}
+            "continuous_status": ref.status, "continuous_lap_s": ref.lap_time_s,
+            "continuous_lap_error_s": ref.lap_time_error_s, "switching_points": len(ref.switching_points),
+            "orders_vs_continuous": orders(spacings, opt_err).tolist() if finite else None,
+            "dp_orders_vs_continuous": orders(spacings, dp_err).tolist() if finite else None,
+            # first order continues (measured): the spacing where the DP's own lap is within 1e-6
+            "dp_spacing_for_1e-6_m": spacings[-1] * 1e-6 / dp_rel if finite else None,
+            "richardson_order": order, "richardson_estimate_s": estimate, "richardson_error_s": error,
+            "richardson_bar_holds": None if estimate is None or not math.isfinite(exact) else bool(
+                abs(estimate - exact) <= error),
+            "rows": rows}
 
 
 def _spacings(text: str) -> list[float]:
@@ -125,20 +146,22 @@ def _run(args: argparse.Namespace) -> int:
     else:
         def line(r: dict[str, Any]) -> str:
             finest = r["rows"][-1]
-            return (f"{r['circuit']:<14} {', '.join(fmt(t, '.4f') for t in r['lap_times_s']):<40} "
-                    f"{fmt(r['observed_order'], '6.2f')} {fmt(r['continuous_estimate_s'], '13.4f')} "
-                    f"{fmt(r['continuous_error_s'], '8.1e')} [{fmt(finest.get('dp_gap_lower'), '.2e')}, "
-                    f"{fmt(finest.get('dp_gap_upper'), '.2e')}]")
+            return (f"{r['circuit']:<14} {fmt(r['continuous_lap_s'], '.9f'):>14} {fmt(r['continuous_lap_error_s'], '7.1e')} "
+                    f"{', '.join(fmt(x['opt_minus_continuous_s'], '.2e') for x in r['rows']):<48} "
+                    f"{fmt((r['orders_vs_continuous'] or [None])[-1], '5.2f')} "
+                    f"{fmt(finest['dp_minus_continuous_s'], '9.2e')} {fmt(r['dp_spacing_for_1e-6_m'], '9.2e')} "
+                    f"{fmt(r['richardson_estimate_s'], '.6f')} +- {fmt(r['richardson_error_s'], '.1e')} "
+                    f"{'' if r['richardson_bar_holds'] is None else ('holds' if r['richardson_bar_holds'] else 'MISSES')}")
 
-        print_table(records, f"{'circuit':<14} {'lap times s (certified), coarse to fine':<40} {'order':>6} "
-                             f"{'continuous s':>13} {'+-':>8} {'DP gap at finest (proven)':>26}", line)
-    _figure(args.out, [r for r in records if r["error"] is None and r["continuous_estimate_s"] is not None])
+        print_table(records, f"{'circuit':<14} {'continuous s':>14} {'+-':>7} {'§7 minus continuous, coarse to fine [s]':<48} "
+                             f"{'order':>5} {'DP-cont.':>9} {'DP 1e-6 h':>9} Richardson estimate (bar vs reference)", line)
+    _figure(args.out, [r for r in records if r["error"] is None and r["orders_vs_continuous"] is not None])
     return sweep_status(outcome.interrupted, bool(outcome.failed))
 
 
 def _figure(out: Path, records: list[dict[str, Any]]) -> None:
-    """Both errors against spacing: the discrete optimum's from the continuous estimate, and the
-    DP's proven gap (midpoint), one colour per circuit."""
+    """Both errors against spacing, relative to the continuous optimum of each circuit's spline:
+    the certified discrete optimum's and the DP's, one colour per circuit."""
     if not records:
         return
     import matplotlib
@@ -146,21 +169,19 @@ def _figure(out: Path, records: list[dict[str, Any]]) -> None:
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(11, 5), layout="constrained")
-    left, right = fig.subplots(1, 2, sharex=True)
+    left, right = fig.subplots(1, 2, sharex=True, sharey=True)
     colours = matplotlib.colormaps["tab20"]
     for k, r in enumerate(records):
-        h = r["spacings_m"]
-        model = [abs(t - r["continuous_estimate_s"]) / r["continuous_estimate_s"] for t in r["lap_times_s"]]
-        gap = [0.5 * (row["dp_gap_lower"] + row["dp_gap_upper"]) for row in r["rows"]]
+        h, exact = r["spacings_m"], r["continuous_lap_s"]
         style = dict(color=colours(k % 20), marker="osD"[k // 20 % 3], lw=0.8, ms=4, label=r["circuit"])
-        left.loglog(h, model, **style)
-        right.loglog(h, gap, **style)
-    left.set_title("discrete optimum vs continuous (Richardson) lap time")
-    right.set_title("DP's proven gap to the discrete optimum")
+        left.loglog(h, [row["opt_minus_continuous_s"] / exact for row in r["rows"]], **style)
+        right.loglog(h, [row["dp_minus_continuous_s"] / exact for row in r["rows"]], **style)
+    left.set_title("§7 certified optimum minus the continuous optimum")
+    right.set_title("DP lap minus the continuous optimum")
     for ax in (left, right):
         ax.set_xlabel("spacing [m]")
         ax.grid(alpha=0.3, which="both")
-    left.set_ylabel("relative error")
+    left.set_ylabel("relative to the lap")
     right.legend(fontsize=6, ncol=2, loc="lower right")
     write_with(out / "limit_vs_spacing.png", lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
 

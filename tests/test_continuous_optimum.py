@@ -216,3 +216,16 @@ def test_the_cli_reports_it_and_refuses_a_resampling(tmp_path, capsys):
     assert main(args + ["--resample", "1000"]) == 2
     err = capsys.readouterr().err
     assert "--resample" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_lap_at_top_speed_throughout_is_its_periodic_orbit():
+    """A wide oval (R = 600 m) whose arcs' limit (v = 116.5 m/s) lies above the car's top speed: the
+    arcs' starts are candidates where b* never touches L, their arcs run a lap still above the
+    orbit (IMS at 300 kW: 3.5 % high, 0.97 s too fast before the orbit was always taken); b* is the
+    steady state P / v = k_d v², v = (P / k_d)^(1/3) everywhere."""
+    straight, radius = 500.0, 600.0
+    res = continuous_optimum(_stadium(straight, radius), ContinuousModel.of(CAR, LAP))
+    exact = (2 * straight + 2 * math.pi * radius) / (300e3 / 0.4) ** (1 / 3)
+    assert res.status == "solved" and res.switching_points == [] and res.arcs > 1
+    assert res.lap_time_s == pytest.approx(exact, rel=1e-10)
+    assert abs(res.lap_time_s - exact) <= res.lap_time_error_s

@@ -150,5 +150,5 @@ def test_the_limit_study_lands_within_its_error_bar_on_the_stadium(porsche):
     line = Track("stadium", stadium(straight, radius, 0.5), closed=True)
     case = limit.limit_case(porsche, porsche.lap_options(combined_grip=True), line, [2.0, 1.0, 0.5])
     exact = stadium_lap_s(porsche, straight, radius)
-    assert case["observed_order"] is not None and all(r["certified"] for r in case["rows"])
-    assert abs(case["continuous_estimate_s"] - exact) <= case["continuous_error_s"], case
+    assert case["richardson_order"] is not None and all(r["certified"] for r in case["rows"])
+    assert abs(case["richardson_estimate_s"] - exact) <= case["richardson_error_s"], case
