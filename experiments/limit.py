@@ -65,11 +65,12 @@ def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings:
         problem = build_problem(config, line, options)
         opt, dp = solve(problem, method, "time"), solve(problem, "dp", "time")
         proof = opt.extras.get("proof")
-        record = {} if proof is None else proof.record()
+        record: dict[str, Any] = {} if proof is None else proof.record()
         mid = 0.5 * (record["lap_time_lower_s"] + record["lap_time_upper_s"]) if opt.certified else math.nan
+        dp_lap = math.nan if dp.lap_time_s is None else dp.lap_time_s
         rows.append({"spacing_m": h, "points": problem.n, "certified": bool(opt.certified),
                      "solver_status": opt.solver_status, "dp_lap_s": dp.lap_time_s,
-                     "opt_minus_continuous_s": mid - exact, "dp_minus_continuous_s": dp.lap_time_s - exact, **record})
+                     "opt_minus_continuous_s": mid - exact, "dp_minus_continuous_s": dp_lap - exact, **record})
     times = [0.5 * (r["lap_time_lower_s"] + r["lap_time_upper_s"]) if r["certified"] else math.nan for r in rows]
     ratio = spacings[-2] / spacings[-1]
     order = observed_order(times, ratio) if all(math.isfinite(t) for t in times[-3:]) else None
@@ -88,7 +89,7 @@ def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings:
             # first order continues (measured): the spacing where the DP's own lap is within 1e-6
             "dp_spacing_for_1e-6_m": spacings[-1] * 1e-6 / dp_rel if finite else None,
             "richardson_order": order, "richardson_estimate_s": estimate, "richardson_error_s": error,
-            "richardson_bar_holds": None if estimate is None or not math.isfinite(exact) else bool(
+            "richardson_bar_holds": None if estimate is None or error is None or not math.isfinite(exact) else bool(
                 abs(estimate - exact) <= error),
             "rows": rows}
 
