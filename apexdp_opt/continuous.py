@@ -240,6 +240,7 @@ class _Arc:
     direction: int
     pieces: dict[int, list[tuple[float, float, OdeSolution]]] = field(default_factory=dict)
     end: tuple[float, float] = (math.nan, math.nan)
+    bounds_beyond: bool = False  # it ended above L, at the path's end or under another arc: see _Solver.arc
 
     def add(self, k: int, ts: list[float], interpolants: list[object]) -> None:
         if not interpolants:
@@ -296,6 +297,7 @@ class _Solver:
         self.start, self.v0 = start, v0
         self.n_pieces = len(curve.breaks) - 1
         self.span = curve.breaks[-1] - curve.breaks[0]
+        self.done: dict[int, list[_Arc]] = {1: [], -1: []}  # finished arcs that may stop later ones
 
     # --- the limit curve in the parameter u ------------------------------------------------
     def limit_u(self, k: int, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -361,8 +363,26 @@ class _Solver:
         return f
 
     def arc(self, u0: float, b0: float, direction: int, stop_above: bool = True) -> _Arc:
-        """Integrate from (u0, b0) in `direction` until the arc rises above L by 1e-9 relative, or
-        reaches the open path's end, or (closed) has gone once round (more laps when told)."""
+        """Integrate from (u0, b0) in `direction` until the arc rises above L by STOP_ABOVE, reaches
+        the open path's end, (closed) has gone once round, or meets an earlier arc of the same
+        direction from above: both solve one ODE, so from there on it stays above that one, which
+        bounds b* beyond (an arc that ended above L, at the path's end, or so itself; not one cut
+        off after a lap). On the stadium's spline, whose curvature rings at every junction, this cut
+        the arcs' work by (see docs/limit.md)."""
+        arc = self._arc(u0, b0, direction, stop_above)
+        if arc.bounds_beyond and stop_above:
+            self.done[direction].append(arc)
+        return arc
+
+    def _dominated(self, k: int, direction: int, u: float, b: float) -> bool:
+        at = np.array([u])
+        for other in self.done[direction]:
+            cov = other.covers(k)
+            if cov is not None and cov[0] <= u <= cov[1] and other.value(k, at)[0] <= b:
+                return True
+        return False
+
+    def _arc(self, u0: float, b0: float, direction: int, stop_above: bool) -> _Arc:
         arc = _Arc(u0, b0, direction)
         breaks, closed = self.curve.breaks, self.curve.closed
         k = self.curve.piece_of(u0)
@@ -385,6 +405,7 @@ class _Solver:
                 u = u_end
                 arc.end = (u, b)
                 if reason:
+                    arc.bounds_beyond = reason in ("limit", "dominated")
                     return arc
             if travelled >= self.span * (1 - 1e-12):
                 return arc
@@ -394,6 +415,7 @@ class _Solver:
                 elif closed:
                     k, u = 0, breaks[0]
                 else:
+                    arc.bounds_beyond = True
                     return arc
             else:
                 if k > 0:
@@ -401,12 +423,14 @@ class _Solver:
                 elif closed:
                     k, u = self.n_pieces - 1, breaks[-1]
                 else:
+                    arc.bounds_beyond = True
                     return arc
 
     def _piece(self, k: int, direction: int, u: float, b: float, end: float, first: bool, stop_above: bool = True
                ) -> tuple[list[float], list[object], float, float, str]:
         """Integrate one arc across piece k from (u, b) towards `end`: (step ends, interpolants,
-        where it stopped, b there, why: "" at `end`, "limit" above L, "rest" at b <= 0, "failed").
+        where it stopped, b there, why: "" at `end`, "limit" above L, "dominated" under another arc,
+        "rest" at b <= 0, "failed").
         Where the power row starts or stops binding the driving force has a kink in b: the step is
         cut there (root of the margin on the dense output) and the integration restarted, else
         DOP853 carries an error of 5e-7 past it at rtol 1e-10 (Monza, measured)."""
@@ -459,6 +483,8 @@ class _Solver:
                 big_l = self.limit_u(k, np.array([t_new]))[0][0]
                 if stop_above and b_new > big_l * (1 + STOP_ABOVE):
                     return ts, parts, t_new, b_new, "limit"
+                if stop_above and self._dominated(k, direction, t_new, b_new):
+                    return ts, parts, t_new, b_new, "dominated"
                 if b_new <= 0:
                     return ts, parts, t_new, b_new, "rest"
             if not restarted:
@@ -467,13 +493,13 @@ class _Solver:
                 return ts, parts, u, b, ""
 
     def periodic_orbit(self) -> _Arc | None:
-        """The greatest periodic maximum-driving arc of a closed lap that is below L where L is
-        least: an upper bound of b* (b* is periodic with b*' <= D, so the one-lap return map P,
-        increasing, has P(b*(u0)) >= b*(u0) and a fixed point between b*(u0) and L(u0) whenever
-        P(L(u0)) < L(u0)); it is b* itself where b* touches L nowhere (a circle with drag; IMS at
-        300 kW, where the arcs from the candidates, all above the car's top speed, ran a lap and were
-        still 3.5 % high). Found by Brent's method on P(b) - b, the arcs not stopped above L (the
-        comparison holds for the clamped ODE); None when P(L(u0)) >= L(u0)."""
+        """Where b* touches L nowhere on a closed lap (a circle with drag; IMS at 300 kW, whose
+        candidates all lie above the car's top speed: their arcs ran a lap and were still 3.5 % high)
+        b* is a periodic maximum-driving arc: b(u0) a fixed point of the one-lap return map P
+        (increasing), u0 the breakpoint where L is least, by Brent's method on P(b) - b, the arcs not
+        stopped above L. None when P(L(u0)) >= L(u0). Taken only when no candidate is touched: with
+        touches, arcs from them bound b* tightly, and one root of P(b) - b need not be the greatest
+        (on Monza the orbit moved the lap by 4.3e-9 s, six times the bar)."""
         starts = self.curve.breaks[:-1]
         values = [self.limit_at(float(u)) for u in starts]
         at = int(np.argmin(values))
@@ -488,6 +514,17 @@ class _Solver:
             return None
         b0 = brentq(excess, 1e-9 * top, top, xtol=1e-15 * top, rtol=1e-15)
         return self.arc(u0, b0, +1, stop_above=False)
+
+    def touching(self, arcs: list[_Arc], points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+        """The candidates (u, L) where the envelope of `arcs` reaches L (to 1e-9 relative)."""
+        out = []
+        for p, big_l in points:
+            k = self.curve.piece_of(p)
+            at = np.array([p])
+            b_star = min([self.envelope(arcs, k, at)[0][0]] + [a.value(k - 1, at)[0] for a in arcs if k > 0])
+            if math.isfinite(big_l) and b_star >= big_l * (1 - 1e-9):
+                out.append((p, big_l))
+        return out
 
     def limit_at(self, u: float) -> float:
         k = self.curve.piece_of(u)
@@ -588,7 +625,8 @@ class _Solver:
             if model.accel_limited:
                 arcs.append(self.arc(p, b, +1))
             arcs.append(self.arc(p, b, -1))
-        if self.curve.closed and model.accel_limited:  # b* may touch L nowhere: its periodic orbit
+        if self.curve.closed and model.accel_limited and not self.touching(arcs, points):
+            # b* touches L nowhere (every candidate's own lap came back below it): its periodic orbit
             orbit = self.periodic_orbit()
             if orbit is not None:
                 arcs.append(orbit)
@@ -635,13 +673,7 @@ def continuous_optimum(curve: Curve, model: ContinuousModel, start: str = "free"
         k = curve.piece_of(x)
         return float(starts[k] + curve.piece_length_m(k, curve.breaks[k], x))
 
-    touching = []
-    for p, big_l in points:
-        k = curve.piece_of(p)
-        b_star = min([solver.envelope(arcs, k, np.array([p]))[0][0]]
-                     + [a.value(k - 1, np.array([p]))[0] for a in arcs if k > 0])
-        if math.isfinite(big_l) and b_star >= big_l * (1 - 1e-9):
-            touching.append({"s_m": arc_length(p), "speed_mps": math.sqrt(big_l)})
+    touching = [{"s_m": arc_length(p), "speed_mps": math.sqrt(big_l)} for p, big_l in solver.touching(arcs, points)]
     s_m = np.array([arc_length(x) for x in u])
 
     def squared_speed_at(where: np.ndarray) -> np.ndarray:

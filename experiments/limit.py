@@ -50,15 +50,16 @@ def observed_order(times: Sequence[float], ratio: float) -> float | None:
 
 
 def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings: list[float],
-               method: str = "clarabel-direct") -> dict[str, Any]:
+               method: str = "clarabel-direct", reference: bool = True) -> dict[str, Any]:
     """One line at every spacing: the certified discrete lap time (by `method`), the DP's lap and
-    proven gap, each against the continuous optimum of the same spline (apexdp_opt.continuous), the
-    observed orders, and the Richardson estimate with its bar checked against that reference."""
+    proven gap, each against the continuous optimum of the same spline (apexdp_opt.continuous; not
+    computed with reference=False: its fields are then NaN/None), the observed orders, and the
+    Richardson estimate with its bar checked against that reference."""
     length = float(np.sum(segment_lengths_m(track.racing_line_m, track.closed)))
     ref = continuous_optimum(spline_curve(track.racing_line_m, track.closed, track.name),
                              ContinuousModel.of(config, options, track.surface_grip), options.start,
-                             options.initial_speed_mps)
-    exact = ref.lap_time_s if ref.status == "solved" else math.nan
+                             options.initial_speed_mps) if reference else None
+    exact = ref.lap_time_s if ref is not None and ref.status == "solved" else math.nan
     rows = []
     for h in spacings:
         line = resampled(track, max(3, int(round(length / h))))
@@ -82,8 +83,9 @@ def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings:
     finite = all(math.isfinite(e) and e > 0 for e in opt_err + dp_err)
     dp_rel = dp_err[-1] / exact if finite else math.nan
     return {"circuit": track.name, "length_m": length, "spacings_m": spacings, "lap_times_s": times,
-            "continuous_status": ref.status, "continuous_lap_s": ref.lap_time_s,
-            "continuous_lap_error_s": ref.lap_time_error_s, "switching_points": len(ref.switching_points),
+            "continuous_status": None if ref is None else ref.status, "continuous_lap_s": exact,
+            "continuous_lap_error_s": None if ref is None else ref.lap_time_error_s,
+            "switching_points": None if ref is None else len(ref.switching_points),
             "orders_vs_continuous": orders(spacings, opt_err).tolist() if finite else None,
             "dp_orders_vs_continuous": orders(spacings, dp_err).tolist() if finite else None,
             # first order continues (measured): the spacing where the DP's own lap is within 1e-6

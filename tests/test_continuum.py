@@ -148,7 +148,9 @@ def test_the_limit_study_lands_within_its_error_bar_on_the_stadium(porsche):
 
     straight, radius = 200.0, 200.0 / math.pi
     line = Track("stadium", stadium(straight, radius, 0.5), closed=True)
-    case = limit.limit_case(porsche, porsche.lap_options(combined_grip=True), line, [2.0, 1.0, 0.5])
+    # reference=False: the continuous optimum of this spline takes minutes (its curvature rings at
+    # each junction, 14 % above 1/R: docs/limit.md); the closed form of the exact curve is the check here
+    case = limit.limit_case(porsche, porsche.lap_options(combined_grip=True), line, [2.0, 1.0, 0.5], reference=False)
     exact = stadium_lap_s(porsche, straight, radius)
     assert case["richardson_order"] is not None and all(r["certified"] for r in case["rows"])
     assert abs(case["richardson_estimate_s"] - exact) <= case["richardson_error_s"], case
