@@ -87,6 +87,7 @@ class Curve:
         return float(sum(self.piece_length_m(k) for k in range(len(self.breaks) - 1)))
 
     def piece_length_m(self, k: int, lo: float | None = None, hi: float | None = None) -> float:
+        """Arc length [m] of piece k (or of its part [lo, hi])."""
         a = self.breaks[k] if lo is None else lo
         b = self.breaks[k + 1] if hi is None else hi
         u = 0.5 * (b - a) * _GL_X + 0.5 * (a + b)
@@ -175,6 +176,7 @@ class ContinuousModel:
 
     @property
     def relief(self) -> float:
+        """μ C / m [1/m]: how much downforce lowers the curvature the lateral limit sees."""
         return self.grip * self.downforce_kg_per_m / self.mass_kg
 
     def lateral(self, kappa: np.ndarray) -> np.ndarray:
