@@ -265,31 +265,22 @@ def _g_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, x:
            plus: np.ndarray, minus: np.ndarray, out: np.ndarray) -> None:
     """out = sign G x + plus - minus (`plus`, `minus` empty for none). Serial: with prange it was
     4x slower beside a busy second core (a sweep's other worker), measured at 10^5 points."""
-    n_lin, n_soc, k = lin_coef.shape[0], soc_coef.shape[0], CONE_COLUMNS
+    n_lin, n_soc = lin_coef.shape[0], soc_coef.shape[0]
     add, sub = len(plus) > 0, len(minus) > 0
-    for c in range(n_lin):
-        acc = 0.0
-        for a in range(k):
-            j = cone_cols[c, a]
-            if j >= 0:
-                acc += lin_coef[c, a] * x[j]
+    for row in range(n_lin + 3 * n_soc):
+        if row < n_lin:
+            x0, x1, x2 = _gather(cone_cols, row, x)
+            acc = lin_coef[row, 0] * x0 + lin_coef[row, 1] * x1 + lin_coef[row, 2] * x2
+        else:
+            c, r = divmod(row - n_lin, 3)
+            x0, x1, x2 = _gather(cone_cols, n_lin + c, x)
+            acc = soc_coef[c, r, 0] * x0 + soc_coef[c, r, 1] * x1 + soc_coef[c, r, 2] * x2
         acc *= sign
         if add:
-            acc += plus[c]
+            acc += plus[row]
         if sub:
-            acc -= minus[c]
-        out[c] = acc
-    for c in range(n_soc):
-        x0, x1, x2 = _gather(cone_cols, n_lin + c, x)
-        for r in range(3):
-            acc = soc_coef[c, r, 0] * x0 + soc_coef[c, r, 1] * x1 + soc_coef[c, r, 2] * x2
-            at = n_lin + 3 * c + r
-            acc *= sign
-            if add:
-                acc += plus[at]
-            if sub:
-                acc -= minus[at]
-            out[at] = acc
+            acc -= minus[row]
+        out[row] = acc
 
 
 @numba.njit(cache=True)
