@@ -545,26 +545,40 @@ class _Solver:
             best[better], which[better] = v[better], i
         return best, which
 
-    def _gauss(self, arcs: list[_Arc], k: int, p0: float, p1: float) -> tuple[float, float]:
+    def _gauss(self, arcs: list[_Arc], k: int, p0: float, p1: float, root: tuple[float, float] | None
+               ) -> tuple[float, float]:
+        """20-point Gauss–Legendre of σ / √b* over [p0, p1]; with `root` = (u0, Δ) the interval is in
+        τ and u = u0 + Δ τ² (du = 2 Δ τ dτ): a part that starts at rest, where 1/√b* ~ 1/√(u - u0)."""
         x = 0.5 * (p1 - p0) * _GL_X + 0.5 * (p0 + p1)
+        jac = np.ones_like(x)
+        if root is not None:
+            jac = 2 * root[1] * x
+            x = root[0] + root[1] * x * x
         b_star, _ = self.envelope(arcs, k, x)
         sigma = self.curve.evaluate(k, x)[0]
-        return 0.5 * (p1 - p0) * float(_GL_W @ (sigma / np.sqrt(np.maximum(b_star, 0.0)))), float(np.min(b_star))
+        value = 0.5 * (p1 - p0) * float(_GL_W @ (jac * sigma / np.sqrt(np.maximum(b_star, 0.0))))
+        return value, float(np.min(b_star))
 
     def _quadrature(self, arcs: list[_Arc], k: int, p0: float, p1: float, whole: float | None = None,
-                    depth: int = 0) -> tuple[float, float]:
+                    depth: int = 0, root: tuple[float, float] | None = None) -> tuple[float, float]:
         """∫ σ / √b* du over [p0, p1] (b* smooth there) by 20-point Gauss–Legendre, halved until the
         halves agree with the whole to QUADRATURE_RTOL (one rule over a 300 m straight of the
-        stadium was 2.8e-9 s off: 1/√b varies fivefold along it); (value, smallest b* seen)."""
+        stadium was 2.8e-9 s off: 1/√b varies fivefold along it); (value, smallest b* seen). A part
+        starting at rest (b* = 0 at p0: an exact start at 0) is integrated in τ, u = p0 + (p1 - p0) τ²
+        (without: 5.3e-10 s off a closed form, 90 bars)."""
+        if depth == 0 and root is None:
+            b_start = self.envelope(arcs, k, np.array([p0]))[0][0]
+            if b_start <= 1e-12 * max(1.0, float(self.envelope(arcs, k, np.array([p1]))[0][0])):
+                return self._quadrature(arcs, k, 0.0, 1.0, None, 0, (p0, p1 - p0))
         if whole is None:
-            whole, _ = self._gauss(arcs, k, p0, p1)
+            whole, _ = self._gauss(arcs, k, p0, p1, root)
         mid = 0.5 * (p0 + p1)
-        left, low_l = self._gauss(arcs, k, p0, mid)
-        right, low_r = self._gauss(arcs, k, mid, p1)
+        left, low_l = self._gauss(arcs, k, p0, mid, root)
+        right, low_r = self._gauss(arcs, k, mid, p1, root)
         if abs(left + right - whole) <= QUADRATURE_RTOL * abs(left + right) or depth >= 40 or not math.isfinite(whole):
             return left + right, min(low_l, low_r)
-        a, la = self._quadrature(arcs, k, p0, mid, left, depth + 1)
-        b, lb = self._quadrature(arcs, k, mid, p1, right, depth + 1)
+        a, la = self._quadrature(arcs, k, p0, mid, left, depth + 1, root)
+        b, lb = self._quadrature(arcs, k, mid, p1, right, depth + 1, root)
         return a + b, min(la, lb)
 
     def lap_time(self, arcs: list[_Arc]) -> tuple[float, float, list[tuple[float, float]]]:

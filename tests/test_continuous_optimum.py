@@ -229,3 +229,31 @@ def test_a_lap_at_top_speed_throughout_is_its_periodic_orbit():
     assert res.status == "solved" and res.switching_points == [] and res.arcs > 1
     assert res.lap_time_s == pytest.approx(exact, rel=1e-10)
     assert abs(res.lap_time_s - exact) <= res.lap_time_error_s
+
+
+def test_a_start_at_rest_matches_its_closed_form():
+    """An open straight from rest, no drag: db/ds = 2 α (1 + w b), so b = (e^{k s} - 1) / w (k = 2 α w)
+    and T = (2 √w / k) arctan √(e^{k L} - 1). The integrand 1/√b is singular at s = 0: the part that
+    starts at rest is integrated in τ, s = L τ² (5.3e-10 s off, 90 of its bars, without)."""
+    length = 500.0
+    curve = curvature_curve(lambda s: np.zeros(np.shape(s)), length, closed=False)
+    opts = SpeedOptions(accel_limited=True, combined_grip=True, start="exactly", initial_speed_mps=0.0)
+    res = continuous_optimum(curve, ContinuousModel.of(CAR, opts), "exactly", 0.0)
+    w = CAR.downforce_coeff_kg_per_m / (CAR.mass_kg * G_MPS2)
+    k = 2 * CAR.accel_mps2 * w
+    exact = 2 * math.sqrt(w) / k * math.atan(math.sqrt(math.exp(k * length) - 1))
+    assert res.status == "solved"
+    assert abs(res.lap_time_s - exact) <= max(res.lap_time_error_s, 1e-14 * exact)
+    assert res.lap_time_s == pytest.approx(exact, rel=1e-12)
+
+
+def test_an_exact_start_the_car_cannot_brake_from_is_infeasible():
+    """No downforce, β = 13 m/s²: from v0 the car reaches the corner (L ≈ 24 m/s, 600 m on) only if
+    v0² <= L² + 2 β 600 (about 127 m/s). 150 m/s: infeasible, no lap time; 100 m/s: solved."""
+    curve, _, _ = _corner_curve()
+    flat = car(mass=1500.0, grip=1.2, beta=13.0, alpha=8.0, downforce=0.0)
+    for v0, status in ((150.0, "infeasible"), (100.0, "solved")):
+        opts = SpeedOptions(accel_limited=True, combined_grip=True, start="exactly", initial_speed_mps=v0)
+        res = continuous_optimum(curve, ContinuousModel.of(flat, opts), "exactly", v0)
+        assert res.status == status, res.message
+        assert math.isfinite(res.lap_time_s) == (status == "solved")
