@@ -18,8 +18,7 @@ arcs, never correctness. Each arc is integrated by DOP853 piece by piece (the cu
 derivative jumps at its breakpoints: a spline's knots, a curvature function's stated jumps) until it
 rises above L; the envelope min(L, arcs) is split where its active member changes and integrated by
 20-point Gauss–Legendre on each smooth part. The result is reported with the difference between two
-tolerances (1e-10, 1e-12) as its error, and checked: every sample of the envelope must satisfy the
-model's slope bounds between samples, else the status says so.
+tolerances (1e-10, 1e-12) as its error; an integration that fails makes it `inaccurate`.
 """
 from __future__ import annotations
 
@@ -33,14 +32,15 @@ from scipy.integrate import DOP853, OdeSolution
 from scipy.optimize import brentq
 
 from .errors import ModelError
-from .geometry import EPS
+from ._kernels import limit_sq_into
+from .geometry import line_spline
 from .inputs import G_MPS2, CarConfig, SpeedOptions
 
 Status = Literal["solved", "infeasible", "stalled", "inaccurate"]
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(20)
 SAMPLES_PER_PIECE = 16  # where g (or the two one-sided conditions) is sampled for sign changes
-# an arc stops once this far above L (relative): arcs leave a switching point tangent to L, within
-# the integration error of it (a threshold of 1e-9 stopped one at rtol 1e-10 and lost 3.5e-7 s on Monza)
+# an arc stops once this far above L (relative): arcs leave a switching point tangent to L, so a
+# margin well above the integration error keeps them from stopping at their start
 STOP_ABOVE = 1e-6
 FIRST_STEP = 1e-6  # an arc's first step, as a share of its first piece
 QUADRATURE_RTOL = 1e-15
@@ -81,11 +81,6 @@ class Curve:
         at = int(np.searchsorted(self.breaks, u, side="right")) - 1
         return min(max(at, 0), len(self.breaks) - 2)
 
-    @property
-    def length_m(self) -> float:
-        """Arc length [m] (Gauss–Legendre per piece)."""
-        return float(sum(self.piece_length_m(k) for k in range(len(self.breaks) - 1)))
-
     def piece_length_m(self, k: int, lo: float | None = None, hi: float | None = None) -> float:
         """Arc length [m] of piece k (or of its part [lo, hi])."""
         a = self.breaks[k] if lo is None else lo
@@ -119,14 +114,11 @@ def curvature_curve(kappa: Callable[[np.ndarray], np.ndarray], length_m: float, 
 
 
 def spline_curve(xy_m: np.ndarray, closed: bool, name: str = "line") -> Curve:
-    """The interpolating cubic spline through the points that geometry.resample samples (chord-
-    length parameter, periodic on a closed lap), its curvature analytic: κ = |x'y'' - y'x''| / σ³."""
-    from scipy.interpolate import PPoly, splprep
+    """geometry.line_spline (the curve that geometry.resample samples) by pieces, its curvature
+    analytic: κ = |x'y'' - y'x''| / σ³."""
+    from scipy.interpolate import PPoly
 
-    pts = np.vstack([xy_m, xy_m[:1]]) if closed else np.asarray(xy_m, dtype=float)
-    chord = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))))
-    tck, _ = splprep(pts.T, u=chord / chord[-1], s=0.0, per=1 if closed else 0, k=3)
-    t, (cx, cy), deg = tck
+    t, (cx, cy), deg = line_spline(xy_m, closed)
     px, py = PPoly.from_spline((t, cx, deg)), PPoly.from_spline((t, cy, deg))
     keep = np.flatnonzero((px.x[:-1] >= -1e-15) & (px.x[1:] <= 1 + 1e-15) & (np.diff(px.x) > 0))
     starts = px.x[keep]
@@ -180,10 +172,11 @@ class ContinuousModel:
         return self.grip * self.downforce_kg_per_m / self.mass_kg
 
     def lateral(self, kappa: np.ndarray) -> np.ndarray:
-        """μ g / (κ - μ C/m) where that is a cornering point (as SpeedProblem.limit_sq), else inf."""
-        coeff = kappa - self.relief
-        ok = (kappa > EPS) & (coeff > EPS)
-        return np.where(ok, self.grip * G_MPS2 / np.where(ok, coeff, 1.0), np.inf)
+        """μ g / (κ - μ C/m) where that is a cornering point, else inf: SpeedProblem.limit_sq's own
+        kernel (one rule for what counts as a corner), uncapped."""
+        out = np.empty(np.shape(kappa))
+        limit_sq_into(np.ascontiguousarray(kappa, dtype=float), self.relief, self.grip * G_MPS2, np.inf, out)
+        return out
 
     def limit(self, kappa: np.ndarray, dkappa_ds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(L [m²/s²], dL/ds [m/s²]) at curvature κ with dκ/ds."""
@@ -205,25 +198,22 @@ class ContinuousModel:
         minus = np.where(np.isfinite(lat), (m / mu) * coeff * (np.where(np.isfinite(lat), lat, 0.0) - b), n - y)
         return np.sqrt(np.maximum(minus, 0.0) * (n + y)) / (m * G_MPS2)
 
-    def _grip_drive(self, kappa: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """The largest driving force the tyres allow at b [N] (the ellipse, or m α)."""
-        if self.combined_grip:
-            return self.mass_kg * self.accel_mps2 * self._room(kappa, b)
-        return np.full_like(b, self.mass_kg * self.accel_mps2)
+    def _share(self, kappa: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """The longitudinal share of the grip at b: the ellipse's room with combined grip, else 1."""
+        return self._room(kappa, b) if self.combined_grip else np.ones_like(b)
 
     def power_margin(self, kappa: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Grip's driving force minus power's, P / √b [N]: > 0 where power binds."""
         assert self.power_w is not None
-        return self._grip_drive(kappa, b) - self.power_w / np.sqrt(np.maximum(b, 1e-300))
+        return self.mass_kg * self.accel_mps2 * self._share(kappa, b) - self.power_w / np.sqrt(np.maximum(b, 1e-300))
 
     def slopes(self, kappa: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(D, B): the largest and smallest db/ds at squared speed b [m/s² · 1]: (2/m)(F - k_d b)
         for the largest driving and the largest braking force."""
         m = self.mass_kg
         b = np.maximum(b, 0.0)
-        drive = self._grip_drive(kappa, b)
-        brake = drive * (self.braking_mps2 / self.accel_mps2) if self.combined_grip and self.accel_mps2 > 0 else (
-            m * self.braking_mps2 * (self._room(kappa, b) if self.combined_grip else np.ones_like(b)))
+        share = self._share(kappa, b)
+        drive, brake = m * self.accel_mps2 * share, m * self.braking_mps2 * share
         if not self.accel_limited:
             drive = np.full_like(b, np.inf)
         elif self.power_w is not None:
@@ -242,7 +232,6 @@ class _Arc:
     direction: int
     pieces: dict[int, list[tuple[float, float, OdeSolution]]] = field(default_factory=dict)
     end: tuple[float, float] = (math.nan, math.nan)
-    bounds_beyond: bool = False  # it ended above L, at the path's end or under another arc: see _Solver.arc
 
     def add(self, k: int, ts: list[float], interpolants: list[object]) -> None:
         if not interpolants:
@@ -299,7 +288,7 @@ class _Solver:
         self.start, self.v0 = start, v0
         self.n_pieces = len(curve.breaks) - 1
         self.span = curve.breaks[-1] - curve.breaks[0]
-        self.done: dict[int, list[_Arc]] = {1: [], -1: []}  # finished arcs that may stop later ones
+        self.failures = 0  # arcs whose integration failed (DOP853's status)
 
     # --- the limit curve in the parameter u ------------------------------------------------
     def limit_u(self, k: int, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -349,7 +338,7 @@ class _Solver:
                         out.append((float(root), float(b_root[0])))
         if not self.curve.closed:
             end = np.array([self.curve.breaks[-1]])
-            arrive, _, big_l = self._conditions(self.n_pieces - 1, end)
+            big_l = self._conditions(self.n_pieces - 1, end)[2]
             out.append((float(end[0]), float(big_l[0])))
         return sorted(set(out))
 
@@ -365,26 +354,8 @@ class _Solver:
         return f
 
     def arc(self, u0: float, b0: float, direction: int, stop_above: bool = True) -> _Arc:
-        """Integrate from (u0, b0) in `direction` until the arc rises above L by STOP_ABOVE, reaches
-        the open path's end, (closed) has gone once round, or meets an earlier arc of the same
-        direction from above: both solve one ODE, so from there on it stays above that one, which
-        bounds b* beyond (an arc that ended above L, at the path's end, or so itself; not one cut
-        off after a lap). On the stadium's spline, whose curvature rings at every junction, this cut
-        the arcs' work by (see docs/limit.md)."""
-        arc = self._arc(u0, b0, direction, stop_above)
-        if arc.bounds_beyond and stop_above:
-            self.done[direction].append(arc)
-        return arc
-
-    def _dominated(self, k: int, direction: int, u: float, b: float) -> bool:
-        at = np.array([u])
-        for other in self.done[direction]:
-            cov = other.covers(k)
-            if cov is not None and cov[0] <= u <= cov[1] and other.value(k, at)[0] <= b:
-                return True
-        return False
-
-    def _arc(self, u0: float, b0: float, direction: int, stop_above: bool) -> _Arc:
+        """Integrate from (u0, b0) in `direction` until the arc rises above L by STOP_ABOVE (unless
+        `stop_above` is False), reaches the open path's end, or (closed) has gone once round."""
         arc = _Arc(u0, b0, direction)
         breaks, closed = self.curve.breaks, self.curve.closed
         k = self.curve.piece_of(u0)
@@ -407,7 +378,7 @@ class _Solver:
                 u = u_end
                 arc.end = (u, b)
                 if reason:
-                    arc.bounds_beyond = reason in ("limit", "dominated")
+                    self.failures += reason == "failed"
                     return arc
             if travelled >= self.span * (1 - 1e-12):
                 return arc
@@ -417,7 +388,6 @@ class _Solver:
                 elif closed:
                     k, u = 0, breaks[0]
                 else:
-                    arc.bounds_beyond = True
                     return arc
             else:
                 if k > 0:
@@ -425,14 +395,12 @@ class _Solver:
                 elif closed:
                     k, u = self.n_pieces - 1, breaks[-1]
                 else:
-                    arc.bounds_beyond = True
                     return arc
 
     def _piece(self, k: int, direction: int, u: float, b: float, end: float, first: bool, stop_above: bool = True
                ) -> tuple[list[float], list[object], float, float, str]:
         """Integrate one arc across piece k from (u, b) towards `end`: (step ends, interpolants,
-        where it stopped, b there, why: "" at `end`, "limit" above L, "dominated" under another arc,
-        "rest" at b <= 0, "failed").
+        where it stopped, b there, why: "" at `end`, "limit" above L, "rest" at b <= 0, "failed").
         Where the power row starts or stops binding the driving force has a kink in b: the step is
         cut there (root of the margin on the dense output) and the integration restarted, else
         DOP853 carries an error of 5e-7 past it at rtol 1e-10 (Monza, measured)."""
@@ -485,8 +453,6 @@ class _Solver:
                 big_l = self.limit_u(k, np.array([t_new]))[0][0]
                 if stop_above and b_new > big_l * (1 + STOP_ABOVE):
                     return ts, parts, t_new, b_new, "limit"
-                if stop_above and self._dominated(k, direction, t_new, b_new):
-                    return ts, parts, t_new, b_new, "dominated"
                 if b_new <= 0:
                     return ts, parts, t_new, b_new, "rest"
             if not restarted:
@@ -556,7 +522,8 @@ class _Solver:
             x = root[0] + root[1] * x * x
         b_star, _ = self.envelope(arcs, k, x)
         sigma = self.curve.evaluate(k, x)[0]
-        value = 0.5 * (p1 - p0) * float(_GL_W @ (jac * sigma / np.sqrt(np.maximum(b_star, 0.0))))
+        with np.errstate(divide="ignore", invalid="ignore"):  # at rest the lap is inf: "stalled"
+            value = 0.5 * (p1 - p0) * float(_GL_W @ (jac * sigma / np.sqrt(np.maximum(b_star, 0.0))))
         return value, float(np.min(b_star))
 
     def _quadrature(self, arcs: list[_Arc], k: int, p0: float, p1: float, whole: float | None = None,
@@ -656,6 +623,9 @@ class _Solver:
         if not (math.isfinite(lap) and lowest > 0):
             return ("stalled", math.inf, arcs, points, samples,
                     "the car comes to rest on the line (no finite lap time)")
+        if self.failures:
+            return ("inaccurate", lap, arcs, points, samples,
+                    f"{self.failures} arc integration(s) failed (DOP853): their bounds are missing")
         return "solved", lap, arcs, points, samples, ""
 
 
@@ -670,7 +640,9 @@ def continuous_optimum(curve: Curve, model: ContinuousModel, start: str = "free"
     :param tolerances: the two DOP853 relative tolerances; the lap time is the finer one's, its error
         the difference
     :returns: a ContinuousResult (lap time [s], its error [s], switching points, the sampled profile)"""
-    coarse, fine = (_Solver(curve, model, tol, start, initial_speed_mps).solve() for tol in tolerances)
+    solvers = [_Solver(curve, model, tol, start, initial_speed_mps) for tol in tolerances]
+    coarse, fine = (one.solve() for one in solvers)
+    solver = solvers[1]
     status, lap, arcs, points, samples, message = fine
     if status == "solved" and coarse[0] == "solved":
         # the two tolerances' difference, never below the rounding of the sum over the pieces
@@ -679,7 +651,6 @@ def continuous_optimum(curve: Curve, model: ContinuousModel, start: str = "free"
         error = math.inf
         if status == "solved":
             status, message = "inaccurate", f"the coarser tolerance ended {coarse[0]}: {coarse[5]}"
-    solver = _Solver(curve, model, tolerances[1], start, initial_speed_mps)
     u = np.array([s for s, _ in samples])
     b = np.array([v for _, v in samples])
     lengths = np.array([curve.piece_length_m(k) for k in range(solver.n_pieces)])

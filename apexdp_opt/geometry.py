@@ -88,19 +88,28 @@ def path_distance_m(segment_length_m: np.ndarray, n_points: int) -> np.ndarray:
     return np.concatenate(([0.0], np.cumsum(segment_length_m[: n_points - 1])))
 
 
-def resample(xy_m: np.ndarray, n_points: int, closed: bool) -> np.ndarray:
-    """Resample a line to n_points equally spaced in spline parameter (cubic smoothing-free spline).
+def line_spline(xy_m: np.ndarray, closed: bool) -> tuple:
+    """The line's interpolating cubic spline (no smoothing), as scipy's tck: parameter u in [0, 1]
+    by chord length, periodic on a closed lap. The one curve `resample` samples and
+    apexdp_opt.continuous integrates along."""
+    from scipy.interpolate import splprep  # 0.4 s to import: only when a spline is needed
 
-    Closed laps use a periodic spline and return points without repeating the first.
-    """
-    from scipy.interpolate import splev, splprep  # 0.4 s to import: only when resampling
-
-    pts = np.vstack([xy_m, xy_m[:1]]) if closed else xy_m
+    pts = np.vstack([xy_m, xy_m[:1]]) if closed else np.asarray(xy_m, dtype=float)
     # chord-length parameter so that spacing follows arc length
     u = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))))
     tck, _ = splprep(pts.T, u=u / u[-1], s=0.0, per=1 if closed else 0, k=3)
+    return tck
+
+
+def resample(xy_m: np.ndarray, n_points: int, closed: bool) -> np.ndarray:
+    """Resample a line to n_points equally spaced in spline parameter (`line_spline`).
+
+    Closed laps use a periodic spline and return points without repeating the first.
+    """
+    from scipy.interpolate import splev
+
     grid = np.linspace(0.0, 1.0, n_points, endpoint=not closed)
-    return np.column_stack(splev(grid, tck))
+    return np.column_stack(splev(grid, line_spline(xy_m, closed)))
 
 
 def lateral_offset_m(points_xy_m: np.ndarray, centerline_xy_m: np.ndarray, closed: bool) -> tuple[np.ndarray, np.ndarray]:

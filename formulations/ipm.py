@@ -84,12 +84,6 @@ class Cones:
         v[:self.n_lin] += shift
         v[self.n_lin::3] += shift
 
-    def product(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """u ∘ v (Jordan product)."""
-        out = np.empty_like(u)
-        cone_ops.product(u, v, self.n_lin, out)
-        return out
-
     def max_step(self, x: np.ndarray, d: np.ndarray) -> float:
         """The largest alpha with x + alpha d in the cone (x inside; inf when d never leaves)."""
         return float(cone_ops.max_step(x, d, self.n_lin))
@@ -124,19 +118,6 @@ class Scaling:
         sc = cls(cones)
         sc.w_lin[:], sc.d_lin[:], sc.w_soc[:], sc.beta[:] = 1.0, 1.0, (1.0, 0.0, 0.0), 1.0
         return sc
-
-    def _times(self, v: np.ndarray, times: int) -> np.ndarray:
-        out = np.empty_like(v)
-        cone_ops.scale(self.w_lin, self.w_soc, self.beta, v, self.cones.n_lin, times, out)
-        return out
-
-    def apply(self, v: np.ndarray) -> np.ndarray:
-        """W v."""
-        return self._times(v, 1)
-
-    def apply_inv(self, v: np.ndarray) -> np.ndarray:
-        """W⁻¹ v."""
-        return self._times(v, -1)
 
 
 @dataclass(frozen=True)

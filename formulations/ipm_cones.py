@@ -48,27 +48,6 @@ def _lam_divide(l0: float, l1: float, l2: float, v0: float, v1: float, v2: float
 
 
 @numba.njit(cache=True)
-def product(u: np.ndarray, v: np.ndarray, n_lin: int, out: np.ndarray) -> None:
-    """out = u ∘ v."""
-    for i in range(n_lin):
-        out[i] = u[i] * v[i]
-    for k in range(n_lin, len(u), 3):
-        o0 = u[k] * v[k] + u[k + 1] * v[k + 1] + u[k + 2] * v[k + 2]
-        o1 = u[k] * v[k + 1] + v[k] * u[k + 1]
-        o2 = u[k] * v[k + 2] + v[k] * u[k + 2]
-        out[k], out[k + 1], out[k + 2] = o0, o1, o2
-
-
-@numba.njit(cache=True)
-def divide(lam: np.ndarray, v: np.ndarray, n_lin: int, out: np.ndarray) -> None:
-    """out = u with lam ∘ u = v (lam inside the cone)."""
-    for i in range(n_lin):
-        out[i] = v[i] / lam[i]
-    for k in range(n_lin, len(v), 3):
-        out[k], out[k + 1], out[k + 2] = _lam_divide(lam[k], lam[k + 1], lam[k + 2], v[k], v[k + 1], v[k + 2])
-
-
-@numba.njit(cache=True)
 def violation_shifted(v: np.ndarray, shift: float, n_lin: int) -> float:
     """max over cones of how far v + shift e is outside (< 0: that far inside)."""
     worst = -np.inf
@@ -142,28 +121,6 @@ def nt_scaling(s: np.ndarray, z: np.ndarray, n_lin: int, w_lin: np.ndarray, w_so
         w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c] = w0, w1, w2, b
         lam[k], lam[k + 1], lam[k + 2] = _w_times(w0, w1, w2, b, z[k], z[k + 1], z[k + 2])
     return True
-
-
-@numba.njit(cache=True)
-def scale(w_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, v: np.ndarray, n_lin: int,
-          times: int, out: np.ndarray) -> None:
-    """out = W v (times = 1), W⁻¹ v (times = -1) or W⁻² v (times = -2)."""
-    for i in range(n_lin):
-        if times == 1:
-            out[i] = v[i] * w_lin[i]
-        elif times == -1:
-            out[i] = v[i] / w_lin[i]
-        else:
-            out[i] = v[i] / (w_lin[i] * w_lin[i])
-    for c in range(len(beta)):
-        k = n_lin + 3 * c
-        w0, w1, w2, b = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c]
-        if times == 1:
-            out[k], out[k + 1], out[k + 2] = _w_times(w0, w1, w2, b, v[k], v[k + 1], v[k + 2])
-        elif times == -1:
-            out[k], out[k + 1], out[k + 2] = _w_inv_times(w0, w1, w2, b, v[k], v[k + 1], v[k + 2])
-        else:
-            out[k], out[k + 1], out[k + 2] = w_inv_sq_times(w0, w1, w2, b, v[k], v[k + 1], v[k + 2])
 
 
 @numba.njit(cache=True)

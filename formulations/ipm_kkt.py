@@ -347,22 +347,6 @@ def _gt_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, v
             out[j] *= sign
 
 
-@numba.njit(cache=True, inline="always")
-def soc_inv_sq(w: np.ndarray, beta: float, out: np.ndarray) -> None:
-    """out = (WᵀW)⁻¹ = W⁻² for the NT scaling W = beta (2 w wᵀ - J) (wᵀJw = 1): with u = Jw,
-    W⁻² = (4 (wᵀw) u uᵀ - 2 u wᵀ - 2 w uᵀ + I) / beta²."""
-    w0, w1, w2 = w[0], w[1], w[2]
-    u0, u1, u2 = w0, -w1, -w2
-    f = 4.0 * (w0 * w0 + w1 * w1 + w2 * w2)
-    ib = 1.0 / (beta * beta)
-    out[0, 0] = (f * u0 * u0 - 4.0 * u0 * w0 + 1.0) * ib
-    out[1, 1] = (f * u1 * u1 - 4.0 * u1 * w1 + 1.0) * ib
-    out[2, 2] = (f * u2 * u2 - 4.0 * u2 * w2 + 1.0) * ib
-    out[0, 1] = out[1, 0] = (f * u0 * u1 - 2.0 * (u0 * w1 + w0 * u1)) * ib
-    out[0, 2] = out[2, 0] = (f * u0 * u2 - 2.0 * (u0 * w2 + w0 * u2)) * ib
-    out[1, 2] = out[2, 1] = (f * u1 * u2 - 2.0 * (u1 * w2 + w1 * u2)) * ib
-
-
 @numba.njit(cache=True)
 def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
              d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray, delta: float, nb: int,
@@ -394,13 +378,12 @@ def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
                     ab[c2, c1 - c2] += va * lin_coef[c, b]
                 else:
                     border[c1 - nb, c2] += va * lin_coef[c, b]
-    m = np.empty((3, 3))
     mc = np.empty((3, kk))
     for c in range(n_soc):
-        soc_inv_sq(w_soc[c], beta_soc[c], m)
-        for r in range(3):
-            for b in range(kk):
-                mc[r, b] = m[r, 0] * soc_coef[c, 0, b] + m[r, 1] * soc_coef[c, 1, b] + m[r, 2] * soc_coef[c, 2, b]
+        w0, w1, w2, beta = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta_soc[c]
+        for b in range(kk):  # W⁻² C_c column by column (the one W⁻² of ipm_cones)
+            mc[0, b], mc[1, b], mc[2, b] = w_inv_sq_times(w0, w1, w2, beta, soc_coef[c, 0, b], soc_coef[c, 1, b],
+                                                          soc_coef[c, 2, b])
         for a in range(kk):
             ja = cone_cols[n_lin + c, a]
             if ja < 0:
@@ -509,7 +492,7 @@ class KKTSolver:
         self.rows = np.empty((kx, nb + kx))
         self.e = np.zeros((nb, k))  # the band rows of the border columns: x-border columns, then Aeqᵀ
         self.f = np.zeros((k, k))
-        self.x = np.zeros((nb, k))  # B⁻¹ E
+        self.xt = np.zeros((k, nb))  # (B⁻¹ E)ᵀ, a row per border column (each solved in place)
         self.schur = np.zeros((k, k))
         self.stable = False
 
@@ -537,11 +520,10 @@ class KKTSolver:
         if st.n_border:
             # B⁻¹ E column by column (one pass over the factor for k columns at once was slower: 24
             # against 2 x 9.6 ms at 10^5 points, its inner loop over k not vectorised)
-            cols = np.array(e.T)
-            for col in cols:
+            self.xt[:, :] = e.T
+            for col in self.xt:
                 band_solve(self.ab, col)
-            self.x[:, :] = cols.T
-            self.schur[:, :] = f - e.T @ self.x
+            self.schur[:, :] = f - self.xt @ e
         self.stable = bumped == 0 and bool(np.all(np.isfinite(self.schur)))
         return self.stable
 
@@ -558,6 +540,6 @@ class KKTSolver:
         v: np.ndarray = np.zeros(0)
         if st.n_border:
             v = np.asarray(np.linalg.solve(self.schur, tail - self.e.T @ u), dtype=float)
-            u -= self.x @ v
+            u -= v @ self.xt
         dx[nb:] = v[:kx]
         return dx, v[kx:]

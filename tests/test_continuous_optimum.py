@@ -257,3 +257,32 @@ def test_an_exact_start_the_car_cannot_brake_from_is_infeasible():
         res = continuous_optimum(curve, ContinuousModel.of(flat, opts), "exactly", v0)
         assert res.status == status, res.message
         assert math.isfinite(res.lap_time_s) == (status == "solved")
+
+
+def test_a_car_that_cannot_drive_off_from_rest_is_stalled():
+    """α = 0 with acceleration limits, an exact start at rest: the driving arc stays at b = 0."""
+    curve = curvature_curve(lambda s: np.zeros(np.shape(s)), 300.0, closed=False)
+    stuck = car(mass=1500.0, grip=1.2, beta=13.0, alpha=0.0, downforce=1.0)
+    opts = SpeedOptions(accel_limited=True, start="exactly", initial_speed_mps=0.0)
+    res = continuous_optimum(curve, ContinuousModel.of(stuck, opts), "exactly", 0.0)
+    assert res.status == "stalled" and not math.isfinite(res.lap_time_s)
+
+
+def test_a_failed_integration_is_reported_not_passed_off(monkeypatch):
+    """An arc whose DOP853 integration fails leaves its bound out: the result must say so."""
+    import apexdp_opt.continuous as continuous
+
+    class Failing(continuous.DOP853):
+        calls = 0
+
+        def step(self):
+            Failing.calls += 1
+            if Failing.calls == 5:
+                self.status = "failed"
+                return "forced"
+            return super().step()
+
+    monkeypatch.setattr(continuous, "DOP853", Failing)
+    res = continuous_optimum(_stadium(200.0, 60.0), ContinuousModel.of(CAR, SpeedOptions(accel_limited=True,
+                                                                                           combined_grip=True)))
+    assert res.status == "inaccurate" and "failed" in res.message

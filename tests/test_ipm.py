@@ -64,10 +64,14 @@ def test_nt_scaling_maps_z_and_s_to_the_same_point():
     cones = ipm.Cones(5, 7)
     s, z = _interior(rng, 5, 7), _interior(rng, 5, 7)
     sc = ipm.Scaling.of(cones, s, z)
-    np.testing.assert_allclose(sc.apply(z), sc.apply_inv(s), rtol=1e-12, atol=1e-12)
-    for w, s_c, z_c in zip(_dense_w(sc), s[5:].reshape(-1, 3), z[5:].reshape(-1, 3), strict=True):
+    # the λ the method uses, against W built densely from its stated form
+    np.testing.assert_allclose(sc.lam[:5], sc.w_lin * z[:5], rtol=1e-13)
+    np.testing.assert_allclose(sc.lam[:5], s[:5] / sc.w_lin, rtol=1e-13)
+    for w, s_c, z_c, lam_c in zip(_dense_w(sc), s[5:].reshape(-1, 3), z[5:].reshape(-1, 3), sc.lam[5:].reshape(-1, 3),
+                                  strict=True):
         assert np.all(np.linalg.eigvalsh(w) > 0)
-        np.testing.assert_allclose(w @ z_c, np.linalg.solve(w, s_c), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(lam_c, w @ z_c, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(lam_c, np.linalg.solve(w, s_c), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(sc.w_lin ** 2, s[:5] / z[:5], rtol=1e-14)
 
 
@@ -245,3 +249,24 @@ def test_the_dp_start_saves_iterations(lap_problem):
     assert warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
     a, b = warm.extras["proof"], cold.extras["proof"]
     assert max(a.lower, b.lower) <= min(a.upper, b.upper)
+
+
+def test_a_refined_step_satisfies_the_newton_equations(lap_problem):
+    """Refinement against a factorisation regularised by δ = 1e-3 (its corrections far above
+    rounding; eight of them): Δs and Δz take every correction of Δx with it, so G Δx + Δs = -rz
+    holds to rounding whatever the corrections did (dropping one update of Δs: off by 0.17)."""
+    conic = build(lap_problem, "time")
+    kkt_st = structure_of(conic, lap_problem.n, lap_problem.closed)
+    rows = ipm.split_rows(conic, kkt_st)
+    rng = np.random.default_rng(7)
+    cones = ipm.Cones(kkt_st.n_lin, kkt_st.n_soc)
+    sc = ipm.Scaling.of(cones, _interior(rng, cones.n_lin, cones.n_soc), _interior(rng, cones.n_lin, cones.n_soc))
+    newton = ipm._Newton(rows, kkt_st, 1e-3, 8, 0.0)
+    assert newton.factor(sc)
+    rx, rz = rng.normal(size=kkt_st.n_cols), rng.normal(size=kkt_st.n_rows)
+    ry = rng.normal(size=kkt_st.n_eq)
+    d_s = -rng.uniform(0.5, 2.0, kkt_st.n_rows)
+    dx, dz, ds = np.empty(kkt_st.n_cols), np.empty(kkt_st.n_rows), np.empty(kkt_st.n_rows)
+    newton.step(rx, ry, rz, d_s, dx, dz, ds)
+    g = conic.csr[rows.cone_rows][:, kkt_st.order]
+    np.testing.assert_allclose(g @ dx + ds, -rz, rtol=0, atol=1e-12 * np.max(np.abs(rz)))
