@@ -190,7 +190,8 @@ def test_section_7_converges_to_it_at_first_order():
     still 0.75, 0.90: not yet asymptotic)."""
     xy = _smooth_closed_line(5.0)
     ref = continuous_optimum(spline_curve(xy, closed=True), ContinuousModel.of(CAR, LAP))
-    assert ref.status == "solved" and ref.lap_time_error_s < 1e-8
+    # its two tolerances agree to 6.7e-11 s (4.3e-10 with DOP853's own first step off the switching points)
+    assert ref.status == "solved" and ref.lap_time_error_s < 2e-10
     track = Track("smooth", xy, closed=True)
     spacings, errors = [1.0, 0.5, 0.25], []
     for h in spacings:
@@ -286,3 +287,28 @@ def test_a_failed_integration_is_reported_not_passed_off(monkeypatch):
     res = continuous_optimum(_stadium(200.0, 60.0), ContinuousModel.of(CAR, SpeedOptions(accel_limited=True,
                                                                                            combined_grip=True)))
     assert res.status == "inaccurate" and "failed" in res.message
+
+
+def test_the_limit_study_measures_against_the_continuous_optimum():
+    """experiments/limit.py's case on a smooth line: its reference is the continuous optimum of the
+    same spline, each row's distance the certified midpoint (and the DP's lap) minus it, the orders
+    those distances' (first order here), the Richardson bar checked against it."""
+    import sys
+
+    from conftest import REPO
+
+    sys.path.insert(0, str(REPO / "experiments"))
+    import limit
+
+    xy = _smooth_closed_line(5.0)
+    case = limit.limit_case(CAR, LAP, Track("smooth", xy, closed=True), [1.0, 0.5, 0.25], "structured")
+    exact = continuous_optimum(spline_curve(xy, closed=True), ContinuousModel.of(CAR, LAP)).lap_time_s
+    assert case["continuous_lap_s"] == exact
+    for row in case["rows"]:
+        mid = 0.5 * (row["lap_time_lower_s"] + row["lap_time_upper_s"])
+        assert row["opt_minus_continuous_s"] == pytest.approx(mid - exact, abs=1e-12)
+        assert row["dp_minus_continuous_s"] == pytest.approx(row["dp_lap_s"] - exact, abs=1e-12)
+        assert row["opt_minus_continuous_s"] > 0
+    assert all(0.9 < p < 1.1 for p in case["orders_vs_continuous"])
+    holds = abs(case["richardson_estimate_s"] - exact) <= case["richardson_error_s"]
+    assert case["richardson_bar_holds"] == bool(holds)

@@ -213,6 +213,17 @@ def test_a_matrix_without_the_per_point_structure_is_refused(lap_problem):
         structure_of(bad, lap_problem.n, lap_problem.closed)
 
 
+def test_a_cone_touching_more_columns_than_the_kernels_take_is_refused(lap_problem):
+    conic = build(lap_problem, "time")
+    a = conic.a.tolil()
+    t0 = conic.columns["t"]
+    a[conic.blocks["time"].start, t0 + 1] = 1.0  # segment 0's time cone also touches t_1, one segment on
+    bad = type(conic)(conic.kind, conic.unit_mps, conic.q, a.tocsc(), conic.h, conic.cones, conic.blocks,
+                      conic.block_cones, conic.columns)
+    with pytest.raises(SolverError, match="touches 4 columns"):
+        structure_of(bad, lap_problem.n, lap_problem.closed)
+
+
 def test_an_iteration_limit_is_reported_not_passed_off(lap_problem):
     res = solve(lap_problem, "structured", "time", settings={"max_iter": 5})
     assert res.status != "solved" and res.solver_status == "MaxIterations" and res.speed_mps is None
