@@ -7,10 +7,12 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from .assets import AssetSet, load_assets, load_bare_line, load_tumftm, match_tumftm
 from .cliargs import number, positive_int
 from .errors import ApexError
-from .geometry import band_check
+from .geometry import ROUNDING_WARN, band_check, line_defect, rounding_share
 from .methods import METHODS
 from .model import KMH_PER_MPS as KMH
 from .model import MAIN, SpeedProblem, Track, build_problem, resampled
@@ -73,6 +75,20 @@ def select_track(args: argparse.Namespace, assets: AssetSet) -> Track:
     return assets.track(_need(args.track, "--track"))
 
 
+def _warn_if_rounding_matters(track: Track, closed: bool) -> None:
+    """A given line so dense that its coordinates' rounding moves its three-point curvature
+    (MODEL.md §2) gets a warning, once, on stderr."""
+    xy = np.asarray(track.racing_line_m)
+    if len(xy) < 3 or line_defect(xy, closed) is not None:
+        return  # build_problem names the defect
+    share = rounding_share(xy, closed)
+    if share > ROUNDING_WARN:
+        sys.stderr.write(f"apexdp: warning: {track.name}: points this dense ({len(xy)}) carry their coordinates' rounding "
+                         f"into the three-point curvature (median {share:.1e} of it at the corners, over "
+                         f"{ROUNDING_WARN:g}); give the coarser source line with --resample N, which takes the "
+                         "spline's own curvature (MODEL.md §2)\n")
+
+
 def select_problem(args: argparse.Namespace) -> tuple[AssetSet, SpeedProblem]:
     assets, _, problem = select_case(args)
     return assets, problem
@@ -85,6 +101,8 @@ def select_case(args: argparse.Namespace) -> tuple[AssetSet, Track, SpeedProblem
     track = select_track(args, assets)
     if getattr(args, "resample", None) is not None:
         track = resampled(track, args.resample, closed=True if getattr(args, "closed", False) else None)
+    else:
+        _warn_if_rounding_matters(track, closed=bool(getattr(args, "closed", False)) or track.closed)
     v0 = getattr(args, "initial_speed_kmh", None)
     accel = getattr(args, "accel_limited", False)
     if getattr(args, "power_kw", None) is not None and not accel:

@@ -33,7 +33,7 @@ from scipy.optimize import brentq
 
 from .errors import ModelError
 from ._kernels import limit_sq_into
-from .geometry import line_spline
+from .geometry import SplineLine
 from .inputs import G_MPS2, CarConfig, SpeedOptions
 
 Status = Literal["solved", "infeasible", "stalled", "inaccurate"]
@@ -114,24 +114,12 @@ def curvature_curve(kappa: Callable[[np.ndarray], np.ndarray], length_m: float, 
 
 
 def spline_curve(xy_m: np.ndarray, closed: bool, name: str = "line") -> Curve:
-    """geometry.line_spline (the curve that geometry.resample samples) by pieces, its curvature
+    """geometry.SplineLine (the curve that geometry.resample samples) by pieces, its curvature
     analytic: κ = |x'y'' - y'x''| / σ³."""
-    from scipy.interpolate import PPoly
-
-    t, (cx, cy), deg = line_spline(xy_m, closed)
-    px, py = PPoly.from_spline((t, cx, deg)), PPoly.from_spline((t, cy, deg))
-    keep = np.flatnonzero((px.x[:-1] >= -1e-15) & (px.x[1:] <= 1 + 1e-15) & (np.diff(px.x) > 0))
-    starts = px.x[keep]
-    breaks = np.concatenate([starts, [px.x[keep[-1] + 1]]])
-    ax, ay = px.c[:, keep], py.c[:, keep]  # local cubic coefficients, highest power first
+    line = SplineLine.of(xy_m, closed)
 
     def evaluate(k: int, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        d = np.asarray(u, dtype=float) - starts[k]
-        a3, a2, a1 = ax[0, k], ax[1, k], ax[2, k]
-        b3, b2, b1 = ay[0, k], ay[1, k], ay[2, k]
-        x1, y1 = (3 * a3 * d + 2 * a2) * d + a1, (3 * b3 * d + 2 * b2) * d + b1
-        x2, y2 = 6 * a3 * d + 2 * a2, 6 * b3 * d + 2 * b2
-        x3, y3 = 6 * a3, 6 * b3
+        _, (x1, y1), (x2, y2), (x3, y3) = line.derivatives(k, u, 3)
         sigma = np.hypot(x1, y1)
         cross = x1 * y2 - y1 * x2
         kap = cross / sigma ** 3
@@ -139,7 +127,7 @@ def spline_curve(xy_m: np.ndarray, closed: bool, name: str = "line") -> Curve:
         dk = (x1 * y3 - y1 * x3) / sigma ** 3 - 3 * cross * (x1 * x2 + y1 * y2) / sigma ** 5
         return sigma, np.abs(kap), np.sign(kap) * dk
 
-    return Curve(name, breaks, closed, evaluate)
+    return Curve(name, line.breaks, closed, evaluate)
 
 
 @dataclass(frozen=True)

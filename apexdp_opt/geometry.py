@@ -1,7 +1,11 @@
 """Racing-line geometry (MODEL.md §2): segment lengths, curvature, resampling."""
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
+from numba import njit
 
 EPS = 1e-9
 
@@ -83,6 +87,29 @@ def line_defect(xy_m: np.ndarray, closed: bool) -> tuple[int, str] | None:
     return None
 
 
+# Corners with a radius under this [m] are where the local limit binds; the rounding share is
+# judged there (a near-straight's curvature is tiny and its limit is the speed cap anyway)
+ROUNDING_RADIUS_M = 1000.0
+ROUNDING_WARN = 1e-6  # MODEL.md §2: warn where the coordinates' rounding over h² exceeds this share
+
+
+def rounding_share(xy_m: np.ndarray, closed: bool) -> float:
+    """The median, over points with a radius under ROUNDING_RADIUS_M, of the share of their
+    three-point curvature that the coordinates' rounding can move: 2 ulp(|p|) / h² over κ, h the
+    shorter adjacent segment [-] (0 where no point turns that tightly). MODEL.md §2: at points
+    0.7 mm apart near 10^3 m this is ~4e-5; a resampled line carries the spline's curvature instead."""
+    kappa = curvature_per_m(xy_m, closed)
+    d = segment_lengths_m(xy_m, closed)
+    before = np.roll(d, 1) if closed else np.concatenate(([np.inf], d))
+    after = d if closed else np.concatenate((d, [np.inf]))
+    h = np.minimum(before, after)
+    corner = kappa > 1.0 / ROUNDING_RADIUS_M
+    if not np.any(corner):
+        return 0.0
+    ulp = np.spacing(np.max(np.abs(xy_m), axis=1))
+    return float(np.median(2 * ulp[corner] / h[corner] ** 2 / kappa[corner]))
+
+
 def path_distance_m(segment_length_m: np.ndarray, n_points: int) -> np.ndarray:
     """Distance along the path [m] at each of the n points (0 at the first point)."""
     return np.concatenate(([0.0], np.cumsum(segment_length_m[: n_points - 1])))
@@ -91,7 +118,7 @@ def path_distance_m(segment_length_m: np.ndarray, n_points: int) -> np.ndarray:
 def line_spline(xy_m: np.ndarray, closed: bool) -> tuple:
     """The line's interpolating cubic spline (no smoothing), as scipy's tck: parameter u in [0, 1]
     by chord length, periodic on a closed lap. The one curve `resample` samples and
-    apexdp_opt.continuous integrates along."""
+    apexdp_opt.continuous integrates along (both through `SplineLine`)."""
     from scipy.interpolate import splprep  # 0.4 s to import: only when a spline is needed
 
     pts = np.vstack([xy_m, xy_m[:1]]) if closed else np.asarray(xy_m, dtype=float)
@@ -101,15 +128,157 @@ def line_spline(xy_m: np.ndarray, closed: bool) -> tuple:
     return tck
 
 
-def resample(xy_m: np.ndarray, n_points: int, closed: bool) -> np.ndarray:
-    """Resample a line to n_points equally spaced in spline parameter (`line_spline`).
+@dataclass(frozen=True)
+class LineGeometry:
+    """What a line carries from the curve it was sampled from (MODEL.md §2, a resampled line): the
+    arc length between consecutive samples and the curve's curvature at each, instead of the
+    three-point formula on the points.
 
-    Closed laps use a periodic spline and return points without repeating the first.
-    """
-    from scipy.interpolate import splev
+    :param segment_length_m: shape (n,) on a closed lap (the last closes it), (n - 1,) open [m]
+    :param curvature_per_m: shape (n,), unsigned [1/m]
+    :param closed: the curve is periodic (its last segment returns to the first point)"""
 
-    grid = np.linspace(0.0, 1.0, n_points, endpoint=not closed)
-    return np.column_stack(splev(grid, line_spline(xy_m, closed)))
+    segment_length_m: np.ndarray
+    curvature_per_m: np.ndarray
+    closed: bool
+
+    def __post_init__(self) -> None:
+        for name in ("segment_length_m", "curvature_per_m"):
+            a = np.array(getattr(self, name), dtype=float)
+            a.flags.writeable = False
+            object.__setattr__(self, name, a)
+
+    def defect(self, n_points: int) -> tuple[str, int, str] | None:
+        """The first entry a problem cannot use, as (field, index, reason), or None: sizes that do
+        not fit n_points, a length not finite and > EPS, a curvature not finite and >= 0."""
+        want = n_points if self.closed else n_points - 1
+        if self.curvature_per_m.shape != (n_points,):
+            return "curvature_per_m", 0, f"has shape {self.curvature_per_m.shape}, the line has {n_points} points"
+        if self.segment_length_m.shape != (want,):
+            return "segment_length_m", 0, (f"has shape {self.segment_length_m.shape}, a {'closed' if self.closed else 'open'} "
+                                           f"line of {n_points} points has {want} segments")
+        bad = np.flatnonzero(~(self.segment_length_m > EPS) | ~np.isfinite(self.segment_length_m))
+        if len(bad):
+            return "segment_length_m", int(bad[0]), f"must be a finite length > {EPS:g} m, got {self.segment_length_m[bad[0]]!r}"
+        bad = np.flatnonzero(~(self.curvature_per_m >= 0) | ~np.isfinite(self.curvature_per_m))
+        if len(bad):
+            return "curvature_per_m", int(bad[0]), f"must be finite and >= 0, got {self.curvature_per_m[bad[0]]!r}"
+        return None
+
+    def for_path(self, closed: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(segment lengths, curvature) of the line driven open or as a closed lap: a closed curve
+        driven open drops its closing segment; an open curve cannot close (ValueError)."""
+        if closed and not self.closed:
+            raise ValueError("the line was sampled from an open curve: it has no closing segment to drive as a lap "
+                             "(resample it as a closed lap)")
+        d = self.segment_length_m if closed or not self.closed else self.segment_length_m[:-1]
+        return d, self.curvature_per_m
+
+
+# Gauss-Legendre nodes per part for the arc length between samples: |r'(u)| is the root of a
+# quartic on each cubic piece, smooth, and a part lies inside one piece, so 8 nodes are exact to
+# rounding there (the tests check them against 20-node quadrature of whole pieces)
+_ARC_X, _ARC_W = np.polynomial.legendre.leggauss(8)
+
+
+@njit(cache=True)
+def _sample_into(breaks: np.ndarray, cx: np.ndarray, cy: np.ndarray, grid: np.ndarray, xy: np.ndarray,
+                 kappa: np.ndarray, length: np.ndarray) -> None:
+    """Positions, curvature |x'y'' - y'x''| / |r'|³ at each u of a sorted grid, and the arc length
+    between consecutive ones: Gauss-Legendre on each piece a segment spans, summed per segment (no
+    differences of a running total, so a 0.7 mm segment keeps its own digits). A u on a break
+    belongs to the piece that starts there."""
+    last = len(breaks) - 2
+    k = 0
+    for i in range(len(grid)):
+        u = grid[i]
+        while k < last and u >= breaks[k + 1]:
+            k += 1
+        d = u - breaks[k]
+        x1 = (3 * cx[0, k] * d + 2 * cx[1, k]) * d + cx[2, k]
+        y1 = (3 * cy[0, k] * d + 2 * cy[1, k]) * d + cy[2, k]
+        x2, y2 = 6 * cx[0, k] * d + 2 * cx[1, k], 6 * cy[0, k] * d + 2 * cy[1, k]
+        xy[i, 0] = ((cx[0, k] * d + cx[1, k]) * d + cx[2, k]) * d + cx[3, k]
+        xy[i, 1] = ((cy[0, k] * d + cy[1, k]) * d + cy[2, k]) * d + cy[3, k]
+        kappa[i] = abs(x1 * y2 - y1 * x2) / math.hypot(x1, y1) ** 3
+    k = 0
+    for i in range(len(grid) - 1):
+        lo, end = grid[i], grid[i + 1]
+        while k < last and lo >= breaks[k + 1]:
+            k += 1
+        total = 0.0
+        while True:
+            hi = end if k == last else min(end, breaks[k + 1])
+            mid, half = 0.5 * (lo + hi) - breaks[k], 0.5 * (hi - lo)
+            part = 0.0
+            for j in range(len(_ARC_X)):
+                d = mid + half * _ARC_X[j]
+                x1 = (3 * cx[0, k] * d + 2 * cx[1, k]) * d + cx[2, k]
+                y1 = (3 * cy[0, k] * d + 2 * cy[1, k]) * d + cy[2, k]
+                part += _ARC_W[j] * math.sqrt(x1 * x1 + y1 * y1)  # |r'| ~ the lap length: no overflow
+            total += half * part
+            if hi >= end:
+                break
+            lo, k = hi, k + 1
+        length[i] = total
+
+
+@dataclass(frozen=True)
+class SplineLine:
+    """`line_spline` as cubic pieces of its parameter u in [0, 1]: piece k spans [breaks[k],
+    breaks[k+1]] with x(u) = Σ cx[j, k] (u - breaks[k])^(3-j) (highest power first), y alike."""
+
+    breaks: np.ndarray
+    cx: np.ndarray
+    cy: np.ndarray
+    closed: bool
+
+    @classmethod
+    def of(cls, xy_m: np.ndarray, closed: bool) -> SplineLine:
+        """The spline through a line's points, shape (n, 2) [m] (periodic on a closed lap)."""
+        from scipy.interpolate import PPoly
+
+        t, (cx, cy), deg = line_spline(np.asarray(xy_m, dtype=float), closed)
+        px, py = PPoly.from_spline((t, cx, deg)), PPoly.from_spline((t, cy, deg))
+        keep = np.flatnonzero((px.x[:-1] >= -1e-15) & (px.x[1:] <= 1 + 1e-15) & (np.diff(px.x) > 0))
+        breaks = np.concatenate([px.x[keep], [px.x[keep[-1] + 1]]])
+        return cls(breaks, px.c[:, keep], py.c[:, keep], closed)
+
+    def piece_of(self, u: np.ndarray) -> np.ndarray:
+        """The piece holding each u (the last one for u = 1)."""
+        return np.clip(np.searchsorted(self.breaks, u, side="right") - 1, 0, len(self.breaks) - 2)
+
+    def derivatives(self, k: np.ndarray | int, u: np.ndarray, order: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """[(x, y), (x', y'), ...] up to d^order/du^order at u on piece(s) k [m per unit u^j]."""
+        d = np.asarray(u, dtype=float) - self.breaks[k]
+        out = []
+        for c in (self.cx[:, k], self.cy[:, k]):
+            a3, a2, a1, a0 = c
+            terms = [((a3 * d + a2) * d + a1) * d + a0, (3 * a3 * d + 2 * a2) * d + a1, 6 * a3 * d + 2 * a2,
+                     6 * a3 * np.ones_like(d)]
+            out.append(terms[: order + 1])
+        return list(zip(*out, strict=True))
+
+    def sample(self, n_points: int) -> tuple[np.ndarray, LineGeometry]:
+        """n_points samples equally spaced in u (a closed lap without repeating the first): their
+        positions, shape (n_points, 2) [m], and their geometry (the spline's curvature at each,
+        the arc length between consecutive ones; `_sample_into`)."""
+        grid = np.linspace(0.0, 1.0, n_points + 1 if self.closed else n_points)
+        xy, kappa, length = np.empty((len(grid), 2)), np.empty(len(grid)), np.empty(len(grid) - 1)
+        _sample_into(self.breaks, np.ascontiguousarray(self.cx), np.ascontiguousarray(self.cy), grid, xy, kappa, length)
+        return xy[:n_points], LineGeometry(length, kappa[:n_points], self.closed)
+
+
+def resample(xy_m: np.ndarray, n_points: int, closed: bool) -> tuple[np.ndarray, LineGeometry]:
+    """A line resampled to n_points equally spaced in the parameter of its spline (`line_spline`),
+    with the spline's own curvature and arc lengths (MODEL.md §2: free of the coordinates'
+    rounding over h², which dominates the three-point curvature at millimetre spacing).
+
+    :param xy_m: the line's points, shape (m, 2) [m]
+    :param n_points: points of the resampled line (>= 3)
+    :param closed: periodic spline; the points then do not repeat the first
+    :returns: points shape (n_points, 2) [m] and their LineGeometry"""
+    return SplineLine.of(xy_m, closed).sample(n_points)
 
 
 def lateral_offset_m(points_xy_m: np.ndarray, centerline_xy_m: np.ndarray, closed: bool) -> tuple[np.ndarray, np.ndarray]:

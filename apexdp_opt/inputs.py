@@ -9,7 +9,7 @@ from typing import Any, Literal
 import numpy as np
 
 from .errors import ModelError
-from .geometry import resample
+from .geometry import LineGeometry, resample
 
 G_MPS2 = 9.81
 SPEED_CAP_MPS = 300.0
@@ -99,7 +99,11 @@ class CarConfig:
 
 @dataclass(frozen=True)
 class Track:
-    """A racing line (the path) with optional centerline band. Positions in metres."""
+    """A racing line (the path) with optional centerline band. Positions in metres.
+
+    `geometry`: None (the points are the line: three-point curvature, chords), or the curve the
+    points were sampled from (`resampled`: the spline's curvature and arc lengths, MODEL.md §2);
+    it describes `racing_line_m` and must be replaced with it."""
 
     name: str
     racing_line_m: np.ndarray
@@ -110,9 +114,14 @@ class Track:
     width_left_m: np.ndarray | None = None
     closed: bool = False
     source: str = ""
+    geometry: LineGeometry | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "racing_line_m", _frozen(self.racing_line_m))
+        if self.geometry is not None:
+            defect = self.geometry.defect(len(self.racing_line_m))
+            if defect is not None:
+                raise ModelError(f"track {self.name!r}: geometry field {defect[0]!r} entry {defect[1]}: {defect[2]}")
         for name in ("centerline_m", "width_right_m", "width_left_m"):
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, _frozen(getattr(self, name)))
@@ -120,13 +129,15 @@ class Track:
 
 def resampled(track: Track, n_points: int, closed: bool | None = None) -> Track:
     """The track with its racing line resampled to n_points by a smooth spline (closed: a
-    periodic one; `closed` overrides the track's own flag, e.g. to study a seed line as a lap).
+    periodic one; `closed` overrides the track's own flag, e.g. to study a seed line as a lap),
+    carrying the spline's curvature and arc lengths (`geometry.resample`) to every method.
 
     :param track: any Track
     :param n_points: points of the new racing line (>= 3), shape (n_points, 2) [m]
     :param closed: None (the track's own flag), or force open / closed"""
     is_closed = track.closed if closed is None else closed
-    return replace(track, racing_line_m=resample(track.racing_line_m, n_points, is_closed))
+    points, geometry = resample(track.racing_line_m, n_points, is_closed)
+    return replace(track, racing_line_m=points, geometry=geometry)
 
 
 StartCondition = Literal["free", "at_most", "exactly"]

@@ -34,6 +34,9 @@ class SpeedProblem:
     segment_length_m: np.ndarray
     curvature_per_m: np.ndarray
     grip: float
+    # True: segment lengths and curvature are the sampled curve's own (a resampled line's spline,
+    # MODEL.md §2), not the three-point values of xy_m, so a certificate must carry them
+    curve_geometry: bool = False
 
     def __post_init__(self) -> None:
         for name in ("xy_m", "segment_length_m", "curvature_per_m"):
@@ -236,17 +239,19 @@ class SpeedProblem:
 # array and open/closed: compare.py builds each case's problem for every option set and once more
 # for its figures, and at 10^7 points one geometry costs ~2.6 s. Keyed by the array's identity
 # (Track keeps its racing line as a read-only array) and dropped with it.
-_GEOMETRY: dict[tuple[int, bool], tuple[weakref.ref, tuple[int, str] | None, np.ndarray, np.ndarray]] = {}
+_GEOMETRY: dict[tuple[int, bool, bool], tuple[weakref.ref, tuple[int, str] | None, np.ndarray, np.ndarray]] = {}
 
 
-def _geometry(xy: np.ndarray, closed: bool) -> tuple[tuple[int, str] | None, np.ndarray, np.ndarray]:
-    """(line_defect, segment lengths, curvature) of a line; lengths and curvature read-only."""
-    key = (id(xy), closed)
+def _geometry(xy: np.ndarray, closed: bool,
+              points_only: bool = False) -> tuple[tuple[int, str] | None, np.ndarray, np.ndarray]:
+    """(line_defect, segment lengths, curvature) of a line; lengths and curvature read-only
+    (`points_only`: the defect alone, for a line that carries its own geometry)."""
+    key = (id(xy), closed, points_only)
     hit = _GEOMETRY.get(key)
     if hit is not None and hit[0]() is xy:
         return hit[1], hit[2], hit[3]
     defect = line_defect(xy, closed)
-    d, kappa = (np.empty(0), np.empty(0)) if defect is not None else (
+    d, kappa = (np.empty(0), np.empty(0)) if defect is not None or points_only else (
         _frozen(segment_lengths_m(xy, closed)), _frozen(curvature_per_m(xy, closed)))
     if not xy.flags.writeable:  # only a frozen line can be trusted to stay the same
         _GEOMETRY[key] = (weakref.ref(xy, lambda _: _GEOMETRY.pop(key, None)), defect, d, kappa)
@@ -269,7 +274,15 @@ def build_problem(car: CarConfig, track: Track, options: SpeedOptions | None = N
     xy = np.asarray(track.racing_line_m, dtype=float)
     if xy.ndim != 2 or xy.shape[1] != 2:
         raise ModelError(f"track {track.name!r}: racing line must be an array of (x, y) points")
-    defect, d, kappa = _geometry(xy, closed)
+    if track.geometry is None:
+        defect, d, kappa = _geometry(xy, closed)
+    else:  # a sampled curve's own geometry; the points are still checked as a drivable line
+        defect = _geometry(xy, closed, points_only=True)[0]
+        if defect is None:
+            try:
+                d, kappa = track.geometry.for_path(closed)
+            except ValueError as exc:
+                raise ModelError(f"track {track.name!r}: {exc}") from None
     if defect is not None:
         raise ModelError(f"track {track.name!r}: racing line point {defect[0]}: {defect[1]}")
     check_car(car)
@@ -285,7 +298,8 @@ def build_problem(car: CarConfig, track: Track, options: SpeedOptions | None = N
                          f"{drag_bound:.6g} kg/m for {car.label} on {track.name!r} (longest segment "
                          f"{np.max(d):.6g} m): resample the line finer or lower the drag")
     return SpeedProblem(car=car, track_name=track.name, options=options, xy_m=xy, segment_length_m=d,
-                        curvature_per_m=kappa, grip=car.tire_grip_total * track.surface_grip)
+                        curvature_per_m=kappa, grip=car.tire_grip_total * track.surface_grip,
+                        curve_geometry=track.geometry is not None)
 
 
 def build_problems(cars: list[CarConfig], track: Track, options: SpeedOptions | None = None) -> list[SpeedProblem]:

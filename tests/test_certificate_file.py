@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from apexdp_opt import certify
-from apexdp_opt.certify.file import _CLAIMS, ARRAY_FIELDS, FIELDS, FORMAT
+from apexdp_opt.certify.file import _CLAIMS, ARRAY_FIELDS, FIELDS, FORMAT, roles
 from apexdp_opt.cli import main
 from conftest import REPO
 
@@ -68,6 +68,8 @@ def _mutated(value, key: str):
         out = copy.deepcopy(value)
         if key == "inputs.points_m":
             out[40][0] += 0.01
+        elif key.startswith("inputs.geometry."):
+            out[40] *= 1.001
         elif key == "box.lo":
             out[0] = 1.0
         else:
@@ -101,11 +103,24 @@ def test_every_field_is_accounted_for(lap_doc):
     assert leaves == {k for k in FIELDS if k not in other}
 
 
-def test_each_field_tampered_is_rejected_naming_it_unless_it_is_provenance(lap_doc):
-    _, doc = lap_doc
+@pytest.fixture(scope="module")
+def given_line_doc(tmp_path_factory) -> dict:
+    """A line taken as given (no resampling): its rows come from its points (three-point geometry)."""
+    path = tmp_path_factory.mktemp("certfile") / "given.cert.json"
+    assert main(["certify", *LAP_FLAGS[:-2], "--out", str(path)]) == 0
+    return json.loads(path.read_text())
+
+
+@pytest.mark.parametrize("which", ["resampled", "given"])
+def test_each_field_tampered_is_rejected_naming_it_unless_it_is_provenance(lap_doc, given_line_doc, which):
+    doc = lap_doc[1] if which == "resampled" else given_line_doc
+    assert (doc["inputs"]["geometry"] is None) == (which == "given")
+    assert roles(doc)["inputs.points_m"] == ("provenance" if which == "resampled" else "rows")
     assert _outcome(doc)[0]
     stronger = _stronger_claims(doc)
-    for key, role in FIELDS.items():
+    for key, role in roles(doc).items():
+        if which == "given" and key.startswith(("inputs.geometry.", "inputs.resampling.")):
+            continue
         if key in _CLAIMS["max"]:
             continue
         bad = copy.deepcopy(doc)
@@ -332,3 +347,20 @@ def test_an_npz_with_another_member_or_an_oversized_line_is_refused_unread(lap_n
     _npz_with(lap_npz, big, "inputs.points_m.npy", huge)
     assert main(["verify", str(big)]) == 2
     assert "n <= 20000000" in capsys.readouterr().err
+
+
+def test_a_format_2_file_is_read_as_a_line_without_its_own_geometry(given_line_doc, lap_doc):
+    """Format 2 is format 3 without inputs.geometry (every line's geometry from its points): still
+    verified; a format 2 file carrying a geometry is not of its format."""
+    old = copy.deepcopy(given_line_doc)
+    old["format"] = "apexdp-certificate/2"
+    del old["inputs"]["geometry"]
+    assert _outcome(old)[0]
+    resampled_old = copy.deepcopy(lap_doc[1])
+    resampled_old["format"] = "apexdp-certificate/2"
+    ok, message = _outcome(resampled_old)
+    assert not ok and "inputs.geometry" in message and "not part of" in message
+    missing = copy.deepcopy(given_line_doc)
+    del missing["inputs"]["geometry"]
+    ok, message = _outcome(missing)
+    assert not ok and "'inputs.geometry' is missing" in message

@@ -120,3 +120,18 @@ def test_tracks_length_of_a_closed_lap_includes_its_closing_segment(shared, caps
     monza = next(r for r in strict(out) if r["track"] == "Monza")
     xy = np.loadtxt(shared / "racetracks" / "racelines" / "Monza.csv", delimiter=",", comments="#")
     assert monza["length_m"] == pytest.approx(np.sum(np.hypot(*(np.roll(xy, -1, axis=0) - xy).T)), rel=1e-12)
+
+
+def test_a_given_line_dense_enough_for_rounding_to_matter_gets_a_warning(tmp_path, capsys):
+    """MODEL.md §2: 10^5 points 0.6 mm apart on a 10 m circle centred 1 km out: 2 ulp / h² is 5e-6 of
+    the curvature, over 1e-6; the same circle's 400 points, or the dense one resampled, are quiet."""
+    for n, resample, warned in ((100_000, None, True), (400, None, False), (100_000, "400", False)):
+        theta = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        path = tmp_path / f"circle{n}.txt"
+        np.savetxt(path, 1000 + 10 * np.column_stack([np.cos(theta), np.sin(theta)]), fmt="%.17g")
+        extra = [] if resample is None else ["--resample", resample]
+        assert main(["safe-speed", "--racing-line", str(path), "--closed", "--car", "BMW", *extra]) == 0
+        err = capsys.readouterr().err
+        assert ("carry their coordinates' rounding" in err) == warned, (n, resample, err)
+        if warned:
+            assert "median 5." in err and "--resample N" in err

@@ -135,10 +135,13 @@ def test_seed_model_maximum_safe_speed_converges_to_braking_into_the_arc(porsche
     assert np.all((observed > 0.95) & (observed < 1.05)), observed
 
 
-def test_the_limit_study_lands_within_its_error_bar_on_the_stadium(porsche):
+def test_the_limit_study_makes_no_estimate_on_the_stadium_given_as_points(porsche):
     """experiments/limit.py on a bare line (the stadium sampled every 0.5 m, resampled through its
-    periodic spline at 2, 1, 0.5 m): its Richardson estimate is within its own error estimate of
-    the closed form."""
+    periodic spline at 2, 1, 0.5 m). The spline's curvature rings beside each junction, 13 % over 1/R
+    at the odd knots next to it (docs/limit.md); every resampling carries the spline's own curvature,
+    so the laps at 2 and 1 m (samples on every 4th and 2nd knot) miss the peaks and the lap at 0.5 m
+    (on every knot) meets them: measured +8.6e-3, -6.9e-3, +0.50 s from the exact curve's closed
+    form. The differences grow, and the study gives no estimate rather than one beside the truth."""
     import sys
 
     from conftest import REPO
@@ -148,9 +151,10 @@ def test_the_limit_study_lands_within_its_error_bar_on_the_stadium(porsche):
 
     straight, radius = 200.0, 200.0 / math.pi
     line = Track("stadium", stadium(straight, radius, 0.5), closed=True)
-    # reference=False: the continuous optimum of this spline takes minutes (its curvature rings at
-    # each junction, 14 % above 1/R: docs/limit.md); the closed form of the exact curve is the check here
+    # reference=False: the continuous optimum of this spline takes minutes (a candidate at every ripple)
     case = limit.limit_case(porsche, porsche.lap_options(combined_grip=True), line, [2.0, 1.0, 0.5], reference=False)
     exact = stadium_lap_s(porsche, straight, radius)
-    assert case["richardson_order"] is not None and all(r["certified"] for r in case["rows"])
-    assert abs(case["richardson_estimate_s"] - exact) <= case["richardson_error_s"], case
+    assert all(r["certified"] for r in case["rows"])
+    above = [t - exact for t in case["lap_times_s"]]
+    assert abs(above[0]) < 0.02 and abs(above[1]) < 0.02 and above[2] > 0.4, above
+    assert case["richardson_order"] is None and case["richardson_estimate_s"] is None

@@ -5,7 +5,10 @@ import numpy as np
 import pytest
 
 from apexdp_opt import SpeedOptions, Track, build_problem
-from apexdp_opt.geometry import line_defect, curvature_per_m, lateral_offset_m, resample, segment_lengths_m
+from apexdp_opt.errors import ModelError
+from apexdp_opt.geometry import (LineGeometry, curvature_per_m, lateral_offset_m, line_defect, line_spline, resample,
+                                segment_lengths_m)
+from apexdp_opt.inputs import resampled
 from conftest import car
 
 
@@ -72,11 +75,84 @@ def test_gentle_curve_limit_is_capped_at_the_straight_cap():
 def test_resample_reproduces_a_circle():
     theta = np.linspace(0, 2 * np.pi, 40, endpoint=False)
     xy = 30 * np.column_stack([np.cos(theta), np.sin(theta)])
-    fine = resample(xy, 400, closed=True)
-    assert fine.shape == (400, 2)
+    fine, geometry = resample(xy, 400, closed=True)
+    assert fine.shape == (400, 2) and geometry.curvature_per_m.shape == geometry.segment_length_m.shape == (400,)
     np.testing.assert_allclose(np.hypot(*fine.T), 30, rtol=1e-4)
     # a cubic spline through 40 points of a circle is within 0.2 % of its curvature
     np.testing.assert_allclose(curvature_per_m(fine, closed=True), 1 / 30, rtol=3e-3)
+    np.testing.assert_allclose(geometry.curvature_per_m, 1 / 30, rtol=3e-3)
+    assert geometry.segment_length_m.sum() == pytest.approx(2 * np.pi * 30, rel=1e-4)
+
+
+@pytest.mark.parametrize("closed", [True, False])
+@pytest.mark.parametrize("n", [7, 400, 5000])
+def test_a_resampled_line_carries_its_splines_own_curvature_and_arc_lengths(closed, n):
+    """MODEL.md §2: against scipy's own spline evaluation (splev derivatives) and adaptive
+    quadrature of |r'| (scipy.integrate.quad), an independent route: positions to 1e-12 m,
+    curvature and each segment's arc length to 1e-12 relative, also where one segment spans
+    several knots (n = 7) and where many segments share one piece (n = 5000)."""
+    from scipy.integrate import quad
+    from scipy.interpolate import splev
+
+    rng = np.random.default_rng(3)
+    t = np.linspace(0, 2 * np.pi, 60, endpoint=False)
+    xy = np.column_stack([(300 + 40 * np.sin(3 * t)) * np.cos(t), (200 + 30 * np.cos(2 * t)) * np.sin(t)])
+    xy += rng.normal(0, 0.5, xy.shape) + 1000.0
+    tck = line_spline(xy, closed)
+    points, geometry = resample(xy, n, closed)
+    grid = np.linspace(0, 1, n + 1 if closed else n)
+    np.testing.assert_allclose(points, np.column_stack(splev(grid[:n], tck)), rtol=0, atol=1e-12 * 1400)
+    (x1, y1), (x2, y2) = np.array(splev(grid[:n], tck, der=1)), np.array(splev(grid[:n], tck, der=2))
+    np.testing.assert_allclose(geometry.curvature_per_m, np.abs(x1 * y2 - y1 * x2) / np.hypot(x1, y1) ** 3, rtol=1e-12)
+
+    def speed(u: float) -> float:
+        return float(np.hypot(*splev(u, tck, der=1)))
+
+    knots = np.unique(tck[0][(tck[0] > 0) & (tck[0] < 1)])
+    check = range(n - 1) if n < 50 else [0, 1, n // 3, n - 2]
+    for i in check:
+        a, b = grid[i], grid[i + 1]
+        inside = knots[(knots > a) & (knots < b)]
+        want = quad(speed, a, b, points=inside if len(inside) else None, epsabs=0, epsrel=2e-14, limit=200)[0]
+        assert geometry.segment_length_m[i] == pytest.approx(want, rel=1e-12, abs=0)
+    assert len(geometry.segment_length_m) == (n if closed else n - 1)
+
+
+def test_a_fine_resampled_line_keeps_its_curvature_where_three_point_circles_lose_it():
+    """The precision floor of MODEL.md §2: points 0.6 mm apart on a 100 m circle centred 1 km out
+    (an ulp of the coordinates 1.1e-13 m, over h²). The spline through 360 points of the circle is
+    within (h/R)²/12 = 2.5e-5 of its curvature and changes by at most 5.5e-8 (relative) from one
+    sample to the next (measured); the three-point circles through the same samples jump by a
+    median 3.8e-5 between neighbours, up to 4.6e-4."""
+    theta = np.linspace(0, 2 * np.pi, 360, endpoint=False)
+    xy = 1000.0 + 100 * np.column_stack([np.cos(theta), np.sin(theta)])
+    points, geometry = resample(xy, 10 ** 6, closed=True)
+    three_point = curvature_per_m(points, closed=True) * 100
+    assert np.median(np.abs(np.diff(three_point))) > 1e-5
+    assert np.max(np.abs(geometry.curvature_per_m * 100 - 1)) < 3e-5
+    assert np.max(np.abs(np.diff(geometry.curvature_per_m * 100))) < 1e-7
+    assert geometry.segment_length_m.sum() == pytest.approx(200 * np.pi, rel=1e-6)
+
+
+def test_a_track_and_a_problem_take_the_resampled_geometry():
+    """build_problem uses a resampled track's geometry for every method; driven open a closed curve
+    drops its closing segment; an open curve cannot be driven as a lap; sizes are checked."""
+    theta = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    track = Track("circle", 30 * np.column_stack([np.cos(theta), np.sin(theta)]), closed=True)
+    fine = resampled(track, 100)
+    lap = build_problem(car(), fine)
+    assert lap.curve_geometry and lap.curvature_per_m is fine.geometry.curvature_per_m
+    assert lap.segment_length_m is fine.geometry.segment_length_m
+    assert not build_problem(car(), track).curve_geometry
+    open_run = build_problem(car(), fine, SpeedOptions(closed=False))
+    np.testing.assert_array_equal(open_run.segment_length_m, fine.geometry.segment_length_m[:-1])
+    with pytest.raises(ModelError, match="open curve"):
+        build_problem(car(), resampled(track, 100, closed=False), SpeedOptions(closed=True))
+    with pytest.raises(ModelError, match="curvature_per_m.*shape \\(100,\\), the line has 99 points"):
+        Track("circle", fine.racing_line_m[:-1], geometry=fine.geometry)
+    bad = LineGeometry(fine.geometry.segment_length_m, -fine.geometry.curvature_per_m, True)
+    with pytest.raises(ModelError, match="curvature_per_m' entry 0"):
+        Track("circle", fine.racing_line_m, geometry=bad)
 
 
 def test_lateral_offset_sign_and_size():

@@ -20,10 +20,14 @@ import numpy as np
 from ..errors import ApexError
 from ..outfiles import write_text, write_with
 from ..formulations.conic import ConicProblem, build
+from ..geometry import LineGeometry
 from ..model import CarConfig, SpeedOptions, SpeedProblem, Track, build_problem, json_safe, json_safe_dict
 from .proof import Certificate, dp_value, gap_interval, proven_bounds
 
-FORMAT = "apexdp-certificate/2"
+FORMAT = "apexdp-certificate/3"
+# format 2 is format 3 without inputs.geometry (every line's geometry from its points): still read
+READABLE = (FORMAT, "apexdp-certificate/2")
+GEOMETRY_FIELDS = ("inputs.geometry.segment_length_m", "inputs.geometry.curvature_per_m")
 
 # What each field of a certificate is to the checker (docs/certificates.md lists them):
 #   rows        enters the rows rebuilt from the inputs, so the fingerprint: any change is caught there
@@ -41,10 +45,21 @@ FIELDS: dict[str, str] = {
     "feasible_source": "provenance", "solver_status": "provenance", "width_rel": "claim", "dp_gap_lower": "claim",
     "dp_gap_upper": "claim", **{name: "claim" for names in _CLAIMS.values() for name in names},
     "inputs.track_name": "provenance", "inputs.points_m": "rows", "inputs.surface_grip": "rows",
+    **{name: "rows" for name in GEOMETRY_FIELDS},
     **{f"inputs.car.{k}": ("provenance" if k in ("car", "tires", "spoiler") else "rows") for k in CAR_FIELDS},
     **{f"inputs.options.{f.name}": "rows" for f in fields(SpeedOptions)},
     "inputs.resampling.points": "checked", "inputs.resampling.source": "provenance"}
-ARRAY_FIELDS = ("inputs.points_m", "dual", "box.lo", "box.hi", "feasible_b")
+
+
+def roles(doc: dict[str, Any]) -> dict[str, str]:
+    """FIELDS for one document: where it carries a geometry (a resampled line: the spline's
+    lengths and curvature), the points enter no row, only the check that they form a drivable line,
+    so they are provenance there."""
+    given = isinstance(doc.get("inputs"), dict) and doc["inputs"].get("geometry") is not None
+    return {**FIELDS, "inputs.points_m": "provenance"} if given else FIELDS
+
+
+ARRAY_FIELDS = ("inputs.points_m", *GEOMETRY_FIELDS, "dual", "box.lo", "box.hi", "feasible_b")
 # A DP claim is accepted within this of the checker's own DP (relative for the DP's value, absolute
 # for its gap): the same compiled code on another processor may round differently (FMA contraction)
 DP_REPRODUCED = 1e-12
@@ -79,8 +94,11 @@ def _inputs(problem: SpeedProblem, surface_grip: float, resampling: dict[str, An
     if problem.options.start == "free":
         options["initial_speed_mps"] = None  # no row uses it
     car = asdict(problem.car)
-    return {"track_name": problem.track_name, "points_m": problem.xy_m, "surface_grip": surface_grip,
-            "car": {k: car[k] for k in CAR_FIELDS}, "options": options, "resampling": resampling}
+    geometry = ({"segment_length_m": problem.segment_length_m, "curvature_per_m": problem.curvature_per_m}
+                if problem.curve_geometry else None)
+    return {"track_name": problem.track_name, "points_m": problem.xy_m, "geometry": geometry,
+            "surface_grip": surface_grip, "car": {k: car[k] for k in CAR_FIELDS}, "options": options,
+            "resampling": resampling}
 
 
 def document(problem: SpeedProblem, cert: Certificate, surface_grip: float, version: str,
@@ -108,10 +126,20 @@ def _set(doc: dict[str, Any], key: str, value: Any) -> None:
     doc[last] = value
 
 
+def _array_fields(doc: dict[str, Any]) -> tuple[str, ...]:
+    """The array fields a document has: ARRAY_FIELDS, the geometry's only when it carries one."""
+    given = doc.get("inputs", {}).get("geometry") is not None
+    return tuple(k for k in ARRAY_FIELDS if given or k not in GEOMETRY_FIELDS)
+
+
 def _without_arrays(doc: dict[str, Any]) -> dict[str, Any]:
-    """document.json of an .npz: every field but ARRAY_FIELDS."""
+    """document.json of an .npz: every field but the arrays (a given geometry is an empty object
+    there, its arrays members of their own)."""
     rest = {k: v for k, v in doc.items() if k not in ("inputs", "box", "dual", "feasible_b")}
-    return json_safe_dict({**rest, "inputs": {k: v for k, v in doc["inputs"].items() if k != "points_m"}})
+    inputs = {k: v for k, v in doc["inputs"].items() if k != "points_m"}
+    if inputs.get("geometry") is not None:
+        inputs["geometry"] = {}
+    return json_safe_dict({**rest, "inputs": inputs})
 
 
 def write(path: Path, doc: dict[str, Any]) -> None:
@@ -121,7 +149,7 @@ def write(path: Path, doc: dict[str, Any]) -> None:
         def npz(tmp: Path) -> None:
             with zipfile.ZipFile(tmp, "w", zipfile.ZIP_STORED, allowZip64=True) as zf:
                 zf.writestr("document.json", json.dumps(_without_arrays(doc), allow_nan=False))
-                for key in ARRAY_FIELDS:
+                for key in _array_fields(doc):
                     value = _get(doc, key)
                     if isinstance(value, list):  # a document read from JSON: null is an infinite box side
                         value = [(-math.inf if key == "box.lo" else math.inf) if v is None else v for v in value]
@@ -185,16 +213,24 @@ def read(path: Path) -> dict[str, Any]:
         if path.suffix == ".npz":
             with zipfile.ZipFile(path) as zf:
                 names = set(zf.namelist())
-                want = {"document.json", *(f"{k}.npy" for k in ARRAY_FIELDS)}
-                if names != want:
-                    raise CertificateError(f"{path}: a .npz certificate holds exactly {', '.join(sorted(want))}; "
-                                           f"got {', '.join(sorted(names))}")
+                if "document.json" not in names:
+                    raise CertificateError(f"{path}: a .npz certificate holds a document.json; got "
+                                           f"{', '.join(sorted(names))}")
                 if zf.getinfo("document.json").file_size > MAX_JSON_BYTES:
                     raise CertificateError(f"{path}: document.json is over {MAX_JSON_BYTES} bytes")
                 doc = _read_json(zf.read("document.json"), str(path))
+                inputs = doc.get("inputs") if isinstance(doc, dict) else None
+                if isinstance(inputs, dict) and inputs.get("geometry") not in (None, {}):
+                    raise CertificateError(f"{path}: field 'inputs.geometry' of document.json must be null or {{}} "
+                                           "(its arrays are members of their own)")
+                arrays = _array_fields(doc) if isinstance(inputs, dict) else ARRAY_FIELDS
+                want = {"document.json", *(f"{k}.npy" for k in arrays)}
+                if names != want:
+                    raise CertificateError(f"{path}: a .npz certificate holds exactly {', '.join(sorted(want))}; "
+                                           f"got {', '.join(sorted(names))}")
             if isinstance(doc, dict) and isinstance(doc.get("inputs"), dict) and isinstance(doc.get("box", {}), dict):
                 doc.setdefault("box", {})
-                for key in ARRAY_FIELDS:
+                for key in arrays:
                     _set(doc, key, _Member(path, f"{key}.npy"))
         elif path.suffix == ".gz":
             with gzip.open(path, "rb") as fh:
@@ -208,7 +244,7 @@ def read(path: Path) -> dict[str, Any]:
             doc = _read_json(path.read_bytes(), str(path))
     except (OSError, EOFError, zipfile.BadZipFile, gzip.BadGzipFile) as exc:
         raise CertificateError(f"{path}: cannot read a certificate: {exc}") from None
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+    if not isinstance(doc, dict) or doc.get("format") not in READABLE:
         got = doc.get("format") if isinstance(doc, dict) else None
         raise CertificateError(f"{path}: not an {FORMAT} document (field 'format' is {got!r}"
                                + ("; format 1 files are no longer accepted: certify again" if got == "apexdp-certificate/1"
@@ -231,10 +267,14 @@ def _check_keys(doc: dict[str, Any], kind: str, where: str) -> None:
     """Every field of FIELDS for this kind present, and no other (CertificateError naming one)."""
     other = _CLAIMS["max" if kind == "time" else "time"]
     want = {k for k in FIELDS if k not in other}
-    resampling = doc.get("inputs", {}).get("resampling") if isinstance(doc.get("inputs"), dict) else None
-    if resampling is None:
+    inputs: dict[str, Any] = doc["inputs"] if isinstance(doc.get("inputs"), dict) else {}
+    if inputs.get("resampling") is None:
         want -= {"inputs.resampling.points", "inputs.resampling.source"}
         want.add("inputs.resampling")
+    if inputs.get("geometry") is None or doc.get("format") != FORMAT:  # format 2 has no such field
+        want -= set(GEOMETRY_FIELDS)
+        if doc.get("format") == FORMAT:
+            want.add("inputs.geometry")
 
     def leaves(node: Any, prefix: str) -> set[str]:
         if isinstance(node, dict) and prefix not in ("inputs.car", "inputs.options") and node:
@@ -259,8 +299,18 @@ def problem_of(doc: dict[str, Any], where: str) -> SpeedProblem:
         xy = points.load(None, where, "inputs.points_m") if isinstance(points, _Member) else np.array(points, dtype=float)
         if xy.ndim != 2 or xy.shape[1] != 2 or not 0 < len(xy) <= MAX_POINTS:
             raise ValueError(f"points_m must be n <= {MAX_POINTS} rows of (x, y), got shape {xy.shape}")
-        track = Track(str(inp["track_name"]), xy, surface_grip=float(inp["surface_grip"]))
-        return build_problem(CarConfig(**inp["car"]), track, SpeedOptions(**inp["options"]))
+        options = SpeedOptions(**inp["options"])
+        geometry = None
+        if inp.get("geometry") is not None:
+            closed = bool(options.closed)
+            shapes = {"segment_length_m": (len(xy) if closed else len(xy) - 1,), "curvature_per_m": (len(xy),)}
+            try:
+                arrays = {name: _array(doc, f"inputs.geometry.{name}", shape[0], where) for name, shape in shapes.items()}
+            except CertificateError as exc:  # the sizes follow from the points and inputs.options.closed
+                raise CertificateError(f"{exc} ({len(xy)} points, inputs.options.closed = {closed})") from None
+            geometry = LineGeometry(arrays["segment_length_m"], arrays["curvature_per_m"], closed)
+        track = Track(str(inp["track_name"]), xy, surface_grip=float(inp["surface_grip"]), geometry=geometry)
+        return build_problem(CarConfig(**inp["car"]), track, options)
     except (KeyError, TypeError, ValueError, ApexError) as exc:
         if isinstance(exc, CertificateError):
             raise
@@ -310,7 +360,7 @@ def verify(doc: dict[str, Any], where: str = "certificate") -> Verdict:
     every claim (the interval, its width, the DP's value and gap) and reject any that is stronger
     than proven, naming the field. Raises CertificateError when the document does not describe a
     problem (a field missing, unknown or out of its domain)."""
-    if doc.get("format") != FORMAT:
+    if doc.get("format") not in READABLE:
         raise CertificateError(f"{where}: field 'format' must be {FORMAT!r}, got {doc.get('format')!r}")
     kind = doc.get("kind")
     if kind not in ("time", "max"):
@@ -324,8 +374,8 @@ def verify(doc: dict[str, Any], where: str = "certificate") -> Verdict:
     conic = build(problem, kind, unit)
     if doc["fingerprint"] != fingerprint(conic):
         return Verdict(False, "field 'fingerprint': the rows rebuilt from the inputs (kind, speed_unit_mps, "
-                              "inputs.points_m, inputs.surface_grip, inputs.car, inputs.options) differ from those "
-                              "the certificate was made for")
+                              "inputs.points_m, inputs.geometry, inputs.surface_grip, inputs.car, inputs.options) differ "
+                              "from those the certificate was made for")
     total, rows = conic.columns["total"], conic.a.shape[0]
     y = _array(doc, "dual", rows, where)
     b = _array(doc, "feasible_b", problem.n, where)
