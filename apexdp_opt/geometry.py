@@ -249,13 +249,13 @@ class SplineLine:
         return np.clip(np.searchsorted(self.breaks, u, side="right") - 1, 0, len(self.breaks) - 2)
 
     def derivatives(self, k: np.ndarray | int, u: np.ndarray, order: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        """[(x, y), (x', y'), ...] up to d^order/du^order at u on piece(s) k [m per unit u^j]."""
+        """[(x, y), (x', y'), ...] up to d^order/du^order (order <= 3) at u on piece(s) k [m per
+        unit u^j]; the third derivative is constant on a piece."""
         d = np.asarray(u, dtype=float) - self.breaks[k]
         out = []
-        for c in (self.cx[:, k], self.cy[:, k]):
-            a3, a2, a1, a0 = c
-            terms = [((a3 * d + a2) * d + a1) * d + a0, (3 * a3 * d + 2 * a2) * d + a1, 6 * a3 * d + 2 * a2,
-                     6 * a3 * np.ones_like(d)]
+        for c in (self.cx, self.cy):
+            a3, a2, a1, a0 = c[0, k], c[1, k], c[2, k], c[3, k]
+            terms = [((a3 * d + a2) * d + a1) * d + a0, (3 * a3 * d + 2 * a2) * d + a1, 6 * a3 * d + 2 * a2, 6 * a3]
             out.append(terms[: order + 1])
         return list(zip(*out, strict=True))
 

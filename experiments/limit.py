@@ -50,11 +50,12 @@ def observed_order(times: Sequence[float], ratio: float) -> float | None:
 
 
 def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings: list[float],
-               method: str = "clarabel-direct", reference: bool = True) -> dict[str, Any]:
+               method: str = "clarabel-direct", reference: bool = True, dp_points: Sequence[int] = ()) -> dict[str, Any]:
     """One line at every spacing: the certified discrete lap time (by `method`), the DP's lap and
     proven gap, each against the continuous optimum of the same spline (apexdp_opt.continuous; not
     computed with reference=False: its fields are then NaN/None), the observed orders, and the
-    Richardson estimate with its bar checked against that reference."""
+    Richardson estimate with its bar checked against that reference; and the DP alone on the spline
+    resampled to each of `dp_points` (the DP's lap minus the continuous optimum, `dp_rows`)."""
     length = float(np.sum(segment_lengths_m(track.racing_line_m, track.closed)))
     ref = continuous_optimum(spline_curve(track.racing_line_m, track.closed, track.name),
                              ContinuousModel.of(config, options, track.surface_grip), options.start,
@@ -72,6 +73,12 @@ def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings:
         rows.append({"spacing_m": h, "points": problem.n, "certified": bool(opt.certified),
                      "solver_status": opt.solver_status, "dp_lap_s": dp.lap_time_s,
                      "opt_minus_continuous_s": mid - exact, "dp_minus_continuous_s": dp_lap - exact, **record})
+    dp_rows = []
+    for n in dp_points:  # the spline's own geometry at every n (MODEL.md §2): no rounding floor
+        dp = solve(build_problem(config, resampled(track, n), options), "dp", "time")
+        lap = math.nan if dp.lap_time_s is None else dp.lap_time_s
+        dp_rows.append({"points": n, "spacing_m": length / n, "dp_status": dp.status, "dp_lap_s": dp.lap_time_s,
+                        "dp_minus_continuous_s": lap - exact})
     times = [0.5 * (r["lap_time_lower_s"] + r["lap_time_upper_s"]) if r["certified"] else math.nan for r in rows]
     ratio = spacings[-2] / spacings[-1]
     order = observed_order(times, ratio) if all(math.isfinite(t) for t in times[-3:]) else None
@@ -93,7 +100,7 @@ def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings:
             "richardson_order": order, "richardson_estimate_s": estimate, "richardson_error_s": error,
             "richardson_bar_holds": None if estimate is None or error is None or not math.isfinite(exact) else bool(
                 abs(estimate - exact) <= error),
-            "rows": rows}
+            "rows": rows, "dp_rows": dp_rows}
 
 
 def _spacings(text: str) -> list[float]:
@@ -103,6 +110,19 @@ def _spacings(text: str) -> list[float]:
     ratios = [a / b for a, b in zip(values[-3:-1], values[-2:], strict=True)]
     if abs(ratios[0] - ratios[1]) > 1e-9 * ratios[0]:
         raise argparse.ArgumentTypeError(f"the three finest spacings need a constant ratio, got {text!r}")
+    return values
+
+
+def _counts(text: str) -> list[int]:
+    try:
+        given = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected point counts such as 1000000,10000000; got {text!r}") from None
+    if any(not (math.isfinite(v) and v == int(v)) for v in given):
+        raise argparse.ArgumentTypeError(f"point counts must be whole numbers; got {text!r}")
+    values = [int(v) for v in given]
+    if any(v < 3 or v > 50_000_000 for v in values):
+        raise argparse.ArgumentTypeError(f"point counts must lie in [3, 5e7]; got {text!r}")
     return values
 
 
@@ -117,6 +137,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--spacings", type=_spacings, default=[2.0, 1.0, 0.5], help="metres, decreasing (default 2,1,0.5)")
     add_lap_args(p, power_zero_is_none=True)
     add_convex_method_arg(p)
+    p.add_argument("--dp-points", type=_counts, default=[], metavar="N,N,...",
+                   help="also the DP alone on the spline resampled to these point counts, e.g. 1000000,10000000")
     p.add_argument("--json", action="store_true", help="print limit.json's cases on stdout")
     p.add_argument("--out", type=Path, default=Path("results/limit"))
     add_sweep_args(p)
@@ -135,7 +157,8 @@ def _run(args: argparse.Namespace) -> int:
         names = [match_tumftm(args.racetracks, t) for t in args.track] or tumftm_names(args.racetracks)
         tracks = [load_tumftm(args.racetracks, n, args.surface_grip) for n in names]
     open_run(args.out, {"argv": args.argv}, args.resume is not None)
-    cases = [Case(t.name, (config, options, t, args.spacings, args.method), {"circuit": t.name}) for t in tracks]
+    cases = [Case(t.name, (config, options, t, args.spacings, args.method, True, args.dp_points), {"circuit": t.name})
+             for t in tracks]
     jobs = resolve_jobs(args.jobs, STUDY_WORK if len(cases) > 1 else 0, args.scheduler)
     outcome = run_sweep(limit_case, cases, args.out, jobs=jobs,
                         scheduler=args.scheduler,
@@ -154,7 +177,8 @@ def _run(args: argparse.Namespace) -> int:
                     f"{fmt((r['orders_vs_continuous'] or [None])[-1], '5.2f')} "
                     f"{fmt(finest['dp_minus_continuous_s'], '9.2e')} {fmt(r['dp_spacing_for_1e-6_m'], '9.2e')} "
                     f"{fmt(r['richardson_estimate_s'], '.6f')} +- {fmt(r['richardson_error_s'], '.1e')} "
-                    f"{'' if r['richardson_bar_holds'] is None else ('holds' if r['richardson_bar_holds'] else 'MISSES')}")
+                    f"{'' if r['richardson_bar_holds'] is None else ('holds' if r['richardson_bar_holds'] else 'MISSES')}"
+                    + "".join(f"  DP@{x['points']:.0e} {fmt(x['dp_minus_continuous_s'], '+.2e')}" for x in r.get("dp_rows", [])))
 
         print_table(records, f"{'circuit':<14} {'continuous s':>14} {'+-':>7} {'§7 minus continuous, coarse to fine [s]':<48} "
                              f"{'order':>5} {'DP-cont.':>9} {'DP 1e-6 h':>9} Richardson estimate (bar vs reference)", line)

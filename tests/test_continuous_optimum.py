@@ -312,3 +312,27 @@ def test_the_limit_study_measures_against_the_continuous_optimum():
     assert all(0.9 < p < 1.1 for p in case["orders_vs_continuous"])
     holds = abs(case["richardson_estimate_s"] - exact) <= case["richardson_error_s"]
     assert case["richardson_bar_holds"] == bool(holds)
+
+
+def test_the_dp_on_a_resampled_circle_keeps_first_order_to_10_7_points():
+    """Issue 27 item 6: a circle of 12 points (R = 100 m, centred 1 km out: an ulp of its coordinates
+    is 1.1e-13 m), its spline resampled to 10^5, 10^6, 10^7 points. With the spline's own curvature
+    and arc lengths the DP's lap approaches the spline's continuous optimum at first order all the
+    way (measured +2.56e-6, +2.48e-7, +2.45e-8 s); the three-point circles through the same samples
+    carry the rounding over h² and get worse (-2.1e-6, +9.4e-5, +5.0e-2 s)."""
+    theta = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    xy = 1000 + 100 * np.column_stack([np.cos(theta), np.sin(theta)])
+    ref = continuous_optimum(spline_curve(xy, closed=True), ContinuousModel.of(CAR, LAP))
+    assert ref.status == "solved" and ref.lap_time_error_s < 1e-10
+    track = Track("circle", xy, closed=True)
+    errors, three_point = [], []
+    for n in (10 ** 5, 10 ** 6, 10 ** 7):
+        line = resampled(track, n)
+        errors.append(solve(build_problem(CAR, line, LAP), "dp", "time").lap_time_s - ref.lap_time_s)
+        if n > 10 ** 5:
+            given = Track("circle", line.racing_line_m, closed=True)
+            three_point.append(solve(build_problem(CAR, given, LAP), "dp", "time").lap_time_s - ref.lap_time_s)
+        del line
+    assert all(e > 0 for e in errors), errors
+    assert 8 < errors[0] / errors[1] < 12 and 8 < errors[1] / errors[2] < 12, errors
+    assert abs(three_point[1]) > 100 * abs(three_point[0]) > 100 * errors[1], three_point
