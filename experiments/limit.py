@@ -10,8 +10,10 @@ lap, the same curve at every spacing) to each `--spacings` value in metres, and 
 certificate (MODEL.md §8) proves the discrete optimum to <= 1e-7, and by the DP. From the three
 finest spacings (a constant ratio r): the observed order p = log((T1 - T2)/(T2 - T3)) / log r, a
 Richardson estimate of the continuous lap time T3 + (T3 - T2)/(r^p - 1) with the size of that
-correction as its error estimate, and the DP's proven gap at each spacing. On the analytic cases
-of tests/test_continuum.py the estimate lands within its error bar of the exact value.
+correction as its error estimate (checked against the continuous optimum of the same spline,
+apexdp_opt.continuous: `richardson_bar_holds`), and the DP's proven gap at each spacing. Every
+resampling carries the spline's own curvature and arc lengths (MODEL.md §2), so every spacing sees
+one curve; `--dp-points` adds the DP alone at those point counts (e.g. 10^6 and 10^7).
 One task per circuit (apexdp_opt.sweep: --jobs, --scheduler, --resume, --case-timeout); cases.jsonl,
 limit.json, a figure of both errors against spacing, and the printed table go to --out.
 """
@@ -103,7 +105,7 @@ def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings:
             "rows": rows, "dp_rows": dp_rows}
 
 
-def _spacings(text: str) -> list[float]:
+def spacings_arg(text: str) -> list[float]:
     values = [float(v) for v in text.split(",")]
     if len(values) < 3 or any(not (v > 0 and math.isfinite(v)) for v in values) or values != sorted(values, reverse=True):
         raise argparse.ArgumentTypeError(f"expected >= 3 decreasing spacings in metres, e.g. 2,1,0.5; got {text!r}")
@@ -134,7 +136,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--closed", action="store_true", help="with --racing-line: a closed lap")
     p.add_argument("--surface-grip", type=number(0.0, low_open=True), default=1.0)
     add_car_args(p)
-    p.add_argument("--spacings", type=_spacings, default=[2.0, 1.0, 0.5], help="metres, decreasing (default 2,1,0.5)")
+    p.add_argument("--spacings", type=spacings_arg, default=[2.0, 1.0, 0.5], help="metres, decreasing (default 2,1,0.5)")
     add_lap_args(p, power_zero_is_none=True)
     add_convex_method_arg(p)
     p.add_argument("--dp-points", type=_counts, default=[], metavar="N,N,...",

@@ -21,12 +21,12 @@ from __future__ import annotations
 
 from .bounds import box, dual_bound, dual_cone_violation, project_dual, speed_envelope
 from .feasible import SHRINK, Feasibility, check_profile, shrink_to_feasible
-from .file import FORMAT, CertificateError, Verdict, document, fingerprint, problem_of, read, verify, write
+from .file import FORMAT, CertificateError, Verdict, document, fingerprint, problem_of, read, roles, verify, write
 from .interval import Iv, matvec, slack
 from .proof import CERTIFY_WIDTH, Certificate, dp_value, gap_interval, prove, proven_bounds
 
 __all__ = ["CERTIFY_WIDTH", "FORMAT", "SHRINK", "Certificate", "CertificateError", "Feasibility", "Iv", "Verdict",
            "box", "check_profile", "dp_value", "gap_interval",
            "document", "dual_bound", "dual_cone_violation", "fingerprint", "matvec",
-           "problem_of", "project_dual", "prove", "proven_bounds", "read", "shrink_to_feasible", "slack",
+           "problem_of", "project_dual", "prove", "proven_bounds", "read", "roles", "shrink_to_feasible", "slack",
            "speed_envelope", "verify", "write"]
