@@ -158,3 +158,37 @@ def test_the_limit_study_makes_no_estimate_on_the_stadium_given_as_points(porsch
     above = [t - exact for t in case["lap_times_s"]]
     assert abs(above[0]) < 0.02 and abs(above[1]) < 0.02 and above[2] > 0.4, above
     assert case["richardson_order"] is None and case["richardson_estimate_s"] is None
+
+
+def test_the_both_ends_variant_mirrors_each_ellipse_row_to_the_other_end(porsche):
+    """experiments/variant.py's both-ends rows: §7's rows kept, each ellipse row repeated with its
+    b entries at the segment's other end (braking also at the entry i, driving at the exit j), so
+    its lap is no faster than §7's, and slower on the stadium where braking ends in the arcs."""
+    import sys
+
+    from conftest import REPO
+
+    sys.path.insert(0, str(REPO / "experiments"))
+    import variant
+
+    from apexdp_opt.formulations.conic import build
+
+    straight, radius = 200.0, 200.0 / math.pi
+    p = build_problem(porsche, Track("stadium", stadium(straight, radius, 4.0), closed=True),
+                      porsche.lap_options(combined_grip=True))
+    conic = build(p, "time")
+    a, h, cones = variant.both_ends(p, conic)
+    m = len(p.segment_length_m)
+    assert a.shape[0] == conic.a.shape[0] + 6 * m and len(cones) == len(conic.cones) + 2 * m
+    assert (a[: conic.a.shape[0]] != conic.a).nnz == 0 and np.array_equal(h[: len(conic.h)], conic.h)
+    extra = a[conic.a.shape[0]:].tocsr()
+    sq = conic.unit_mps ** 2
+    k = m // 3
+    brake_load, brake_lateral = extra[3 * k, : p.n].toarray().ravel(), extra[3 * k + 2, : p.n].toarray().ravel()
+    i = p.seg_from[k]
+    assert np.flatnonzero(brake_load).tolist() == [i] and np.flatnonzero(brake_lateral).tolist() == [i]
+    assert brake_lateral[i] == pytest.approx(-p.curvature_per_m[i] * sq / p.lateral_rhs_mps2, rel=1e-15)
+    drive_lateral = extra[3 * (m + k) + 2, : p.n].toarray().ravel()
+    assert np.flatnonzero(drive_lateral).tolist() == [p.seg_to[k]]
+    seven, both = variant.lap_time(p, "§7"), variant.lap_time(p, "both-ends")
+    assert both[0] > seven[0] * (1 + 1e-7), (seven, both)
