@@ -186,8 +186,9 @@ def _smooth_closed_line(spacing: float) -> np.ndarray:
 def test_section_7_converges_to_it_at_first_order():
     """§7's certified optimum on the line's spline resampled at 1, 0.5, 0.25 m (the line given every
     5 m, so its spline is the one curve both see): above the continuous optimum, its error halving
-    with the spacing. Measured: errors 2.17e-2, 1.12e-2, 5.63e-3 s, orders 0.96, 0.99 (at 4 and 2 m
-    still 0.75, 0.90: not yet asymptotic)."""
+    with the spacing. Measured with the spline's own geometry at every spacing: errors 2.35e-2,
+    1.15e-2, 5.89e-3 s, orders 1.03, 0.96 (at 4 and 2 m 0.97, 0.89; with the three-point geometry of
+    the samples it was 2.17e-2, 1.12e-2, 5.63e-3 s)."""
     xy = _smooth_closed_line(5.0)
     ref = continuous_optimum(spline_curve(xy, closed=True), ContinuousModel.of(CAR, LAP))
     # its two tolerances agree to 6.7e-11 s (4.3e-10 with DOP853's own first step off the switching points)
