@@ -43,6 +43,7 @@ SAMPLES_PER_PIECE = 16  # where g (or the two one-sided conditions) is sampled f
 # margin well above the integration error keeps them from stopping at their start
 STOP_ABOVE = 1e-6
 FIRST_STEP = 1e-6  # an arc's first step, as a share of its first piece
+NEAR_ROOT = 1e-9  # where a root's conditions are also read, as a share of its piece
 QUADRATURE_RTOL = 1e-15
 ROUNDING_FLOOR = 1e-13  # relative: the least lap_time_error_s claimed
 
@@ -95,7 +96,9 @@ def curvature_curve(kappa: Callable[[np.ndarray], np.ndarray], length_m: float, 
                     dkappa: Callable[[np.ndarray], np.ndarray] | None = None, name: str = "curvature") -> Curve:
     """A curve given by its unsigned curvature κ(s) [1/m] on [0, length_m], smooth between `breaks`
     (arc lengths where κ or κ' jumps; 0 and length_m are added); dκ/ds from `dkappa`, else 0 (a
-    piecewise-constant κ). Vectorised callables: arrays of s in, arrays out."""
+    piecewise-constant κ). Vectorised callables: arrays of s in, arrays out. The switching points
+    are searched on SAMPLES_PER_PIECE samples of each piece: a corner narrower than a piece's
+    sixteenth needs breaks round it (a spline's pieces are its knot intervals)."""
     if not (length_m > 0 and math.isfinite(length_m)):
         raise ModelError(f"curvature curve {name!r}: length must be a finite number > 0, got {length_m}")
     cuts = np.unique(np.concatenate([[0.0, float(length_m)], np.asarray(breaks if breaks is not None else [], float)]))
@@ -321,9 +324,14 @@ class _Solver:
                     def fn(x: float, f: int = f, k: int = k) -> float:
                         return float(self._conditions(k, np.array([x]))[f][0])
                     root = _root(fn, u[i], u[i + 1])
-                    a, c, b_root = self._conditions(k, np.array([root]))
-                    if a[0] >= -1e-6 and c[0] >= -1e-6 and math.isfinite(b_root[0]):
-                        out.append((float(root), float(b_root[0])))
+                    # both conditions hold at the root, or arbitrarily close to it: without drag D =
+                    # B = 0 and both are ±L'/|L'|, so at a smooth minimum of L one of them is -1 at
+                    # any root short of L' = 0 exactly (such minima were missed: a smooth line 9 %
+                    # fast without drag, measured); each is checked just left and right as well
+                    near = np.array([max(lo, root - NEAR_ROOT * (hi - lo)), root, min(hi, root + NEAR_ROOT * (hi - lo))])
+                    a, c, b_root = self._conditions(k, near)
+                    if a.max() >= -1e-6 and c.max() >= -1e-6 and math.isfinite(b_root[1]):
+                        out.append((float(root), float(b_root[1])))
         if not self.curve.closed:
             end = np.array([self.curve.breaks[-1]])
             big_l = self._conditions(self.n_pieces - 1, end)[2]

@@ -337,3 +337,36 @@ def test_the_dp_on_a_resampled_circle_keeps_first_order_to_10_7_points():
     assert all(e > 0 for e in errors), errors
     assert 8 < errors[0] / errors[1] < 12 and 8 < errors[1] / errors[2] < 12, errors
     assert abs(three_point[1]) > 100 * abs(three_point[0]) > 100 * errors[1], three_point
+
+
+@pytest.mark.parametrize("options", [SpeedOptions(accel_limited=True, combined_grip=True), LAP], ids=["no drag", "lap"])
+def test_a_smooth_apex_inside_a_piece_is_a_switching_point(options):
+    """A closed curve with one sharp smooth corner inside a piece (no break there): κ(s) = κ0 (1 +
+    3 exp(-((s - s0)/w)²)), w = 2 m. Without drag the car must pass the apex at exactly L there
+    (its analytic value), a switching point found by the sign change of L' inside the piece;
+    placing a break at the apex instead finds it by the one-sided rule at breaks, another code
+    path, and the laps agree (measured 7e-14). Missed before: without drag both conditions are
+    ±L'/|L'|, one of them -1 at any root short of L' = 0 exactly, and this lap came out 18.973 s
+    against 20.613 (8 % fast; red with the check at the root alone)."""
+    length, k0, s0, w = 1000.0, 1 / 200, 733.3, 2.0
+
+    def kappa(s):
+        return k0 * (1 + 3 * np.exp(-(((s - s0) / w) ** 2)))
+
+    def dkappa(s):
+        return k0 * 3 * np.exp(-(((s - s0) / w) ** 2)) * (-2 * (s - s0) / w**2)
+
+    model = ContinuousModel.of(CAR, options)
+    # pieces of 5 m round the corner (the candidate search samples them every 0.31 m: w = 2 m is
+    # resolved; over coarser pieces a corner this narrow falls between the samples)
+    grid = np.array([100.0, 600.0, *np.arange(715.0, 755.0, 5.0)])
+    inside = continuous_optimum(curvature_curve(kappa, length, True, breaks=grid, dkappa=dkappa), model)
+    at_break = continuous_optimum(curvature_curve(kappa, length, True, breaks=np.sort(np.append(grid, s0)),
+                                                  dkappa=dkappa), model)
+    assert inside.status == at_break.status == "solved"
+    assert inside.lap_time_s == pytest.approx(at_break.lap_time_s, rel=1e-10)
+    if options.drag_coeff_kg_per_m == 0:
+        m, mu, c = CAR.mass_kg, CAR.tire_grip_total, CAR.downforce_coeff_kg_per_m
+        apex = math.sqrt(mu * G_MPS2 / (4 * k0 - mu * c / m))
+        touch = [p for p in inside.switching_points if abs(p["s_m"] - s0) < 1e-6]
+        assert touch and touch[0]["speed_mps"] == pytest.approx(apex, rel=1e-12)
