@@ -8,7 +8,7 @@ from __future__ import annotations
 from typing import Any
 
 from .assets import AssetSet, load_assets, load_bare_line, load_tumftm, tumftm_names
-from .continuous import ContinuousModel, ContinuousResult, continuous_optimum, curvature_curve, spline_curve
+from .continuous import ContinuousModel, ContinuousResult, continuous_optimum, curvature_curve, line_optimum, spline_curve
 from .dp import safe_target_mps, solve_dp, solve_dp_batch
 from .errors import ApexError, AssetError, ModelError, SolverError
 from .methods import METHODS, solve
@@ -26,7 +26,7 @@ __all__ = [
     "SpeedOptions", "LapModel", "SpeedProblem", "build_problem", "build_problems", "METHODS", "solve", "solve_dp",
     "solve_dp_batch", "safe_target_mps", "SpeedProfile", "simulate", "SimulationResult", "KMH_PER_MPS",
     # the continuous optimum (MODEL.md §10)
-    "continuous_optimum", "spline_curve", "curvature_curve", "ContinuousModel", "ContinuousResult",
+    "continuous_optimum", "line_optimum", "spline_curve", "curvature_curve", "ContinuousModel", "ContinuousResult",
     # errors
     "ApexError", "AssetError", "ModelError", "SolverError",
     # figures (matplotlib Figure / Axes)

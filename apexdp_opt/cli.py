@@ -312,20 +312,21 @@ def cmd_certify(args: argparse.Namespace) -> int:
 
 
 def cmd_continuous(args: argparse.Namespace) -> int:
-    from .continuous import ContinuousModel, continuous_optimum, spline_curve
+    from .continuous import ContinuousModel, line_optimum
 
     if args.resample is not None:
         raise ApexError("--resample does not apply: the continuous optimum is taken on the line's own spline")
     _, track, problem = select_case(args)
     o = problem.options
-    result = continuous_optimum(spline_curve(problem.xy_m, problem.closed, problem.track_name),
-                                ContinuousModel.of(problem.car, o, track.surface_grip), o.start, o.initial_speed_mps)
+    result = line_optimum(problem.xy_m, problem.closed, ContinuousModel.of(problem.car, o, track.surface_grip),
+                          o.start, o.initial_speed_mps, problem.track_name)
     rec = {**_ident(problem), "closed": problem.closed, "n_given_points": problem.n, **result.record()}
     if args.json:
         _print(rec)
     elif result.status == "solved":
-        print(f"{problem.label}: continuous optimum {result.lap_time_s:.10f} s (error {result.lap_time_error_s:.1e} s) "
-              f"over {result.length_m:.3f} m of the line's spline; {result.message}")
+        print(f"{problem.label}: continuous optimum {result.lap_time_s:.10f} s (error {result.lap_time_error_s:.1e} s, "
+              f"of it {result.interpolation_error_s:.1e} s from interpolating the points) over {result.length_m:.3f} m "
+              f"of the line's spline; {result.message}")
     else:
         print(f"{problem.label}: {result.status}: {result.message}")
     return 0 if result.status == "solved" else 1

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -116,10 +116,10 @@ def curvature_curve(kappa: Callable[[np.ndarray], np.ndarray], length_m: float, 
     return Curve(name, cuts, closed, evaluate)
 
 
-def spline_curve(xy_m: np.ndarray, closed: bool, name: str = "line") -> Curve:
-    """geometry.SplineLine (the curve that geometry.resample samples) by pieces, its curvature
-    analytic: κ = |x'y'' - y'x''| / σ³."""
-    line = SplineLine.of(xy_m, closed)
+def spline_curve(xy_m: np.ndarray, closed: bool, name: str = "line", degree: int = 3) -> Curve:
+    """geometry.SplineLine by pieces (the cubic: the curve that geometry.resample samples), its
+    curvature analytic: κ = |x'y'' - y'x''| / σ³."""
+    line = SplineLine.of(xy_m, closed, degree)
 
     def evaluate(k: int, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         _, (x1, y1), (x2, y2), (x3, y3) = line.derivatives(k, u, 3)
@@ -263,10 +263,14 @@ class ContinuousResult:
     message: str
     arcs: int
     squared_speed_at: Callable[[np.ndarray], np.ndarray] = field(repr=False, compare=False)
+    # part of lap_time_error_s [s] owed to the interpolation of given points (line_optimum); 0 for a
+    # curve taken as exact
+    interpolation_error_s: float = 0.0
 
     def record(self) -> dict[str, object]:
         """The JSON fields."""
         return {"status": self.status, "lap_time_s": self.lap_time_s, "lap_time_error_s": self.lap_time_error_s,
+                "interpolation_error_s": self.interpolation_error_s,
                 "length_m": self.length_m, "switching_points": self.switching_points, "arcs": self.arcs,
                 "message": self.message}
 
@@ -669,3 +673,35 @@ def continuous_optimum(curve: Curve, model: ContinuousModel, start: str = "free"
     return ContinuousResult(status, lap, error, touching, s_m, np.sqrt(np.maximum(b, 0.0)), float(starts[-1]),
                             message or f"{len(touching)} switching points, {len(arcs)} arcs", len(arcs),
                             squared_speed_at)
+
+
+# The interpolation bar is this multiple of |T(cubic) - T(quintic)|: on a smooth line the quintic's
+# own error is far smaller (a smooth test line at 5 / 2 / 1 m: cubic 2.1e-5 / 1.4e-6 / 1.1e-6 of the
+# lap, quintic 3.6e-7 / 4.0e-9 / 1.9e-10, measured), so the difference is the cubic's error; doubled
+# so that a quintic error of the same sign cannot shrink it below that
+INTERPOLATION_FACTOR = 2.0
+
+
+def line_optimum(xy_m: np.ndarray, closed: bool, model: ContinuousModel, start: str = "free",
+                 initial_speed_mps: float | None = None, name: str = "line") -> ContinuousResult:
+    """The continuous optimum of a line given as points: on its cubic spline (the curve every
+    resampling samples; continuous_optimum), with lap_time_error_s widened by how far the answer
+    depends on that interpolation: INTERPOLATION_FACTOR |T(cubic) - T(quintic)|, the quintic spline
+    through the same points at the coarser tolerance (`interpolation_error_s`). A bar for the
+    smooth curve the points were taken from, not only for the spline; on a noisy line it is wide,
+    as the line's lap time is that uncertain.
+
+    :param xy_m: the line's points, shape (n, 2) [m]
+    :param closed: a closed lap (periodic splines)
+    :returns: the cubic's ContinuousResult with the widened bar ("inaccurate", bar inf, when the
+        quintic's construction does not end solved)"""
+    cubic = continuous_optimum(spline_curve(xy_m, closed, name), model, start, initial_speed_mps)
+    if cubic.status != "solved":
+        return cubic
+    quintic = continuous_optimum(spline_curve(xy_m, closed, name, degree=5), model, start, initial_speed_mps,
+                                 tolerances=(1e-10, 1e-10))
+    if quintic.status != "solved":
+        return replace(cubic, status="inaccurate", lap_time_error_s=math.inf, interpolation_error_s=math.inf,
+                       message=f"the quintic spline's construction ended {quintic.status}: {quintic.message}")
+    spread = INTERPOLATION_FACTOR * abs(cubic.lap_time_s - quintic.lap_time_s)
+    return replace(cubic, lap_time_error_s=cubic.lap_time_error_s + spread, interpolation_error_s=spread)

@@ -115,16 +115,17 @@ def path_distance_m(segment_length_m: np.ndarray, n_points: int) -> np.ndarray:
     return np.concatenate(([0.0], np.cumsum(segment_length_m[: n_points - 1])))
 
 
-def line_spline(xy_m: np.ndarray, closed: bool) -> tuple:
-    """The line's interpolating cubic spline (no smoothing), as scipy's tck: parameter u in [0, 1]
-    by chord length, periodic on a closed lap. The one curve `resample` samples and
-    apexdp_opt.continuous integrates along (both through `SplineLine`)."""
+def line_spline(xy_m: np.ndarray, closed: bool, degree: int = 3) -> tuple:
+    """The line's interpolating spline (no smoothing), as scipy's tck: parameter u in [0, 1] by
+    chord length, periodic on a closed lap. The cubic (degree 3) is the one curve `resample`
+    samples and apexdp_opt.continuous integrates along (both through `SplineLine`); the quintic
+    through the same points measures how far the answer depends on the interpolation."""
     from scipy.interpolate import splprep  # 0.4 s to import: only when a spline is needed
 
     pts = np.vstack([xy_m, xy_m[:1]]) if closed else np.asarray(xy_m, dtype=float)
     # chord-length parameter so that spacing follows arc length
     u = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))))
-    tck, _ = splprep(pts.T, u=u / u[-1], s=0.0, per=1 if closed else 0, k=3)
+    tck, _ = splprep(pts.T, u=u / u[-1], s=0.0, per=1 if closed else 0, k=degree)
     return tck
 
 
@@ -225,8 +226,9 @@ def _sample_into(breaks: np.ndarray, cx: np.ndarray, cy: np.ndarray, grid: np.nd
 
 @dataclass(frozen=True)
 class SplineLine:
-    """`line_spline` as cubic pieces of its parameter u in [0, 1]: piece k spans [breaks[k],
-    breaks[k+1]] with x(u) = Σ cx[j, k] (u - breaks[k])^(3-j) (highest power first), y alike."""
+    """`line_spline` as polynomial pieces of its parameter u in [0, 1]: piece k spans [breaks[k],
+    breaks[k+1]] with x(u) = Σ cx[j, k] (u - breaks[k])^(p-j) (highest power first, p the degree),
+    y alike."""
 
     breaks: np.ndarray
     cx: np.ndarray
@@ -234,35 +236,48 @@ class SplineLine:
     closed: bool
 
     @classmethod
-    def of(cls, xy_m: np.ndarray, closed: bool) -> SplineLine:
+    def of(cls, xy_m: np.ndarray, closed: bool, degree: int = 3) -> SplineLine:
         """The spline through a line's points, shape (n, 2) [m] (periodic on a closed lap)."""
         from scipy.interpolate import PPoly
 
-        t, (cx, cy), deg = line_spline(np.asarray(xy_m, dtype=float), closed)
+        t, (cx, cy), deg = line_spline(np.asarray(xy_m, dtype=float), closed, degree)
         px, py = PPoly.from_spline((t, cx, deg)), PPoly.from_spline((t, cy, deg))
         keep = np.flatnonzero((px.x[:-1] >= -1e-15) & (px.x[1:] <= 1 + 1e-15) & (np.diff(px.x) > 0))
         breaks = np.concatenate([px.x[keep], [px.x[keep[-1] + 1]]])
         return cls(breaks, px.c[:, keep], py.c[:, keep], closed)
+
+    @property
+    def degree(self) -> int:
+        """The pieces' polynomial degree (3: cubic)."""
+        return self.cx.shape[0] - 1
 
     def piece_of(self, u: np.ndarray) -> np.ndarray:
         """The piece holding each u (the last one for u = 1)."""
         return np.clip(np.searchsorted(self.breaks, u, side="right") - 1, 0, len(self.breaks) - 2)
 
     def derivatives(self, k: np.ndarray | int, u: np.ndarray, order: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        """[(x, y), (x', y'), ...] up to d^order/du^order (order <= 3) at u on piece(s) k [m per
-        unit u^j]; the third derivative is constant on a piece."""
+        """[(x, y), (x', y'), ...] up to d^order/du^order at u on piece(s) k [m per unit u^j], by
+        Horner's rule on each derivative's coefficients."""
         d = np.asarray(u, dtype=float) - self.breaks[k]
+        p = self.degree
         out = []
         for c in (self.cx, self.cy):
-            a3, a2, a1, a0 = c[0, k], c[1, k], c[2, k], c[3, k]
-            terms = [((a3 * d + a2) * d + a1) * d + a0, (3 * a3 * d + 2 * a2) * d + a1, 6 * a3 * d + 2 * a2, 6 * a3]
-            out.append(terms[: order + 1])
+            coef = [c[j, k] for j in range(p + 1)]
+            terms = []
+            for o in range(order + 1):
+                acc = coef[0] * math.perm(p, o) + 0.0 * d
+                for j in range(1, p - o + 1):
+                    acc = acc * d + coef[j] * math.perm(p - j, o)
+                terms.append(acc)
+            out.append(terms)
         return list(zip(*out, strict=True))
 
     def sample(self, n_points: int) -> tuple[np.ndarray, LineGeometry]:
         """n_points samples equally spaced in u (a closed lap without repeating the first): their
         positions, shape (n_points, 2) [m], and their geometry (the spline's curvature at each,
         the arc length between consecutive ones; `_sample_into`)."""
+        if self.degree != 3:
+            raise ValueError(f"sample takes the cubic spline, not degree {self.degree}")
         grid = np.linspace(0.0, 1.0, n_points + 1 if self.closed else n_points)
         xy, kappa, length = np.empty((len(grid), 2)), np.empty(len(grid)), np.empty(len(grid) - 1)
         _sample_into(self.breaks, np.ascontiguousarray(self.cx), np.ascontiguousarray(self.cy), grid, xy, kappa, length)

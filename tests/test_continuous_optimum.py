@@ -14,7 +14,7 @@ from scipy.optimize import brentq
 
 from apexdp_opt import SpeedOptions, Track, build_problem, solve
 from apexdp_opt.cli import main
-from apexdp_opt.continuous import ContinuousModel, continuous_optimum, curvature_curve, spline_curve
+from apexdp_opt.continuous import ContinuousModel, Curve, continuous_optimum, curvature_curve, line_optimum, spline_curve
 from apexdp_opt.model import G_MPS2, resampled
 from apexdp_opt.references import orders, stadium_lap_s
 from conftest import car
@@ -214,7 +214,9 @@ def test_the_cli_reports_it_and_refuses_a_resampling(tmp_path, capsys):
     assert main(args + ["--json"]) == 0
     rec = json.loads(capsys.readouterr().out)
     assert rec["status"] == "solved" and rec["closed"] and rec["lap_time_s"] > 0
-    assert 0 < rec["lap_time_error_s"] < 1e-7 and rec["switching_points"]
+    # the bar: the construction's (two tolerances, < 1e-7) plus the interpolation of points 2 m apart
+    assert 0 < rec["interpolation_error_s"] < rec["lap_time_error_s"] < 1e-3 and rec["switching_points"]
+    assert rec["lap_time_error_s"] - rec["interpolation_error_s"] < 1e-7
     assert main(args + ["--resample", "1000"]) == 2
     err = capsys.readouterr().err
     assert "--resample" in err and len(err.strip().splitlines()) == 1
@@ -370,3 +372,47 @@ def test_a_smooth_apex_inside_a_piece_is_a_switching_point(options):
         apex = math.sqrt(mu * G_MPS2 / (4 * k0 - mu * c / m))
         touch = [p for p in inside.switching_points if abs(p["s_m"] - s0) < 1e-6]
         assert touch and touch[0]["speed_mps"] == pytest.approx(apex, rel=1e-12)
+
+
+def _analytic_line(theta_pieces: int = 96) -> Curve:
+    """r(θ) = 120 (1 + 0.25 cos 3θ + 0.08 sin 2θ) as an exact Curve in u = θ: σ, κ and dκ/dθ from
+    the polar derivatives (the test's own formulas, not the spline's)."""
+    a, b = 0.25, 0.08
+
+    def evaluate(_k: int, u: np.ndarray):
+        t = np.asarray(u, dtype=float)
+        r = 120 * (1 + a * np.cos(3 * t) + b * np.sin(2 * t))
+        r1 = 120 * (-3 * a * np.sin(3 * t) + 2 * b * np.cos(2 * t))
+        r2 = 120 * (-9 * a * np.cos(3 * t) - 4 * b * np.sin(2 * t))
+        r3 = 120 * (27 * a * np.sin(3 * t) - 8 * b * np.cos(2 * t))
+        c, s = np.cos(t), np.sin(t)
+        x1, y1 = r1 * c - r * s, r1 * s + r * c
+        x2, y2 = r2 * c - 2 * r1 * s - r * c, r2 * s + 2 * r1 * c - r * s
+        x3, y3 = r3 * c - 3 * r2 * s - 3 * r1 * c + r * s, r3 * s + 3 * r2 * c - 3 * r1 * s - r * c
+        sigma = np.hypot(x1, y1)
+        cross = x1 * y2 - y1 * x2
+        dk = (x1 * y3 - y1 * x3) / sigma**3 - 3 * cross * (x1 * x2 + y1 * y2) / sigma**5
+        return sigma, np.abs(cross) / sigma**3, np.sign(cross) * dk
+
+    return Curve("analytic", np.linspace(0.0, 2 * np.pi, theta_pieces + 1), True, evaluate)
+
+
+@pytest.mark.parametrize("options", [SpeedOptions(accel_limited=True, combined_grip=True), LAP], ids=["no drag", "lap"])
+def test_a_line_given_as_points_gets_a_bar_that_holds_the_smooth_curves_optimum(options):
+    """A smooth closed line the rest of the project never sees, given as points about 1 m apart:
+    line_optimum (what `apexdp continuous` reports) lies within 5e-6 of the continuous optimum of
+    the exact curve (its own polar formulas above; measured 1.8e-6, and 1.9e-5 at 2 m: the cubic
+    spline's curvature error), and its lap_time_error_s contains that truth (measured: the bar
+    twice the miss at 1 and at 2 m). The cubic's construction bar alone (~1e-10 s) does not: the
+    bar's interpolation part (twice the cubic-quintic difference) is what holds it."""
+    model = ContinuousModel.of(CAR, options)
+    truth = continuous_optimum(_analytic_line(), model)
+    assert truth.status == "solved" and truth.lap_time_error_s < 1e-9
+    theta = np.linspace(0.0, 2 * np.pi, int(round(truth.length_m / 1.0)), endpoint=False)
+    r = 120 * (1 + 0.25 * np.cos(3 * theta) + 0.08 * np.sin(2 * theta))
+    got = line_optimum(np.column_stack([r * np.cos(theta), r * np.sin(theta)]), True, model)
+    assert got.status == "solved"
+    miss = abs(got.lap_time_s - truth.lap_time_s)
+    assert miss < 5e-6 * truth.lap_time_s
+    assert miss <= got.lap_time_error_s
+    assert miss > got.lap_time_error_s - got.interpolation_error_s  # the construction bar alone misses it
