@@ -304,9 +304,16 @@ def test_the_limit_study_measures_against_the_continuous_optimum():
     import limit
 
     xy = _smooth_closed_line(5.0)
-    case = limit.limit_case(CAR, LAP, Track("smooth", xy, closed=True), [1.0, 0.5, 0.25], "structured")
+    case = limit.limit_case(CAR, LAP, Track("smooth", xy, closed=True), [1.0, 0.5, 0.25], "structured",
+                            dp_points=(20_000, 40_000))
     exact = continuous_optimum(spline_curve(xy, closed=True), ContinuousModel.of(CAR, LAP)).lap_time_s
     assert case["continuous_lap_s"] == exact
+    # --dp-points: the DP alone on the spline at those counts, its distance first order (h halves)
+    far, near = case["dp_rows"]
+    for row in case["dp_rows"]:
+        dp = solve(build_problem(CAR, resampled(Track("smooth", xy, closed=True), row["points"]), LAP), "dp", "time")
+        assert row["dp_minus_continuous_s"] == pytest.approx(dp.lap_time_s - exact, abs=1e-12)
+    assert 1.8 < far["dp_minus_continuous_s"] / near["dp_minus_continuous_s"] < 2.2
     for row in case["rows"]:
         mid = 0.5 * (row["lap_time_lower_s"] + row["lap_time_upper_s"])
         assert row["opt_minus_continuous_s"] == pytest.approx(mid - exact, abs=1e-12)
