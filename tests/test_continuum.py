@@ -192,3 +192,35 @@ def test_the_both_ends_variant_mirrors_each_ellipse_row_to_the_other_end(porsche
     assert np.flatnonzero(drive_lateral).tolist() == [p.seg_to[k]]
     seven, both = variant.lap_time(p, "§7"), variant.lap_time(p, "both-ends")
     assert both[0] > seven[0] * (1 + 1e-7), (seven, both)
+
+
+def test_the_variant_study_on_a_line_reports_each_variants_error_against_the_continuous_optimum():
+    """experiments/variant.py's per-circuit case on a smooth closed line (its spline resampled at 4,
+    2, 1 m): every variant's lap minus the continuous optimum of the same spline, relative, as
+    its own Clarabel solve gives it; §7 above it at first order, the mean-ellipse variant below it
+    (the finding on the 20 circuits, docs/limit.md)."""
+    import sys
+
+    from conftest import REPO
+
+    sys.path.insert(0, str(REPO / "experiments"))
+    import variant
+
+    from apexdp_opt.continuous import ContinuousModel, continuous_optimum, spline_curve
+    from apexdp_opt.model import resampled
+    from test_continuous_optimum import CAR, LAP, _smooth_closed_line
+
+    xy = _smooth_closed_line(5.0)
+    ref = continuous_optimum(spline_curve(xy, closed=True), ContinuousModel.of(CAR, LAP)).lap_time_s
+    track = Track("smooth", xy, closed=True)
+    case = variant.variant_case(CAR, LAP, track, [4.0, 2.0, 1.0], ref)
+    assert case["continuous_lap_s"] == ref and len(case["rows"]) == 3 * len(variant.VARIANTS)
+    row = next(r for r in case["rows"] if r["variant"] == "both-ends" and r["spacing_m"] == 2.0)
+    length = float(np.sum(np.hypot(*np.diff(np.vstack([xy, xy[:1]]), axis=0).T)))
+    p = build_problem(CAR, resampled(track, int(round(length / 2.0))), LAP)
+    assert row["points"] == p.n and row["rel_error"] == pytest.approx((variant.lap_time(p, "both-ends")[0] - ref) / ref,
+                                                                      rel=1e-12)
+    seven = [r["rel_error"] for r in case["rows"] if r["variant"] == "§7"]
+    mean = [r["rel_error"] for r in case["rows"] if r["variant"] == "mean-ellipse"]
+    assert all(e > 0 for e in seven) and all(e < 0 for e in mean)
+    assert all(0.8 < o < 1.2 for o in case["orders[§7]"])
