@@ -698,8 +698,12 @@ def line_optimum(xy_m: np.ndarray, closed: bool, model: ContinuousModel, start: 
     cubic = continuous_optimum(spline_curve(xy_m, closed, name), model, start, initial_speed_mps)
     if cubic.status != "solved":
         return cubic
-    quintic = continuous_optimum(spline_curve(xy_m, closed, name, degree=5), model, start, initial_speed_mps,
-                                 tolerances=(1e-10, 1e-10))
+    try:
+        quintic = continuous_optimum(spline_curve(xy_m, closed, name, degree=5), model, start, initial_speed_mps,
+                                     tolerances=(1e-10, 1e-10))
+    except ModelError as exc:  # too few points for a quintic: the interpolation is not measured
+        return replace(cubic, status="inaccurate", lap_time_error_s=math.inf, interpolation_error_s=math.inf,
+                       message=f"the interpolation error is not measured: {exc}")
     if quintic.status != "solved":
         return replace(cubic, status="inaccurate", lap_time_error_s=math.inf, interpolation_error_s=math.inf,
                        message=f"the quintic spline's construction ended {quintic.status}: {quintic.message}")

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .errors import ModelError
+
 EPS = 1e-9
 
 
@@ -123,6 +125,9 @@ def line_spline(xy_m: np.ndarray, closed: bool, degree: int = 3) -> tuple:
     from scipy.interpolate import splprep  # 0.4 s to import: only when a spline is needed
 
     pts = np.vstack([xy_m, xy_m[:1]]) if closed else np.asarray(xy_m, dtype=float)
+    if len(pts) <= degree:  # FITPACK needs more points than the degree (a closed lap counts its first twice)
+        raise ModelError(f"a line of {len(xy_m)} points has no interpolating spline of degree {degree}: it needs at "
+                         f"least {degree + 1 - (1 if closed else 0)} points{' on a closed lap' if closed else ''}")
     # chord-length parameter so that spacing follows arc length
     u = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))))
     tck, _ = splprep(pts.T, u=u / u[-1], s=0.0, per=1 if closed else 0, k=degree)

@@ -423,3 +423,22 @@ def test_a_line_given_as_points_gets_a_bar_that_holds_the_smooth_curves_optimum(
     assert miss < 5e-6 * truth.lap_time_s
     assert miss <= got.lap_time_error_s
     assert miss > got.lap_time_error_s - got.interpolation_error_s  # the construction bar alone misses it
+
+
+def test_a_line_too_short_for_a_spline_is_a_clear_answer(tmp_path, capsys):
+    """3 points open: no cubic through them, so --resample and `continuous` exit 2 with one line;
+    4 points closed: a cubic but no quintic, so `continuous` reports the cubic's lap as inaccurate
+    (its interpolation unmeasured: bar inf), never a traceback."""
+    three, four = tmp_path / "three.txt", tmp_path / "four.txt"
+    np.savetxt(three, [[0, 0], [100, 0], [200, 30]])
+    np.savetxt(four, [[0, 0], [100, 0], [100, 100], [0, 100]])
+    for args in (["safe-speed", "--racing-line", str(three), "--car", "BMW", "--resample", "100"],
+                 ["continuous", "--racing-line", str(three), "--car", "BMW"]):
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert "3 points has no interpolating spline of degree 3" in err and len(err.strip().splitlines()) == 1
+    assert main(["continuous", "--racing-line", str(four), "--closed", "--car", "BMW", "--accel-limited",
+                 "--combined-grip", "--json"]) == 1
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["status"] == "inaccurate" and rec["lap_time_error_s"] is None and rec["interpolation_error_s"] is None
+    assert "degree 5" in rec["message"] and rec["lap_time_s"] > 0
