@@ -364,3 +364,18 @@ def test_a_format_2_file_is_read_as_a_line_without_its_own_geometry(given_line_d
     del missing["inputs"]["geometry"]
     ok, message = _outcome(missing)
     assert not ok and "'inputs.geometry' is missing" in message
+
+
+@pytest.mark.parametrize("key, value, fragment", [
+    ("inputs.geometry.curvature_per_m", -0.01, "geometry field 'curvature_per_m' entry 7: must be finite and >= 0"),
+    ("inputs.geometry.segment_length_m", None, "geometry field 'segment_length_m' entry 7: must be a finite length"),
+    ("inputs.geometry.segment_length_m", "short", "has 399 entries")])
+def test_a_geometry_out_of_its_domain_is_refused_naming_the_entry(lap_doc, key, value, fragment):
+    bad = copy.deepcopy(lap_doc[1])
+    arr = _get(bad, key)
+    if value == "short":
+        del arr[-1]
+    else:
+        arr[7] = value
+    with pytest.raises(certify.CertificateError, match=fragment.replace("(", r"\(").replace(")", r"\)")):
+        certify.verify(bad, "test")
