@@ -159,9 +159,11 @@ class _Newton:
         return self.kkt.factor(sc.d_lin, sc.w_soc, sc.beta)
 
     def step(self, rx: np.ndarray, ry: np.ndarray, rz: np.ndarray, d_s: np.ndarray, dx: np.ndarray,
-             dz: np.ndarray, ds: np.ndarray) -> np.ndarray:
+             dz: np.ndarray, ds: np.ndarray, refine: bool = True) -> np.ndarray:
         """(Δx, Δz, Δs) into dx, dz, ds for the residuals (rx, ry, rz) and the complementarity
-        right-hand side d_s (overwritten); returns Δy.
+        right-hand side d_s (overwritten); returns Δy. `refine=False` (the affine predictor, used
+        only for its step length and the corrector's second-order term) skips the refinement and
+        its check: 5-7 % per solve on Monza at 10^5 and 10^6, the same iterations (measured).
 
         Δz is kept as an unknown of its own and refined incrementally: recomputing it as
         W⁻²(G Δx + c) from a refined Δx multiplies the rounding of G Δx by W⁻², which reaches 1e16
@@ -179,7 +181,7 @@ class _Newton:
         # checked: gating the check on rx (below 1e-8) let the drift start above it and grow
         # (a 7-point lap, dual residual 2e-8 -> 12 in 15 iterations, NumericalError; measured)
         good_enough = 0.01 * max(_max_abs(rx), self.tol)
-        for _ in range(self.refine_steps):
+        for _ in range(self.refine_steps if refine else 0):
             st.gt_mul(dz, 1.0, rx, out=f)  # the dual equation's residual
             if st.n_eq:
                 f += rows.aeq_t @ dy
@@ -286,7 +288,7 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
                 raise FloatingPointError("the factorisation is not finite")
             mu = gap / cones.degree
             cone_ops.complementarity_rhs(sc.lam, sc.w_lin, sc.w_soc, sc.beta, ds, dz, 0.0, False, cones.n_lin, d_s)
-            newton.step(rx, ry, rz, d_s, dx, dz, ds)
+            newton.step(rx, ry, rz, d_s, dx, dz, ds, refine=False)
             alpha = min(1.0, cones.max_step(s, ds), cones.max_step(z, dz))
             sigma = min(1.0, max(0.0, 1.0 - alpha)) ** 3
             cone_ops.complementarity_rhs(sc.lam, sc.w_lin, sc.w_soc, sc.beta, ds, dz, sigma * mu, True, cones.n_lin,
