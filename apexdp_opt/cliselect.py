@@ -7,12 +7,10 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from .assets import AssetSet, load_assets, load_bare_line, load_tumftm, match_tumftm
 from .cliargs import number, positive_int
 from .errors import ApexError
-from .geometry import ROUNDING_WARN, band_check, line_defect, rounding_share
+from .geometry import ROUNDING_WARN, band_check, rounding_share
 from .methods import METHODS
 from .model import KMH_PER_MPS as KMH
 from .model import MAIN, SpeedProblem, Track, build_problem, resampled
@@ -75,16 +73,15 @@ def select_track(args: argparse.Namespace, assets: AssetSet) -> Track:
     return assets.track(_need(args.track, "--track"))
 
 
-def _warn_if_rounding_matters(track: Track, closed: bool) -> None:
-    """A given line so dense that its coordinates' rounding moves its three-point curvature
-    (MODEL.md §2) gets a warning, once, on stderr."""
-    xy = np.asarray(track.racing_line_m)
-    if len(xy) < 3 or line_defect(xy, closed) is not None:
-        return  # build_problem names the defect
-    share = rounding_share(xy, closed)
+def _warn_if_rounding_matters(problem: SpeedProblem) -> None:
+    """A line taken as given, so dense that its coordinates' rounding moves its three-point
+    curvature (MODEL.md §2), gets a warning, once, on stderr."""
+    if problem.curve_geometry:
+        return  # a resampled line carries the spline's own curvature
+    share = rounding_share(problem.xy_m, problem.segment_length_m, problem.curvature_per_m, problem.closed)
     if share > ROUNDING_WARN:
-        sys.stderr.write(f"apexdp: warning: {track.name}: points this dense ({len(xy)}) carry their coordinates' rounding "
-                         f"into the three-point curvature (median {share:.1e} of it at the corners, over "
+        sys.stderr.write(f"apexdp: warning: {problem.track_name}: points this dense ({problem.n}) carry their coordinates' "
+                         f"rounding into the three-point curvature (median {share:.1e} of it at the corners, over "
                          f"{ROUNDING_WARN:g}); give the coarser source line with --resample N, which takes the "
                          "spline's own curvature (MODEL.md §2)\n")
 
@@ -101,8 +98,6 @@ def select_case(args: argparse.Namespace) -> tuple[AssetSet, Track, SpeedProblem
     track = select_track(args, assets)
     if getattr(args, "resample", None) is not None:
         track = resampled(track, args.resample, closed=True if getattr(args, "closed", False) else None)
-    else:
-        _warn_if_rounding_matters(track, closed=bool(getattr(args, "closed", False)) or track.closed)
     v0 = getattr(args, "initial_speed_kmh", None)
     accel = getattr(args, "accel_limited", False)
     if getattr(args, "power_kw", None) is not None and not accel:
@@ -118,7 +113,9 @@ def select_case(args: argparse.Namespace) -> tuple[AssetSet, Track, SpeedProblem
         closed=True if getattr(args, "closed", False) else None,
         start="free" if v0 is None else "exactly", initial_speed_mps=None if v0 is None else v0 / KMH,
         combined_grip=getattr(args, "combined_grip", False))
-    return assets, track, build_problem(car, track, options)
+    problem = build_problem(car, track, options)
+    _warn_if_rounding_matters(problem)
+    return assets, track, problem
 
 
 def select_problem_and_track(args: argparse.Namespace) -> tuple[SpeedProblem, Track]:

@@ -18,6 +18,15 @@ def segment_lengths_m(xy_m: np.ndarray, closed: bool) -> np.ndarray:
     return np.hypot(seg[:, 0], seg[:, 1])
 
 
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """A read-only float copy (no copy when it already is one: problems share their geometry)."""
+    if isinstance(a, np.ndarray) and a.dtype == float and not a.flags.writeable:
+        return a
+    a = np.array(a, dtype=float)
+    a.flags.writeable = False
+    return a
+
+
 # A turning angle below this (radians) is a straight: the scale-free collinearity rule of MODEL.md §2.
 COLLINEAR_SIN = 1e-12
 
@@ -95,21 +104,24 @@ ROUNDING_RADIUS_M = 1000.0
 ROUNDING_WARN = 1e-6  # MODEL.md §2: warn where the coordinates' rounding over h² exceeds this share
 
 
-def rounding_share(xy_m: np.ndarray, closed: bool) -> float:
+def rounding_share(xy_m: np.ndarray, segment_length_m: np.ndarray, curvature_per_m: np.ndarray, closed: bool) -> float:
     """The median, over points with a radius under ROUNDING_RADIUS_M, of the share of their
     three-point curvature that the coordinates' rounding can move: 2 ulp(|p|) / h² over κ, h the
     shorter adjacent segment [-] (0 where no point turns that tightly). MODEL.md §2: at points
-    0.7 mm apart near 10^3 m this is ~4e-5; a resampled line carries the spline's curvature instead."""
-    kappa = curvature_per_m(xy_m, closed)
-    d = segment_lengths_m(xy_m, closed)
+    0.7 mm apart near 10^3 m this is ~4e-5; a resampled line carries the spline's curvature instead.
+
+    :param xy_m: the points, shape (n, 2) [m]
+    :param segment_length_m: their segment lengths, (n,) closed or (n - 1,) open [m]
+    :param curvature_per_m: their three-point curvature, (n,) [1/m]"""
+    d = segment_length_m
     before = np.roll(d, 1) if closed else np.concatenate(([np.inf], d))
     after = d if closed else np.concatenate((d, [np.inf]))
     h = np.minimum(before, after)
-    corner = kappa > 1.0 / ROUNDING_RADIUS_M
+    corner = curvature_per_m > 1.0 / ROUNDING_RADIUS_M
     if not np.any(corner):
         return 0.0
-    ulp = np.spacing(np.max(np.abs(xy_m), axis=1))
-    return float(np.median(2 * ulp[corner] / h[corner] ** 2 / kappa[corner]))
+    ulp = np.spacing(np.max(np.abs(xy_m[corner]), axis=1))
+    return float(np.median(2 * ulp / h[corner] ** 2 / curvature_per_m[corner]))
 
 
 def path_distance_m(segment_length_m: np.ndarray, n_points: int) -> np.ndarray:
@@ -150,9 +162,7 @@ class LineGeometry:
 
     def __post_init__(self) -> None:
         for name in ("segment_length_m", "curvature_per_m"):
-            a = np.array(getattr(self, name), dtype=float)
-            a.flags.writeable = False
-            object.__setattr__(self, name, a)
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
 
     def defect(self, n_points: int) -> tuple[str, int, str] | None:
         """The first entry a problem cannot use, as (field, index, reason), or None: sizes that do
@@ -187,6 +197,12 @@ class LineGeometry:
 _ARC_X, _ARC_W = np.polynomial.legendre.leggauss(8)
 
 
+@njit(cache=True, inline="always")
+def _velocity(cx: np.ndarray, cy: np.ndarray, k: int, d: float) -> tuple[float, float]:
+    """(x', y') of cubic piece k at d = u - breaks[k]."""
+    return ((3 * cx[0, k] * d + 2 * cx[1, k]) * d + cx[2, k], (3 * cy[0, k] * d + 2 * cy[1, k]) * d + cy[2, k])
+
+
 @njit(cache=True)
 def _sample_into(breaks: np.ndarray, cx: np.ndarray, cy: np.ndarray, grid: np.ndarray, xy: np.ndarray,
                  kappa: np.ndarray, length: np.ndarray) -> None:
@@ -201,8 +217,7 @@ def _sample_into(breaks: np.ndarray, cx: np.ndarray, cy: np.ndarray, grid: np.nd
         while k < last and u >= breaks[k + 1]:
             k += 1
         d = u - breaks[k]
-        x1 = (3 * cx[0, k] * d + 2 * cx[1, k]) * d + cx[2, k]
-        y1 = (3 * cy[0, k] * d + 2 * cy[1, k]) * d + cy[2, k]
+        x1, y1 = _velocity(cx, cy, k, d)
         x2, y2 = 6 * cx[0, k] * d + 2 * cx[1, k], 6 * cy[0, k] * d + 2 * cy[1, k]
         xy[i, 0] = ((cx[0, k] * d + cx[1, k]) * d + cx[2, k]) * d + cx[3, k]
         xy[i, 1] = ((cy[0, k] * d + cy[1, k]) * d + cy[2, k]) * d + cy[3, k]
@@ -218,9 +233,7 @@ def _sample_into(breaks: np.ndarray, cx: np.ndarray, cy: np.ndarray, grid: np.nd
             mid, half = 0.5 * (lo + hi) - breaks[k], 0.5 * (hi - lo)
             part = 0.0
             for j in range(len(_ARC_X)):
-                d = mid + half * _ARC_X[j]
-                x1 = (3 * cx[0, k] * d + 2 * cx[1, k]) * d + cx[2, k]
-                y1 = (3 * cy[0, k] * d + 2 * cy[1, k]) * d + cy[2, k]
+                x1, y1 = _velocity(cx, cy, k, mid + half * _ARC_X[j])
                 part += _ARC_W[j] * math.sqrt(x1 * x1 + y1 * y1)  # |r'| ~ the lap length: no overflow
             total += half * part
             if hi >= end:
@@ -286,6 +299,7 @@ class SplineLine:
         grid = np.linspace(0.0, 1.0, n_points + 1 if self.closed else n_points)
         xy, kappa, length = np.empty((len(grid), 2)), np.empty(len(grid)), np.empty(len(grid) - 1)
         _sample_into(self.breaks, np.ascontiguousarray(self.cx), np.ascontiguousarray(self.cy), grid, xy, kappa, length)
+        kappa.flags.writeable = length.flags.writeable = False  # LineGeometry keeps them without a copy
         return xy[:n_points], LineGeometry(length, kappa[:n_points], self.closed)
 
 

@@ -9,7 +9,7 @@ from typing import Any, Literal
 import numpy as np
 
 from .errors import ModelError
-from .geometry import LineGeometry, resample
+from .geometry import LineGeometry, _frozen, resample
 
 G_MPS2 = 9.81
 SPEED_CAP_MPS = 300.0
@@ -17,15 +17,6 @@ MAIN = "Main"
 SLICK_GRIP = 2.0
 SPOILER_DOWNFORCE_KG_PER_M = 1.0
 KMH_PER_MPS = 3.6  # the one place the unit is defined; km/h only at the edges
-
-
-def _frozen(a: np.ndarray) -> np.ndarray:
-    """A read-only float copy (no copy when it already is one: problems share their geometry)."""
-    if isinstance(a, np.ndarray) and a.dtype == float and not a.flags.writeable:
-        return a
-    a = np.array(a, dtype=float)
-    a.flags.writeable = False
-    return a
 
 
 @dataclass(frozen=True)

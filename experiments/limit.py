@@ -51,6 +51,16 @@ def observed_order(times: Sequence[float], ratio: float) -> float | None:
     return math.log(d1 / d2) / math.log(ratio)
 
 
+def line_length_m(track: Track) -> float:
+    """The given line's length by its chords [m]: what a spacing h in metres divides."""
+    return float(np.sum(segment_lengths_m(track.racing_line_m, track.closed)))
+
+
+def resampled_at(track: Track, spacing_m: float) -> Track:
+    """The track's spline resampled to points about spacing_m apart (at least 3)."""
+    return resampled(track, max(3, int(round(line_length_m(track) / spacing_m))))
+
+
 def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings: list[float],
                method: str = "clarabel-direct", reference: bool = True, dp_points: Sequence[int] = ()) -> dict[str, Any]:
     """One line at every spacing: the certified discrete lap time (by `method`), the DP's lap and
@@ -58,14 +68,14 @@ def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings:
     computed with reference=False: its fields are then NaN/None), the observed orders, and the
     Richardson estimate with its bar checked against that reference; and the DP alone on the spline
     resampled to each of `dp_points` (the DP's lap minus the continuous optimum, `dp_rows`)."""
-    length = float(np.sum(segment_lengths_m(track.racing_line_m, track.closed)))
+    length = line_length_m(track)
     ref = continuous_optimum(spline_curve(track.racing_line_m, track.closed, track.name),
                              ContinuousModel.of(config, options, track.surface_grip), options.start,
                              options.initial_speed_mps) if reference else None
     exact = ref.lap_time_s if ref is not None and ref.status == "solved" else math.nan
     rows = []
     for h in spacings:
-        line = resampled(track, max(3, int(round(length / h))))
+        line = resampled_at(track, h)
         problem = build_problem(config, line, options)
         opt, dp = solve(problem, method, "time"), solve(problem, "dp", "time")
         proof = opt.extras.get("proof")

@@ -39,16 +39,15 @@ from apexdp_opt.assets import load_tumftm, match_tumftm, tumftm_names
 from apexdp_opt.cliargs import (HOW_FLAGS, Parser, add_car_args, add_lap_args, add_sweep_args, config_of, lap_model_of,
                                 parse_sweep_args, run_guarded, sweep_status)
 from apexdp_opt.continuous import ContinuousModel, continuous_optimum, spline_curve
-from apexdp_opt.geometry import segment_lengths_m
 from apexdp_opt.formulations.clarabel_direct import clarabel_cones
 from apexdp_opt.formulations.common import CLARABEL_SETTINGS
 from apexdp_opt.formulations.conic import ConicProblem, build
-from apexdp_opt.model import G_MPS2, CarConfig, LapModel, SpeedOptions, SpeedProblem, resampled
+from apexdp_opt.model import G_MPS2, CarConfig, LapModel, SpeedOptions, SpeedProblem
 from apexdp_opt.outfiles import write_text
 from apexdp_opt.reportfiles import fmt, print_table
 from apexdp_opt.runstore import open_run
 from apexdp_opt.sweep import STUDY_WORK, Case, resolve_jobs, run_sweep
-from limit import spacings_arg  # experiments/ is on the path of a script run from it
+from limit import resampled_at, spacings_arg  # experiments/ is on the path of a script run from it
 from apexdp_opt.references import lateral_limit_sq, orders, stadium_lap_s, stadium_points
 
 
@@ -134,10 +133,9 @@ def variant_case(config: CarConfig, options: SpeedOptions, track: Track, spacing
         ref = continuous_optimum(spline_curve(track.racing_line_m, track.closed, track.name),
                                  ContinuousModel.of(config, options, track.surface_grip))
         reference_s = ref.lap_time_s if ref.status == "solved" else math.nan
-    length = float(np.sum(segment_lengths_m(track.racing_line_m, track.closed)))
     rows: list[dict[str, Any]] = []
     for h in spacings:
-        problem = build_problem(config, resampled(track, max(3, int(round(length / h)))), options)
+        problem = build_problem(config, resampled_at(track, h), options)
         for name in VARIANTS:
             t, status = lap_time(problem, name)
             rows.append({"spacing_m": h, "points": problem.n, "variant": name, "lap_s": t, "status": status,

@@ -51,12 +51,16 @@ FIELDS: dict[str, str] = {
     "inputs.resampling.points": "checked", "inputs.resampling.source": "provenance"}
 
 
+def _has_geometry(doc: dict[str, Any]) -> bool:
+    """The document's line carries its own geometry (inputs.geometry not null)."""
+    return isinstance(doc.get("inputs"), dict) and doc["inputs"].get("geometry") is not None
+
+
 def roles(doc: dict[str, Any]) -> dict[str, str]:
     """FIELDS for one document: where it carries a geometry (a resampled line: the spline's
     lengths and curvature), the points enter no row, only the check that they form a drivable line,
     so they are provenance there."""
-    given = isinstance(doc.get("inputs"), dict) and doc["inputs"].get("geometry") is not None
-    return {**FIELDS, "inputs.points_m": "provenance"} if given else FIELDS
+    return {**FIELDS, "inputs.points_m": "provenance"} if _has_geometry(doc) else FIELDS
 
 
 ARRAY_FIELDS = ("inputs.points_m", *GEOMETRY_FIELDS, "dual", "box.lo", "box.hi", "feasible_b")
@@ -128,7 +132,7 @@ def _set(doc: dict[str, Any], key: str, value: Any) -> None:
 
 def _array_fields(doc: dict[str, Any]) -> tuple[str, ...]:
     """The array fields a document has: ARRAY_FIELDS, the geometry's only when it carries one."""
-    given = doc.get("inputs", {}).get("geometry") is not None
+    given = _has_geometry(doc)
     return tuple(k for k in ARRAY_FIELDS if given or k not in GEOMETRY_FIELDS)
 
 
@@ -223,7 +227,7 @@ def read(path: Path) -> dict[str, Any]:
                 if isinstance(inputs, dict) and inputs.get("geometry") not in (None, {}):
                     raise CertificateError(f"{path}: field 'inputs.geometry' of document.json must be null or {{}} "
                                            "(its arrays are members of their own)")
-                arrays = _array_fields(doc) if isinstance(inputs, dict) else ARRAY_FIELDS
+                arrays = _array_fields(doc) if isinstance(doc, dict) else ARRAY_FIELDS
                 want = {"document.json", *(f"{k}.npy" for k in arrays)}
                 if names != want:
                     raise CertificateError(f"{path}: a .npz certificate holds exactly {', '.join(sorted(want))}; "
@@ -271,7 +275,7 @@ def _check_keys(doc: dict[str, Any], kind: str, where: str) -> None:
     if inputs.get("resampling") is None:
         want -= {"inputs.resampling.points", "inputs.resampling.source"}
         want.add("inputs.resampling")
-    if inputs.get("geometry") is None or doc.get("format") != FORMAT:  # format 2 has no such field
+    if not _has_geometry(doc) or doc.get("format") != FORMAT:  # format 2 has no such field
         want -= set(GEOMETRY_FIELDS)
         if doc.get("format") == FORMAT:
             want.add("inputs.geometry")
