@@ -102,10 +102,8 @@ class Scaling:
 
     def update(self, s: np.ndarray, z: np.ndarray) -> Scaling:
         """The scaling of (s, z) (both strictly inside the cone, else FloatingPointError)."""
-        if not cone_ops.nt_scaling(s, z, self.cones.n_lin, self.w_lin, self.w_soc, self.beta, self.lam):
+        if not cone_ops.nt_scaling(s, z, self.cones.n_lin, self.w_lin, self.d_lin, self.w_soc, self.beta, self.lam):
             raise FloatingPointError("an iterate left the interior of the cone")
-        np.divide(1.0, self.w_lin, out=self.d_lin)
-        self.d_lin *= self.d_lin
         return self
 
     @classmethod
@@ -172,10 +170,10 @@ class _Newton:
         rows, st, sc, f, cx = self.rows, self.st, self.sc, self.f, self.cx
         assert sc is not None
         u = d_s  # W⁻² c, c = rz + W (λ \ d_s): G Δx - W² Δz = -c
-        cone_ops.newton_rhs(sc.lam, sc.w_lin, sc.w_soc, sc.beta, rz, d_s, sc.cones.n_lin, u)
+        cone_ops.newton_rhs(sc.lam, sc.w_lin, sc.d_lin, sc.w_soc, sc.beta, rz, d_s, sc.cones.n_lin, u)
         st.gt_mul(u, -1.0, rx, out=f)  # -rx - Gᵀ W⁻² c
         _, dy = self.kkt.solve(f, -ry, out=dx)
-        st.g_step(sc.w_lin, sc.w_soc, sc.beta, dx, u, rz, dz, ds, False)
+        st.g_step(sc.d_lin, sc.w_soc, sc.beta, dx, u, rz, dz, ds, False)
         # refined only while its error is not small against what the step is to remove (the
         # residual rx, or the tolerance): early iterations need none, the last ones need it. Always
         # checked: gating the check on rx (below 1e-8) let the drift start above it and grow
@@ -190,7 +188,7 @@ class _Newton:
                 break
             f *= -1.0
             _, cy = self.kkt.solve(f, -e2, out=cx)
-            st.g_step(sc.w_lin, sc.w_soc, sc.beta, cx, u, rz, dz, ds, True)
+            st.g_step(sc.d_lin, sc.w_soc, sc.beta, cx, u, rz, dz, ds, True)
             dx += cx
             dy = dy + cy
         return dy
@@ -287,12 +285,11 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
             if not newton.factor(sc):
                 raise FloatingPointError("the factorisation is not finite")
             mu = gap / cones.degree
-            cone_ops.complementarity_rhs(sc.lam, sc.w_lin, sc.w_soc, sc.beta, ds, dz, 0.0, False, cones.n_lin, d_s)
+            cone_ops.complementarity_rhs(sc.lam, sc.w_soc, ds, dz, 0.0, False, cones.n_lin, d_s)
             newton.step(rx, ry, rz, d_s, dx, dz, ds, refine=False)
             alpha = min(1.0, cones.max_step(s, ds), cones.max_step(z, dz))
             sigma = min(1.0, max(0.0, 1.0 - alpha)) ** 3
-            cone_ops.complementarity_rhs(sc.lam, sc.w_lin, sc.w_soc, sc.beta, ds, dz, sigma * mu, True, cones.n_lin,
-                                         d_s)
+            cone_ops.complementarity_rhs(sc.lam, sc.w_soc, ds, dz, sigma * mu, True, cones.n_lin, d_s)
             dy = newton.step(rx, ry, rz, d_s, dx, dz, ds)
             alpha = min(1.0, opt["step_fraction"] * min(cones.max_step(s, ds), cones.max_step(z, dz)))
         except (FloatingPointError, np.linalg.LinAlgError, ZeroDivisionError):

@@ -25,26 +25,35 @@ def _w_times(w0: float, w1: float, w2: float, beta: float, v0: float, v1: float,
 
 
 @numba.njit(cache=True, inline="always")
-def _w_inv_times(w0: float, w1: float, w2: float, beta: float, v0: float, v1: float, v2: float
-                 ) -> tuple[float, float, float]:
-    """W⁻¹ v on one cone: W⁻¹ = (2 Jw wᵀJ - J) / beta."""
+def _m_times(w0: float, w1: float, w2: float, v0: float, v1: float, v2: float) -> tuple[float, float, float]:
+    """β W⁻¹ v on one cone: β W⁻¹ = 2 Jw wᵀJ - J (no division; the callers scale by 1/β once)."""
     wjv = w0 * v0 - w1 * v1 - w2 * v2
-    return (2 * w0 * wjv - v0) / beta, (-2 * w1 * wjv + v1) / beta, (-2 * w2 * wjv + v2) / beta
+    return 2 * w0 * wjv - v0, -2 * w1 * wjv + v1, -2 * w2 * wjv + v2
 
 
 @numba.njit(cache=True, inline="always")
-def w_inv_sq_times(w0: float, w1: float, w2: float, beta: float, v0: float, v1: float, v2: float
+def _w_inv_times(w0: float, w1: float, w2: float, inv_beta: float, v0: float, v1: float, v2: float
+                 ) -> tuple[float, float, float]:
+    """W⁻¹ v on one cone (inv_beta = 1/β)."""
+    a0, a1, a2 = _m_times(w0, w1, w2, v0, v1, v2)
+    return a0 * inv_beta, a1 * inv_beta, a2 * inv_beta
+
+
+@numba.njit(cache=True, inline="always")
+def w_inv_sq_times(w0: float, w1: float, w2: float, inv_beta_sq: float, v0: float, v1: float, v2: float
                    ) -> tuple[float, float, float]:
-    """W⁻² v on one cone."""
-    a0, a1, a2 = _w_inv_times(w0, w1, w2, beta, v0, v1, v2)
-    return _w_inv_times(w0, w1, w2, beta, a0, a1, a2)
+    """W⁻² v on one cone (inv_beta_sq = 1/β²)."""
+    a0, a1, a2 = _m_times(w0, w1, w2, v0, v1, v2)
+    b0, b1, b2 = _m_times(w0, w1, w2, a0, a1, a2)
+    return b0 * inv_beta_sq, b1 * inv_beta_sq, b2 * inv_beta_sq
 
 
 @numba.njit(cache=True, inline="always")
 def _lam_divide(l0: float, l1: float, l2: float, v0: float, v1: float, v2: float) -> tuple[float, float, float]:
     """u with λ ∘ u = v on one cone."""
     u0 = (l0 * v0 - l1 * v1 - l2 * v2) / ((l0 - l1) * (l0 + l1) - l2 * l2)
-    return u0, (v1 - u0 * l1) / l0, (v2 - u0 * l2) / l0
+    inv = 1.0 / l0
+    return u0, (v1 - u0 * l1) * inv, (v2 - u0 * l2) * inv
 
 
 @numba.njit(cache=True)
@@ -95,15 +104,19 @@ def max_step(x: np.ndarray, d: np.ndarray, n_lin: int) -> float:
 
 
 @numba.njit(cache=True)
-def nt_scaling(s: np.ndarray, z: np.ndarray, n_lin: int, w_lin: np.ndarray, w_soc: np.ndarray,
+def nt_scaling(s: np.ndarray, z: np.ndarray, n_lin: int, w_lin: np.ndarray, d_lin: np.ndarray, w_soc: np.ndarray,
                beta: np.ndarray, lam: np.ndarray) -> bool:
-    """Fill the scaling of (s, z) and λ = W z in place; False when an iterate is not strictly
-    inside the cone."""
+    """Fill the scaling of (s, z), d_lin = 1 / w_lin² and λ = W z in place; False when an iterate is
+    not strictly inside the cone. Divisions are reciprocals taken once and multiplied (they, not
+    memory, bounded these kernels: 4 per cone here, 1 in each kernel below)."""
     for i in range(n_lin):
         if not (s[i] > 0 and z[i] > 0):
             return False
-        w_lin[i] = math.sqrt(s[i] / z[i])
-        lam[i] = math.sqrt(s[i] * z[i])
+        lm = math.sqrt(s[i] * z[i])
+        w_inv = z[i] / lm  # 1 / w = sqrt(z / s)
+        w_lin[i] = s[i] / lm
+        d_lin[i] = w_inv * w_inv
+        lam[i] = lm
     for c in range(len(beta)):
         k = n_lin + 3 * c
         s_det = (s[k] - s[k + 1]) * (s[k] + s[k + 1]) - s[k + 2] * s[k + 2]
@@ -111,36 +124,38 @@ def nt_scaling(s: np.ndarray, z: np.ndarray, n_lin: int, w_lin: np.ndarray, w_so
         if not (s_det > 0 and z_det > 0 and s[k] > 0 and z[k] > 0):
             return False
         sn, zn = math.sqrt(s_det), math.sqrt(z_det)
-        sb0, sb1, sb2 = s[k] / sn, s[k + 1] / sn, s[k + 2] / sn
-        zb0, zb1, zb2 = z[k] / zn, z[k + 1] / zn, z[k + 2] / zn
-        gamma = math.sqrt((1.0 + sb0 * zb0 + sb1 * zb1 + sb2 * zb2) / 2.0)
-        wb0, wb1, wb2 = (sb0 + zb0) / (2 * gamma), (sb1 - zb1) / (2 * gamma), (sb2 - zb2) / (2 * gamma)
-        norm = math.sqrt(2.0 * (wb0 + 1.0))
-        w0, w1, w2 = (wb0 + 1.0) / norm, wb1 / norm, wb2 / norm
-        b = math.sqrt(sn / zn)
+        i_s, i_z = 1.0 / sn, 1.0 / zn
+        sb0, sb1, sb2 = s[k] * i_s, s[k + 1] * i_s, s[k + 2] * i_s
+        zb0, zb1, zb2 = z[k] * i_z, z[k + 1] * i_z, z[k + 2] * i_z
+        half_inv_gamma = 0.5 / math.sqrt((1.0 + sb0 * zb0 + sb1 * zb1 + sb2 * zb2) / 2.0)
+        wb0, wb1, wb2 = (sb0 + zb0) * half_inv_gamma, (sb1 - zb1) * half_inv_gamma, (sb2 - zb2) * half_inv_gamma
+        inv_norm = 1.0 / math.sqrt(2.0 * (wb0 + 1.0))
+        w0, w1, w2 = (wb0 + 1.0) * inv_norm, wb1 * inv_norm, wb2 * inv_norm
+        b = math.sqrt(sn * i_z)
         w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c] = w0, w1, w2, b
         lam[k], lam[k + 1], lam[k + 2] = _w_times(w0, w1, w2, b, z[k], z[k + 1], z[k + 2])
     return True
 
 
 @numba.njit(cache=True)
-def complementarity_rhs(lam: np.ndarray, w_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, ds: np.ndarray,
-                        dz: np.ndarray, sigma_mu: float, corrector: bool, n_lin: int, out: np.ndarray) -> None:
+def complementarity_rhs(lam: np.ndarray, w_soc: np.ndarray, ds: np.ndarray, dz: np.ndarray, sigma_mu: float,
+                        corrector: bool, n_lin: int, out: np.ndarray) -> None:
     """out = -λ ∘ λ (the affine step), or with `corrector` -λ ∘ λ + σμ e - (W⁻¹ Δs) ∘ (W Δz)
-    (Mehrotra's combined step, Δs, Δz the affine step's)."""
+    (Mehrotra's combined step, Δs, Δz the affine step's): on a nonnegative entry the product is
+    Δs Δz, on a cone (β W⁻¹ Δs) ∘ (W Δz / β), β cancelling."""
     for i in range(n_lin):
         v = -lam[i] * lam[i]
         if corrector:
-            v += sigma_mu - (ds[i] / w_lin[i]) * (dz[i] * w_lin[i])
+            v += sigma_mu - ds[i] * dz[i]
         out[i] = v
-    for c in range(len(beta)):
+    for c in range(w_soc.shape[0]):
         k = n_lin + 3 * c
         l0, l1, l2 = lam[k], lam[k + 1], lam[k + 2]
         o0, o1, o2 = -(l0 * l0 + l1 * l1 + l2 * l2), -2.0 * l0 * l1, -2.0 * l0 * l2
         if corrector:
-            w0, w1, w2, b = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c]
-            a0, a1, a2 = _w_inv_times(w0, w1, w2, b, ds[k], ds[k + 1], ds[k + 2])
-            c0, c1, c2 = _w_times(w0, w1, w2, b, dz[k], dz[k + 1], dz[k + 2])
+            w0, w1, w2 = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2]
+            a0, a1, a2 = _m_times(w0, w1, w2, ds[k], ds[k + 1], ds[k + 2])
+            c0, c1, c2 = _w_times(w0, w1, w2, 1.0, dz[k], dz[k + 1], dz[k + 2])
             o0 += sigma_mu - (a0 * c0 + a1 * c1 + a2 * c2)
             o1 -= a0 * c1 + c0 * a1
             o2 -= a0 * c2 + c0 * a2
@@ -148,19 +163,19 @@ def complementarity_rhs(lam: np.ndarray, w_lin: np.ndarray, w_soc: np.ndarray, b
 
 
 @numba.njit(cache=True)
-def newton_rhs(lam: np.ndarray, w_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, rz: np.ndarray,
-               d_s: np.ndarray, n_lin: int, out: np.ndarray) -> None:
+def newton_rhs(lam: np.ndarray, w_lin: np.ndarray, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray,
+               rz: np.ndarray, d_s: np.ndarray, n_lin: int, out: np.ndarray) -> None:
     """out = W⁻² rz + W⁻¹ (λ \\ d_s): W⁻² c for the c of the Newton system's reduced form
     G Δx - W² Δz = -c, c = rz + W (λ \\ d_s). `out` may be `d_s`."""
     for i in range(n_lin):
-        w = w_lin[i]
-        out[i] = rz[i] / (w * w) + d_s[i] / (lam[i] * w)
+        out[i] = rz[i] * d_lin[i] + d_s[i] / (lam[i] * w_lin[i])
     for c in range(len(beta)):
         k = n_lin + 3 * c
-        w0, w1, w2, b = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c]
+        w0, w1, w2 = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2]
+        ib = 1.0 / beta[c]
         u0, u1, u2 = _lam_divide(lam[k], lam[k + 1], lam[k + 2], d_s[k], d_s[k + 1], d_s[k + 2])
-        a0, a1, a2 = w_inv_sq_times(w0, w1, w2, b, rz[k], rz[k + 1], rz[k + 2])
-        b0, b1, b2 = _w_inv_times(w0, w1, w2, b, u0, u1, u2)
+        a0, a1, a2 = w_inv_sq_times(w0, w1, w2, ib * ib, rz[k], rz[k + 1], rz[k + 2])
+        b0, b1, b2 = _w_inv_times(w0, w1, w2, ib, u0, u1, u2)
         out[k], out[k + 1], out[k + 2] = a0 + b0, a1 + b1, a2 + b2
 
 

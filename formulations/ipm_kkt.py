@@ -97,10 +97,11 @@ class KKTStructure:
         _gt_mul(self.cols, self.lin_coef, self.soc_coef, v, sign, _NONE if base is None else base, out)
         return out
 
-    def g_step(self, w_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, u: np.ndarray,
+    def g_step(self, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, u: np.ndarray,
                rz: np.ndarray, dz: np.ndarray, ds: np.ndarray, accumulate: bool) -> None:
-        """dz = W⁻² G dx + u, ds = -rz - G dx in place; with `accumulate` dz += W⁻² G dx, ds -= G dx."""
-        _g_step(self.cols, self.lin_coef, self.soc_coef, w_lin, w_soc, beta, dx, u, rz, dz, ds, accumulate)
+        """dz = W⁻² G dx + u, ds = -rz - G dx in place (d_lin = 1 / w_lin²); with `accumulate`
+        dz += W⁻² G dx, ds -= G dx."""
+        _g_step(self.cols, self.lin_coef, self.soc_coef, d_lin, w_soc, beta, dx, u, rz, dz, ds, accumulate)
 
 
 _NONE = np.zeros(0)
@@ -284,7 +285,7 @@ def _g_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, x:
 
 
 @numba.njit(cache=True)
-def _g_step(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, w_lin: np.ndarray,
+def _g_step(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, d_lin: np.ndarray,
             w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, u: np.ndarray, rz: np.ndarray, dz: np.ndarray,
             ds: np.ndarray, accumulate: bool) -> None:
     """With g = G dx per cone: dz = W⁻² g + u and ds = -rz - g, or with `accumulate` (a refinement's
@@ -296,19 +297,19 @@ def _g_step(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, w
             j = cone_cols[c, a]
             if j >= 0:
                 g += lin_coef[c, a] * dx[j]
-        w = w_lin[c]
         if accumulate:
-            dz[c] += g / (w * w)
+            dz[c] += g * d_lin[c]
             ds[c] -= g
         else:
-            dz[c] = g / (w * w) + u[c]
+            dz[c] = g * d_lin[c] + u[c]
             ds[c] = -rz[c] - g
     for c in range(n_soc):
         x0, x1, x2 = _gather(cone_cols, n_lin + c, dx)
         g0 = soc_coef[c, 0, 0] * x0 + soc_coef[c, 0, 1] * x1 + soc_coef[c, 0, 2] * x2
         g1 = soc_coef[c, 1, 0] * x0 + soc_coef[c, 1, 1] * x1 + soc_coef[c, 1, 2] * x2
         g2 = soc_coef[c, 2, 0] * x0 + soc_coef[c, 2, 1] * x1 + soc_coef[c, 2, 2] * x2
-        m0, m1, m2 = w_inv_sq_times(w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c], g0, g1, g2)
+        ib = 1.0 / beta[c]
+        m0, m1, m2 = w_inv_sq_times(w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], ib * ib, g0, g1, g2)
         at = n_lin + 3 * c
         if accumulate:
             dz[at] += m0
@@ -380,9 +381,9 @@ def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
                     border[c1 - nb, c2] += va * lin_coef[c, b]
     mc = np.empty((3, kk))
     for c in range(n_soc):
-        w0, w1, w2, beta = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta_soc[c]
+        w0, w1, w2, ib = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], 1.0 / beta_soc[c]
         for b in range(kk):  # W⁻² C_c column by column (the one W⁻² of ipm_cones)
-            mc[0, b], mc[1, b], mc[2, b] = w_inv_sq_times(w0, w1, w2, beta, soc_coef[c, 0, b], soc_coef[c, 1, b],
+            mc[0, b], mc[1, b], mc[2, b] = w_inv_sq_times(w0, w1, w2, ib * ib, soc_coef[c, 0, b], soc_coef[c, 1, b],
                                                           soc_coef[c, 2, b])
         for a in range(kk):
             ja = cone_cols[n_lin + c, a]
