@@ -120,8 +120,8 @@ class Scaling:
 
 @dataclass(frozen=True)
 class SplitRows:
-    """The conic rows split: h over the cone rows (G is held by the KKTStructure), Aeq, beq (zero
-    rows), and where each sits in A."""
+    """The conic rows split: h over the cone rows in the structure's order (G is held by the
+    KKTStructure), Aeq, beq (zero rows), and where each sits in A."""
 
     h: np.ndarray
     aeq: Any
@@ -134,11 +134,12 @@ class SplitRows:
 def split_rows(conic: ConicProblem, st: KKTStructure) -> SplitRows:
     """conic's rows split for the method (Aeq's columns in the structure's numbering)."""
     cone, zero = row_split(conic)
-    return SplitRows(conic.h[len(zero):], st.aeq, st.aeq.T.tocsr(), conic.h[zero], cone, zero)  # zero rows first
+    return SplitRows(conic.h[len(zero):][st.row_order], st.aeq, st.aeq.T.tocsr(), conic.h[zero], cone[st.row_order],
+                     zero)  # zero rows first
 
 
 def _max_abs(v: np.ndarray) -> float:
-    return float(np.max(np.abs(v), initial=0.0))
+    return float(cone_ops.max_abs(v))
 
 
 class _Newton:

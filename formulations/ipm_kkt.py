@@ -47,7 +47,12 @@ class KKTStructure:
     that numbering throughout (`to_perm`, `from_perm` at its ends). G is held cone by cone: each
     cone's distinct columns `cols` (permuted numbering, decreasing, -1 padded to k) with its
     dense coefficients (`lin_coef` (n_lin, k) for a nonnegative row, `soc_coef` (n_soc, 3, k) for a
-    second-order cone): what the assembly, G x and Gᵀ v read, one pass each. Aeq stays sparse."""
+    second-order cone): what the assembly, G x and Gᵀ v read, one pass each. Aeq stays sparse.
+    The cones are held point by point (`row_order`: G's rows in the method's order, as indices into
+    conic.build's cone rows), each family interleaved with the others, so that the columns a pass
+    reads or writes stay in cache; in conic.build's block order every family was a pass over x, Gᵀ v
+    or the band of its own."""
+
 
     n_cols: int
     nb: int
@@ -61,6 +66,7 @@ class KKTStructure:
     lin_coef: np.ndarray
     soc_coef: np.ndarray
     aeq: sp.csr_matrix
+    row_order: np.ndarray
 
     def to_perm(self, v: np.ndarray) -> np.ndarray:
         """A vector over the columns in the method's numbering."""
@@ -157,13 +163,25 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     lin_coef, soc_coef = np.zeros((n_lin, k)), np.zeros((n_soc, 3, k))
     _fill_blocks(indptr, indices, data, n_lin, pcol, cone_cols, lin_coef, soc_coef)
     _renumber(cone_cols, pcol)
+    lin_at, soc_at = _point_major(cone_cols, n_lin, nb)
+    cone_cols = np.concatenate([cone_cols[:n_lin][lin_at], cone_cols[n_lin:][soc_at]])
+    lin_coef, soc_coef = lin_coef[lin_at], soc_coef[soc_at]
+    soc_rows = (n_lin + 3 * soc_at[:, None] + np.arange(3)).ravel()
     width = _band_width(cone_cols, nb)
     if width > MAX_BAND:
         raise SolverError(f"structured solver: the rows couple columns {width} apart in point order "
                           f"(at most {MAX_BAND} for the per-point structure of MODEL.md §9); not this problem family")
     order = np.argsort(pcol)
     return KKTStructure(total, nb, int(border.sum()), width, pcol, order, n_lin, n_soc, cone_cols, lin_coef, soc_coef,
-                        csr[zero][:, order].tocsr())
+                        csr[zero][:, order].tocsr(), np.concatenate([lin_at, soc_rows]))
+
+
+def _point_major(cone_cols: np.ndarray, n_lin: int, nb: int) -> tuple[np.ndarray, np.ndarray]:
+    """The nonnegative rows and the second-order cones each ordered by the first band column they
+    touch (stable: within a point, conic.build's order; a cone on border columns only first)."""
+    band = np.where((cone_cols >= 0) & (cone_cols < nb), cone_cols, nb).min(axis=1)
+    band[band == nb] = 0
+    return np.argsort(band[:n_lin], kind="stable"), np.argsort(band[n_lin:], kind="stable")
 
 
 @numba.njit(cache=True, inline="always")
