@@ -84,9 +84,12 @@ class Cones:
         v[:self.n_lin] += shift
         v[self.n_lin::3] += shift
 
-    def max_step(self, x: np.ndarray, d: np.ndarray) -> float:
-        """The largest alpha with x + alpha d in the cone (x inside; inf when d never leaves)."""
-        return float(cone_ops.max_step(x, d, self.n_lin))
+    def max_step(self, pairs: tuple[tuple[np.ndarray, np.ndarray], ...], cap: float = math.inf) -> float:
+        """The largest alpha <= cap with x + alpha d in the cone for every (x, d) of `pairs` (each x
+        inside; inf when no d leaves)."""
+        for x, d in pairs:
+            cap = float(cone_ops.max_step(x, d, self.n_lin, cap))
+        return cap
 
 
 class Scaling:
@@ -288,11 +291,11 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
             mu = gap / cones.degree
             cone_ops.complementarity_rhs(sc.lam, sc.w_soc, ds, dz, 0.0, False, cones.n_lin, d_s)
             newton.step(rx, ry, rz, d_s, dx, dz, ds, refine=False)
-            alpha = min(1.0, cones.max_step(s, ds), cones.max_step(z, dz))
+            alpha = cones.max_step(((s, ds), (z, dz)), 1.0)
             sigma = min(1.0, max(0.0, 1.0 - alpha)) ** 3
             cone_ops.complementarity_rhs(sc.lam, sc.w_soc, ds, dz, sigma * mu, True, cones.n_lin, d_s)
             dy = newton.step(rx, ry, rz, d_s, dx, dz, ds)
-            alpha = min(1.0, opt["step_fraction"] * min(cones.max_step(s, ds), cones.max_step(z, dz)))
+            alpha = min(1.0, opt["step_fraction"] * cones.max_step(((s, ds), (z, dz)), 1.0 / opt["step_fraction"]))
         except (FloatingPointError, np.linalg.LinAlgError, ZeroDivisionError):
             status = "NumericalError"
             break
