@@ -130,14 +130,24 @@ class SplitRows:
     aeq: Any
     aeq_t: Any
     beq: np.ndarray
-    cone_rows: np.ndarray
+    row_order: np.ndarray
     zero_rows: np.ndarray
+
+    @property
+    def cone_rows(self) -> np.ndarray:
+        """The rows of A each entry of h is (the zero rows come first)."""
+        return len(self.zero_rows) + self.row_order.astype(np.int64)
+
+    @property
+    def n_rows(self) -> int:
+        """A's rows."""
+        return len(self.h) + len(self.zero_rows)
 
 
 def split_rows(conic: ConicProblem, st: KKTStructure) -> SplitRows:
     """conic's rows split for the method (Aeq's columns in the structure's numbering)."""
-    cone, zero = row_split(conic)
-    return SplitRows(conic.h[len(zero):][st.row_order], st.aeq, st.aeq.T.tocsr(), conic.h[zero], cone[st.row_order],
+    _, zero = row_split(conic)
+    return SplitRows(conic.h[len(zero):][st.row_order], st.aeq, st.aeq.T.tocsr(), conic.h[zero], st.row_order,
                      zero)  # zero rows first
 
 
@@ -217,9 +227,10 @@ def _initial_point(rows: SplitRows, st: KKTStructure, cones: Cones, q: np.ndarra
     return x, y, s, z
 
 
-def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, settings: dict[str, float] | None = None,
+def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, settings: dict[str, float] | None = None,
                    x0: np.ndarray | None = None) -> IPMOutcome:
-    """Run the method on one conic problem (its structure `st`, its rows split); see the module
+    """Run the method on one conic problem (its objective q_conic in conic.build's numbering, its
+    structure `st`, its rows split; A itself is not read); see the module
     docstring for the algorithm and the statuses. `x0` (conic.build's numbering): a primal start,
     its slacks shifted into the cone by settings["warm_shift"] (x10 until inside). Every vector of
     an iteration lives in buffers allocated here once (at 10^6 points one vector over the cone rows
@@ -227,7 +238,7 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
     opt = IPM_SETTINGS | (settings or {})
     t0 = time.perf_counter()
     cones = Cones(st.n_lin, st.n_soc)
-    q, h, beq = st.to_perm(conic.q), rows.h, rows.beq
+    q, h, beq = st.to_perm(q_conic), rows.h, rows.beq
     delta = opt["static_reg"]
     x, y, s, z = _initial_point(rows, st, cones, q, delta)
     if x0 is not None and np.all(np.isfinite(x0)):
@@ -313,8 +324,8 @@ def interior_point(conic: ConicProblem, st: KKTStructure, rows: SplitRows, setti
     if status in ("NumericalError", "InsufficientProgress", "MaxIterations", "MaxTime") and best_loose is not None:
         x, y, z = best_loose
         status = "AlmostSolved" if status in ("NumericalError", "InsufficientProgress") else status
-    z_full = np.empty(conic.a.shape[0])
-    z_full[rows.cone_rows] = z
+    z_full = np.empty(rows.n_rows)
+    cone_ops.scatter(z, rows.row_order, len(rows.zero_rows), z_full)
     z_full[rows.zero_rows] = y
     return IPMOutcome(status, st.from_perm(x), z_full, it, pres, dres, gap, time.perf_counter() - t0)
 
@@ -374,11 +385,16 @@ def solve_structured(problem: SpeedProblem, kind: Kind = "time", settings: dict[
     st = structure_of(conic, problem.n, problem.closed)
     rows = split_rows(conic, st)
     x0 = _dp_start(problem, conic) if (IPM_SETTINGS | (settings or {}))["warm_start"] else None
+    q = conic.q
+    del conic  # A is not held through the method (0.5 GB at 10^6 points); built again for the proof
     build_t = time.perf_counter() - t0  # the DP's start included
-    conic.drop_views()  # the certificate reads them again after the method
     with _heap_kept():
-        out = interior_point(conic, st, rows, settings, x0)
+        out = interior_point(q, st, rows, settings, x0)
     extras = {"ipm_seconds_per_iteration": out.time_s / max(out.iterations, 1), "ipm_band_width": st.width}
+    del st, rows  # the method's copy of G and h (0.9 GB at 10^6 points) is not held through the proof
+    t1 = time.perf_counter()
+    conic = build(problem, kind, unit)
+    build_t += time.perf_counter() - t1
     result = convex_result(problem, conic, "structured", "structured IPM", out.status,
                            classify(problem, clarabel_status(out.status)), out.x, out.z, build_time_s=build_t,
                            solve_time_s=out.time_s, solver_status=out.status, iterations=out.iterations,

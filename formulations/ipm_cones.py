@@ -211,3 +211,10 @@ def max_abs(v: np.ndarray) -> float:
         elif a != a:
             return np.nan
     return m
+
+
+@numba.njit(cache=True)
+def scatter(v: np.ndarray, index: np.ndarray, offset: int, out: np.ndarray) -> None:
+    """out[offset + index[i]] = v[i] (no index temporary: at 10^6 points numpy's would be 0.14 GB)."""
+    for i in range(len(v)):
+        out[offset + index[i]] = v[i]

@@ -159,13 +159,15 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
                           "MODEL.md §5/§7); not this problem family")
     k = CONE_COLUMNS
     # int32: the products and the assembly stream these every pass (int64 was 1/3 of their bytes)
-    cone_cols = np.full((n_lin + n_soc, k), -1, dtype=np.int32)
+    cone_cols: np.ndarray = np.full((n_lin + n_soc, k), -1, dtype=_index_type(total))
     lin_coef, soc_coef = np.zeros((n_lin, k)), np.zeros((n_soc, 3, k))
     _fill_blocks(indptr, indices, data, n_lin, pcol, cone_cols, lin_coef, soc_coef)
     _renumber(cone_cols, pcol)
     lin_at, soc_at = _point_major(cone_cols, n_lin, nb)
-    cone_cols = np.concatenate([cone_cols[:n_lin][lin_at], cone_cols[n_lin:][soc_at]])
-    lin_coef, soc_coef = lin_coef[lin_at], soc_coef[soc_at]
+    cone_cols[:n_lin] = cone_cols[:n_lin][lin_at]  # one array at a time (the peak is one copy)
+    cone_cols[n_lin:] = cone_cols[n_lin:][soc_at]
+    lin_coef = lin_coef[lin_at]
+    soc_coef = soc_coef[soc_at]
     soc_rows = (n_lin + 3 * soc_at[:, None] + np.arange(3)).ravel()
     width = _band_width(cone_cols, nb)
     if width > MAX_BAND:
@@ -173,7 +175,12 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
                           f"(at most {MAX_BAND} for the per-point structure of MODEL.md §9); not this problem family")
     order = np.argsort(pcol)
     return KKTStructure(total, nb, int(border.sum()), width, pcol, order, n_lin, n_soc, cone_cols, lin_coef, soc_coef,
-                        csr[zero][:, order].tocsr(), np.concatenate([lin_at, soc_rows]))
+                        csr[zero][:, order].tocsr(), np.concatenate([lin_at, soc_rows]).astype(_index_type(len(cone_rows))))
+
+
+def _index_type(count: int) -> type:
+    """int32 for indices below 2^31 (half the bytes of int64), else int64."""
+    return np.int32 if count < 2 ** 31 else np.int64
 
 
 def _point_major(cone_cols: np.ndarray, n_lin: int, nb: int) -> tuple[np.ndarray, np.ndarray]:
@@ -369,17 +376,20 @@ def _gt_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, v
 @numba.njit(cache=True)
 def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
              d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray, delta: float, nb: int,
-             ab: np.ndarray, border: np.ndarray) -> None:
-    """H = Gᵀ M G + delta I into the band `ab` (nb, MAX_BAND + 1: ab[c2, c1 - c2] = H[c1, c2]) and the
-    border rows `border` (n_border_x, nb + n_border_x: border[c1 - nb, c2]), both overwritten: a
-    nonnegative row contributes d a aᵀ, a second-order cone C_cᵀ W_c⁻² C_c (C_c its dense 3 x k
-    block). A cone's columns are in
-    decreasing order, so (a, b >= a) is always the lower triangle."""
+             ab: np.ndarray, e: np.ndarray, corner: np.ndarray) -> None:
+    """H = Gᵀ M G + delta I into the band `ab` (nb, MAX_BAND + 1: ab[c2, c1 - c2] = H[c1, c2]), the
+    border columns' band rows `e` (nb, >= n_border_x: e[c2, c1 - nb]; columns beyond n_border_x
+    untouched) and their lower corner `corner` (n_border_x, n_border_x: corner[c1 - nb, c2 - nb]),
+    all three overwritten: a nonnegative row contributes d a aᵀ, a second-order cone C_cᵀ W_c⁻² C_c
+    (C_c its dense 3 x k block). A cone's columns are in decreasing order, so (a, b >= a) is always
+    the lower triangle."""
     ab[:, :] = 0.0
-    border[:, :] = 0.0
+    kx = corner.shape[0]
+    e[:, :kx] = 0.0
+    corner[:, :] = 0.0
     ab[:, 0] = delta
-    for k in range(border.shape[0]):
-        border[k, nb + k] = delta
+    for k in range(kx):
+        corner[k, k] = delta
     n_lin, n_soc, kk = lin_coef.shape[0], soc_coef.shape[0], CONE_COLUMNS
     for c in range(n_lin):
         d = d_lin[c]
@@ -395,8 +405,10 @@ def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
                 c1, c2 = ja, jb  # c1 >= c2: the lower triangle, in the band or the border
                 if c1 < nb:
                     ab[c2, c1 - c2] += va * lin_coef[c, b]
+                elif c2 < nb:
+                    e[c2, c1 - nb] += va * lin_coef[c, b]
                 else:
-                    border[c1 - nb, c2] += va * lin_coef[c, b]
+                    corner[c1 - nb, c2 - nb] += va * lin_coef[c, b]
     mc = np.empty((3, kk))
     for c in range(n_soc):
         w0, w1, w2, ib = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], 1.0 / beta_soc[c]
@@ -415,8 +427,10 @@ def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
                 c1, c2 = ja, jb
                 if c1 < nb:
                     ab[c2, c1 - c2] += val
+                elif c2 < nb:
+                    e[c2, c1 - nb] += val
                 else:
-                    border[c1 - nb, c2] += val
+                    corner[c1 - nb, c2 - nb] += val
 
 
 @numba.njit(cache=True)
@@ -508,33 +522,31 @@ class KKTSolver:
         self.st, self.delta = st, delta
         nb, kx, k = st.nb, st.n_border_x, st.n_border
         self.ab = np.empty((nb, MAX_BAND + 1))
-        self.rows = np.empty((kx, nb + kx))
+        self.corner = np.empty((kx, kx))
         self.e = np.zeros((nb, k))  # the band rows of the border columns: x-border columns, then Aeqᵀ
-        self.f = np.zeros((k, k))
+        self.f_eq = np.zeros((k, k))  # the border's block of Aeq (fixed; the x-border corner added per factor)
         self.xt = np.zeros((k, nb))  # (B⁻¹ E)ᵀ, a row per border column (each solved in place)
         self.schur = np.zeros((k, k))
         self.stable = False
-
-    def factor(self, d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray) -> bool:
-        """Assemble and factorise H for the scaling (d_lin = 1 / w_lin², w_soc, beta); whether the
-        factorisation is finite and needed no pivot replaced (`stable`)."""
-        st, e, f = self.st, self.e, self.f
-        nb, kx = st.nb, st.n_border_x
-        assemble(st.cols, st.lin_coef, st.soc_coef, d_lin, w_soc, beta_soc, self.delta, nb, self.ab, self.rows)
-        e[:, :] = 0.0
-        f[:, :] = 0.0
-        e[:, :kx] = self.rows[:, :nb].T
-        f[:kx, :kx] = np.tril(self.rows[:, nb:])
-        f[:kx, :kx] += np.tril(f[:kx, :kx], -1).T
         aeq = st.aeq
         for r in range(st.n_eq):
             for at in range(aeq.indptr[r], aeq.indptr[r + 1]):
                 c, v = aeq.indices[at], aeq.data[at]
                 if c < nb:
-                    e[c, kx + r] += v
+                    self.e[c, kx + r] += v
                 else:
-                    f[c - nb, kx + r] += v
-                    f[kx + r, c - nb] += v
+                    self.f_eq[c - nb, kx + r] += v
+                    self.f_eq[kx + r, c - nb] += v
+
+    def factor(self, d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray) -> bool:
+        """Assemble and factorise H for the scaling (d_lin = 1 / w_lin², w_soc, beta); whether the
+        factorisation is finite and needed no pivot replaced (`stable`)."""
+        st, e = self.st, self.e
+        nb, kx = st.nb, st.n_border_x
+        assemble(st.cols, st.lin_coef, st.soc_coef, d_lin, w_soc, beta_soc, self.delta, nb, self.ab, e, self.corner)
+        f = self.f_eq.copy()
+        low = np.tril(self.corner)
+        f[:kx, :kx] += low + np.tril(low, -1).T
         bumped = band_cholesky(self.ab)
         if st.n_border:
             # B⁻¹ E column by column (one pass over the factor for k columns at once was slower: 24
