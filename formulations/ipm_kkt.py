@@ -143,15 +143,20 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     pcol[band_order] = np.arange(len(band_order))
     pcol[border_order] = len(band_order) + np.arange(len(border_order))
     nb = len(band_order)
-    if any(dim != 3 for name, dim in conic.cones if name == "soc"):
-        raise SolverError("structured solver: only 3-dimensional second-order cones are supported")
+    # the cones by row block (the list itself has an entry per cone: 4·10^6 at 10^6 points, 1.2 s to walk)
+    families = [(conic.blocks[name], conic.block_cones[name]) for name in conic.blocks]
+    if any(cone not in ("zero", "nonneg", "soc3") for _, cone in families):
+        raise SolverError("structured solver: only nonnegative and 3-dimensional second-order cones are supported")
+    soc_start = min((r.start for r, cone in families if cone == "soc3"), default=conic.a.shape[0])
+    if any(r.stop > soc_start for r, cone in families if cone != "soc3"):
+        raise SolverError("structured solver: the second-order cones must come last (conic.build's block order)")
+    n_soc = sum((r.stop - r.start) // 3 for r, cone in families if cone == "soc3")
     cone_rows, zero = row_split(conic)
     if not np.array_equal(zero, np.arange(len(zero))):
         raise SolverError("structured solver: the zero-cone rows must come first (conic.build's block order)")
     csr = conic.csr
     # G's rows are csr's after the zero rows: read in place (copies of them cost 0.7 GB at 10^6 points)
     indptr, indices, data = csr.indptr[len(zero):], csr.indices, csr.data
-    n_soc = sum(1 for name, dim in conic.cones if name == "soc")
     n_lin = len(cone_rows) - 3 * n_soc
     k = _max_columns(indptr, indices, n_lin, n_soc)
     if k > CONE_COLUMNS:

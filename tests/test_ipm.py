@@ -252,6 +252,23 @@ def test_a_cone_touching_more_columns_than_the_kernels_take_is_refused(lap_probl
         structure_of(bad, lap_problem.n, lap_problem.closed)
 
 
+def test_cones_other_than_the_method_takes_or_out_of_block_order_are_refused(lap_problem):
+    """The cone families are read off the row blocks: a block of another cone, or a nonnegative
+    block after the second-order ones, is refused by name."""
+    conic = build(lap_problem, "time")
+
+    def altered(blocks: dict, block_cones: dict):
+        return type(conic)(conic.kind, conic.unit_mps, conic.q, conic.a, conic.h, conic.cones, blocks, block_cones,
+                           conic.columns)
+
+    with pytest.raises(SolverError, match="3-dimensional second-order cones"):
+        structure_of(altered(conic.blocks, conic.block_cones | {"time": "soc4"}), lap_problem.n, lap_problem.closed)
+    last = conic.blocks["time"]
+    with pytest.raises(SolverError, match="must come last"):
+        structure_of(altered(conic.blocks | {"bound": slice(last.start, last.start + 3)}, conic.block_cones),
+                     lap_problem.n, lap_problem.closed)
+
+
 def test_an_iteration_limit_is_reported_not_passed_off(lap_problem):
     res = solve(lap_problem, "structured", "time", settings={"max_iter": 5})
     assert res.status != "solved" and res.solver_status == "MaxIterations" and res.speed_mps is None
