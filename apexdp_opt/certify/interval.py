@@ -171,9 +171,15 @@ def _matvec(a: sp.csr_matrix, x: Iv, h: np.ndarray) -> Iv:
     return Iv(lo, hi)
 
 
+def _fsum(x: np.ndarray) -> float:
+    """math.fsum (correctly rounded) over the array's buffer: its memoryview yields the floats
+    without the list that tolist() builds (0.38 against 1.20 s for 1.8·10^7 entries, measured)."""
+    return math.fsum(memoryview(np.ascontiguousarray(x, dtype=float)))
+
+
 def fsum_down(x: np.ndarray) -> float:
-    return float(down(math.fsum(x.tolist())))
+    return float(down(_fsum(x)))
 
 
 def fsum_up(x: np.ndarray) -> float:
-    return float(up(math.fsum(x.tolist())))
+    return float(up(_fsum(x)))
