@@ -174,7 +174,7 @@ def _matvec(a: sp.csr_matrix, x: Iv, h: np.ndarray) -> Iv:
 def _fsum(x: np.ndarray) -> float:
     """math.fsum (correctly rounded) over the array's buffer: its memoryview yields the floats
     without the list that tolist() builds (0.38 against 1.20 s for 1.8·10^7 entries, measured)."""
-    return math.fsum(memoryview(np.ascontiguousarray(x, dtype=float)))
+    return math.fsum(np.ascontiguousarray(x, dtype=float).data)
 
 
 def fsum_down(x: np.ndarray) -> float:
