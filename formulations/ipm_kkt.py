@@ -294,24 +294,33 @@ def _gather(cone_cols: np.ndarray, c: int, x: np.ndarray) -> tuple[float, float,
 @numba.njit(cache=True)
 def _g_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, x: np.ndarray, sign: float,
            plus: np.ndarray, minus: np.ndarray, out: np.ndarray) -> None:
-    """out = sign G x + plus - minus (`plus`, `minus` empty for none). Serial: with prange it was
-    4x slower beside a busy second core (a sweep's other worker), measured at 10^5 points."""
+    """out = sign G x + plus - minus (`plus`, `minus` empty for none): the nonnegative rows, then
+    each cone's three rows from one gather (one loop over all rows, with a divmod per row, took
+    8.0 against 5.7 ms at 10^5 points, measured). Serial, as every kernel of the method: with the
+    elementwise kernels on numba's two threads (prange; each alone twice as fast) the whole §7 solve
+    on Monza took 5.68 against 3.70 s at 10^5 points (OpenMP's threads spin between regions and slow
+    the serial band solves), 3.75 with OMP_WAIT_POLICY=PASSIVE, and at 10^6 37.8 against 40.8 s:
+    measured 2026-12-18, not worth a second thread's contention in sweeps."""
     n_lin, n_soc = lin_coef.shape[0], soc_coef.shape[0]
     add, sub = len(plus) > 0, len(minus) > 0
-    for row in range(n_lin + 3 * n_soc):
-        if row < n_lin:
-            x0, x1, x2 = _gather(cone_cols, row, x)
-            acc = lin_coef[row, 0] * x0 + lin_coef[row, 1] * x1 + lin_coef[row, 2] * x2
-        else:
-            c, r = divmod(row - n_lin, 3)
-            x0, x1, x2 = _gather(cone_cols, n_lin + c, x)
-            acc = soc_coef[c, r, 0] * x0 + soc_coef[c, r, 1] * x1 + soc_coef[c, r, 2] * x2
-        acc *= sign
+    for row in range(n_lin):
+        x0, x1, x2 = _gather(cone_cols, row, x)
+        acc = sign * (lin_coef[row, 0] * x0 + lin_coef[row, 1] * x1 + lin_coef[row, 2] * x2)
         if add:
             acc += plus[row]
         if sub:
             acc -= minus[row]
         out[row] = acc
+    for c in range(n_soc):  # a cone's three rows from one gather
+        x0, x1, x2 = _gather(cone_cols, n_lin + c, x)
+        for r in range(3):
+            row = n_lin + 3 * c + r
+            acc = sign * (soc_coef[c, r, 0] * x0 + soc_coef[c, r, 1] * x1 + soc_coef[c, r, 2] * x2)
+            if add:
+                acc += plus[row]
+            if sub:
+                acc -= minus[row]
+            out[row] = acc
 
 
 @numba.njit(cache=True)
