@@ -40,6 +40,8 @@ NEWTON_ITERATIONS = 60  # the power root converges in < 10; the cap only guards 
 # ns/pt sequential, 20.5 -> 17.2 with 2 threads; the profile moved by at most 3.7e-13 (rounding
 # carried along the chain), the lap time by 4e-14.
 CONVERGED_STEP = 2.0**-30
+# a driving step this small against b is carried in two floats (drive_state)
+SMALL_STEP = 2.0**-26
 
 
 @njit(cache=True, error_model="numpy")
@@ -124,6 +126,38 @@ def power_root(b_from: float, v_from: float, b_high: float, one_plus: float, one
     return b, (v if b == v * v else -1.0)
 
 
+@njit(cache=True, inline="always")
+def drive_state(b: float, lo: float, v: float, b_next: float, root: float, delta: float, two_d: float,
+                accel: float, share: float, rhs: float) -> tuple[float, float, float]:
+    """(b_j, its low part, sqrt(b_j) or -1): the driving step from the chain's state b + lo [m²/s²]
+    to b_next (drive_step, then power_root with `root` its square root, or -1), carried in two
+    floats where there is drag. At a drag equilibrium (the accelerating force, or the power,
+    against drag) a step moves b by about 3 δ (b* - b), δ = k_d d / m, which at 10^7 points
+    (δ ~ 1e-7) is below half an ulp of b once |b - b*| / b ~ 1e-9: a one-float chain stops there
+    (IMS: its lap 5e-9 s slow at 10^7 points, 1.5e-9 at 10^6, growing like n). So the step is
+    taken as an increment Δ = b_j - b_i from each row's own terms, without their cancellation
+    against b: the acceleration row Δ (1 + δ) + 2 δ b_i = 2 d a share, the power row at the root's
+    v_j (Δ (1 + δ) + 2 δ b_i) (v_i + v_j) = 4 P d / m; the smaller binds (at v_j = sqrt(b_high),
+    where the power row is slack, its Δ is the larger). Δ + lo is added to b by TwoSum. Only small
+    steps (|b_next - b| <= SMALL_STEP b) take this route: on a larger one the one-float step's
+    rounding is a small part of its increment and does not stall, so it is kept as it was (with
+    its square root carried: the forward pass at 10^7 points on Monza cost 0.244 s against 0.148
+    with every step compensated, measured). Without drag (δ = 0) the one-float step, bitwise §5's."""
+    if delta == 0.0 or b_next <= 0.0 or abs(b_next - b) > SMALL_STEP * b:
+        return b_next, 0.0, root
+    gain = (two_d * accel * share - 2 * delta * b) / (1 + delta)
+    if root >= 0:
+        v_from = v if v >= 0 else math.sqrt(b)
+        gain = min(gain, (rhs / (v_from + root) - 2 * delta * b) / (1 + delta))
+    t = gain + lo
+    hi = b + t
+    bb = hi - t
+    low = (b - bb) + (t - (hi - bb))  # TwoSum: hi + low = b + t exactly
+    if hi <= 0.0:
+        return 0.0, 0.0, -1.0
+    return hi, low, (root if hi == b_next else -1.0)
+
+
 @njit(cache=True, error_model="numpy")
 def lap_time_s(speed: np.ndarray, d: np.ndarray, closed: bool) -> float:
     """Σ_k 2 d_k / (v_k + v_{k+1}) [s] (uniform acceleration on each segment; v_n = v_0 on a closed
@@ -181,21 +215,24 @@ PARAMS = types.Tuple((types.Array(_F8, 1, "C", readonly=True), types.Array(_F8, 
 # numba inlines the step and the loops into one copy per mode (the mode a constant there): one
 # loop holding every step's code was 6x slower on the braking step (measured, Monza 1e5).
 @njit(cache=True, inline="always")
-def _step(mode: int, b: float, v: float, seg: int, known: int, params: tuple) -> tuple[float, float]:
-    """(b', v'): the largest squared speed at the far end of segment `seg` from b at point `known`
-    (its near end), and its square root when the power root made it (else -1); v: sqrt(b) or -1."""
+def _step(mode: int, b: float, lo: float, v: float, seg: int, known: int, params: tuple) -> tuple[float, float, float]:
+    """(b', lo', v'): the largest squared speed at the far end of segment `seg` from b + lo at
+    point `known` (its near end), its low part (DRIVE with drag: drive_state; else 0), and its
+    square root when the power root made it (else -1); v: sqrt(b) or -1."""
     c, kappa, drag, mass, mu_g, df_w, two_power, accel, combined, has_power = params
     if mode == LINEAR:
-        return b + 2 * accel * c[seg], -1.0
+        return b + 2 * accel * c[seg], 0.0, -1.0
     delta = drag * c[seg] / mass
     two_d = 2 * c[seg]
     share = ellipse_share(b, kappa[known] / mu_g, df_w, combined)
     if mode == BRAKE:
-        return brake_step(b, delta, two_d, accel, share), -1.0
+        return brake_step(b, delta, two_d, accel, share), 0.0, -1.0
     b_next = drive_step(b, delta, two_d, accel, share)
+    rhs = two_power * two_d / mass
+    root = -1.0
     if has_power:
-        return power_root(b, v, b_next, 1 + delta, 1 - delta, two_power * two_d / mass)
-    return b_next, -1.0
+        b_next, root = power_root(b, v, b_next, 1 + delta, 1 - delta, rhs)
+    return drive_state(b, lo, v, b_next, root, delta, two_d, accel, share, rhs)
 
 
 @njit(cache=True)
@@ -206,69 +243,88 @@ def _at(origin: int, dirn: int, p: int, n: int) -> int:
 
 
 @njit(cache=True, inline="always")
+def _take(bound: float, v: float, lo: float, r: float) -> tuple[float, float, float]:
+    """The step's state, or the bound where the step reaches it (then no low part)."""
+    if bound < v or (bound == v and lo > 0):
+        return bound, 0.0, -1.0
+    return v, lo, r
+
+
+@njit(cache=True, inline="always")
 def _run_mode(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, p0: int, p1: int,
-              out: np.ndarray) -> None:
+              out: np.ndarray, low: np.ndarray) -> None:
     n = bnd.shape[0]
+    keep = low.shape[0] > 0
     j = _at(origin, dirn, p0, n)
-    prev, root = out[j], -1.0
+    prev, plo, root = out[j], (low[j] if keep else 0.0), -1.0
     for p in range(p0 + 1, p1):
         i = _at(origin, dirn, p, n)
-        v, r = _step(mode, prev, root, i if dirn < 0 else j, j, params)
-        prev, root = (bnd[i], -1.0) if bnd[i] < v else (v, r)
+        v, vlo, r = _step(mode, prev, plo, root, i if dirn < 0 else j, j, params)
+        prev, plo, root = _take(bnd[i], v, vlo, r)
         out[i] = prev
+        if keep:
+            low[i] = plo
         j = i
 
 
 @njit(cache=True, inline="always")
 def _fix_mode(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, p0: int, p1: int,
-              out: np.ndarray) -> bool:
+              out: np.ndarray, low: np.ndarray) -> bool:
     n = bnd.shape[0]
+    keep = low.shape[0] > 0
     j = _at(origin, dirn, p0 - 1, n)
-    prev, root = out[j], -1.0
+    prev, plo, root = out[j], (low[j] if keep else 0.0), -1.0
     for p in range(p0, p1):
         i = _at(origin, dirn, p, n)
-        v, r = _step(mode, prev, root, i if dirn < 0 else j, j, params)
-        w, root = (bnd[i], -1.0) if bnd[i] < v else (v, r)
-        if w == out[i]:
+        v, vlo, r = _step(mode, prev, plo, root, i if dirn < 0 else j, j, params)
+        w, wlo, root = _take(bnd[i], v, vlo, r)
+        if w == out[i] and (not keep or wlo == low[i]):
             return False
         out[i] = prev = w
+        plo = wlo
+        if keep:
+            low[i] = wlo
         j = i
     return True
 
 
-@njit(types.void(_INT, PARAMS, _ARRAY, _INT, _INT, _INT, _INT, _ARRAY), cache=True)
+@njit(types.void(_INT, PARAMS, _ARRAY, _INT, _INT, _INT, _INT, _ARRAY, _ARRAY), cache=True)
 def _run(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, p0: int, p1: int,
-         out: np.ndarray) -> None:
-    """Positions p0 + 1 .. p1 - 1 from the value stored at position p0."""
+         out: np.ndarray, low: np.ndarray) -> None:
+    """Positions p0 + 1 .. p1 - 1 from the state stored at position p0 (`low`: the chain's low
+    parts beside `out`, or empty where the pass has none)."""
     if mode == LINEAR:
-        _run_mode(LINEAR, params, bnd, origin, dirn, p0, p1, out)
+        _run_mode(LINEAR, params, bnd, origin, dirn, p0, p1, out, low)
     elif mode == BRAKE:
-        _run_mode(BRAKE, params, bnd, origin, dirn, p0, p1, out)
+        _run_mode(BRAKE, params, bnd, origin, dirn, p0, p1, out, low)
     else:
-        _run_mode(DRIVE, params, bnd, origin, dirn, p0, p1, out)
+        _run_mode(DRIVE, params, bnd, origin, dirn, p0, p1, out, low)
 
 
-@njit(_BOOL(_INT, PARAMS, _ARRAY, _INT, _INT, _INT, _INT, _ARRAY), cache=True)
+@njit(_BOOL(_INT, PARAMS, _ARRAY, _INT, _INT, _INT, _INT, _ARRAY, _ARRAY), cache=True)
 def _fix(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, p0: int, p1: int,
-         out: np.ndarray) -> bool:
-    """Redo positions p0 .. p1 - 1 from the value at p0 - 1 until one comes out as stored (every
-    stored run is a chain of the same step, so from there on it is the chain the new value makes);
-    True when it ran through, i.e. the value at p1 - 1 changed."""
+         out: np.ndarray, low: np.ndarray) -> bool:
+    """Redo positions p0 .. p1 - 1 from the state at p0 - 1 until one comes out as stored (value
+    and low part: every stored run is a chain of the same step, so from there on it is the chain
+    the new state makes); True when it ran through, i.e. the state at p1 - 1 changed."""
     if mode == LINEAR:
-        return _fix_mode(LINEAR, params, bnd, origin, dirn, p0, p1, out)
+        return _fix_mode(LINEAR, params, bnd, origin, dirn, p0, p1, out, low)
     if mode == BRAKE:
-        return _fix_mode(BRAKE, params, bnd, origin, dirn, p0, p1, out)
-    return _fix_mode(DRIVE, params, bnd, origin, dirn, p0, p1, out)
+        return _fix_mode(BRAKE, params, bnd, origin, dirn, p0, p1, out, low)
+    return _fix_mode(DRIVE, params, bnd, origin, dirn, p0, p1, out, low)
 
 
-@njit(types.void(_INT, PARAMS, _ARRAY, _BOOL, _INT, _ARRAY), cache=True)
-def _sequential(mode: int, params: tuple, bnd: np.ndarray, closed: bool, dirn: int, out: np.ndarray) -> None:
+@njit(types.void(_INT, PARAMS, _ARRAY, _BOOL, _INT, _ARRAY, _ARRAY), cache=True)
+def _sequential(mode: int, params: tuple, bnd: np.ndarray, closed: bool, dirn: int, out: np.ndarray,
+                low: np.ndarray) -> None:
     """One pass in one chain: from the end of an open line, or round a closed lap from argmin bnd
     (every step gives at least what it starts from, so the lowest bound is its own value)."""
     n = bnd.shape[0]
     origin = _argmin(bnd) if closed else (n - 1 if dirn < 0 else 0)
     out[origin] = bnd[origin]
-    _run(mode, params, bnd, origin, dirn, 0, n, out)
+    if low.shape[0]:
+        low[origin] = 0.0
+    _run(mode, params, bnd, origin, dirn, 0, n, out, low)
 
 
 # --- the same pass split into chunks run in parallel, then fixed up in order -------------------
@@ -329,10 +385,10 @@ def _boundaries(a: np.ndarray, origin: int, dirn: int, parts: int) -> np.ndarray
     return starts
 
 
-@njit(_BOOL(_INT, PARAMS, _ARRAY, _INT, _INT, _BOOL, _INT, _ARRAY), parallel=True, cache=True)
+@njit(_BOOL(_INT, PARAMS, _ARRAY, _INT, _INT, _BOOL, _INT, _ARRAY, _ARRAY), parallel=True, cache=True)
 def _chunked(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, pinned: bool, parts: int,
-             out: np.ndarray) -> bool:
-    """Positions 1 .. n-1 from the value stored at `origin` (pinned), or round a closed lap from
+             out: np.ndarray, low: np.ndarray) -> bool:
+    """Positions 1 .. n-1 from the state stored at `origin` (pinned), or round a closed lap from
     nothing (not pinned); False if the closed lap's fix-ups did not settle (a NaN)."""
     n = bnd.shape[0]
     starts = _boundaries(bnd, origin, dirn, parts)
@@ -341,14 +397,16 @@ def _chunked(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, 
         if k > 0 or not pinned:
             i = _at(origin, dirn, starts[k], n)
             out[i] = bnd[i]
-        _run(mode, params, bnd, origin, dirn, starts[k], starts[k + 1], out)
+            if low.shape[0]:
+                low[i] = 0.0
+        _run(mode, params, bnd, origin, dirn, starts[k], starts[k + 1], out, low)
     for k in range(1, count):
-        _fix(mode, params, bnd, origin, dirn, starts[k], starts[k + 1], out)
+        _fix(mode, params, bnd, origin, dirn, starts[k], starts[k + 1], out, low)
     if pinned:
         return True
     k = 0
     for _ in range(count + 1):
-        if not _fix(mode, params, bnd, origin, dirn, starts[k], starts[k + 1], out):
+        if not _fix(mode, params, bnd, origin, dirn, starts[k], starts[k + 1], out, low):
             return True
         k = k + 1 if k + 1 < count else 0
     return False
@@ -367,41 +425,44 @@ def pass_into(mode: int, params: tuple, bnd: np.ndarray, closed: bool, backward:
     sequentially; the same values either way. False: a closed lap did not settle (a NaN input)."""
     n = bnd.shape[0]
     dirn = -1 if backward else 1
+    none = np.zeros(0)  # LINEAR and BRAKE chains are one float (DRIVE runs in forward_laps_into)
     if not _use_chunks(n, parts):
-        _sequential(mode, params, bnd, closed, dirn, out)
+        _sequential(mode, params, bnd, closed, dirn, out, none)
         return True
     if not closed:
         origin = n - 1 if backward else 0
         out[origin] = bnd[origin]
-        return _chunked(mode, params, bnd, origin, dirn, True, parts, out)
+        return _chunked(mode, params, bnd, origin, dirn, True, parts, out, none)
     # round a lap from a low point near point 0 (so chunk 0's own fix-up stops at once too)
     origin = _at(0, dirn, _lowest(bnd, 0, dirn, 0, max(1, n // (16 * parts))), n)
-    return _chunked(mode, params, bnd, origin, dirn, False, parts, out)
+    return _chunked(mode, params, bnd, origin, dirn, False, parts, out, none)
 
 
 @njit(cache=True)
 def forward_laps_into(params: tuple, bnd: np.ndarray, closed: bool, max_laps: int, parts: int,
-                      out: np.ndarray) -> int:
+                      out: np.ndarray, low: np.ndarray) -> int:
     """The §7 forward (DRIVE) pass; on a closed lap from argmin bnd, repeated until its start value
-    settles (drag or power can lower it). Returns the laps used (max_laps + 1: not settled)."""
+    settles (drag or power can lower it). `low`: scratch of out's size for the chain's low parts
+    (drive_state). Returns the laps used (max_laps + 1: not settled)."""
     n = bnd.shape[0]
     chunked = _use_chunks(n, parts)
     first = (_argmin_chunked(bnd, parts) if chunked else _argmin(bnd)) if closed else 0
-    out[first] = bnd[first]
+    out[first], low[first] = bnd[first], 0.0
     for lap in range(1, max_laps + 1):
         if chunked:
-            _chunked(DRIVE, params, bnd, first, 1, True, parts, out)
+            _chunked(DRIVE, params, bnd, first, 1, True, parts, out, low)
         else:
-            _run(DRIVE, params, bnd, first, 1, 0, n, out)
+            _run(DRIVE, params, bnd, first, 1, 0, n, out, low)
         if not closed:
             return lap
         k = first - 1 if first > 0 else n - 1
-        v = _step(DRIVE, out[k], -1.0, k, k, params)[0]
-        again = bnd[first] if bnd[first] < v else v
+        v, vlo, _ = _step(DRIVE, out[k], low[k], -1.0, k, k, params)
+        again, again_lo, _ = _take(bnd[first], v, vlo, -1.0)
         if again >= out[first] * (1 - SETTLE_REL):
-            out[first] = min(out[first], again)
+            if again < out[first] or (again == out[first] and again_lo < low[first]):
+                out[first], low[first] = again, again_lo
             return lap
-        out[first] = again
+        out[first], low[first] = again, again_lo
     return max_laps + 1
 
 
@@ -426,17 +487,18 @@ def batch_linear_into(kappa: np.ndarray, shift: np.ndarray, rhs: np.ndarray, cap
     pass), speeds, lap time (_kernels.lap_time_s), the limiting point j* (first_on_bound) with U_j*
     and the squared start speed. `scratch`: (threads, 3, n) work space; kappa and d read-only."""
     p_count, n = shift.shape[0], kappa.shape[0]
+    none = np.zeros(0)  # linear chains: one float
     for p in prange(p_count):
         work = scratch[get_thread_id()]
         u, back, f = work[0], work[1], work[2]
         limit_sq_into(kappa, shift[p], rhs[p], cap_sq[p], u)
         if start_sq[p] >= 0 and start_sq[p] < u[0]:
             u[0] = start_sq[p]
-        _sequential(LINEAR, (d, kappa, 0.0, 1.0, 1.0, 0.0, 0.0, beta[p], False, False), u, closed, -1, back)
+        _sequential(LINEAR, (d, kappa, 0.0, 1.0, 1.0, 0.0, 0.0, beta[p], False, False), u, closed, -1, back, none)
         j = first_on_bound(back, u)
         limiter[p], limiter_upper[p] = j, u[j]
         if alpha[p] >= 0:
-            _sequential(LINEAR, (d, kappa, 0.0, 1.0, 1.0, 0.0, 0.0, alpha[p], False, False), back, closed, 1, f)
+            _sequential(LINEAR, (d, kappa, 0.0, 1.0, 1.0, 0.0, 0.0, alpha[p], False, False), back, closed, 1, f, none)
         else:
             f = back
         first_sq[p] = f[0]

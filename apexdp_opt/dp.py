@@ -19,6 +19,8 @@ from .errors import SolverError
 from .model import Kind, SpeedProblem, SpeedProfile
 
 Step = Callable[[float, int], float]
+# a driving step carries the chain's low part: (b, lo, k) -> (b', lo') (kern.drive_state)
+DriveStep = Callable[[float, float, int], tuple[float, float]]
 # A closed lap whose forward pass lowers its start value lap after lap (drag or power on a lap
 # that never meets a bound) is iterated to this many laps before it is reported as unsettled.
 MAX_LAPS = 200
@@ -54,26 +56,34 @@ def backward_loop_sq(upper_sq: np.ndarray, step: Step, closed: bool) -> np.ndarr
     return b
 
 
-def forward_loop_sq(bound_sq: np.ndarray, step: Step, closed: bool, max_laps: int = MAX_LAPS) -> np.ndarray:
+def forward_loop_sq(bound_sq: np.ndarray, step: DriveStep, closed: bool, max_laps: int = MAX_LAPS) -> np.ndarray:
     """F_{i+1} = min(B_{i+1}, step(F_i, i)); open: F_0 = B_0; closed: once round from argmin B.
 
-    `step(b, k)` is the largest b reachable at the end of segment k from b at its start. With
-    drag or power a closed lap may need more than one trip; it repeats until the start value
-    is fixed (to 1e-14 relative)."""
+    `step(b, lo, k)` is the largest b reachable at the end of segment k from b + lo at its start,
+    as (b', lo'): the chain's state in two floats (lo = 0 for a step that has none; a bound that
+    binds ends it, kern._take). With drag or power a closed lap may need more than one trip; it
+    repeats until the start value is fixed (to 1e-14 relative)."""
     n = len(bound_sq)
     order = _order(n, first=int(np.argmin(bound_sq))) if closed else np.arange(n)
     f = np.array(bound_sq, dtype=float)
+    low = np.zeros(n)
+
+    def take(i: int, b: float, lo: float) -> tuple[float, float]:
+        return (float(bound_sq[i]), 0.0) if bound_sq[i] < b or (bound_sq[i] == b and lo > 0) else (b, lo)
+
     for _ in range(max_laps):
         for pos in range(1, n):
-            i = order[pos]
-            f[i] = min(bound_sq[i], step(f[order[pos - 1]], order[pos - 1]))
+            i, k = order[pos], order[pos - 1]
+            f[i], low[i] = take(i, *step(f[k], low[k], k))
         if not closed:
             return f
-        again = min(bound_sq[order[0]], step(f[order[-1]], order[-1]))
-        if again >= f[order[0]] * (1 - kern.SETTLE_REL):
-            f[order[0]] = min(f[order[0]], again)
+        first, last = order[0], order[-1]
+        again, again_lo = take(first, *step(f[last], low[last], last))
+        if again >= f[first] * (1 - kern.SETTLE_REL):
+            if again < f[first] or (again == f[first] and again_lo < low[first]):
+                f[first], low[first] = again, again_lo
             return f
-        f[order[0]] = again
+        f[first], low[first] = again, again_lo
     raise SolverError(f"closed-lap forward pass did not settle in {max_laps} laps")
 
 
@@ -84,7 +94,7 @@ def backward_loop_linear_sq(upper_sq: np.ndarray, braking_rhs: np.ndarray, close
 
 def forward_loop_linear_sq(bound_sq: np.ndarray, accel_rhs: np.ndarray, closed: bool) -> np.ndarray:
     """Reference loop for the linear case (MODEL.md §5): step = b + 2 alpha d_i."""
-    return forward_loop_sq(bound_sq, lambda b, k: b + accel_rhs[k], closed)
+    return forward_loop_sq(bound_sq, lambda b, lo, k: (b + accel_rhs[k], 0.0), closed)
 
 
 def power_root_sq(problem: SpeedProblem, b_from: float, b_high: float, seg: int) -> float:
@@ -98,11 +108,12 @@ def power_root_sq(problem: SpeedProblem, b_from: float, b_high: float, seg: int)
     return float(kern.power_root(b_from, -1.0, b_high, 1 + delta, 1 - delta, rhs)[0])
 
 
-def extension_steps(problem: SpeedProblem) -> tuple[Step, Step]:
-    """The §7 braking and driving steps of `problem` as functions step(b, k) of segment k, for the
-    reference loops: apexdp_opt._kernels' brake_step and drive_step (the passes' own steps) on the
-    segment's drag share, length and the tyre's ellipse share at the known end (MODEL.md §7), the
-    power row's root after a driving step."""
+def extension_steps(problem: SpeedProblem) -> tuple[Step, DriveStep]:
+    """The §7 braking and driving steps of `problem` for the reference loops: brake(b, k) and
+    drive(b, lo, k) -> (b', lo') of segment k: apexdp_opt._kernels' brake_step and drive_step (the
+    passes' own steps) on the segment's drag share, length and the tyre's ellipse share at the
+    known end (MODEL.md §7), the power row's root after a driving step, the chain's state carried
+    by kern.drive_state."""
     delta, two_d, kappa = problem.drag_share, 2 * problem.segment_length_m, problem.curvature_per_m
     i_of, j_of = problem.seg_from, problem.seg_to
     mu_g, w, combined = problem.lateral_rhs_mps2, problem.normal_load_slope, problem.options.combined_grip
@@ -112,10 +123,15 @@ def extension_steps(problem: SpeedProblem) -> tuple[Step, Step]:
         share = kern.ellipse_share(b_next, kappa[j_of[seg]] / mu_g, w, combined)
         return kern.brake_step(b_next, delta[seg], two_d[seg], beta, share)
 
-    def drive(b: float, seg: int) -> float:
-        b_next = kern.drive_step(b, delta[seg], two_d[seg], alpha, kern.ellipse_share(b, kappa[i_of[seg]] / mu_g, w,
-                                                                                         combined))
-        return power_root_sq(problem, b, b_next, seg) if problem.has_power else b_next
+    def drive(b: float, lo: float, seg: int) -> tuple[float, float]:
+        share = kern.ellipse_share(b, kappa[i_of[seg]] / mu_g, w, combined)
+        b_next = kern.drive_step(b, delta[seg], two_d[seg], alpha, share)
+        rhs, root = 0.0, -1.0
+        if problem.has_power:
+            rhs = problem.power_rhs_m2ps2(2 * problem.segment_length_m[seg])
+            b_next, root = kern.power_root(b, -1.0, b_next, 1 + delta[seg], 1 - delta[seg], rhs)
+        hi, low, _ = kern.drive_state(b, lo, -1.0, b_next, root, delta[seg], two_d[seg], alpha, share, rhs)
+        return hi, low
 
     return brake, drive
 
@@ -212,9 +228,10 @@ def forward_profile_sq(problem: SpeedProblem, backward_sq_profile: np.ndarray, p
         return backward_sq_profile
     if problem.has_extensions:
         bnd, f = _arrays(backward_sq_profile, None)
+        low = np.empty_like(f)  # the chain's low parts (kern.drive_state)
         params = _ext_params(problem, problem.accel_mps2)
         laps = chunked(CHOICES["drive"], len(bnd), parts, EXT_PARALLEL_MIN_POINTS,
-                        lambda k: kern.forward_laps_into(params, bnd, problem.closed, MAX_LAPS, k, f))
+                        lambda k: kern.forward_laps_into(params, bnd, problem.closed, MAX_LAPS, k, f, low))
         if laps > MAX_LAPS:
             raise SolverError(f"closed-lap forward pass did not settle in {MAX_LAPS} laps")
         return f

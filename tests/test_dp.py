@@ -114,7 +114,7 @@ def test_extension_steps_reduce_to_the_linear_model_without_drag_and_power(asset
     brake, accel = extension_steps(p)
     for k in (0, 10, 300):
         assert brake(400.0, k) == pytest.approx(400.0 + p.braking_rhs_m2ps2[k], rel=1e-14)
-        assert accel(400.0, k) == pytest.approx(400.0 + p.accel_rhs_m2ps2[k], rel=1e-14)
+        assert accel(400.0, 0.0, k)[0] == pytest.approx(400.0 + p.accel_rhs_m2ps2[k], rel=1e-14)
 
 
 def test_drag_slows_acceleration_and_helps_braking():
@@ -123,7 +123,7 @@ def test_drag_slows_acceleration_and_helps_braking():
     drag = build_problem(car(), Track("s", xy), SpeedOptions(accel_limited=True, drag_coeff_kg_per_m=0.5))
     bp, ap = extension_steps(plain)
     bd, ad = extension_steps(drag)
-    assert ad(900.0, 0) < ap(900.0, 0) and bd(900.0, 0) > bp(900.0, 0)
+    assert ad(900.0, 0.0, 0)[0] < ap(900.0, 0.0, 0)[0] and bd(900.0, 0) > bp(900.0, 0)
     power = build_problem(car(), Track("s", xy), SpeedOptions(accel_limited=True, power_w=100e3))
     _, apow = extension_steps(power)
     # from 50 m/s over d = 100 m the average-power row F d <= P t binds (m alpha would allow far
@@ -131,7 +131,7 @@ def test_drag_slows_acceleration_and_helps_braking():
     m, d, p_w = 1500.0, 100.0, 100e3
     roots = np.roots([1.0, 50.0, -2500.0, -2500.0 * 50 - 4 * p_w * d / m])
     x = max(r.real for r in roots if abs(r.imag) < 1e-9)
-    assert apow(2500.0, 0) == pytest.approx(x * x, rel=1e-14)
+    assert apow(2500.0, 0.0, 0)[0] == pytest.approx(x * x, rel=1e-14)
 
 
 @settings(max_examples=40)

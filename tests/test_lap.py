@@ -110,7 +110,7 @@ def test_without_extensions_the_section7_steps_reduce_to_section5_bitwise(assets
             kern.pass_into(kern.BRAKE, _ext_params(p, p.braking_decel_mps2), upper, p.closed, True, 1, ext_back)
             np.testing.assert_array_equal(ext_back, backward_profile_sq(p))
             ext_fwd = np.empty_like(upper)
-            kern.forward_laps_into(_ext_params(p, p.accel_mps2), ext_back, p.closed, 5, 1, ext_fwd)
+            kern.forward_laps_into(_ext_params(p, p.accel_mps2), ext_back, p.closed, 5, 1, ext_fwd, np.empty_like(ext_fwd))
             np.testing.assert_array_equal(ext_fwd, greatest_profile_sq(p))
 
 
@@ -250,3 +250,22 @@ def test_dp_with_drag_is_the_greatest_profile_its_rows_allow(data):
         raised = b.copy()
         raised[i] *= 1 + 1e-7
         assert not certify.check_profile(p, conic, raised).ok, f"point {i} can rise: the DP is not the greatest"
+
+
+@pytest.mark.parametrize("parts", [1, 2])
+def test_the_dp_holds_the_power_drag_equilibrium_exactly_at_any_spacing(parts):
+    """A 3 km circle where no corner binds (IMS's case): the lap is the equilibrium v* = (P / k_d)^(1/3)
+    all round, which the §7 rows keep exactly at every spacing (a constant v meets the power row
+    with equality when 4 δ v³ = 4 P d / m). A one-float chain stops within ~ulp / (6 δ) of b* (the
+    step's pull 3 δ (b - b*) rounds away): 1.5e-12 off at 10^6 points, growing like n. Carried in
+    two floats (kern.drive_state) it holds v* to rounding, chunked or not."""
+    n, radius, power_w, drag = 500_000, 3000.0, 300e3, 0.4
+    angle = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    track = Track("circle", radius * np.column_stack([np.cos(angle), np.sin(angle)]), closed=True)
+    p = build_problem(car(mass=1500.0, grip=0.9, beta=8.0, alpha=4.0, downforce=0.0), track,
+                      SpeedOptions(accel_limited=True, drag_coeff_kg_per_m=drag, power_w=power_w, combined_grip=True))
+    v_star = (power_w / drag) ** (1 / 3)
+    assert np.sqrt(p.limit_sq().min()) > 1.5 * v_star  # no corner binds
+    v = np.sqrt(forward_profile_sq(p, backward_profile_sq(p, parts=parts), parts=parts))
+    assert np.max(np.abs(v - v_star)) <= 1e-14 * v_star
+    assert p.lap_time_s(v) == pytest.approx(math.fsum(p.segment_length_m) / v_star, rel=1e-14)
