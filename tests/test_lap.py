@@ -252,13 +252,13 @@ def test_dp_with_drag_is_the_greatest_profile_its_rows_allow(data):
         assert not certify.check_profile(p, conic, raised).ok, f"point {i} can rise: the DP is not the greatest"
 
 
-@pytest.mark.parametrize("parts", [1, 2])
-def test_the_dp_holds_the_power_drag_equilibrium_exactly_at_any_spacing(parts):
+def test_the_dp_holds_the_power_drag_equilibrium_exactly_at_any_spacing():
     """A 3 km circle where no corner binds (IMS's case): the lap is the equilibrium v* = (P / k_d)^(1/3)
     all round, which the §7 rows keep exactly at every spacing (a constant v meets the power row
     with equality when 4 δ v³ = 4 P d / m). A one-float chain stops within ~ulp / (6 δ) of b* (the
     step's pull 3 δ (b - b*) rounds away): 1.5e-12 off at 10^6 points, growing like n. Carried in
-    two floats (kern.drive_state) it holds v* to rounding, chunked or not."""
+    two floats (kern.drive_state) it holds v* to rounding, and the chunked pass (its fix-ups compare
+    both parts of the chain) is bitwise the sequential one."""
     n, radius, power_w, drag = 500_000, 3000.0, 300e3, 0.4
     angle = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
     track = Track("circle", radius * np.column_stack([np.cos(angle), np.sin(angle)]), closed=True)
@@ -266,6 +266,39 @@ def test_the_dp_holds_the_power_drag_equilibrium_exactly_at_any_spacing(parts):
                       SpeedOptions(accel_limited=True, drag_coeff_kg_per_m=drag, power_w=power_w, combined_grip=True))
     v_star = (power_w / drag) ** (1 / 3)
     assert np.sqrt(p.limit_sq().min()) > 1.5 * v_star  # no corner binds
-    v = np.sqrt(forward_profile_sq(p, backward_profile_sq(p, parts=parts), parts=parts))
+    back = backward_profile_sq(p, parts=1)
+    sequential = forward_profile_sq(p, back, parts=1)
+    v = np.sqrt(sequential)
     assert np.max(np.abs(v - v_star)) <= 1e-14 * v_star
     assert p.lap_time_s(v) == pytest.approx(math.fsum(p.segment_length_m) / v_star, rel=1e-14)
+    for parts in (2, 3):
+        np.testing.assert_array_equal(forward_profile_sq(p, back, parts=parts), sequential)
+
+
+def test_a_chunk_fix_up_runs_on_while_the_chains_low_parts_differ():
+    """The chunked pass's fix-up stops where a redone state equals the stored one: both floats of it.
+    Near the equilibrium two chains can agree in b for many points while their low parts differ; a
+    fix-up stopping at the first equal b would keep the stored chain's low parts (and, later, its
+    roundings). Here the stored chain starts a quarter ulp away in its low part: the fix-up must
+    leave exactly the chain of the new start."""
+    n, radius = 2000, 3000.0
+    angle = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    p = build_problem(car(mass=1500.0, grip=0.9, beta=8.0, alpha=4.0, downforce=0.0),
+                      Track("circle", radius * np.column_stack([np.cos(angle), np.sin(angle)]), closed=True),
+                      SpeedOptions(accel_limited=True, drag_coeff_kg_per_m=0.4, power_w=300e3, combined_grip=True))
+    params, bnd = _ext_params(p, p.accel_mps2), np.full(n, 1e6)
+    b0 = (300e3 / 0.4) ** (2 / 3) * (1 - 1e-9)  # below b*: small steps, carried in two floats
+
+    def chain(lo0: float) -> tuple[np.ndarray, np.ndarray]:
+        out, low = np.empty(n), np.empty(n)
+        out[0], low[0] = b0, lo0
+        kern._run(kern.DRIVE, params, bnd, 0, 1, 0, n, out, low)
+        return out, low
+
+    want_b, want_lo = chain(0.0)
+    out, low = chain(np.spacing(b0) / 4)
+    assert out[1] == want_b[1] and not np.array_equal(low[1:], want_lo[1:])
+    out[0], low[0] = b0, 0.0  # the new start; positions 1.. hold the other chain
+    kern._fix(kern.DRIVE, params, bnd, 0, 1, 1, n, out, low)
+    np.testing.assert_array_equal(out, want_b)
+    np.testing.assert_array_equal(low, want_lo)
