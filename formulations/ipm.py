@@ -187,14 +187,15 @@ class _Newton:
         cone_ops.newton_rhs(sc.lam, sc.w_lin, sc.d_lin, sc.w_soc, sc.beta, rz, d_s, sc.cones.n_lin, u)
         st.gt_mul(u, -1.0, rx, out=f)  # -rx - Gᵀ W⁻² c
         _, dy = self.kkt.solve(f, -ry, out=dx)
-        st.g_step(sc.d_lin, sc.w_soc, sc.beta, dx, u, rz, dz, ds, False)
+        checked = refine and self.refine_steps > 0
+        # with the check: f = rx + Gᵀ Δz, the dual equation's residual, in the same pass
+        st.g_step(sc.d_lin, sc.w_soc, sc.beta, dx, u, rz, dz, ds, False, rx, f if checked else None)
         # refined only while its error is not small against what the step is to remove (the
         # residual rx, or the tolerance): early iterations need none, the last ones need it. Always
         # checked: gating the check on rx (below 1e-8) let the drift start above it and grow
         # (a 7-point lap, dual residual 2e-8 -> 12 in 15 iterations, NumericalError; measured)
         good_enough = 0.01 * max(_max_abs(rx), self.tol)
-        for _ in range(self.refine_steps if refine else 0):
-            st.gt_mul(dz, 1.0, rx, out=f)  # the dual equation's residual
+        for _ in range(self.refine_steps if checked else 0):
             if st.n_eq:
                 f += rows.aeq_t @ dy
             e2 = ry + rows.aeq @ dx
@@ -202,7 +203,7 @@ class _Newton:
                 break
             f *= -1.0
             _, cy = self.kkt.solve(f, -e2, out=cx)
-            st.g_step(sc.d_lin, sc.w_soc, sc.beta, cx, u, rz, dz, ds, True)
+            st.g_step(sc.d_lin, sc.w_soc, sc.beta, cx, u, rz, dz, ds, True, rx, f)  # f: the new check
             dx += cx
             dy = dy + cy
         return dy
@@ -260,15 +261,14 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
     pres = dres = gap = math.inf
     best_loose: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     stalls = 0
+    # rz = G x + s - h, rx = q + Gᵀ z (Aeqᵀ y added below), sᵀz: here, then after every step
+    gap, rz_max = st.update_residuals(0.0, ds, dz, s, z, x, h, q, rz, rx)
     for it in range(int(opt["max_iter"]) + 1):
-        st.gt_mul(z, 1.0, q, out=rx)
         if st.n_eq:
             rx += rows.aeq_t @ y
         ry = rows.aeq @ x - beq
-        st.g_mul(x, 1.0, s, h, out=rz)
-        gap = float(s @ z)
         pcost = float(q @ x)
-        pres = max(_max_abs(rz), _max_abs(ry)) / h_scale
+        pres = max(rz_max, _max_abs(ry)) / h_scale
         dres = _max_abs(rx) / q_scale
         if not (math.isfinite(pres) and math.isfinite(dres) and math.isfinite(gap)):
             status = "NumericalError"
@@ -318,9 +318,8 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
             status = "InsufficientProgress"
             break
         cone_ops.axpy(alpha, dx, x)
-        cone_ops.axpy(alpha, ds, s)
-        cone_ops.axpy(alpha, dz, z)
         y = y + alpha * dy
+        gap, rz_max = st.update_residuals(alpha, ds, dz, s, z, x, h, q, rz, rx)  # s, z stepped too
     if status in ("NumericalError", "InsufficientProgress", "MaxIterations", "MaxTime") and best_loose is not None:
         x, y, z = best_loose
         status = "AlmostSolved" if status in ("NumericalError", "InsufficientProgress") else status

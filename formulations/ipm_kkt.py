@@ -104,10 +104,22 @@ class KKTStructure:
         return out
 
     def g_step(self, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, u: np.ndarray,
-               rz: np.ndarray, dz: np.ndarray, ds: np.ndarray, accumulate: bool) -> None:
+               rz: np.ndarray, dz: np.ndarray, ds: np.ndarray, accumulate: bool,
+               base: np.ndarray | None = None, check: np.ndarray | None = None) -> None:
         """dz = W⁻² G dx + u, ds = -rz - G dx in place (d_lin = 1 / w_lin²); with `accumulate`
-        dz += W⁻² G dx, ds -= G dx."""
-        _g_step(self.cols, self.lin_coef, self.soc_coef, d_lin, w_soc, beta, dx, u, rz, dz, ds, accumulate)
+        dz += W⁻² G dx, ds -= G dx. With `check` (one entry per column): check = base + Gᵀ dz of
+        the dz written, in the same pass (the Newton step's dual-equation check)."""
+        _g_step(self.cols, self.lin_coef, self.soc_coef, d_lin, w_soc, beta, dx, u, rz, dz, ds, accumulate,
+                _NONE if base is None else base, _NONE if check is None else check)
+
+    def update_residuals(self, alpha: float, ds: np.ndarray, dz: np.ndarray, s: np.ndarray, z: np.ndarray,
+                         x: np.ndarray, h: np.ndarray, q: np.ndarray, rz: np.ndarray, rx: np.ndarray
+                         ) -> tuple[float, float]:
+        """s += alpha ds, z += alpha dz (none when alpha = 0), then rz = G x + s - h and
+        rx = q + Gᵀ z, in one pass over G; returns (sᵀz, max |rz|) (NaN if rz has one)."""
+        gap, worst = _update_residuals(self.cols, self.lin_coef, self.soc_coef, alpha, ds, dz, s, z, x, h, q, rz,
+                                       rx)
+        return float(gap), float(worst)
 
 
 _NONE = np.zeros(0)
@@ -326,10 +338,15 @@ def _g_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, x:
 @numba.njit(cache=True)
 def _g_step(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, d_lin: np.ndarray,
             w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, u: np.ndarray, rz: np.ndarray, dz: np.ndarray,
-            ds: np.ndarray, accumulate: bool) -> None:
+            ds: np.ndarray, accumulate: bool, base: np.ndarray, check: np.ndarray) -> None:
     """With g = G dx per cone: dz = W⁻² g + u and ds = -rz - g, or with `accumulate` (a refinement's
-    correction dx) dz += W⁻² g and ds -= g. One pass where G dx, W⁻² and two updates were four."""
+    correction dx) dz += W⁻² g and ds -= g; with `check` non-empty also check = base + Gᵀ dz. One
+    pass where G dx, W⁻², both updates and the check's Gᵀ dz were five (the check was a Gᵀ v of
+    its own: 47 of them in a 10^6-point solve, 44 ms each)."""
     n_lin, n_soc, k = lin_coef.shape[0], soc_coef.shape[0], CONE_COLUMNS
+    checked = len(check) > 0
+    if checked:
+        check[:] = base
     for c in range(n_lin):
         g = 0.0
         for a in range(k):
@@ -342,6 +359,12 @@ def _g_step(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, d
         else:
             dz[c] = g * d_lin[c] + u[c]
             ds[c] = -rz[c] - g
+        if checked:
+            v = dz[c]
+            for a in range(k):
+                j = cone_cols[c, a]
+                if j >= 0:
+                    check[j] += lin_coef[c, a] * v
     for c in range(n_soc):
         x0, x1, x2 = _gather(cone_cols, n_lin + c, dx)
         g0 = soc_coef[c, 0, 0] * x0 + soc_coef[c, 0, 1] * x1 + soc_coef[c, 0, 2] * x2
@@ -360,6 +383,59 @@ def _g_step(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, d
         else:
             dz[at], dz[at + 1], dz[at + 2] = m0 + u[at], m1 + u[at + 1], m2 + u[at + 2]
             ds[at], ds[at + 1], ds[at + 2] = -rz[at] - g0, -rz[at + 1] - g1, -rz[at + 2] - g2
+        if checked:
+            v0, v1, v2 = dz[at], dz[at + 1], dz[at + 2]
+            for a in range(k):
+                j = cone_cols[n_lin + c, a]
+                if j >= 0:
+                    check[j] += soc_coef[c, 0, a] * v0 + soc_coef[c, 1, a] * v1 + soc_coef[c, 2, a] * v2
+
+
+@numba.njit(cache=True)
+def _update_residuals(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, alpha: float,
+                      ds: np.ndarray, dz: np.ndarray, s: np.ndarray, z: np.ndarray, x: np.ndarray, h: np.ndarray,
+                      q: np.ndarray, rz: np.ndarray, rx: np.ndarray) -> tuple[float, float]:
+    """KKTStructure.update_residuals: the step on s and z and the next residuals, one pass (the two
+    steps, G x, Gᵀ z, sᵀz and max |rz| were six)."""
+    n_lin, n_soc, k = lin_coef.shape[0], soc_coef.shape[0], CONE_COLUMNS
+    step = alpha != 0.0
+    rx[:] = q
+    gap, worst, nan = 0.0, 0.0, False
+    for c in range(n_lin):
+        if step:
+            s[c] += alpha * ds[c]
+            z[c] += alpha * dz[c]
+        x0, x1, x2 = _gather(cone_cols, c, x)
+        r = lin_coef[c, 0] * x0 + lin_coef[c, 1] * x1 + lin_coef[c, 2] * x2 + s[c] - h[c]
+        rz[c] = r
+        nan |= r != r
+        worst = max(worst, abs(r))
+        gap += s[c] * z[c]
+        v = z[c]
+        for a in range(k):
+            j = cone_cols[c, a]
+            if j >= 0:
+                rx[j] += lin_coef[c, a] * v
+    for c in range(n_soc):
+        at = n_lin + 3 * c
+        if step:
+            for r in range(3):
+                s[at + r] += alpha * ds[at + r]
+                z[at + r] += alpha * dz[at + r]
+        x0, x1, x2 = _gather(cone_cols, n_lin + c, x)
+        for r in range(3):
+            row = at + r
+            res = soc_coef[c, r, 0] * x0 + soc_coef[c, r, 1] * x1 + soc_coef[c, r, 2] * x2 + s[row] - h[row]
+            rz[row] = res
+            nan |= res != res
+            worst = max(worst, abs(res))
+            gap += s[row] * z[row]
+        v0, v1, v2 = z[at], z[at + 1], z[at + 2]
+        for a in range(k):
+            j = cone_cols[n_lin + c, a]
+            if j >= 0:
+                rx[j] += soc_coef[c, 0, a] * v0 + soc_coef[c, 1, a] * v1 + soc_coef[c, 2, a] * v2
+    return gap, (np.nan if nan else worst)
 
 
 @numba.njit(cache=True)
