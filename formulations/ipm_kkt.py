@@ -303,6 +303,25 @@ def _gather(cone_cols: np.ndarray, c: int, x: np.ndarray) -> tuple[float, float,
     return x[j0] if j0 >= 0 else 0.0, x[j1] if j1 >= 0 else 0.0, x[j2] if j2 >= 0 else 0.0
 
 
+@numba.njit(cache=True, inline="always")
+def _scatter_lin(cone_cols: np.ndarray, lin_coef: np.ndarray, c: int, v: float, out: np.ndarray) -> None:
+    """out += v · (nonnegative row c of G)ᵀ."""
+    for a in range(CONE_COLUMNS):
+        j = cone_cols[c, a]
+        if j >= 0:
+            out[j] += lin_coef[c, a] * v
+
+
+@numba.njit(cache=True, inline="always")
+def _scatter_soc(cone_cols: np.ndarray, soc_coef: np.ndarray, n_lin: int, c: int, v0: float, v1: float, v2: float,
+                 out: np.ndarray) -> None:
+    """out += (cone c's three rows of G)ᵀ (v0, v1, v2)."""
+    for a in range(CONE_COLUMNS):
+        j = cone_cols[n_lin + c, a]
+        if j >= 0:
+            out[j] += soc_coef[c, 0, a] * v0 + soc_coef[c, 1, a] * v1 + soc_coef[c, 2, a] * v2
+
+
 @numba.njit(cache=True)
 def _g_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, x: np.ndarray, sign: float,
            plus: np.ndarray, minus: np.ndarray, out: np.ndarray) -> None:
@@ -360,11 +379,7 @@ def _g_step(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, d
             dz[c] = g * d_lin[c] + u[c]
             ds[c] = -rz[c] - g
         if checked:
-            v = dz[c]
-            for a in range(k):
-                j = cone_cols[c, a]
-                if j >= 0:
-                    check[j] += lin_coef[c, a] * v
+            _scatter_lin(cone_cols, lin_coef, c, dz[c], check)
     for c in range(n_soc):
         x0, x1, x2 = _gather(cone_cols, n_lin + c, dx)
         g0 = soc_coef[c, 0, 0] * x0 + soc_coef[c, 0, 1] * x1 + soc_coef[c, 0, 2] * x2
@@ -384,11 +399,7 @@ def _g_step(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, d
             dz[at], dz[at + 1], dz[at + 2] = m0 + u[at], m1 + u[at + 1], m2 + u[at + 2]
             ds[at], ds[at + 1], ds[at + 2] = -rz[at] - g0, -rz[at + 1] - g1, -rz[at + 2] - g2
         if checked:
-            v0, v1, v2 = dz[at], dz[at + 1], dz[at + 2]
-            for a in range(k):
-                j = cone_cols[n_lin + c, a]
-                if j >= 0:
-                    check[j] += soc_coef[c, 0, a] * v0 + soc_coef[c, 1, a] * v1 + soc_coef[c, 2, a] * v2
+            _scatter_soc(cone_cols, soc_coef, n_lin, c, dz[at], dz[at + 1], dz[at + 2], check)
 
 
 @numba.njit(cache=True)
@@ -397,7 +408,7 @@ def _update_residuals(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.
                       q: np.ndarray, rz: np.ndarray, rx: np.ndarray) -> tuple[float, float]:
     """KKTStructure.update_residuals: the step on s and z and the next residuals, one pass (the two
     steps, G x, Gᵀ z, sᵀz and max |rz| were six)."""
-    n_lin, n_soc, k = lin_coef.shape[0], soc_coef.shape[0], CONE_COLUMNS
+    n_lin, n_soc = lin_coef.shape[0], soc_coef.shape[0]
     step = alpha != 0.0
     rx[:] = q
     gap, worst, nan = 0.0, 0.0, False
@@ -411,11 +422,7 @@ def _update_residuals(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.
         nan |= r != r
         worst = max(worst, abs(r))
         gap += s[c] * z[c]
-        v = z[c]
-        for a in range(k):
-            j = cone_cols[c, a]
-            if j >= 0:
-                rx[j] += lin_coef[c, a] * v
+        _scatter_lin(cone_cols, lin_coef, c, z[c], rx)
     for c in range(n_soc):
         at = n_lin + 3 * c
         if step:
@@ -430,11 +437,7 @@ def _update_residuals(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.
             nan |= res != res
             worst = max(worst, abs(res))
             gap += s[row] * z[row]
-        v0, v1, v2 = z[at], z[at + 1], z[at + 2]
-        for a in range(k):
-            j = cone_cols[n_lin + c, a]
-            if j >= 0:
-                rx[j] += soc_coef[c, 0, a] * v0 + soc_coef[c, 1, a] * v1 + soc_coef[c, 2, a] * v2
+        _scatter_soc(cone_cols, soc_coef, n_lin, c, z[at], z[at + 1], z[at + 2], rx)
     return gap, (np.nan if nan else worst)
 
 
@@ -442,22 +445,16 @@ def _update_residuals(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.
 def _gt_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, v: np.ndarray, sign: float,
             base: np.ndarray, out: np.ndarray) -> None:
     """out = sign (base + Gᵀ v) (`base` empty for none)."""
-    n_lin, n_soc, k = lin_coef.shape[0], soc_coef.shape[0], CONE_COLUMNS
+    n_lin, n_soc = lin_coef.shape[0], soc_coef.shape[0]
     if len(base):
         out[:] = base
     else:
         out[:] = 0.0
     for c in range(n_lin):
-        for a in range(k):
-            j = cone_cols[c, a]
-            if j >= 0:
-                out[j] += lin_coef[c, a] * v[c]
+        _scatter_lin(cone_cols, lin_coef, c, v[c], out)
     for c in range(n_soc):
         at = n_lin + 3 * c
-        for a in range(k):
-            j = cone_cols[n_lin + c, a]
-            if j >= 0:
-                out[j] += soc_coef[c, 0, a] * v[at] + soc_coef[c, 1, a] * v[at + 1] + soc_coef[c, 2, a] * v[at + 2]
+        _scatter_soc(cone_cols, soc_coef, n_lin, c, v[at], v[at + 1], v[at + 2], out)
     if sign != 1.0:
         for j in range(len(out)):
             out[j] *= sign
