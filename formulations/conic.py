@@ -46,21 +46,15 @@ class ConicProblem:
         """A by rows (computed once)."""
         return self.a.tocsr()
 
-    @cached_property
-    def block_csr(self) -> dict[str, sp.csr_matrix]:
-        """Each row block of A by rows (computed once)."""
-        return {name: self.csr[rows] for name, rows in self.blocks.items()}
+    def block_csr(self, name: str) -> sp.csr_matrix:
+        """Row block `name` of A by rows (a copy of that block only, not kept: every block at once
+        was a second A, 0.40 GB held through the proof at 10^6 points)."""
+        return self.csr[self.blocks[name]]
 
     @cached_property
     def csr_t(self) -> sp.csr_matrix:
         """Aᵀ by rows (computed once)."""
         return self.a.T.tocsr()
-
-    def drop_views(self) -> None:
-        """Free the cached row views (csr, block_csr, csr_t); they are recomputed when next read.
-        At 10^6 points each is as large as A (0.3 GB), and the structured method needs none."""
-        for name in ("csr", "block_csr", "csr_t"):
-            self.__dict__.pop(name, None)
 
     def column(self, name: str, count: int) -> slice:
         """The columns of variable block `name` (count entries), e.g. column("t", m)."""

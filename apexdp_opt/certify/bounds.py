@@ -124,7 +124,7 @@ def _envelope_pass(bound: np.ndarray, target: np.ndarray, other: np.ndarray, a_t
 
 def _row_coefficients(conic: ConicProblem, block: str, cols: list[np.ndarray]) -> list[np.ndarray]:
     """Per row of `block`, the coefficient in column cols[c][row] for each c."""
-    sub = conic.block_csr[block]
+    sub = conic.block_csr(block)
     rows = np.arange(sub.shape[0])
     return [np.asarray(sub[rows, c]).ravel() for c in cols]
 

@@ -57,7 +57,7 @@ def point_x(problem: SpeedProblem, conic: ConicProblem, b: np.ndarray) -> tuple[
     shares = [(share, block) for share, block in (("p", "braking"), ("q", "accel")) if share in col]
     for share, block in shares:
         rows, sh = conic.blocks[block], conic.column(share, m)
-        sub = conic.block_csr[block]
+        sub = conic.block_csr(block)
         coeff = -sub[:, sh].diagonal()  # > 0: the share's coefficient in its row
         need = (matvec(sub, x) - Iv.point(conic.h[rows])).divide_positive(Iv.point(coeff))  # x's shares are 0 here
         # at least a margin of 2^-50 of the row's other terms (their rounding is a few ulps of
