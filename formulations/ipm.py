@@ -94,19 +94,23 @@ class Cones:
 
 class Scaling:
     """Nesterov–Todd scaling of one iterate, its arrays reused from iteration to iteration: W =
-    diag(w_lin) on the nonnegative rows, W = beta (2 w wᵀ - J) on each cone (w with wᵀJw = 1), and
-    λ = W z = W⁻¹ s."""
+    diag(w_lin) on the nonnegative rows (held as d_lin = 1 / w_lin² = z / s), W = beta (2 w wᵀ - J)
+    on each cone (w with wᵀJw = 1), and λ = W z = W⁻¹ s, which is not stored: the kernels form it
+    from the iterate (`s`, `z`, kept by reference) where they need it — on a nonnegative row only
+    as λ² = s z and λ w = s, on a cone as W z (an array over the cone rows less: 144 MB at 10^6
+    points, and w_lin's 48 MB)."""
 
     def __init__(self, cones: Cones) -> None:
         self.cones = cones
-        self.w_lin, self.d_lin = np.empty(cones.n_lin), np.empty(cones.n_lin)
+        self.d_lin = np.empty(cones.n_lin)
         self.w_soc, self.beta = np.empty((cones.n_soc, 3)), np.empty(cones.n_soc)
-        self.lam = np.empty(cones.n_lin + 3 * cones.n_soc)
+        self.s, self.z = np.zeros(0), np.zeros(0)
 
     def update(self, s: np.ndarray, z: np.ndarray) -> Scaling:
         """The scaling of (s, z) (both strictly inside the cone, else FloatingPointError)."""
-        if not cone_ops.nt_scaling(s, z, self.cones.n_lin, self.w_lin, self.d_lin, self.w_soc, self.beta, self.lam):
+        if not cone_ops.nt_scaling(s, z, self.cones.n_lin, self.d_lin, self.w_soc, self.beta):
             raise FloatingPointError("an iterate left the interior of the cone")
+        self.s, self.z = s, z
         return self
 
     @classmethod
@@ -115,9 +119,9 @@ class Scaling:
 
     @classmethod
     def unit(cls, cones: Cones) -> Scaling:
-        """W = I (λ left empty)."""
+        """W = I (no iterate)."""
         sc = cls(cones)
-        sc.w_lin[:], sc.d_lin[:], sc.w_soc[:], sc.beta[:] = 1.0, 1.0, (1.0, 0.0, 0.0), 1.0
+        sc.d_lin[:], sc.w_soc[:], sc.beta[:] = 1.0, (1.0, 0.0, 0.0), 1.0
         return sc
 
 
@@ -184,7 +188,7 @@ class _Newton:
         rows, st, sc, f, cx = self.rows, self.st, self.sc, self.f, self.cx
         assert sc is not None
         u = d_s  # W⁻² c, c = rz + W (λ \ d_s): G Δx - W² Δz = -c
-        cone_ops.newton_rhs(sc.lam, sc.w_lin, sc.d_lin, sc.w_soc, sc.beta, rz, d_s, sc.cones.n_lin, u)
+        cone_ops.newton_rhs(sc.s, sc.z, sc.d_lin, sc.w_soc, sc.beta, rz, d_s, sc.cones.n_lin, u)
         st.gt_mul(u, -1.0, rx, out=f)  # -rx - Gᵀ W⁻² c
         _, dy = self.kkt.solve(f, -ry, out=dx)
         checked = refine and self.refine_steps > 0
@@ -300,11 +304,11 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
             if not newton.factor(sc):
                 raise FloatingPointError("the factorisation is not finite")
             mu = gap / cones.degree
-            cone_ops.complementarity_rhs(sc.lam, sc.w_soc, ds, dz, 0.0, False, cones.n_lin, d_s)
+            cone_ops.complementarity_rhs(s, z, sc.w_soc, sc.beta, ds, dz, 0.0, False, cones.n_lin, d_s)
             newton.step(rx, ry, rz, d_s, dx, dz, ds, refine=False)
             alpha = cones.max_step(((s, ds), (z, dz)), 1.0)
             sigma = min(1.0, max(0.0, 1.0 - alpha)) ** 3
-            cone_ops.complementarity_rhs(sc.lam, sc.w_soc, ds, dz, sigma * mu, True, cones.n_lin, d_s)
+            cone_ops.complementarity_rhs(s, z, sc.w_soc, sc.beta, ds, dz, sigma * mu, True, cones.n_lin, d_s)
             dy = newton.step(rx, ry, rz, d_s, dx, dz, ds)
             alpha = min(1.0, opt["step_fraction"] * cones.max_step(((s, ds), (z, dz)), 1.0 / opt["step_fraction"]))
         except (FloatingPointError, np.linalg.LinAlgError, ZeroDivisionError):

@@ -108,19 +108,15 @@ def max_step(x: np.ndarray, d: np.ndarray, n_lin: int, cap: float) -> float:
 
 
 @numba.njit(cache=True)
-def nt_scaling(s: np.ndarray, z: np.ndarray, n_lin: int, w_lin: np.ndarray, d_lin: np.ndarray, w_soc: np.ndarray,
-               beta: np.ndarray, lam: np.ndarray) -> bool:
-    """Fill the scaling of (s, z), d_lin = 1 / w_lin² and λ = W z in place; False when an iterate is
-    not strictly inside the cone. Divisions are reciprocals taken once and multiplied (they, not
-    memory, bounded these kernels: 4 per cone here, 1 in each kernel below)."""
+def nt_scaling(s: np.ndarray, z: np.ndarray, n_lin: int, d_lin: np.ndarray, w_soc: np.ndarray,
+               beta: np.ndarray) -> bool:
+    """Fill the scaling of (s, z) in place: d_lin = 1 / w_lin² = z / s, and each cone's w, beta;
+    False when an iterate is not strictly inside the cone. Divisions are reciprocals taken once and
+    multiplied (they, not memory, bounded these kernels: 4 per cone here, 1 in each kernel below)."""
     for i in range(n_lin):
         if not (s[i] > 0 and z[i] > 0):
             return False
-        lm = math.sqrt(s[i] * z[i])
-        w_inv = z[i] / lm  # 1 / w = sqrt(z / s)
-        w_lin[i] = s[i] / lm
-        d_lin[i] = w_inv * w_inv
-        lam[i] = lm
+        d_lin[i] = z[i] / s[i]
     for c in range(len(beta)):
         k = n_lin + 3 * c
         s_det = (s[k] - s[k + 1]) * (s[k] + s[k + 1]) - s[k + 2] * s[k + 2]
@@ -134,27 +130,31 @@ def nt_scaling(s: np.ndarray, z: np.ndarray, n_lin: int, w_lin: np.ndarray, d_li
         half_inv_gamma = 0.5 / math.sqrt((1.0 + sb0 * zb0 + sb1 * zb1 + sb2 * zb2) / 2.0)
         wb0, wb1, wb2 = (sb0 + zb0) * half_inv_gamma, (sb1 - zb1) * half_inv_gamma, (sb2 - zb2) * half_inv_gamma
         inv_norm = 1.0 / math.sqrt(2.0 * (wb0 + 1.0))
-        w0, w1, w2 = (wb0 + 1.0) * inv_norm, wb1 * inv_norm, wb2 * inv_norm
-        b = math.sqrt(sn * i_z)
-        w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c] = w0, w1, w2, b
-        lam[k], lam[k + 1], lam[k + 2] = _w_times(w0, w1, w2, b, z[k], z[k + 1], z[k + 2])
+        w_soc[c, 0], w_soc[c, 1], w_soc[c, 2] = (wb0 + 1.0) * inv_norm, wb1 * inv_norm, wb2 * inv_norm
+        beta[c] = math.sqrt(sn * i_z)
     return True
 
 
+@numba.njit(cache=True, inline="always")
+def _lam(w_soc: np.ndarray, beta: np.ndarray, z: np.ndarray, c: int, k: int) -> tuple[float, float, float]:
+    """λ = W z on cone c (its rows from k)."""
+    return _w_times(w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c], z[k], z[k + 1], z[k + 2])
+
+
 @numba.njit(cache=True)
-def complementarity_rhs(lam: np.ndarray, w_soc: np.ndarray, ds: np.ndarray, dz: np.ndarray, sigma_mu: float,
-                        corrector: bool, n_lin: int, out: np.ndarray) -> None:
+def complementarity_rhs(s: np.ndarray, z: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, ds: np.ndarray,
+                        dz: np.ndarray, sigma_mu: float, corrector: bool, n_lin: int, out: np.ndarray) -> None:
     """out = -λ ∘ λ (the affine step), or with `corrector` -λ ∘ λ + σμ e - (W⁻¹ Δs) ∘ (W Δz)
-    (Mehrotra's combined step, Δs, Δz the affine step's): on a nonnegative entry the product is
-    Δs Δz, on a cone (β W⁻¹ Δs) ∘ (W Δz / β), β cancelling."""
+    (Mehrotra's combined step, Δs, Δz the affine step's): on a nonnegative entry λ² = s z and the
+    product is Δs Δz, on a cone λ = W z and the product (β W⁻¹ Δs) ∘ (W Δz / β), β cancelling."""
     for i in range(n_lin):
-        v = -lam[i] * lam[i]
+        v = -s[i] * z[i]
         if corrector:
             v += sigma_mu - ds[i] * dz[i]
         out[i] = v
     for c in range(w_soc.shape[0]):
         k = n_lin + 3 * c
-        l0, l1, l2 = lam[k], lam[k + 1], lam[k + 2]
+        l0, l1, l2 = _lam(w_soc, beta, z, c, k)
         o0, o1, o2 = -(l0 * l0 + l1 * l1 + l2 * l2), -2.0 * l0 * l1, -2.0 * l0 * l2
         if corrector:
             w0, w1, w2 = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2]
@@ -167,17 +167,19 @@ def complementarity_rhs(lam: np.ndarray, w_soc: np.ndarray, ds: np.ndarray, dz: 
 
 
 @numba.njit(cache=True)
-def newton_rhs(lam: np.ndarray, w_lin: np.ndarray, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray,
+def newton_rhs(s: np.ndarray, z: np.ndarray, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray,
                rz: np.ndarray, d_s: np.ndarray, n_lin: int, out: np.ndarray) -> None:
     """out = W⁻² rz + W⁻¹ (λ \\ d_s): W⁻² c for the c of the Newton system's reduced form
-    G Δx - W² Δz = -c, c = rz + W (λ \\ d_s). `out` may be `d_s`."""
+    G Δx - W² Δz = -c, c = rz + W (λ \\ d_s) (on a nonnegative entry W⁻¹ λ⁻¹ = 1 / s). `out` may
+    be `d_s`."""
     for i in range(n_lin):
-        out[i] = rz[i] * d_lin[i] + d_s[i] / (lam[i] * w_lin[i])
+        out[i] = rz[i] * d_lin[i] + d_s[i] / s[i]
     for c in range(len(beta)):
         k = n_lin + 3 * c
         w0, w1, w2 = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2]
         ib = 1.0 / beta[c]
-        u0, u1, u2 = _lam_divide(lam[k], lam[k + 1], lam[k + 2], d_s[k], d_s[k + 1], d_s[k + 2])
+        l0, l1, l2 = _lam(w_soc, beta, z, c, k)
+        u0, u1, u2 = _lam_divide(l0, l1, l2, d_s[k], d_s[k + 1], d_s[k + 2])
         a0, a1, a2 = w_inv_sq_times(w0, w1, w2, ib * ib, rz[k], rz[k + 1], rz[k + 2])
         b0, b1, b2 = _w_inv_times(w0, w1, w2, ib, u0, u1, u2)
         out[k], out[k + 1], out[k + 2] = a0 + b0, a1 + b1, a2 + b2

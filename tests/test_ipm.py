@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from apexdp_opt import SpeedOptions, Track, build_problem, solve
 from apexdp_opt.errors import SolverError
 from apexdp_opt.formulations import ipm
+from apexdp_opt.formulations import ipm_cones as cone_ops
 from apexdp_opt.formulations.conic import build
 from apexdp_opt.formulations.ipm_kkt import KKTSolver, structure_of
 from apexdp_opt.references import stadium_points
@@ -59,48 +60,41 @@ def _dense_w(sc: ipm.Scaling) -> list[np.ndarray]:
 
 
 def test_nt_scaling_maps_z_and_s_to_the_same_point():
-    """The defining identity of the NT scaling: λ = W z = W⁻¹ s, with W symmetric positive definite."""
+    """The defining identity of the NT scaling: λ = W z = W⁻¹ s, with W symmetric positive definite
+    (W built densely from its stated form); on a nonnegative entry W² = s / z."""
     rng = np.random.default_rng(3)
     cones = ipm.Cones(5, 7)
     s, z = _interior(rng, 5, 7), _interior(rng, 5, 7)
     sc = ipm.Scaling.of(cones, s, z)
-    # the λ the method uses, against W built densely from its stated form
-    np.testing.assert_allclose(sc.lam[:5], sc.w_lin * z[:5], rtol=1e-13)
-    np.testing.assert_allclose(sc.lam[:5], s[:5] / sc.w_lin, rtol=1e-13)
-    for w, s_c, z_c, lam_c in zip(_dense_w(sc), s[5:].reshape(-1, 3), z[5:].reshape(-1, 3), sc.lam[5:].reshape(-1, 3),
-                                  strict=True):
+    np.testing.assert_allclose(1 / sc.d_lin, s[:5] / z[:5], rtol=1e-14)
+    for w, s_c, z_c in zip(_dense_w(sc), s[5:].reshape(-1, 3), z[5:].reshape(-1, 3), strict=True):
         assert np.all(np.linalg.eigvalsh(w) > 0)
-        np.testing.assert_allclose(lam_c, w @ z_c, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(lam_c, np.linalg.solve(w, s_c), rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(sc.w_lin ** 2, s[:5] / z[:5], rtol=1e-14)
+        np.testing.assert_allclose(w @ z_c, np.linalg.solve(w, s_c), rtol=1e-12, atol=1e-12)
 
 
-def _inside(v: np.ndarray, n_lin: int) -> bool:
-    soc = v[n_lin:].reshape(-1, 3)
-    return bool(np.all(v[:n_lin] >= 0) and np.all(soc[:, 0] >= np.hypot(soc[:, 1], soc[:, 2])))
-
-
-@settings(max_examples=80, deadline=None)
-@given(st.integers(0, 2 ** 31), st.sampled_from([np.inf, 1.0, 1e-3]))
-def test_max_step_is_the_step_to_the_cone_boundary(seed, cap):
-    """max_step against the definition, checked by membership: x + alpha d inside just short of the
-    step and, where it is below the cap, outside just beyond it; the cap never exceeded. Several
-    pairs share one step (the smallest), as the method asks for s and z together."""
-    rng = np.random.default_rng(seed)
-    n_lin, n_soc = int(rng.integers(0, 6)), int(rng.integers(0, 6))
+def test_the_right_hand_sides_use_lambda_as_w_z():
+    """The kernels form λ = W z where they need it: −λ∘λ and λ \\ d_s against λ from the dense W."""
+    rng = np.random.default_rng(5)
+    n_lin, n_soc = 4, 6
     cones = ipm.Cones(n_lin, n_soc)
-    pairs = [(_interior(rng, n_lin, n_soc), rng.normal(size=n_lin + 3 * n_soc) * rng.uniform(0.1, 10.0))
-             for _ in range(2)]
-    if rng.uniform() < 0.3:  # a direction that never leaves
-        pairs[1] = (pairs[1][0], _interior(rng, n_lin, n_soc))
-    alpha = cones.max_step(tuple(pairs), cap)
-    assert 0 < alpha <= cap
-    if np.isfinite(alpha):
-        assert all(_inside(x + alpha * (1 - 1e-7) * d, n_lin) for x, d in pairs)
-    if alpha < cap:
-        assert not all(_inside(x + alpha * (1 + 1e-6) * d, n_lin) for x, d in pairs)
-    each = [cones.max_step(((x, d),)) for x, d in pairs]
-    assert alpha == pytest.approx(min(cap, *each), rel=1e-12)
+    s, z = _interior(rng, n_lin, n_soc), _interior(rng, n_lin, n_soc)
+    sc = ipm.Scaling.of(cones, s, z)
+    lam = np.concatenate([np.sqrt(s[:n_lin] * z[:n_lin])] + [w @ z_c for w, z_c in zip(_dense_w(sc),
+                                                                                      z[n_lin:].reshape(-1, 3),
+                                                                                      strict=True)])
+    out = np.empty_like(s)
+    cone_ops.complementarity_rhs(s, z, sc.w_soc, sc.beta, s, z, 0.0, False, n_lin, out)
+    jordan = np.concatenate([lam[:n_lin] ** 2] + [np.array([l @ l, 2 * l[0] * l[1], 2 * l[0] * l[2]])
+                                                  for l in lam[n_lin:].reshape(-1, 3)])
+    np.testing.assert_allclose(out, -jordan, rtol=1e-12, atol=1e-12)
+    d_s, rz = rng.normal(size=len(s)), np.zeros(len(s))
+    cone_ops.newton_rhs(s, z, sc.d_lin, sc.w_soc, sc.beta, rz, d_s, n_lin, out)  # W⁻¹ (λ \\ d_s)
+    for k, (w, l) in enumerate(zip(_dense_w(sc), lam[n_lin:].reshape(-1, 3), strict=True)):
+        arrow = np.array([[l[0], l[1], l[2]], [l[1], l[0], 0.0], [l[2], 0.0, l[0]]])  # λ ∘ u = arrow(λ) u
+        at = n_lin + 3 * k
+        np.testing.assert_allclose(out[at:at + 3], np.linalg.solve(w, np.linalg.solve(arrow, d_s[at:at + 3])),
+                                   rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(out[:n_lin], d_s[:n_lin] / lam[:n_lin] / np.sqrt(s[:n_lin] / z[:n_lin]), rtol=1e-13)
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
