@@ -84,13 +84,13 @@ def test_the_right_hand_sides_use_lambda_as_w_z():
                                                                                       strict=True)])
     out = np.empty_like(s)
     cone_ops.complementarity_rhs(s, z, sc.w_soc, sc.beta, s, z, 0.0, False, n_lin, out)
-    jordan = np.concatenate([lam[:n_lin] ** 2] + [np.array([l @ l, 2 * l[0] * l[1], 2 * l[0] * l[2]])
-                                                  for l in lam[n_lin:].reshape(-1, 3)])
+    jordan = np.concatenate([lam[:n_lin] ** 2] + [np.array([c @ c, 2 * c[0] * c[1], 2 * c[0] * c[2]])
+                                                  for c in lam[n_lin:].reshape(-1, 3)])
     np.testing.assert_allclose(out, -jordan, rtol=1e-12, atol=1e-12)
     d_s, rz = rng.normal(size=len(s)), np.zeros(len(s))
     cone_ops.newton_rhs(s, z, sc.d_lin, sc.w_soc, sc.beta, rz, d_s, n_lin, out)  # W⁻¹ (λ \\ d_s)
-    for k, (w, l) in enumerate(zip(_dense_w(sc), lam[n_lin:].reshape(-1, 3), strict=True)):
-        arrow = np.array([[l[0], l[1], l[2]], [l[1], l[0], 0.0], [l[2], 0.0, l[0]]])  # λ ∘ u = arrow(λ) u
+    for k, (w, c) in enumerate(zip(_dense_w(sc), lam[n_lin:].reshape(-1, 3), strict=True)):
+        arrow = np.array([[c[0], c[1], c[2]], [c[1], c[0], 0.0], [c[2], 0.0, c[0]]])  # λ ∘ u = arrow(λ) u
         at = n_lin + 3 * k
         np.testing.assert_allclose(out[at:at + 3], np.linalg.solve(w, np.linalg.solve(arrow, d_s[at:at + 3])),
                                    rtol=1e-10, atol=1e-12)
