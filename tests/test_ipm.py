@@ -97,6 +97,34 @@ def test_the_right_hand_sides_use_lambda_as_w_z():
     np.testing.assert_allclose(out[:n_lin], d_s[:n_lin] / lam[:n_lin] / np.sqrt(s[:n_lin] / z[:n_lin]), rtol=1e-13)
 
 
+def _inside(v: np.ndarray, n_lin: int) -> bool:
+    soc = v[n_lin:].reshape(-1, 3)
+    return bool(np.all(v[:n_lin] >= 0) and np.all(soc[:, 0] >= np.hypot(soc[:, 1], soc[:, 2])))
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(0, 2 ** 31), st.sampled_from([np.inf, 1.0, 1e-3]))
+def test_max_step_is_the_step_to_the_cone_boundary(seed, cap):
+    """max_step against the definition, checked by membership: x + alpha d inside just short of the
+    step and, where it is below the cap, outside just beyond it; the cap never exceeded. Several
+    pairs share one step (the smallest), as the method asks for s and z together."""
+    rng = np.random.default_rng(seed)
+    n_lin, n_soc = int(rng.integers(0, 6)), int(rng.integers(0, 6))
+    cones = ipm.Cones(n_lin, n_soc)
+    pairs = [(_interior(rng, n_lin, n_soc), rng.normal(size=n_lin + 3 * n_soc) * rng.uniform(0.1, 10.0))
+             for _ in range(2)]
+    if rng.uniform() < 0.3:  # a direction that never leaves
+        pairs[1] = (pairs[1][0], _interior(rng, n_lin, n_soc))
+    alpha = cones.max_step(tuple(pairs), cap)
+    assert 0 < alpha <= cap
+    if np.isfinite(alpha):
+        assert all(_inside(x + alpha * (1 - 1e-7) * d, n_lin) for x, d in pairs)
+    if alpha < cap:
+        assert not all(_inside(x + alpha * (1 + 1e-6) * d, n_lin) for x, d in pairs)
+    each = [cones.max_step(((x, d),)) for x, d in pairs]
+    assert alpha == pytest.approx(min(cap, *each), rel=1e-12)
+
+
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(structured_problems(), st.integers(0, 2 ** 31))
 def test_the_structured_newton_solve_equals_a_sparse_direct_solve(case, seed):
