@@ -228,9 +228,9 @@ def _step(mode: int, b: float, lo: float, v: float, seg: int, known: int, params
     if mode == BRAKE:
         return brake_step(b, delta, two_d, accel, share), 0.0, -1.0
     b_next = drive_step(b, delta, two_d, accel, share)
-    rhs = two_power * two_d / mass
-    root = -1.0
+    rhs, root = 0.0, -1.0
     if has_power:
+        rhs = two_power * two_d / mass
         b_next, root = power_root(b, v, b_next, 1 + delta, 1 - delta, rhs)
     return drive_state(b, lo, v, b_next, root, delta, two_d, accel, share, rhs)
 
@@ -243,8 +243,9 @@ def _at(origin: int, dirn: int, p: int, n: int) -> int:
 
 
 @njit(cache=True, inline="always")
-def _take(bound: float, v: float, lo: float, r: float) -> tuple[float, float, float]:
-    """The step's state, or the bound where the step reaches it (then no low part)."""
+def bound_state(bound: float, v: float, lo: float, r: float) -> tuple[float, float, float]:
+    """A step's state (v, its low part lo, its root r), or the bound where the step reaches it
+    (then no low part): the min of every pass, stated once."""
     if bound < v or (bound == v and lo > 0):
         return bound, 0.0, -1.0
     return v, lo, r
@@ -260,7 +261,7 @@ def _run_mode(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int,
     for p in range(p0 + 1, p1):
         i = _at(origin, dirn, p, n)
         v, vlo, r = _step(mode, prev, plo, root, i if dirn < 0 else j, j, params)
-        prev, plo, root = _take(bnd[i], v, vlo, r)
+        prev, plo, root = bound_state(bnd[i], v, vlo, r)
         out[i] = prev
         if keep:
             low[i] = plo
@@ -277,7 +278,7 @@ def _fix_mode(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int,
     for p in range(p0, p1):
         i = _at(origin, dirn, p, n)
         v, vlo, r = _step(mode, prev, plo, root, i if dirn < 0 else j, j, params)
-        w, wlo, root = _take(bnd[i], v, vlo, r)
+        w, wlo, root = bound_state(bnd[i], v, vlo, r)
         if w == out[i] and (not keep or wlo == low[i]):
             return False
         out[i] = prev = w
@@ -457,7 +458,7 @@ def forward_laps_into(params: tuple, bnd: np.ndarray, closed: bool, max_laps: in
             return lap
         k = first - 1 if first > 0 else n - 1
         v, vlo, _ = _step(DRIVE, out[k], low[k], -1.0, k, k, params)
-        again, again_lo, _ = _take(bnd[first], v, vlo, -1.0)
+        again, again_lo, _ = bound_state(bnd[first], v, vlo, -1.0)
         if again >= out[first] * (1 - SETTLE_REL):
             if again < out[first] or (again == out[first] and again_lo < low[first]):
                 out[first], low[first] = again, again_lo

@@ -61,7 +61,7 @@ def forward_loop_sq(bound_sq: np.ndarray, step: DriveStep, closed: bool, max_lap
 
     `step(b, lo, k)` is the largest b reachable at the end of segment k from b + lo at its start,
     as (b', lo'): the chain's state in two floats (lo = 0 for a step that has none; a bound that
-    binds ends it, kern._take). With drag or power a closed lap may need more than one trip; it
+    binds ends it, kern.bound_state). With drag or power a closed lap may need more than one trip; it
     repeats until the start value is fixed (to 1e-14 relative)."""
     n = len(bound_sq)
     order = _order(n, first=int(np.argmin(bound_sq))) if closed else np.arange(n)
@@ -69,7 +69,8 @@ def forward_loop_sq(bound_sq: np.ndarray, step: DriveStep, closed: bool, max_lap
     low = np.zeros(n)
 
     def take(i: int, b: float, lo: float) -> tuple[float, float]:
-        return (float(bound_sq[i]), 0.0) if bound_sq[i] < b or (bound_sq[i] == b and lo > 0) else (b, lo)
+        value, low_part, _ = kern.bound_state(float(bound_sq[i]), b, lo, -1.0)
+        return value, low_part
 
     for _ in range(max_laps):
         for pos in range(1, n):

@@ -304,6 +304,18 @@ def _gather(cone_cols: np.ndarray, c: int, x: np.ndarray) -> tuple[float, float,
 
 
 @numba.njit(cache=True, inline="always")
+def _lin_row(lin_coef: np.ndarray, c: int, x0: float, x1: float, x2: float) -> float:
+    """Nonnegative row c of G times x, from x at its columns (_gather)."""
+    return lin_coef[c, 0] * x0 + lin_coef[c, 1] * x1 + lin_coef[c, 2] * x2
+
+
+@numba.njit(cache=True, inline="always")
+def _soc_row(soc_coef: np.ndarray, c: int, r: int, x0: float, x1: float, x2: float) -> float:
+    """Row r of cone c of G times x, from x at its columns (_gather)."""
+    return soc_coef[c, r, 0] * x0 + soc_coef[c, r, 1] * x1 + soc_coef[c, r, 2] * x2
+
+
+@numba.njit(cache=True, inline="always")
 def _scatter_lin(cone_cols: np.ndarray, lin_coef: np.ndarray, c: int, v: float, out: np.ndarray) -> None:
     """out += v · (nonnegative row c of G)ᵀ."""
     for a in range(CONE_COLUMNS):
@@ -336,7 +348,7 @@ def _g_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, x:
     add, sub = len(plus) > 0, len(minus) > 0
     for row in range(n_lin):
         x0, x1, x2 = _gather(cone_cols, row, x)
-        acc = sign * (lin_coef[row, 0] * x0 + lin_coef[row, 1] * x1 + lin_coef[row, 2] * x2)
+        acc = sign * _lin_row(lin_coef, row, x0, x1, x2)
         if add:
             acc += plus[row]
         if sub:
@@ -346,7 +358,7 @@ def _g_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, x:
         x0, x1, x2 = _gather(cone_cols, n_lin + c, x)
         for r in range(3):
             row = n_lin + 3 * c + r
-            acc = sign * (soc_coef[c, r, 0] * x0 + soc_coef[c, r, 1] * x1 + soc_coef[c, r, 2] * x2)
+            acc = sign * _soc_row(soc_coef, c, r, x0, x1, x2)
             if add:
                 acc += plus[row]
             if sub:
@@ -362,16 +374,13 @@ def _g_step(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, d
     correction dx) dz += W⁻² g and ds -= g; with `check` non-empty also check = base + Gᵀ dz. One
     pass where G dx, W⁻², both updates and the check's Gᵀ dz were five (the check was a Gᵀ v of
     its own: 47 of them in a 10^6-point solve, 44 ms each)."""
-    n_lin, n_soc, k = lin_coef.shape[0], soc_coef.shape[0], CONE_COLUMNS
+    n_lin, n_soc = lin_coef.shape[0], soc_coef.shape[0]
     checked = len(check) > 0
     if checked:
         check[:] = base
     for c in range(n_lin):
-        g = 0.0
-        for a in range(k):
-            j = cone_cols[c, a]
-            if j >= 0:
-                g += lin_coef[c, a] * dx[j]
+        x0, x1, x2 = _gather(cone_cols, c, dx)
+        g = _lin_row(lin_coef, c, x0, x1, x2)
         if accumulate:
             dz[c] += g * d_lin[c]
             ds[c] -= g
@@ -382,9 +391,8 @@ def _g_step(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, d
             _scatter_lin(cone_cols, lin_coef, c, dz[c], check)
     for c in range(n_soc):
         x0, x1, x2 = _gather(cone_cols, n_lin + c, dx)
-        g0 = soc_coef[c, 0, 0] * x0 + soc_coef[c, 0, 1] * x1 + soc_coef[c, 0, 2] * x2
-        g1 = soc_coef[c, 1, 0] * x0 + soc_coef[c, 1, 1] * x1 + soc_coef[c, 1, 2] * x2
-        g2 = soc_coef[c, 2, 0] * x0 + soc_coef[c, 2, 1] * x1 + soc_coef[c, 2, 2] * x2
+        g0, g1, g2 = (_soc_row(soc_coef, c, 0, x0, x1, x2), _soc_row(soc_coef, c, 1, x0, x1, x2),
+                      _soc_row(soc_coef, c, 2, x0, x1, x2))
         ib = 1.0 / beta[c]
         m0, m1, m2 = w_inv_sq_times(w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], ib * ib, g0, g1, g2)
         at = n_lin + 3 * c
@@ -417,7 +425,7 @@ def _update_residuals(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.
             s[c] += alpha * ds[c]
             z[c] += alpha * dz[c]
         x0, x1, x2 = _gather(cone_cols, c, x)
-        r = lin_coef[c, 0] * x0 + lin_coef[c, 1] * x1 + lin_coef[c, 2] * x2 + s[c] - h[c]
+        r = _lin_row(lin_coef, c, x0, x1, x2) + s[c] - h[c]
         rz[c] = r
         nan |= r != r
         worst = max(worst, abs(r))
@@ -432,7 +440,7 @@ def _update_residuals(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.
         x0, x1, x2 = _gather(cone_cols, n_lin + c, x)
         for r in range(3):
             row = at + r
-            res = soc_coef[c, r, 0] * x0 + soc_coef[c, r, 1] * x1 + soc_coef[c, r, 2] * x2 + s[row] - h[row]
+            res = _soc_row(soc_coef, c, r, x0, x1, x2) + s[row] - h[row]
             rz[row] = res
             nan |= res != res
             worst = max(worst, abs(res))
