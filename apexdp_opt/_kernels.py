@@ -460,8 +460,7 @@ def forward_laps_into(params: tuple, bnd: np.ndarray, closed: bool, max_laps: in
         v, vlo, _ = _step(DRIVE, out[k], low[k], -1.0, k, k, params)
         again, again_lo, _ = bound_state(bnd[first], v, vlo, -1.0)
         if again >= out[first] * (1 - SETTLE_REL):
-            if again < out[first] or (again == out[first] and again_lo < low[first]):
-                out[first], low[first] = again, again_lo
+            out[first] = min(out[first], again)  # the pass is over: its low parts are scratch
             return lap
         out[first], low[first] = again, again_lo
     return max_laps + 1

@@ -81,8 +81,7 @@ def forward_loop_sq(bound_sq: np.ndarray, step: DriveStep, closed: bool, max_lap
         first, last = order[0], order[-1]
         again, again_lo = take(first, *step(f[last], low[last], last))
         if again >= f[first] * (1 - kern.SETTLE_REL):
-            if again < f[first] or (again == f[first] and again_lo < low[first]):
-                f[first], low[first] = again, again_lo
+            f[first] = min(f[first], again)
             return f
         f[first], low[first] = again, again_lo
     raise SolverError(f"closed-lap forward pass did not settle in {max_laps} laps")

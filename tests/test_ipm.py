@@ -4,6 +4,8 @@ the defining identity, its optima against Clarabel's certified intervals, its st
 where the answer is known."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -164,6 +166,32 @@ def test_products_with_g_equal_scipys(lap_problem):
     g = conic.csr[rows.cone_rows]
     np.testing.assert_allclose(kkt_st.g_mul(kkt_st.to_perm(x)), g @ x, rtol=1e-13, atol=1e-13)
     np.testing.assert_allclose(kkt_st.from_perm(kkt_st.gt_mul(v)), g.T @ v, rtol=1e-13, atol=1e-13)
+
+
+def test_the_residuals_pass_equals_scipys(lap_problem):
+    """update_residuals: the step on s and z, then rz = G x + s - h, rx = q + Gᵀ z, sᵀz and max |rz|
+    against scipy's products on the same rows; a NaN in x comes out as a NaN max (the method's
+    NumericalError), as it does from max_abs."""
+    conic = build(lap_problem, "time")
+    kkt_st = structure_of(conic, lap_problem.n, lap_problem.closed)
+    rows = ipm.split_rows(conic, kkt_st)
+    g = conic.csr[rows.cone_rows][:, kkt_st.order]
+    rng = np.random.default_rng(2)
+    m, n = kkt_st.n_rows, kkt_st.n_cols
+    x, q = rng.normal(size=n), rng.normal(size=n)
+    s, z, ds, dz = (rng.normal(size=m) for _ in range(4))
+    s0, z0, alpha = s.copy(), z.copy(), 0.37
+    rz, rx = np.empty(m), np.empty(n)
+    gap, worst = kkt_st.update_residuals(alpha, ds, dz, s, z, x, rows.h, q, rz, rx)
+    np.testing.assert_allclose(s, s0 + alpha * ds, rtol=1e-15, atol=1e-15)
+    np.testing.assert_allclose(z, z0 + alpha * dz, rtol=1e-15, atol=1e-15)
+    np.testing.assert_allclose(rz, g @ x + s - rows.h, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(rx, q + g.T @ z, rtol=1e-12, atol=1e-12)
+    assert gap == pytest.approx(float(s @ z), rel=1e-12) and worst == np.max(np.abs(rz))
+    x[0] = np.nan
+    assert math.isnan(kkt_st.update_residuals(0.0, ds, dz, s, z, x, rows.h, q, rz, rx)[1])
+    assert math.isnan(cone_ops.max_abs(np.array([1.0, -3.0, np.nan, 2.0])))
+    assert cone_ops.max_abs(np.array([1.0, -3.0, 2.0])) == 3.0 and cone_ops.max_abs(np.zeros(0)) == 0.0
 
 
 @pytest.fixture(scope="module")

@@ -302,3 +302,13 @@ def test_a_chunk_fix_up_runs_on_while_the_chains_low_parts_differ():
     kern._fix(kern.DRIVE, params, bnd, 0, 1, 1, n, out, low)
     np.testing.assert_array_equal(out, want_b)
     np.testing.assert_array_equal(low, want_lo)
+
+
+def test_a_bound_ends_a_two_float_state_that_reaches_it():
+    """kern.bound_state, the min of every pass: the bound where the step's state b + lo exceeds it,
+    including b equal to the bound with a positive low part; else the state with its low part and
+    root. The reference loop and the kernels both take it."""
+    assert kern.bound_state(4.0, 5.0, 0.0, 2.0) == (4.0, 0.0, -1.0)
+    assert kern.bound_state(5.0, 5.0, 1e-16, 2.0) == (5.0, 0.0, -1.0)
+    assert kern.bound_state(5.0, 5.0, -1e-16, 2.0) == (5.0, -1e-16, 2.0)
+    assert kern.bound_state(6.0, 5.0, 1e-16, 2.0) == (5.0, 1e-16, 2.0)
