@@ -160,44 +160,72 @@ def _max_abs(v: np.ndarray) -> float:
 
 
 class _Newton:
-    """The Newton systems of the method, their buffers allocated once: `factor(sc)` per iteration,
-    then `step` for CVXOPT's (Δx, Δy, Δz, Δs) for a complementarity right-hand side d_s:
-    λ ∘ (W Δz + W⁻¹ Δs) = d_s."""
+    """The Newton systems of one iteration, their buffers allocated once. With the scaling W of the
+    iterate and λ = W z, CVXOPT's step (Δx, Δy, Δz, Δs) for a complementarity right-hand side d_s,
+    λ ∘ (W Δz + W⁻¹ Δs) = d_s, reduces to G Δx - W² Δz = -c, c = rz + W (λ \\ d_s), and the normal
+    form (Gᵀ W⁻² G + δ I) Δx = -rx - Gᵀ W⁻² c. Both of Mehrotra's right-hand sides have closed forms
+    under NT scaling (W λ = s, W⁻¹ (λ \\ e) = s⁻¹): the affine one (d_s = -λ∘λ) W⁻² c = W⁻² rz - z,
+    the combined one (d_s = -λ∘λ + σμ e - (W⁻¹ Δs_a) ∘ (W Δz_a)) W⁻² c = W⁻² rz - z + σμ s⁻¹ - t,
+    t the second-order term. So an iteration is three passes over G (KKTStructure.scale_pass,
+    affine_pass, step_pass) and two band sweeps and a half, where forming each right-hand side, its
+    product with Gᵀ, the scaling, the normal matrix, the residuals and each step length had a pass of
+    their own (17.8 against 10.5 kB streamed per point and iteration, counted)."""
 
-    def __init__(self, rows: SplitRows, st: KKTStructure, delta: float, refine_steps: int, tol: float) -> None:
+    def __init__(self, rows: SplitRows, st: KKTStructure, cones: Cones, delta: float, refine_steps: int,
+                 tol: float) -> None:
         self.rows, self.st, self.refine_steps, self.tol = rows, st, refine_steps, tol
         self.kkt = KKTSolver(st, delta)
-        self.f, self.cx = np.empty(st.n_cols), np.empty(st.n_cols)
-        self.sc: Scaling | None = None
+        self.sc = Scaling(cones)
+        self.u = np.empty(st.n_rows)  # W⁻² c of the affine step, then less the second-order term
+        self.f_a, self.f, self.cx, self.gs, self.gt = (np.empty(st.n_cols) for _ in range(5))
 
-    def factor(self, sc: Scaling) -> bool:
-        self.sc = sc
-        return self.kkt.factor(sc.d_lin, sc.w_soc, sc.beta)
+    def scale(self, alpha: float, ds: np.ndarray, dz: np.ndarray, s: np.ndarray, z: np.ndarray, x: np.ndarray,
+              y: np.ndarray, q: np.ndarray, rz: np.ndarray, rx: np.ndarray) -> tuple[float, float, bool]:
+        """Step (s, z) by alpha (ds, dz); the residuals (rz, rx with Aeqᵀ y) of the new iterate and
+        its scaling, normal matrix and affine right-hand side (KKTStructure.scale_pass). Returns
+        (sᵀz, max |rz|, inside)."""
+        rows, st, sc = self.rows, self.st, self.sc
+        out = st.scale_pass(alpha, ds, dz, s, z, x, rows.h, q, rz, rx, sc.d_lin, sc.w_soc, sc.beta, self.kkt, self.u,
+                            self.f_a, self.gs)
+        sc.s, sc.z = s, z
+        if st.n_eq:
+            ay = rows.aeq_t @ y
+            rx += ay
+            self.f_a -= ay
+        return out
 
-    def step(self, rx: np.ndarray, ry: np.ndarray, rz: np.ndarray, d_s: np.ndarray, dx: np.ndarray,
-             dz: np.ndarray, ds: np.ndarray, refine: bool = True) -> np.ndarray:
-        """(Δx, Δz, Δs) into dx, dz, ds for the residuals (rx, ry, rz) and the complementarity
-        right-hand side d_s (overwritten); returns Δy. `refine=False` (the affine predictor, used
-        only for its step length and the corrector's second-order term) skips the refinement and
-        its check: 5-7 % per solve on Monza at 10^5 and 10^6, the same iterations (measured).
+    def affine(self, ry: np.ndarray, rz: np.ndarray, dx: np.ndarray) -> float:
+        """Factorise (the affine right-hand side forward-solved in the same sweep), the affine step's
+        Δx into dx, and its step to the cone's boundary (<= 1); FloatingPointError when the
+        factorisation is not finite."""
+        st, sc, nb = self.st, self.sc, self.st.nb
+        dx[:] = self.f_a
+        if not self.kkt.factor(dx[:nb]):
+            raise FloatingPointError("the factorisation is not finite")
+        self.kkt.solve(dx, -ry, out=dx, forwarded=True)
+        return st.affine_pass(sc.d_lin, sc.w_soc, sc.beta, dx, rz, sc.s, sc.z, self.u, self.gt)
 
-        Δz is kept as an unknown of its own and refined incrementally: recomputing it as
-        W⁻²(G Δx + c) from a refined Δx multiplies the rounding of G Δx by W⁻², which reaches 1e16
-        on the active rows near the optimum (the dual residual then grew from 1e-10 to 1e-1 in four
-        iterations, measured); a correction δ of Δx moves Δz by W⁻² G δ, a product of small terms."""
+    def combined(self, sigma_mu: float, rx: np.ndarray, ry: np.ndarray, rz: np.ndarray, dx: np.ndarray,
+                 dz: np.ndarray, ds: np.ndarray, cap: float, refine: bool = True) -> tuple[np.ndarray, float, bool]:
+        """Mehrotra's combined step into dx, dz, ds (f = f_a - σμ Gᵀ s⁻¹ + Gᵀ t); returns (Δy, its
+        step to the cone's boundary (<= cap), whether Δz is finite).
+
+        Refined only while its error is not small against what the step is to remove (the residual
+        rx, or the tolerance): early iterations need none, the last ones need it. Always checked:
+        gating the check on rx (below 1e-8) let the drift start above it and grow (a 7-point lap,
+        dual residual 2e-8 -> 12 in 15 iterations, NumericalError; measured). Δz is refined
+        incrementally: recomputing it as W⁻²(G Δx + c) from a refined Δx multiplies the rounding of
+        G Δx by W⁻², which reaches 1e16 on the active rows near the optimum (the dual residual then
+        grew from 1e-10 to 1e-1 in four iterations, measured); a correction δ of Δx moves Δz by
+        W⁻² G δ, a product of small terms."""
         rows, st, sc, f, cx = self.rows, self.st, self.sc, self.f, self.cx
-        assert sc is not None
-        u = d_s  # W⁻² c, c = rz + W (λ \ d_s): G Δx - W² Δz = -c
-        cone_ops.newton_rhs(sc.s, sc.z, sc.d_lin, sc.w_soc, sc.beta, rz, d_s, sc.cones.n_lin, u)
-        st.gt_mul(u, -1.0, rx, out=f)  # -rx - Gᵀ W⁻² c
+        f[:] = self.f_a
+        cone_ops.axpy(-sigma_mu, self.gs, f)
+        cone_ops.axpy(1.0, self.gt, f)
         _, dy = self.kkt.solve(f, -ry, out=dx)
         checked = refine and self.refine_steps > 0
-        # with the check: f = rx + Gᵀ Δz, the dual equation's residual, in the same pass
-        st.g_step(sc.d_lin, sc.w_soc, sc.beta, dx, u, rz, dz, ds, False, rx, f if checked else None)
-        # refined only while its error is not small against what the step is to remove (the
-        # residual rx, or the tolerance): early iterations need none, the last ones need it. Always
-        # checked: gating the check on rx (below 1e-8) let the drift start above it and grow
-        # (a 7-point lap, dual residual 2e-8 -> 12 in 15 iterations, NumericalError; measured)
+        step, finite = st.step_pass(sc.d_lin, sc.w_soc, sc.beta, dx, self.u, sigma_mu, rz, sc.s, sc.z, dz, ds, False,
+                                    cap, rx, f if checked else None)
         good_enough = 0.01 * max(_max_abs(rx), self.tol)
         for _ in range(self.refine_steps if checked else 0):
             if st.n_eq:
@@ -207,10 +235,11 @@ class _Newton:
                 break
             f *= -1.0
             _, cy = self.kkt.solve(f, -e2, out=cx)
-            st.g_step(sc.d_lin, sc.w_soc, sc.beta, cx, u, rz, dz, ds, True, rx, f)  # f: the new check
+            step, finite = st.step_pass(sc.d_lin, sc.w_soc, sc.beta, cx, self.u, 0.0, rz, sc.s, sc.z, dz, ds, True,
+                                        cap, rx, f)  # f: the new check
             dx += cx
             dy = dy + cy
-        return dy
+        return dy, step, finite
 
 
 def _initial_point(rows: SplitRows, st: KKTStructure, cones: Cones, q: np.ndarray, delta: float
@@ -220,7 +249,8 @@ def _initial_point(rows: SplitRows, st: KKTStructure, cones: Cones, q: np.ndarra
     violation) when they are not in it."""
     unit = Scaling.unit(cones)
     kkt = KKTSolver(st, delta)
-    kkt.factor(unit.d_lin, unit.w_soc, unit.beta)
+    kkt.assemble(unit.d_lin, unit.w_soc, unit.beta)
+    kkt.factor()
     x, _ = kkt.solve(st.gt_mul(rows.h), rows.beq)
     s = st.g_mul(x, -1.0, rows.h)
     u, y = kkt.solve(-q, np.zeros(len(rows.beq)))
@@ -257,19 +287,16 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
             x, s = xw, sw
     h_scale = max(1.0, _max_abs(h), _max_abs(beq))
     q_scale = max(1.0, _max_abs(q))
-    newton = _Newton(rows, st, delta, int(opt["refine_steps"]), 1e-3 * opt["tol_feas"] * q_scale)
-    sc = Scaling(cones)
+    newton = _Newton(rows, st, cones, delta, int(opt["refine_steps"]), 1e-3 * opt["tol_feas"] * q_scale)
     rx, dx = np.empty(st.n_cols), np.empty(st.n_cols)
-    rz, d_s, dz, ds = (np.empty(st.n_rows) for _ in range(4))
+    rz, dz, ds = (np.empty(st.n_rows) for _ in range(3))
     status, it = "MaxIterations", 0
     pres = dres = gap = math.inf
     best_loose: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     stalls = 0
-    # rz = G x + s - h, rx = q + Gᵀ z (Aeqᵀ y added below), sᵀz: here, then after every step
-    gap, rz_max = st.update_residuals(0.0, ds, dz, s, z, x, h, q, rz, rx)
+    alpha = 0.0  # no step yet: the residuals, scaling and normal matrix of the start
     for it in range(int(opt["max_iter"]) + 1):
-        if st.n_eq:
-            rx += rows.aeq_t @ y
+        gap, rz_max, inside = newton.scale(alpha, ds, dz, s, z, x, y, q, rz, rx)
         ry = rows.aeq @ x - beq
         pcost = float(q @ x)
         pres = max(rz_max, _max_abs(ry)) / h_scale
@@ -300,21 +327,17 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
             status = "MaxTime"
             break
         try:
-            sc.update(s, z)
-            if not newton.factor(sc):
-                raise FloatingPointError("the factorisation is not finite")
-            mu = gap / cones.degree
-            cone_ops.complementarity_rhs(s, z, sc.w_soc, sc.beta, ds, dz, 0.0, False, cones.n_lin, d_s)
-            newton.step(rx, ry, rz, d_s, dx, dz, ds, refine=False)
-            alpha = cones.max_step(((s, ds), (z, dz)), 1.0)
-            sigma = min(1.0, max(0.0, 1.0 - alpha)) ** 3
-            cone_ops.complementarity_rhs(s, z, sc.w_soc, sc.beta, ds, dz, sigma * mu, True, cones.n_lin, d_s)
-            dy = newton.step(rx, ry, rz, d_s, dx, dz, ds)
-            alpha = min(1.0, opt["step_fraction"] * cones.max_step(((s, ds), (z, dz)), 1.0 / opt["step_fraction"]))
+            if not inside:
+                raise FloatingPointError("an iterate left the interior of the cone")
+            alpha_a = newton.affine(ry, rz, dx)
+            sigma = min(1.0, max(0.0, 1.0 - alpha_a)) ** 3
+            dy, step, finite = newton.combined(sigma * gap / cones.degree, rx, ry, rz, dx, dz, ds,
+                                               1.0 / opt["step_fraction"])
+            alpha = min(1.0, opt["step_fraction"] * step)
         except (FloatingPointError, np.linalg.LinAlgError, ZeroDivisionError):
             status = "NumericalError"
             break
-        if not (alpha > 0 and cone_ops.all_finite(dx) and cone_ops.all_finite(dz)):
+        if not (alpha > 0 and finite and cone_ops.all_finite(dx)):
             status = "NumericalError"
             break
         stalls = stalls + 1 if alpha < 1e-8 else 0
@@ -323,7 +346,6 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
             break
         cone_ops.axpy(alpha, dx, x)
         y = y + alpha * dy
-        gap, rz_max = st.update_residuals(alpha, ds, dz, s, z, x, h, q, rz, rx)  # s, z stepped too
     if status in ("NumericalError", "InsufficientProgress", "MaxIterations", "MaxTime") and best_loose is not None:
         x, y, z = best_loose
         status = "AlmostSolved" if status in ("NumericalError", "InsufficientProgress") else status

@@ -56,6 +56,67 @@ def _lam_divide(l0: float, l1: float, l2: float, v0: float, v1: float, v2: float
     return u0, (v1 - u0 * l1) * inv, (v2 - u0 * l2) * inv
 
 
+@numba.njit(cache=True, inline="always")
+def second_order_term(w0: float, w1: float, w2: float, beta: float, z0: float, z1: float, z2: float, ds0: float,
+                      ds1: float, ds2: float, dz0: float, dz1: float, dz2: float) -> tuple[float, float, float]:
+    """W⁻¹ (λ \\ ((W⁻¹ Δs) ∘ (W Δz))) on one cone, λ = W z: Mehrotra's second-order term as it
+    enters the Newton system's right-hand side (the product formed as (β W⁻¹ Δs) ∘ (W Δz / β))."""
+    a0, a1, a2 = _m_times(w0, w1, w2, ds0, ds1, ds2)
+    c0, c1, c2 = _w_times(w0, w1, w2, 1.0, dz0, dz1, dz2)
+    l0, l1, l2 = _w_times(w0, w1, w2, beta, z0, z1, z2)
+    u0, u1, u2 = _lam_divide(l0, l1, l2, a0 * c0 + a1 * c1 + a2 * c2, a0 * c1 + c0 * a1, a0 * c2 + c0 * a2)
+    return _w_inv_times(w0, w1, w2, 1.0 / beta, u0, u1, u2)
+
+
+@numba.njit(cache=True, inline="always")
+def soc_scaling(s0: float, s1: float, s2: float, z0: float, z1: float, z2: float
+                ) -> tuple[bool, float, float, float, float, float]:
+    """The NT scaling of one cone: (inside, w0, w1, w2, beta, 1 / det s), det s = sᵀJs (so that
+    s⁻¹ = J s / det s). Divisions are reciprocals taken once and multiplied (they, not memory,
+    bounded the scaling: 4 per cone)."""
+    s_det = (s0 - s1) * (s0 + s1) - s2 * s2
+    z_det = (z0 - z1) * (z0 + z1) - z2 * z2
+    inside = s_det > 0 and z_det > 0 and s0 > 0 and z0 > 0
+    sn, zn = math.sqrt(s_det), math.sqrt(z_det)
+    i_s, i_z = 1.0 / sn, 1.0 / zn
+    sb0, sb1, sb2 = s0 * i_s, s1 * i_s, s2 * i_s
+    zb0, zb1, zb2 = z0 * i_z, z1 * i_z, z2 * i_z
+    half_inv_gamma = 0.5 / math.sqrt((1.0 + sb0 * zb0 + sb1 * zb1 + sb2 * zb2) / 2.0)
+    wb0, wb1, wb2 = (sb0 + zb0) * half_inv_gamma, (sb1 - zb1) * half_inv_gamma, (sb2 - zb2) * half_inv_gamma
+    inv_norm = 1.0 / math.sqrt(2.0 * (wb0 + 1.0))
+    return inside, (wb0 + 1.0) * inv_norm, wb1 * inv_norm, wb2 * inv_norm, math.sqrt(sn * i_z), i_s * i_s
+
+
+@numba.njit(cache=True, inline="always")
+def lin_step(x: float, d: float, step: float) -> float:
+    """The step to the boundary of one nonnegative entry, if below `step` (x >= 0)."""
+    return -x / d if x + step * d < 0 else step
+
+
+@numba.njit(cache=True, inline="always")
+def soc_step(x0: float, x1: float, x2: float, d0: float, d1: float, d2: float, step: float) -> float:
+    """min(step, the first positive root of (x0 + a d0)² - ||x1 + a d1||²) on one cone (x inside).
+    A cone still inside at `step` needs no root (the segment between two points of a convex cone
+    is in it): 41 -> 12 ms over the cones at 10^6 points, measured."""
+    y0, y1, y2 = x0 + step * d0, x1 + step * d1, x2 + step * d2
+    if y0 >= 0 and (y0 - y1) * (y0 + y1) >= y2 * y2:
+        return step
+    a = d0 * d0 - d1 * d1 - d2 * d2
+    b = 2.0 * (x0 * d0 - x1 * d1 - x2 * d2)
+    c = max((x0 - x1) * (x0 + x1) - x2 * x2, 0.0)
+    if a > 0 and d0 > 0:
+        return step  # d inside the cone
+    if a == 0.0:
+        return min(step, -c / b) if b < 0 else step
+    disc = max(b * b - 4.0 * a * c, 0.0)
+    q = -0.5 * (b + math.copysign(math.sqrt(disc), b))
+    first = np.inf
+    for root in (q / a, c / q if q != 0.0 else np.inf):
+        if root > 0:
+            first = min(first, root)
+    return min(step, first)
+
+
 @numba.njit(cache=True)
 def violation_shifted(v: np.ndarray, shift: float, n_lin: int) -> float:
     """max over cones of how far v + shift e is outside (< 0: that far inside)."""
@@ -76,113 +137,31 @@ def violation(v: np.ndarray, n_lin: int) -> float:
 @numba.njit(cache=True)
 def max_step(x: np.ndarray, d: np.ndarray, n_lin: int, cap: float) -> float:
     """The largest alpha <= cap with x + alpha d in the cone (x inside; cap = inf for none): a ratio
-    test on nonnegative entries, the first positive root of (x0 + a d0)² - ||x1 + a d1||² on a
-    cone. An entry or cone still inside at the step found so far needs no division or root (the
-    segment between two points of a convex cone is in it): 41 -> 12 ms at 10^6 points, measured."""
+    test on nonnegative entries, the first positive root on a cone (lin_step, soc_step)."""
     step = cap
     for i in range(n_lin):
-        if x[i] + step * d[i] < 0:
-            step = -x[i] / d[i]
+        step = lin_step(x[i], d[i], step)
     for k in range(n_lin, len(x), 3):
-        x0, x1, x2, d0, d1, d2 = x[k], x[k + 1], x[k + 2], d[k], d[k + 1], d[k + 2]
-        y0, y1, y2 = x0 + step * d0, x1 + step * d1, x2 + step * d2
-        if y0 >= 0 and (y0 - y1) * (y0 + y1) >= y2 * y2:
-            continue
-        a = d0 * d0 - d1 * d1 - d2 * d2
-        b = 2.0 * (x0 * d0 - x1 * d1 - x2 * d2)
-        c = max((x0 - x1) * (x0 + x1) - x2 * x2, 0.0)
-        if a > 0 and d0 > 0:
-            continue  # d inside the cone
-        if a == 0.0:
-            if b < 0:
-                step = min(step, -c / b)
-            continue
-        disc = max(b * b - 4.0 * a * c, 0.0)
-        q = -0.5 * (b + math.copysign(math.sqrt(disc), b))
-        first = np.inf
-        for root in (q / a, c / q if q != 0.0 else np.inf):
-            if root > 0:
-                first = min(first, root)
-        step = min(step, first)
+        step = soc_step(x[k], x[k + 1], x[k + 2], d[k], d[k + 1], d[k + 2], step)
     return step
 
 
 @numba.njit(cache=True)
 def nt_scaling(s: np.ndarray, z: np.ndarray, n_lin: int, d_lin: np.ndarray, w_soc: np.ndarray,
                beta: np.ndarray) -> bool:
-    """Fill the scaling of (s, z) in place: d_lin = 1 / w_lin² = z / s, and each cone's w, beta;
-    False when an iterate is not strictly inside the cone. Divisions are reciprocals taken once and
-    multiplied (they, not memory, bounded these kernels: 4 per cone here, 1 in each kernel below)."""
+    """Fill the scaling of (s, z) in place: d_lin = 1 / w_lin² = z / s, and each cone's w, beta
+    (soc_scaling); False when an iterate is not strictly inside the cone."""
     for i in range(n_lin):
         if not (s[i] > 0 and z[i] > 0):
             return False
-        d_lin[i] = z[i] / s[i]
+        d_lin[i] = z[i] * (1.0 / s[i])
     for c in range(len(beta)):
         k = n_lin + 3 * c
-        s_det = (s[k] - s[k + 1]) * (s[k] + s[k + 1]) - s[k + 2] * s[k + 2]
-        z_det = (z[k] - z[k + 1]) * (z[k] + z[k + 1]) - z[k + 2] * z[k + 2]
-        if not (s_det > 0 and z_det > 0 and s[k] > 0 and z[k] > 0):
+        inside, w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c], _ = soc_scaling(s[k], s[k + 1], s[k + 2], z[k],
+                                                                                 z[k + 1], z[k + 2])
+        if not inside:
             return False
-        sn, zn = math.sqrt(s_det), math.sqrt(z_det)
-        i_s, i_z = 1.0 / sn, 1.0 / zn
-        sb0, sb1, sb2 = s[k] * i_s, s[k + 1] * i_s, s[k + 2] * i_s
-        zb0, zb1, zb2 = z[k] * i_z, z[k + 1] * i_z, z[k + 2] * i_z
-        half_inv_gamma = 0.5 / math.sqrt((1.0 + sb0 * zb0 + sb1 * zb1 + sb2 * zb2) / 2.0)
-        wb0, wb1, wb2 = (sb0 + zb0) * half_inv_gamma, (sb1 - zb1) * half_inv_gamma, (sb2 - zb2) * half_inv_gamma
-        inv_norm = 1.0 / math.sqrt(2.0 * (wb0 + 1.0))
-        w_soc[c, 0], w_soc[c, 1], w_soc[c, 2] = (wb0 + 1.0) * inv_norm, wb1 * inv_norm, wb2 * inv_norm
-        beta[c] = math.sqrt(sn * i_z)
     return True
-
-
-@numba.njit(cache=True, inline="always")
-def _lam(w_soc: np.ndarray, beta: np.ndarray, z: np.ndarray, c: int, k: int) -> tuple[float, float, float]:
-    """λ = W z on cone c (its rows from k)."""
-    return _w_times(w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c], z[k], z[k + 1], z[k + 2])
-
-
-@numba.njit(cache=True)
-def complementarity_rhs(s: np.ndarray, z: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, ds: np.ndarray,
-                        dz: np.ndarray, sigma_mu: float, corrector: bool, n_lin: int, out: np.ndarray) -> None:
-    """out = -λ ∘ λ (the affine step), or with `corrector` -λ ∘ λ + σμ e - (W⁻¹ Δs) ∘ (W Δz)
-    (Mehrotra's combined step, Δs, Δz the affine step's): on a nonnegative entry λ² = s z and the
-    product is Δs Δz, on a cone λ = W z and the product (β W⁻¹ Δs) ∘ (W Δz / β), β cancelling."""
-    for i in range(n_lin):
-        v = -s[i] * z[i]
-        if corrector:
-            v += sigma_mu - ds[i] * dz[i]
-        out[i] = v
-    for c in range(w_soc.shape[0]):
-        k = n_lin + 3 * c
-        l0, l1, l2 = _lam(w_soc, beta, z, c, k)
-        o0, o1, o2 = -(l0 * l0 + l1 * l1 + l2 * l2), -2.0 * l0 * l1, -2.0 * l0 * l2
-        if corrector:
-            w0, w1, w2 = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2]
-            a0, a1, a2 = _m_times(w0, w1, w2, ds[k], ds[k + 1], ds[k + 2])
-            c0, c1, c2 = _w_times(w0, w1, w2, 1.0, dz[k], dz[k + 1], dz[k + 2])
-            o0 += sigma_mu - (a0 * c0 + a1 * c1 + a2 * c2)
-            o1 -= a0 * c1 + c0 * a1
-            o2 -= a0 * c2 + c0 * a2
-        out[k], out[k + 1], out[k + 2] = o0, o1, o2
-
-
-@numba.njit(cache=True)
-def newton_rhs(s: np.ndarray, z: np.ndarray, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray,
-               rz: np.ndarray, d_s: np.ndarray, n_lin: int, out: np.ndarray) -> None:
-    """out = W⁻² rz + W⁻¹ (λ \\ d_s): W⁻² c for the c of the Newton system's reduced form
-    G Δx - W² Δz = -c, c = rz + W (λ \\ d_s) (on a nonnegative entry W⁻¹ λ⁻¹ = 1 / s). `out` may
-    be `d_s`."""
-    for i in range(n_lin):
-        out[i] = rz[i] * d_lin[i] + d_s[i] / s[i]
-    for c in range(len(beta)):
-        k = n_lin + 3 * c
-        w0, w1, w2 = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2]
-        ib = 1.0 / beta[c]
-        l0, l1, l2 = _lam(w_soc, beta, z, c, k)
-        u0, u1, u2 = _lam_divide(l0, l1, l2, d_s[k], d_s[k + 1], d_s[k + 2])
-        a0, a1, a2 = w_inv_sq_times(w0, w1, w2, ib * ib, rz[k], rz[k + 1], rz[k + 2])
-        b0, b1, b2 = _w_inv_times(w0, w1, w2, ib, u0, u1, u2)
-        out[k], out[k + 1], out[k + 2] = a0 + b0, a1 + b1, a2 + b2
 
 
 @numba.njit(cache=True)

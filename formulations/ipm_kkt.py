@@ -24,13 +24,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numba
 import numpy as np
 import scipy.sparse as sp
 
 from ..errors import SolverError
 from .conic import ConicProblem
-from .ipm_cones import w_inv_sq_times
+from .ipm_cones import lin_step, second_order_term, soc_scaling, soc_step, w_inv_sq_times
 
 MAX_BAND = 5  # what the §5/§7 rows need; the band kernels are written for it (a narrower band is padded)
 # the most distinct columns one cone of §5/§7 touches (a braking, driving or power row: b_i, b_j and
@@ -103,23 +105,39 @@ class KKTStructure:
         _gt_mul(self.cols, self.lin_coef, self.soc_coef, v, sign, _NONE if base is None else base, out)
         return out
 
-    def g_step(self, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, u: np.ndarray,
-               rz: np.ndarray, dz: np.ndarray, ds: np.ndarray, accumulate: bool,
-               base: np.ndarray | None = None, check: np.ndarray | None = None) -> None:
-        """dz = W⁻² G dx + u, ds = -rz - G dx in place (d_lin = 1 / w_lin²); with `accumulate`
-        dz += W⁻² G dx, ds -= G dx. With `check` (one entry per column): check = base + Gᵀ dz of
-        the dz written, in the same pass (the Newton step's dual-equation check)."""
-        _g_step(self.cols, self.lin_coef, self.soc_coef, d_lin, w_soc, beta, dx, u, rz, dz, ds, accumulate,
-                _NONE if base is None else base, _NONE if check is None else check)
+    def scale_pass(self, alpha: float, ds: np.ndarray, dz: np.ndarray, s: np.ndarray, z: np.ndarray,
+                   x: np.ndarray, h: np.ndarray, q: np.ndarray, rz: np.ndarray, rx: np.ndarray, d_lin: np.ndarray,
+                   w_soc: np.ndarray, beta: np.ndarray, kkt: KKTSolver, u: np.ndarray, f: np.ndarray,
+                   gs: np.ndarray) -> tuple[float, float, bool]:
+        """One pass over G: s += alpha ds, z += alpha dz (none when alpha = 0); the residuals
+        rz = G x + s - h, rx = q + Gᵀ z; the NT scaling of (s, z) into (d_lin, w_soc, beta); H for it
+        into kkt's buffers; the affine step's u = W⁻² rz - z (W⁻² c, c = rz + W (λ \\ -λ∘λ) = rz - s)
+        and f = -rx - Gᵀ u; gs = Gᵀ s⁻¹ (the centring term's, W⁻¹ (λ \\ e) = s⁻¹ under NT scaling).
+        Returns (sᵀz, max |rz| (NaN if rz has one), whether (s, z) is strictly inside the cone)."""
+        gap, worst, inside = _scale_pass(self.cols, self.lin_coef, self.soc_coef, alpha, ds, dz, s, z, x, h, q, rz,
+                                         rx, d_lin, w_soc, beta, kkt.delta, self.nb, kkt.ab, kkt.e, kkt.corner, u, f,
+                                         gs)
+        return float(gap), float(worst), bool(inside)
 
-    def update_residuals(self, alpha: float, ds: np.ndarray, dz: np.ndarray, s: np.ndarray, z: np.ndarray,
-                         x: np.ndarray, h: np.ndarray, q: np.ndarray, rz: np.ndarray, rx: np.ndarray
-                         ) -> tuple[float, float]:
-        """s += alpha ds, z += alpha dz (none when alpha = 0), then rz = G x + s - h and
-        rx = q + Gᵀ z, in one pass over G; returns (sᵀz, max |rz|) (NaN if rz has one)."""
-        gap, worst = _update_residuals(self.cols, self.lin_coef, self.soc_coef, alpha, ds, dz, s, z, x, h, q, rz,
-                                       rx)
-        return float(gap), float(worst)
+    def affine_pass(self, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, rz: np.ndarray,
+                    s: np.ndarray, z: np.ndarray, u: np.ndarray, gt: np.ndarray) -> float:
+        """From the affine step's dx (Δz = W⁻² G dx + u, Δs = -rz - G dx, formed per cone and not
+        stored): the step to the cone's boundary (<= 1); Mehrotra's second-order term
+        t = W⁻¹ (λ \\ ((W⁻¹ Δs) ∘ (W Δz))) taken off u in place, and gt = Gᵀ t."""
+        return float(_affine_pass(self.cols, self.lin_coef, self.soc_coef, d_lin, w_soc, beta, dx, rz, s, z, u, gt))
+
+    def step_pass(self, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, u: np.ndarray,
+                  sigma_mu: float, rz: np.ndarray, s: np.ndarray, z: np.ndarray, dz: np.ndarray, ds: np.ndarray,
+                  accumulate: bool, cap: float, base: np.ndarray | None = None, check: np.ndarray | None = None
+                  ) -> tuple[float, bool]:
+        """The combined step's dz = W⁻² G dx + u + σμ s⁻¹, ds = -rz - G dx in place, or with
+        `accumulate` (a refinement's correction dx) dz += W⁻² G dx, ds -= G dx; with `check` (one
+        entry per column) check = base + Gᵀ dz in the same pass. Returns the step to the cone's
+        boundary along (ds, dz) (<= cap) and whether dz is finite."""
+        step, finite = _step_pass(self.cols, self.lin_coef, self.soc_coef, d_lin, w_soc, beta, dx, u, sigma_mu, rz, s,
+                                  z, dz, ds, accumulate, _NONE if base is None else base,
+                                  _NONE if check is None else check, cap)
+        return float(step), bool(finite)
 
 
 _NONE = np.zeros(0)
@@ -366,87 +384,237 @@ def _g_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, x:
             out[row] = acc
 
 
+@numba.njit(cache=True, inline="always")
+def _assemble_lin(cone_cols: np.ndarray, lin_coef: np.ndarray, c: int, d: float, nb: int, ab: np.ndarray,
+                  e: np.ndarray, corner: np.ndarray) -> None:
+    """H += d a aᵀ for nonnegative row c (a its row of G). A cone's columns are in decreasing order,
+    so (a, b >= a) is always the lower triangle."""
+    for a in range(CONE_COLUMNS):
+        ja = cone_cols[c, a]
+        if ja < 0:
+            break
+        va = lin_coef[c, a] * d
+        for b in range(a, CONE_COLUMNS):
+            jb = cone_cols[c, b]
+            if jb < 0:
+                break
+            val = va * lin_coef[c, b]
+            if ja < nb:  # the lower triangle (ja >= jb) in the band, the border's band rows or the corner
+                ab[jb, ja - jb] += val
+            elif jb < nb:
+                e[jb, ja - nb] += val
+            else:
+                corner[ja - nb, jb - nb] += val
+
+
+@numba.njit(cache=True, inline="always")
+def _assemble_soc(cone_cols: np.ndarray, soc_coef: np.ndarray, n_lin: int, c: int, w0: float, w1: float, w2: float,
+                  inv_beta_sq: float, mc: np.ndarray, nb: int, ab: np.ndarray, e: np.ndarray,
+                  corner: np.ndarray) -> None:
+    """H += C_cᵀ W_c⁻² C_c for second-order cone c (C_c its dense 3 x k block; mc a 3 x k scratch)."""
+    for b in range(CONE_COLUMNS):  # W⁻² C_c column by column (the one W⁻² of ipm_cones)
+        mc[0, b], mc[1, b], mc[2, b] = w_inv_sq_times(w0, w1, w2, inv_beta_sq, soc_coef[c, 0, b], soc_coef[c, 1, b],
+                                                      soc_coef[c, 2, b])
+    for a in range(CONE_COLUMNS):
+        ja = cone_cols[n_lin + c, a]
+        if ja < 0:
+            break
+        for b in range(a, CONE_COLUMNS):
+            jb = cone_cols[n_lin + c, b]
+            if jb < 0:
+                break
+            val = soc_coef[c, 0, a] * mc[0, b] + soc_coef[c, 1, a] * mc[1, b] + soc_coef[c, 2, a] * mc[2, b]
+            if ja < nb:  # as in _assemble_lin (a helper for these four lines, inlined two levels deep, was a
+                ab[jb, ja - jb] += val  # call: the assembly 4x slower, measured)
+            elif jb < nb:
+                e[jb, ja - nb] += val
+            else:
+                corner[ja - nb, jb - nb] += val
+
+
 @numba.njit(cache=True)
-def _g_step(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, d_lin: np.ndarray,
-            w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, u: np.ndarray, rz: np.ndarray, dz: np.ndarray,
-            ds: np.ndarray, accumulate: bool, base: np.ndarray, check: np.ndarray) -> None:
-    """With g = G dx per cone: dz = W⁻² g + u and ds = -rz - g, or with `accumulate` (a refinement's
-    correction dx) dz += W⁻² g and ds -= g; with `check` non-empty also check = base + Gᵀ dz. One
-    pass where G dx, W⁻², both updates and the check's Gᵀ dz were five (the check was a Gᵀ v of
-    its own: 47 of them in a 10^6-point solve, 44 ms each)."""
-    n_lin, n_soc = lin_coef.shape[0], soc_coef.shape[0]
-    checked = len(check) > 0
-    if checked:
-        check[:] = base
+def _clear(delta: float, ab: np.ndarray, e: np.ndarray, corner: np.ndarray) -> None:
+    """H = delta I before the cones are added (the border's Aeq columns of `e` untouched)."""
+    ab[:, :] = 0.0
+    ab[:, 0] = delta
+    kx = corner.shape[0]
+    e[:, :kx] = 0.0
+    corner[:, :] = 0.0
+    for k in range(kx):
+        corner[k, k] = delta
+
+
+@numba.njit(cache=True, error_model="numpy")
+def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
+             d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray, delta: float, nb: int,
+             ab: np.ndarray, e: np.ndarray, corner: np.ndarray) -> None:
+    """H = Gᵀ M G + delta I into the band `ab` (nb, MAX_BAND + 1: ab[c2, c1 - c2] = H[c1, c2]), the
+    border columns' band rows `e` (nb, >= n_border_x: e[c2, c1 - nb]; columns beyond n_border_x
+    untouched) and their lower corner `corner` (n_border_x, n_border_x: corner[c1 - nb, c2 - nb]),
+    all three overwritten: a nonnegative row contributes d a aᵀ, a second-order cone C_cᵀ W_c⁻² C_c.
+    For a given scaling (the start's W = I, the tests); the method's iterations assemble inside
+    _scale_pass."""
+    _clear(delta, ab, e, corner)
+    n_lin = lin_coef.shape[0]
     for c in range(n_lin):
-        x0, x1, x2 = _gather(cone_cols, c, dx)
-        g = _lin_row(lin_coef, c, x0, x1, x2)
-        if accumulate:
-            dz[c] += g * d_lin[c]
-            ds[c] -= g
-        else:
-            dz[c] = g * d_lin[c] + u[c]
-            ds[c] = -rz[c] - g
-        if checked:
-            _scatter_lin(cone_cols, lin_coef, c, dz[c], check)
-    for c in range(n_soc):
-        x0, x1, x2 = _gather(cone_cols, n_lin + c, dx)
-        g0, g1, g2 = (_soc_row(soc_coef, c, 0, x0, x1, x2), _soc_row(soc_coef, c, 1, x0, x1, x2),
-                      _soc_row(soc_coef, c, 2, x0, x1, x2))
-        ib = 1.0 / beta[c]
-        m0, m1, m2 = w_inv_sq_times(w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], ib * ib, g0, g1, g2)
-        at = n_lin + 3 * c
-        if accumulate:
-            dz[at] += m0
-            dz[at + 1] += m1
-            dz[at + 2] += m2
-            ds[at] -= g0
-            ds[at + 1] -= g1
-            ds[at + 2] -= g2
-        else:
-            dz[at], dz[at + 1], dz[at + 2] = m0 + u[at], m1 + u[at + 1], m2 + u[at + 2]
-            ds[at], ds[at + 1], ds[at + 2] = -rz[at] - g0, -rz[at + 1] - g1, -rz[at + 2] - g2
-        if checked:
-            _scatter_soc(cone_cols, soc_coef, n_lin, c, dz[at], dz[at + 1], dz[at + 2], check)
+        _assemble_lin(cone_cols, lin_coef, c, d_lin[c], nb, ab, e, corner)
+    mc = np.empty((3, CONE_COLUMNS))
+    for c in range(soc_coef.shape[0]):
+        ib = 1.0 / beta_soc[c]
+        _assemble_soc(cone_cols, soc_coef, n_lin, c, w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], ib * ib, mc, nb, ab, e,
+                      corner)
 
 
-@numba.njit(cache=True)
-def _update_residuals(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, alpha: float,
-                      ds: np.ndarray, dz: np.ndarray, s: np.ndarray, z: np.ndarray, x: np.ndarray, h: np.ndarray,
-                      q: np.ndarray, rz: np.ndarray, rx: np.ndarray) -> tuple[float, float]:
-    """KKTStructure.update_residuals: the step on s and z and the next residuals, one pass (the two
-    steps, G x, Gᵀ z, sᵀz and max |rz| were six)."""
+@numba.njit(cache=True, error_model="numpy")
+def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, alpha: float, ds: np.ndarray,
+                dz: np.ndarray, s: np.ndarray, z: np.ndarray, x: np.ndarray, h: np.ndarray, q: np.ndarray,
+                rz: np.ndarray, rx: np.ndarray, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray,
+                delta: float, nb: int, ab: np.ndarray, e: np.ndarray, corner: np.ndarray, u: np.ndarray,
+                f: np.ndarray, gs: np.ndarray) -> tuple[float, float, bool]:
+    """KKTStructure.scale_pass: one pass over G and the cone rows where the step on (s, z), the
+    residuals, the NT scaling, the normal matrix and the affine step's right-hand side were nine."""
     n_lin, n_soc = lin_coef.shape[0], soc_coef.shape[0]
     step = alpha != 0.0
+    _clear(delta, ab, e, corner)
     rx[:] = q
-    gap, worst, nan = 0.0, 0.0, False
+    f[:] = q
+    gs[:] = 0.0
+    gap, worst, nan, inside = 0.0, 0.0, False, True
     for c in range(n_lin):
         if step:
             s[c] += alpha * ds[c]
             z[c] += alpha * dz[c]
+        sc, zc = s[c], z[c]
         x0, x1, x2 = _gather(cone_cols, c, x)
-        r = _lin_row(lin_coef, c, x0, x1, x2) + s[c] - h[c]
+        r = _lin_row(lin_coef, c, x0, x1, x2) + sc - h[c]
         rz[c] = r
         nan |= r != r
         worst = max(worst, abs(r))
-        gap += s[c] * z[c]
-        _scatter_lin(cone_cols, lin_coef, c, z[c], rx)
+        gap += sc * zc
+        inside &= sc > 0 and zc > 0
+        inv_s = 1.0 / sc
+        d = zc * inv_s
+        d_lin[c] = d
+        ua = r * d - zc  # W⁻² rz - z
+        u[c] = ua
+        _scatter_lin(cone_cols, lin_coef, c, zc, rx)
+        _scatter_lin(cone_cols, lin_coef, c, zc + ua, f)
+        _scatter_lin(cone_cols, lin_coef, c, inv_s, gs)
+        _assemble_lin(cone_cols, lin_coef, c, d, nb, ab, e, corner)
+    mc = np.empty((3, CONE_COLUMNS))
     for c in range(n_soc):
         at = n_lin + 3 * c
         if step:
-            for r in range(3):
-                s[at + r] += alpha * ds[at + r]
-                z[at + r] += alpha * dz[at + r]
+            for k in range(3):
+                s[at + k] += alpha * ds[at + k]
+                z[at + k] += alpha * dz[at + k]
+        s0, s1, s2, z0, z1, z2 = s[at], s[at + 1], s[at + 2], z[at], z[at + 1], z[at + 2]
         x0, x1, x2 = _gather(cone_cols, n_lin + c, x)
-        for r in range(3):
-            row = at + r
-            res = _soc_row(soc_coef, c, r, x0, x1, x2) + s[row] - h[row]
-            rz[row] = res
-            nan |= res != res
-            worst = max(worst, abs(res))
-            gap += s[row] * z[row]
-        _scatter_soc(cone_cols, soc_coef, n_lin, c, z[at], z[at + 1], z[at + 2], rx)
-    return gap, (np.nan if nan else worst)
+        r0 = _soc_row(soc_coef, c, 0, x0, x1, x2) + s0 - h[at]
+        r1 = _soc_row(soc_coef, c, 1, x0, x1, x2) + s1 - h[at + 1]
+        r2 = _soc_row(soc_coef, c, 2, x0, x1, x2) + s2 - h[at + 2]
+        rz[at], rz[at + 1], rz[at + 2] = r0, r1, r2
+        nan |= (r0 != r0) or (r1 != r1) or (r2 != r2)
+        worst = max(worst, abs(r0), abs(r1), abs(r2))
+        gap += s0 * z0 + s1 * z1 + s2 * z2
+        ok, w0, w1, w2, b, inv_det = soc_scaling(s0, s1, s2, z0, z1, z2)
+        inside &= ok
+        w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c] = w0, w1, w2, b
+        ib2 = 1.0 / (b * b)
+        a0, a1, a2 = w_inv_sq_times(w0, w1, w2, ib2, r0, r1, r2)
+        u0, u1, u2 = a0 - z0, a1 - z1, a2 - z2
+        u[at], u[at + 1], u[at + 2] = u0, u1, u2
+        _scatter_soc(cone_cols, soc_coef, n_lin, c, z0, z1, z2, rx)
+        _scatter_soc(cone_cols, soc_coef, n_lin, c, z0 + u0, z1 + u1, z2 + u2, f)
+        _scatter_soc(cone_cols, soc_coef, n_lin, c, s0 * inv_det, -s1 * inv_det, -s2 * inv_det, gs)  # s⁻¹
+        _assemble_soc(cone_cols, soc_coef, n_lin, c, w0, w1, w2, ib2, mc, nb, ab, e, corner)
+    for j in range(len(f)):
+        f[j] = -f[j]
+    return gap, (np.nan if nan else worst), inside
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _affine_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, d_lin: np.ndarray,
+                 w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, rz: np.ndarray, s: np.ndarray, z: np.ndarray,
+                 u: np.ndarray, gt: np.ndarray) -> float:
+    """KKTStructure.affine_pass (the affine Δz, Δs formed where used, never stored)."""
+    n_lin, n_soc = lin_coef.shape[0], soc_coef.shape[0]
+    gt[:] = 0.0
+    step = 1.0
+    for c in range(n_lin):
+        x0, x1, x2 = _gather(cone_cols, c, dx)
+        g = _lin_row(lin_coef, c, x0, x1, x2)
+        dzc, dsc = g * d_lin[c] + u[c], -rz[c] - g
+        sc = s[c]
+        step = lin_step(z[c], dzc, lin_step(sc, dsc, step))
+        t = dsc * dzc / sc  # W⁻¹ (λ \\ (Δs Δz)) = Δs Δz / s on a nonnegative row
+        u[c] -= t
+        _scatter_lin(cone_cols, lin_coef, c, t, gt)
+    for c in range(n_soc):
+        at = n_lin + 3 * c
+        x0, x1, x2 = _gather(cone_cols, n_lin + c, dx)
+        g0, g1, g2 = (_soc_row(soc_coef, c, 0, x0, x1, x2), _soc_row(soc_coef, c, 1, x0, x1, x2),
+                      _soc_row(soc_coef, c, 2, x0, x1, x2))
+        w0, w1, w2, b = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c]
+        m0, m1, m2 = w_inv_sq_times(w0, w1, w2, 1.0 / (b * b), g0, g1, g2)
+        dz0, dz1, dz2 = m0 + u[at], m1 + u[at + 1], m2 + u[at + 2]
+        ds0, ds1, ds2 = -rz[at] - g0, -rz[at + 1] - g1, -rz[at + 2] - g2
+        z0, z1, z2 = z[at], z[at + 1], z[at + 2]
+        step = soc_step(s[at], s[at + 1], s[at + 2], ds0, ds1, ds2, step)
+        step = soc_step(z0, z1, z2, dz0, dz1, dz2, step)
+        t0, t1, t2 = second_order_term(w0, w1, w2, b, z0, z1, z2, ds0, ds1, ds2, dz0, dz1, dz2)
+        u[at], u[at + 1], u[at + 2] = u[at] - t0, u[at + 1] - t1, u[at + 2] - t2
+        _scatter_soc(cone_cols, soc_coef, n_lin, c, t0, t1, t2, gt)
+    return step
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _step_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, d_lin: np.ndarray,
+               w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, u: np.ndarray, sigma_mu: float, rz: np.ndarray,
+               s: np.ndarray, z: np.ndarray, dz: np.ndarray, ds: np.ndarray, accumulate: bool, base: np.ndarray,
+               check: np.ndarray, cap: float) -> tuple[float, bool]:
+    """KKTStructure.step_pass."""
+    n_lin, n_soc = lin_coef.shape[0], soc_coef.shape[0]
+    checked = len(check) > 0
+    if checked:
+        check[:] = base
+    step, finite = cap, True
+    for c in range(n_lin):
+        x0, x1, x2 = _gather(cone_cols, c, dx)
+        g = _lin_row(lin_coef, c, x0, x1, x2)
+        sc = s[c]
+        if accumulate:
+            dzc, dsc = dz[c] + g * d_lin[c], ds[c] - g
+        else:
+            dzc, dsc = g * d_lin[c] + u[c] + sigma_mu / sc, -rz[c] - g
+        dz[c], ds[c] = dzc, dsc
+        finite &= math.isfinite(dzc)
+        step = lin_step(z[c], dzc, lin_step(sc, dsc, step))
+        if checked:
+            _scatter_lin(cone_cols, lin_coef, c, dzc, check)
+    for c in range(n_soc):
+        at = n_lin + 3 * c
+        x0, x1, x2 = _gather(cone_cols, n_lin + c, dx)
+        g0, g1, g2 = (_soc_row(soc_coef, c, 0, x0, x1, x2), _soc_row(soc_coef, c, 1, x0, x1, x2),
+                      _soc_row(soc_coef, c, 2, x0, x1, x2))
+        b = beta[c]
+        m0, m1, m2 = w_inv_sq_times(w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], 1.0 / (b * b), g0, g1, g2)
+        s0, s1, s2 = s[at], s[at + 1], s[at + 2]
+        if accumulate:
+            dz0, dz1, dz2 = dz[at] + m0, dz[at + 1] + m1, dz[at + 2] + m2
+            ds0, ds1, ds2 = ds[at] - g0, ds[at + 1] - g1, ds[at + 2] - g2
+        else:
+            k = sigma_mu / ((s0 - s1) * (s0 + s1) - s2 * s2)  # σμ s⁻¹ = σμ J s / det s
+            dz0, dz1, dz2 = m0 + u[at] + k * s0, m1 + u[at + 1] - k * s1, m2 + u[at + 2] - k * s2
+            ds0, ds1, ds2 = -rz[at] - g0, -rz[at + 1] - g1, -rz[at + 2] - g2
+        dz[at], dz[at + 1], dz[at + 2] = dz0, dz1, dz2
+        ds[at], ds[at + 1], ds[at + 2] = ds0, ds1, ds2
+        finite &= math.isfinite(dz0) and math.isfinite(dz1) and math.isfinite(dz2)
+        step = soc_step(s0, s1, s2, ds0, ds1, ds2, step)
+        step = soc_step(z[at], z[at + 1], z[at + 2], dz0, dz1, dz2, step)
+        if checked:
+            _scatter_soc(cone_cols, soc_coef, n_lin, c, dz0, dz1, dz2, check)
+    return step, finite
 
 
 @numba.njit(cache=True)
@@ -469,75 +637,18 @@ def _gt_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, v
 
 
 @numba.njit(cache=True)
-def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
-             d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray, delta: float, nb: int,
-             ab: np.ndarray, e: np.ndarray, corner: np.ndarray) -> None:
-    """H = Gᵀ M G + delta I into the band `ab` (nb, MAX_BAND + 1: ab[c2, c1 - c2] = H[c1, c2]), the
-    border columns' band rows `e` (nb, >= n_border_x: e[c2, c1 - nb]; columns beyond n_border_x
-    untouched) and their lower corner `corner` (n_border_x, n_border_x: corner[c1 - nb, c2 - nb]),
-    all three overwritten: a nonnegative row contributes d a aᵀ, a second-order cone C_cᵀ W_c⁻² C_c
-    (C_c its dense 3 x k block). A cone's columns are in decreasing order, so (a, b >= a) is always
-    the lower triangle."""
-    ab[:, :] = 0.0
-    kx = corner.shape[0]
-    e[:, :kx] = 0.0
-    corner[:, :] = 0.0
-    ab[:, 0] = delta
-    for k in range(kx):
-        corner[k, k] = delta
-    n_lin, n_soc, kk = lin_coef.shape[0], soc_coef.shape[0], CONE_COLUMNS
-    for c in range(n_lin):
-        d = d_lin[c]
-        for a in range(kk):
-            ja = cone_cols[c, a]
-            if ja < 0:
-                break
-            va = lin_coef[c, a] * d
-            for b in range(a, kk):
-                jb = cone_cols[c, b]
-                if jb < 0:
-                    break
-                c1, c2 = ja, jb  # c1 >= c2: the lower triangle, in the band or the border
-                if c1 < nb:
-                    ab[c2, c1 - c2] += va * lin_coef[c, b]
-                elif c2 < nb:
-                    e[c2, c1 - nb] += va * lin_coef[c, b]
-                else:
-                    corner[c1 - nb, c2 - nb] += va * lin_coef[c, b]
-    mc = np.empty((3, kk))
-    for c in range(n_soc):
-        w0, w1, w2, ib = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], 1.0 / beta_soc[c]
-        for b in range(kk):  # W⁻² C_c column by column (the one W⁻² of ipm_cones)
-            mc[0, b], mc[1, b], mc[2, b] = w_inv_sq_times(w0, w1, w2, ib * ib, soc_coef[c, 0, b], soc_coef[c, 1, b],
-                                                          soc_coef[c, 2, b])
-        for a in range(kk):
-            ja = cone_cols[n_lin + c, a]
-            if ja < 0:
-                break
-            for b in range(a, kk):
-                jb = cone_cols[n_lin + c, b]
-                if jb < 0:
-                    break
-                val = soc_coef[c, 0, a] * mc[0, b] + soc_coef[c, 1, a] * mc[1, b] + soc_coef[c, 2, a] * mc[2, b]
-                c1, c2 = ja, jb
-                if c1 < nb:
-                    ab[c2, c1 - c2] += val
-                elif c2 < nb:
-                    e[c2, c1 - nb] += val
-                else:
-                    corner[c1 - nb, c2 - nb] += val
-
-
-@numba.njit(cache=True)
-def band_cholesky(ab: np.ndarray) -> int:
+def band_factor(ab: np.ndarray, ys: np.ndarray, y: np.ndarray) -> int:
     """In place: the lower band Cholesky factor of the symmetric positive definite band matrix in
-    ab (n, MAX_BAND + 1), stored by columns (ab[j, d] = H[j + d, j], each column's band contiguous);
-    the diagonal is stored inverted (1 / L_jj: the solves multiply). Column j's five multipliers are
-    held in registers for its trailing update (written out for half-width 5: 18 -> 11 ms at
-    n = 5·10^5 against the loop over a variable width, measured). A pivot that is not a positive
-    finite number (a matrix the regularisation did not keep definite) is replaced by 1e-300 and
-    counted; the count is returned (the caller treats any as a failure)."""
-    n = ab.shape[0]
+    ab (n, MAX_BAND + 1), stored by columns (ab[j, d] = H[j + d, j], each column's band contiguous;
+    the diagonal stored inverted, 1 / L_jj: the solves multiply), and in the same sweep the forward
+    solves ys <- L⁻¹ ys (n, k: the border's columns) and y <- L⁻¹ y (the affine step's right-hand
+    side; empty for none). The sweep is bound by its pivots' chain (a root and a division per
+    column), so the forward solves ride along at no measurable cost; they were 2.7 band sweeps more
+    per iteration. Column j's five multipliers are held in registers for its trailing update. A
+    pivot that is not a positive finite number (a matrix the regularisation did not keep definite)
+    is replaced by 1e-300 and counted; the count is returned (the caller treats any as a failure)."""
+    n, k = ab.shape[0], ys.shape[1]
+    has_y = len(y) > 0
     bumped = 0
     for j in range(n):
         ajj = ab[j, 0]
@@ -564,25 +675,48 @@ def band_cholesky(ab: np.ndarray) -> int:
             ab[j + 4, 0] -= l4 * l4
             ab[j + 4, 1] -= l5 * l4
             ab[j + 5, 0] -= l5 * l5
+            for c in range(k):
+                v = ys[j, c] * inv
+                ys[j, c] = v
+                ys[j + 1, c] -= l1 * v
+                ys[j + 2, c] -= l2 * v
+                ys[j + 3, c] -= l3 * v
+                ys[j + 4, c] -= l4 * v
+                ys[j + 5, c] -= l5 * v
+            if has_y:
+                v = y[j] * inv
+                y[j] = v
+                y[j + 1] -= l1 * v
+                y[j + 2] -= l2 * v
+                y[j + 3] -= l3 * v
+                y[j + 4] -= l4 * v
+                y[j + 5] -= l5 * v
             continue
         m = n - 1 - j  # the last columns: the band runs off the matrix
         for i in range(1, m + 1):
             ab[j, i] *= inv
-        for k in range(1, m + 1):
-            for i in range(k, m + 1):
-                ab[j + k, i - k] -= ab[j, i] * ab[j, k]
+        for a in range(1, m + 1):
+            for i in range(a, m + 1):
+                ab[j + a, i - a] -= ab[j, i] * ab[j, a]
+        for c in range(k):
+            ys[j, c] *= inv
+            for i in range(1, m + 1):
+                ys[j + i, c] -= ab[j, i] * ys[j, c]
+        if has_y:
+            y[j] *= inv
+            for i in range(1, m + 1):
+                y[j + i] -= ab[j, i] * y[j]
     return bumped
 
 
 @numba.njit(cache=True)
-def band_solve(ab: np.ndarray, x: np.ndarray) -> None:
-    """In place: x <- (L Lᵀ)⁻¹ x for the factor in ab (band_cholesky's layout); x of shape (n,).
-    Each sweep keeps the last five unknowns in registers and subtracts the nearest last, so that
-    only one multiply-add waits on the unknown just found (10 -> 4.5 ms at n = 5·10^5, measured)."""
+def band_forward(ab: np.ndarray, x: np.ndarray) -> None:
+    """In place: x <- L⁻¹ x for the factor in ab (band_factor's layout). The sweep keeps the last
+    five unknowns in registers and subtracts the nearest last, so that only one multiply-add waits
+    on the unknown just found (10 -> 4.5 ms for both sweeps at n = 5·10^5, measured)."""
     n = ab.shape[0]
     w = 5
-    head = min(w, n)
-    for j in range(head):  # L y = x
+    for j in range(min(w, n)):
         acc = x[j]
         for i in range(1, j + 1):
             acc -= ab[j - i, i] * x[j - i]
@@ -594,67 +728,95 @@ def band_solve(ab: np.ndarray, x: np.ndarray) -> None:
             v = (acc - ab[j - 1, 1] * x1) * ab[j, 0]
             x[j] = v
             x5, x4, x3, x2, x1 = x4, x3, x2, x1, v
-    for j in range(n - 1, n - 1 - head, -1):  # Lᵀ x = y
-        acc = x[j]
+
+
+@numba.njit(cache=True, inline="always")
+def _less(x: np.ndarray, ys: np.ndarray, v: np.ndarray, j: int) -> float:
+    """x[j] - ys[j] · v."""
+    acc = x[j]
+    for c in range(len(v)):
+        acc -= ys[j, c] * v[c]
+    return acc
+
+
+@numba.njit(cache=True)
+def band_backward(ab: np.ndarray, x: np.ndarray, ys: np.ndarray, v: np.ndarray) -> None:
+    """In place: x <- L⁻ᵀ (x - ys v) for the factor in ab (ys (n, len(v)) the border's forward-solved
+    columns, v its solution; v empty for none), each row's product taken as the sweep reaches it."""
+    n = ab.shape[0]
+    w = 5
+    for j in range(n - 1, n - 1 - min(w, n), -1):
+        acc = _less(x, ys, v, j)
         for i in range(1, n - j):
             acc -= ab[j, i] * x[j + i]
         x[j] = acc * ab[j, 0]
     if n > w:
         x1, x2, x3, x4, x5 = x[n - 5], x[n - 4], x[n - 3], x[n - 2], x[n - 1]
         for j in range(n - 1 - w, -1, -1):
-            acc = x[j] - ab[j, 5] * x5 - ab[j, 4] * x4 - ab[j, 3] * x3 - ab[j, 2] * x2
-            v = (acc - ab[j, 1] * x1) * ab[j, 0]
-            x[j] = v
-            x5, x4, x3, x2, x1 = x4, x3, x2, x1, v
+            acc = _less(x, ys, v, j) - ab[j, 5] * x5 - ab[j, 4] * x4 - ab[j, 3] * x3 - ab[j, 2] * x2
+            vj = (acc - ab[j, 1] * x1) * ab[j, 0]
+            x[j] = vj
+            x5, x4, x3, x2, x1 = x4, x3, x2, x1, vj
 
 
 class KKTSolver:
-    """The Newton system of one problem (MODEL.md §9), its buffers allocated once: `factor(...)` per
-    iteration, then `solve(f, g)` for (dx, dy) with [[H, Aeqᵀ], [Aeq, 0]] [dx; dy] = [f; g], f and dx
-    in the structure's numbering."""
+    """The Newton system of one problem (MODEL.md §9), its buffers allocated once: H assembled into
+    `ab`, `e`, `corner` (by `assemble` or the method's scale pass), then `factor()` per iteration
+    and `solve(f, g)` for (dx, dy) with [[H, Aeqᵀ], [Aeq, 0]] [dx; dy] = [f; g], f and dx in the
+    structure's numbering. The border [[B, E], [Eᵀ, F]] (B the band) by Y = L⁻¹ E (B = L Lᵀ) and
+    S = F - YᵀY: y = L⁻¹ f_band, v = S⁻¹ (f_border - Yᵀ y), dx_band = L⁻ᵀ (y - Y v), so that the
+    border costs no sweep of its own (B⁻¹ E were two full solves per factorisation)."""
 
     def __init__(self, st: KKTStructure, delta: float) -> None:
         self.st, self.delta = st, delta
         nb, kx, k = st.nb, st.n_border_x, st.n_border
         self.ab = np.empty((nb, MAX_BAND + 1))
         self.corner = np.empty((kx, kx))
-        self.e = np.zeros((nb, k))  # the band rows of the border columns: x-border columns, then Aeqᵀ
+        self.e = np.zeros((nb, k))  # the band rows of the border columns (x-border, then Aeqᵀ); Y once factorised
         self.f_eq = np.zeros((k, k))  # the border's block of Aeq (fixed; the x-border corner added per factor)
-        self.xt = np.zeros((k, nb))  # (B⁻¹ E)ᵀ, a row per border column (each solved in place)
         self.schur = np.zeros((k, k))
         self.stable = False
         aeq = st.aeq
+        band: list[tuple[int, int, float]] = []  # Aeq's entries in band rows: restored before each factorisation
         for r in range(st.n_eq):
             for at in range(aeq.indptr[r], aeq.indptr[r + 1]):
-                c, v = aeq.indices[at], aeq.data[at]
+                c, v = int(aeq.indices[at]), float(aeq.data[at])
                 if c < nb:
-                    self.e[c, kx + r] += v
+                    band.append((c, kx + r, v))
                 else:
                     self.f_eq[c - nb, kx + r] += v
                     self.f_eq[kx + r, c - nb] += v
+        self.eq_rows = np.array([b[0] for b in band], dtype=np.int64)
+        self.eq_cols = np.array([b[1] for b in band], dtype=np.int64)
+        self.eq_vals = np.array([b[2] for b in band])
 
-    def factor(self, d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray) -> bool:
-        """Assemble and factorise H for the scaling (d_lin = 1 / w_lin², w_soc, beta); whether the
-        factorisation is finite and needed no pivot replaced (`stable`)."""
+    def assemble(self, d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray) -> None:
+        """H for a given scaling (d_lin = 1 / w_lin², w_soc, beta) into the buffers."""
+        st = self.st
+        assemble(st.cols, st.lin_coef, st.soc_coef, d_lin, w_soc, beta_soc, self.delta, st.nb, self.ab, self.e,
+                 self.corner)
+
+    def factor(self, forward: np.ndarray | None = None) -> bool:
+        """Factorise the assembled H; `forward` (band entries of a right-hand side) is forward-solved in
+        the same sweep, for solve(..., forwarded=True). Whether the factorisation is finite and
+        needed no pivot replaced (`stable`)."""
         st, e = self.st, self.e
-        nb, kx = st.nb, st.n_border_x
-        assemble(st.cols, st.lin_coef, st.soc_coef, d_lin, w_soc, beta_soc, self.delta, nb, self.ab, e, self.corner)
+        kx = st.n_border_x
         f = self.f_eq.copy()
         low = np.tril(self.corner)
         f[:kx, :kx] += low + np.tril(low, -1).T
-        bumped = band_cholesky(self.ab)
+        e[:, kx:] = 0.0
+        e[self.eq_rows, self.eq_cols] = self.eq_vals
+        bumped = band_factor(self.ab, e, _NONE if forward is None else forward)
         if st.n_border:
-            # B⁻¹ E column by column (one pass over the factor for k columns at once was slower: 24
-            # against 2 x 9.6 ms at 10^5 points, its inner loop over k not vectorised)
-            self.xt[:, :] = e.T
-            for col in self.xt:
-                band_solve(self.ab, col)
-            self.schur[:, :] = f - self.xt @ e
+            self.schur[:, :] = f - e.T @ e
         self.stable = bumped == 0 and bool(np.all(np.isfinite(self.schur)))
         return self.stable
 
-    def solve(self, f: np.ndarray, g: np.ndarray, out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(dx, dy); dx into `out` when given (it may be f)."""
+    def solve(self, f: np.ndarray, g: np.ndarray, out: np.ndarray | None = None, forwarded: bool = False
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """(dx, dy); dx into `out` when given (it may be f). `forwarded`: f's band entries are already
+        L⁻¹ f_band (factor's `forward`)."""
         st = self.st
         nb, kx = st.nb, st.n_border_x
         dx = np.empty(st.n_cols) if out is None else out
@@ -662,10 +824,11 @@ class KKTSolver:
         if dx is not f:
             dx[:nb] = f[:nb]
         u = dx[:nb]
-        band_solve(self.ab, u)
-        v: np.ndarray = np.zeros(0)
+        if not forwarded:
+            band_forward(self.ab, u)
+        v: np.ndarray = _NONE
         if st.n_border:
             v = np.asarray(np.linalg.solve(self.schur, tail - self.e.T @ u), dtype=float)
-            u -= v @ self.xt
+        band_backward(self.ab, u, self.e, v)
         dx[nb:] = v[:kx]
         return dx, v[kx:]

@@ -74,29 +74,76 @@ def test_nt_scaling_maps_z_and_s_to_the_same_point():
         np.testing.assert_allclose(w @ z_c, np.linalg.solve(w, s_c), rtol=1e-12, atol=1e-12)
 
 
-def test_the_right_hand_sides_use_lambda_as_w_z():
-    """The kernels form λ = W z where they need it: −λ∘λ and λ \\ d_s against λ from the dense W."""
-    rng = np.random.default_rng(5)
-    n_lin, n_soc = 4, 6
+def _arrow(lam: np.ndarray, n_lin: int) -> np.ndarray:
+    """The matrix of u -> λ ∘ u (diag(λ) on nonnegative entries, [[l0, l1ᵀ], [l1, l0 I]] on a cone)."""
+    blocks = [sp.diags(lam[:n_lin])] + [np.array([[c[0], c[1], c[2]], [c[1], c[0], 0.0], [c[2], 0.0, c[0]]])
+                                         for c in lam[n_lin:].reshape(-1, 3)]
+    return sp.block_diag(blocks).toarray()
+
+
+def _jordan(u: np.ndarray, v: np.ndarray, n_lin: int) -> np.ndarray:
+    return _arrow(u, n_lin) @ v
+
+
+@pytest.mark.parametrize("closed", [False, True])
+def test_the_predictor_and_corrector_solve_the_newton_equations(closed):
+    """The three passes and the band solves against CVXOPT's Newton system written out densely from
+    its definition (W per cone from its stated form, λ = W z, no NT identity used):
+    Gᵀ Δz + Aeqᵀ Δy = -rx, Aeq Δx = -ry, G Δx + Δs = -rz, λ ∘ (W Δz + W⁻¹ Δs) = d_s, with
+    d_s = -λ∘λ (affine) and -λ∘λ + σμ e - (W⁻¹ Δs_a) ∘ (W Δz_a) (combined); the affine step's
+    length against max_step on the reference's (Δs_a, Δz_a). An open problem with an exact start
+    (Aeq present) and a closed lap (the border). Each step's length against max_step on the
+    reference's directions."""
+    xy = stadium_points(120.0, 40.0, 6.0)
+    options = SpeedOptions(accel_limited=True, combined_grip=True, drag_coeff_kg_per_m=0.3, power_w=150e3,
+                           **({} if closed else {"start": "exactly", "initial_speed_mps": 12.0}))
+    problem = build_problem(car(mass=1200.0, grip=1.2, beta=10.0, alpha=6.0, downforce=0.5),
+                            Track("stadium", xy, closed=closed), options)
+    conic = build(problem, "time")
+    kkt_st = structure_of(conic, problem.n, problem.closed)
+    rows = ipm.split_rows(conic, kkt_st)
+    n_lin, n_soc, m, n = kkt_st.n_lin, kkt_st.n_soc, kkt_st.n_rows, kkt_st.n_cols
+    rng = np.random.default_rng(11 + closed)
     cones = ipm.Cones(n_lin, n_soc)
     s, z = _interior(rng, n_lin, n_soc), _interior(rng, n_lin, n_soc)
+    x, y, q = rng.normal(size=n), rng.normal(size=kkt_st.n_eq), rng.normal(size=n)
+    newton = ipm._Newton(rows, kkt_st, cones, 1e-12, 0, 0.0)
+    rz, rx, dx, dz, ds = np.empty(m), np.empty(n), np.empty(n), np.empty(m), np.empty(m)
+    newton.scale(0.0, ds, dz, s, z, x, y, q, rz, rx)
+    ry = rows.aeq @ x - rows.beq
+    alpha_a = newton.affine(ry, rz, dx)
+    dx_a = dx.copy()
+    sigma_mu = 0.3 * float(s @ z) / cones.degree
+    dy, step, finite = newton.combined(sigma_mu, rx, ry, rz, dx, dz, ds, np.inf, refine=False)
+    assert finite
+    # the reference, built from scipy's G and the dense W
+    g = conic.csr[rows.cone_rows][:, kkt_st.order].toarray()
+    aeq = rows.aeq.toarray()
     sc = ipm.Scaling.of(cones, s, z)
-    lam = np.concatenate([np.sqrt(s[:n_lin] * z[:n_lin])] + [w @ z_c for w, z_c in zip(_dense_w(sc),
-                                                                                      z[n_lin:].reshape(-1, 3),
-                                                                                      strict=True)])
-    out = np.empty_like(s)
-    cone_ops.complementarity_rhs(s, z, sc.w_soc, sc.beta, s, z, 0.0, False, n_lin, out)
-    jordan = np.concatenate([lam[:n_lin] ** 2] + [np.array([c @ c, 2 * c[0] * c[1], 2 * c[0] * c[2]])
-                                                  for c in lam[n_lin:].reshape(-1, 3)])
-    np.testing.assert_allclose(out, -jordan, rtol=1e-12, atol=1e-12)
-    d_s, rz = rng.normal(size=len(s)), np.zeros(len(s))
-    cone_ops.newton_rhs(s, z, sc.d_lin, sc.w_soc, sc.beta, rz, d_s, n_lin, out)  # W⁻¹ (λ \\ d_s)
-    for k, (w, c) in enumerate(zip(_dense_w(sc), lam[n_lin:].reshape(-1, 3), strict=True)):
-        arrow = np.array([[c[0], c[1], c[2]], [c[1], c[0], 0.0], [c[2], 0.0, c[0]]])  # λ ∘ u = arrow(λ) u
-        at = n_lin + 3 * k
-        np.testing.assert_allclose(out[at:at + 3], np.linalg.solve(w, np.linalg.solve(arrow, d_s[at:at + 3])),
-                                   rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(out[:n_lin], d_s[:n_lin] / lam[:n_lin] / np.sqrt(s[:n_lin] / z[:n_lin]), rtol=1e-13)
+    w = sp.block_diag([sp.diags(np.sqrt(s[:n_lin] / z[:n_lin]))] + _dense_w(sc)).toarray()
+    lam = w @ z
+    lw = _arrow(lam, n_lin)
+    k = kkt_st.n_eq
+    kkt = np.block([[np.zeros((n, n)), aeq.T, g.T, np.zeros((n, m))],
+                    [aeq, np.zeros((k, k)), np.zeros((k, m)), np.zeros((k, m))],
+                    [g, np.zeros((m, k)), np.zeros((m, m)), np.eye(m)],
+                    [np.zeros((m, n)), np.zeros((m, k)), lw @ w, lw @ np.linalg.inv(w)]])
+
+    def reference(d_s):
+        sol = np.linalg.solve(kkt, np.concatenate([-(q + g.T @ z + aeq.T @ y), -ry, -(g @ x + s - rows.h), d_s]))
+        return sol[:n], sol[n:n + k], sol[n + k:n + k + m], sol[n + k + m:]
+
+    e = np.concatenate([np.ones(n_lin), np.tile([1.0, 0.0, 0.0], n_soc)])
+    ax, _, az, as_ = reference(-_jordan(lam, lam, n_lin))
+    np.testing.assert_allclose(dx_a, ax, rtol=0, atol=1e-7 * np.max(np.abs(ax)))
+    assert alpha_a == pytest.approx(cones.max_step(((s, as_), (z, az)), 1.0), rel=1e-6)
+    d_s = -_jordan(lam, lam, n_lin) + sigma_mu * e - _jordan(np.linalg.solve(w, as_), w @ az, n_lin)
+    cx, cy, cz, cs = reference(d_s)
+    for ours, ref in ((dx, cx), (dz, cz), (ds, cs)):
+        np.testing.assert_allclose(ours, ref, rtol=0, atol=1e-7 * np.max(np.abs(ref)))
+    assert step == pytest.approx(cones.max_step(((s, cs), (z, cz))), rel=1e-6)
+    if k:
+        np.testing.assert_allclose(dy, cy, rtol=0, atol=1e-7 * np.max(np.abs(cy)))
 
 
 def _inside(v: np.ndarray, n_lin: int) -> bool:
@@ -139,15 +186,22 @@ def test_the_structured_newton_solve_equals_a_sparse_direct_solve(case, seed):
     sc = ipm.Scaling.of(cones, _interior(rng, cones.n_lin, cones.n_soc), _interior(rng, cones.n_lin, cones.n_soc))
     delta = 1e-9
     solver = KKTSolver(kkt_st, delta)
-    assert solver.factor(sc.d_lin, sc.w_soc, sc.beta)
+    solver.assemble(sc.d_lin, sc.w_soc, sc.beta)
+    f = rng.normal(size=kkt_st.n_cols)
+    f_perm = kkt_st.to_perm(f)
+    forwarded = f_perm.copy()
+    assert solver.factor(forwarded[:kkt_st.nb])  # the right-hand side forward-solved in the factor's sweep
     # the same system built independently: scipy's G and Aeq, each cone's (WᵀW)⁻¹ inverted densely
     g = conic.csr[rows.cone_rows]
     m = sp.block_diag([sp.diags(sc.d_lin)] + [np.linalg.inv(w.T @ w) for w in _dense_w(sc)])
     h = g.T @ m @ g + delta * sp.eye(g.shape[1])
     aeq = conic.csr[rows.zero_rows]
     kkt = sp.bmat([[h, aeq.T], [aeq, None]], format="csc")
-    f, e = rng.normal(size=g.shape[1]), rng.normal(size=aeq.shape[0])
-    dx, dy = solver.solve(kkt_st.to_perm(f), e)
+    e = rng.normal(size=aeq.shape[0])
+    dx, dy = solver.solve(f_perm, e)
+    dx2, dy2 = solver.solve(forwarded, e, forwarded=True)
+    np.testing.assert_allclose(dx2, dx, rtol=0, atol=1e-12 * np.max(np.abs(dx)))
+    np.testing.assert_allclose(dy2, dy, rtol=0, atol=1e-12 * max(1.0, np.max(np.abs(dy), initial=0.0)))
     dx = kkt_st.from_perm(dx)
     ref = spl.spsolve(kkt, np.concatenate([f, e]))
     scale = np.max(np.abs(ref))
@@ -168,28 +222,52 @@ def test_products_with_g_equal_scipys(lap_problem):
     np.testing.assert_allclose(kkt_st.from_perm(kkt_st.gt_mul(v)), g.T @ v, rtol=1e-13, atol=1e-13)
 
 
-def test_the_residuals_pass_equals_scipys(lap_problem):
-    """update_residuals: the step on s and z, then rz = G x + s - h, rx = q + Gᵀ z, sᵀz and max |rz|
-    against scipy's products on the same rows; a NaN in x comes out as a NaN max (the method's
-    NumericalError), as it does from max_abs."""
+def test_the_scale_pass_equals_its_parts_computed_apart(lap_problem):
+    """KKTStructure.scale_pass against each of its results formed apart: the step on s and z,
+    rz = G x + s - h, rx = q + Gᵀ z, sᵀz and max |rz| by scipy's products; the scaling by
+    Scaling.of (nt_scaling); H by KKTSolver.assemble; u = W⁻² rz - z and f = -rx - Gᵀ u, gs = Gᵀ s⁻¹
+    with the dense W and s⁻¹ = J s / sᵀJs; a NaN in x comes out as a NaN max (the method's
+    NumericalError), as it does from max_abs; a point outside the cone as not inside."""
     conic = build(lap_problem, "time")
     kkt_st = structure_of(conic, lap_problem.n, lap_problem.closed)
     rows = ipm.split_rows(conic, kkt_st)
     g = conic.csr[rows.cone_rows][:, kkt_st.order]
     rng = np.random.default_rng(2)
-    m, n = kkt_st.n_rows, kkt_st.n_cols
+    m, n, n_lin, n_soc = kkt_st.n_rows, kkt_st.n_cols, kkt_st.n_lin, kkt_st.n_soc
+    cones = ipm.Cones(n_lin, n_soc)
     x, q = rng.normal(size=n), rng.normal(size=n)
-    s, z, ds, dz = (rng.normal(size=m) for _ in range(4))
-    s0, z0, alpha = s.copy(), z.copy(), 0.37
+    s0, z0 = _interior(rng, n_lin, n_soc), _interior(rng, n_lin, n_soc)
+    ds, dz = _interior(rng, n_lin, n_soc), _interior(rng, n_lin, n_soc)  # steps that stay inside
+    s, z, alpha = s0.copy(), z0.copy(), 0.37
+    newton = ipm._Newton(rows, kkt_st, cones, 1e-9, 0, 0.0)
     rz, rx = np.empty(m), np.empty(n)
-    gap, worst = kkt_st.update_residuals(alpha, ds, dz, s, z, x, rows.h, q, rz, rx)
+    gap, worst, inside = newton.scale(alpha, ds, dz, s, z, x, np.zeros(kkt_st.n_eq), q, rz, rx)
+    assert inside
     np.testing.assert_allclose(s, s0 + alpha * ds, rtol=1e-15, atol=1e-15)
     np.testing.assert_allclose(z, z0 + alpha * dz, rtol=1e-15, atol=1e-15)
     np.testing.assert_allclose(rz, g @ x + s - rows.h, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(rx, q + g.T @ z, rtol=1e-12, atol=1e-12)
     assert gap == pytest.approx(float(s @ z), rel=1e-12) and worst == np.max(np.abs(rz))
+    sc = ipm.Scaling.of(cones, s, z)
+    for ours, ref in ((newton.sc.d_lin, sc.d_lin), (newton.sc.w_soc, sc.w_soc), (newton.sc.beta, sc.beta)):
+        np.testing.assert_allclose(ours, ref, rtol=1e-13)
+    apart = KKTSolver(kkt_st, 1e-9)
+    apart.assemble(sc.d_lin, sc.w_soc, sc.beta)
+    for ours, ref in ((newton.kkt.ab, apart.ab), (newton.kkt.e, apart.e), (newton.kkt.corner, apart.corner)):
+        np.testing.assert_allclose(ours, ref, rtol=1e-12, atol=1e-12 * np.max(np.abs(apart.ab)))
+    w = sp.block_diag([sp.diags(np.sqrt(s[:n_lin] / z[:n_lin]))] + _dense_w(sc)).toarray()
+    u = np.linalg.solve(w @ w, rz) - z
+    np.testing.assert_allclose(newton.u, u, rtol=1e-10, atol=1e-10 * np.max(np.abs(u)))
+    np.testing.assert_allclose(newton.f_a, -rx - g.T @ u, rtol=1e-10, atol=1e-10 * np.max(np.abs(u)))
+    soc = s[n_lin:].reshape(-1, 3)
+    s_inv = np.concatenate([1 / s[:n_lin], ((soc * [1.0, -1.0, -1.0]).T / (soc[:, 0] ** 2 - soc[:, 1] ** 2
+                                                                             - soc[:, 2] ** 2)).T.ravel()])
+    np.testing.assert_allclose(newton.gs, g.T @ s_inv, rtol=1e-10, atol=1e-10 * np.max(np.abs(s_inv)))
     x[0] = np.nan
-    assert math.isnan(kkt_st.update_residuals(0.0, ds, dz, s, z, x, rows.h, q, rz, rx)[1])
+    assert math.isnan(newton.scale(0.0, ds, dz, s, z, x, np.zeros(kkt_st.n_eq), q, rz, rx)[1])
+    x[0] = 0.0
+    s[n_lin] = -1.0  # a cone's first entry negative
+    assert not newton.scale(0.0, ds, dz, s, z, x, np.zeros(kkt_st.n_eq), q, rz, rx)[2]
     assert math.isnan(cone_ops.max_abs(np.array([1.0, -3.0, np.nan, 2.0])))
     assert cone_ops.max_abs(np.array([1.0, -3.0, 2.0])) == 3.0 and cone_ops.max_abs(np.zeros(0)) == 0.0
 
@@ -365,14 +443,52 @@ def test_a_refined_step_satisfies_the_newton_equations(lap_problem):
     kkt_st = structure_of(conic, lap_problem.n, lap_problem.closed)
     rows = ipm.split_rows(conic, kkt_st)
     rng = np.random.default_rng(7)
-    cones = ipm.Cones(kkt_st.n_lin, kkt_st.n_soc)
-    sc = ipm.Scaling.of(cones, _interior(rng, cones.n_lin, cones.n_soc), _interior(rng, cones.n_lin, cones.n_soc))
-    newton = ipm._Newton(rows, kkt_st, 1e-3, 8, 0.0)
-    assert newton.factor(sc)
-    rx, rz = rng.normal(size=kkt_st.n_cols), rng.normal(size=kkt_st.n_rows)
-    ry = rng.normal(size=kkt_st.n_eq)
-    d_s = -rng.uniform(0.5, 2.0, kkt_st.n_rows)
-    dx, dz, ds = np.empty(kkt_st.n_cols), np.empty(kkt_st.n_rows), np.empty(kkt_st.n_rows)
-    newton.step(rx, ry, rz, d_s, dx, dz, ds)
+    n_lin, n_soc, m, n = kkt_st.n_lin, kkt_st.n_soc, kkt_st.n_rows, kkt_st.n_cols
+    cones = ipm.Cones(n_lin, n_soc)
+    s, z = _interior(rng, n_lin, n_soc), _interior(rng, n_lin, n_soc)
+    x, q, y = rng.normal(size=n), rng.normal(size=n), np.zeros(kkt_st.n_eq)
+    newton = ipm._Newton(rows, kkt_st, cones, 1e-3, 8, 0.0)
+    rz, rx, dx, dz, ds = np.empty(m), np.empty(n), np.empty(n), np.empty(m), np.empty(m)
+    newton.scale(0.0, ds, dz, s, z, x, y, q, rz, rx)
+    ry = rows.aeq @ x - rows.beq
+    newton.affine(ry, rz, dx)
+    _, step, _ = newton.combined(0.1, rx, ry, rz, dx, dz, ds, np.inf)
     g = conic.csr[rows.cone_rows][:, kkt_st.order]
     np.testing.assert_allclose(g @ dx + ds, -rz, rtol=0, atol=1e-12 * np.max(np.abs(rz)))
+    assert step == pytest.approx(cones.max_step(((s, ds), (z, dz))), rel=1e-12)  # of the refined step
+
+
+@pytest.mark.parametrize("near", ["s lin", "s soc", "z lin", "z soc"])
+@pytest.mark.parametrize("seed", range(4))
+def test_the_step_passes_find_the_cone_boundary_whichever_family_binds(lap_problem, near, seed):
+    """The affine and the combined step's lengths (formed in the passes, with the directions)
+    against max_step on the directions, one family of one side placed near its boundary (which
+    side then binds depends on the draw: NT scaling maps both to the same λ), so that each
+    family's test left out of a pass shows in some case here (each such mutant seen red)."""
+    conic = build(lap_problem, "time")
+    kkt_st = structure_of(conic, lap_problem.n, lap_problem.closed)
+    rows = ipm.split_rows(conic, kkt_st)
+    rng = np.random.default_rng(seed)
+    n_lin, n_soc, m, n = kkt_st.n_lin, kkt_st.n_soc, kkt_st.n_rows, kkt_st.n_cols
+    cones = ipm.Cones(n_lin, n_soc)
+    s, z = 10 * _interior(rng, n_lin, n_soc), 10 * _interior(rng, n_lin, n_soc)
+    side = s if near.startswith("s") else z
+    if near.endswith("lin"):
+        side[:n_lin] *= 1e-4
+    else:
+        soc = side[n_lin:].reshape(-1, 3)
+        soc[:, 0] = np.hypot(soc[:, 1], soc[:, 2]) * (1 + 1e-5)
+    x, q, y = rng.normal(size=n), rng.normal(size=n), np.zeros(kkt_st.n_eq)
+    newton = ipm._Newton(rows, kkt_st, cones, 1e-9, 0, 0.0)
+    rz, rx, dx, dz, ds = np.empty(m), np.empty(n), np.empty(n), np.empty(m), np.empty(m)
+    newton.scale(0.0, ds, dz, s, z, x, y, q, rz, rx)
+    u_a = newton.u.copy()
+    ry = rows.aeq @ x - rows.beq
+    alpha_a = newton.affine(ry, rz, dx)
+    g = conic.csr[rows.cone_rows][:, kkt_st.order]
+    w = sp.block_diag([sp.diags(np.sqrt(s[:n_lin] / z[:n_lin]))] + _dense_w(ipm.Scaling.of(cones, s, z))).toarray()
+    ds_a, dz_a = -rz - g @ dx, np.linalg.solve(w @ w, g @ dx) + u_a
+    assert alpha_a == pytest.approx(cones.max_step(((s, ds_a), (z, dz_a)), 1.0), rel=1e-9)
+    _, step, _ = newton.combined(0.05, rx, ry, rz, dx, dz, ds, np.inf, refine=False)
+    assert step == pytest.approx(cones.max_step(((s, ds), (z, dz))), rel=1e-12)
+    assert alpha_a < 1.0 and step < 1.0  # the boundary reached within a unit step
