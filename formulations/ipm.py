@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import os
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -43,9 +44,10 @@ from .outcome import convex_result
 # relative to max(1, ||h||∞) and max(1, ||q||∞). A gap of 1e-10 took Monza's 10^6-point lap into
 # NumericalError at gap 3.4e-8 (cones within 1e-15 of their boundary), its fallback iterate then
 # certified at 8.7e-9 only after a second look; the certificate, not this, decides what counts.
+# threads: the passes' workers (0: one per core this process may run on); results do not depend on it.
 IPM_SETTINGS: dict[str, float] = {"max_iter": 200, "tol_feas": 1e-9, "tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9,
                                   "static_reg": 1e-11, "step_fraction": 0.99, "refine_steps": 2,
-                                  "time_limit": math.inf, "warm_start": 1.0, "warm_shift": 0.1}
+                                  "time_limit": math.inf, "warm_start": 1.0, "warm_shift": 0.1, "threads": 0.0}
 
 
 @dataclass
@@ -155,6 +157,11 @@ def split_rows(conic: ConicProblem, st: KKTStructure) -> SplitRows:
                      zero)  # zero rows first
 
 
+def _cores() -> int:
+    """The cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def _max_abs(v: np.ndarray) -> float:
     return float(cone_ops.max_abs(v))
 
@@ -172,8 +179,8 @@ class _Newton:
     their own (17.8 against 10.5 kB streamed per point and iteration, counted)."""
 
     def __init__(self, rows: SplitRows, st: KKTStructure, cones: Cones, delta: float, refine_steps: int,
-                 tol: float) -> None:
-        self.rows, self.st, self.refine_steps, self.tol = rows, st, refine_steps, tol
+                 tol: float, threads: int = 1) -> None:
+        self.rows, self.st, self.refine_steps, self.tol, self.threads = rows, st, refine_steps, tol, threads
         self.kkt = KKTSolver(st, delta)
         self.sc = Scaling(cones)
         self.u = np.empty(st.n_rows)  # W⁻² c of the affine step, then less the second-order term
@@ -186,7 +193,7 @@ class _Newton:
         (sᵀz, max |rz|, inside)."""
         rows, st, sc = self.rows, self.st, self.sc
         out = st.scale_pass(alpha, ds, dz, s, z, x, rows.h, q, rz, rx, sc.d_lin, sc.w_soc, sc.beta, self.kkt, self.u,
-                            self.f_a, self.gs)
+                            self.f_a, self.gs, self.threads)
         sc.s, sc.z = s, z
         if st.n_eq:
             ay = rows.aeq_t @ y
@@ -203,7 +210,7 @@ class _Newton:
         if not self.kkt.factor(dx[:nb]):
             raise FloatingPointError("the factorisation is not finite")
         self.kkt.solve(dx, -ry, out=dx, forwarded=True)
-        return st.affine_pass(sc.d_lin, sc.w_soc, sc.beta, dx, rz, sc.s, sc.z, self.u, self.gt)
+        return st.affine_pass(sc.d_lin, sc.w_soc, sc.beta, dx, rz, sc.s, sc.z, self.u, self.gt, self.threads)
 
     def combined(self, sigma_mu: float, rx: np.ndarray, ry: np.ndarray, rz: np.ndarray, dx: np.ndarray,
                  dz: np.ndarray, ds: np.ndarray, cap: float, refine: bool = True) -> tuple[np.ndarray, float, bool]:
@@ -225,7 +232,7 @@ class _Newton:
         _, dy = self.kkt.solve(f, -ry, out=dx)
         checked = refine and self.refine_steps > 0
         step, finite = st.step_pass(sc.d_lin, sc.w_soc, sc.beta, dx, self.u, sigma_mu, rz, sc.s, sc.z, dz, ds, False,
-                                    cap, rx, f if checked else None)
+                                    cap, rx, f if checked else None, self.threads)
         good_enough = 0.01 * max(_max_abs(rx), self.tol)
         for _ in range(self.refine_steps if checked else 0):
             if st.n_eq:
@@ -236,7 +243,7 @@ class _Newton:
             f *= -1.0
             _, cy = self.kkt.solve(f, -e2, out=cx)
             step, finite = st.step_pass(sc.d_lin, sc.w_soc, sc.beta, cx, self.u, 0.0, rz, sc.s, sc.z, dz, ds, True,
-                                        cap, rx, f)  # f: the new check
+                                        cap, rx, f, self.threads)  # f: the new check
             dx += cx
             dy = dy + cy
         return dy, step, finite
@@ -287,7 +294,8 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
             x, s = xw, sw
     h_scale = max(1.0, _max_abs(h), _max_abs(beq))
     q_scale = max(1.0, _max_abs(q))
-    newton = _Newton(rows, st, cones, delta, int(opt["refine_steps"]), 1e-3 * opt["tol_feas"] * q_scale)
+    newton = _Newton(rows, st, cones, delta, int(opt["refine_steps"]), 1e-3 * opt["tol_feas"] * q_scale,
+                     int(opt["threads"]) or _cores())
     rx, dx = np.empty(st.n_cols), np.empty(st.n_cols)
     rz, dz, ds = (np.empty(st.n_rows) for _ in range(3))
     status, it = "MaxIterations", 0

@@ -22,7 +22,9 @@ error naming it.
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import math
 
@@ -40,6 +42,8 @@ MAX_BAND = 5  # what the §5/§7 rows need; the band kernels are written for it 
 # fewer padded with -1 (a constant trip count lets the compiler unroll: 5.2 -> 4.0 ms for Gᵀ v at
 # 10^5 points, measured)
 CONE_COLUMNS = 3
+CHUNKS = 8  # the cones' chunks for the passes (KKTStructure._in_phases): even, and fixed, so that
+# results do not depend on the thread count
 
 
 @dataclass(frozen=True)
@@ -53,8 +57,7 @@ class KKTStructure:
     The cones are held point by point (`row_order`: G's rows in the method's order, as indices into
     conic.build's cone rows), each family interleaved with the others, so that the columns a pass
     reads or writes stay in cache; in conic.build's block order every family was a pass over x, Gᵀ v
-    or the band of its own."""
-
+    or the band of its own. `chunks`: the cones cut into ranges for the passes (_chunk_bounds)."""
 
     n_cols: int
     nb: int
@@ -69,6 +72,7 @@ class KKTStructure:
     soc_coef: np.ndarray
     aeq: sp.csr_matrix
     row_order: np.ndarray
+    chunks: np.ndarray
 
     def to_perm(self, v: np.ndarray) -> np.ndarray:
         """A vector over the columns in the method's numbering."""
@@ -108,36 +112,75 @@ class KKTStructure:
     def scale_pass(self, alpha: float, ds: np.ndarray, dz: np.ndarray, s: np.ndarray, z: np.ndarray,
                    x: np.ndarray, h: np.ndarray, q: np.ndarray, rz: np.ndarray, rx: np.ndarray, d_lin: np.ndarray,
                    w_soc: np.ndarray, beta: np.ndarray, kkt: KKTSolver, u: np.ndarray, f: np.ndarray,
-                   gs: np.ndarray) -> tuple[float, float, bool]:
+                   gs: np.ndarray, threads: int = 1) -> tuple[float, float, bool]:
         """One pass over G: s += alpha ds, z += alpha dz (none when alpha = 0); the residuals
         rz = G x + s - h, rx = q + Gᵀ z; the NT scaling of (s, z) into (d_lin, w_soc, beta); H for it
         into kkt's buffers; the affine step's u = W⁻² rz - z (W⁻² c, c = rz + W (λ \\ -λ∘λ) = rz - s)
         and f = -rx - Gᵀ u; gs = Gᵀ s⁻¹ (the centring term's, W⁻¹ (λ \\ e) = s⁻¹ under NT scaling).
         Returns (sᵀz, max |rz| (NaN if rz has one), whether (s, z) is strictly inside the cone)."""
-        gap, worst, inside = _scale_pass(self.cols, self.lin_coef, self.soc_coef, alpha, ds, dz, s, z, x, h, q, rz,
-                                         rx, d_lin, w_soc, beta, kkt.delta, self.nb, kkt.ab, kkt.e, kkt.corner, u, f,
-                                         gs)
-        return float(gap), float(worst), bool(inside)
+        _clear(kkt.delta, kkt.ab, kkt.e, kkt.corner)
+        rx[:] = q
+        f[:] = q
+        gs[:] = 0.0
+        parts = self._in_phases(_scale_pass, threads, self.cols, self.lin_coef, self.soc_coef, alpha, ds, dz, s, z, x,
+                                h, q, rz, rx, d_lin, w_soc, beta, kkt.delta, self.nb, kkt.ab, kkt.e, kkt.corner, u, f,
+                                gs)
+        np.negative(f, out=f)
+        gap = math.fsum(p[0] for p in parts)
+        worst = math.nan if any(p[2] for p in parts) else max(p[1] for p in parts)
+        return gap, worst, all(p[3] for p in parts)
 
     def affine_pass(self, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, rz: np.ndarray,
-                    s: np.ndarray, z: np.ndarray, u: np.ndarray, gt: np.ndarray) -> float:
+                    s: np.ndarray, z: np.ndarray, u: np.ndarray, gt: np.ndarray, threads: int = 1) -> float:
         """From the affine step's dx (Δz = W⁻² G dx + u, Δs = -rz - G dx, formed per cone and not
         stored): the step to the cone's boundary (<= 1); Mehrotra's second-order term
         t = W⁻¹ (λ \\ ((W⁻¹ Δs) ∘ (W Δz))) taken off u in place, and gt = Gᵀ t."""
-        return float(_affine_pass(self.cols, self.lin_coef, self.soc_coef, d_lin, w_soc, beta, dx, rz, s, z, u, gt))
+        gt[:] = 0.0
+        return min(self._in_phases(_affine_pass, threads, self.cols, self.lin_coef, self.soc_coef, d_lin, w_soc, beta,
+                                   dx, rz, s, z, u, gt))
 
     def step_pass(self, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, u: np.ndarray,
                   sigma_mu: float, rz: np.ndarray, s: np.ndarray, z: np.ndarray, dz: np.ndarray, ds: np.ndarray,
-                  accumulate: bool, cap: float, base: np.ndarray | None = None, check: np.ndarray | None = None
-                  ) -> tuple[float, bool]:
+                  accumulate: bool, cap: float, base: np.ndarray | None = None, check: np.ndarray | None = None,
+                  threads: int = 1) -> tuple[float, bool]:
         """The combined step's dz = W⁻² G dx + u + σμ s⁻¹, ds = -rz - G dx in place, or with
         `accumulate` (a refinement's correction dx) dz += W⁻² G dx, ds -= G dx; with `check` (one
         entry per column) check = base + Gᵀ dz in the same pass. Returns the step to the cone's
         boundary along (ds, dz) (<= cap) and whether dz is finite."""
-        step, finite = _step_pass(self.cols, self.lin_coef, self.soc_coef, d_lin, w_soc, beta, dx, u, sigma_mu, rz, s,
-                                  z, dz, ds, accumulate, _NONE if base is None else base,
-                                  _NONE if check is None else check, cap)
-        return float(step), bool(finite)
+        if check is not None:
+            check[:] = base
+        parts = self._in_phases(_step_pass, threads, self.cols, self.lin_coef, self.soc_coef, d_lin, w_soc, beta, dx,
+                                u, sigma_mu, rz, s, z, dz, ds, accumulate, _NONE if check is None else check, cap)
+        return min(p[0] for p in parts), all(p[1] for p in parts)
+
+    def _in_phases(self, kernel: Any, threads: int, *args: Any) -> list[Any]:
+        """kernel(*args, lin_lo, lin_hi, soc_lo, soc_hi) on each chunk of cones (`chunks`), the even
+        chunks first, then the odd ones, whatever the thread count (so that every sum is taken in
+        the same order, and results do not depend on it); with threads > 1 each phase's chunks run
+        concurrently (no two of a phase touch a common column: see _chunk_bounds). The chunks'
+        results in chunk order."""
+        order = [*range(0, len(self.chunks), 2), *range(1, len(self.chunks), 2)]
+        results: list[Any] = [None] * len(self.chunks)
+        if threads <= 1 or len(self.chunks) == 1:
+            for t in order:
+                results[t] = kernel(*args, *self.chunks[t])
+            return results
+        pool = _pool(threads)
+        half = (len(order) + 1) // 2
+        for phase in (order[:half], order[half:]):
+            for t, out in zip(phase, pool.map(lambda t: kernel(*args, *self.chunks[t]), phase), strict=True):
+                results[t] = out
+        return results
+
+
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+
+
+def _pool(threads: int) -> ThreadPoolExecutor:
+    """A pool of `threads` workers, made once (the passes' kernels release the GIL)."""
+    if threads not in _POOLS:
+        _POOLS[threads] = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="apexdp-ipm")
+    return _POOLS[threads]
 
 
 _NONE = np.zeros(0)
@@ -198,7 +241,7 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     lin_coef, soc_coef = np.zeros((n_lin, k)), np.zeros((n_soc, 3, k))
     _fill_blocks(indptr, indices, data, n_lin, pcol, cone_cols, lin_coef, soc_coef)
     _renumber(cone_cols, pcol)
-    lin_at, soc_at = _point_major(cone_cols, n_lin, nb)
+    lin_at, soc_at, keys = _point_major(cone_cols, n_lin, nb)
     cone_cols[:n_lin] = cone_cols[:n_lin][lin_at]  # one array at a time (the peak is one copy)
     cone_cols[n_lin:] = cone_cols[n_lin:][soc_at]
     lin_coef = lin_coef[lin_at]
@@ -208,9 +251,13 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     if width > MAX_BAND:
         raise SolverError(f"structured solver: the rows couple columns {width} apart in point order "
                           f"(at most {MAX_BAND} for the per-point structure of MODEL.md §9); not this problem family")
+    lin_keys, soc_keys = keys[:n_lin][lin_at], keys[n_lin:][soc_at]
+    border_keys = np.concatenate([lin_keys, soc_keys])[(cone_cols >= nb).any(axis=1)]  # cone_cols reordered too
+    chunks = _chunk_bounds(lin_keys, soc_keys, border_keys, nb, MAX_BAND)
     order = np.argsort(pcol)
     return KKTStructure(total, nb, int(border.sum()), width, pcol, order, n_lin, n_soc, cone_cols, lin_coef, soc_coef,
-                        csr[zero][:, order].tocsr(), np.concatenate([lin_at, soc_rows]).astype(_index_type(len(cone_rows))))
+                        csr[zero][:, order].tocsr(), np.concatenate([lin_at, soc_rows]).astype(_index_type(len(cone_rows))),
+                        chunks)
 
 
 def _index_type(count: int) -> type:
@@ -218,12 +265,31 @@ def _index_type(count: int) -> type:
     return np.int32 if count < 2 ** 31 else np.int64
 
 
-def _point_major(cone_cols: np.ndarray, n_lin: int, nb: int) -> tuple[np.ndarray, np.ndarray]:
+def _point_major(cone_cols: np.ndarray, n_lin: int, nb: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The nonnegative rows and the second-order cones each ordered by the first band column they
-    touch (stable: within a point, conic.build's order; a cone on border columns only first)."""
+    touch (stable: within a point, conic.build's order; a cone on border columns only first), and
+    that column of each cone (its key)."""
     band = np.where((cone_cols >= 0) & (cone_cols < nb), cone_cols, nb).min(axis=1)
     band[band == nb] = 0
-    return np.argsort(band[:n_lin], kind="stable"), np.argsort(band[n_lin:], kind="stable")
+    return np.argsort(band[:n_lin], kind="stable"), np.argsort(band[n_lin:], kind="stable"), band
+
+
+def _chunk_bounds(lin_keys: np.ndarray, soc_keys: np.ndarray, border_keys: np.ndarray, nb: int, width: int
+                  ) -> np.ndarray:
+    """CHUNKS ranges of cones (rows: lin_lo, lin_hi, soc_lo, soc_hi), cut at band columns spread
+    evenly over the band (the keys sorted; `border_keys` those of the cones that touch a border
+    column). A cone keyed at column c touches band columns c .. c + width only, so two chunks with
+    one between them touch no common band column or band row of H when each spans more than
+    `width` columns, and the border columns are touched only by the first and the last chunk
+    (different phases: CHUNKS is even). Where that does not hold (a short band, a cone away from
+    both ends on a border column) one chunk."""
+    cuts = np.linspace(0, nb, CHUNKS + 1).round().astype(np.int64)
+    ends = len(border_keys) == 0 or bool(np.all((border_keys < cuts[1]) | (border_keys >= cuts[-2])))
+    if nb < CHUNKS * 4 * (width + 1) or not ends:
+        return np.array([[0, len(lin_keys), 0, len(soc_keys)]], dtype=np.int64)
+    lin, soc = np.searchsorted(lin_keys, cuts), np.searchsorted(soc_keys, cuts)
+    lin[-1], soc[-1] = len(lin_keys), len(soc_keys)
+    return np.column_stack([lin[:-1], lin[1:], soc[:-1], soc[1:]]).astype(np.int64)
 
 
 @numba.njit(cache=True, inline="always")
@@ -357,11 +423,11 @@ def _g_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, x:
            plus: np.ndarray, minus: np.ndarray, out: np.ndarray) -> None:
     """out = sign G x + plus - minus (`plus`, `minus` empty for none): the nonnegative rows, then
     each cone's three rows from one gather (one loop over all rows, with a divmod per row, took
-    8.0 against 5.7 ms at 10^5 points, measured). Serial, as every kernel of the method: with the
-    elementwise kernels on numba's two threads (prange; each alone twice as fast) the whole §7 solve
-    on Monza took 5.68 against 3.70 s at 10^5 points (OpenMP's threads spin between regions and slow
-    the serial band solves), 3.75 with OMP_WAIT_POLICY=PASSIVE, and at 10^6 37.8 against 40.8 s:
-    measured 2026-12-18, not worth a second thread's contention in sweeps."""
+    8.0 against 5.7 ms at 10^5 points, measured). Serial: the start's products only; the method's
+    three passes run in chunks on a thread pool (KKTStructure._in_phases). numba's own threads
+    (prange) on the earlier elementwise kernels had cost more than they saved: the whole §7 solve on
+    Monza 5.68 against 3.70 s at 10^5 points (OpenMP's threads spin between regions and slow the
+    serial band solves), 3.75 with OMP_WAIT_POLICY=PASSIVE (measured 2026-12-18)."""
     n_lin, n_soc = lin_coef.shape[0], soc_coef.shape[0]
     add, sub = len(plus) > 0, len(minus) > 0
     for row in range(n_lin):
@@ -465,22 +531,21 @@ def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
                       corner)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", nogil=True)
 def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, alpha: float, ds: np.ndarray,
                 dz: np.ndarray, s: np.ndarray, z: np.ndarray, x: np.ndarray, h: np.ndarray, q: np.ndarray,
                 rz: np.ndarray, rx: np.ndarray, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray,
                 delta: float, nb: int, ab: np.ndarray, e: np.ndarray, corner: np.ndarray, u: np.ndarray,
-                f: np.ndarray, gs: np.ndarray) -> tuple[float, float, bool]:
-    """KKTStructure.scale_pass: one pass over G and the cone rows where the step on (s, z), the
-    residuals, the NT scaling, the normal matrix and the affine step's right-hand side were nine."""
-    n_lin, n_soc = lin_coef.shape[0], soc_coef.shape[0]
+                f: np.ndarray, gs: np.ndarray, lin_lo: int, lin_hi: int, soc_lo: int, soc_hi: int
+                ) -> tuple[float, float, bool, bool]:
+    """KKTStructure.scale_pass on one chunk of cones (rx, f, gs, H started by the caller; f left as
+    rx + Gᵀ u): one pass over G and the cone rows where the step on (s, z), the residuals, the NT
+    scaling, the normal matrix and the affine step's right-hand side were nine. Returns the chunk's
+    (sᵀz, max |rz|, a NaN in rz, inside)."""
+    n_lin = lin_coef.shape[0]
     step = alpha != 0.0
-    _clear(delta, ab, e, corner)
-    rx[:] = q
-    f[:] = q
-    gs[:] = 0.0
     gap, worst, nan, inside = 0.0, 0.0, False, True
-    for c in range(n_lin):
+    for c in range(lin_lo, lin_hi):
         if step:
             s[c] += alpha * ds[c]
             z[c] += alpha * dz[c]
@@ -502,7 +567,7 @@ def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarra
         _scatter_lin(cone_cols, lin_coef, c, inv_s, gs)
         _assemble_lin(cone_cols, lin_coef, c, d, nb, ab, e, corner)
     mc = np.empty((3, CONE_COLUMNS))
-    for c in range(n_soc):
+    for c in range(soc_lo, soc_hi):
         at = n_lin + 3 * c
         if step:
             for k in range(3):
@@ -528,20 +593,18 @@ def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarra
         _scatter_soc(cone_cols, soc_coef, n_lin, c, z0 + u0, z1 + u1, z2 + u2, f)
         _scatter_soc(cone_cols, soc_coef, n_lin, c, s0 * inv_det, -s1 * inv_det, -s2 * inv_det, gs)  # s⁻¹
         _assemble_soc(cone_cols, soc_coef, n_lin, c, w0, w1, w2, ib2, mc, nb, ab, e, corner)
-    for j in range(len(f)):
-        f[j] = -f[j]
-    return gap, (np.nan if nan else worst), inside
+    return gap, worst, nan, inside
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", nogil=True)
 def _affine_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, d_lin: np.ndarray,
                  w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, rz: np.ndarray, s: np.ndarray, z: np.ndarray,
-                 u: np.ndarray, gt: np.ndarray) -> float:
-    """KKTStructure.affine_pass (the affine Δz, Δs formed where used, never stored)."""
-    n_lin, n_soc = lin_coef.shape[0], soc_coef.shape[0]
-    gt[:] = 0.0
+                 u: np.ndarray, gt: np.ndarray, lin_lo: int, lin_hi: int, soc_lo: int, soc_hi: int) -> float:
+    """KKTStructure.affine_pass on one chunk of cones (gt zeroed by the caller; the affine Δz, Δs
+    formed where used, never stored)."""
+    n_lin = lin_coef.shape[0]
     step = 1.0
-    for c in range(n_lin):
+    for c in range(lin_lo, lin_hi):
         x0, x1, x2 = _gather(cone_cols, c, dx)
         g = _lin_row(lin_coef, c, x0, x1, x2)
         dzc, dsc = g * d_lin[c] + u[c], -rz[c] - g
@@ -550,7 +613,7 @@ def _affine_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarr
         t = dsc * dzc / sc  # W⁻¹ (λ \\ (Δs Δz)) = Δs Δz / s on a nonnegative row
         u[c] -= t
         _scatter_lin(cone_cols, lin_coef, c, t, gt)
-    for c in range(n_soc):
+    for c in range(soc_lo, soc_hi):
         at = n_lin + 3 * c
         x0, x1, x2 = _gather(cone_cols, n_lin + c, dx)
         g0, g1, g2 = (_soc_row(soc_coef, c, 0, x0, x1, x2), _soc_row(soc_coef, c, 1, x0, x1, x2),
@@ -568,18 +631,17 @@ def _affine_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarr
     return step
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", nogil=True)
 def _step_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, d_lin: np.ndarray,
                w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, u: np.ndarray, sigma_mu: float, rz: np.ndarray,
-               s: np.ndarray, z: np.ndarray, dz: np.ndarray, ds: np.ndarray, accumulate: bool, base: np.ndarray,
-               check: np.ndarray, cap: float) -> tuple[float, bool]:
-    """KKTStructure.step_pass."""
-    n_lin, n_soc = lin_coef.shape[0], soc_coef.shape[0]
+               s: np.ndarray, z: np.ndarray, dz: np.ndarray, ds: np.ndarray, accumulate: bool,
+               check: np.ndarray, cap: float, lin_lo: int, lin_hi: int, soc_lo: int, soc_hi: int
+               ) -> tuple[float, bool]:
+    """KKTStructure.step_pass on one chunk of cones (check started at base by the caller)."""
+    n_lin = lin_coef.shape[0]
     checked = len(check) > 0
-    if checked:
-        check[:] = base
     step, finite = cap, True
-    for c in range(n_lin):
+    for c in range(lin_lo, lin_hi):
         x0, x1, x2 = _gather(cone_cols, c, dx)
         g = _lin_row(lin_coef, c, x0, x1, x2)
         sc = s[c]
@@ -592,7 +654,7 @@ def _step_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray
         step = lin_step(z[c], dzc, lin_step(sc, dsc, step))
         if checked:
             _scatter_lin(cone_cols, lin_coef, c, dzc, check)
-    for c in range(n_soc):
+    for c in range(soc_lo, soc_hi):
         at = n_lin + 3 * c
         x0, x1, x2 = _gather(cone_cols, n_lin + c, dx)
         g0, g1, g2 = (_soc_row(soc_coef, c, 0, x0, x1, x2), _soc_row(soc_coef, c, 1, x0, x1, x2),

@@ -492,3 +492,42 @@ def test_the_step_passes_find_the_cone_boundary_whichever_family_binds(lap_probl
     _, step, _ = newton.combined(0.05, rx, ry, rz, dx, dz, ds, np.inf, refine=False)
     assert step == pytest.approx(cones.max_step(((s, ds), (z, dz))), rel=1e-12)
     assert alpha_a < 1.0 and step < 1.0  # the boundary reached within a unit step
+
+
+def test_no_two_chunks_of_a_phase_touch_a_common_column(lap_problem):
+    """The passes run a phase's chunks concurrently (KKTStructure._in_phases): the columns (so the
+    entries of Gᵀ v and the band rows of H) each chunk's cones touch are disjoint within a phase,
+    on a closed lap (its border columns touched by the first and the last chunk only)."""
+    from apexdp_opt.formulations.ipm_kkt import CHUNKS
+
+    conic = build(lap_problem, "time")
+    kkt_st = structure_of(conic, lap_problem.n, lap_problem.closed)
+    assert len(kkt_st.chunks) == CHUNKS and kkt_st.n_border_x > 0
+    n_lin = kkt_st.n_lin
+    touched = []
+    for lin_lo, lin_hi, soc_lo, soc_hi in kkt_st.chunks:
+        cols = np.concatenate([kkt_st.cols[lin_lo:lin_hi].ravel(), kkt_st.cols[n_lin + soc_lo:n_lin + soc_hi].ravel()])
+        touched.append(set(cols[cols >= 0].tolist()))
+    assert sum(hi - lo for lo, hi, _, _ in kkt_st.chunks) == n_lin
+    assert sum(hi - lo for _, _, lo, hi in kkt_st.chunks) == kkt_st.n_soc
+    for phase in (range(0, CHUNKS, 2), range(1, CHUNKS, 2)):
+        for a in phase:
+            for b in phase:
+                assert a == b or not touched[a] & touched[b], (a, b)
+
+
+def test_chunks_fall_back_to_one_where_a_border_column_is_touched_mid_band():
+    from apexdp_opt.formulations.ipm_kkt import CHUNKS, _chunk_bounds
+
+    keys = np.arange(1000)
+    assert len(_chunk_bounds(keys, keys, np.array([0, 999]), 1000, 5)) == CHUNKS
+    assert len(_chunk_bounds(keys, keys, np.array([0, 500]), 1000, 5)) == 1  # a cone mid-band on the border
+    assert len(_chunk_bounds(keys[:100], keys[:100], np.zeros(0, dtype=np.int64), 100, 5)) == 1  # a short band
+
+
+def test_the_method_is_bitwise_the_same_on_one_thread_or_two(lap_problem):
+    """The chunks run in the same order whatever the thread count, so every sum is the same."""
+    one = solve(lap_problem, "structured", "time", settings={"threads": 1})
+    two = solve(lap_problem, "structured", "time", settings={"threads": 2})
+    assert one.certified and two.certified and one.iterations == two.iterations
+    assert np.array_equal(one.speed_mps, two.speed_mps) and one.lap_time_s == two.lap_time_s
