@@ -276,7 +276,7 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
     docstring for the algorithm and the statuses. `x0` (conic.build's numbering): a primal start,
     its slacks shifted into the cone by settings["warm_shift"] (x10 until inside). Every vector of
     an iteration lives in buffers allocated here once (at 10^6 points one vector over the cone rows
-    is 144 MB): eight over the cone rows, with the fallback's copy nine."""
+    is 144 MB): seven over the cone rows, with the fallback's copy eight."""
     opt = IPM_SETTINGS | (settings or {})
     t0 = time.perf_counter()
     cones = Cones(st.n_lin, st.n_soc)

@@ -7,7 +7,8 @@ W = beta (2 w wᵀ - J) on a cone, J = diag(1, -1, -1), wᵀJw = 1, with λ = W 
 (Vandenberghe 2010, §4: s̄, z̄ normalised, γ, w̄ = (s̄ + J z̄)/(2γ), w = (w̄ + e)/sqrt(2(w̄0 + 1)),
 beta = ((sᵀJs)/(zᵀJz))^(1/4)). One loop per operation, each writing into `out` (which may be an
 input: every cone reads its entries before it writes them), so that an iteration allocates nothing;
-the method's two right-hand sides are one fused pass each (`newton_rhs`, `complementarity_rhs`)."""
+the per-cone helpers (soc_scaling, second_order_term, lin_step, soc_step) are what the method's
+three passes over G (formulations/ipm_kkt.py) are made of."""
 from __future__ import annotations
 
 import math

@@ -14,7 +14,9 @@ per-segment Schur complement of §9: its fill stays inside the band, and what it
 block-tridiagonal system in the points. A closed lap's last segment couples point n-1 with point
 0: (b_0, r_0) are then a border (columns after the band), and so are the rows of Aeq. The band is
 factorised once per iteration; the border (at most 3 columns) by its Schur complement
-S = F - Eᵀ B⁻¹ E, a small dense solve. Work and memory O(n).
+S = F - YᵀY, Y = L⁻¹ E forward-solved in the factorisation's sweep, a small dense solve. Work and
+memory O(n). The method's iteration is three passes over G (scale_pass, affine_pass, step_pass),
+each in chunks of cones that may run on several threads (_in_phases).
 
 The structure is read off A's sparsity and the block layout (`ConicProblem.columns`): a row that
 couples columns more than MAX_BAND apart in this order (not this problem family) is refused with an
@@ -44,6 +46,10 @@ MAX_BAND = 5  # what the §5/§7 rows need; the band kernels are written for it 
 CONE_COLUMNS = 3
 CHUNKS = 8  # the cones' chunks for the passes (KKTStructure._in_phases): even, and fixed, so that
 # results do not depend on the thread count
+# below this many band columns one chunk: Monza §7 / time-accel per iteration, one thread against two
+# (same session): 10^4 points 13.5 / 6.9 ms against 15.6 / 8.3 (the chunks' calls cost more than a
+# second core saves), 10^5 points 129 / 68.9 against 128 / 67.1, 10^6 1317 against 1140 ms
+CHUNK_MIN_COLUMNS = 400_000
 
 
 @dataclass(frozen=True)
@@ -282,10 +288,10 @@ def _chunk_bounds(lin_keys: np.ndarray, soc_keys: np.ndarray, border_keys: np.nd
     one between them touch no common band column or band row of H when each spans more than
     `width` columns, and the border columns are touched only by the first and the last chunk
     (different phases: CHUNKS is even). Where that does not hold (a short band, a cone away from
-    both ends on a border column) one chunk."""
+    both ends on a border column) one chunk, as below CHUNK_MIN_COLUMNS."""
     cuts = np.linspace(0, nb, CHUNKS + 1).round().astype(np.int64)
     ends = len(border_keys) == 0 or bool(np.all((border_keys < cuts[1]) | (border_keys >= cuts[-2])))
-    if nb < CHUNKS * 4 * (width + 1) or not ends:
+    if nb < max(CHUNKS * 4 * (width + 1), CHUNK_MIN_COLUMNS) or not ends:
         return np.array([[0, len(lin_keys), 0, len(soc_keys)]], dtype=np.int64)
     lin, soc = np.searchsorted(lin_keys, cuts), np.searchsorted(soc_keys, cuts)
     lin[-1], soc[-1] = len(lin_keys), len(soc_keys)

@@ -494,12 +494,14 @@ def test_the_step_passes_find_the_cone_boundary_whichever_family_binds(lap_probl
     assert alpha_a < 1.0 and step < 1.0  # the boundary reached within a unit step
 
 
-def test_no_two_chunks_of_a_phase_touch_a_common_column(lap_problem):
+def test_no_two_chunks_of_a_phase_touch_a_common_column(lap_problem, monkeypatch):
     """The passes run a phase's chunks concurrently (KKTStructure._in_phases): the columns (so the
     entries of Gᵀ v and the band rows of H) each chunk's cones touch are disjoint within a phase,
     on a closed lap (its border columns touched by the first and the last chunk only)."""
-    from apexdp_opt.formulations.ipm_kkt import CHUNKS
+    from apexdp_opt.formulations import ipm_kkt
 
+    monkeypatch.setattr(ipm_kkt, "CHUNK_MIN_COLUMNS", 0)  # chunked at this size too
+    CHUNKS = ipm_kkt.CHUNKS
     conic = build(lap_problem, "time")
     kkt_st = structure_of(conic, lap_problem.n, lap_problem.closed)
     assert len(kkt_st.chunks) == CHUNKS and kkt_st.n_border_x > 0
@@ -516,17 +518,23 @@ def test_no_two_chunks_of_a_phase_touch_a_common_column(lap_problem):
                 assert a == b or not touched[a] & touched[b], (a, b)
 
 
-def test_chunks_fall_back_to_one_where_a_border_column_is_touched_mid_band():
+def test_chunks_fall_back_to_one_where_a_border_column_is_touched_mid_band(monkeypatch):
+    from apexdp_opt.formulations import ipm_kkt
     from apexdp_opt.formulations.ipm_kkt import CHUNKS, _chunk_bounds
 
+    monkeypatch.setattr(ipm_kkt, "CHUNK_MIN_COLUMNS", 0)
     keys = np.arange(1000)
     assert len(_chunk_bounds(keys, keys, np.array([0, 999]), 1000, 5)) == CHUNKS
     assert len(_chunk_bounds(keys, keys, np.array([0, 500]), 1000, 5)) == 1  # a cone mid-band on the border
     assert len(_chunk_bounds(keys[:100], keys[:100], np.zeros(0, dtype=np.int64), 100, 5)) == 1  # a short band
 
 
-def test_the_method_is_bitwise_the_same_on_one_thread_or_two(lap_problem):
+def test_the_method_is_bitwise_the_same_on_one_thread_or_two(lap_problem, monkeypatch):
     """The chunks run in the same order whatever the thread count, so every sum is the same."""
+    from apexdp_opt.formulations import ipm_kkt
+
+    monkeypatch.setattr(ipm_kkt, "CHUNK_MIN_COLUMNS", 0)
+    assert len(structure_of(build(lap_problem, "time"), lap_problem.n, lap_problem.closed).chunks) == ipm_kkt.CHUNKS
     one = solve(lap_problem, "structured", "time", settings={"threads": 1})
     two = solve(lap_problem, "structured", "time", settings={"threads": 2})
     assert one.certified and two.certified and one.iterations == two.iterations
