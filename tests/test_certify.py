@@ -440,3 +440,30 @@ def test_a_profile_whose_rows_hold_with_equality_is_feasible():
     for method in ("structured", "clarabel-direct"):
         res = solve(p, method, "time")
         assert res.certified and res.extras["proof"].feasible_source == "solver (repaired)", res.message
+
+
+def _every_float_class(rng: np.random.Generator) -> np.ndarray:
+    """Zeros of both signs, the smallest and largest subnormals and normals, powers of two,
+    infinities, NaN, and random bit patterns (every exponent, both signs)."""
+    tiny, sub = np.finfo(float).tiny, 5e-324
+    special = [0.0, -0.0, sub, -sub, 2 * sub, tiny - sub, tiny, -tiny, 1.0, -1.0, 0.5, 2.0 ** -1022, 2.0 ** 1023,
+               np.finfo(float).max, -np.finfo(float).max, np.inf, -np.inf, np.nan, 1.5, 2.0 ** -1074 * 3]
+    bits = rng.integers(np.iinfo(np.int64).min, np.iinfo(np.int64).max, size=20000, dtype=np.int64)
+    return np.concatenate([np.array(special), bits.view(np.float64)])
+
+
+def test_the_checkers_ulp_steps_and_power_of_two_test_equal_numpys():
+    """interval.up / down (and next_up / next_down inside the compiled kernels, read off the bits)
+    against np.nextafter, and the power-of-two test against frexp, on every class of float."""
+    from apexdp_opt.certify import interval
+
+    x = _every_float_class(np.random.default_rng(0))
+    with np.errstate(all="ignore"):  # numpy's own step past the largest float says overflow
+        refs = np.nextafter(x, np.inf), np.nextafter(x, -np.inf)
+    for ours, ref in ((interval.up(x), refs[0]), (interval.down(x), refs[1])):
+        same = (ours.view(np.int64) == ref.view(np.int64)) | (np.isnan(ours) & np.isnan(ref))
+        assert np.all(same), x[~same][:5]
+    with np.errstate(all="ignore"):
+        frexp_says = np.isin(np.frexp(x)[0], (0.5, -0.5))
+    kernel_says = np.array([interval._power_of_two(v) for v in x])
+    assert np.array_equal(kernel_says, frexp_says), x[kernel_says != frexp_says][:5]

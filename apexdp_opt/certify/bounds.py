@@ -9,7 +9,7 @@ import numpy as np
 
 from ..formulations.conic import ConicProblem
 from ..model import SpeedProblem
-from .interval import Iv, down, fsum_down, fsum_up, matvec, outside_soc, slack, up
+from .interval import Iv, down, fsum_down, fsum_up, matvec, next_down, next_up, outside_soc, slack, up
 
 
 def project_dual(conic: ConicProblem, z: np.ndarray) -> np.ndarray:
@@ -74,32 +74,22 @@ def dual_bound(conic: ConicProblem, y: np.ndarray, lo: np.ndarray, hi: np.ndarra
 
 
 @numba.njit(cache=True)
-def _u(x: float) -> float:
-    return np.nextafter(x, np.inf)
-
-
-@numba.njit(cache=True)
-def _d(x: float) -> float:
-    return np.nextafter(x, -np.inf)
-
-
-@numba.njit(cache=True)
 def _share_sq_max(n0: float, n1: float, y: float, bo: float) -> float:
     """An upper bound on max over b in [0, bo] of (n0 + n1 b)² - (y b)² (n0, n1, y, bo >= 0), every
     operation rounded on the safe side. Concave (y² > n1² provably): the vertex value unless the
     vertex lies provably beyond bo, where the quadratic still rises; otherwise term by term:
     n0² + 2 n0 n1 bo + max(0, n1² - y²) bo²."""
-    den_lo = _d(_d(y * y) - _u(n1 * n1))
+    den_lo = next_down(next_down(y * y) - next_up(n1 * n1))
     if den_lo > 0.0:
-        s0 = _u(n0 + n1 * bo)
-        yb = _d(y * bo)
-        end = _u(_u(s0 * s0) - _d(yb * yb))
-        vertex_lo = _d(_d(n0 * n1) / _u(_u(y * y) - _d(n1 * n1)))
+        s0 = next_up(n0 + n1 * bo)
+        yb = next_down(y * bo)
+        end = next_up(next_up(s0 * s0) - next_down(yb * yb))
+        vertex_lo = next_down(next_down(n0 * n1) / next_up(next_up(y * y) - next_down(n1 * n1)))
         if vertex_lo > bo:
             return end
-        return max(end, _u(_u(_u(n0 * n0) * _u(y * y)) / den_lo))
-    lead = max(0.0, _u(_u(n1 * n1) - _d(y * y)))
-    return _u(_u(_u(n0 * n0) + _u(_u(2.0 * n0 * n1) * bo)) + _u(lead * _u(bo * bo)))
+        return max(end, next_up(next_up(next_up(n0 * n0) * next_up(y * y)) / den_lo))
+    lead = max(0.0, next_up(next_up(n1 * n1) - next_down(y * y)))
+    return next_up(next_up(next_up(n0 * n0) + next_up(next_up(2.0 * n0 * n1) * bo)) + next_up(lead * next_up(bo * bo)))
 
 
 @numba.njit(cache=True)
@@ -114,9 +104,9 @@ def _envelope_pass(bound: np.ndarray, target: np.ndarray, other: np.ndarray, a_t
     for _ in range(laps):
         for k in order:
             bo = bound[other[k]]
-            share = _u(np.sqrt(_share_sq_max(n0[k], n1[k], y[k], bo))) if a_s[k] != 0.0 else 0.0
-            num = _u(_u(h[k] - _d(a_o[k] * bo)) - _d(a_s[k] * share))
-            val = _u(num / a_t[k])
+            share = next_up(np.sqrt(_share_sq_max(n0[k], n1[k], y[k], bo))) if a_s[k] != 0.0 else 0.0
+            num = next_up(next_up(h[k] - next_down(a_o[k] * bo)) - next_down(a_s[k] * share))
+            val = next_up(num / a_t[k])
             t = target[k]
             if val < bound[t]:
                 bound[t] = max(val, 0.0)

@@ -1,6 +1,7 @@
 """Outward-rounded interval arithmetic on numpy arrays, and the compiled interval mat-vec.
 
-Every elementary operation is done in float64 and widened outward by one ulp (`np.nextafter`),
+Every elementary operation is done in float64 and widened outward by one ulp (`np.nextafter`; in
+compiled code and `up` / `down` the same step read off the float's bits, equal on every float),
 which contains the exact result of a round-to-nearest operation, subnormals included; where
 TwoSum or a power-of-two coefficient shows an operation exact, it is not widened. Row sums use
 the γ_k bound (Higham, Accuracy and Stability of Numerical Algorithms, §3.1), long sums
@@ -15,16 +16,65 @@ from typing import Any
 import numba
 import numpy as np
 import scipy.sparse as sp
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 UNIT_ROUNDOFF = 2.0 ** -53
 
 
+def _bit_cast(to: Any, result: Any, argument: Any) -> Any:
+    """A compiled-only function reinterpreting its argument's 64 bits as `result` (no arithmetic)."""
+    def typing(typingctx: Any, x: Any) -> Any:
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            return builder.bitcast(args[0], to)
+        return result(argument), codegen
+    return intrinsic(typing)
+
+
+_bits: Any = _bit_cast(ir.IntType(64), types.int64, types.float64)  # a float64's IEEE 754 bits as an int64
+_float: Any = _bit_cast(ir.DoubleType(), types.float64, types.int64)  # and back
+
+
+@numba.njit(cache=True, inline="always")
+def next_up(x: float) -> float:
+    """np.nextafter(x, inf), by the bits (libm's nextafter is a call: 3 per nonzero made the
+    interval mat-vec 12 times a float one). Equal to numpy's on every class of float (tested)."""
+    if x != x or x == np.inf:
+        return x
+    if x == 0.0:
+        return 5e-324
+    i = _bits(x)
+    return _float(i + 1 if x > 0 else i - 1)
+
+
+@numba.njit(cache=True, inline="always")
+def next_down(x: float) -> float:
+    """np.nextafter(x, -inf)."""
+    return -next_up(-x)
+
+
+@numba.vectorize(["float64(float64)"], cache=True)
+def _down(x: float) -> float:
+    return next_down(x)
+
+
+@numba.vectorize(["float64(float64)"], cache=True)
+def _up(x: float) -> float:
+    return next_up(x)
+
+
 def down(x: np.ndarray | float) -> np.ndarray:
-    return np.nextafter(x, -np.inf)
+    """np.nextafter(x, -inf), elementwise (a NaN stays NaN; numpy's invalid-value flag, which the
+    compiled comparisons raise on one, is not an error here)."""
+    with np.errstate(invalid="ignore"):
+        return _down(x)
 
 
 def up(x: np.ndarray | float) -> np.ndarray:
-    return np.nextafter(x, np.inf)
+    """np.nextafter(x, inf), elementwise (see `down`)."""
+    with np.errstate(invalid="ignore"):
+        return _up(x)
 
 
 def _two_sum(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -103,16 +153,27 @@ def _gamma(k: int) -> float:
     return k * UNIT_ROUNDOFF / (1 - k * UNIT_ROUNDOFF)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
+def _power_of_two(v: float) -> bool:
+    """v is ±2^k (subnormal powers included; not 0, inf or NaN): frexp(v)[0] is ±0.5, read off
+    the bits (frexp is a libm call)."""
+    bits = _bits(v)
+    exponent, mantissa = (bits >> 52) & 0x7FF, bits & 0xFFFFFFFFFFFFF
+    if exponent == 0x7FF:
+        return False
+    return mantissa == 0 if exponent else mantissa != 0 and mantissa & (mantissa - 1) == 0
+
+
+@numba.njit(cache=True, inline="always")
 def _exact_term(v: float, x: float) -> bool:
     """v·x is exact: a factor is 0, or v is ±2^k and the product stays normal."""
     if v == 0.0 or x == 0.0:
         return True
     prod = abs(v * x)
-    return math.frexp(v)[0] in (0.5, -0.5) and 2.2250738585072014e-308 <= prod < np.inf
+    return _power_of_two(v) and 2.2250738585072014e-308 <= prod < np.inf
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _sub_exact(a: float, b: float) -> tuple[float, float]:
     """[lo, hi] around a - b: fl(a - b) widened by one ulp on the side of its rounding error
     (Knuth's TwoSum, error-free in round to nearest), not at all when it is exact."""
@@ -121,7 +182,7 @@ def _sub_exact(a: float, b: float) -> tuple[float, float]:
     err = (a - (s - bb)) + (-b - bb)
     if not np.isfinite(s) or err == 0.0:
         return s, s
-    return (np.nextafter(s, -np.inf), s) if err < 0 else (s, np.nextafter(s, np.inf))
+    return (next_down(s), s) if err < 0 else (s, next_up(s))
 
 
 @numba.njit(cache=True)
@@ -135,15 +196,15 @@ def _matvec_into(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, xl: 
             v, a, b = data[k], xl[indices[k]], xh[indices[k]]
             pl, ph = (v * a, v * b) if v >= 0 else (v * b, v * a)
             if not (a == b and _exact_term(v, a)):
-                pl, ph = np.nextafter(pl, -np.inf), np.nextafter(ph, np.inf)
+                pl, ph = next_down(pl), next_up(ph)
             if pl != 0.0 or ph != 0.0:
                 terms += 1
             sl += pl
             sh += ph
             mag += max(abs(pl), abs(ph))
         if terms > 1:
-            err = np.nextafter(2.0 * gamma * mag, np.inf)
-            sl, sh = np.nextafter(sl - err, -np.inf), np.nextafter(sh + err, np.inf)
+            err = next_up(2.0 * gamma * mag)
+            sl, sh = next_down(sl - err), next_up(sh + err)
         if slack:
             lo[row], hi[row] = _sub_exact(h[row], sh)[0], _sub_exact(h[row], sl)[1]
         else:
