@@ -124,14 +124,12 @@ class KKTStructure:
         into kkt's buffers; the affine step's u = W⁻² rz - z (W⁻² c, c = rz + W (λ \\ -λ∘λ) = rz - s)
         and f = -rx - Gᵀ u; gs = Gᵀ s⁻¹ (the centring term's, W⁻¹ (λ \\ e) = s⁻¹ under NT scaling).
         Returns (sᵀz, max |rz| (NaN if rz has one), whether (s, z) is strictly inside the cone)."""
-        _clear(kkt.delta, kkt.ab, kkt.e, kkt.corner)
-        rx[:] = q
-        f[:] = q
-        gs[:] = 0.0
+        nb = self.nb
+        _clear_corner(kkt.delta, kkt.corner)
+        rx[nb:], f[nb:], gs[nb:] = q[nb:], -q[nb:], 0.0  # the border's columns (the chunks start the band's)
         parts = self._in_phases(_scale_pass, threads, self.cols, self.lin_coef, self.soc_coef, alpha, ds, dz, s, z, x,
                                 h, q, rz, rx, d_lin, w_soc, beta, kkt.delta, self.nb, kkt.ab, kkt.e, kkt.corner, u, f,
                                 gs)
-        np.negative(f, out=f)
         gap = math.fsum(p[0] for p in parts)
         worst = math.nan if any(p[2] for p in parts) else max(p[1] for p in parts)
         return gap, worst, all(p[3] for p in parts)
@@ -141,7 +139,7 @@ class KKTStructure:
         """From the affine step's dx (Δz = W⁻² G dx + u, Δs = -rz - G dx, formed per cone and not
         stored): the step to the cone's boundary (<= 1); Mehrotra's second-order term
         t = W⁻¹ (λ \\ ((W⁻¹ Δs) ∘ (W Δz))) taken off u in place, and gt = Gᵀ t."""
-        gt[:] = 0.0
+        gt[self.nb:] = 0.0
         return min(self._in_phases(_affine_pass, threads, self.cols, self.lin_coef, self.soc_coef, d_lin, w_soc, beta,
                                    dx, rz, s, z, u, gt))
 
@@ -154,13 +152,16 @@ class KKTStructure:
         entry per column) check = base + Gᵀ dz in the same pass. Returns the step to the cone's
         boundary along (ds, dz) (<= cap) and whether dz is finite."""
         if check is not None:
-            check[:] = base
+            assert base is not None
+            check[self.nb:] = base[self.nb:]
         parts = self._in_phases(_step_pass, threads, self.cols, self.lin_coef, self.soc_coef, d_lin, w_soc, beta, dx,
-                                u, sigma_mu, rz, s, z, dz, ds, accumulate, _NONE if check is None else check, cap)
+                                u, sigma_mu, rz, s, z, dz, ds, accumulate, _NONE if base is None else base,
+                                _NONE if check is None else check, cap)
         return min(p[0] for p in parts), all(p[1] for p in parts)
 
     def _in_phases(self, kernel: Any, threads: int, *args: Any) -> list[Any]:
-        """kernel(*args, lin_lo, lin_hi, soc_lo, soc_hi) on each chunk of cones (`chunks`), the even
+        """kernel(*args, *chunk) on each chunk of cones (`chunks`: lin_lo, lin_hi, soc_lo, soc_hi,
+        col_lo, col_hi), the even
         chunks first, then the odd ones, whatever the thread count (so that every sum is taken in
         the same order, and results do not depend on it); with threads > 1 each phase's chunks run
         concurrently (no two of a phase touch a common column: see _chunk_bounds). The chunks'
@@ -282,20 +283,27 @@ def _point_major(cone_cols: np.ndarray, n_lin: int, nb: int) -> tuple[np.ndarray
 
 def _chunk_bounds(lin_keys: np.ndarray, soc_keys: np.ndarray, border_keys: np.ndarray, nb: int, width: int
                   ) -> np.ndarray:
-    """CHUNKS ranges of cones (rows: lin_lo, lin_hi, soc_lo, soc_hi), cut at band columns spread
+    """CHUNKS ranges of cones (rows: lin_lo, lin_hi, soc_lo, soc_hi, col_lo, col_hi), cut at band
+    columns spread
     evenly over the band (the keys sorted; `border_keys` those of the cones that touch a border
     column). A cone keyed at column c touches band columns c .. c + width only, so two chunks with
     one between them touch no common band column or band row of H when each spans more than
     `width` columns, and the border columns are touched only by the first and the last chunk
     (different phases: CHUNKS is even). Where that does not hold (a short band, a cone away from
-    both ends on a border column) one chunk, as below CHUNK_MIN_COLUMNS."""
+    both ends on a border column) one chunk, as below CHUNK_MIN_COLUMNS. [col_lo, col_hi): the band
+    columns (entries of the Gᵀ vectors, rows of H) a chunk starts before its cones add to them: an
+    even chunk its own and the next (odd) chunk's, which no chunk of its phase touches, so that
+    the passes need no serial clearing (at 10^6 points 56 ms of H alone per iteration)."""
     cuts = np.linspace(0, nb, CHUNKS + 1).round().astype(np.int64)
     ends = len(border_keys) == 0 or bool(np.all((border_keys < cuts[1]) | (border_keys >= cuts[-2])))
     if nb < max(CHUNKS * 4 * (width + 1), CHUNK_MIN_COLUMNS) or not ends:
-        return np.array([[0, len(lin_keys), 0, len(soc_keys)]], dtype=np.int64)
+        return np.array([[0, len(lin_keys), 0, len(soc_keys), 0, nb]], dtype=np.int64)
     lin, soc = np.searchsorted(lin_keys, cuts), np.searchsorted(soc_keys, cuts)
     lin[-1], soc[-1] = len(lin_keys), len(soc_keys)
-    return np.column_stack([lin[:-1], lin[1:], soc[:-1], soc[1:]]).astype(np.int64)
+    even = np.arange(CHUNKS) % 2 == 0  # an even chunk starts its own band columns and the next chunk's
+    start = np.where(even, cuts[:-1], 0)
+    stop = np.where(even, cuts[np.minimum(np.arange(CHUNKS) + 2, CHUNKS)], 0)
+    return np.column_stack([lin[:-1], lin[1:], soc[:-1], soc[1:], start, stop]).astype(np.int64)
 
 
 @numba.njit(cache=True, inline="always")
@@ -507,12 +515,26 @@ def _assemble_soc(cone_cols: np.ndarray, soc_coef: np.ndarray, n_lin: int, c: in
 @numba.njit(cache=True)
 def _clear(delta: float, ab: np.ndarray, e: np.ndarray, corner: np.ndarray) -> None:
     """H = delta I before the cones are added (the border's Aeq columns of `e` untouched)."""
-    ab[:, :] = 0.0
-    ab[:, 0] = delta
-    kx = corner.shape[0]
-    e[:, :kx] = 0.0
+    _clear_band(0, ab.shape[0], delta, ab, e, corner.shape[0])
+    _clear_corner(delta, corner)
+
+
+@numba.njit(cache=True, inline="always")
+def _clear_band(lo: int, hi: int, delta: float, ab: np.ndarray, e: np.ndarray, kx: int) -> None:
+    """Band rows lo..hi-1 of H (and of the border's columns) to delta I."""
+    for j in range(lo, hi):
+        ab[j, 0] = delta
+        for d in range(1, ab.shape[1]):
+            ab[j, d] = 0.0
+        for k in range(kx):
+            e[j, k] = 0.0
+
+
+@numba.njit(cache=True)
+def _clear_corner(delta: float, corner: np.ndarray) -> None:
+    """The border's corner of H to delta I."""
     corner[:, :] = 0.0
-    for k in range(kx):
+    for k in range(corner.shape[0]):
         corner[k, k] = delta
 
 
@@ -542,13 +564,16 @@ def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarra
                 dz: np.ndarray, s: np.ndarray, z: np.ndarray, x: np.ndarray, h: np.ndarray, q: np.ndarray,
                 rz: np.ndarray, rx: np.ndarray, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray,
                 delta: float, nb: int, ab: np.ndarray, e: np.ndarray, corner: np.ndarray, u: np.ndarray,
-                f: np.ndarray, gs: np.ndarray, lin_lo: int, lin_hi: int, soc_lo: int, soc_hi: int
-                ) -> tuple[float, float, bool, bool]:
-    """KKTStructure.scale_pass on one chunk of cones (rx, f, gs, H started by the caller; f left as
-    rx + Gᵀ u): one pass over G and the cone rows where the step on (s, z), the residuals, the NT
-    scaling, the normal matrix and the affine step's right-hand side were nine. Returns the chunk's
-    (sᵀz, max |rz|, a NaN in rz, inside)."""
+                f: np.ndarray, gs: np.ndarray, lin_lo: int, lin_hi: int, soc_lo: int, soc_hi: int, col_lo: int,
+                col_hi: int) -> tuple[float, float, bool, bool]:
+    """KKTStructure.scale_pass on one chunk of cones, which first starts band columns col_lo..col_hi-1
+    of rx, f, gs and H (the border's columns started by the caller): one pass over G and the cone
+    rows where the step on (s, z), the residuals, the NT scaling, the normal matrix and the affine
+    step's right-hand side were nine. Returns the chunk's (sᵀz, max |rz|, a NaN in rz, inside)."""
     n_lin = lin_coef.shape[0]
+    _clear_band(col_lo, col_hi, delta, ab, e, corner.shape[0])
+    for j in range(col_lo, col_hi):
+        rx[j], f[j], gs[j] = q[j], -q[j], 0.0
     step = alpha != 0.0
     gap, worst, nan, inside = 0.0, 0.0, False, True
     for c in range(lin_lo, lin_hi):
@@ -569,7 +594,7 @@ def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarra
         ua = r * d - zc  # W⁻² rz - z
         u[c] = ua
         _scatter_lin(cone_cols, lin_coef, c, zc, rx)
-        _scatter_lin(cone_cols, lin_coef, c, zc + ua, f)
+        _scatter_lin(cone_cols, lin_coef, c, -(zc + ua), f)
         _scatter_lin(cone_cols, lin_coef, c, inv_s, gs)
         _assemble_lin(cone_cols, lin_coef, c, d, nb, ab, e, corner)
     mc = np.empty((3, CONE_COLUMNS))
@@ -596,7 +621,7 @@ def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarra
         u0, u1, u2 = a0 - z0, a1 - z1, a2 - z2
         u[at], u[at + 1], u[at + 2] = u0, u1, u2
         _scatter_soc(cone_cols, soc_coef, n_lin, c, z0, z1, z2, rx)
-        _scatter_soc(cone_cols, soc_coef, n_lin, c, z0 + u0, z1 + u1, z2 + u2, f)
+        _scatter_soc(cone_cols, soc_coef, n_lin, c, -(z0 + u0), -(z1 + u1), -(z2 + u2), f)
         _scatter_soc(cone_cols, soc_coef, n_lin, c, s0 * inv_det, -s1 * inv_det, -s2 * inv_det, gs)  # s⁻¹
         _assemble_soc(cone_cols, soc_coef, n_lin, c, w0, w1, w2, ib2, mc, nb, ab, e, corner)
     return gap, worst, nan, inside
@@ -605,10 +630,12 @@ def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarra
 @numba.njit(cache=True, error_model="numpy", nogil=True)
 def _affine_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, d_lin: np.ndarray,
                  w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, rz: np.ndarray, s: np.ndarray, z: np.ndarray,
-                 u: np.ndarray, gt: np.ndarray, lin_lo: int, lin_hi: int, soc_lo: int, soc_hi: int) -> float:
-    """KKTStructure.affine_pass on one chunk of cones (gt zeroed by the caller; the affine Δz, Δs
-    formed where used, never stored)."""
+                 u: np.ndarray, gt: np.ndarray, lin_lo: int, lin_hi: int, soc_lo: int, soc_hi: int, col_lo: int,
+                 col_hi: int) -> float:
+    """KKTStructure.affine_pass on one chunk of cones, gt's band columns col_lo..col_hi-1 zeroed first
+    (the affine Δz, Δs formed where used, never stored)."""
     n_lin = lin_coef.shape[0]
+    gt[col_lo:col_hi] = 0.0
     step = 1.0
     for c in range(lin_lo, lin_hi):
         x0, x1, x2 = _gather(cone_cols, c, dx)
@@ -641,11 +668,14 @@ def _affine_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarr
 def _step_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, d_lin: np.ndarray,
                w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, u: np.ndarray, sigma_mu: float, rz: np.ndarray,
                s: np.ndarray, z: np.ndarray, dz: np.ndarray, ds: np.ndarray, accumulate: bool,
-               check: np.ndarray, cap: float, lin_lo: int, lin_hi: int, soc_lo: int, soc_hi: int
-               ) -> tuple[float, bool]:
-    """KKTStructure.step_pass on one chunk of cones (check started at base by the caller)."""
+               base: np.ndarray, check: np.ndarray, cap: float, lin_lo: int, lin_hi: int, soc_lo: int,
+               soc_hi: int, col_lo: int, col_hi: int) -> tuple[float, bool]:
+    """KKTStructure.step_pass on one chunk of cones, check's band columns col_lo..col_hi-1 started at
+    base first."""
     n_lin = lin_coef.shape[0]
     checked = len(check) > 0
+    if checked:
+        check[col_lo:col_hi] = base[col_lo:col_hi]
     step, finite = cap, True
     for c in range(lin_lo, lin_hi):
         x0, x1, x2 = _gather(cone_cols, c, dx)

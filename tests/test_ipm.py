@@ -507,15 +507,24 @@ def test_no_two_chunks_of_a_phase_touch_a_common_column(lap_problem, monkeypatch
     assert len(kkt_st.chunks) == CHUNKS and kkt_st.n_border_x > 0
     n_lin = kkt_st.n_lin
     touched = []
-    for lin_lo, lin_hi, soc_lo, soc_hi in kkt_st.chunks:
+    for lin_lo, lin_hi, soc_lo, soc_hi, _, _ in kkt_st.chunks:
         cols = np.concatenate([kkt_st.cols[lin_lo:lin_hi].ravel(), kkt_st.cols[n_lin + soc_lo:n_lin + soc_hi].ravel()])
         touched.append(set(cols[cols >= 0].tolist()))
-    assert sum(hi - lo for lo, hi, _, _ in kkt_st.chunks) == n_lin
-    assert sum(hi - lo for _, _, lo, hi in kkt_st.chunks) == kkt_st.n_soc
+    assert sum(hi - lo for lo, hi, *_ in kkt_st.chunks) == n_lin
+    assert sum(hi - lo for _, _, lo, hi, *_ in kkt_st.chunks) == kkt_st.n_soc
     for phase in (range(0, CHUNKS, 2), range(1, CHUNKS, 2)):
         for a in phase:
             for b in phase:
                 assert a == b or not touched[a] & touched[b], (a, b)
+    # the band columns each chunk starts (before its cones add to them): every one exactly once, by
+    # an even chunk, none that another chunk of its phase touches
+    started = np.zeros(kkt_st.nb, dtype=int)
+    for t, (*_, lo, hi) in enumerate(kkt_st.chunks):
+        started[lo:hi] += 1
+        if hi > lo:
+            assert t % 2 == 0
+            assert all(not (set(range(lo, hi)) & touched[u]) for u in range(0, CHUNKS, 2) if u != t)
+    assert np.all(started == 1)
 
 
 def test_chunks_fall_back_to_one_where_a_border_column_is_touched_mid_band(monkeypatch):
@@ -539,3 +548,6 @@ def test_the_method_is_bitwise_the_same_on_one_thread_or_two(lap_problem, monkey
     two = solve(lap_problem, "structured", "time", settings={"threads": 2})
     assert one.certified and two.certified and one.iterations == two.iterations
     assert np.array_equal(one.speed_mps, two.speed_mps) and one.lap_time_s == two.lap_time_s
+    monkeypatch.setattr(ipm_kkt, "CHUNK_MIN_COLUMNS", 10 ** 9)  # one chunk: the same optimum, summed otherwise
+    whole = solve(lap_problem, "structured", "time")
+    assert whole.certified and whole.lap_time_s == pytest.approx(one.lap_time_s, rel=1e-9)
