@@ -206,19 +206,20 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     """Read the layout of `conic` (built by conic.build for a problem of n_points points)."""
     cols = conic.columns
     total = cols["total"]
-    stage = np.empty(total, dtype=np.int64)  # the point each column belongs to
-    slot = np.empty(total, dtype=np.int64)  # its place within the point's group
     names: list[str] = [name for name in ("b", "r", "t", "p", "q") if name in cols]
     bounds = sorted((cols[name], name) for name in names) + [(total, "")]
-    for (start, name), (stop, _) in zip(bounds[:-1], bounds[1:], strict=True):
-        stage[start:stop] = np.arange(stop - start)
-        slot[start:stop] = names.index(name)
-    if stage.max(initial=0) >= n_points:
+    length = {name: stop - start for (start, name), (stop, _) in zip(bounds[:-1], bounds[1:], strict=True)}
+    if max(length.values(), default=0) > n_points:
         raise SolverError("structured solver: a variable block is longer than the number of points")
-    border = (stage == 0) & (slot < (2 if "r" in cols else 1)) if closed else np.zeros(total, dtype=bool)
-    order = np.lexsort((slot, stage))  # point by point, slot by slot
-    band_order = order[~border[order]]
-    border_order = order[border[order]]
+    # point by point, slot by slot (b, r, t, p, q): a table of (point, slot) -> column, read row by
+    # row (O(n); a lexsort of the columns' (point, slot) keys took 0.5 s at 10^6 points)
+    table = np.full((max(length.values(), default=0), len(names)), -1, dtype=np.int64)
+    for k, name in enumerate(names):
+        table[:length[name], k] = cols[name] + np.arange(length[name])
+    order = table.ravel()
+    order = order[order >= 0]
+    n_border_x = (2 if "r" in cols else 1) if closed else 0  # (b_0, r_0): point 0's first slots
+    border_order, band_order = order[:n_border_x], order[n_border_x:]
     pcol = np.empty(total, dtype=np.int64)
     pcol[band_order] = np.arange(len(band_order))
     pcol[border_order] = len(band_order) + np.arange(len(border_order))
@@ -261,8 +262,9 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     lin_keys, soc_keys = keys[:n_lin][lin_at], keys[n_lin:][soc_at]
     border_keys = np.concatenate([lin_keys, soc_keys])[(cone_cols >= nb).any(axis=1)]  # cone_cols reordered too
     chunks = _chunk_bounds(lin_keys, soc_keys, border_keys, nb, MAX_BAND)
-    order = np.argsort(pcol)
-    return KKTStructure(total, nb, int(border.sum()), width, pcol, order, n_lin, n_soc, cone_cols, lin_coef, soc_coef,
+    order = np.empty(total, dtype=np.int64)
+    order[pcol] = np.arange(total)  # pcol's inverse
+    return KKTStructure(total, nb, n_border_x, width, pcol, order, n_lin, n_soc, cone_cols, lin_coef, soc_coef,
                         csr[zero][:, order].tocsr(), np.concatenate([lin_at, soc_rows]).astype(_index_type(len(cone_rows))),
                         chunks)
 
