@@ -416,6 +416,18 @@ def _soc_row(soc_coef: np.ndarray, c: int, r: int, x0: float, x1: float, x2: flo
 
 
 @numba.njit(cache=True, inline="always")
+def _soc_scaled(cone_cols: np.ndarray, soc_coef: np.ndarray, n_lin: int, c: int, w_soc: np.ndarray, beta: np.ndarray,
+                v: np.ndarray) -> tuple[float, float, float, float, float, float]:
+    """Cone c's three rows of G v and W⁻² of them: (g0, g1, g2, m0, m1, m2)."""
+    x0, x1, x2 = _gather(cone_cols, n_lin + c, v)
+    g0, g1, g2 = (_soc_row(soc_coef, c, 0, x0, x1, x2), _soc_row(soc_coef, c, 1, x0, x1, x2),
+                  _soc_row(soc_coef, c, 2, x0, x1, x2))
+    b = beta[c]
+    m0, m1, m2 = w_inv_sq_times(w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], 1.0 / (b * b), g0, g1, g2)
+    return g0, g1, g2, m0, m1, m2
+
+
+@numba.njit(cache=True, inline="always")
 def _scatter_lin(cone_cols: np.ndarray, lin_coef: np.ndarray, c: int, v: float, out: np.ndarray) -> None:
     """out += v · (nonnegative row c of G)ᵀ."""
     for a in range(CONE_COLUMNS):
@@ -650,11 +662,8 @@ def _affine_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarr
         _scatter_lin(cone_cols, lin_coef, c, t, gt)
     for c in range(soc_lo, soc_hi):
         at = n_lin + 3 * c
-        x0, x1, x2 = _gather(cone_cols, n_lin + c, dx)
-        g0, g1, g2 = (_soc_row(soc_coef, c, 0, x0, x1, x2), _soc_row(soc_coef, c, 1, x0, x1, x2),
-                      _soc_row(soc_coef, c, 2, x0, x1, x2))
+        g0, g1, g2, m0, m1, m2 = _soc_scaled(cone_cols, soc_coef, n_lin, c, w_soc, beta, dx)
         w0, w1, w2, b = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c]
-        m0, m1, m2 = w_inv_sq_times(w0, w1, w2, 1.0 / (b * b), g0, g1, g2)
         dz0, dz1, dz2 = m0 + u[at], m1 + u[at + 1], m2 + u[at + 2]
         ds0, ds1, ds2 = -rz[at] - g0, -rz[at + 1] - g1, -rz[at + 2] - g2
         z0, z1, z2 = z[at], z[at + 1], z[at + 2]
@@ -694,11 +703,7 @@ def _step_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray
             _scatter_lin(cone_cols, lin_coef, c, dzc, check)
     for c in range(soc_lo, soc_hi):
         at = n_lin + 3 * c
-        x0, x1, x2 = _gather(cone_cols, n_lin + c, dx)
-        g0, g1, g2 = (_soc_row(soc_coef, c, 0, x0, x1, x2), _soc_row(soc_coef, c, 1, x0, x1, x2),
-                      _soc_row(soc_coef, c, 2, x0, x1, x2))
-        b = beta[c]
-        m0, m1, m2 = w_inv_sq_times(w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], 1.0 / (b * b), g0, g1, g2)
+        g0, g1, g2, m0, m1, m2 = _soc_scaled(cone_cols, soc_coef, n_lin, c, w_soc, beta, dx)
         s0, s1, s2 = s[at], s[at + 1], s[at + 2]
         if accumulate:
             dz0, dz1, dz2 = dz[at] + m0, dz[at + 1] + m1, dz[at + 2] + m2
