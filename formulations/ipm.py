@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import ctypes
 import math
-import os
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from typing import Any
 
+import numba
 import numpy as np
 
 from ..budget import remaining_s
@@ -44,7 +44,8 @@ from .outcome import convex_result
 # relative to max(1, ||h||∞) and max(1, ||q||∞). A gap of 1e-10 took Monza's 10^6-point lap into
 # NumericalError at gap 3.4e-8 (cones within 1e-15 of their boundary), its fallback iterate then
 # certified at 8.7e-9 only after a second look; the certificate, not this, decides what counts.
-# threads: the passes' workers (0: one per core this process may run on); results do not depend on it.
+# threads: the passes' workers (0: numba's thread count, i.e. the cores, or a sweep worker's share of
+# them, cluster.core_share); results do not depend on it.
 IPM_SETTINGS: dict[str, float] = {"max_iter": 200, "tol_feas": 1e-9, "tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9,
                                   "static_reg": 1e-11, "step_fraction": 0.99, "refine_steps": 2,
                                   "time_limit": math.inf, "warm_start": 1.0, "warm_shift": 0.1, "threads": 0.0}
@@ -155,11 +156,6 @@ def split_rows(conic: ConicProblem, st: KKTStructure) -> SplitRows:
     _, zero = row_split(conic)
     return SplitRows(conic.h[len(zero):][st.row_order], st.aeq, st.aeq.T.tocsr(), conic.h[zero], st.row_order,
                      zero)  # zero rows first
-
-
-def _cores() -> int:
-    """The cores this process may run on."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def _max_abs(v: np.ndarray) -> float:
@@ -295,7 +291,7 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
     h_scale = max(1.0, _max_abs(h), _max_abs(beq))
     q_scale = max(1.0, _max_abs(q))
     newton = _Newton(rows, st, cones, delta, int(opt["refine_steps"]), 1e-3 * opt["tol_feas"] * q_scale,
-                     int(opt["threads"]) or _cores())
+                     int(opt["threads"]) or numba.get_num_threads())
     rx, dx = np.empty(st.n_cols), np.empty(st.n_cols)
     rz, dz, ds = (np.empty(st.n_rows) for _ in range(3))
     status, it = "MaxIterations", 0

@@ -551,3 +551,27 @@ def test_the_method_is_bitwise_the_same_on_one_thread_or_two(lap_problem, monkey
     monkeypatch.setattr(ipm_kkt, "CHUNK_MIN_COLUMNS", 10 ** 9)  # one chunk: the same optimum, summed otherwise
     whole = solve(lap_problem, "structured", "time")
     assert whole.certified and whole.lap_time_s == pytest.approx(one.lap_time_s, rel=1e-9)
+
+
+def test_the_passes_take_numbas_thread_count_by_default(lap_problem, monkeypatch):
+    """With no `threads` setting the passes use numba's thread count, which a sweep's worker sets to
+    its share of the cores (cluster.core_share): at 1 no pool is asked for, at 2 a pool of 2."""
+    import numba
+
+    from apexdp_opt.formulations import ipm_kkt
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("one core")
+    monkeypatch.setattr(ipm_kkt, "CHUNK_MIN_COLUMNS", 0)
+    asked: list[int] = []
+    real = ipm_kkt._pool
+    monkeypatch.setattr(ipm_kkt, "_pool", lambda threads: asked.append(threads) or real(threads))
+    before = numba.get_num_threads()
+    try:
+        for threads in (1, 2):
+            numba.set_num_threads(threads)
+            asked.clear()
+            assert solve(lap_problem, "structured", "time").certified
+            assert set(asked) == (set() if threads == 1 else {2})
+    finally:
+        numba.set_num_threads(before)
