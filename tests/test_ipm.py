@@ -575,3 +575,21 @@ def test_the_passes_take_numbas_thread_count_by_default(lap_problem, monkeypatch
             assert set(asked) == (set() if threads == 1 else {2})
     finally:
         numba.set_num_threads(before)
+
+
+def test_an_open_problem_with_an_exact_start_solves_the_same_in_chunks(monkeypatch):
+    """The zero-cone row (Aeq, in the border's columns of H, restored at every factorisation) with
+    the passes in chunks: the same certified optimum as in one chunk."""
+    from apexdp_opt.formulations import ipm_kkt
+
+    p = build_problem(car(mass=1200.0, grip=1.2, beta=10.0, alpha=6.0, downforce=0.5),
+                      Track("stadium", stadium_points(150.0, 40.0, 2.0)),
+                      SpeedOptions(accel_limited=True, combined_grip=True, start="exactly", initial_speed_mps=12.0))
+    results = []
+    for least in (0, 10 ** 9):
+        monkeypatch.setattr(ipm_kkt, "CHUNK_MIN_COLUMNS", least)
+        st_ = structure_of(build(p, "time"), p.n, p.closed)
+        assert st_.n_eq == 1 and len(st_.chunks) == (ipm_kkt.CHUNKS if least == 0 else 1)
+        results.append(solve(p, "structured", "time", settings={"threads": 2}))
+    assert all(r.certified for r in results)
+    assert results[0].lap_time_s == pytest.approx(results[1].lap_time_s, rel=1e-9)
