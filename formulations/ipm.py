@@ -40,8 +40,8 @@ from .conic import ConicProblem, build
 from .ipm_kkt import KKTSolver, KKTStructure, row_split, structure_of
 from .outcome import convex_result
 
-# Tolerances: the gap as Clarabel's under common.CLARABEL_SETTINGS (1e-9), the residuals 1e-9
-# relative to max(1, ||h||∞) and max(1, ||q||∞). A gap of 1e-10 took Monza's 10^6-point lap into
+# Tolerances: the gap 1e-9 relative to the objective (floor 1e-12 for an objective at 0), the
+# residuals 1e-9 relative to max(1, ||h||∞) and max(1, ||q||∞). A gap of 1e-10 took Monza's 10^6-point lap into
 # NumericalError at gap 3.4e-8 (cones within 1e-15 of their boundary), its fallback iterate then
 # certified at 8.7e-9 only after a second look; the certificate, not this, decides what counts.
 # threads: the passes' workers (0: numba's thread count, i.e. the cores, or a sweep worker's share of
@@ -308,12 +308,15 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
         if not (math.isfinite(pres) and math.isfinite(dres) and math.isfinite(gap)):
             status = "NumericalError"
             break
-        gap_ok = gap <= opt["tol_gap_abs"] or gap <= opt["tol_gap_rel"] * max(1.0, abs(pcost))
-        if pres <= opt["tol_feas"] and dres <= opt["tol_feas"] and gap_ok:
+        # the gap relative to the objective however small it is (a certificate's width is relative:
+        # with max(1, |pcost|) a 3-point lap of 0.0083 s stopped at 1.2e-7 relative, uncertifiable;
+        # found by hypothesis), its floor 1e-3 tol_gap_abs for an objective at 0
+        gap_tol = max(opt["tol_gap_rel"] * abs(pcost), 1e-3 * opt["tol_gap_abs"])
+        if pres <= opt["tol_feas"] and dres <= opt["tol_feas"] and gap <= gap_tol:
             status = "Solved"
             break
         if (pres <= 100 * opt["tol_feas"] and dres <= 100 * opt["tol_feas"]
-                and (gap <= 100 * opt["tol_gap_abs"] or gap <= 100 * opt["tol_gap_rel"] * max(1.0, abs(pcost)))):
+                and gap <= 100 * gap_tol):
             if best_loose is None:
                 best_loose = (x.copy(), y.copy(), z.copy())
             else:

@@ -292,6 +292,19 @@ def test_its_optimum_lies_in_clarabels_certified_interval(p):
     assert b.lower <= ours.lap_time_s * (1 + 1e-9) and ours.lap_time_s >= b.lower
 
 
+def test_a_lap_far_below_a_second_is_certified():
+    """A 3-point lap of 0.0083 s (found by hypothesis): a gap test of 1e-9 absolute stopped at 1.2e-7
+    relative, wider than a certificate may be; relative to the objective it is certified, inside
+    Clarabel's interval."""
+    p = build_problem(car(mass=900.0, grip=0.9, beta=8.0, alpha=4.0, downforce=3.0),
+                      Track("random", np.array([[0.0, 0.0], [1.25, 0.0], [2.5, 0.0]]), closed=False),
+                      SpeedOptions(accel_limited=True, drag_coeff_kg_per_m=0.6, power_w=120000.0, combined_grip=True))
+    ours, theirs = solve(p, "structured", "time"), solve(p, "clarabel-direct", "time")
+    assert ours.lap_time_s < 0.01 and ours.status == "solved" and ours.certified, ours.message
+    a, b = ours.extras["proof"], theirs.extras["proof"]
+    assert max(a.lower, b.lower) <= min(a.upper, b.upper)
+
+
 def test_the_exact_arc_stadium_is_certified():
     """Where Clarabel ends AlmostSolved (test_certify), this method is certified too."""
     config = car(mass=1500.0, grip=1.2, beta=13.0, alpha=8.0, downforce=1.0)

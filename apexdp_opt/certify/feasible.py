@@ -15,8 +15,11 @@ from .interval import Iv, fsum_up, matvec, outside_soc, slack, up
 # rounding on the safe side: uniform scaling b -> (1 - eps) b keeps every §7 row (MODEL.md §8;
 # the ellipse share, the drag and the power rows all scale at least as fast as b), and makes tight
 # rows strictly slack. A DP profile on Monza at 10^5 points needs 1e-12 (braking rows whose rhs is
-# 5000x below b); the lap time moves by eps/2.
-SHRINK = (1e-12, 1e-10, 1e-8)
+# 5000x below b); the lap time moves by eps/2. 1e-9 since the 2026-12-18 third stop: Monza §7 at
+# 10^6 points (the structured method's repaired profile) fails 1e-12 and 1e-10 on the power rows,
+# tight at full power (interval slack down to -9e-16), and passed at 1e-8, whose eps/2 was 5.0e-9
+# of the certificate's 8.7e-9 width; it passes at 1e-9 (measured), the width then 4.2e-9.
+SHRINK = (1e-12, 1e-10, 1e-9, 1e-8)
 # Blocks that define r and t rather than constrain the exact problem (r = sqrt b, t = the exact time).
 DEFINITIONAL = ("sqrt", "time")
 
