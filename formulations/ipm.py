@@ -179,15 +179,19 @@ class _Newton:
         self.rows, self.st, self.refine_steps, self.tol, self.threads = rows, st, refine_steps, tol, threads
         self.kkt = KKTSolver(st, delta)
         self.sc = Scaling(cones)
-        self.u = np.empty(st.n_rows)  # W⁻² c of the affine step, then less the second-order term
+        # W⁻² c of the affine step, then less the second-order term: it lives in the Δs buffer the
+        # caller passes to `scale` (every pass reads a cone's u before it writes that cone's Δs, and u
+        # is dead from the step pass until the next scale pass writes it: 144 MB less at 10^6 points)
+        self.u = np.zeros(0)
         self.f_a, self.f, self.cx, self.gs, self.gt = (np.empty(st.n_cols) for _ in range(5))
 
     def scale(self, alpha: float, ds: np.ndarray, dz: np.ndarray, s: np.ndarray, z: np.ndarray, x: np.ndarray,
               y: np.ndarray, q: np.ndarray, rz: np.ndarray, rx: np.ndarray) -> tuple[float, float, bool]:
         """Step (s, z) by alpha (ds, dz); the residuals (rz, rx with Aeqᵀ y) of the new iterate and
-        its scaling, normal matrix and affine right-hand side (KKTStructure.scale_pass). Returns
-        (sᵀz, max |rz|, inside)."""
+        its scaling, normal matrix and affine right-hand side (KKTStructure.scale_pass; u into ds,
+        which `combined` then overwrites with the step's Δs). Returns (sᵀz, max |rz|, inside)."""
         rows, st, sc = self.rows, self.st, self.sc
+        self.u = ds
         out = st.scale_pass(alpha, ds, dz, s, z, x, rows.h, q, rz, rx, sc.d_lin, sc.w_soc, sc.beta, self.kkt, self.u,
                             self.f_a, self.gs, self.threads)
         sc.s, sc.z = s, z
@@ -272,7 +276,7 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
     docstring for the algorithm and the statuses. `x0` (conic.build's numbering): a primal start,
     its slacks shifted into the cone by settings["warm_shift"] (x10 until inside). Every vector of
     an iteration lives in buffers allocated here once (at 10^6 points one vector over the cone rows
-    is 144 MB): seven over the cone rows, with the fallback's copy eight."""
+    is 144 MB): six over the cone rows (u lives in Δs), with the fallback's copy seven."""
     opt = IPM_SETTINGS | (settings or {})
     t0 = time.perf_counter()
     cones = Cones(st.n_lin, st.n_soc)

@@ -123,7 +123,8 @@ class KKTStructure:
         rz = G x + s - h, rx = q + Gᵀ z; the NT scaling of (s, z) into (d_lin, w_soc, beta); H for it
         into kkt's buffers; the affine step's u = W⁻² rz - z (W⁻² c, c = rz + W (λ \\ -λ∘λ) = rz - s)
         and f = -rx - Gᵀ u; gs = Gᵀ s⁻¹ (the centring term's, W⁻¹ (λ \\ e) = s⁻¹ under NT scaling).
-        Returns (sᵀz, max |rz| (NaN if rz has one), whether (s, z) is strictly inside the cone)."""
+        u may be ds (each cone's ds is read before its u is written). Returns (sᵀz, max |rz| (NaN if
+        rz has one), whether (s, z) is strictly inside the cone)."""
         nb = self.nb
         _clear_corner(kkt.delta, kkt.corner)
         rx[nb:], f[nb:], gs[nb:] = q[nb:], -q[nb:], 0.0  # the border's columns (the chunks start the band's)

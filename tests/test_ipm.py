@@ -241,9 +241,10 @@ def test_the_scale_pass_equals_its_parts_computed_apart(lap_problem):
     s, z, alpha = s0.copy(), z0.copy(), 0.37
     newton = ipm._Newton(rows, kkt_st, cones, 1e-9, 0, 0.0)
     rz, rx = np.empty(m), np.empty(n)
+    ds0 = ds.copy()  # the pass writes u into ds (after stepping s with it)
     gap, worst, inside = newton.scale(alpha, ds, dz, s, z, x, np.zeros(kkt_st.n_eq), q, rz, rx)
-    assert inside
-    np.testing.assert_allclose(s, s0 + alpha * ds, rtol=1e-15, atol=1e-15)
+    assert inside and newton.u is ds
+    np.testing.assert_allclose(s, s0 + alpha * ds0, rtol=1e-15, atol=1e-15)
     np.testing.assert_allclose(z, z0 + alpha * dz, rtol=1e-15, atol=1e-15)
     np.testing.assert_allclose(rz, g @ x + s - rows.h, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(rx, q + g.T @ z, rtol=1e-12, atol=1e-12)
