@@ -46,7 +46,7 @@ from .outcome import convex_result
 # certified at 8.7e-9 only after a second look; the certificate, not this, decides what counts.
 # threads: the passes' workers (0: numba's thread count, i.e. the cores, or a sweep worker's share of
 # them, cluster.core_share); results do not depend on it.
-IPM_SETTINGS: dict[str, float] = {"max_iter": 200, "tol_feas": 1e-9, "tol_gap_abs": 1e-9, "tol_gap_rel": 1e-9,
+IPM_SETTINGS: dict[str, float] = {"max_iter": 200, "tol_feas": 1e-9, "tol_gap_abs": 1e-12, "tol_gap_rel": 1e-9,
                                   "static_reg": 1e-11, "step_fraction": 0.99, "refine_steps": 2,
                                   "time_limit": math.inf, "warm_start": 1.0, "warm_shift": 0.1, "threads": 0.0}
 
@@ -314,8 +314,8 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
             break
         # the gap relative to the objective however small it is (a certificate's width is relative:
         # with max(1, |pcost|) a 3-point lap of 0.0083 s stopped at 1.2e-7 relative, uncertifiable;
-        # found by hypothesis), its floor 1e-3 tol_gap_abs for an objective at 0
-        gap_tol = max(opt["tol_gap_rel"] * abs(pcost), 1e-3 * opt["tol_gap_abs"])
+        # found by hypothesis), tol_gap_abs its floor for an objective at 0
+        gap_tol = max(opt["tol_gap_rel"] * abs(pcost), opt["tol_gap_abs"])
         if pres <= opt["tol_feas"] and dres <= opt["tol_feas"] and gap <= gap_tol:
             status = "Solved"
             break

@@ -467,3 +467,19 @@ def test_the_checkers_ulp_steps_and_power_of_two_test_equal_numpys():
         frexp_says = np.isin(np.frexp(x)[0], (0.5, -0.5))
     kernel_says = np.array([interval._power_of_two(v) for v in x])
     assert np.array_equal(kernel_says, frexp_says), x[kernel_says != frexp_says][:5]
+
+
+def test_the_shrink_ladder_stops_at_the_first_step_that_holds_the_power_rows():
+    """A straight at full power, 2 mm spacing (the power rows tight, their terms cancelling to 1e-9 of
+    b): the DP's profile fails at 1e-12 and 1e-10 (interval rounding), holds at 1e-9, and the ladder
+    returns that one, not 1e-8 (whose eps/2 was 5e-9 of the 10^6-point Monza certificate's width)."""
+    c = car(mass=1400.0, grip=1.2, beta=10.0, alpha=8.0, downforce=1.0)
+    xy = np.column_stack([np.arange(3000) * 0.002, np.zeros(3000)])
+    p = build_problem(c, Track("straight", xy, closed=False),
+                      SpeedOptions(accel_limited=True, combined_grip=True, drag_coeff_kg_per_m=0.4, power_w=300e3,
+                                   start="at_most", initial_speed_mps=40.0))
+    conic = build(p, "time")
+    b = greatest_profile_sq(p) / conic.unit_mps ** 2
+    assert not certify.check_profile(p, conic, b * (1 - 1e-10)).ok
+    shrunk, check = certify.shrink_to_feasible(p, conic, b)
+    assert check.ok and np.array_equal(shrunk, b * (1 - 1e-9))

@@ -89,12 +89,9 @@ def _two_sum(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
 
 
 def _exact_product(v: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Where v·x is exact: a factor is 0, or v is ±2^k and the product stays normal."""
-    mant = np.frexp(v)[0]
-    with np.errstate(over="ignore", under="ignore"):
-        prod = np.abs(v * x)
-    normal = (prod >= np.finfo(float).tiny) & np.isfinite(prod)
-    return (v == 0) | (x == 0) | ((np.abs(mant) == 0.5) & normal)
+    """Where v·x is exact (_exact_term, elementwise)."""
+    with np.errstate(all="ignore"):  # the compiled comparisons flag a NaN as invalid; not an error here
+        return _exact_terms(v, x)
 
 
 @dataclass(frozen=True)
@@ -171,6 +168,11 @@ def _exact_term(v: float, x: float) -> bool:
         return True
     prod = abs(v * x)
     return _power_of_two(v) and 2.2250738585072014e-308 <= prod < np.inf
+
+
+@numba.vectorize(["boolean(float64, float64)"], cache=True)
+def _exact_terms(v: float, x: float) -> bool:
+    return _exact_term(v, x)
 
 
 @numba.njit(cache=True, inline="always")
