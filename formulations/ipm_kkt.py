@@ -502,29 +502,89 @@ def _assemble_lin(cone_cols: np.ndarray, lin_coef: np.ndarray, c: int, d: float,
                 corner[ja - nb, jb - nb] += val
 
 
+# The second-order cones go through the passes in blocks of BLOCK: per cone the indexed work (the
+# gathers, the scatters into H and the Gᵀ vectors), per block the cone algebra (NT scaling, H's
+# entries, the second-order term) in loops of their own over scratch rows, one per component, which
+# the compiler vectorises (4 cones per AVX2 instruction; in the per-cone loop the long dependent
+# chains of square roots and divisions ran one cone at a time). Monza §7 at 10^5 points, one thread:
+# the scale pass 48 -> 33 ms, the affine pass 18.8 -> 15.3 ms (measured 2026-12-18); results bitwise
+# unchanged.
+BLOCK = 128
+_NT_ROWS = 11  # _nt_block's scratch: s (0..2), z (3..5) in; w (6..8), beta (9), 1/det s (10) out
+_H_ROWS = 19  # _soc_h_block's: C_c row-major (0..8), w (9..11), 1/β² (12) in; H's six entries (13..18) out
+_T_ROWS = 16  # _second_order_block's: w (0..2), β (3), z (4..6), Δs (7..9), Δz (10..12) in; t (13..15) out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _nt_block(nt: np.ndarray, m: int) -> int:
+    """The NT scaling (soc_scaling) of m cones in `nt` (_NT_ROWS); the count of cones not inside."""
+    bad = 0
+    for i in range(m):
+        ok, nt[6, i], nt[7, i], nt[8, i], nt[9, i], nt[10, i] = soc_scaling(nt[0, i], nt[1, i], nt[2, i], nt[3, i],
+                                                                          nt[4, i], nt[5, i])
+        bad += not ok
+    return bad
+
+
 @numba.njit(cache=True, inline="always")
-def _assemble_soc(cone_cols: np.ndarray, soc_coef: np.ndarray, n_lin: int, c: int, w0: float, w1: float, w2: float,
-                  inv_beta_sq: float, mc: np.ndarray, nb: int, ab: np.ndarray, e: np.ndarray,
-                  corner: np.ndarray) -> None:
-    """H += C_cᵀ W_c⁻² C_c for second-order cone c (C_c its dense 3 x k block; mc a 3 x k scratch)."""
-    for b in range(CONE_COLUMNS):  # W⁻² C_c column by column (the one W⁻² of ipm_cones)
-        mc[0, b], mc[1, b], mc[2, b] = w_inv_sq_times(w0, w1, w2, inv_beta_sq, soc_coef[c, 0, b], soc_coef[c, 1, b],
-                                                      soc_coef[c, 2, b])
-    for a in range(CONE_COLUMNS):
-        ja = cone_cols[n_lin + c, a]
-        if ja < 0:
-            break
-        for b in range(a, CONE_COLUMNS):
-            jb = cone_cols[n_lin + c, b]
-            if jb < 0:
+def _load_h(hb: np.ndarray, i: int, soc_coef: np.ndarray, c: int, w0: float, w1: float, w2: float,
+            inv_beta_sq: float) -> None:
+    """Cone c's block C_c and scaling into column i of `hb` (_H_ROWS)."""
+    for r in range(3):
+        for a in range(CONE_COLUMNS):
+            hb[3 * r + a, i] = soc_coef[c, r, a]
+    hb[9, i], hb[10, i], hb[11, i], hb[12, i] = w0, w1, w2, inv_beta_sq
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _soc_h_block(hb: np.ndarray, m: int) -> None:
+    """C_cᵀ W_c⁻² C_c of m cones (`hb`, _H_ROWS; CONE_COLUMNS = 3): W⁻² C_c column by column (the one
+    W⁻² of ipm_cones), then the six entries (a, b >= a) row-major."""
+    for i in range(m):
+        w0, w1, w2, ib2 = hb[9, i], hb[10, i], hb[11, i], hb[12, i]
+        m00, m10, m20 = w_inv_sq_times(w0, w1, w2, ib2, hb[0, i], hb[3, i], hb[6, i])
+        m01, m11, m21 = w_inv_sq_times(w0, w1, w2, ib2, hb[1, i], hb[4, i], hb[7, i])
+        m02, m12, m22 = w_inv_sq_times(w0, w1, w2, ib2, hb[2, i], hb[5, i], hb[8, i])
+        hb[13, i] = hb[0, i] * m00 + hb[3, i] * m10 + hb[6, i] * m20
+        hb[14, i] = hb[0, i] * m01 + hb[3, i] * m11 + hb[6, i] * m21
+        hb[15, i] = hb[0, i] * m02 + hb[3, i] * m12 + hb[6, i] * m22
+        hb[16, i] = hb[1, i] * m01 + hb[4, i] * m11 + hb[7, i] * m21
+        hb[17, i] = hb[1, i] * m02 + hb[4, i] * m12 + hb[7, i] * m22
+        hb[18, i] = hb[2, i] * m02 + hb[5, i] * m12 + hb[8, i] * m22
+
+
+@numba.njit(cache=True, inline="always")
+def _add_h_block(cone_cols: np.ndarray, row0: int, hb: np.ndarray, m: int, nb: int, ab: np.ndarray, e: np.ndarray,
+                 corner: np.ndarray) -> None:
+    """H += C_cᵀ W_c⁻² C_c for the m cones in rows row0.. of cone_cols, their loaded `hb`."""
+    _soc_h_block(hb, m)
+    for i in range(m):
+        k = 13
+        for a in range(CONE_COLUMNS):
+            ja = cone_cols[row0 + i, a]
+            if ja < 0:
                 break
-            val = soc_coef[c, 0, a] * mc[0, b] + soc_coef[c, 1, a] * mc[1, b] + soc_coef[c, 2, a] * mc[2, b]
-            if ja < nb:  # as in _assemble_lin (a helper for these four lines, inlined two levels deep, was a
-                ab[jb, ja - jb] += val  # call: the assembly 4x slower, measured)
-            elif jb < nb:
-                e[jb, ja - nb] += val
-            else:
-                corner[ja - nb, jb - nb] += val
+            for b in range(a, CONE_COLUMNS):
+                jb = cone_cols[row0 + i, b]
+                if jb < 0:
+                    break
+                val = hb[k + b - a, i]
+                if ja < nb:  # as in _assemble_lin (a helper for these four lines, inlined two levels deep,
+                    ab[jb, ja - jb] += val  # was a call: the assembly 4x slower, measured)
+                elif jb < nb:
+                    e[jb, ja - nb] += val
+                else:
+                    corner[ja - nb, jb - nb] += val
+            k += CONE_COLUMNS - a
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _second_order_block(tb: np.ndarray, m: int) -> None:
+    """Mehrotra's second-order term (second_order_term) of m cones in `tb` (_T_ROWS)."""
+    for i in range(m):
+        tb[13, i], tb[14, i], tb[15, i] = second_order_term(tb[0, i], tb[1, i], tb[2, i], tb[3, i], tb[4, i], tb[5, i],
+                                                            tb[6, i], tb[7, i], tb[8, i], tb[9, i], tb[10, i],
+                                                            tb[11, i], tb[12, i])
 
 
 @numba.njit(cache=True)
@@ -567,11 +627,15 @@ def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
     n_lin = lin_coef.shape[0]
     for c in range(n_lin):
         _assemble_lin(cone_cols, lin_coef, c, d_lin[c], nb, ab, e, corner)
-    mc = np.empty((3, CONE_COLUMNS))
-    for c in range(soc_coef.shape[0]):
-        ib = 1.0 / beta_soc[c]
-        _assemble_soc(cone_cols, soc_coef, n_lin, c, w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], ib * ib, mc, nb, ab, e,
-                      corner)
+    hb = np.empty((_H_ROWS, BLOCK))
+    n_soc = soc_coef.shape[0]
+    for c_lo in range(0, n_soc, BLOCK):
+        m = min(BLOCK, n_soc - c_lo)
+        for i in range(m):
+            c = c_lo + i
+            ib = 1.0 / beta_soc[c]
+            _load_h(hb, i, soc_coef, c, w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], ib * ib)
+        _add_h_block(cone_cols, n_lin + c_lo, hb, m, nb, ab, e, corner)
 
 
 @numba.njit(cache=True, error_model="numpy", nogil=True)
@@ -612,33 +676,40 @@ def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarra
         _scatter_lin(cone_cols, lin_coef, c, -(zc + ua), f)
         _scatter_lin(cone_cols, lin_coef, c, inv_s, gs)
         _assemble_lin(cone_cols, lin_coef, c, d, nb, ab, e, corner)
-    mc = np.empty((3, CONE_COLUMNS))
-    for c in range(soc_lo, soc_hi):
-        at = n_lin + 3 * c
-        if step:
+    nt, hb = np.empty((_NT_ROWS, BLOCK)), np.empty((_H_ROWS, BLOCK))
+    for c_lo in range(soc_lo, soc_hi, BLOCK):
+        m = min(BLOCK, soc_hi - c_lo)
+        for i in range(m):  # the step; the block's (s, z) component by component
+            at = n_lin + 3 * (c_lo + i)
             for k in range(3):
-                s[at + k] += alpha * ds[at + k]
-                z[at + k] += alpha * dz[at + k]
-        s0, s1, s2, z0, z1, z2 = s[at], s[at + 1], s[at + 2], z[at], z[at + 1], z[at + 2]
-        x0, x1, x2 = _gather(cone_cols, n_lin + c, x)
-        r0 = _soc_row(soc_coef, c, 0, x0, x1, x2) + s0 - h[at]
-        r1 = _soc_row(soc_coef, c, 1, x0, x1, x2) + s1 - h[at + 1]
-        r2 = _soc_row(soc_coef, c, 2, x0, x1, x2) + s2 - h[at + 2]
-        rz[at], rz[at + 1], rz[at + 2] = r0, r1, r2
-        nan |= (r0 != r0) or (r1 != r1) or (r2 != r2)
-        worst = max(worst, abs(r0), abs(r1), abs(r2))
-        gap += s0 * z0 + s1 * z1 + s2 * z2
-        ok, w0, w1, w2, b, inv_det = soc_scaling(s0, s1, s2, z0, z1, z2)
-        inside &= ok
-        w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c] = w0, w1, w2, b
-        ib2 = 1.0 / (b * b)
-        a0, a1, a2 = w_inv_sq_times(w0, w1, w2, ib2, r0, r1, r2)
-        u0, u1, u2 = a0 - z0, a1 - z1, a2 - z2
-        u[at], u[at + 1], u[at + 2] = u0, u1, u2
-        _scatter_soc(cone_cols, soc_coef, n_lin, c, z0, z1, z2, rx)
-        _scatter_soc(cone_cols, soc_coef, n_lin, c, -(z0 + u0), -(z1 + u1), -(z2 + u2), f)
-        _scatter_soc(cone_cols, soc_coef, n_lin, c, s0 * inv_det, -s1 * inv_det, -s2 * inv_det, gs)  # s⁻¹
-        _assemble_soc(cone_cols, soc_coef, n_lin, c, w0, w1, w2, ib2, mc, nb, ab, e, corner)
+                if step:
+                    s[at + k] += alpha * ds[at + k]
+                    z[at + k] += alpha * dz[at + k]
+                nt[k, i], nt[3 + k, i] = s[at + k], z[at + k]
+        inside &= _nt_block(nt, m) == 0
+        for i in range(m):
+            c = c_lo + i
+            at = n_lin + 3 * c
+            s0, s1, s2, z0, z1, z2 = nt[0, i], nt[1, i], nt[2, i], nt[3, i], nt[4, i], nt[5, i]
+            x0, x1, x2 = _gather(cone_cols, n_lin + c, x)
+            r0 = _soc_row(soc_coef, c, 0, x0, x1, x2) + s0 - h[at]
+            r1 = _soc_row(soc_coef, c, 1, x0, x1, x2) + s1 - h[at + 1]
+            r2 = _soc_row(soc_coef, c, 2, x0, x1, x2) + s2 - h[at + 2]
+            rz[at], rz[at + 1], rz[at + 2] = r0, r1, r2
+            nan |= (r0 != r0) or (r1 != r1) or (r2 != r2)
+            worst = max(worst, abs(r0), abs(r1), abs(r2))
+            gap += s0 * z0 + s1 * z1 + s2 * z2
+            w0, w1, w2, b, inv_det = nt[6, i], nt[7, i], nt[8, i], nt[9, i], nt[10, i]
+            w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c] = w0, w1, w2, b
+            ib2 = 1.0 / (b * b)
+            a0, a1, a2 = w_inv_sq_times(w0, w1, w2, ib2, r0, r1, r2)
+            u0, u1, u2 = a0 - z0, a1 - z1, a2 - z2
+            u[at], u[at + 1], u[at + 2] = u0, u1, u2
+            _scatter_soc(cone_cols, soc_coef, n_lin, c, z0, z1, z2, rx)
+            _scatter_soc(cone_cols, soc_coef, n_lin, c, -(z0 + u0), -(z1 + u1), -(z2 + u2), f)
+            _scatter_soc(cone_cols, soc_coef, n_lin, c, s0 * inv_det, -s1 * inv_det, -s2 * inv_det, gs)  # s⁻¹
+            _load_h(hb, i, soc_coef, c, w0, w1, w2, ib2)
+        _add_h_block(cone_cols, n_lin + c_lo, hb, m, nb, ab, e, corner)
     return gap, worst, nan, inside
 
 
@@ -661,18 +732,29 @@ def _affine_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarr
         t = dsc * dzc / sc  # W⁻¹ (λ \\ (Δs Δz)) = Δs Δz / s on a nonnegative row
         u[c] -= t
         _scatter_lin(cone_cols, lin_coef, c, t, gt)
-    for c in range(soc_lo, soc_hi):
-        at = n_lin + 3 * c
-        g0, g1, g2, m0, m1, m2 = _soc_scaled(cone_cols, soc_coef, n_lin, c, w_soc, beta, dx)
-        w0, w1, w2, b = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c]
-        dz0, dz1, dz2 = m0 + u[at], m1 + u[at + 1], m2 + u[at + 2]
-        ds0, ds1, ds2 = -rz[at] - g0, -rz[at + 1] - g1, -rz[at + 2] - g2
-        z0, z1, z2 = z[at], z[at + 1], z[at + 2]
-        step = soc_step(s[at], s[at + 1], s[at + 2], ds0, ds1, ds2, step)
-        step = soc_step(z0, z1, z2, dz0, dz1, dz2, step)
-        t0, t1, t2 = second_order_term(w0, w1, w2, b, z0, z1, z2, ds0, ds1, ds2, dz0, dz1, dz2)
-        u[at], u[at + 1], u[at + 2] = u[at] - t0, u[at + 1] - t1, u[at + 2] - t2
-        _scatter_soc(cone_cols, soc_coef, n_lin, c, t0, t1, t2, gt)
+    tb = np.empty((_T_ROWS, BLOCK))
+    for c_lo in range(soc_lo, soc_hi, BLOCK):
+        m = min(BLOCK, soc_hi - c_lo)
+        for i in range(m):
+            c = c_lo + i
+            at = n_lin + 3 * c
+            g0, g1, g2, m0, m1, m2 = _soc_scaled(cone_cols, soc_coef, n_lin, c, w_soc, beta, dx)
+            dz0, dz1, dz2 = m0 + u[at], m1 + u[at + 1], m2 + u[at + 2]
+            ds0, ds1, ds2 = -rz[at] - g0, -rz[at + 1] - g1, -rz[at + 2] - g2
+            z0, z1, z2 = z[at], z[at + 1], z[at + 2]
+            step = soc_step(s[at], s[at + 1], s[at + 2], ds0, ds1, ds2, step)
+            step = soc_step(z0, z1, z2, dz0, dz1, dz2, step)
+            tb[0, i], tb[1, i], tb[2, i], tb[3, i] = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c]
+            tb[4, i], tb[5, i], tb[6, i] = z0, z1, z2
+            tb[7, i], tb[8, i], tb[9, i] = ds0, ds1, ds2
+            tb[10, i], tb[11, i], tb[12, i] = dz0, dz1, dz2
+        _second_order_block(tb, m)
+        for i in range(m):
+            c = c_lo + i
+            at = n_lin + 3 * c
+            t0, t1, t2 = tb[13, i], tb[14, i], tb[15, i]
+            u[at], u[at + 1], u[at + 2] = u[at] - t0, u[at + 1] - t1, u[at + 2] - t2
+            _scatter_soc(cone_cols, soc_coef, n_lin, c, t0, t1, t2, gt)
     return step
 
 
