@@ -29,6 +29,7 @@ from typing import Any
 
 import numba
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..budget import remaining_s
 from ..certify.feasible import point_x
@@ -424,7 +425,11 @@ def solve_structured(problem: SpeedProblem, kind: Kind = "time", settings: dict[
     q = conic.q
     del conic  # A is not held through the method (0.5 GB at 10^6 points); built again for the proof
     build_t = time.perf_counter() - t0  # the DP's start included
-    with _heap_kept():
+    # BLAS on one thread while the method runs: OpenBLAS's idle workers spin on a core after each call
+    # (the iteration's dot products), and the passes' two threads then shared the other core. Monza §7
+    # at 10^5 points: scale pass 33.6 -> 19.0 ms, affine 15.2 -> 9.0, step 13.7 -> 8.3, the solve
+    # 2.60 -> 1.83 s (measured 2026-12-18, same session)
+    with _heap_kept(), threadpool_limits(limits=1, user_api="blas"):
         out = interior_point(q, st, rows, settings, x0)
     extras = {"ipm_seconds_per_iteration": out.time_s / max(out.iterations, 1), "ipm_band_width": st.width}
     del st, rows  # the method's copy of G and h (0.9 GB at 10^6 points) is not held through the proof
