@@ -330,6 +330,26 @@ def test_interval_mat_vec_encloses_the_exact_value(n_rows, n_cols, data):
         assert Fraction(s.lo[r]) <= Fraction(float(h[r])) - high and Fraction(float(h[r])) - low <= Fraction(s.hi[r])
 
 
+def test_the_interval_mat_vec_on_threads_equals_it_on_one(monkeypatch):
+    """Rows split into ranges on 3 threads give bitwise the one-range result (A x and h - A x)."""
+    import scipy.sparse as sp
+
+    from apexdp_opt.certify import interval
+
+    rng = np.random.default_rng(11)
+    a = sp.random(1001, 300, density=0.02, random_state=rng, format="csr")
+    lo = rng.normal(size=300)
+    x, h = certify.Iv(lo, lo + rng.uniform(0, 1e-6, 300)), rng.normal(size=1001)
+    monkeypatch.setattr(interval, "PARALLEL_ROWS", 10 ** 9)
+    one = certify.matvec(a, x), certify.slack(a, h, x)
+    monkeypatch.setattr(interval, "PARALLEL_ROWS", 1)
+    monkeypatch.setattr(interval.numba, "get_num_threads", lambda: 3)
+    split = certify.matvec(a, x), certify.slack(a, h, x)
+    for u, v in zip(one, split, strict=True):
+        np.testing.assert_array_equal(u.lo, v.lo)
+        np.testing.assert_array_equal(u.hi, v.hi)
+
+
 @settings(max_examples=300, deadline=None)
 @given(st.floats(1e-150, 1e150), st.floats(1e-150, 1e150), st.floats(-1e150, 1e150))
 def test_interval_operations_enclose_the_exact_value(a, b, c):

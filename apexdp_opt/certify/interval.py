@@ -10,6 +10,7 @@ the γ_k bound (Higham, Accuracy and Stability of Numerical Algorithms, §3.1), 
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -187,12 +188,12 @@ def _sub_exact(a: float, b: float) -> tuple[float, float]:
     return (next_down(s), s) if err < 0 else (s, next_up(s))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _matvec_into(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, xl: np.ndarray, xh: np.ndarray,
-                 gamma: float, lo: np.ndarray, hi: np.ndarray, h: np.ndarray) -> None:
-    """lo, hi <- A x (h empty) or h - A x (h given, one entry per row)."""
+                 gamma: float, lo: np.ndarray, hi: np.ndarray, h: np.ndarray, row_lo: int, row_hi: int) -> None:
+    """lo, hi <- A x (h empty) or h - A x (h given, one entry per row), rows row_lo..row_hi-1."""
     slack = len(h) > 0
-    for row in range(len(indptr) - 1):
+    for row in range(row_lo, row_hi):
         sl, sh, mag, terms = 0.0, 0.0, 0.0, 0
         for k in range(indptr[row], indptr[row + 1]):
             v, a, b = data[k], xl[indices[k]], xh[indices[k]]
@@ -226,11 +227,27 @@ def matvec(a: sp.csr_matrix, x: Iv) -> Iv:
     return _matvec(a, x, np.empty(0))
 
 
+# From this many rows the mat-vec's rows run in numba's thread count of ranges (every row on its own:
+# the results do not depend on the split). Monza §7 at 10^6 points, A's 27M nonzeros: 370 -> 200 ms
+# on two threads (measured 2026-12-18).
+PARALLEL_ROWS = 200_000
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+
+
 def _matvec(a: sp.csr_matrix, x: Iv, h: np.ndarray) -> Iv:
     k = int(np.max(np.diff(a.indptr), initial=1))
-    lo, hi = np.empty(a.shape[0]), np.empty(a.shape[0])
-    _matvec_into(a.indptr, a.indices, a.data, np.ascontiguousarray(x.lo, dtype=float),
-                 np.ascontiguousarray(x.hi, dtype=float), _gamma(k), lo, hi, h)
+    n = a.shape[0]
+    lo, hi = np.empty(n), np.empty(n)
+    args = (a.indptr, a.indices, a.data, np.ascontiguousarray(x.lo, dtype=float),
+            np.ascontiguousarray(x.hi, dtype=float), _gamma(k), lo, hi, h)
+    threads = numba.get_num_threads() if n >= PARALLEL_ROWS else 1
+    cuts = np.linspace(0, n, threads + 1).astype(np.int64)
+    if threads == 1:
+        _matvec_into(*args, 0, n)
+    else:
+        if threads not in _POOLS:
+            _POOLS[threads] = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="apexdp-interval")
+        list(_POOLS[threads].map(lambda t: _matvec_into(*args, int(cuts[t]), int(cuts[t + 1])), range(threads)))
     return Iv(lo, hi)
 
 
