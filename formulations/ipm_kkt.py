@@ -825,14 +825,12 @@ def _gt_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, v
 
 
 @numba.njit(cache=True)
-def band_factor(ab: np.ndarray, ys: np.ndarray, y: np.ndarray, yty: np.ndarray, yy: np.ndarray) -> int:
+def band_factor(ab: np.ndarray, ys: np.ndarray, y: np.ndarray) -> int:
     """In place: the lower band Cholesky factor of the symmetric positive definite band matrix in
     ab (n, MAX_BAND + 1), stored by columns (ab[j, d] = H[j + d, j], each column's band contiguous;
     the diagonal stored inverted, 1 / L_jj: the solves multiply), and in the same sweep the forward
     solves ys <- L⁻¹ ys (n, k: the border's columns) and y <- L⁻¹ y (the affine step's right-hand
-    side; empty for none), with yty = ysᵀ ys (k, k) and yy = ysᵀ y (k) summed as their rows are
-    final (the border's Schur complement and right-hand side: two products over ys less, 20 ms at
-    10^6 points). The sweep is bound by its pivots' chain (a root and a division per
+    side; empty for none). The sweep is bound by its pivots' chain (a root and a division per
     column), so the forward solves ride along at no measurable cost; they were 2.7 band sweeps more
     per iteration. Column j's five multipliers are held in registers for its trailing update. A
     pivot that is not a positive finite number (a matrix the regularisation did not keep definite)
@@ -840,8 +838,6 @@ def band_factor(ab: np.ndarray, ys: np.ndarray, y: np.ndarray, yty: np.ndarray, 
     n, k = ab.shape[0], ys.shape[1]
     has_y = len(y) > 0
     bumped = 0
-    yty[:, :] = 0.0
-    yy[:] = 0.0
     for j in range(n):
         ajj = ab[j, 0]
         if not 1e-300 < ajj < np.inf:
@@ -883,7 +879,6 @@ def band_factor(ab: np.ndarray, ys: np.ndarray, y: np.ndarray, yty: np.ndarray, 
                 y[j + 3] -= l3 * v
                 y[j + 4] -= l4 * v
                 y[j + 5] -= l5 * v
-            _border_products(ys, y, has_y, j, yty, yy)
             continue
         m = n - 1 - j  # the last columns: the band runs off the matrix
         for i in range(1, m + 1):
@@ -899,44 +894,27 @@ def band_factor(ab: np.ndarray, ys: np.ndarray, y: np.ndarray, yty: np.ndarray, 
             y[j] *= inv
             for i in range(1, m + 1):
                 y[j + i] -= ab[j, i] * y[j]
-        _border_products(ys, y, has_y, j, yty, yy)
     return bumped
 
 
-@numba.njit(cache=True, inline="always")
-def _border_products(ys: np.ndarray, y: np.ndarray, has_y: bool, j: int, yty: np.ndarray, yy: np.ndarray) -> None:
-    """yty += ys[j]ᵀ ys[j], yy += ys[j] y[j] (row j final)."""
-    for a in range(ys.shape[1]):
-        for b in range(ys.shape[1]):
-            yty[a, b] += ys[j, a] * ys[j, b]
-        if has_y:
-            yy[a] += ys[j, a] * y[j]
-
-
 @numba.njit(cache=True)
-def band_forward(ab: np.ndarray, x: np.ndarray, ys: np.ndarray, yx: np.ndarray) -> None:
-    """In place: x <- L⁻¹ x for the factor in ab (band_factor's layout), and yx = ysᵀ x (ys (n, k) the
-    border's forward-solved columns) summed as x's entries are final. The sweep keeps the last
+def band_forward(ab: np.ndarray, x: np.ndarray) -> None:
+    """In place: x <- L⁻¹ x for the factor in ab (band_factor's layout). The sweep keeps the last
     five unknowns in registers and subtracts the nearest last, so that only one multiply-add waits
     on the unknown just found (10 -> 4.5 ms for both sweeps at n = 5·10^5, measured)."""
-    n, k = ab.shape[0], ys.shape[1]
+    n = ab.shape[0]
     w = 5
-    yx[:] = 0.0
     for j in range(min(w, n)):
         acc = x[j]
         for i in range(1, j + 1):
             acc -= ab[j - i, i] * x[j - i]
         x[j] = acc * ab[j, 0]
-        for c in range(k):
-            yx[c] += ys[j, c] * x[j]
     if n > w:
         x1, x2, x3, x4, x5 = x[4], x[3], x[2], x[1], x[0]
         for j in range(w, n):
             acc = x[j] - ab[j - 5, 5] * x5 - ab[j - 4, 4] * x4 - ab[j - 3, 3] * x3 - ab[j - 2, 2] * x2
             v = (acc - ab[j - 1, 1] * x1) * ab[j, 0]
             x[j] = v
-            for c in range(k):
-                yx[c] += ys[j, c] * v
             x5, x4, x3, x2, x1 = x4, x3, x2, x1, v
 
 
@@ -985,7 +963,6 @@ class KKTSolver:
         self.e = np.zeros((nb, k))  # the band rows of the border columns (x-border, then Aeqᵀ); Y once factorised
         self.f_eq = np.zeros((k, k))  # the border's block of Aeq (fixed; the x-border corner added per factor)
         self.schur = np.zeros((k, k))
-        self.yty, self.y_forward, self.yx = np.zeros((k, k)), np.zeros(k), np.zeros(k)
         self.stable = False
         aeq = st.aeq
         band: list[tuple[int, int, float]] = []  # Aeq's entries in band rows: restored before each factorisation
@@ -1018,9 +995,9 @@ class KKTSolver:
         f[:kx, :kx] += low + np.tril(low, -1).T
         e[:, kx:] = 0.0
         e[self.eq_rows, self.eq_cols] = self.eq_vals
-        bumped = band_factor(self.ab, e, _NONE if forward is None else forward, self.yty, self.y_forward)
+        bumped = band_factor(self.ab, e, _NONE if forward is None else forward)
         if st.n_border:
-            self.schur[:, :] = f - self.yty
+            self.schur[:, :] = f - e.T @ e
         self.stable = bumped == 0 and bool(np.all(np.isfinite(self.schur)))
         return self.stable
 
@@ -1036,10 +1013,10 @@ class KKTSolver:
             dx[:nb] = f[:nb]
         u = dx[:nb]
         if not forwarded:
-            band_forward(self.ab, u, self.e, self.yx)
+            band_forward(self.ab, u)
         v: np.ndarray = _NONE
         if st.n_border:
-            v = np.asarray(np.linalg.solve(self.schur, tail - (self.y_forward if forwarded else self.yx)), dtype=float)
+            v = np.asarray(np.linalg.solve(self.schur, tail - self.e.T @ u), dtype=float)
         band_backward(self.ab, u, self.e, v)
         dx[nb:] = v[:kx]
         return dx, v[kx:]
