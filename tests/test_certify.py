@@ -350,6 +350,47 @@ def test_the_interval_mat_vec_on_threads_equals_it_on_one(monkeypatch):
         np.testing.assert_array_equal(u.hi, v.hi)
 
 
+def _outside_soc_in_intervals(lo3, hi3):
+    """The cone check written in the Iv operations (its statement): head = [max(lo0, 0), hi0], tail_c
+    the range of |x_c|, outside when lo0 < 0 or (head²).lo < (tail_1² + tail_2²).hi."""
+    head = certify.Iv(np.maximum(lo3[:, 0], 0.0), hi3[:, 0])
+    tail = [certify.Iv(np.where(lo3[:, c] * hi3[:, c] > 0, np.minimum(np.abs(lo3[:, c]), np.abs(hi3[:, c])), 0.0),
+                       np.maximum(np.abs(lo3[:, c]), np.abs(hi3[:, c]))) for c in (1, 2)]
+    need = tail[0] * tail[0] + tail[1] * tail[1]
+    return (lo3[:, 0] < 0) | ((head * head).lo < need.hi)
+
+
+def test_the_compiled_cone_check_equals_its_interval_statement_on_finite_boxes():
+    """outside_soc against the same check in Iv operations, on boxes of every scale, on the cone's
+    boundary to an ulp, of powers of two (the exact-product shortcut) and subnormals."""
+    from apexdp_opt.certify.interval import outside_soc
+
+    rng = np.random.default_rng(7)
+    for kind in range(4):
+        n = 20000
+        base = rng.normal(size=(n, 3)) * 10.0 ** rng.integers(-150, 150, size=(n, 1))
+        if kind == 1:
+            base[:, 0] = np.hypot(base[:, 1], base[:, 2]) * (1 + rng.choice([-2.2e-16, 0.0, 1.1e-16, 2.2e-16], size=n))
+        if kind == 2:
+            base = 2.0 ** rng.integers(-1074, 500, size=(n, 3)).astype(float) * rng.choice([-1, 1], size=(n, 3))
+        if kind == 3:
+            base = rng.normal(size=(n, 3))
+            base[:, 0] = np.abs(base[:, 0]) * 3
+        hi = base + rng.choice([0.0, 0.0, 1e-12, 1.0], size=(n, 3)) * np.abs(base)
+        with np.errstate(all="ignore"):
+            np.testing.assert_array_equal(outside_soc(base, hi), _outside_soc_in_intervals(base, hi))
+
+
+def test_a_box_reaching_infinity_or_nan_is_outside_the_cone():
+    """[0, inf]³ is not inside the cone (in Iv operations 0·inf made head² NaN and the check pass),
+    nor is a box with a NaN end."""
+    from apexdp_opt.certify.interval import outside_soc
+
+    lo = np.array([[0.0, 0.0, 0.0], [np.nan, 0.0, 0.0], [2.0, np.nan, 0.0]])
+    hi = np.array([[np.inf, np.inf, np.inf], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]])
+    assert outside_soc(lo, hi).tolist() == [True, True, True]
+
+
 @settings(max_examples=300, deadline=None)
 @given(st.floats(1e-150, 1e150), st.floats(1e-150, 1e150), st.floats(-1e150, 1e150))
 def test_interval_operations_enclose_the_exact_value(a, b, c):

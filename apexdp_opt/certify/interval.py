@@ -138,12 +138,47 @@ class Iv:
 
 def outside_soc(lo3: np.ndarray, hi3: np.ndarray) -> np.ndarray:
     """Per row of interval triples (lo3, hi3, shape (k, 3)): True unless every point of the box
-    provably lies in the second-order cone x0 >= ||(x1, x2)|| (rounding on the safe side)."""
-    head = Iv(np.maximum(lo3[:, 0], 0.0), hi3[:, 0])
-    tail = [Iv(np.where(lo3[:, c] * hi3[:, c] > 0, np.minimum(np.abs(lo3[:, c]), np.abs(hi3[:, c])), 0.0),
-               np.maximum(np.abs(lo3[:, c]), np.abs(hi3[:, c]))) for c in (1, 2)]
-    need = tail[0] * tail[0] + tail[1] * tail[1]
-    return (lo3[:, 0] < 0) | ((head * head).lo < need.hi)
+    provably lies in the second-order cone x0 >= ||(x1, x2)|| (rounding on the safe side): head =
+    [max(lo0, 0), hi0], tail_c the box's range of |x_c|, outside when lo0 < 0 or head² < tail_1² +
+    tail_2² is possible, each product and sum outward rounded as `Iv` rounds them (a NaN: outside).
+    Compiled (one pass; in numpy intervals 107 ms for 4·10^6 cones, measured)."""
+    out = np.empty(lo3.shape[0], dtype=np.bool_)
+    with np.errstate(invalid="ignore"):  # the compiled comparisons flag a NaN as invalid; not an error here
+        _outside_soc(np.ascontiguousarray(lo3, dtype=float), np.ascontiguousarray(hi3, dtype=float), out)
+    return out
+
+
+@numba.njit(cache=True)
+def _outside_soc(lo3: np.ndarray, hi3: np.ndarray, out: np.ndarray) -> None:
+    for k in range(lo3.shape[0]):
+        l0, h0 = lo3[k, 0], hi3[k, 0]
+        if not (l0 == l0 and h0 == h0):
+            out[k] = True
+            continue
+        head = max(l0, 0.0)
+        # head² at its lower end: Iv([head, h0])² (factors >= 0: floor 0), exact only for a point
+        hsq = head * head
+        if not (head == h0 and _exact_term(head, head)):
+            hsq = max(next_down(hsq), 0.0)
+        need = 0.0
+        bad = False
+        for c in (1, 2):
+            a, b = lo3[k, c], hi3[k, c]
+            if not (a == a and b == b):
+                bad = True
+            t_lo = min(abs(a), abs(b)) if a * b > 0 else 0.0
+            t_hi = max(abs(a), abs(b))
+            sq = t_hi * t_hi
+            if not (t_lo == t_hi and _exact_term(t_hi, t_hi)):
+                sq = next_up(sq)
+            if c == 1:
+                need = sq
+            else:  # need + sq rounded up unless TwoSum shows it exact
+                s = need + sq
+                bb = s - need
+                err = (need - (s - bb)) + (sq - bb)
+                need = next_up(s) if (math.isfinite(s) and err > 0) else s
+        out[k] = bad or l0 < 0 or hsq < need
 
 
 def _gamma(k: int) -> float:
