@@ -7,7 +7,6 @@ checked against what the rebuilt rows need before anything large is allocated.""
 from __future__ import annotations
 
 import gzip
-import hashlib
 import json
 import math
 import zipfile
@@ -19,10 +18,10 @@ import numpy as np
 
 from ..errors import ApexError
 from ..outfiles import write_text, write_with
-from ..formulations.conic import ConicProblem, build
+from ..formulations.conic import build
 from ..geometry import LineGeometry
 from ..model import CarConfig, SpeedOptions, SpeedProblem, Track, build_problem, json_safe, json_safe_dict
-from .proof import Certificate, dp_value, gap_interval, proven_bounds
+from .proof import Certificate, dp_value, fingerprint, gap_interval, proven_bounds
 
 FORMAT = "apexdp-certificate/3"
 # format 2 is format 3 without inputs.geometry (every line's geometry from its points): still read
@@ -75,24 +74,6 @@ class CertificateError(ApexError):
     """A certificate file that cannot be read or does not describe a problem (one line, exit 2)."""
 
 
-def fingerprint(conic: ConicProblem) -> str:
-    """SHA-256 of the exact arrays (q, A, h) and the cones of each row block: the rows a
-    certificate was made for."""
-    a = conic.a.tocsc()
-    a.sort_indices()
-    digest = hashlib.sha256()
-    # indices as little-endian int32 whatever scipy chose (int64 past 2^31 entries): a third fewer
-    # bytes to hash than int64 everywhere, the same digest on every platform
-    index = np.dtype("<i4") if a.nnz < 2 ** 31 else np.dtype("<i8")
-    for arr in (conic.q, a.indptr.astype(index), a.indices.astype(index), a.data, conic.h):
-        digest.update(np.ascontiguousarray(arr).tobytes())
-    # the cones by row block (each block one cone family: they determine the cone list); the list
-    # itself as JSON took 1.2 s at 10^6 points (4·10^6 entries), a tenth of `verify`
-    blocks = [[name, rows.start, rows.stop, conic.block_cones[name]] for name, rows in conic.blocks.items()]
-    digest.update(json.dumps([conic.kind, conic.unit_mps, blocks]).encode())
-    return digest.hexdigest()
-
-
 def _inputs(problem: SpeedProblem, surface_grip: float, resampling: dict[str, Any] | None) -> dict[str, Any]:
     options = asdict(problem.options)
     if problem.options.start == "free":
@@ -109,10 +90,9 @@ def document(problem: SpeedProblem, cert: Certificate, surface_grip: float, vers
              resampling: dict[str, Any] | None = None) -> dict[str, Any]:
     """The certificate as one self-contained document (arrays as numpy arrays; `write` renders
     them). `resampling`: None, or {"points": n, "source": where the line was resampled from}."""
-    conic = build(problem, cert.kind, cert.unit_mps)
     return {"format": FORMAT, "package_version": version, "kind": cert.kind,
             "inputs": _inputs(problem, surface_grip, resampling), "speed_unit_mps": cert.unit_mps,
-            "fingerprint": fingerprint(conic), "dual": cert.dual, "box": {"lo": cert.box_lo, "hi": cert.box_hi},
+            "fingerprint": cert.fingerprint, "dual": cert.dual, "box": {"lo": cert.box_lo, "hi": cert.box_hi},
             "feasible_b": cert.feasible_b, "feasible_source": cert.feasible_source,
             **{k: v for k, v in cert.claims().items() if k not in ("verified", "certified")}}
 

@@ -1,6 +1,8 @@
 """A certificate: proven bounds from a dual vector and a feasible profile, and the checker's core."""
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -37,6 +39,7 @@ class Certificate:
     feasible_source: str
     verified: bool = False
     failure: str = ""
+    fingerprint: str = ""  # of the rows it was proven on (`fingerprint`; the document carries it)
     extras: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -147,4 +150,23 @@ def prove(problem: SpeedProblem, conic: ConicProblem, z: np.ndarray, candidates:
     if not (math.isfinite(lower) and math.isfinite(upper)) and not failure:
         failure = "the dual bound is unbounded (a box side is infinite where the reduced cost is negative)"
     return Certificate(conic.kind, lower, upper, dp_value, solver_status, conic.unit_mps, y, lo, hi, b, source,
-                       verified=not failure, failure=failure)
+                       verified=not failure, failure=failure, fingerprint=fingerprint(conic))
+
+
+def fingerprint(conic: ConicProblem) -> str:
+    """SHA-256 of the exact arrays (q, A, h) and the cones of each row block: the rows a
+    certificate was made for."""
+    a = conic.a.tocsc()
+    a.sort_indices()
+    digest = hashlib.sha256()
+    # indices as little-endian int32 whatever scipy chose (int64 past 2^31 entries): a third fewer
+    # bytes to hash than int64 everywhere, the same digest on every platform
+    index = np.dtype("<i4") if a.nnz < 2 ** 31 else np.dtype("<i8")
+    for arr in (conic.q, a.indptr.astype(index), a.indices.astype(index), a.data, conic.h):
+        digest.update(np.ascontiguousarray(arr).tobytes())
+    # the cones by row block (each block one cone family: they determine the cone list); the list
+    # itself as JSON took 1.2 s at 10^6 points (4·10^6 entries), a tenth of `verify`
+    blocks = [[name, rows.start, rows.stop, conic.block_cones[name]] for name, rows in conic.blocks.items()]
+    digest.update(json.dumps([conic.kind, conic.unit_mps, blocks]).encode())
+    return digest.hexdigest()
+
