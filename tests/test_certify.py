@@ -350,6 +350,42 @@ def test_the_interval_mat_vec_on_threads_equals_it_on_one(monkeypatch):
         np.testing.assert_array_equal(u.hi, v.hi)
 
 
+def test_the_compiled_exact_sum_equals_math_fsum():
+    """The checker's sums (_fsum, compiled Shewchuk) give math.fsum's correctly rounded result bit for
+    bit: random magnitudes over the whole exponent range, cancellation, powers of two, ties between
+    partials (the half-even correction), subnormals; non-finite summands and overflow as math.fsum."""
+    from apexdp_opt.certify.interval import _fsum
+
+    rng = np.random.default_rng(0)
+    for t in range(1200):
+        n, kind = int(rng.integers(0, 120)), t % 6
+        if kind == 0:
+            x = rng.normal(size=n)
+        elif kind == 1:
+            x = rng.normal(size=n) * 10.0 ** rng.integers(-300, 300, size=n)
+        elif kind == 2:
+            x = np.concatenate([rng.normal(size=n), -rng.normal(size=n)])
+            x = np.concatenate([x, -x[:n // 2]])
+        elif kind == 3:
+            x = 2.0 ** rng.integers(-1074, 1000, size=n).astype(float) * rng.choice([-1, 1], size=n)
+        elif kind == 4:
+            x = np.array([1.0, 2.0 ** -53, 2.0 ** -106, -2.0 ** -160] * (n // 4 + 1)) * rng.choice([-1, 1])
+        else:
+            x = rng.choice([1e308, -1e308, 1.0, 1e-308, 5e-324, -5e-324], size=n)
+        try:
+            expected = math.fsum(x.tolist())
+        except OverflowError:
+            with pytest.raises(OverflowError):
+                _fsum(x)
+            continue
+        assert np.array_equal(np.array([_fsum(x)]), np.array([expected])), (kind, x)
+        assert math.copysign(1.0, _fsum(x)) == math.copysign(1.0, expected)
+    assert _fsum(np.array([1.0, 2.0 ** -53, 2.0 ** -105])) == 1.0 + 2.0 ** -52  # a tie broken by a lower partial
+    assert _fsum(np.array([np.inf, 1.0])) == np.inf and math.isnan(_fsum(np.array([np.nan, 1.0])))
+    with pytest.raises(ValueError):
+        _fsum(np.array([np.inf, -np.inf]))
+
+
 def _outside_soc_in_intervals(lo3, hi3):
     """The cone check written in the Iv operations (its statement): head = [max(lo0, 0), hi0], tail_c
     the range of |x_c|, outside when lo0 < 0 or (head²).lo < (tail_1² + tail_2²).hi."""

@@ -286,10 +286,65 @@ def _matvec(a: sp.csr_matrix, x: Iv, h: np.ndarray) -> Iv:
     return Iv(lo, hi)
 
 
+PARTIALS = 128  # Shewchuk's partials are non-overlapping: at most ~41 for float64's exponent range
+
+
+@numba.njit(cache=True)
+def _exact_sum(x: np.ndarray) -> tuple[float, bool]:
+    """CPython's math.fsum (Shewchuk's partials, then the half-even correction across partials;
+    Modules/mathmodule.c), compiled: the same correctly rounded sum, bit for bit (tested). False
+    (and 0.0) for what math.fsum treats specially (a non-finite summand or sum, intermediate
+    overflow) or more partials than PARTIALS: the caller then asks math.fsum itself."""
+    p = np.empty(PARTIALS)
+    n = 0
+    for k in range(len(x)):
+        v = x[k]
+        if not math.isfinite(v):
+            return 0.0, False
+        i = 0
+        for j in range(n):
+            y = p[j]
+            if abs(v) < abs(y):
+                v, y = y, v
+            hi = v + y
+            lo = y - (hi - v)
+            if lo != 0.0:
+                p[i] = lo
+                i += 1
+            v = hi
+        n = i
+        if v != 0.0:
+            if not math.isfinite(v) or n == PARTIALS:
+                return 0.0, False
+            p[n] = v
+            n += 1
+    hi = 0.0
+    lo = 0.0
+    if n > 0:
+        n -= 1
+        hi = p[n]
+        while n > 0:  # from the top, until a sum is inexact
+            v = hi
+            n -= 1
+            y = p[n]
+            hi = v + y
+            lo = y - (hi - v)
+            if lo != 0.0:
+                break
+        if n > 0 and ((lo < 0.0 and p[n - 1] < 0.0) or (lo > 0.0 and p[n - 1] > 0.0)):
+            y = lo * 2.0  # half-even rounding across partials
+            v = hi + y
+            if y == v - hi:
+                hi = v
+    return hi, True
+
+
 def _fsum(x: np.ndarray) -> float:
-    """math.fsum (correctly rounded) over the array's buffer: its memoryview yields the floats
-    without the list that tolist() builds (0.38 against 1.20 s for 1.8·10^7 entries, measured)."""
-    return math.fsum(np.ascontiguousarray(x, dtype=float).data)
+    """math.fsum (correctly rounded), compiled (_exact_sum: 1.8·10^7 entries in ~0.1 s, where
+    math.fsum over the array's buffer took 0.38 s), math.fsum itself for what _exact_sum declines."""
+    arr = np.ascontiguousarray(x, dtype=float).ravel()
+    value, ok = _exact_sum(arr)
+    return value if ok else math.fsum(arr.data)
 
 
 def fsum_down(x: np.ndarray) -> float:
