@@ -244,44 +244,34 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     if k > CONE_COLUMNS:
         raise SolverError(f"structured solver: a cone touches {k} columns (at most {CONE_COLUMNS} in the rows of "
                           "MODEL.md §5/§7); not this problem family")
-    k = CONE_COLUMNS
-    # int32: the products and the assembly stream these every pass (int64 was 1/3 of their bytes)
-    cone_cols: np.ndarray = np.full((n_lin + n_soc, k), -1, dtype=_index_type(total))
-    lin_coef, soc_coef = np.zeros((n_lin, k)), np.zeros((n_soc, 3, k))
-    _fill_blocks(indptr, indices, data, n_lin, pcol, cone_cols, lin_coef, soc_coef)
-    _renumber(cone_cols, pcol)
-    lin_at, soc_at, keys = _point_major(cone_cols, n_lin, nb)
-    cone_cols[:n_lin] = cone_cols[:n_lin][lin_at]  # one array at a time (the peak is one copy)
-    cone_cols[n_lin:] = cone_cols[n_lin:][soc_at]
-    lin_coef = lin_coef[lin_at]
-    soc_coef = soc_coef[soc_at]
-    soc_rows = (n_lin + 3 * soc_at[:, None] + np.arange(3)).ravel()
+    # the cones point by point: each keyed at the first band column it touches, a stable counting
+    # sort of the keys, each cone's block written straight into its place (int32 columns: the passes
+    # stream these every iteration, int64 was 1/3 of their bytes); 2.9 -> 1.2 s at 10^6 points,
+    # where an argsort and reordered copies of the blocks took the time and a copy of them the memory
+    keys = _cone_keys(indptr, indices, n_lin, n_lin + n_soc, pcol, nb)
+    lin_at, soc_at = _stable_order(keys, 0, n_lin, nb), _stable_order(keys, n_lin, n_lin + n_soc, nb)
+    cone_cols = np.empty((n_lin + n_soc, CONE_COLUMNS), dtype=_index_type(total))
+    lin_coef, soc_coef = np.empty((n_lin, CONE_COLUMNS)), np.empty((n_soc, 3, CONE_COLUMNS))
+    _fill_blocks(indptr, indices, data, n_lin, pcol, lin_at, soc_at, cone_cols, lin_coef, soc_coef)
     width = _band_width(cone_cols, nb)
     if width > MAX_BAND:
         raise SolverError(f"structured solver: the rows couple columns {width} apart in point order "
                           f"(at most {MAX_BAND} for the per-point structure of MODEL.md §9); not this problem family")
     lin_keys, soc_keys = keys[:n_lin][lin_at], keys[n_lin:][soc_at]
-    border_keys = np.concatenate([lin_keys, soc_keys])[(cone_cols >= nb).any(axis=1)]  # cone_cols reordered too
+    del keys
+    border_keys = np.concatenate([lin_keys, soc_keys])[_touches_border(cone_cols, nb)]
     chunks = _chunk_bounds(lin_keys, soc_keys, border_keys, nb, MAX_BAND)
     order = np.empty(total, dtype=np.int64)
     order[pcol] = np.arange(total)  # pcol's inverse
-    return KKTStructure(total, nb, n_border_x, width, pcol, order, n_lin, n_soc, cone_cols, lin_coef, soc_coef,
-                        csr[zero][:, order].tocsr(), np.concatenate([lin_at, soc_rows]).astype(_index_type(len(cone_rows))),
-                        chunks)
+    aeq = csr[zero][:, order].tocsr() if len(zero) else sp.csr_matrix((0, total))  # (an empty one's column
+    # permutation took 0.2 s at 10^6 points)
+    return KKTStructure(total, nb, n_border_x, width, pcol, order, n_lin, n_soc, cone_cols, lin_coef, soc_coef, aeq,
+                        _row_order(lin_at, soc_at, n_lin, _index_type(len(cone_rows))), chunks)
 
 
 def _index_type(count: int) -> type:
     """int32 for indices below 2^31 (half the bytes of int64), else int64."""
     return np.int32 if count < 2 ** 31 else np.int64
-
-
-def _point_major(cone_cols: np.ndarray, n_lin: int, nb: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The nonnegative rows and the second-order cones each ordered by the first band column they
-    touch (stable: within a point, conic.build's order; a cone on border columns only first), and
-    that column of each cone (its key)."""
-    band = np.where((cone_cols >= 0) & (cone_cols < nb), cone_cols, nb).min(axis=1)
-    band[band == nb] = 0
-    return np.argsort(band[:n_lin], kind="stable"), np.argsort(band[n_lin:], kind="stable"), band
 
 
 def _chunk_bounds(lin_keys: np.ndarray, soc_keys: np.ndarray, border_keys: np.ndarray, nb: int, width: int
@@ -339,46 +329,102 @@ def _max_columns(indptr: np.ndarray, indices: np.ndarray, n_lin: int, n_soc: int
 
 
 @numba.njit(cache=True)
+def _cone_keys(indptr: np.ndarray, indices: np.ndarray, n_lin: int, n_cones: int, pcol: np.ndarray, nb: int
+               ) -> np.ndarray:
+    """Each cone's key: the first band column it touches in the method's numbering (0 for a cone on
+    border columns only)."""
+    keys = np.empty(n_cones, dtype=np.int64)
+    for c in range(n_cones):
+        r0, r1 = _cone_rows(c, n_lin)
+        first = nb
+        for e in range(indptr[r0], indptr[r1]):
+            first = min(first, pcol[indices[e]])
+        keys[c] = first if first < nb else 0
+    return keys
+
+
+@numba.njit(cache=True)
+def _stable_order(keys: np.ndarray, lo: int, hi: int, nb: int) -> np.ndarray:
+    """The cones lo..hi-1 ordered by key, stably (within a key conic.build's order), as offsets from
+    lo: a counting sort (keys in 0..nb-1), the permutation np.argsort(kind="stable") gives."""
+    start = np.zeros(nb + 1, dtype=np.int64)
+    for c in range(lo, hi):
+        start[keys[c] + 1] += 1
+    for k in range(nb):
+        start[k + 1] += start[k]
+    at = np.empty(hi - lo, dtype=np.int64)
+    for c in range(lo, hi):
+        at[start[keys[c]]] = c - lo
+        start[keys[c]] += 1
+    return at
+
+
+@numba.njit(cache=True)
 def _fill_blocks(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, n_lin: int, pcol: np.ndarray,
-                 cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray) -> None:
-    """Each cone's distinct columns in decreasing pcol and its dense coefficients (duplicates summed)."""
+                 lin_at: np.ndarray, soc_at: np.ndarray, cone_cols: np.ndarray, lin_coef: np.ndarray,
+                 soc_coef: np.ndarray) -> None:
+    """Row k of the blocks is cone lin_at[k] (nonnegative) or soc_at[k - n_lin] (second-order): its
+    distinct columns in the method's numbering, decreasing, -1 padded, and its dense coefficients
+    (duplicates summed, 0 padded)."""
     k = cone_cols.shape[1]
-    for c in range(cone_cols.shape[0]):
+    for at in range(cone_cols.shape[0]):
+        c = lin_at[at] if at < n_lin else n_lin + soc_at[at - n_lin]
         r0, r1 = _cone_rows(c, n_lin)
         count = 0
-        for e in range(indptr[r0], indptr[r1]):  # insert each new column, keeping decreasing pcol
-            j = indices[e]
+        for e in range(indptr[r0], indptr[r1]):  # insert each new column, keeping decreasing order
+            j = pcol[indices[e]]
             new = True
             for a in range(count):
-                if cone_cols[c, a] == j:
+                if cone_cols[at, a] == j:
                     new = False
                     break
             if not new:
                 continue
-            at = count
-            while at > 0 and pcol[cone_cols[c, at - 1]] < pcol[j]:
-                cone_cols[c, at] = cone_cols[c, at - 1]
-                at -= 1
-            cone_cols[c, at] = j
+            slot = count
+            while slot > 0 and cone_cols[at, slot - 1] < j:
+                cone_cols[at, slot] = cone_cols[at, slot - 1]
+                slot -= 1
+            cone_cols[at, slot] = j
             count += 1
+        for a in range(count, k):
+            cone_cols[at, a] = -1
+        if at < n_lin:
+            for a in range(k):
+                lin_coef[at, a] = 0.0
+        else:
+            for r in range(3):
+                for a in range(k):
+                    soc_coef[at - n_lin, r, a] = 0.0
         for r in range(r0, r1):
             for e in range(indptr[r], indptr[r + 1]):
+                j = pcol[indices[e]]
                 a = 0
-                while a < k - 1 and cone_cols[c, a] != indices[e]:
+                while a < k - 1 and cone_cols[at, a] != j:
                     a += 1
-                if c < n_lin:
-                    lin_coef[c, a] += data[e]
+                if at < n_lin:
+                    lin_coef[at, a] += data[e]
                 else:
-                    soc_coef[c - n_lin, r - r0, a] += data[e]
+                    soc_coef[at - n_lin, r - r0, a] += data[e]
 
 
 @numba.njit(cache=True)
-def _renumber(cone_cols: np.ndarray, pcol: np.ndarray) -> None:
-    """Columns to the method's numbering, in place (-1 padding kept)."""
+def _touches_border(cone_cols: np.ndarray, nb: int) -> np.ndarray:
+    """Whether each cone touches a border column."""
+    out = np.zeros(cone_cols.shape[0], dtype=np.bool_)
     for c in range(cone_cols.shape[0]):
         for a in range(cone_cols.shape[1]):
-            if cone_cols[c, a] >= 0:
-                cone_cols[c, a] = pcol[cone_cols[c, a]]
+            out[c] |= cone_cols[c, a] >= nb
+    return out
+
+
+def _row_order(lin_at: np.ndarray, soc_at: np.ndarray, n_lin: int, index: type) -> np.ndarray:
+    """G's rows in the method's order as indices into conic.build's cone rows (a cone's three rows
+    together)."""
+    out = np.empty(n_lin + 3 * len(soc_at), dtype=index)
+    out[:n_lin] = lin_at
+    for r in range(3):
+        out[n_lin + r::3] = n_lin + 3 * soc_at + r
+    return out
 
 
 @numba.njit(cache=True)
