@@ -420,7 +420,7 @@ def _touches_border(cone_cols: np.ndarray, nb: int) -> np.ndarray:
 def _row_order(lin_at: np.ndarray, soc_at: np.ndarray, n_lin: int, index: type) -> np.ndarray:
     """G's rows in the method's order as indices into conic.build's cone rows (a cone's three rows
     together)."""
-    out = np.empty(n_lin + 3 * len(soc_at), dtype=index)
+    out: np.ndarray = np.empty(n_lin + 3 * len(soc_at), dtype=index)
     out[:n_lin] = lin_at
     for r in range(3):
         out[n_lin + r::3] = n_lin + 3 * soc_at + r
