@@ -187,10 +187,10 @@ class _Newton:
         self.f_a, self.f, self.cx, self.gs, self.gt = (np.empty(st.n_cols) for _ in range(5))
 
     def scale(self, alpha: float, ds: np.ndarray, dz: np.ndarray, s: np.ndarray, z: np.ndarray, x: np.ndarray,
-              y: np.ndarray, q: np.ndarray, rz: np.ndarray, rx: np.ndarray) -> tuple[float, float, bool]:
+              y: np.ndarray, q: np.ndarray, rz: np.ndarray, rx: np.ndarray) -> tuple[float, float, float, bool]:
         """Step (s, z) by alpha (ds, dz); the residuals (rz, rx with Aeqᵀ y) of the new iterate and
         its scaling, normal matrix and affine right-hand side (KKTStructure.scale_pass; u into ds,
-        which `combined` then overwrites with the step's Δs). Returns (sᵀz, max |rz|, inside)."""
+        which `combined` then overwrites with the step's Δs). Returns (sᵀz, hᵀz, max |rz|, inside)."""
         rows, st, sc = self.rows, self.st, self.sc
         self.u = ds
         out = st.scale_pass(alpha, ds, dz, s, z, x, rows.h, q, rz, rx, sc.d_lin, sc.w_soc, sc.beta, self.kkt, self.u,
@@ -227,9 +227,7 @@ class _Newton:
         grew from 1e-10 to 1e-1 in four iterations, measured); a correction δ of Δx moves Δz by
         W⁻² G δ, a product of small terms."""
         rows, st, sc, f, cx = self.rows, self.st, self.sc, self.f, self.cx
-        f[:] = self.f_a
-        cone_ops.axpy(-sigma_mu, self.gs, f)
-        cone_ops.axpy(1.0, self.gt, f)
+        cone_ops.combine(self.f_a, -sigma_mu, self.gs, self.gt, f)
         _, dy = self.kkt.solve(f, -ry, out=dx)
         checked = refine and self.refine_steps > 0
         step, finite = st.step_pass(sc.d_lin, sc.w_soc, sc.beta, dx, self.u, sigma_mu, rz, sc.s, sc.z, dz, ds, False,
@@ -305,7 +303,7 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
     stalls = 0
     alpha = 0.0  # no step yet: the residuals, scaling and normal matrix of the start
     for it in range(int(opt["max_iter"]) + 1):
-        gap, rz_max, inside = newton.scale(alpha, ds, dz, s, z, x, y, q, rz, rx)
+        gap, hz, rz_max, inside = newton.scale(alpha, ds, dz, s, z, x, y, q, rz, rx)
         ry = rows.aeq @ x - beq
         pcost = float(q @ x)
         pres = max(rz_max, _max_abs(ry)) / h_scale
@@ -327,8 +325,8 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
             else:
                 for keep, now in zip(best_loose, (x, y, z), strict=True):
                     keep[:] = now
-        ray = -(float(h @ z) + float(beq @ y))
-        if ray > 0 and _max_abs(rx - q) <= 1e-8 * ray:  # Gᵀz + Aeqᵀy = rx - q
+        ray = -(hz + float(beq @ y))
+        if ray > 0 and cone_ops.max_abs_diff(rx, q) <= 1e-8 * ray:  # Gᵀz + Aeqᵀy = rx - q
             status = "PrimalInfeasible"
             break
         if it == opt["max_iter"]:

@@ -166,6 +166,26 @@ def nt_scaling(s: np.ndarray, z: np.ndarray, n_lin: int, d_lin: np.ndarray, w_so
 
 
 @numba.njit(cache=True)
+def combine(base: np.ndarray, alpha: float, d: np.ndarray, e: np.ndarray, out: np.ndarray) -> None:
+    """out = base + alpha d + e (as out = base; axpy(alpha, d, out); axpy(1, e, out)), one pass."""
+    for i in range(len(out)):
+        out[i] = (base[i] + alpha * d[i]) + e[i]
+
+
+@numba.njit(cache=True)
+def max_abs_diff(u: np.ndarray, v: np.ndarray) -> float:
+    """max |u_i - v_i| (0 for none; NaN if any difference is NaN), no temporary."""
+    m = 0.0
+    for i in range(len(u)):
+        a = abs(u[i] - v[i])
+        if a > m:
+            m = a
+        elif a != a:
+            return np.nan
+    return m
+
+
+@numba.njit(cache=True)
 def axpy(alpha: float, d: np.ndarray, x: np.ndarray) -> None:
     """x += alpha d, in place."""
     for i in range(len(x)):

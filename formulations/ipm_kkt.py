@@ -118,22 +118,23 @@ class KKTStructure:
     def scale_pass(self, alpha: float, ds: np.ndarray, dz: np.ndarray, s: np.ndarray, z: np.ndarray,
                    x: np.ndarray, h: np.ndarray, q: np.ndarray, rz: np.ndarray, rx: np.ndarray, d_lin: np.ndarray,
                    w_soc: np.ndarray, beta: np.ndarray, kkt: KKTSolver, u: np.ndarray, f: np.ndarray,
-                   gs: np.ndarray, threads: int = 1) -> tuple[float, float, bool]:
+                   gs: np.ndarray, threads: int = 1) -> tuple[float, float, float, bool]:
         """One pass over G: s += alpha ds, z += alpha dz (none when alpha = 0); the residuals
         rz = G x + s - h, rx = q + Gᵀ z; the NT scaling of (s, z) into (d_lin, w_soc, beta); H for it
         into kkt's buffers; the affine step's u = W⁻² rz - z (W⁻² c, c = rz + W (λ \\ -λ∘λ) = rz - s)
         and f = -rx - Gᵀ u; gs = Gᵀ s⁻¹ (the centring term's, W⁻¹ (λ \\ e) = s⁻¹ under NT scaling).
-        u may be ds (each cone's ds is read before its u is written). Returns (sᵀz, max |rz| (NaN if
-        rz has one), whether (s, z) is strictly inside the cone)."""
+        u may be ds (each cone's ds is read before its u is written). Returns (sᵀz, hᵀz (the
+        infeasibility test's), max |rz| (NaN if rz has one), whether (s, z) is strictly inside the
+        cone)."""
         nb = self.nb
         _clear_corner(kkt.delta, kkt.corner)
         rx[nb:], f[nb:], gs[nb:] = q[nb:], -q[nb:], 0.0  # the border's columns (the chunks start the band's)
         parts = self._in_phases(_scale_pass, threads, self.cols, self.lin_coef, self.soc_coef, alpha, ds, dz, s, z, x,
                                 h, q, rz, rx, d_lin, w_soc, beta, kkt.delta, self.nb, kkt.ab, kkt.e, kkt.corner, u, f,
                                 gs)
-        gap = math.fsum(p[0] for p in parts)
+        gap, hz = math.fsum(p[0] for p in parts), math.fsum(p[4] for p in parts)
         worst = math.nan if any(p[2] for p in parts) else max(p[1] for p in parts)
-        return gap, worst, all(p[3] for p in parts)
+        return gap, hz, worst, all(p[3] for p in parts)
 
     def affine_pass(self, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, rz: np.ndarray,
                     s: np.ndarray, z: np.ndarray, u: np.ndarray, gt: np.ndarray, threads: int = 1) -> float:
@@ -690,17 +691,17 @@ def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarra
                 rz: np.ndarray, rx: np.ndarray, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray,
                 delta: float, nb: int, ab: np.ndarray, e: np.ndarray, corner: np.ndarray, u: np.ndarray,
                 f: np.ndarray, gs: np.ndarray, lin_lo: int, lin_hi: int, soc_lo: int, soc_hi: int, col_lo: int,
-                col_hi: int) -> tuple[float, float, bool, bool]:
+                col_hi: int) -> tuple[float, float, bool, bool, float]:
     """KKTStructure.scale_pass on one chunk of cones, which first starts band columns col_lo..col_hi-1
     of rx, f, gs and H (the border's columns started by the caller): one pass over G and the cone
     rows where the step on (s, z), the residuals, the NT scaling, the normal matrix and the affine
-    step's right-hand side were nine. Returns the chunk's (sᵀz, max |rz|, a NaN in rz, inside)."""
+    step's right-hand side were nine. Returns the chunk's (sᵀz, max |rz|, a NaN in rz, inside, hᵀz)."""
     n_lin = lin_coef.shape[0]
     _clear_band(col_lo, col_hi, delta, ab, e, corner.shape[0])
     for j in range(col_lo, col_hi):
         rx[j], f[j], gs[j] = q[j], -q[j], 0.0
     step = alpha != 0.0
-    gap, worst, nan, inside = 0.0, 0.0, False, True
+    gap, worst, nan, inside, hz = 0.0, 0.0, False, True, 0.0
     for c in range(lin_lo, lin_hi):
         if step:
             s[c] += alpha * ds[c]
@@ -708,6 +709,7 @@ def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarra
         sc, zc = s[c], z[c]
         x0, x1, x2 = _gather(cone_cols, c, x)
         r = _lin_row(lin_coef, c, x0, x1, x2) + sc - h[c]
+        hz += h[c] * zc
         rz[c] = r
         nan |= r != r
         worst = max(worst, abs(r))
@@ -745,6 +747,7 @@ def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarra
             nan |= (r0 != r0) or (r1 != r1) or (r2 != r2)
             worst = max(worst, abs(r0), abs(r1), abs(r2))
             gap += s0 * z0 + s1 * z1 + s2 * z2
+            hz += h[at] * z0 + h[at + 1] * z1 + h[at + 2] * z2
             w0, w1, w2, b, inv_det = nt[6, i], nt[7, i], nt[8, i], nt[9, i], nt[10, i]
             w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c] = w0, w1, w2, b
             ib2 = 1.0 / (b * b)
@@ -756,7 +759,7 @@ def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarra
             _scatter_soc(cone_cols, soc_coef, n_lin, c, s0 * inv_det, -s1 * inv_det, -s2 * inv_det, gs)  # s⁻¹
             _load_h(hb, i, soc_coef, c, w0, w1, w2, ib2)
         _add_h_block(cone_cols, n_lin + c_lo, hb, m, nb, ab, e, corner)
-    return gap, worst, nan, inside
+    return gap, worst, nan, inside, hz
 
 
 @numba.njit(cache=True, error_model="numpy", nogil=True)

@@ -242,13 +242,14 @@ def test_the_scale_pass_equals_its_parts_computed_apart(lap_problem):
     newton = ipm._Newton(rows, kkt_st, cones, 1e-9, 0, 0.0)
     rz, rx = np.empty(m), np.empty(n)
     ds0 = ds.copy()  # the pass writes u into ds (after stepping s with it)
-    gap, worst, inside = newton.scale(alpha, ds, dz, s, z, x, np.zeros(kkt_st.n_eq), q, rz, rx)
+    gap, hz, worst, inside = newton.scale(alpha, ds, dz, s, z, x, np.zeros(kkt_st.n_eq), q, rz, rx)
     assert inside and newton.u is ds
     np.testing.assert_allclose(s, s0 + alpha * ds0, rtol=1e-15, atol=1e-15)
     np.testing.assert_allclose(z, z0 + alpha * dz, rtol=1e-15, atol=1e-15)
     np.testing.assert_allclose(rz, g @ x + s - rows.h, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(rx, q + g.T @ z, rtol=1e-12, atol=1e-12)
     assert gap == pytest.approx(float(s @ z), rel=1e-12) and worst == np.max(np.abs(rz))
+    assert hz == pytest.approx(float(rows.h @ z), rel=1e-12, abs=1e-12 * float(np.abs(rows.h) @ np.abs(z)))
     sc = ipm.Scaling.of(cones, s, z)
     for ours, ref in ((newton.sc.d_lin, sc.d_lin), (newton.sc.w_soc, sc.w_soc), (newton.sc.beta, sc.beta)):
         np.testing.assert_allclose(ours, ref, rtol=1e-13)
@@ -265,11 +266,13 @@ def test_the_scale_pass_equals_its_parts_computed_apart(lap_problem):
                                                                              - soc[:, 2] ** 2)).T.ravel()])
     np.testing.assert_allclose(newton.gs, g.T @ s_inv, rtol=1e-10, atol=1e-10 * np.max(np.abs(s_inv)))
     x[0] = np.nan
-    assert math.isnan(newton.scale(0.0, ds, dz, s, z, x, np.zeros(kkt_st.n_eq), q, rz, rx)[1])
+    assert math.isnan(newton.scale(0.0, ds, dz, s, z, x, np.zeros(kkt_st.n_eq), q, rz, rx)[2])
     x[0] = 0.0
     s[n_lin] = -1.0  # a cone's first entry negative
-    assert not newton.scale(0.0, ds, dz, s, z, x, np.zeros(kkt_st.n_eq), q, rz, rx)[2]
+    assert not newton.scale(0.0, ds, dz, s, z, x, np.zeros(kkt_st.n_eq), q, rz, rx)[3]
     assert math.isnan(cone_ops.max_abs(np.array([1.0, -3.0, np.nan, 2.0])))
+    assert cone_ops.max_abs_diff(np.array([1.0, -3.0, 2.0]), np.array([0.5, 1.0, 2.0])) == 4.0
+    assert math.isnan(cone_ops.max_abs_diff(np.array([1.0, np.nan]), np.array([0.5, 1.0])))
     assert cone_ops.max_abs(np.array([1.0, -3.0, 2.0])) == 3.0 and cone_ops.max_abs(np.zeros(0)) == 0.0
 
 
