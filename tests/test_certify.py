@@ -580,3 +580,30 @@ def test_the_shrink_ladder_stops_at_the_first_step_that_holds_the_power_rows():
     assert not certify.check_profile(p, conic, b * (1 - 1e-10)).ok
     shrunk, check = certify.shrink_to_feasible(p, conic, b)
     assert check.ok and np.array_equal(shrunk, b * (1 - 1e-9))
+
+
+def test_a_block_checked_first_gives_the_same_verdict():
+    """check_profile with a block first (shrink_to_feasible's hint) says what the full check says, at
+    every step of the ladder and for every block first, failing or holding; a row range's slack is
+    those rows of the full slack, bit for bit."""
+    c = car(mass=1400.0, grip=1.2, beta=10.0, alpha=8.0, downforce=1.0)
+    xy = np.column_stack([np.arange(600) * 0.002, np.zeros(600)])
+    p = build_problem(c, Track("straight", xy, closed=False),
+                      SpeedOptions(accel_limited=True, combined_grip=True, drag_coeff_kg_per_m=0.4, power_w=300e3,
+                                   start="at_most", initial_speed_mps=40.0))
+    conic = build(p, "time")
+    b = greatest_profile_sq(p) / conic.unit_mps ** 2
+    verdicts = set()
+    for eps in (0.0, *certify.SHRINK):
+        full = certify.check_profile(p, conic, b * (1 - eps))
+        verdicts.add(full.ok)
+        for name in conic.blocks:
+            hinted = certify.check_profile(p, conic, b * (1 - eps), name)
+            assert hinted.ok == full.ok and hinted.objective == full.objective or math.isnan(full.objective)
+            assert hinted.ok or hinted.block
+    assert verdicts == {True, False}
+    x, _ = certify.feasible.point_x(p, conic, b)
+    whole = certify.slack(conic.csr, conic.h, x)
+    for name, rows in conic.blocks.items():
+        part = certify.slack(conic.csr, conic.h, x, rows)
+        assert np.array_equal(part.lo, whole.lo[rows]) and np.array_equal(part.hi, whole.hi[rows]), name

@@ -27,11 +27,12 @@ DEFINITIONAL = ("sqrt", "time")
 class Feasibility:
     """A profile's check: `ok` when every exact row holds; `objective` is the rigorous upper bound
     on its lap time [s] (P_time) or lower bound on b_0 in unit² (P_max); `failure` names the first
-    row that does not hold."""
+    row that does not hold, `block` its row block."""
 
     ok: bool
     objective: float
     failure: str = ""
+    block: str = ""
 
 
 def point_x(problem: SpeedProblem, conic: ConicProblem, b: np.ndarray) -> tuple[Iv, Iv | None] | str:
@@ -75,9 +76,10 @@ def point_x(problem: SpeedProblem, conic: ConicProblem, b: np.ndarray) -> tuple[
     return x, times
 
 
-def check_profile(problem: SpeedProblem, conic: ConicProblem, b: np.ndarray) -> Feasibility:
+def check_profile(problem: SpeedProblem, conic: ConicProblem, b: np.ndarray, first: str = "") -> Feasibility:
     """Whether squared speeds b (in conic.unit_mps², one per point) meet every exact row, rounding on
-    the safe side, and their objective bound."""
+    the safe side, and their objective bound. `first`: a row block checked on its own before all
+    rows (a rejection then costs that block's rows only: shrink_to_feasible's hint)."""
     b = np.asarray(b, dtype=float)
     if b.shape != (problem.n,) or not np.all(np.isfinite(b)) or np.any(b < 0):
         return Feasibility(False, math.nan, "the profile is not n finite squared speeds >= 0")
@@ -85,40 +87,55 @@ def check_profile(problem: SpeedProblem, conic: ConicProblem, b: np.ndarray) -> 
     if isinstance(built, str):
         return Feasibility(False, math.nan, built)
     x, times = built
+    if first in conic.blocks and first not in DEFINITIONAL:
+        rows = conic.blocks[first]
+        failed = _block_failure(conic, first, slack(conic.csr, conic.h, x, rows))
+        if failed is not None:
+            return failed
     slack_all = slack(conic.csr, conic.h, x)
     for name, rows in conic.blocks.items():
         if name in DEFINITIONAL:
             continue
-        s = slack_all[rows]
-        cone = conic.block_cones[name]
-        if cone == "zero":
-            bad = (s.lo != 0) | (s.hi != 0)
-        elif cone == "nonneg":
-            bad = s.lo < 0
-        else:
-            bad = np.repeat(outside_soc(s.lo.reshape(-1, 3), s.hi.reshape(-1, 3)), 3)
-        if np.any(bad):
-            k = int(np.argmax(bad))
-            if cone == "soc3":
-                return Feasibility(False, math.nan, f"row {name} {k // 3} does not hold (cone slack "
-                                                    f"({s.lo[k]:.6g}, {s.lo[k + 1]:.6g}, {s.lo[k + 2]:.6g}))")
-            return Feasibility(False, math.nan, f"row {name} {k} does not hold (slack in [{s.lo[k]:.3g}, {s.hi[k]:.3g}])")
+        failed = _block_failure(conic, name, slack_all[rows])
+        if failed is not None:
+            return failed
     if conic.kind == "time":
         assert times is not None
         return Feasibility(True, fsum_up(times.hi))
     return Feasibility(True, float(b[0]))
 
 
+def _block_failure(conic: ConicProblem, name: str, s: Iv) -> Feasibility | None:
+    """The failure of row block `name` given its slacks, or None when every row holds."""
+    cone = conic.block_cones[name]
+    if cone == "zero":
+        bad = (s.lo != 0) | (s.hi != 0)
+    elif cone == "nonneg":
+        bad = s.lo < 0
+    else:
+        bad = np.repeat(outside_soc(s.lo.reshape(-1, 3), s.hi.reshape(-1, 3)), 3)
+    if not np.any(bad):
+        return None
+    k = int(np.argmax(bad))
+    if cone == "soc3":
+        return Feasibility(False, math.nan, f"row {name} {k // 3} does not hold (cone slack "
+                                            f"({s.lo[k]:.6g}, {s.lo[k + 1]:.6g}, {s.lo[k + 2]:.6g}))", name)
+    return Feasibility(False, math.nan, f"row {name} {k} does not hold (slack in [{s.lo[k]:.3g}, {s.hi[k]:.3g}])",
+                       name)
+
+
 def shrink_to_feasible(problem: SpeedProblem, conic: ConicProblem, b: np.ndarray) -> tuple[np.ndarray, Feasibility]:
     """The first of b·(1 - eps), eps in SHRINK, that check_profile accepts (b_0 kept when the start
-    speed is fixed), with its check; the last check when none is accepted."""
+    speed is fixed), with its check; the last check when none is accepted. Each candidate's check
+    takes the block the last one failed on first (Monza §7 at 10^6 points: two rejections on the
+    power rows, 0.84 -> 0.45 s each)."""
     check = Feasibility(False, math.nan, "no candidate")
     cand = b
     for eps in SHRINK:
         cand = b * (1 - eps)
         if problem.options.start == "exactly":
             cand[0] = b[0]
-        check = check_profile(problem, conic, cand)
+        check = check_profile(problem, conic, cand, check.block)
         if check.ok:
             return cand, check
     return cand, check

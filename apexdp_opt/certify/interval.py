@@ -249,9 +249,9 @@ def _matvec_into(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, xl: 
             lo[row], hi[row] = sl, sh
 
 
-def slack(a: sp.csr_matrix, h: np.ndarray, x: Iv) -> Iv:
-    """h - A x for interval x, outward rounded (see `matvec`)."""
-    return _matvec(a, x, np.ascontiguousarray(h, dtype=float))
+def slack(a: sp.csr_matrix, h: np.ndarray, x: Iv, rows: slice | None = None) -> Iv:
+    """h - A x for interval x, outward rounded (see `matvec`); only `rows` (a slice, step 1) when given."""
+    return _matvec(a, x, np.ascontiguousarray(h, dtype=float), rows)
 
 
 def matvec(a: sp.csr_matrix, x: Iv) -> Iv:
@@ -269,12 +269,15 @@ PARALLEL_ROWS = 200_000
 _POOLS: dict[int, ThreadPoolExecutor] = {}
 
 
-def _matvec(a: sp.csr_matrix, x: Iv, h: np.ndarray) -> Iv:
+def _matvec(a: sp.csr_matrix, x: Iv, h: np.ndarray, rows: slice | None = None) -> Iv:
+    """Rows `rows` (all when None) of A x, or of h - A x with h (over all of A's rows) given."""
     k = int(np.max(np.diff(a.indptr), initial=1))
-    n = a.shape[0]
+    first, stop = (0, a.shape[0]) if rows is None else (rows.start, rows.stop)
+    n = stop - first
     lo, hi = np.empty(n), np.empty(n)
-    args = (a.indptr, a.indices, a.data, np.ascontiguousarray(x.lo, dtype=float),
-            np.ascontiguousarray(x.hi, dtype=float), _gamma(k), lo, hi, h)
+    # the row range as a view of A's rows (indptr sliced: indices and data stay shared)
+    args = (a.indptr[first:stop + 1], a.indices, a.data, np.ascontiguousarray(x.lo, dtype=float),
+            np.ascontiguousarray(x.hi, dtype=float), _gamma(k), lo, hi, h[first:stop] if len(h) else h)
     threads = numba.get_num_threads() if n >= PARALLEL_ROWS else 1
     cuts = np.linspace(0, n, threads + 1).astype(np.int64)
     if threads == 1:
