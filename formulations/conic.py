@@ -47,9 +47,12 @@ class ConicProblem:
         return self.a.tocsr()
 
     def block_csr(self, name: str) -> sp.csr_matrix:
-        """Row block `name` of A by rows (a copy of that block only, not kept: every block at once
-        was a second A, 0.40 GB held through the proof at 10^6 points)."""
-        return self.csr[self.blocks[name]]
+        """Row block `name` of A by rows: views of csr's indices and data, its own indptr (scipy's
+        row slicing copied the block, 35 ms each at 10^6 points, ten times per certificate)."""
+        csr, rows = self.csr, self.blocks[name]
+        lo, hi = csr.indptr[rows.start], csr.indptr[rows.stop]
+        return sp.csr_matrix((csr.data[lo:hi], csr.indices[lo:hi], csr.indptr[rows.start:rows.stop + 1] - lo),
+                             shape=(rows.stop - rows.start, csr.shape[1]), copy=False)
 
     @cached_property
     def csr_t(self) -> sp.csr_matrix:
