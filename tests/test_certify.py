@@ -386,6 +386,62 @@ def test_the_compiled_exact_sum_equals_math_fsum():
         _fsum(np.array([np.inf, -np.inf]))
 
 
+def test_the_compiled_interval_operations_equal_their_numpy_statement():
+    """Iv's sum, difference, product and quotient (compiled, elementwise) against the same operations
+    written in numpy (the four products' or quotients' range, TwoSum's rounding side, the exact-
+    product shortcut, the floor at 0 of nonnegative factors), bit for bit, NaN for NaN: random
+    magnitudes, powers of two, wide and point intervals, cancellation, and every pair of special
+    values (±0, ±inf, NaN, subnormals, ±1e308)."""
+    from apexdp_opt.certify.interval import _exact_term, down, up
+
+    exact_term = np.vectorize(_exact_term.py_func, otypes=[bool])
+
+    def two_sum(a, b):
+        s = a + b
+        bb = s - a
+        err = np.where(np.isfinite(s), (a - (s - bb)) + (b - bb), 0.0)
+        return np.where(err < 0, down(s), s), np.where(err > 0, up(s), s)
+
+    def product(x, y):
+        c = np.stack([x.lo * y.lo, x.lo * y.hi, x.hi * y.lo, x.hi * y.hi])
+        lo, hi = c.min(axis=0), c.max(axis=0)
+        exact = (x.lo == x.hi) & (y.lo == y.hi) & (exact_term(x.lo, y.lo) | exact_term(y.lo, x.lo))
+        floor = np.where((x.lo >= 0) & (y.lo >= 0), 0.0, -np.inf)
+        return np.maximum(np.where(exact, lo, down(lo)), floor), np.where(exact, hi, up(hi))
+
+    def quotient(x, y):
+        c = np.stack([x.lo / y.lo, x.lo / y.hi, x.hi / y.lo, x.hi / y.hi])
+        return down(c.min(axis=0)), up(c.max(axis=0))
+
+    def same(u, v):
+        return np.array_equal(u, v, equal_nan=True)
+
+    rng = np.random.default_rng(9)
+    specials = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, 5e-324, -5e-324, 1e308, -1e308, 1.0, 0.5, -2.0, 3.0])
+    with np.errstate(all="ignore"):
+        for t in range(16):
+            n = 4000
+            a = rng.normal(size=n) * 10.0 ** rng.integers(-200, 200, size=n)
+            b = rng.normal(size=n) * 10.0 ** rng.integers(-200, 200, size=n)
+            if t % 4 == 1:
+                a = 2.0 ** rng.integers(-1074, 1000, size=n).astype(float) * rng.choice([-1, 1], size=n)
+            if t % 4 == 2:
+                b = -a * (1 + rng.choice([0.0, 1e-16, 2e-16], size=n))
+            wa = rng.choice([0.0, 0.0, 1e-9, 1.0], size=n) * np.abs(a)
+            wb = rng.choice([0.0, 0.0, 1e-9, 1.0], size=n) * np.abs(b)
+            if t % 4 == 3:
+                k = len(specials) ** 2
+                a[:k], b[:k] = np.repeat(specials, len(specials)), np.tile(specials, len(specials))
+                wa[:k] = wb[:k] = 0.0
+            x, y = certify.Iv(a, a + wa), certify.Iv(b, b + wb)
+            positive = certify.Iv(np.abs(b) + 1e-300, np.abs(b) + 1e-300 + wb)
+            s, d, p, q = x + y, x - y, x * y, x.divide_positive(positive)
+            assert same(s.lo, two_sum(x.lo, y.lo)[0]) and same(s.hi, two_sum(x.hi, y.hi)[1])
+            assert same(d.lo, two_sum(x.lo, -y.hi)[0]) and same(d.hi, two_sum(x.hi, -y.lo)[1])
+            assert same(p.lo, product(x, y)[0]) and same(p.hi, product(x, y)[1])
+            assert same(q.lo, quotient(x, positive)[0]) and same(q.hi, quotient(x, positive)[1])
+
+
 def _outside_soc_in_intervals(lo3, hi3):
     """The cone check written in the Iv operations (its statement): head = [max(lo0, 0), hi0], tail_c
     the range of |x_c|, outside when lo0 < 0 or (head²).lo < (tail_1² + tail_2²).hi."""

@@ -78,21 +78,29 @@ def up(x: np.ndarray | float) -> np.ndarray:
         return _up(x)
 
 
-def _two_sum(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(lo, hi) around the exact a + b: fl(a + b) and, by Knuth's TwoSum (error-free in round to
-    nearest), one ulp on the side where the rounding error lies; no widening where it is exact."""
-    with np.errstate(invalid="ignore", over="ignore"):
-        s = a + b
-        bb = s - a
-        err = (a - (s - bb)) + (b - bb)
-    err = np.where(np.isfinite(s), err, 0.0)
-    return np.where(err < 0, down(s), s), np.where(err > 0, up(s), s), s
+@numba.njit(cache=True, inline="always")
+def _sum_error(a: float, b: float) -> tuple[float, float]:
+    """(fl(a + b), its rounding error by Knuth's TwoSum: error-free in round to nearest; 0 where the
+    sum is not finite)."""
+    s = a + b
+    bb = s - a
+    err = (a - (s - bb)) + (b - bb)
+    return s, err if math.isfinite(s) else 0.0
 
 
-def _exact_product(v: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Where v·x is exact (_exact_term, elementwise)."""
-    with np.errstate(all="ignore"):  # the compiled comparisons flag a NaN as invalid; not an error here
-        return _exact_terms(v, x)
+@numba.vectorize(["float64(float64, float64)"], cache=True)
+def _sum_down(a: float, b: float) -> float:
+    """The lower end of [fl(a + b)] around the exact a + b: one ulp down where TwoSum shows the
+    rounding went up, none where it is exact."""
+    s, err = _sum_error(a, b)
+    return next_down(s) if err < 0 else s
+
+
+@numba.vectorize(["float64(float64, float64)"], cache=True)
+def _sum_up(a: float, b: float) -> float:
+    """The upper end (see _sum_down)."""
+    s, err = _sum_error(a, b)
+    return next_up(s) if err > 0 else s
 
 
 @dataclass(frozen=True)
@@ -108,24 +116,23 @@ class Iv:
         return Iv(x, x)
 
     def __add__(self, o: Iv) -> Iv:
-        return Iv(_two_sum(self.lo, o.lo)[0], _two_sum(self.hi, o.hi)[1])
+        with np.errstate(invalid="ignore", over="ignore"):  # a NaN or overflow stays in the interval
+            return Iv(_sum_down(self.lo, o.lo), _sum_up(self.hi, o.hi))
 
     def __sub__(self, o: Iv) -> Iv:
-        return Iv(_two_sum(self.lo, -o.hi)[0], _two_sum(self.hi, -o.lo)[1])
+        with np.errstate(invalid="ignore", over="ignore"):
+            return Iv(_sum_down(self.lo, -o.hi), _sum_up(self.hi, -o.lo))
 
     def __mul__(self, o: Iv) -> Iv:
-        with np.errstate(invalid="ignore"):
-            c = np.stack([self.lo * o.lo, self.lo * o.hi, self.hi * o.lo, self.hi * o.hi])
-        lo, hi = c.min(axis=0), c.max(axis=0)
-        exact = (self.lo == self.hi) & (o.lo == o.hi) & (_exact_product(self.lo, o.lo) | _exact_product(o.lo, self.lo))
-        # a product of nonnegative factors is nonnegative: widening (or underflow) never takes it below 0
-        floor = np.where((self.lo >= 0) & (o.lo >= 0), 0.0, -np.inf)
-        return Iv(np.maximum(np.where(exact, lo, down(lo)), floor), np.where(exact, hi, up(hi)))
+        """The four products' range, widened by an ulp unless the product is exact (points, a power of
+        two); at least 0 for nonnegative factors (widening or underflow never takes it below)."""
+        with np.errstate(invalid="ignore", over="ignore"):  # inf·0 is NaN, and stays in the interval
+            return Iv(_mul_lo(self.lo, self.hi, o.lo, o.hi), _mul_hi(self.lo, self.hi, o.lo, o.hi))
 
     def divide_positive(self, o: Iv) -> Iv:
         """self / o for o > 0 elementwise (the caller checks o.lo > 0)."""
-        c = np.stack([self.lo / o.lo, self.lo / o.hi, self.hi / o.lo, self.hi / o.hi])
-        return Iv(down(c.min(axis=0)), up(c.max(axis=0)))
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            return Iv(_div_lo(self.lo, self.hi, o.lo, o.hi), _div_hi(self.lo, self.hi, o.lo, o.hi))
 
     def sqrt(self) -> Iv:
         """sqrt of a nonnegative interval (lo clamped at 0; sqrt(0) = 0 exactly)."""
@@ -206,9 +213,47 @@ def _exact_term(v: float, x: float) -> bool:
     return _power_of_two(v) and 2.2250738585072014e-308 <= prod < np.inf
 
 
-@numba.vectorize(["boolean(float64, float64)"], cache=True)
-def _exact_terms(v: float, x: float) -> bool:
-    return _exact_term(v, x)
+@numba.njit(cache=True, inline="always")
+def _range4(a: float, b: float, c: float, d: float) -> tuple[float, float]:
+    """(min, max) of four floats, NaN if one is (as numpy's min and max over them)."""
+    if a != a or b != b or c != c or d != d:
+        return np.nan, np.nan
+    return min(min(a, b), min(c, d)), max(max(a, b), max(c, d))
+
+
+@numba.njit(cache=True, inline="always")
+def _product_exact(alo: float, ahi: float, blo: float, bhi: float) -> bool:
+    return alo == ahi and blo == bhi and (_exact_term(alo, blo) or _exact_term(blo, alo))
+
+
+@numba.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
+def _mul_lo(alo: float, ahi: float, blo: float, bhi: float) -> float:
+    """The lower end of [alo, ahi]·[blo, bhi] (Iv.__mul__)."""
+    lo = _range4(alo * blo, alo * bhi, ahi * blo, ahi * bhi)[0]
+    if not _product_exact(alo, ahi, blo, bhi):
+        lo = next_down(lo)
+    if lo != lo:
+        return lo
+    return max(lo, 0.0) if alo >= 0 and blo >= 0 else lo
+
+
+@numba.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
+def _mul_hi(alo: float, ahi: float, blo: float, bhi: float) -> float:
+    """The upper end of [alo, ahi]·[blo, bhi] (Iv.__mul__)."""
+    hi = _range4(alo * blo, alo * bhi, ahi * blo, ahi * bhi)[1]
+    return hi if _product_exact(alo, ahi, blo, bhi) else next_up(hi)
+
+
+@numba.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
+def _div_lo(alo: float, ahi: float, blo: float, bhi: float) -> float:
+    """The lower end of [alo, ahi] / [blo, bhi], blo > 0."""
+    return next_down(_range4(alo / blo, alo / bhi, ahi / blo, ahi / bhi)[0])
+
+
+@numba.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
+def _div_hi(alo: float, ahi: float, blo: float, bhi: float) -> float:
+    """The upper end of [alo, ahi] / [blo, bhi], blo > 0."""
+    return next_up(_range4(alo / blo, alo / bhi, ahi / blo, ahi / bhi)[1])
 
 
 @numba.njit(cache=True, inline="always")
