@@ -622,17 +622,23 @@ def test_the_checkers_ulp_steps_and_power_of_two_test_equal_numpys():
     assert np.array_equal(kernel_says, frexp_says), x[kernel_says != frexp_says][:5]
 
 
-def test_the_shrink_ladder_stops_at_the_first_step_that_holds_the_power_rows():
-    """A straight at full power, 2 mm spacing (the power rows tight, their terms cancelling to 1e-9 of
-    b): the DP's profile fails at 1e-12 and 1e-10 (interval rounding), holds at 1e-9, and the ladder
-    returns that one, not 1e-8 (whose eps/2 was 5e-9 of the 10^6-point Monza certificate's width)."""
+def _straight_at_full_power(points: int):
+    """A straight of `points` points 2 mm apart driven at full power (the power rows tight, their terms
+    cancelling to 1e-9 of b): the problem, its P_time rows and the DP's squared speeds in their unit."""
     c = car(mass=1400.0, grip=1.2, beta=10.0, alpha=8.0, downforce=1.0)
-    xy = np.column_stack([np.arange(3000) * 0.002, np.zeros(3000)])
+    xy = np.column_stack([np.arange(points) * 0.002, np.zeros(points)])
     p = build_problem(c, Track("straight", xy, closed=False),
                       SpeedOptions(accel_limited=True, combined_grip=True, drag_coeff_kg_per_m=0.4, power_w=300e3,
                                    start="at_most", initial_speed_mps=40.0))
     conic = build(p, "time")
-    b = greatest_profile_sq(p) / conic.unit_mps ** 2
+    return p, conic, greatest_profile_sq(p) / conic.unit_mps ** 2
+
+
+def test_the_shrink_ladder_stops_at_the_first_step_that_holds_the_power_rows():
+    """A straight at full power, 2 mm spacing (the power rows tight, their terms cancelling to 1e-9 of
+    b): the DP's profile fails at 1e-12 and 1e-10 (interval rounding), holds at 1e-9, and the ladder
+    returns that one, not 1e-8 (whose eps/2 was 5e-9 of the 10^6-point Monza certificate's width)."""
+    p, conic, b = _straight_at_full_power(3000)
     assert not certify.check_profile(p, conic, b * (1 - 1e-10)).ok
     shrunk, check = certify.shrink_to_feasible(p, conic, b)
     assert check.ok and np.array_equal(shrunk, b * (1 - 1e-9))
@@ -642,21 +648,15 @@ def test_a_block_checked_first_gives_the_same_verdict():
     """check_profile with a block first (shrink_to_feasible's hint) says what the full check says, at
     every step of the ladder and for every block first, failing or holding; a row range's slack is
     those rows of the full slack, bit for bit."""
-    c = car(mass=1400.0, grip=1.2, beta=10.0, alpha=8.0, downforce=1.0)
-    xy = np.column_stack([np.arange(600) * 0.002, np.zeros(600)])
-    p = build_problem(c, Track("straight", xy, closed=False),
-                      SpeedOptions(accel_limited=True, combined_grip=True, drag_coeff_kg_per_m=0.4, power_w=300e3,
-                                   start="at_most", initial_speed_mps=40.0))
-    conic = build(p, "time")
-    b = greatest_profile_sq(p) / conic.unit_mps ** 2
+    p, conic, b = _straight_at_full_power(600)
     verdicts = set()
     for eps in (0.0, *certify.SHRINK):
         full = certify.check_profile(p, conic, b * (1 - eps))
         verdicts.add(full.ok)
         for name in conic.blocks:
             hinted = certify.check_profile(p, conic, b * (1 - eps), name)
-            assert hinted.ok == full.ok and hinted.objective == full.objective or math.isnan(full.objective)
-            assert hinted.ok or hinted.block
+            assert hinted.ok == full.ok and (hinted.ok or hinted.block)
+            assert hinted.objective == full.objective or (math.isnan(hinted.objective) and math.isnan(full.objective))
     assert verdicts == {True, False}
     x, _ = certify.feasible.point_x(p, conic, b)
     whole = certify.slack(conic.csr, conic.h, x)
