@@ -88,19 +88,29 @@ def _sum_error(a: float, b: float) -> tuple[float, float]:
     return s, err if math.isfinite(s) else 0.0
 
 
-@numba.vectorize(["float64(float64, float64)"], cache=True)
-def _sum_down(a: float, b: float) -> float:
-    """The lower end of [fl(a + b)] around the exact a + b: one ulp down where TwoSum shows the
-    rounding went up, none where it is exact."""
+@numba.njit(cache=True, inline="always")
+def _add_down(a: float, b: float) -> float:
+    """The lower end of an interval around the exact a + b: fl(a + b), one ulp down where TwoSum
+    shows the rounding went up, none where it is exact."""
     s, err = _sum_error(a, b)
     return next_down(s) if err < 0 else s
 
 
-@numba.vectorize(["float64(float64, float64)"], cache=True)
-def _sum_up(a: float, b: float) -> float:
-    """The upper end (see _sum_down)."""
+@numba.njit(cache=True, inline="always")
+def _add_up(a: float, b: float) -> float:
+    """The upper end (see _add_down)."""
     s, err = _sum_error(a, b)
     return next_up(s) if err > 0 else s
+
+
+@numba.vectorize(["float64(float64, float64)"], cache=True)
+def _sum_down(a: float, b: float) -> float:
+    return _add_down(a, b)
+
+
+@numba.vectorize(["float64(float64, float64)"], cache=True)
+def _sum_up(a: float, b: float) -> float:
+    return _add_up(a, b)
 
 
 @dataclass(frozen=True)
@@ -163,10 +173,7 @@ def _outside_soc(lo3: np.ndarray, hi3: np.ndarray, out: np.ndarray) -> None:
             out[k] = True
             continue
         head = max(l0, 0.0)
-        # head² at its lower end: Iv([head, h0])² (factors >= 0: floor 0), exact only for a point
-        hsq = head * head
-        if not (head == h0 and _exact_term(head, head)):
-            hsq = max(next_down(hsq), 0.0)
+        hsq = _times_lo(head, h0, head, h0)  # (Iv([head, h0]) * Iv([head, h0])).lo
         need = 0.0
         bad = False
         for c in (1, 2):
@@ -175,17 +182,9 @@ def _outside_soc(lo3: np.ndarray, hi3: np.ndarray, out: np.ndarray) -> None:
                 bad = True
             t_lo = min(abs(a), abs(b)) if a * b > 0 else 0.0
             t_hi = max(abs(a), abs(b))
-            sq = t_hi * t_hi
-            if not (t_lo == t_hi and _exact_term(t_hi, t_hi)):
-                sq = next_up(sq)
-            if c == 1:
-                need = sq
-            else:  # need + sq rounded up unless TwoSum shows it exact
-                s = need + sq
-                bb = s - need
-                err = (need - (s - bb)) + (sq - bb)
-                need = next_up(s) if (math.isfinite(s) and err > 0) else s
-        out[k] = bad or l0 < 0 or hsq < need
+            sq = _times_hi(t_lo, t_hi, t_lo, t_hi)  # (tail_c * tail_c).hi
+            need = sq if c == 1 else _add_up(need, sq)
+        out[k] = bad or l0 < 0 or not hsq >= need  # a NaN (0·inf in a product) is outside
 
 
 def _gamma(k: int) -> float:
@@ -226,8 +225,8 @@ def _product_exact(alo: float, ahi: float, blo: float, bhi: float) -> bool:
     return alo == ahi and blo == bhi and (_exact_term(alo, blo) or _exact_term(blo, alo))
 
 
-@numba.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
-def _mul_lo(alo: float, ahi: float, blo: float, bhi: float) -> float:
+@numba.njit(cache=True, inline="always")
+def _times_lo(alo: float, ahi: float, blo: float, bhi: float) -> float:
     """The lower end of [alo, ahi]·[blo, bhi] (Iv.__mul__)."""
     lo = _range4(alo * blo, alo * bhi, ahi * blo, ahi * bhi)[0]
     if not _product_exact(alo, ahi, blo, bhi):
@@ -237,11 +236,21 @@ def _mul_lo(alo: float, ahi: float, blo: float, bhi: float) -> float:
     return max(lo, 0.0) if alo >= 0 and blo >= 0 else lo
 
 
-@numba.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
-def _mul_hi(alo: float, ahi: float, blo: float, bhi: float) -> float:
+@numba.njit(cache=True, inline="always")
+def _times_hi(alo: float, ahi: float, blo: float, bhi: float) -> float:
     """The upper end of [alo, ahi]·[blo, bhi] (Iv.__mul__)."""
     hi = _range4(alo * blo, alo * bhi, ahi * blo, ahi * bhi)[1]
     return hi if _product_exact(alo, ahi, blo, bhi) else next_up(hi)
+
+
+@numba.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
+def _mul_lo(alo: float, ahi: float, blo: float, bhi: float) -> float:
+    return _times_lo(alo, ahi, blo, bhi)
+
+
+@numba.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
+def _mul_hi(alo: float, ahi: float, blo: float, bhi: float) -> float:
+    return _times_hi(alo, ahi, blo, bhi)
 
 
 @numba.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
@@ -254,18 +263,6 @@ def _div_lo(alo: float, ahi: float, blo: float, bhi: float) -> float:
 def _div_hi(alo: float, ahi: float, blo: float, bhi: float) -> float:
     """The upper end of [alo, ahi] / [blo, bhi], blo > 0."""
     return next_up(_range4(alo / blo, alo / bhi, ahi / blo, ahi / bhi)[1])
-
-
-@numba.njit(cache=True, inline="always")
-def _sub_exact(a: float, b: float) -> tuple[float, float]:
-    """[lo, hi] around a - b: fl(a - b) widened by one ulp on the side of its rounding error
-    (Knuth's TwoSum, error-free in round to nearest), not at all when it is exact."""
-    s = a - b
-    bb = s - a
-    err = (a - (s - bb)) + (-b - bb)
-    if not np.isfinite(s) or err == 0.0:
-        return s, s
-    return (next_down(s), s) if err < 0 else (s, next_up(s))
 
 
 @numba.njit(cache=True, nogil=True)
@@ -289,7 +286,7 @@ def _matvec_into(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, xl: 
             err = next_up(2.0 * gamma * mag)
             sl, sh = next_down(sl - err), next_up(sh + err)
         if slack:
-            lo[row], hi[row] = _sub_exact(h[row], sh)[0], _sub_exact(h[row], sl)[1]
+            lo[row], hi[row] = _add_down(h[row], -sh), _add_up(h[row], -sl)  # h - A x, outward
         else:
             lo[row], hi[row] = sl, sh
 
@@ -388,8 +385,9 @@ def _exact_sum(x: np.ndarray) -> tuple[float, bool]:
 
 
 def _fsum(x: np.ndarray) -> float:
-    """math.fsum (correctly rounded), compiled (_exact_sum: 1.8·10^7 entries in ~0.1 s, where
-    math.fsum over the array's buffer took 0.38 s), math.fsum itself for what _exact_sum declines."""
+    """math.fsum (correctly rounded), compiled (_exact_sum: 1.8·10^7 entries 0.37 s, where math.fsum
+    over the array's buffer took 0.91 s, measured side by side), math.fsum itself for what
+    _exact_sum declines."""
     arr = np.ascontiguousarray(x, dtype=float).ravel()
     value, ok = _exact_sum(arr)
     return value if ok else math.fsum(arr.data)

@@ -169,4 +169,3 @@ def fingerprint(conic: ConicProblem) -> str:
     blocks = [[name, rows.start, rows.stop, conic.block_cones[name]] for name, rows in conic.blocks.items()]
     digest.update(json.dumps([conic.kind, conic.unit_mps, blocks]).encode())
     return digest.hexdigest()
-
