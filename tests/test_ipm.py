@@ -376,6 +376,24 @@ def test_every_point_at_its_bound_is_the_dp_profile():
     np.testing.assert_allclose(res.speed_mps, np.sqrt(p.limit_sq()), rtol=1e-6)
 
 
+def test_the_cones_are_held_point_by_point_in_conic_builds_order_within_a_point(lap_problem):
+    """structure_of's layout contract: each family's cones ordered by the first band column they
+    touch, stably (within a point, conic.build's order), and the cones touching a border column
+    (a closed lap's (b_0, r_0)) those with a column at or past nb."""
+    from apexdp_opt.formulations.ipm_kkt import _touches_border
+
+    st = structure_of(build(lap_problem, "time"), lap_problem.n, lap_problem.closed)
+    cols, nb, n_lin = st.cols, st.nb, st.n_lin
+    keys = np.where((cols >= 0) & (cols < nb), cols, nb).min(axis=1)
+    keys[keys == nb] = 0
+    source = (st.row_order[:n_lin], (st.row_order[n_lin::3] - n_lin) // 3)  # each cone's place in conic.build
+    for part, src in zip((keys[:n_lin], keys[n_lin:]), source, strict=True):
+        assert np.all(np.diff(part) >= 0)
+        assert np.all(np.diff(src.astype(np.int64))[np.diff(part) == 0] > 0)
+    border = _touches_border(cols, nb)
+    assert border.any() and np.array_equal(border, (cols >= nb).any(axis=1))
+
+
 def test_a_matrix_without_the_per_point_structure_is_refused(lap_problem):
     conic = build(lap_problem, "time")
     a = conic.a.tolil()
