@@ -98,15 +98,17 @@ class Cones:
 
 class Scaling:
     """Nesterov–Todd scaling of one iterate, its arrays reused from iteration to iteration: W =
-    diag(w_lin) on the nonnegative rows (held as d_lin = 1 / w_lin² = z / s), W = beta (2 w wᵀ - J)
+    diag(w_lin) on the nonnegative rows (d_lin = 1 / w_lin² = z / s), W = beta (2 w wᵀ - J)
     on each cone (w with wᵀJw = 1), and λ = W z = W⁻¹ s, which is not stored: the kernels form it
     from the iterate (`s`, `z`, kept by reference) where they need it — on a nonnegative row only
     as λ² = s z and λ w = s, on a cone as W z (an array over the cone rows less: 144 MB at 10^6
-    points, and w_lin's 48 MB)."""
+    points, and w_lin's 48 MB). The method's scaling (lin=False) holds no d_lin either: its passes
+    form z / s where they use it (another 48 MB; ipm_kkt._lin_scaling); `of` and `unit` (the
+    start's W = I, the tests' reference) hold it."""
 
-    def __init__(self, cones: Cones) -> None:
+    def __init__(self, cones: Cones, lin: bool = True) -> None:
         self.cones = cones
-        self.d_lin = np.empty(cones.n_lin)
+        self.d_lin = np.empty(cones.n_lin if lin else 0)
         self.w_soc, self.beta = np.empty((cones.n_soc, 3)), np.empty(cones.n_soc)
         self.s, self.z = np.zeros(0), np.zeros(0)
 
@@ -179,30 +181,36 @@ class _Newton:
                  tol: float, threads: int = 1) -> None:
         self.rows, self.st, self.refine_steps, self.tol, self.threads = rows, st, refine_steps, tol, threads
         self.kkt = KKTSolver(st, delta)
-        self.sc = Scaling(cones)
+        self.sc = Scaling(cones, lin=False)
         # W⁻² c of the affine step, then less the second-order term: it lives in the Δs buffer the
         # caller passes to `scale` (every pass reads a cone's u before it writes that cone's Δs, and u
         # is dead from the step pass until the next scale pass writes it: 144 MB less at 10^6 points)
         self.u = np.zeros(0)
-        self.f_a, self.f, self.cx, self.gs, self.gt = (np.empty(st.n_cols) for _ in range(5))
+        self.x = np.zeros(0)  # the iterate's x (by reference, from `scale`): the passes form rz from it
+        self.f_a, self.gs, self.gt = (np.empty(st.n_cols) for _ in range(3))
+        # f (the combined right-hand side, then the refinement's check) overwrites f_a, which combine
+        # reads last; cx (the refinement's correction) lives in gs, dead after combine: 80 MB less at
+        # 10^6 points
+        self.f, self.cx = self.f_a, self.gs
 
     def scale(self, alpha: float, ds: np.ndarray, dz: np.ndarray, s: np.ndarray, z: np.ndarray, x: np.ndarray,
-              y: np.ndarray, q: np.ndarray, rz: np.ndarray, rx: np.ndarray) -> tuple[float, float, float, bool]:
-        """Step (s, z) by alpha (ds, dz); the residuals (rz, rx with Aeqᵀ y) of the new iterate and
-        its scaling, normal matrix and affine right-hand side (KKTStructure.scale_pass; u into ds,
-        which `combined` then overwrites with the step's Δs). Returns (sᵀz, hᵀz, max |rz|, inside)."""
+              y: np.ndarray, q: np.ndarray, rx: np.ndarray) -> tuple[float, float, float, bool]:
+        """Step (s, z) by alpha (ds, dz); the residuals (max |rz|; rx with Aeqᵀ y) of the new iterate
+        and its scaling, normal matrix and affine right-hand side (KKTStructure.scale_pass; u into ds,
+        which `combined` then overwrites with the step's Δs). x, s, z are held by reference until
+        the next call (the other passes read them). Returns (sᵀz, hᵀz, max |rz|, inside)."""
         rows, st, sc = self.rows, self.st, self.sc
         self.u = ds
-        out = st.scale_pass(alpha, ds, dz, s, z, x, rows.h, q, rz, rx, sc.d_lin, sc.w_soc, sc.beta, self.kkt, self.u,
-                            self.f_a, self.gs, self.threads)
-        sc.s, sc.z = s, z
+        out = st.scale_pass(alpha, ds, dz, s, z, x, rows.h, q, rx, sc.w_soc, sc.beta, self.kkt, self.u, self.f_a,
+                            self.gs, self.threads)
+        sc.s, sc.z, self.x = s, z, x
         if st.n_eq:
             ay = rows.aeq_t @ y
             rx += ay
             self.f_a -= ay
         return out
 
-    def affine(self, ry: np.ndarray, rz: np.ndarray, dx: np.ndarray) -> float:
+    def affine(self, ry: np.ndarray, dx: np.ndarray) -> float:
         """Factorise (the affine right-hand side forward-solved in the same sweep), the affine step's
         Δx into dx, and its step to the cone's boundary (<= 1); FloatingPointError when the
         factorisation is not finite."""
@@ -211,10 +219,10 @@ class _Newton:
         if not self.kkt.factor(dx[:nb]):
             raise FloatingPointError("the factorisation is not finite")
         self.kkt.solve(dx, -ry, out=dx, forwarded=True)
-        return st.affine_pass(sc.d_lin, sc.w_soc, sc.beta, dx, rz, sc.s, sc.z, self.u, self.gt, self.threads)
+        return st.affine_pass(sc.w_soc, sc.beta, dx, self.x, self.rows.h, sc.s, sc.z, self.u, self.gt, self.threads)
 
-    def combined(self, sigma_mu: float, rx: np.ndarray, ry: np.ndarray, rz: np.ndarray, dx: np.ndarray,
-                 dz: np.ndarray, ds: np.ndarray, cap: float, refine: bool = True) -> tuple[np.ndarray, float, bool]:
+    def combined(self, sigma_mu: float, rx: np.ndarray, ry: np.ndarray, dx: np.ndarray, dz: np.ndarray,
+                 ds: np.ndarray, cap: float, refine: bool = True) -> tuple[np.ndarray, float, bool]:
         """Mehrotra's combined step into dx, dz, ds (f = f_a - σμ Gᵀ s⁻¹ + Gᵀ t); returns (Δy, its
         step to the cone's boundary (<= cap), whether Δz is finite).
 
@@ -230,8 +238,8 @@ class _Newton:
         cone_ops.combine(self.f_a, -sigma_mu, self.gs, self.gt, f)
         _, dy = self.kkt.solve(f, -ry, out=dx)
         checked = refine and self.refine_steps > 0
-        step, finite = st.step_pass(sc.d_lin, sc.w_soc, sc.beta, dx, self.u, sigma_mu, rz, sc.s, sc.z, dz, ds, False,
-                                    cap, rx, f if checked else None, self.threads)
+        step, finite = st.step_pass(sc.w_soc, sc.beta, dx, self.u, sigma_mu, self.x, rows.h, sc.s, sc.z, dz, ds,
+                                    False, cap, rx, f if checked else None, self.threads)
         good_enough = 0.01 * max(_max_abs(rx), self.tol)
         for _ in range(self.refine_steps if checked else 0):
             if st.n_eq:
@@ -241,8 +249,8 @@ class _Newton:
                 break
             f *= -1.0
             _, cy = self.kkt.solve(f, -e2, out=cx)
-            step, finite = st.step_pass(sc.d_lin, sc.w_soc, sc.beta, cx, self.u, 0.0, rz, sc.s, sc.z, dz, ds, True,
-                                        cap, rx, f, self.threads)  # f: the new check
+            step, finite = st.step_pass(sc.w_soc, sc.beta, cx, self.u, 0.0, self.x, rows.h, sc.s, sc.z, dz, ds,
+                                        True, cap, rx, f, self.threads)  # f: the new check
             dx += cx
             dy = dy + cy
         return dy, step, finite
@@ -275,7 +283,8 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
     docstring for the algorithm and the statuses. `x0` (conic.build's numbering): a primal start,
     its slacks shifted into the cone by settings["warm_shift"] (x10 until inside). Every vector of
     an iteration lives in buffers allocated here once (at 10^6 points one vector over the cone rows
-    is 144 MB): six over the cone rows (u lives in Δs), with the fallback's copy seven."""
+    is 144 MB): four over the cone rows (s, z, Δs, Δz; u lives in Δs, rz is formed where used), with
+    the fallback's copy five."""
     opt = IPM_SETTINGS | (settings or {})
     t0 = time.perf_counter()
     cones = Cones(st.n_lin, st.n_soc)
@@ -296,14 +305,14 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
     newton = _Newton(rows, st, cones, delta, int(opt["refine_steps"]), 1e-3 * opt["tol_feas"] * q_scale,
                      int(opt["threads"]) or numba.get_num_threads())
     rx, dx = np.empty(st.n_cols), np.empty(st.n_cols)
-    rz, dz, ds = (np.empty(st.n_rows) for _ in range(3))
+    dz, ds = np.empty(st.n_rows), np.empty(st.n_rows)
     status, it = "MaxIterations", 0
     pres = dres = gap = math.inf
     best_loose: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     stalls = 0
     alpha = 0.0  # no step yet: the residuals, scaling and normal matrix of the start
     for it in range(int(opt["max_iter"]) + 1):
-        gap, hz, rz_max, inside = newton.scale(alpha, ds, dz, s, z, x, y, q, rz, rx)
+        gap, hz, rz_max, inside = newton.scale(alpha, ds, dz, s, z, x, y, q, rx)
         ry = rows.aeq @ x - beq
         pcost = float(q @ x)
         pres = max(rz_max, _max_abs(ry)) / h_scale
@@ -339,9 +348,9 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
         try:
             if not inside:
                 raise FloatingPointError("an iterate left the interior of the cone")
-            alpha_a = newton.affine(ry, rz, dx)
+            alpha_a = newton.affine(ry, dx)
             sigma = min(1.0, max(0.0, 1.0 - alpha_a)) ** 3
-            dy, step, finite = newton.combined(sigma * gap / cones.degree, rx, ry, rz, dx, dz, ds,
+            dy, step, finite = newton.combined(sigma * gap / cones.degree, rx, ry, dx, dz, ds,
                                                1.0 / opt["step_fraction"])
             alpha = min(1.0, opt["step_fraction"] * step)
         except (FloatingPointError, np.linalg.LinAlgError, ZeroDivisionError):

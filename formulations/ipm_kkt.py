@@ -116,48 +116,49 @@ class KKTStructure:
         return out
 
     def scale_pass(self, alpha: float, ds: np.ndarray, dz: np.ndarray, s: np.ndarray, z: np.ndarray,
-                   x: np.ndarray, h: np.ndarray, q: np.ndarray, rz: np.ndarray, rx: np.ndarray, d_lin: np.ndarray,
-                   w_soc: np.ndarray, beta: np.ndarray, kkt: KKTSolver, u: np.ndarray, f: np.ndarray,
-                   gs: np.ndarray, threads: int = 1) -> tuple[float, float, float, bool]:
-        """One pass over G: s += alpha ds, z += alpha dz (none when alpha = 0); the residuals
-        rz = G x + s - h, rx = q + Gᵀ z; the NT scaling of (s, z) into (d_lin, w_soc, beta); H for it
-        into kkt's buffers; the affine step's u = W⁻² rz - z (W⁻² c, c = rz + W (λ \\ -λ∘λ) = rz - s)
-        and f = -rx - Gᵀ u; gs = Gᵀ s⁻¹ (the centring term's, W⁻¹ (λ \\ e) = s⁻¹ under NT scaling).
-        u may be ds (each cone's ds is read before its u is written). Returns (sᵀz, hᵀz (the
-        infeasibility test's), max |rz| (NaN if rz has one), whether (s, z) is strictly inside the
-        cone)."""
+                   x: np.ndarray, h: np.ndarray, q: np.ndarray, rx: np.ndarray, w_soc: np.ndarray,
+                   beta: np.ndarray, kkt: KKTSolver, u: np.ndarray, f: np.ndarray, gs: np.ndarray, threads: int = 1
+                   ) -> tuple[float, float, float, bool]:
+        """One pass over G: s += alpha ds, z += alpha dz (none when alpha = 0); the residuals rz = G x + s
+        - h (measured, not stored: the other passes form it again from x, s and h) and rx = q + Gᵀ z;
+        the cones' NT scaling of (s, z) into (w_soc, beta) (a nonnegative row's d = z / s is formed
+        where used); H for it into kkt's buffers; the affine step's u = W⁻² rz - z (W⁻² c, c = rz + W (λ
+        \\ -λ∘λ) = rz - s) and f = -rx - Gᵀ u; gs = Gᵀ s⁻¹ (the centring term's, W⁻¹ (λ \\ e) = s⁻¹
+        under NT scaling). u may be ds (each cone's ds is read before its u is written). Returns (sᵀz,
+        hᵀz (the infeasibility test's), max |rz| (NaN if rz has one), whether (s, z) is strictly inside
+        the cone)."""
         nb = self.nb
         _clear_corner(kkt.delta, kkt.corner)
         rx[nb:], f[nb:], gs[nb:] = q[nb:], -q[nb:], 0.0  # the border's columns (the chunks start the band's)
         parts = self._in_phases(_scale_pass, threads, self.cols, self.lin_coef, self.soc_coef, alpha, ds, dz, s, z, x,
-                                h, q, rz, rx, d_lin, w_soc, beta, kkt.delta, self.nb, kkt.ab, kkt.e, kkt.corner, u, f,
+                                h, q, rx, w_soc, beta, kkt.delta, self.nb, kkt.ab, kkt.e, kkt.corner, u, f,
                                 gs)
         gap, hz = math.fsum(p[0] for p in parts), math.fsum(p[4] for p in parts)
         worst = math.nan if any(p[2] for p in parts) else max(p[1] for p in parts)
         return gap, hz, worst, all(p[3] for p in parts)
 
-    def affine_pass(self, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, rz: np.ndarray,
+    def affine_pass(self, w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, x: np.ndarray, h: np.ndarray,
                     s: np.ndarray, z: np.ndarray, u: np.ndarray, gt: np.ndarray, threads: int = 1) -> float:
-        """From the affine step's dx (Δz = W⁻² G dx + u, Δs = -rz - G dx, formed per cone and not
-        stored): the step to the cone's boundary (<= 1); Mehrotra's second-order term
+        """From the affine step's dx (Δz = W⁻² G dx + u, Δs = -rz - G dx, rz = G x + s - h, formed per
+        cone and not stored): the step to the cone's boundary (<= 1); Mehrotra's second-order term
         t = W⁻¹ (λ \\ ((W⁻¹ Δs) ∘ (W Δz))) taken off u in place, and gt = Gᵀ t."""
         gt[self.nb:] = 0.0
-        return min(self._in_phases(_affine_pass, threads, self.cols, self.lin_coef, self.soc_coef, d_lin, w_soc, beta,
-                                   dx, rz, s, z, u, gt))
+        return min(self._in_phases(_affine_pass, threads, self.cols, self.lin_coef, self.soc_coef, w_soc, beta, dx,
+                                   x, h, s, z, u, gt))
 
-    def step_pass(self, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, u: np.ndarray,
-                  sigma_mu: float, rz: np.ndarray, s: np.ndarray, z: np.ndarray, dz: np.ndarray, ds: np.ndarray,
+    def step_pass(self, w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, u: np.ndarray, sigma_mu: float,
+                  x: np.ndarray, h: np.ndarray, s: np.ndarray, z: np.ndarray, dz: np.ndarray, ds: np.ndarray,
                   accumulate: bool, cap: float, base: np.ndarray | None = None, check: np.ndarray | None = None,
                   threads: int = 1) -> tuple[float, bool]:
-        """The combined step's dz = W⁻² G dx + u + σμ s⁻¹, ds = -rz - G dx in place, or with
+        """The combined step's dz = W⁻² G dx + u + σμ s⁻¹, ds = -rz - G dx (rz = G x + s - h) in place, or with
         `accumulate` (a refinement's correction dx) dz += W⁻² G dx, ds -= G dx; with `check` (one
         entry per column) check = base + Gᵀ dz in the same pass. Returns the step to the cone's
         boundary along (ds, dz) (<= cap) and whether dz is finite."""
         if check is not None:
             assert base is not None
             check[self.nb:] = base[self.nb:]
-        parts = self._in_phases(_step_pass, threads, self.cols, self.lin_coef, self.soc_coef, d_lin, w_soc, beta, dx,
-                                u, sigma_mu, rz, s, z, dz, ds, accumulate, _NONE if base is None else base,
+        parts = self._in_phases(_step_pass, threads, self.cols, self.lin_coef, self.soc_coef, w_soc, beta, dx, u,
+                                sigma_mu, x, h, s, z, dz, ds, accumulate, _NONE if base is None else base,
                                 _NONE if check is None else check, cap)
         return min(p[0] for p in parts), all(p[1] for p in parts)
 
@@ -251,7 +252,7 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     # where an argsort and reordered copies of the blocks took the time and a copy of them the memory
     keys = _cone_keys(indptr, indices, n_lin, n_lin + n_soc, pcol, nb)
     lin_at, soc_at = _stable_order(keys, 0, n_lin, nb), _stable_order(keys, n_lin, n_lin + n_soc, nb)
-    cone_cols = np.empty((n_lin + n_soc, CONE_COLUMNS), dtype=_index_type(total))
+    cone_cols: np.ndarray = np.empty((n_lin + n_soc, CONE_COLUMNS), dtype=_index_type(total))
     lin_coef, soc_coef = np.empty((n_lin, CONE_COLUMNS)), np.empty((n_soc, 3, CONE_COLUMNS))
     _fill_blocks(indptr, indices, data, n_lin, pcol, lin_at, soc_at, cone_cols, lin_coef, soc_coef)
     width = _band_width(cone_cols, nb)
@@ -476,6 +477,34 @@ def _soc_scaled(cone_cols: np.ndarray, soc_coef: np.ndarray, n_lin: int, c: int,
 
 
 @numba.njit(cache=True, inline="always")
+def _lin_residual(cone_cols: np.ndarray, lin_coef: np.ndarray, c: int, x: np.ndarray, sc: float, h: np.ndarray
+                  ) -> float:
+    """Nonnegative row c of rz = G x + s - h (sc: s there). One definition for every pass, so that the
+    affine and step passes form bit for bit the residual the scale pass measured (rz is not stored:
+    144 MB less at 10^6 points)."""
+    x0, x1, x2 = _gather(cone_cols, c, x)
+    return _lin_row(lin_coef, c, x0, x1, x2) + sc - h[c]
+
+
+@numba.njit(cache=True, inline="always")
+def _soc_residual(cone_cols: np.ndarray, soc_coef: np.ndarray, n_lin: int, c: int, x: np.ndarray, s0: float,
+                  s1: float, s2: float, h: np.ndarray) -> tuple[float, float, float]:
+    """Cone c's three rows of rz = G x + s - h (s0..s2: s there), as _lin_residual."""
+    x0, x1, x2 = _gather(cone_cols, n_lin + c, x)
+    at = n_lin + 3 * c
+    return (_soc_row(soc_coef, c, 0, x0, x1, x2) + s0 - h[at], _soc_row(soc_coef, c, 1, x0, x1, x2) + s1 - h[at + 1],
+            _soc_row(soc_coef, c, 2, x0, x1, x2) + s2 - h[at + 2])
+
+
+@numba.njit(cache=True, inline="always")
+def _lin_scaling(sc: float, zc: float) -> tuple[float, float]:
+    """(1 / s, d = z / s = 1 / w²) on a nonnegative row: not stored (48 MB less at 10^6 points), formed
+    where used, the same bits in every pass."""
+    inv_s = 1.0 / sc
+    return inv_s, zc * inv_s
+
+
+@numba.njit(cache=True, inline="always")
 def _scatter_lin(cone_cols: np.ndarray, lin_coef: np.ndarray, c: int, v: float, out: np.ndarray) -> None:
     """out += v · (nonnegative row c of G)ᵀ."""
     for a in range(CONE_COLUMNS):
@@ -688,10 +717,9 @@ def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
 @numba.njit(cache=True, error_model="numpy", nogil=True)
 def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, alpha: float, ds: np.ndarray,
                 dz: np.ndarray, s: np.ndarray, z: np.ndarray, x: np.ndarray, h: np.ndarray, q: np.ndarray,
-                rz: np.ndarray, rx: np.ndarray, d_lin: np.ndarray, w_soc: np.ndarray, beta: np.ndarray,
-                delta: float, nb: int, ab: np.ndarray, e: np.ndarray, corner: np.ndarray, u: np.ndarray,
-                f: np.ndarray, gs: np.ndarray, lin_lo: int, lin_hi: int, soc_lo: int, soc_hi: int, col_lo: int,
-                col_hi: int) -> tuple[float, float, bool, bool, float]:
+                rx: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, delta: float, nb: int, ab: np.ndarray,
+                e: np.ndarray, corner: np.ndarray, u: np.ndarray, f: np.ndarray, gs: np.ndarray, lin_lo: int,
+                lin_hi: int, soc_lo: int, soc_hi: int, col_lo: int, col_hi: int) -> tuple[float, float, bool, bool, float]:
     """KKTStructure.scale_pass on one chunk of cones, which first starts band columns col_lo..col_hi-1
     of rx, f, gs and H (the border's columns started by the caller): one pass over G and the cone
     rows where the step on (s, z), the residuals, the NT scaling, the normal matrix and the affine
@@ -707,17 +735,13 @@ def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarra
             s[c] += alpha * ds[c]
             z[c] += alpha * dz[c]
         sc, zc = s[c], z[c]
-        x0, x1, x2 = _gather(cone_cols, c, x)
-        r = _lin_row(lin_coef, c, x0, x1, x2) + sc - h[c]
+        r = _lin_residual(cone_cols, lin_coef, c, x, sc, h)
         hz += h[c] * zc
-        rz[c] = r
         nan |= r != r
         worst = max(worst, abs(r))
         gap += sc * zc
         inside &= sc > 0 and zc > 0
-        inv_s = 1.0 / sc
-        d = zc * inv_s
-        d_lin[c] = d
+        inv_s, d = _lin_scaling(sc, zc)
         ua = r * d - zc  # W⁻² rz - z
         u[c] = ua
         _scatter_lin(cone_cols, lin_coef, c, zc, rx)
@@ -739,11 +763,7 @@ def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarra
             c = c_lo + i
             at = n_lin + 3 * c
             s0, s1, s2, z0, z1, z2 = nt[0, i], nt[1, i], nt[2, i], nt[3, i], nt[4, i], nt[5, i]
-            x0, x1, x2 = _gather(cone_cols, n_lin + c, x)
-            r0 = _soc_row(soc_coef, c, 0, x0, x1, x2) + s0 - h[at]
-            r1 = _soc_row(soc_coef, c, 1, x0, x1, x2) + s1 - h[at + 1]
-            r2 = _soc_row(soc_coef, c, 2, x0, x1, x2) + s2 - h[at + 2]
-            rz[at], rz[at + 1], rz[at + 2] = r0, r1, r2
+            r0, r1, r2 = _soc_residual(cone_cols, soc_coef, n_lin, c, x, s0, s1, s2, h)
             nan |= (r0 != r0) or (r1 != r1) or (r2 != r2)
             worst = max(worst, abs(r0), abs(r1), abs(r2))
             gap += s0 * z0 + s1 * z1 + s2 * z2
@@ -763,8 +783,8 @@ def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarra
 
 
 @numba.njit(cache=True, error_model="numpy", nogil=True)
-def _affine_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, d_lin: np.ndarray,
-                 w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, rz: np.ndarray, s: np.ndarray, z: np.ndarray,
+def _affine_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, w_soc: np.ndarray,
+                 beta: np.ndarray, dx: np.ndarray, x: np.ndarray, h: np.ndarray, s: np.ndarray, z: np.ndarray,
                  u: np.ndarray, gt: np.ndarray, lin_lo: int, lin_hi: int, soc_lo: int, soc_hi: int, col_lo: int,
                  col_hi: int) -> float:
     """KKTStructure.affine_pass on one chunk of cones, gt's band columns col_lo..col_hi-1 zeroed first
@@ -775,9 +795,10 @@ def _affine_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarr
     for c in range(lin_lo, lin_hi):
         x0, x1, x2 = _gather(cone_cols, c, dx)
         g = _lin_row(lin_coef, c, x0, x1, x2)
-        dzc, dsc = g * d_lin[c] + u[c], -rz[c] - g
-        sc = s[c]
-        step = lin_step(z[c], dzc, lin_step(sc, dsc, step))
+        sc, zc = s[c], z[c]
+        _, d = _lin_scaling(sc, zc)
+        dzc, dsc = g * d + u[c], -_lin_residual(cone_cols, lin_coef, c, x, sc, h) - g
+        step = lin_step(zc, dzc, lin_step(sc, dsc, step))
         t = dsc * dzc / sc  # W⁻¹ (λ \\ (Δs Δz)) = Δs Δz / s on a nonnegative row
         u[c] -= t
         _scatter_lin(cone_cols, lin_coef, c, t, gt)
@@ -789,9 +810,11 @@ def _affine_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarr
             at = n_lin + 3 * c
             g0, g1, g2, m0, m1, m2 = _soc_scaled(cone_cols, soc_coef, n_lin, c, w_soc, beta, dx)
             dz0, dz1, dz2 = m0 + u[at], m1 + u[at + 1], m2 + u[at + 2]
-            ds0, ds1, ds2 = -rz[at] - g0, -rz[at + 1] - g1, -rz[at + 2] - g2
+            s0, s1, s2 = s[at], s[at + 1], s[at + 2]
+            r0, r1, r2 = _soc_residual(cone_cols, soc_coef, n_lin, c, x, s0, s1, s2, h)
+            ds0, ds1, ds2 = -r0 - g0, -r1 - g1, -r2 - g2
             z0, z1, z2 = z[at], z[at + 1], z[at + 2]
-            step = soc_step(s[at], s[at + 1], s[at + 2], ds0, ds1, ds2, step)
+            step = soc_step(s0, s1, s2, ds0, ds1, ds2, step)
             step = soc_step(z0, z1, z2, dz0, dz1, dz2, step)
             tb[0, i], tb[1, i], tb[2, i], tb[3, i] = w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], beta[c]
             tb[4, i], tb[5, i], tb[6, i] = z0, z1, z2
@@ -808,8 +831,8 @@ def _affine_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarr
 
 
 @numba.njit(cache=True, error_model="numpy", nogil=True)
-def _step_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, d_lin: np.ndarray,
-               w_soc: np.ndarray, beta: np.ndarray, dx: np.ndarray, u: np.ndarray, sigma_mu: float, rz: np.ndarray,
+def _step_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, w_soc: np.ndarray,
+               beta: np.ndarray, dx: np.ndarray, u: np.ndarray, sigma_mu: float, x: np.ndarray, h: np.ndarray,
                s: np.ndarray, z: np.ndarray, dz: np.ndarray, ds: np.ndarray, accumulate: bool,
                base: np.ndarray, check: np.ndarray, cap: float, lin_lo: int, lin_hi: int, soc_lo: int,
                soc_hi: int, col_lo: int, col_hi: int) -> tuple[float, bool]:
@@ -823,14 +846,15 @@ def _step_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray
     for c in range(lin_lo, lin_hi):
         x0, x1, x2 = _gather(cone_cols, c, dx)
         g = _lin_row(lin_coef, c, x0, x1, x2)
-        sc = s[c]
+        sc, zc = s[c], z[c]
+        _, d = _lin_scaling(sc, zc)
         if accumulate:
-            dzc, dsc = dz[c] + g * d_lin[c], ds[c] - g
+            dzc, dsc = dz[c] + g * d, ds[c] - g
         else:
-            dzc, dsc = g * d_lin[c] + u[c] + sigma_mu / sc, -rz[c] - g
+            dzc, dsc = g * d + u[c] + sigma_mu / sc, -_lin_residual(cone_cols, lin_coef, c, x, sc, h) - g
         dz[c], ds[c] = dzc, dsc
         finite &= math.isfinite(dzc)
-        step = lin_step(z[c], dzc, lin_step(sc, dsc, step))
+        step = lin_step(zc, dzc, lin_step(sc, dsc, step))
         if checked:
             _scatter_lin(cone_cols, lin_coef, c, dzc, check)
     for c in range(soc_lo, soc_hi):
@@ -843,7 +867,8 @@ def _step_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray
         else:
             k = sigma_mu / ((s0 - s1) * (s0 + s1) - s2 * s2)  # σμ s⁻¹ = σμ J s / det s
             dz0, dz1, dz2 = m0 + u[at] + k * s0, m1 + u[at + 1] - k * s1, m2 + u[at + 2] - k * s2
-            ds0, ds1, ds2 = -rz[at] - g0, -rz[at + 1] - g1, -rz[at + 2] - g2
+            r0, r1, r2 = _soc_residual(cone_cols, soc_coef, n_lin, c, x, s0, s1, s2, h)
+            ds0, ds1, ds2 = -r0 - g0, -r1 - g1, -r2 - g2
         dz[at], dz[at + 1], dz[at + 2] = dz0, dz1, dz2
         ds[at], ds[at + 1], ds[at + 2] = ds0, ds1, ds2
         finite &= math.isfinite(dz0) and math.isfinite(dz1) and math.isfinite(dz2)

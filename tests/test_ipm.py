@@ -108,13 +108,13 @@ def test_the_predictor_and_corrector_solve_the_newton_equations(closed):
     s, z = _interior(rng, n_lin, n_soc), _interior(rng, n_lin, n_soc)
     x, y, q = rng.normal(size=n), rng.normal(size=kkt_st.n_eq), rng.normal(size=n)
     newton = ipm._Newton(rows, kkt_st, cones, 1e-12, 0, 0.0)
-    rz, rx, dx, dz, ds = np.empty(m), np.empty(n), np.empty(n), np.empty(m), np.empty(m)
-    newton.scale(0.0, ds, dz, s, z, x, y, q, rz, rx)
+    rx, dx, dz, ds = np.empty(n), np.empty(n), np.empty(m), np.empty(m)
+    newton.scale(0.0, ds, dz, s, z, x, y, q, rx)
     ry = rows.aeq @ x - rows.beq
-    alpha_a = newton.affine(ry, rz, dx)
+    alpha_a = newton.affine(ry, dx)
     dx_a = dx.copy()
     sigma_mu = 0.3 * float(s @ z) / cones.degree
-    dy, step, finite = newton.combined(sigma_mu, rx, ry, rz, dx, dz, ds, np.inf, refine=False)
+    dy, step, finite = newton.combined(sigma_mu, rx, ry, dx, dz, ds, np.inf, refine=False)
     assert finite
     # the reference, built from scipy's G and the dense W
     g = conic.csr[rows.cone_rows][:, kkt_st.order].toarray()
@@ -233,25 +233,25 @@ def test_the_scale_pass_equals_its_parts_computed_apart(lap_problem):
     rows = ipm.split_rows(conic, kkt_st)
     g = conic.csr[rows.cone_rows][:, kkt_st.order]
     rng = np.random.default_rng(2)
-    m, n, n_lin, n_soc = kkt_st.n_rows, kkt_st.n_cols, kkt_st.n_lin, kkt_st.n_soc
+    n, n_lin, n_soc = kkt_st.n_cols, kkt_st.n_lin, kkt_st.n_soc
     cones = ipm.Cones(n_lin, n_soc)
     x, q = rng.normal(size=n), rng.normal(size=n)
     s0, z0 = _interior(rng, n_lin, n_soc), _interior(rng, n_lin, n_soc)
     ds, dz = _interior(rng, n_lin, n_soc), _interior(rng, n_lin, n_soc)  # steps that stay inside
     s, z, alpha = s0.copy(), z0.copy(), 0.37
     newton = ipm._Newton(rows, kkt_st, cones, 1e-9, 0, 0.0)
-    rz, rx = np.empty(m), np.empty(n)
+    rx = np.empty(n)
     ds0 = ds.copy()  # the pass writes u into ds (after stepping s with it)
-    gap, hz, worst, inside = newton.scale(alpha, ds, dz, s, z, x, np.zeros(kkt_st.n_eq), q, rz, rx)
+    gap, hz, worst, inside = newton.scale(alpha, ds, dz, s, z, x, np.zeros(kkt_st.n_eq), q, rx)
     assert inside and newton.u is ds
     np.testing.assert_allclose(s, s0 + alpha * ds0, rtol=1e-15, atol=1e-15)
     np.testing.assert_allclose(z, z0 + alpha * dz, rtol=1e-15, atol=1e-15)
-    np.testing.assert_allclose(rz, g @ x + s - rows.h, rtol=1e-12, atol=1e-12)
+    rz = g @ x + s - rows.h  # not stored by the pass: its max, and u below, are of it
     np.testing.assert_allclose(rx, q + g.T @ z, rtol=1e-12, atol=1e-12)
-    assert gap == pytest.approx(float(s @ z), rel=1e-12) and worst == np.max(np.abs(rz))
+    assert gap == pytest.approx(float(s @ z), rel=1e-12) and worst == pytest.approx(np.max(np.abs(rz)), rel=1e-12)
     assert hz == pytest.approx(float(rows.h @ z), rel=1e-12, abs=1e-12 * float(np.abs(rows.h) @ np.abs(z)))
     sc = ipm.Scaling.of(cones, s, z)
-    for ours, ref in ((newton.sc.d_lin, sc.d_lin), (newton.sc.w_soc, sc.w_soc), (newton.sc.beta, sc.beta)):
+    for ours, ref in ((newton.sc.w_soc, sc.w_soc), (newton.sc.beta, sc.beta)):  # d_lin is not held: H shows it
         np.testing.assert_allclose(ours, ref, rtol=1e-13)
     apart = KKTSolver(kkt_st, 1e-9)
     apart.assemble(sc.d_lin, sc.w_soc, sc.beta)
@@ -266,10 +266,10 @@ def test_the_scale_pass_equals_its_parts_computed_apart(lap_problem):
                                                                              - soc[:, 2] ** 2)).T.ravel()])
     np.testing.assert_allclose(newton.gs, g.T @ s_inv, rtol=1e-10, atol=1e-10 * np.max(np.abs(s_inv)))
     x[0] = np.nan
-    assert math.isnan(newton.scale(0.0, ds, dz, s, z, x, np.zeros(kkt_st.n_eq), q, rz, rx)[2])
+    assert math.isnan(newton.scale(0.0, ds, dz, s, z, x, np.zeros(kkt_st.n_eq), q, rx)[2])
     x[0] = 0.0
     s[n_lin] = -1.0  # a cone's first entry negative
-    assert not newton.scale(0.0, ds, dz, s, z, x, np.zeros(kkt_st.n_eq), q, rz, rx)[3]
+    assert not newton.scale(0.0, ds, dz, s, z, x, np.zeros(kkt_st.n_eq), q, rx)[3]
     assert math.isnan(cone_ops.max_abs(np.array([1.0, -3.0, np.nan, 2.0])))
     assert cone_ops.max_abs_diff(np.array([1.0, -3.0, 2.0]), np.array([0.5, 1.0, 2.0])) == 4.0
     assert math.isnan(cone_ops.max_abs_diff(np.array([1.0, np.nan]), np.array([0.5, 1.0])))
@@ -483,12 +483,13 @@ def test_a_refined_step_satisfies_the_newton_equations(lap_problem):
     s, z = _interior(rng, n_lin, n_soc), _interior(rng, n_lin, n_soc)
     x, q, y = rng.normal(size=n), rng.normal(size=n), np.zeros(kkt_st.n_eq)
     newton = ipm._Newton(rows, kkt_st, cones, 1e-3, 8, 0.0)
-    rz, rx, dx, dz, ds = np.empty(m), np.empty(n), np.empty(n), np.empty(m), np.empty(m)
-    newton.scale(0.0, ds, dz, s, z, x, y, q, rz, rx)
+    rx, dx, dz, ds = np.empty(n), np.empty(n), np.empty(m), np.empty(m)
+    newton.scale(0.0, ds, dz, s, z, x, y, q, rx)
     ry = rows.aeq @ x - rows.beq
-    newton.affine(ry, rz, dx)
-    _, step, _ = newton.combined(0.1, rx, ry, rz, dx, dz, ds, np.inf)
+    newton.affine(ry, dx)
+    _, step, _ = newton.combined(0.1, rx, ry, dx, dz, ds, np.inf)
     g = conic.csr[rows.cone_rows][:, kkt_st.order]
+    rz = g @ x + s - rows.h
     np.testing.assert_allclose(g @ dx + ds, -rz, rtol=0, atol=1e-12 * np.max(np.abs(rz)))
     assert step == pytest.approx(cones.max_step(((s, ds), (z, dz))), rel=1e-12)  # of the refined step
 
@@ -515,16 +516,17 @@ def test_the_step_passes_find_the_cone_boundary_whichever_family_binds(lap_probl
         soc[:, 0] = np.hypot(soc[:, 1], soc[:, 2]) * (1 + 1e-5)
     x, q, y = rng.normal(size=n), rng.normal(size=n), np.zeros(kkt_st.n_eq)
     newton = ipm._Newton(rows, kkt_st, cones, 1e-9, 0, 0.0)
-    rz, rx, dx, dz, ds = np.empty(m), np.empty(n), np.empty(n), np.empty(m), np.empty(m)
-    newton.scale(0.0, ds, dz, s, z, x, y, q, rz, rx)
+    rx, dx, dz, ds = np.empty(n), np.empty(n), np.empty(m), np.empty(m)
+    newton.scale(0.0, ds, dz, s, z, x, y, q, rx)
     u_a = newton.u.copy()
     ry = rows.aeq @ x - rows.beq
-    alpha_a = newton.affine(ry, rz, dx)
+    alpha_a = newton.affine(ry, dx)
     g = conic.csr[rows.cone_rows][:, kkt_st.order]
+    rz = g @ x + s - rows.h
     w = sp.block_diag([sp.diags(np.sqrt(s[:n_lin] / z[:n_lin]))] + _dense_w(ipm.Scaling.of(cones, s, z))).toarray()
     ds_a, dz_a = -rz - g @ dx, np.linalg.solve(w @ w, g @ dx) + u_a
     assert alpha_a == pytest.approx(cones.max_step(((s, ds_a), (z, dz_a)), 1.0), rel=1e-9)
-    _, step, _ = newton.combined(0.05, rx, ry, rz, dx, dz, ds, np.inf, refine=False)
+    _, step, _ = newton.combined(0.05, rx, ry, dx, dz, ds, np.inf, refine=False)
     assert step == pytest.approx(cones.max_step(((s, ds), (z, dz))), rel=1e-12)
     assert alpha_a < 1.0 and step < 1.0  # the boundary reached within a unit step
 
