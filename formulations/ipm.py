@@ -13,7 +13,7 @@ the unregularised system. Nothing it returns is trusted for itself: the result i
 when its dual proves the optimum to CERTIFY_WIDTH (MODEL.md §8), like every convex method here.
 
 Statuses (Clarabel's names, so that one map serves both): Solved (its own tolerances met),
-AlmostSolved (100 times looser met when progress stopped), PrimalInfeasible (a Farkas ray: z in K,
+AlmostSolved (100 times looser met by the last iterate when progress stopped), PrimalInfeasible (a Farkas ray: z in K,
 Gᵀz + Aeqᵀy = 0 to 1e-8 relative, hᵀz + beqᵀy < 0), MaxIterations, MaxTime (the case budget),
 NumericalError (a non-finite iterate or factor), InsufficientProgress (steps too short).
 """
@@ -276,30 +276,29 @@ def _initial_point(rows: SplitRows, st: KKTStructure, cones: Cones, q: np.ndarra
     return x, y, s, z
 
 
-def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, settings: dict[str, float] | None = None,
+def interior_point(q: np.ndarray, st: KKTStructure, rows: SplitRows, settings: dict[str, float] | None = None,
                    x0: np.ndarray | None = None) -> IPMOutcome:
-    """Run the method on one conic problem (its objective q_conic in conic.build's numbering, its
-    structure `st`, its rows split; A itself is not read); see the module
-    docstring for the algorithm and the statuses. `x0` (conic.build's numbering): a primal start,
-    its slacks shifted into the cone by settings["warm_shift"] (x10 until inside). Every vector of
+    """Run the method on one conic problem (its objective q in the structure's numbering, `st.to_perm`
+    of conic.build's; its structure `st`, its rows split; A itself is not read); see the module
+    docstring for the algorithm and the statuses. `x0` (the structure's numbering too): a primal
+    start, its slacks shifted into the cone by settings["warm_shift"] (x10 until inside); taken
+    over as the iterate (overwritten) when it is used. Every vector of
     an iteration lives in buffers allocated here once (at 10^6 points one vector over the cone rows
-    is 144 MB): four over the cone rows (s, z, Δs, Δz; u lives in Δs, rz is formed where used), with
-    the fallback's copy five."""
+    is 144 MB): four over the cone rows (s, z, Δs, Δz; u lives in Δs, rz is formed where used)."""
     opt = IPM_SETTINGS | (settings or {})
     t0 = time.perf_counter()
     cones = Cones(st.n_lin, st.n_soc)
-    q, h, beq = st.to_perm(q_conic), rows.h, rows.beq
+    h, beq = rows.h, rows.beq
     delta = opt["static_reg"]
     x, y, s, z = _initial_point(rows, st, cones, q, delta)
     if x0 is not None and np.all(np.isfinite(x0)):
-        xw = st.to_perm(x0)
-        sw = st.g_mul(xw, -1.0, h)
+        sw = st.g_mul(x0, -1.0, h)
         shift = opt["warm_shift"]
         while cones.violation_shifted(sw, shift) >= 0 and shift < 1e3:
             shift *= 10
         if shift < 1e3:
             cones.shift(sw, shift)
-            x, s = xw, sw
+            x, s = x0, sw
     h_scale = max(1.0, _max_abs(h), _max_abs(beq))
     q_scale = max(1.0, _max_abs(q))
     newton = _Newton(rows, st, cones, delta, int(opt["refine_steps"]), 1e-3 * opt["tol_feas"] * q_scale,
@@ -308,7 +307,7 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
     dz, ds = np.empty(st.n_rows), np.empty(st.n_rows)
     status, it = "MaxIterations", 0
     pres = dres = gap = math.inf
-    best_loose: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    loose = False  # whether the iterate (the last measured) meets 100x the tolerances
     stalls = 0
     alpha = 0.0  # no step yet: the residuals, scaling and normal matrix of the start
     for it in range(int(opt["max_iter"]) + 1):
@@ -317,23 +316,18 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
         pcost = float(q @ x)
         pres = max(rz_max, _max_abs(ry)) / h_scale
         dres = _max_abs(rx) / q_scale
-        if not (math.isfinite(pres) and math.isfinite(dres) and math.isfinite(gap)):
-            status = "NumericalError"
-            break
         # the gap relative to the objective however small it is (a certificate's width is relative:
         # with max(1, |pcost|) a 3-point lap of 0.0083 s stopped at 1.2e-7 relative, uncertifiable;
         # found by hypothesis), tol_gap_abs its floor for an objective at 0
         gap_tol = max(opt["tol_gap_rel"] * abs(pcost), opt["tol_gap_abs"])
+        # 100x the tolerances: the fallback below (False where a residual is not finite)
+        loose = pres <= 100 * opt["tol_feas"] and dres <= 100 * opt["tol_feas"] and gap <= 100 * gap_tol
+        if not (math.isfinite(pres) and math.isfinite(dres) and math.isfinite(gap)):
+            status = "NumericalError"
+            break
         if pres <= opt["tol_feas"] and dres <= opt["tol_feas"] and gap <= gap_tol:
             status = "Solved"
             break
-        if (pres <= 100 * opt["tol_feas"] and dres <= 100 * opt["tol_feas"]
-                and gap <= 100 * gap_tol):
-            if best_loose is None:
-                best_loose = (x.copy(), y.copy(), z.copy())
-            else:
-                for keep, now in zip(best_loose, (x, y, z), strict=True):
-                    keep[:] = now
         ray = -(hz + float(beq @ y))
         if ray > 0 and cone_ops.max_abs_diff(rx, q) <= 1e-8 * ray:  # Gᵀz + Aeqᵀy = rx - q
             status = "PrimalInfeasible"
@@ -365,9 +359,12 @@ def interior_point(q_conic: np.ndarray, st: KKTStructure, rows: SplitRows, setti
             break
         cone_ops.axpy(alpha, dx, x)
         y = y + alpha * dy
-    if status in ("NumericalError", "InsufficientProgress", "MaxIterations", "MaxTime") and best_loose is not None:
-        x, y, z = best_loose
-        status = "AlmostSolved" if status in ("NumericalError", "InsufficientProgress") else status
+    # a breakdown after the iterate met the loose tolerances: that iterate (every break above comes
+    # before x, y, z are stepped) is the result, AlmostSolved. No copy of an earlier loose iterate is
+    # kept (184 MB at 10^6 points): one that is not loose any more ends as the failure it is
+    if status in ("NumericalError", "InsufficientProgress") and loose:
+        status = "AlmostSolved"
+    del newton, dz, ds, s  # the iteration's buffers, before the outcome's z and x are allocated
     z_full = np.empty(rows.n_rows)
     cone_ops.scatter(z, rows.row_order, len(rows.zero_rows), z_full)
     z_full[rows.zero_rows] = y
@@ -429,7 +426,9 @@ def solve_structured(problem: SpeedProblem, kind: Kind = "time", settings: dict[
     st = structure_of(conic, problem.n, problem.closed)
     rows = split_rows(conic, st)
     x0 = _dp_start(problem, conic) if (IPM_SETTINGS | (settings or {}))["warm_start"] else None
-    q = conic.q
+    # in the method's numbering only (conic.build's copies of q and the start: 80 MB at 10^6 points)
+    x0 = None if x0 is None else st.to_perm(x0)
+    q = st.to_perm(conic.q)
     del conic  # A is not held through the method (0.5 GB at 10^6 points); built again for the proof
     build_t = time.perf_counter() - t0  # the DP's start included
     # BLAS on one thread while the method runs: OpenBLAS's idle workers spin on a core after each call

@@ -437,6 +437,21 @@ def test_an_iteration_limit_is_reported_not_passed_off(lap_problem):
     assert res.status != "solved" and res.solver_status == "MaxIterations" and res.speed_mps is None
 
 
+def test_a_breakdown_after_loose_convergence_ends_almost_solved_with_that_iterate():
+    """Tolerances past what float64 reaches (1e-14): the stadium lap's last iterate meets 100x
+    them (gap 4.6e-13 s) and then the method breaks down (NumericalError, measured); the fallback
+    makes it AlmostSolved with that iterate, which the certificate then proves. At 1e-16 even
+    100x is out of reach: the breakdown stays NumericalError (the certificate still decides)."""
+    p = build_problem(car(mass=1200.0, grip=1.2, beta=10.0, alpha=6.0, downforce=0.5),
+                      Track("stadium", stadium_points(100.0, 30.0, 4.0)),
+                      SpeedOptions(accel_limited=True, combined_grip=True))
+    ref = solve(p, "structured", "time")
+    for tol, raw in ((1e-14, "AlmostSolved"), (1e-16, "NumericalError")):
+        res = solve(p, "structured", "time", settings={"tol_feas": tol, "tol_gap_rel": tol, "tol_gap_abs": 0.0})
+        assert res.solver_status == raw, res.message
+        assert res.certified and res.lap_time_s == pytest.approx(ref.lap_time_s, rel=1e-9)
+
+
 def test_the_gap_study_takes_it_and_agrees_with_clarabel(shared, tmp_path):
     """experiments/gap.py --method structured: certified, its interval overlapping Clarabel's."""
     import json
