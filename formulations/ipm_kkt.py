@@ -223,7 +223,7 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     order = order[order >= 0]
     n_border_x = (2 if "r" in cols else 1) if closed else 0  # (b_0, r_0): point 0's first slots
     border_order, band_order = order[:n_border_x], order[n_border_x:]
-    pcol = np.empty(total, dtype=_index_type(total))  # (with `order`: 40 MB less at 10^6 points than int64)
+    pcol: np.ndarray = np.empty(total, dtype=_index_type(total))  # (with `order`: 40 MB less at 10^6 points than int64)
     pcol[band_order] = np.arange(len(band_order))
     pcol[border_order] = len(band_order) + np.arange(len(border_order))
     nb = len(band_order)
@@ -263,7 +263,7 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     del keys
     border_keys = np.concatenate([lin_keys, soc_keys])[_touches_border(cone_cols, nb)]
     chunks = _chunk_bounds(lin_keys, soc_keys, border_keys, nb, MAX_BAND)
-    order = np.empty(total, dtype=_index_type(total))
+    order: np.ndarray = np.empty(total, dtype=_index_type(total))
     order[pcol] = np.arange(total)  # pcol's inverse
     aeq = csr[zero][:, order].tocsr() if len(zero) else sp.csr_matrix((0, total))  # (an empty one's column
     # permutation took 0.2 s at 10^6 points)
