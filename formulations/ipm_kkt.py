@@ -263,7 +263,7 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     del keys
     border_keys = np.concatenate([lin_keys, soc_keys])[_touches_border(cone_cols, nb)]
     chunks = _chunk_bounds(lin_keys, soc_keys, border_keys, nb, MAX_BAND)
-    order: np.ndarray = np.empty(total, dtype=_index_type(total))
+    order = np.empty(total, dtype=_index_type(total))
     order[pcol] = np.arange(total)  # pcol's inverse
     aeq = csr[zero][:, order].tocsr() if len(zero) else sp.csr_matrix((0, total))  # (an empty one's column
     # permutation took 0.2 s at 10^6 points)
