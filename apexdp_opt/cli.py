@@ -291,22 +291,24 @@ def cmd_certify(args: argparse.Namespace) -> int:
         return 1
     resampling = None if args.resample is None else {"points": args.resample, "source": track.source}
     certify.write(args.out, certify.document(problem, cert, track.surface_grip, _version(), resampling))
+    rec = {**_ident(problem), "kind": args.kind, "method": args.method, "n_points": problem.n, **cert.claims(),
+           "certificate_file": str(args.out), "message": "", "iterations": result.iterations,
+           "solve_time_s": result.solve_time_s, "proof_time_s": cert.extras.get("time_s")}
+    label, n, lo, hi, width, status = problem.label, problem.n, cert.lower, cert.upper, cert.width_rel, cert.solver_status
+    # the re-check reads the file alone: the solve's arrays (its dual and box, 232 MB at 10^6 points)
+    # and the problem are not held through it
+    del result, cert, problem, track
     t0 = time.perf_counter()
     verdict = certify.verify(certify.read(args.out), str(args.out))
-    verify_s = time.perf_counter() - t0
-    rec = {**_ident(problem), "kind": args.kind, "method": args.method, "n_points": problem.n, **cert.claims(),
-           "verified": verdict.ok, "certified": verdict.ok and cert.certified, "certificate_file": str(args.out),
-           "message": verdict.message, "iterations": result.iterations, "solve_time_s": result.solve_time_s,
-           "proof_time_s": cert.extras.get("time_s"),
-           "verify_time_s": verify_s}
+    rec |= {"verified": verdict.ok, "certified": verdict.ok and rec["certified"], "message": verdict.message,
+            "verify_time_s": time.perf_counter() - t0}
     if args.json:
         _print(rec)
     else:
         unit = "s" if args.kind == "time" else "m/s"
-        lo, hi = cert.lower, cert.upper
-        print(f"{problem.label} ({problem.n} points, P_{args.kind}): optimum in [{lo:.10g}, {hi:.10g}] {unit}, "
-              f"width {cert.width_rel:.2e}; DP gap in [{rec['dp_gap_lower']:.4e}, {rec['dp_gap_upper']:.4e}]")
-        print(f"  dual from {args.method} ({cert.solver_status}); {args.out}: "
+        print(f"{label} ({n} points, P_{args.kind}): optimum in [{lo:.10g}, {hi:.10g}] {unit}, "
+              f"width {width:.2e}; DP gap in [{rec['dp_gap_lower']:.4e}, {rec['dp_gap_upper']:.4e}]")
+        print(f"  dual from {args.method} ({status}); {args.out}: "
               f"{'verified' if verdict.ok else 'NOT verified'} ({verdict.message})")
     return 0 if verdict.ok else 1
 
