@@ -180,7 +180,7 @@ class _Newton:
     def __init__(self, rows: SplitRows, st: KKTStructure, cones: Cones, delta: float, refine_steps: int,
                  tol: float, threads: int = 1) -> None:
         self.rows, self.st, self.refine_steps, self.tol, self.threads = rows, st, refine_steps, tol, threads
-        self.kkt = KKTSolver(st, delta)
+        self.kkt = KKTSolver(st, delta, threads)
         self.sc = Scaling(cones, lin=False)
         # W⁻² c of the affine step, then less the second-order term: it lives in the Δs buffer the
         # caller passes to `scale` (every pass reads a cone's u before it writes that cone's Δs, and u

@@ -50,6 +50,28 @@ CHUNKS = 8  # the cones' chunks for the passes (KKTStructure._in_phases): even, 
 # (same session): 10^4 points 13.5 / 6.9 ms against 15.6 / 8.3 (the chunks' calls cost more than a
 # second core saves), 10^5 points 129 / 68.9 against 128 / 67.1, 10^6 1317 against 1140 ms
 CHUNK_MIN_COLUMNS = 400_000
+# The band is factorised from both ends at once (KKTSolver): its upper part T = [0, m) top-down, its
+# lower part B = [split, nb) bottom-up, the MAX_BAND columns S = [m, split) between them a border of
+# their own, so that each part's fill into S stays in the MAX_BAND rows next to it. T's entries are
+# stored by column (ab[j, d] = H[j + d, j]) and B's by row (ab[j, d] = H[j, j - d]): B's rows read
+# bottom-up (ab[split:][::-1]) are then the reversed part stored by column, and one kernel factors
+# both. (B stored reversed instead, the assembly writing its rows downwards, made the scale pass 22 %
+# slower at 10^6 points; a kernel indexing rows either way, the factorisation 97 -> 160 ms: measured.)
+# Below SPLIT_MIN_COLUMNS band columns the band is not split.
+SPLIT_MIN_COLUMNS = 4 * MAX_BAND
+
+
+@numba.njit(cache=True, inline="always")
+def band_split(nb: int) -> int:
+    """Where B starts (m + MAX_BAND, m = (nb - MAX_BAND) // 2); nb when the band is not split."""
+    return nb if nb < SPLIT_MIN_COLUMNS else (nb - MAX_BAND) // 2 + MAX_BAND
+
+
+@numba.njit(cache=True, inline="always")
+def _band_slot(ja: int, jb: int, split: int) -> int:
+    """The row of ab holding H[ja, jb] (ja >= jb, both band columns; diagonal ja - jb): column jb's
+    above B, row ja's inside it."""
+    return jb if jb < split else ja
 
 
 @dataclass(frozen=True)
@@ -560,6 +582,7 @@ def _assemble_lin(cone_cols: np.ndarray, lin_coef: np.ndarray, c: int, d: float,
                   e: np.ndarray, corner: np.ndarray) -> None:
     """H += d a aᵀ for nonnegative row c (a its row of G). A cone's columns are in decreasing order,
     so (a, b >= a) is always the lower triangle."""
+    split = band_split(nb)
     for a in range(CONE_COLUMNS):
         ja = cone_cols[c, a]
         if ja < 0:
@@ -571,7 +594,7 @@ def _assemble_lin(cone_cols: np.ndarray, lin_coef: np.ndarray, c: int, d: float,
                 break
             val = va * lin_coef[c, b]
             if ja < nb:  # the lower triangle (ja >= jb) in the band, the border's band rows or the corner
-                ab[jb, ja - jb] += val
+                ab[_band_slot(ja, jb, split), ja - jb] += val
             elif jb < nb:
                 e[jb, ja - nb] += val
             else:
@@ -634,6 +657,7 @@ def _add_h_block(cone_cols: np.ndarray, row0: int, hb: np.ndarray, m: int, nb: i
                  corner: np.ndarray) -> None:
     """H += C_cᵀ W_c⁻² C_c for the m cones in rows row0.. of cone_cols, their loaded `hb`."""
     _soc_h_block(hb, m)
+    split = band_split(nb)
     for i in range(m):
         k = 13
         for a in range(CONE_COLUMNS):
@@ -646,7 +670,7 @@ def _add_h_block(cone_cols: np.ndarray, row0: int, hb: np.ndarray, m: int, nb: i
                     break
                 val = hb[k + b - a, i]
                 if ja < nb:  # as in _assemble_lin (a helper for these four lines, inlined two levels deep,
-                    ab[jb, ja - jb] += val  # was a call: the assembly 4x slower, measured)
+                    ab[_band_slot(ja, jb, split), ja - jb] += val  # was a call: the assembly 4x slower)
                 elif jb < nb:
                     e[jb, ja - nb] += val
                 else:
@@ -672,11 +696,21 @@ def _clear(delta: float, ab: np.ndarray, e: np.ndarray, corner: np.ndarray) -> N
 
 @numba.njit(cache=True, inline="always")
 def _clear_band(lo: int, hi: int, delta: float, ab: np.ndarray, e: np.ndarray, kx: int) -> None:
-    """Band rows lo..hi-1 of H (and of the border's columns) to delta I."""
-    for j in range(lo, hi):
+    """Band columns lo..hi-1 of H (H[j + d, j], d <= MAX_BAND, wherever _band_slot keeps them; and
+    the border's columns' band rows) to delta I."""
+    nb = ab.shape[0]
+    split = band_split(nb)
+    for j in range(lo, min(hi, split)):  # T and S: column j's entries in row j
         ab[j, 0] = delta
         for d in range(1, ab.shape[1]):
             ab[j, d] = 0.0
+        for k in range(kx):
+            e[j, k] = 0.0
+    lo_b = max(lo, split)
+    for r in range(lo_b, min(hi + MAX_BAND, nb)):  # B by rows: row r's entries (r, r - d) of columns lo_b..hi-1
+        for d in range(max(0, r - hi + 1), min(MAX_BAND, r - lo_b) + 1):
+            ab[r, d] = delta if d == 0 else 0.0
+    for j in range(lo_b, hi):
         for k in range(kx):
             e[j, k] = 0.0
 
@@ -693,8 +727,8 @@ def _clear_corner(delta: float, corner: np.ndarray) -> None:
 def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
              d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray, delta: float, nb: int,
              ab: np.ndarray, e: np.ndarray, corner: np.ndarray) -> None:
-    """H = Gᵀ M G + delta I into the band `ab` (nb, MAX_BAND + 1: ab[c2, c1 - c2] = H[c1, c2]), the
-    border columns' band rows `e` (nb, >= n_border_x: e[c2, c1 - nb]; columns beyond n_border_x
+    """H = Gᵀ M G + delta I into the band `ab` (nb, MAX_BAND + 1: ab[_band_slot(c1, c2), c1 - c2] =
+    H[c1, c2]), the border columns' band rows `e` (nb, >= n_border_x: e[c2, c1 - nb]; columns beyond n_border_x
     untouched) and their lower corner `corner` (n_border_x, n_border_x: corner[c1 - nb, c2 - nb]),
     all three overwritten: a nonnegative row contributes d a aᵀ, a second-order cone C_cᵀ W_c⁻² C_c.
     For a given scaling (the start's W = I, the tests); the method's iterations assemble inside
@@ -898,7 +932,7 @@ def _gt_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, v
             out[j] *= sign
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def band_factor(ab: np.ndarray, ys: np.ndarray, y: np.ndarray) -> int:
     """In place: the lower band Cholesky factor of the symmetric positive definite band matrix in
     ab (n, MAX_BAND + 1), stored by columns (ab[j, d] = H[j + d, j], each column's band contiguous;
@@ -971,7 +1005,7 @@ def band_factor(ab: np.ndarray, ys: np.ndarray, y: np.ndarray) -> int:
     return bumped
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def band_forward(ab: np.ndarray, x: np.ndarray) -> None:
     """In place: x <- L⁻¹ x for the factor in ab (band_factor's layout). The sweep keeps the last
     five unknowns in registers and subtracts the nearest last, so that only one multiply-add waits
@@ -1001,7 +1035,7 @@ def _less(x: np.ndarray, ys: np.ndarray, v: np.ndarray, j: int) -> float:
     return acc
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def band_backward(ab: np.ndarray, x: np.ndarray, ys: np.ndarray, v: np.ndarray) -> None:
     """In place: x <- L⁻ᵀ (x - ys v) for the factor in ab (ys (n, len(v)) the border's forward-solved
     columns, v its solution; v empty for none), each row's product taken as the sweep reaches it."""
@@ -1025,18 +1059,31 @@ class KKTSolver:
     """The Newton system of one problem (MODEL.md §9), its buffers allocated once: H assembled into
     `ab`, `e`, `corner` (by `assemble` or the method's scale pass), then `factor()` per iteration
     and `solve(f, g)` for (dx, dy) with [[H, Aeqᵀ], [Aeq, 0]] [dx; dy] = [f; g], f and dx in the
-    structure's numbering. The border [[B, E], [Eᵀ, F]] (B the band) by Y = L⁻¹ E (B = L Lᵀ) and
-    S = F - YᵀY: y = L⁻¹ f_band, v = S⁻¹ (f_border - Yᵀ y), dx_band = L⁻ᵀ (y - Y v), so that the
-    border costs no sweep of its own (B⁻¹ E were two full solves per factorisation)."""
+    structure's numbering.
 
-    def __init__(self, st: KKTStructure, delta: float) -> None:
-        self.st, self.delta = st, delta
+    The band is eliminated from both ends (band_split): T = [0, m) top-down (T = L Lᵀ) and B =
+    [split, nb) bottom-up (B reversed = R Rᵀ), on two threads when `threads` > 1 (each part's sweep
+    is one chain of pivots: the factorisation 97 -> 72 ms at 10^6 points); what couples them is
+    the separator S = [m, split) and the border [[B, E], [Eᵀ, F]] (E the border columns' band rows).
+    With Y = L⁻¹ E_T, R⁻¹ E_B, and Y_S = L⁻¹ H[T, S], R⁻¹ H[B, S] (nonzero only in the MAX_BAND rows
+    of each part next to S: a triangular solve with the trailing block of its factor), the Schur
+    complement over (S, border) is [[H_SS, E_S], [E_Sᵀ, F]] - [Y_S, Y]ᵀ[Y_S, Y] (K = |S| + k
+    unknowns): y = L⁻¹ f, v = M⁻¹ (f_(S, border) - [Y_S, Y]ᵀ y), dx = L⁻ᵀ (y - [Y_S, Y] v) per part,
+    so that neither S nor the border costs a sweep of its own."""
+
+    def __init__(self, st: KKTStructure, delta: float, threads: int = 1) -> None:
+        self.st, self.delta, self.threads = st, delta, threads
         nb, kx, k = st.nb, st.n_border_x, st.n_border
-        self.ab = np.empty((nb, MAX_BAND + 1))
+        self.split = band_split(nb)
+        self.m = self.split - MAX_BAND if self.split < nb else nb  # T = [0, m), S = [m, split)
+        # zeros: the slots past a part's end are never written, and are then the same in every copy
+        self.ab = np.zeros((nb, MAX_BAND + 1))
         self.corner = np.empty((kx, kx))
         self.e = np.zeros((nb, k))  # the band rows of the border columns (x-border, then Aeqᵀ); Y once factorised
         self.f_eq = np.zeros((k, k))  # the border's block of Aeq (fixed; the x-border corner added per factor)
-        self.schur = np.zeros((k, k))
+        ks = self.split - self.m
+        self.schur = np.zeros((ks + k, ks + k))
+        self.y_t, self.y_b = np.zeros((MAX_BAND, ks)), np.zeros((MAX_BAND, ks))  # Y_S's nonzero rows
         self.stable = False
         aeq = st.aeq
         band: list[tuple[int, int, float]] = []  # Aeq's entries in band rows: restored before each factorisation
@@ -1058,39 +1105,93 @@ class KKTSolver:
         assemble(st.cols, st.lin_coef, st.soc_coef, d_lin, w_soc, beta_soc, self.delta, st.nb, self.ab, self.e,
                  self.corner)
 
+    def _both(self, kernel: Any, *parts: tuple[Any, Any]) -> list[Any]:
+        """kernel on T's arguments and on B's (bottom-up views: _lower), at once on two threads when
+        `threads` > 1."""
+        calls = [[p[0] for p in parts], [p[1] for p in parts]]
+        if self.threads <= 1 or self.split == self.st.nb:
+            return [kernel(*a) for a in calls]
+        return list(_pool(self.threads).map(lambda a: kernel(*a), calls))
+
+    def _lower(self, v: np.ndarray) -> np.ndarray:
+        """B's rows of a band vector, of e or of ab, bottom-up (a view)."""
+        return v[self.split:self.st.nb][::-1]
+
     def factor(self, forward: np.ndarray | None = None) -> bool:
         """Factorise the assembled H; `forward` (band entries of a right-hand side) is forward-solved in
         the same sweep, for solve(..., forwarded=True). Whether the factorisation is finite and
         needed no pivot replaced (`stable`)."""
-        st, e = self.st, self.e
-        kx = st.n_border_x
+        st, e, ab, m, split, w = self.st, self.e, self.ab, self.m, self.split, MAX_BAND
+        kx, ks = st.n_border_x, split - m
         f = self.f_eq.copy()
         low = np.tril(self.corner)
         f[:kx, :kx] += low + np.tril(low, -1).T
         e[:, kx:] = 0.0
         e[self.eq_rows, self.eq_cols] = self.eq_vals
-        bumped = band_factor(self.ab, e, _NONE if forward is None else forward)
-        if st.n_border:
-            self.schur[:, :] = f - e.T @ e
-        self.stable = bumped == 0 and bool(np.all(np.isfinite(self.schur)))
+        fwd = (_NONE, _NONE) if forward is None else (forward[:m], self._lower(forward))
+        ab_b, e_b = self._lower(ab), self._lower(e)
+        bumped = sum(self._both(band_factor, (ab[:m], ab_b), (e[:m], e_b), fwd))
+        schur = self.schur
+        e_lo = e[split:]  # (B's rows in storage order for the products: a reversed view costs BLAS a copy)
+        schur[ks:, ks:] = f - e[:m].T @ e[:m] - e_lo.T @ e_lo
+        if ks:
+            # H[T's last rows, S] and H[B's last rows bottom-up (rows split + w - 1 - t), S], raw in
+            # ab's rows of S (S's own rows are in neither part), then Y_S by the trailing blocks of the
+            # two factors
+            c_t, c_b, h_ss = np.zeros((w, ks)), np.zeros((w, ks)), np.zeros((ks, ks))
+            for a in range(ks):
+                for t in range(w):
+                    if a <= t:  # H[m + a, m - w + t]
+                        c_t[t, a] = ab[m - w + t, w + a - t]
+                    if a + t >= w - 1:  # H[split + w - 1 - t, m + a]: B's storage row nb - w + t
+                        c_b[t, a] = ab[m + a, 2 * w - 1 - t - a]
+                for b in range(a, ks):  # H[m + b, m + a]
+                    h_ss[b, a] = h_ss[a, b] = ab[m + a, b - a]
+            self.y_t[:, :] = _trailing_solve(ab[m - w:m], c_t)
+            self.y_b[:, :] = _trailing_solve(ab_b[len(ab_b) - w:], c_b)
+            schur[:ks, :ks] = h_ss - self.y_t.T @ self.y_t - self.y_b.T @ self.y_b
+            schur[:ks, ks:] = e[m:split] - self.y_t.T @ e[m - w:m] - self.y_b.T @ e_b[len(e_b) - w:]
+            schur[ks:, :ks] = schur[:ks, ks:].T
+        self.stable = bumped == 0 and bool(np.all(np.isfinite(schur)))
         return self.stable
 
     def solve(self, f: np.ndarray, g: np.ndarray, out: np.ndarray | None = None, forwarded: bool = False
               ) -> tuple[np.ndarray, np.ndarray]:
         """(dx, dy); dx into `out` when given (it may be f). `forwarded`: f's band entries are already
         L⁻¹ f_band (factor's `forward`)."""
-        st = self.st
-        nb, kx = st.nb, st.n_border_x
+        st, e, ab, m, split, w = self.st, self.e, self.ab, self.m, self.split, MAX_BAND
+        nb, kx, ks = st.nb, st.n_border_x, split - m
         dx = np.empty(st.n_cols) if out is None else out
         tail = np.concatenate([f[nb:], g])
         if dx is not f:
             dx[:nb] = f[:nb]
-        u = dx[:nb]
+        u_t, u_b, ab_b, e_b = dx[:m], self._lower(dx), self._lower(ab), self._lower(e)
         if not forwarded:
-            band_forward(self.ab, u)
+            self._both(band_forward, (ab[:m], ab_b), (u_t, u_b))
         v: np.ndarray = _NONE
-        if st.n_border:
-            v = np.asarray(np.linalg.solve(self.schur, tail - self.e.T @ u), dtype=float)
-        band_backward(self.ab, u, self.e, v)
-        dx[nb:] = v[:kx]
-        return dx, v[kx:]
+        if ks + st.n_border:
+            rhs = np.concatenate([dx[m:split], tail - e[:m].T @ u_t - e[split:].T @ dx[split:nb]])
+            if ks:
+                rhs[:ks] -= self.y_t.T @ u_t[m - w:] + self.y_b.T @ u_b[len(u_b) - w:]
+            v = np.asarray(np.linalg.solve(self.schur, rhs), dtype=float)
+            if ks:
+                u_t[m - w:] -= self.y_t @ v[:ks]
+                u_b[len(u_b) - w:] -= self.y_b @ v[:ks]
+                dx[m:split] = v[:ks]
+        v_border = v[ks:]
+        self._both(band_backward, (ab[:m], ab_b), (u_t, u_b), (e[:m], e_b), (v_border, v_border))
+        dx[nb:] = v_border[:kx]
+        return dx, v_border[kx:]
+
+
+def _trailing_solve(factor_rows: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """L_w⁻¹ c for L_w the trailing MAX_BAND x MAX_BAND block of a band factor (its rows
+    `factor_rows` in band_factor's layout, diagonal inverted): a part's L⁻¹ of columns that are
+    nonzero only in its last MAX_BAND rows."""
+    w = factor_rows.shape[0]
+    y = np.array(c, dtype=float)
+    for j in range(w):
+        y[j] *= factor_rows[j, 0]
+        for i in range(1, w - j):
+            y[j + i] -= factor_rows[j, i] * y[j]
+    return y

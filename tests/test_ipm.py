@@ -240,6 +240,9 @@ def test_the_scale_pass_equals_its_parts_computed_apart(lap_problem):
     ds, dz = _interior(rng, n_lin, n_soc), _interior(rng, n_lin, n_soc)  # steps that stay inside
     s, z, alpha = s0.copy(), z0.copy(), 0.37
     newton = ipm._Newton(rows, kkt_st, cones, 1e-9, 0, 0.0)
+    # a previous iteration's H in the buffers: every entry the pass does not clear stays NaN
+    newton.kkt.ab[:] = np.nan
+    newton.kkt.e[:, :kkt_st.n_border_x] = np.nan
     rx = np.empty(n)
     ds0 = ds.copy()  # the pass writes u into ds (after stepping s with it)
     gap, hz, worst, inside = newton.scale(alpha, ds, dz, s, z, x, np.zeros(kkt_st.n_eq), q, rx)
@@ -255,7 +258,13 @@ def test_the_scale_pass_equals_its_parts_computed_apart(lap_problem):
         np.testing.assert_allclose(ours, ref, rtol=1e-13)
     apart = KKTSolver(kkt_st, 1e-9)
     apart.assemble(sc.d_lin, sc.w_soc, sc.beta)
-    for ours, ref in ((newton.kkt.ab, apart.ab), (newton.kkt.e, apart.e), (newton.kkt.corner, apart.corner)):
+    # ab's slots that hold an entry of H (band_split: by column above B, by row inside it)
+    nb, split = kkt_st.nb, apart.split
+    assert split < nb  # the band is split here
+    j, d = np.indices(apart.ab.shape)
+    held = np.where(j < split, j + d < nb, j - d >= split)
+    for ours, ref in ((newton.kkt.ab[held], apart.ab[held]), (newton.kkt.e, apart.e),
+                      (newton.kkt.corner, apart.corner)):
         np.testing.assert_allclose(ours, ref, rtol=1e-12, atol=1e-12 * np.max(np.abs(apart.ab)))
     w = sp.block_diag([sp.diags(np.sqrt(s[:n_lin] / z[:n_lin]))] + _dense_w(sc)).toarray()
     u = np.linalg.solve(w @ w, rz) - z
