@@ -1109,8 +1109,9 @@ class KKTSolver:
         """kernel on T's arguments and on B's (bottom-up views: _lower), at once on two threads when
         `threads` > 1."""
         calls = [[p[0] for p in parts], [p[1] for p in parts]]
-        if self.threads <= 1 or self.split == self.st.nb:
-            return [kernel(*a) for a in calls]
+        if self.threads <= 1 or self.split == self.st.nb or self.st.nb < CHUNK_MIN_COLUMNS:
+            return [kernel(*a) for a in calls]  # (below CHUNK_MIN_COLUMNS the thread costs more: 10^4
+            # points, the factorisation 1.4 ms on one sweep and 2.4 ms on two threads, measured)
         return list(_pool(self.threads).map(lambda a: kernel(*a), calls))
 
     def _lower(self, v: np.ndarray) -> np.ndarray:
@@ -1135,20 +1136,8 @@ class KKTSolver:
         e_lo = e[split:]  # (B's rows in storage order for the products: a reversed view costs BLAS a copy)
         schur[ks:, ks:] = f - e[:m].T @ e[:m] - e_lo.T @ e_lo
         if ks:
-            # H[T's last rows, S] and H[B's last rows bottom-up (rows split + w - 1 - t), S], raw in
-            # ab's rows of S (S's own rows are in neither part), then Y_S by the trailing blocks of the
-            # two factors
-            c_t, c_b, h_ss = np.zeros((w, ks)), np.zeros((w, ks)), np.zeros((ks, ks))
-            for a in range(ks):
-                for t in range(w):
-                    if a <= t:  # H[m + a, m - w + t]
-                        c_t[t, a] = ab[m - w + t, w + a - t]
-                    if a + t >= w - 1:  # H[split + w - 1 - t, m + a]: B's storage row nb - w + t
-                        c_b[t, a] = ab[m + a, 2 * w - 1 - t - a]
-                for b in range(a, ks):  # H[m + b, m + a]
-                    h_ss[b, a] = h_ss[a, b] = ab[m + a, b - a]
-            self.y_t[:, :] = _trailing_solve(ab[m - w:m], c_t)
-            self.y_b[:, :] = _trailing_solve(ab_b[len(ab_b) - w:], c_b)
+            h_ss = np.empty((ks, ks))
+            _separator(ab, m, self.y_t, self.y_b, h_ss)
             schur[:ks, :ks] = h_ss - self.y_t.T @ self.y_t - self.y_b.T @ self.y_b
             schur[:ks, ks:] = e[m:split] - self.y_t.T @ e[m - w:m] - self.y_b.T @ e_b[len(e_b) - w:]
             schur[ks:, :ks] = schur[:ks, ks:].T
@@ -1184,14 +1173,29 @@ class KKTSolver:
         return dx, v_border[kx:]
 
 
-def _trailing_solve(factor_rows: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """L_w⁻¹ c for L_w the trailing MAX_BAND x MAX_BAND block of a band factor (its rows
-    `factor_rows` in band_factor's layout, diagonal inverted): a part's L⁻¹ of columns that are
-    nonzero only in its last MAX_BAND rows."""
-    w = factor_rows.shape[0]
-    y = np.array(c, dtype=float)
+@numba.njit(cache=True)
+def _separator(ab: np.ndarray, m: int, y_t: np.ndarray, y_b: np.ndarray, h_ss: np.ndarray) -> None:
+    """For the factorised parts (KKTSolver.factor): H_SS into h_ss, and Y_S = L⁻¹ H[T, S], R⁻¹ H[B, S]
+    on the MAX_BAND rows of each part next to S (its other rows are 0) into y_t, y_b: H[T's last
+    rows, S] and H[B's last rows bottom-up (rows split + w - 1 - t), S] are read raw from S's own
+    rows of ab (in neither part), then solved with each factor's trailing block (T's rows m - w + j
+    by column, B's rows split + w - 1 - j by row; diagonals inverted)."""
+    w = MAX_BAND
+    split = m + w
+    y_t[:, :] = 0.0
+    y_b[:, :] = 0.0
+    for a in range(w):
+        for t in range(w):
+            if a <= t:  # H[m + a, m - w + t]
+                y_t[t, a] = ab[m - w + t, w + a - t]
+            if a + t >= w - 1:  # H[split + w - 1 - t, m + a]
+                y_b[t, a] = ab[m + a, 2 * w - 1 - t - a]
+        for b in range(a, w):  # H[m + b, m + a]
+            h_ss[b, a] = h_ss[a, b] = ab[m + a, b - a]
     for j in range(w):
-        y[j] *= factor_rows[j, 0]
-        for i in range(1, w - j):
-            y[j + i] -= factor_rows[j, i] * y[j]
-    return y
+        for a in range(w):
+            y_t[j, a] *= ab[m - w + j, 0]
+            y_b[j, a] *= ab[split + w - 1 - j, 0]
+            for i in range(1, w - j):
+                y_t[j + i, a] -= ab[m - w + j, i] * y_t[j, a]
+                y_b[j + i, a] -= ab[split + w - 1 - j, i] * y_b[j, a]
