@@ -57,14 +57,15 @@ CHUNK_MIN_COLUMNS = 400_000
 # bottom-up (ab[split:][::-1]) are then the reversed part stored by column, and one kernel factors
 # both. (B stored reversed instead, the assembly writing its rows downwards, made the scale pass 22 %
 # slower at 10^6 points; a kernel indexing rows either way, the factorisation 97 -> 160 ms: measured.)
-# Below SPLIT_MIN_COLUMNS band columns the band is not split.
-SPLIT_MIN_COLUMNS = 4 * MAX_BAND
+# Below SPLIT_MIN_COLUMNS band columns the band is not split: there the parts run one after the
+# other (a second thread costs more than it saves: CHUNK_MIN_COLUMNS), and B's rows written by row cost
+# the scale pass 6 % (P_time at 10^5 points, measured). Read by structure_of (KKTStructure.split).
+SPLIT_MIN_COLUMNS = CHUNK_MIN_COLUMNS
 
 
-@numba.njit(cache=True, inline="always")
 def band_split(nb: int) -> int:
     """Where B starts (m + MAX_BAND, m = (nb - MAX_BAND) // 2); nb when the band is not split."""
-    return nb if nb < SPLIT_MIN_COLUMNS else (nb - MAX_BAND) // 2 + MAX_BAND
+    return nb if nb < max(SPLIT_MIN_COLUMNS, 3 * MAX_BAND) else (nb - MAX_BAND) // 2 + MAX_BAND
 
 
 @numba.njit(cache=True, inline="always")
@@ -101,6 +102,7 @@ class KKTStructure:
     aeq: sp.csr_matrix
     row_order: np.ndarray
     chunks: np.ndarray
+    split: int  # where the band's part B starts (band_split; nb: not split)
 
     def to_perm(self, v: np.ndarray) -> np.ndarray:
         """A vector over the columns in the method's numbering."""
@@ -153,7 +155,7 @@ class KKTStructure:
         _clear_corner(kkt.delta, kkt.corner)
         rx[nb:], f[nb:], gs[nb:] = q[nb:], -q[nb:], 0.0  # the border's columns (the chunks start the band's)
         parts = self._in_phases(_scale_pass, threads, self.cols, self.lin_coef, self.soc_coef, alpha, ds, dz, s, z, x,
-                                h, q, rx, w_soc, beta, kkt.delta, self.nb, kkt.ab, kkt.e, kkt.corner, u, f,
+                                h, q, rx, w_soc, beta, kkt.delta, self.nb, self.split, kkt.ab, kkt.e, kkt.corner, u, f,
                                 gs)
         gap, hz = math.fsum(p[0] for p in parts), math.fsum(p[4] for p in parts)
         worst = math.nan if any(p[2] for p in parts) else max(p[1] for p in parts)
@@ -290,7 +292,7 @@ def structure_of(conic: ConicProblem, n_points: int, closed: bool) -> KKTStructu
     aeq = csr[zero][:, order].tocsr() if len(zero) else sp.csr_matrix((0, total))  # (an empty one's column
     # permutation took 0.2 s at 10^6 points)
     return KKTStructure(total, nb, n_border_x, width, pcol, order, n_lin, n_soc, cone_cols, lin_coef, soc_coef, aeq,
-                        _row_order(lin_at, soc_at, n_lin, _index_type(len(cone_rows))), chunks)
+                        _row_order(lin_at, soc_at, n_lin, _index_type(len(cone_rows))), chunks, band_split(nb))
 
 
 def _index_type(count: int) -> type:
@@ -578,11 +580,10 @@ def _g_mul(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, x:
 
 
 @numba.njit(cache=True, inline="always")
-def _assemble_lin(cone_cols: np.ndarray, lin_coef: np.ndarray, c: int, d: float, nb: int, ab: np.ndarray,
-                  e: np.ndarray, corner: np.ndarray) -> None:
+def _assemble_lin(cone_cols: np.ndarray, lin_coef: np.ndarray, c: int, d: float, nb: int, split: int,
+                  ab: np.ndarray, e: np.ndarray, corner: np.ndarray) -> None:
     """H += d a aᵀ for nonnegative row c (a its row of G). A cone's columns are in decreasing order,
     so (a, b >= a) is always the lower triangle."""
-    split = band_split(nb)
     for a in range(CONE_COLUMNS):
         ja = cone_cols[c, a]
         if ja < 0:
@@ -653,11 +654,10 @@ def _soc_h_block(hb: np.ndarray, m: int) -> None:
 
 
 @numba.njit(cache=True, inline="always")
-def _add_h_block(cone_cols: np.ndarray, row0: int, hb: np.ndarray, m: int, nb: int, ab: np.ndarray, e: np.ndarray,
-                 corner: np.ndarray) -> None:
+def _add_h_block(cone_cols: np.ndarray, row0: int, hb: np.ndarray, m: int, nb: int, split: int, ab: np.ndarray,
+                 e: np.ndarray, corner: np.ndarray) -> None:
     """H += C_cᵀ W_c⁻² C_c for the m cones in rows row0.. of cone_cols, their loaded `hb`."""
     _soc_h_block(hb, m)
-    split = band_split(nb)
     for i in range(m):
         k = 13
         for a in range(CONE_COLUMNS):
@@ -688,18 +688,17 @@ def _second_order_block(tb: np.ndarray, m: int) -> None:
 
 
 @numba.njit(cache=True)
-def _clear(delta: float, ab: np.ndarray, e: np.ndarray, corner: np.ndarray) -> None:
+def _clear(delta: float, split: int, ab: np.ndarray, e: np.ndarray, corner: np.ndarray) -> None:
     """H = delta I before the cones are added (the border's Aeq columns of `e` untouched)."""
-    _clear_band(0, ab.shape[0], delta, ab, e, corner.shape[0])
+    _clear_band(0, ab.shape[0], delta, split, ab, e, corner.shape[0])
     _clear_corner(delta, corner)
 
 
 @numba.njit(cache=True, inline="always")
-def _clear_band(lo: int, hi: int, delta: float, ab: np.ndarray, e: np.ndarray, kx: int) -> None:
+def _clear_band(lo: int, hi: int, delta: float, split: int, ab: np.ndarray, e: np.ndarray, kx: int) -> None:
     """Band columns lo..hi-1 of H (H[j + d, j], d <= MAX_BAND, wherever _band_slot keeps them; and
     the border's columns' band rows) to delta I."""
     nb = ab.shape[0]
-    split = band_split(nb)
     for j in range(lo, min(hi, split)):  # T and S: column j's entries in row j
         ab[j, 0] = delta
         for d in range(1, ab.shape[1]):
@@ -725,7 +724,7 @@ def _clear_corner(delta: float, corner: np.ndarray) -> None:
 
 @numba.njit(cache=True, error_model="numpy")
 def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
-             d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray, delta: float, nb: int,
+             d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray, delta: float, nb: int, split: int,
              ab: np.ndarray, e: np.ndarray, corner: np.ndarray) -> None:
     """H = Gᵀ M G + delta I into the band `ab` (nb, MAX_BAND + 1: ab[_band_slot(c1, c2), c1 - c2] =
     H[c1, c2]), the border columns' band rows `e` (nb, >= n_border_x: e[c2, c1 - nb]; columns beyond n_border_x
@@ -733,10 +732,10 @@ def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
     all three overwritten: a nonnegative row contributes d a aᵀ, a second-order cone C_cᵀ W_c⁻² C_c.
     For a given scaling (the start's W = I, the tests); the method's iterations assemble inside
     _scale_pass."""
-    _clear(delta, ab, e, corner)
+    _clear(delta, split, ab, e, corner)
     n_lin = lin_coef.shape[0]
     for c in range(n_lin):
-        _assemble_lin(cone_cols, lin_coef, c, d_lin[c], nb, ab, e, corner)
+        _assemble_lin(cone_cols, lin_coef, c, d_lin[c], nb, split, ab, e, corner)
     hb = np.empty((_H_ROWS, BLOCK))
     n_soc = soc_coef.shape[0]
     for c_lo in range(0, n_soc, BLOCK):
@@ -745,13 +744,13 @@ def assemble(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray,
             c = c_lo + i
             ib = 1.0 / beta_soc[c]
             _load_h(hb, i, soc_coef, c, w_soc[c, 0], w_soc[c, 1], w_soc[c, 2], ib * ib)
-        _add_h_block(cone_cols, n_lin + c_lo, hb, m, nb, ab, e, corner)
+        _add_h_block(cone_cols, n_lin + c_lo, hb, m, nb, split, ab, e, corner)
 
 
 @numba.njit(cache=True, error_model="numpy", nogil=True)
 def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarray, alpha: float, ds: np.ndarray,
                 dz: np.ndarray, s: np.ndarray, z: np.ndarray, x: np.ndarray, h: np.ndarray, q: np.ndarray,
-                rx: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, delta: float, nb: int, ab: np.ndarray,
+                rx: np.ndarray, w_soc: np.ndarray, beta: np.ndarray, delta: float, nb: int, split: int, ab: np.ndarray,
                 e: np.ndarray, corner: np.ndarray, u: np.ndarray, f: np.ndarray, gs: np.ndarray, lin_lo: int,
                 lin_hi: int, soc_lo: int, soc_hi: int, col_lo: int, col_hi: int) -> tuple[float, float, bool, bool, float]:
     """KKTStructure.scale_pass on one chunk of cones, which first starts band columns col_lo..col_hi-1
@@ -759,7 +758,7 @@ def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarra
     rows where the step on (s, z), the residuals, the NT scaling, the normal matrix and the affine
     step's right-hand side were nine. Returns the chunk's (sᵀz, max |rz|, a NaN in rz, inside, hᵀz)."""
     n_lin = lin_coef.shape[0]
-    _clear_band(col_lo, col_hi, delta, ab, e, corner.shape[0])
+    _clear_band(col_lo, col_hi, delta, split, ab, e, corner.shape[0])
     for j in range(col_lo, col_hi):
         rx[j], f[j], gs[j] = q[j], -q[j], 0.0
     step = alpha != 0.0
@@ -781,7 +780,7 @@ def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarra
         _scatter_lin(cone_cols, lin_coef, c, zc, rx)
         _scatter_lin(cone_cols, lin_coef, c, -(zc + ua), f)
         _scatter_lin(cone_cols, lin_coef, c, inv_s, gs)
-        _assemble_lin(cone_cols, lin_coef, c, d, nb, ab, e, corner)
+        _assemble_lin(cone_cols, lin_coef, c, d, nb, split, ab, e, corner)
     nt, hb = np.empty((_NT_ROWS, BLOCK)), np.empty((_H_ROWS, BLOCK))
     for c_lo in range(soc_lo, soc_hi, BLOCK):
         m = min(BLOCK, soc_hi - c_lo)
@@ -812,7 +811,7 @@ def _scale_pass(cone_cols: np.ndarray, lin_coef: np.ndarray, soc_coef: np.ndarra
             _scatter_soc(cone_cols, soc_coef, n_lin, c, -(z0 + u0), -(z1 + u1), -(z2 + u2), f)
             _scatter_soc(cone_cols, soc_coef, n_lin, c, s0 * inv_det, -s1 * inv_det, -s2 * inv_det, gs)  # s⁻¹
             _load_h(hb, i, soc_coef, c, w0, w1, w2, ib2)
-        _add_h_block(cone_cols, n_lin + c_lo, hb, m, nb, ab, e, corner)
+        _add_h_block(cone_cols, n_lin + c_lo, hb, m, nb, split, ab, e, corner)
     return gap, worst, nan, inside, hz
 
 
@@ -1074,7 +1073,7 @@ class KKTSolver:
     def __init__(self, st: KKTStructure, delta: float, threads: int = 1) -> None:
         self.st, self.delta, self.threads = st, delta, threads
         nb, kx, k = st.nb, st.n_border_x, st.n_border
-        self.split = band_split(nb)
+        self.split = st.split
         self.m = self.split - MAX_BAND if self.split < nb else nb  # T = [0, m), S = [m, split)
         # zeros: the slots past a part's end are never written, and are then the same in every copy
         self.ab = np.zeros((nb, MAX_BAND + 1))
@@ -1102,7 +1101,7 @@ class KKTSolver:
     def assemble(self, d_lin: np.ndarray, w_soc: np.ndarray, beta_soc: np.ndarray) -> None:
         """H for a given scaling (d_lin = 1 / w_lin², w_soc, beta) into the buffers."""
         st = self.st
-        assemble(st.cols, st.lin_coef, st.soc_coef, d_lin, w_soc, beta_soc, self.delta, st.nb, self.ab, self.e,
+        assemble(st.cols, st.lin_coef, st.soc_coef, d_lin, w_soc, beta_soc, self.delta, st.nb, st.split, self.ab, self.e,
                  self.corner)
 
     def _both(self, kernel: Any, *parts: tuple[Any, Any]) -> list[Any]:

@@ -17,6 +17,7 @@ from apexdp_opt import SpeedOptions, Track, build_problem, solve
 from apexdp_opt.errors import SolverError
 from apexdp_opt.formulations import ipm
 from apexdp_opt.formulations import ipm_cones as cone_ops
+from apexdp_opt.formulations import ipm_kkt
 from apexdp_opt.formulations.conic import build
 from apexdp_opt.formulations.ipm_kkt import KKTSolver, structure_of
 from apexdp_opt.references import stadium_points
@@ -175,11 +176,14 @@ def test_max_step_is_the_step_to_the_cone_boundary(seed, cap):
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(structured_problems(), st.integers(0, 2 ** 31))
-def test_the_structured_newton_solve_equals_a_sparse_direct_solve(case, seed):
+@given(structured_problems(), st.integers(0, 2 ** 31), st.sampled_from([0, 10 ** 9]))
+def test_the_structured_newton_solve_equals_a_sparse_direct_solve(case, seed, split_min):
+    """split_min 0: the band split in two wherever it is 15 columns or longer (band_split); 10^9: not."""
     problem, kind = case
     conic = build(problem, kind)
-    kkt_st = structure_of(conic, problem.n, problem.closed)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(ipm_kkt, "SPLIT_MIN_COLUMNS", split_min)
+        kkt_st = structure_of(conic, problem.n, problem.closed)
     rows = ipm.split_rows(conic, kkt_st)
     rng = np.random.default_rng(seed)
     cones = ipm.Cones(kkt_st.n_lin, kkt_st.n_soc)
@@ -222,12 +226,14 @@ def test_products_with_g_equal_scipys(lap_problem):
     np.testing.assert_allclose(kkt_st.from_perm(kkt_st.gt_mul(v)), g.T @ v, rtol=1e-13, atol=1e-13)
 
 
-def test_the_scale_pass_equals_its_parts_computed_apart(lap_problem):
+def test_the_scale_pass_equals_its_parts_computed_apart(lap_problem, monkeypatch):
     """KKTStructure.scale_pass against each of its results formed apart: the step on s and z,
     rz = G x + s - h, rx = q + Gᵀ z, sᵀz and max |rz| by scipy's products; the scaling by
     Scaling.of (nt_scaling); H by KKTSolver.assemble; u = W⁻² rz - z and f = -rx - Gᵀ u, gs = Gᵀ s⁻¹
     with the dense W and s⁻¹ = J s / sᵀJs; a NaN in x comes out as a NaN max (the method's
-    NumericalError), as it does from max_abs; a point outside the cone as not inside."""
+    NumericalError), as it does from max_abs; a point outside the cone as not inside. The band
+    split (B's entries by row)."""
+    monkeypatch.setattr(ipm_kkt, "SPLIT_MIN_COLUMNS", 0)
     conic = build(lap_problem, "time")
     kkt_st = structure_of(conic, lap_problem.n, lap_problem.closed)
     rows = ipm.split_rows(conic, kkt_st)
@@ -559,8 +565,6 @@ def test_no_two_chunks_of_a_phase_touch_a_common_column(lap_problem, monkeypatch
     """The passes run a phase's chunks concurrently (KKTStructure._in_phases): the columns (so the
     entries of Gᵀ v and the band rows of H) each chunk's cones touch are disjoint within a phase,
     on a closed lap (its border columns touched by the first and the last chunk only)."""
-    from apexdp_opt.formulations import ipm_kkt
-
     monkeypatch.setattr(ipm_kkt, "CHUNK_MIN_COLUMNS", 0)  # chunked at this size too
     CHUNKS = ipm_kkt.CHUNKS
     conic = build(lap_problem, "time")
@@ -589,7 +593,6 @@ def test_no_two_chunks_of_a_phase_touch_a_common_column(lap_problem, monkeypatch
 
 
 def test_chunks_fall_back_to_one_where_a_border_column_is_touched_mid_band(monkeypatch):
-    from apexdp_opt.formulations import ipm_kkt
     from apexdp_opt.formulations.ipm_kkt import CHUNKS, _chunk_bounds
 
     monkeypatch.setattr(ipm_kkt, "CHUNK_MIN_COLUMNS", 0)
@@ -600,10 +603,10 @@ def test_chunks_fall_back_to_one_where_a_border_column_is_touched_mid_band(monke
 
 
 def test_the_method_is_bitwise_the_same_on_one_thread_or_two(lap_problem, monkeypatch):
-    """The chunks run in the same order whatever the thread count, so every sum is the same."""
-    from apexdp_opt.formulations import ipm_kkt
-
+    """The chunks run in the same order whatever the thread count, so every sum is the same (and the
+    band's two parts are factorised alike on one thread or two)."""
     monkeypatch.setattr(ipm_kkt, "CHUNK_MIN_COLUMNS", 0)
+    monkeypatch.setattr(ipm_kkt, "SPLIT_MIN_COLUMNS", 0)
     assert len(structure_of(build(lap_problem, "time"), lap_problem.n, lap_problem.closed).chunks) == ipm_kkt.CHUNKS
     one = solve(lap_problem, "structured", "time", settings={"threads": 1})
     two = solve(lap_problem, "structured", "time", settings={"threads": 2})
@@ -614,12 +617,24 @@ def test_the_method_is_bitwise_the_same_on_one_thread_or_two(lap_problem, monkey
     assert whole.certified and whole.lap_time_s == pytest.approx(one.lap_time_s, rel=1e-9)
 
 
+def test_the_band_split_or_not_gives_the_same_certified_optimum(lap_problem, monkeypatch):
+    """The band from both ends (SPLIT_MIN_COLUMNS 0) and in one sweep: the same status and optimum,
+    each certified (the iterates differ in rounding only)."""
+    results = []
+    for split_min in (0, 10 ** 9):
+        monkeypatch.setattr(ipm_kkt, "SPLIT_MIN_COLUMNS", split_min)
+        assert (structure_of(build(lap_problem, "time"), lap_problem.n, lap_problem.closed).split
+                < structure_of(build(lap_problem, "time"), lap_problem.n, lap_problem.closed).nb) == (split_min == 0)
+        results.append(solve(lap_problem, "structured", "time"))
+    split, whole = results
+    assert split.certified and whole.certified and split.solver_status == whole.solver_status
+    assert split.lap_time_s == pytest.approx(whole.lap_time_s, rel=1e-9)
+
+
 def test_the_passes_take_numbas_thread_count_by_default(lap_problem, monkeypatch):
     """With no `threads` setting the passes use numba's thread count, which a sweep's worker sets to
     its share of the cores (cluster.core_share): at 1 no pool is asked for, at 2 a pool of 2."""
     import numba
-
-    from apexdp_opt.formulations import ipm_kkt
 
     if numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("one core")
@@ -641,8 +656,6 @@ def test_the_passes_take_numbas_thread_count_by_default(lap_problem, monkeypatch
 def test_an_open_problem_with_an_exact_start_solves_the_same_in_chunks(monkeypatch):
     """The zero-cone row (Aeq, in the border's columns of H, restored at every factorisation) with
     the passes in chunks: the same certified optimum as in one chunk."""
-    from apexdp_opt.formulations import ipm_kkt
-
     p = build_problem(car(mass=1200.0, grip=1.2, beta=10.0, alpha=6.0, downforce=0.5),
                       Track("stadium", stadium_points(150.0, 40.0, 2.0)),
                       SpeedOptions(accel_limited=True, combined_grip=True, start="exactly", initial_speed_mps=12.0))
