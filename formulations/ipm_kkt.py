@@ -1062,7 +1062,7 @@ class KKTSolver:
 
     The band is eliminated from both ends (band_split): T = [0, m) top-down (T = L Lᵀ) and B =
     [split, nb) bottom-up (B reversed = R Rᵀ), on two threads when `threads` > 1 (each part's sweep
-    is one chain of pivots: the factorisation 97 -> 72 ms at 10^6 points); what couples them is
+    is one chain of pivots: the factorisation 112 -> 68 ms at 10^6 points); what couples them is
     the separator S = [m, split) and the border [[B, E], [Eᵀ, F]] (E the border columns' band rows).
     With Y = L⁻¹ E_T, R⁻¹ E_B, and Y_S = L⁻¹ H[T, S], R⁻¹ H[B, S] (nonzero only in the MAX_BAND rows
     of each part next to S: a triangular solve with the trailing block of its factor), the Schur
