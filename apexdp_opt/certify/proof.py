@@ -163,7 +163,7 @@ def fingerprint(conic: ConicProblem) -> str:
     # bytes to hash than int64 everywhere, the same digest on every platform
     index = np.dtype("<i4") if a.nnz < 2 ** 31 else np.dtype("<i8")
     for arr in (conic.q, a.indptr.astype(index, copy=False), a.indices.astype(index, copy=False), a.data, conic.h):
-        digest.update(np.ascontiguousarray(arr))  # its bytes read in place (tobytes copied 0.4 GB at 10^6 points)
+        digest.update(np.ascontiguousarray(arr).data)  # its bytes read in place (tobytes copied 0.4 GB at 10^6 points)
     # the cones by row block (each block one cone family: they determine the cone list); the list
     # itself as JSON took 1.2 s at 10^6 points (4·10^6 entries), a tenth of `verify`
     blocks = [[name, rows.start, rows.stop, conic.block_cones[name]] for name, rows in conic.blocks.items()]
