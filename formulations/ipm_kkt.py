@@ -58,8 +58,9 @@ CHUNK_MIN_COLUMNS = 400_000
 # both. (B stored reversed instead, the assembly writing its rows downwards, made the scale pass 22 %
 # slower at 10^6 points; a kernel indexing rows either way, the factorisation 97 -> 160 ms: measured.)
 # Below SPLIT_MIN_COLUMNS band columns the band is not split: there the parts run one after the
-# other (a second thread costs more than it saves: CHUNK_MIN_COLUMNS), and B's rows written by row cost
-# the scale pass 6 % (P_time at 10^5 points, measured). Read by structure_of (KKTStructure.split).
+# other (a second thread costs more than it saves: 10^4 points, the factorisation 1.4 ms in one sweep,
+# 2.4 ms on two threads), and B's rows written by row cost the scale pass 6 % (P_time at 10^5 points,
+# measured). Read by structure_of (KKTStructure.split).
 SPLIT_MIN_COLUMNS = CHUNK_MIN_COLUMNS
 
 
@@ -1075,8 +1076,7 @@ class KKTSolver:
         nb, kx, k = st.nb, st.n_border_x, st.n_border
         self.split = st.split
         self.m = self.split - MAX_BAND if self.split < nb else nb  # T = [0, m), S = [m, split)
-        # zeros: the slots past a part's end are never written, and are then the same in every copy
-        self.ab = np.zeros((nb, MAX_BAND + 1))
+        self.ab = np.empty((nb, MAX_BAND + 1))  # (B's slots past its end are never written nor read)
         self.corner = np.empty((kx, kx))
         self.e = np.zeros((nb, k))  # the band rows of the border columns (x-border, then Aeqᵀ); Y once factorised
         self.f_eq = np.zeros((k, k))  # the border's block of Aeq (fixed; the x-border corner added per factor)
@@ -1108,9 +1108,8 @@ class KKTSolver:
         """kernel on T's arguments and on B's (bottom-up views: _lower), at once on two threads when
         `threads` > 1."""
         calls = [[p[0] for p in parts], [p[1] for p in parts]]
-        if self.threads <= 1 or self.split == self.st.nb or self.st.nb < CHUNK_MIN_COLUMNS:
-            return [kernel(*a) for a in calls]  # (below CHUNK_MIN_COLUMNS the thread costs more: 10^4
-            # points, the factorisation 1.4 ms on one sweep and 2.4 ms on two threads, measured)
+        if self.threads <= 1 or self.split == self.st.nb:  # (split only from SPLIT_MIN_COLUMNS up)
+            return [kernel(*a) for a in calls]
         return list(_pool(self.threads).map(lambda a: kernel(*a), calls))
 
     def _lower(self, v: np.ndarray) -> np.ndarray:
