@@ -379,3 +379,13 @@ def test_a_geometry_out_of_its_domain_is_refused_naming_the_entry(lap_doc, key, 
         arr[7] = value
     with pytest.raises(certify.CertificateError, match=fragment.replace("(", r"\(").replace(")", r"\)")):
         certify.verify(bad, "test")
+
+
+def test_certify_reports_a_file_whose_recheck_fails(tmp_path, monkeypatch, capsys):
+    """The certify command's verdict is the re-check of the file it wrote, not the solve's own proof:
+    a re-check that fails (verify replaced by one that rejects) gives exit 1 and verified and
+    certified false in the record, though the solve's certificate was certified."""
+    monkeypatch.setattr(certify, "verify", lambda doc, where: certify.Verdict(False, "rejected for the test"))
+    assert main(["certify", *LAP_FLAGS, "--out", str(tmp_path / "c.cert.json"), "--json"]) == 1
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["verified"] is False and rec["certified"] is False and rec["message"] == "rejected for the test"
