@@ -1,14 +1,14 @@
 """apexdp-opt: the maximum safe speed along a fixed racing line, by DP, convex and NLP methods.
 
 The stable API is exactly `__all__` (README, "Python API"); submodules and every other name are
-internal and may change between versions. The plotting names load matplotlib on first use.
+internal and may change between versions. The plotting names load matplotlib on first use, the
+continuous optimum's scipy.integrate (0.3 s of every command that does not use it, measured).
 """
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .assets import AssetSet, load_assets, load_bare_line, load_tumftm, tumftm_names
-from .continuous import ContinuousModel, ContinuousResult, continuous_optimum, curvature_curve, line_optimum, spline_curve
 from .dp import safe_target_mps, solve_dp, solve_dp_batch
 from .errors import ApexError, AssetError, ModelError, SolverError
 from .methods import METHODS, solve
@@ -16,7 +16,13 @@ from .model import (KMH_PER_MPS, CarConfig, CarFamily, LapModel, SpeedOptions, S
                     build_problems, resampled)
 from .simulate import SimulationResult, simulate
 
+if TYPE_CHECKING:  # for type checkers; at run time on first use (__getattr__)
+    from .continuous import (ContinuousModel, ContinuousResult, continuous_optimum, curvature_curve,  # noqa: F401
+                             line_optimum, spline_curve)
+
 _PLOTTING = ("static_figure", "plot_speeds", "plot_track_map")
+_CONTINUOUS = ("continuous_optimum", "line_optimum", "spline_curve", "curvature_curve", "ContinuousModel",
+               "ContinuousResult")
 
 __all__ = [
     # data
@@ -26,7 +32,7 @@ __all__ = [
     "SpeedOptions", "LapModel", "SpeedProblem", "build_problem", "build_problems", "METHODS", "solve", "solve_dp",
     "solve_dp_batch", "safe_target_mps", "SpeedProfile", "simulate", "SimulationResult", "KMH_PER_MPS",
     # the continuous optimum (MODEL.md §10)
-    "continuous_optimum", "line_optimum", "spline_curve", "curvature_curve", "ContinuousModel", "ContinuousResult",
+    *_CONTINUOUS,
     # errors
     "ApexError", "AssetError", "ModelError", "SolverError",
     # figures (matplotlib Figure / Axes)
@@ -38,4 +44,11 @@ def __getattr__(name: str) -> Any:
     if name in _PLOTTING:
         from . import plots
         return getattr(plots, name)
+    if name in _CONTINUOUS:
+        from . import continuous
+        return getattr(continuous, name)
     raise AttributeError(f"module 'apexdp_opt' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -65,3 +65,17 @@ def test_formulations_ship_inside_the_package_and_depend_one_way():
     assert f.__name__ == "apexdp_opt.formulations"
     for path in (REPO / "formulations").glob("*.py"):
         assert "methods" not in path.read_text(), path  # the core never sees who calls it
+
+
+def test_the_package_loads_matplotlib_and_the_continuous_optimum_on_first_use():
+    """`import apexdp_opt` (every CLI command's start) loads neither matplotlib nor scipy.integrate
+    (the continuous optimum's); each public name of theirs resolves on first use, and dir() lists them."""
+    import subprocess
+    import sys
+
+    code = ("import sys, apexdp_opt\n"
+            "print(sorted(m for m in ('matplotlib', 'scipy.integrate', 'apexdp_opt.continuous') if m in sys.modules))\n"
+            "assert apexdp_opt.line_optimum.__module__ == 'apexdp_opt.continuous'\n"
+            "assert 'scipy.integrate' in sys.modules and set(apexdp_opt.__all__) <= set(dir(apexdp_opt))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True).stdout
+    assert out.strip() == "[]"

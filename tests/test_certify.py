@@ -622,6 +622,34 @@ def test_the_checkers_ulp_steps_and_power_of_two_test_equal_numpys():
     assert np.array_equal(kernel_says, frexp_says), x[kernel_says != frexp_says][:5]
 
 
+def test_the_interval_operations_broadcast_as_numpy_does():
+    """Iv's operations and up / down on a scalar, a length-1 array, (k, 1) against (k, 3) and a (3,)
+    row against (k, 3): each in numpy's broadcast shape and equal, bit for bit, to the same operation
+    on each element's scalars (the inputs broadcast beforehand); a scalar in, a scalar out."""
+    from apexdp_opt.certify import interval
+
+    def ops(a, b):
+        return [a + b, a - b, a * b, a.divide_positive(b)]
+
+    rng = np.random.default_rng(3)
+    k = 4
+    shapes = [(), (1,), (k, 1), (3,), (k, 3)]
+    for sa in shapes:
+        for sb in shapes:
+            alo, blo = rng.normal(size=sa) * 3, np.abs(rng.normal(size=sb)) + 0.5
+            shape = np.broadcast_shapes(sa, sb)
+            ours = ops(certify.Iv(alo, alo + 0.25), certify.Iv(blo, blo * 2))
+            wide = [np.array(v) for v in np.broadcast_arrays(alo, alo + 0.25, blo, blo * 2)]
+            for at in np.ndindex(shape):
+                one = ops(certify.Iv(wide[0][at], wide[1][at]), certify.Iv(wide[2][at], wide[3][at]))
+                for mine, ref in zip(ours, one, strict=True):
+                    assert np.shape(mine.lo) == np.shape(mine.hi) == shape
+                    assert mine.lo[at] == ref.lo and mine.hi[at] == ref.hi
+    x = np.array([[1.0], [2.0]])
+    assert interval.down(x).shape == (2, 1) and np.array_equal(interval.down(x), np.nextafter(x, -np.inf))
+    assert isinstance(interval.up(1.0), float) and interval.up(1.0) == np.nextafter(1.0, np.inf)
+
+
 def _straight_at_full_power(points: int):
     """A straight of `points` points 2 mm apart driven at full power (the power rows tight, their terms
     cancelling to 1e-9 of b): the problem, its P_time rows and the DP's squared speeds in their unit."""

@@ -55,27 +55,45 @@ def next_down(x: float) -> float:
     return -next_up(-x)
 
 
-@numba.vectorize(["float64(float64)"], cache=True)
-def _down(x: float) -> float:
-    return next_down(x)
+# The elementwise operations on arrays: one compiled loop per arity, the operation picked by a code
+# (numba.vectorize's ufuncs, eight of them, rebuilt their wrappers on every import: 0.53 s of each
+# certify or verify command, measured), inputs broadcast as numpy broadcasts them.
+_DOWN, _UP = 0, 1  # _map1
+_SUM_DOWN, _SUM_UP = 0, 1  # _map2
+_MUL_LO, _MUL_HI, _DIV_LO, _DIV_HI = 0, 1, 2, 3  # _map4
 
 
-@numba.vectorize(["float64(float64)"], cache=True)
-def _up(x: float) -> float:
-    return next_up(x)
+@numba.njit(cache=True, inline="always")
+def _at(v: np.ndarray, i: int) -> float:
+    """v[i], or its only entry (a broadcast scalar)."""
+    return v[i] if len(v) > 1 else v[0]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _map1(op: int, x: np.ndarray, out: np.ndarray) -> None:
+    for i in range(len(out)):
+        out[i] = next_down(x[i]) if op == _DOWN else next_up(x[i])
+
+
+def _elementwise(kernel: Any, op: int, *args: np.ndarray | float) -> Any:
+    """kernel(op, *args, out) over the broadcast of args (float64); a float for scalar inputs."""
+    arrays = [np.asarray(a, dtype=float) for a in args]
+    shape = np.broadcast_shapes(*(a.shape for a in arrays))
+    flat = [a.reshape(-1) if a.size == 1 or a.shape == shape else np.broadcast_to(a, shape).reshape(-1)
+            for a in arrays]
+    out = np.empty(shape)
+    kernel(op, *flat, out.reshape(-1))
+    return out[()] if shape == () else out
 
 
 def down(x: np.ndarray | float) -> np.ndarray:
-    """np.nextafter(x, -inf), elementwise (a NaN stays NaN; numpy's invalid-value flag, which the
-    compiled comparisons raise on one, is not an error here)."""
-    with np.errstate(invalid="ignore"):
-        return _down(x)
+    """np.nextafter(x, -inf), elementwise (a NaN stays NaN)."""
+    return _elementwise(_map1, _DOWN, x)
 
 
 def up(x: np.ndarray | float) -> np.ndarray:
     """np.nextafter(x, inf), elementwise (see `down`)."""
-    with np.errstate(invalid="ignore"):
-        return _up(x)
+    return _elementwise(_map1, _UP, x)
 
 
 @numba.njit(cache=True, inline="always")
@@ -103,14 +121,10 @@ def _add_up(a: float, b: float) -> float:
     return next_up(s) if err > 0 else s
 
 
-@numba.vectorize(["float64(float64, float64)"], cache=True)
-def _sum_down(a: float, b: float) -> float:
-    return _add_down(a, b)
-
-
-@numba.vectorize(["float64(float64, float64)"], cache=True)
-def _sum_up(a: float, b: float) -> float:
-    return _add_up(a, b)
+@numba.njit(cache=True, error_model="numpy")
+def _map2(op: int, a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    for i in range(len(out)):
+        out[i] = _add_down(_at(a, i), _at(b, i)) if op == _SUM_DOWN else _add_up(_at(a, i), _at(b, i))
 
 
 @dataclass(frozen=True)
@@ -126,23 +140,23 @@ class Iv:
         return Iv(x, x)
 
     def __add__(self, o: Iv) -> Iv:
-        with np.errstate(invalid="ignore", over="ignore"):  # a NaN or overflow stays in the interval
-            return Iv(_sum_down(self.lo, o.lo), _sum_up(self.hi, o.hi))
+        """Outward rounded (a NaN or an overflow stays in the interval, as in every operation here)."""
+        return Iv(_elementwise(_map2, _SUM_DOWN, self.lo, o.lo), _elementwise(_map2, _SUM_UP, self.hi, o.hi))
 
     def __sub__(self, o: Iv) -> Iv:
-        with np.errstate(invalid="ignore", over="ignore"):
-            return Iv(_sum_down(self.lo, -o.hi), _sum_up(self.hi, -o.lo))
+        return Iv(_elementwise(_map2, _SUM_DOWN, self.lo, -o.hi), _elementwise(_map2, _SUM_UP, self.hi, -o.lo))
 
     def __mul__(self, o: Iv) -> Iv:
         """The four products' range, widened by an ulp unless the product is exact (points, a power of
-        two); at least 0 for nonnegative factors (widening or underflow never takes it below)."""
-        with np.errstate(invalid="ignore", over="ignore"):  # inf·0 is NaN, and stays in the interval
-            return Iv(_mul_lo(self.lo, self.hi, o.lo, o.hi), _mul_hi(self.lo, self.hi, o.lo, o.hi))
+        two); at least 0 for nonnegative factors (widening or underflow never takes it below); inf·0 is
+        NaN, and stays in the interval."""
+        return Iv(_elementwise(_map4, _MUL_LO, self.lo, self.hi, o.lo, o.hi),
+                  _elementwise(_map4, _MUL_HI, self.lo, self.hi, o.lo, o.hi))
 
     def divide_positive(self, o: Iv) -> Iv:
         """self / o for o > 0 elementwise (the caller checks o.lo > 0)."""
-        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            return Iv(_div_lo(self.lo, self.hi, o.lo, o.hi), _div_hi(self.lo, self.hi, o.lo, o.hi))
+        return Iv(_elementwise(_map4, _DIV_LO, self.lo, self.hi, o.lo, o.hi),
+                  _elementwise(_map4, _DIV_HI, self.lo, self.hi, o.lo, o.hi))
 
     def sqrt(self) -> Iv:
         """sqrt of a nonnegative interval (lo clamped at 0; sqrt(0) = 0 exactly)."""
@@ -243,26 +257,23 @@ def _times_hi(alo: float, ahi: float, blo: float, bhi: float) -> float:
     return hi if _product_exact(alo, ahi, blo, bhi) else next_up(hi)
 
 
-@numba.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
-def _mul_lo(alo: float, ahi: float, blo: float, bhi: float) -> float:
-    return _times_lo(alo, ahi, blo, bhi)
+@numba.njit(cache=True, inline="always")
+def _quotient(alo: float, ahi: float, blo: float, bhi: float, upper: bool) -> float:
+    """An end of [alo, ahi] / [blo, bhi], blo > 0: the lower one, or with `upper` the upper one."""
+    lo, hi = _range4(alo / blo, alo / bhi, ahi / blo, ahi / bhi)
+    return next_up(hi) if upper else next_down(lo)
 
 
-@numba.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
-def _mul_hi(alo: float, ahi: float, blo: float, bhi: float) -> float:
-    return _times_hi(alo, ahi, blo, bhi)
-
-
-@numba.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
-def _div_lo(alo: float, ahi: float, blo: float, bhi: float) -> float:
-    """The lower end of [alo, ahi] / [blo, bhi], blo > 0."""
-    return next_down(_range4(alo / blo, alo / bhi, ahi / blo, ahi / bhi)[0])
-
-
-@numba.vectorize(["float64(float64, float64, float64, float64)"], cache=True)
-def _div_hi(alo: float, ahi: float, blo: float, bhi: float) -> float:
-    """The upper end of [alo, ahi] / [blo, bhi], blo > 0."""
-    return next_up(_range4(alo / blo, alo / bhi, ahi / blo, ahi / bhi)[1])
+@numba.njit(cache=True, error_model="numpy")
+def _map4(op: int, alo: np.ndarray, ahi: np.ndarray, blo: np.ndarray, bhi: np.ndarray, out: np.ndarray) -> None:
+    for i in range(len(out)):
+        a, b, c, d = _at(alo, i), _at(ahi, i), _at(blo, i), _at(bhi, i)
+        if op == _MUL_LO:
+            out[i] = _times_lo(a, b, c, d)
+        elif op == _MUL_HI:
+            out[i] = _times_hi(a, b, c, d)
+        else:
+            out[i] = _quotient(a, b, c, d, op == _DIV_HI)
 
 
 @numba.njit(cache=True, nogil=True)
