@@ -256,37 +256,23 @@ class _Newton:
         return dy, step, finite
 
 
-def _initial_point(rows: SplitRows, st: KKTStructure, cones: Cones, q: np.ndarray, kkt: KKTSolver,
-                   x0: np.ndarray | None, warm_shift: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _initial_point(rows: SplitRows, st: KKTStructure, cones: Cones, q: np.ndarray, delta: float
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """CVXOPT's starting point: x, s from min ||s|| s.t. G x + s = h, Aeq x = beq; z, y from min
     ||z|| s.t. Gᵀz + Aeqᵀy + q = 0; s and z shifted into the cone's interior (by 1 + their
-    violation) when they are not in it. With a primal start x0 whose slacks h - G x0 are inside
-    once shifted by warm_shift (x10 until inside, up to 1e3), x0 and those slacks replace the first
-    problem's x, s (which is then not solved). `kkt`: the method's own solver (its buffers, 0.36 GB
-    at 10^6 points, are not allocated twice), factorised here for W = I."""
-    x = s = None
-    if x0 is not None and np.all(np.isfinite(x0)):
-        sw = st.g_mul(x0, -1.0, rows.h)
-        shift = warm_shift
-        while cones.violation_shifted(sw, shift) >= 0 and shift < 1e3:
-            shift *= 10
-        if shift < 1e3:
-            cones.shift(sw, shift)
-            x, s = x0, sw
+    violation) when they are not in it."""
     unit = Scaling.unit(cones)
+    kkt = KKTSolver(st, delta)
     kkt.assemble(unit.d_lin, unit.w_soc, unit.beta)
     kkt.factor()
-    if x is None or s is None:
-        x, _ = kkt.solve(st.gt_mul(rows.h), rows.beq)
-        s = st.g_mul(x, -1.0, rows.h)
-        shift = cones.violation(s)
-        if shift >= -1e-8:
-            cones.shift(s, 1.0 + shift)
+    x, _ = kkt.solve(st.gt_mul(rows.h), rows.beq)
+    s = st.g_mul(x, -1.0, rows.h)
     u, y = kkt.solve(-q, np.zeros(len(rows.beq)))
     z = st.g_mul(u)
-    shift = cones.violation(z)
-    if shift >= -1e-8:
-        cones.shift(z, 1.0 + shift)
+    for v in (s, z):
+        shift = cones.violation(v)
+        if shift >= -1e-8:
+            cones.shift(v, 1.0 + shift)
     return x, y, s, z
 
 
@@ -304,11 +290,19 @@ def interior_point(q: np.ndarray, st: KKTStructure, rows: SplitRows, settings: d
     cones = Cones(st.n_lin, st.n_soc)
     h, beq = rows.h, rows.beq
     delta = opt["static_reg"]
+    x, y, s, z = _initial_point(rows, st, cones, q, delta)
+    if x0 is not None and np.all(np.isfinite(x0)):
+        sw = st.g_mul(x0, -1.0, h)
+        shift = opt["warm_shift"]
+        while cones.violation_shifted(sw, shift) >= 0 and shift < 1e3:
+            shift *= 10
+        if shift < 1e3:
+            cones.shift(sw, shift)
+            x, s = x0, sw
     h_scale = max(1.0, _max_abs(h), _max_abs(beq))
     q_scale = max(1.0, _max_abs(q))
     newton = _Newton(rows, st, cones, delta, int(opt["refine_steps"]), 1e-3 * opt["tol_feas"] * q_scale,
                      int(opt["threads"]) or numba.get_num_threads())
-    x, y, s, z = _initial_point(rows, st, cones, q, newton.kkt, x0, opt["warm_shift"])
     rx, dx = np.empty(st.n_cols), np.empty(st.n_cols)
     dz, ds = np.empty(st.n_rows), np.empty(st.n_rows)
     status, it = "MaxIterations", 0

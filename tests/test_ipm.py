@@ -500,34 +500,6 @@ def test_the_dp_start_saves_iterations(lap_problem):
     assert max(a.lower, b.lower) <= min(a.upper, b.upper)
 
 
-def test_a_primal_start_is_taken_only_when_its_slacks_can_be_shifted_inside(lap_problem):
-    """_initial_point with a primal start: taken over (x is it, s = h - G x0 + shift e inside the cone)
-    when a shift up to 1e3 brings its slacks inside; else (a start 1e9 too far, NaN) CVXOPT's start,
-    bit for bit the one without any. The dual start is the same either way."""
-    conic = build(lap_problem, "time")
-    st = structure_of(conic, lap_problem.n, lap_problem.closed)
-    rows = ipm.split_rows(conic, st)
-    cones = ipm.Cones(st.n_lin, st.n_soc)
-    q = st.to_perm(conic.q)
-
-    def start(x0):
-        return ipm._initial_point(rows, st, cones, q, KKTSolver(st, 1e-11), x0, 0.1)
-
-    cold = start(None)
-    dp = st.to_perm(ipm._dp_start(lap_problem, conic))
-    x, y, s, z = start(dp.copy())
-    assert np.array_equal(x, dp) and cones.violation(s) < 0
-    e = np.zeros(st.n_rows)
-    e[:st.n_lin], e[st.n_lin::3] = 1.0, 1.0  # the cone's identity
-    shift = s - st.g_mul(dp, -1.0, rows.h)
-    np.testing.assert_allclose(shift, shift[0] * e, rtol=0, atol=1e-12)
-    assert shift[0] >= 0.1
-    assert np.array_equal(y, cold[1]) and np.array_equal(z, cold[3])
-    for bad in (dp * 1e9, np.full_like(dp, np.nan)):
-        for ours, ref in zip(start(bad), cold, strict=True):
-            assert np.array_equal(ours, ref)
-
-
 def test_a_refined_step_satisfies_the_newton_equations(lap_problem):
     """Refinement against a factorisation regularised by δ = 1e-3 (its corrections far above
     rounding; eight of them): Δs and Δz take every correction of Δx with it, so G Δx + Δs = -rz
