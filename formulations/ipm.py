@@ -233,14 +233,20 @@ class _Newton:
         incrementally: recomputing it as W⁻²(G Δx + c) from a refined Δx multiplies the rounding of
         G Δx by W⁻², which reaches 1e16 on the active rows near the optimum (the dual residual then
         grew from 1e-10 to 1e-1 in four iterations, measured); a correction δ of Δx moves Δz by
-        W⁻² G δ, a product of small terms."""
+        W⁻² G δ, a product of small terms. Small means a tenth of rx, floored at 1e-2 tol_feas
+        (relative to ||q||∞): a step then removes at least 90 % of what it would with an exact solve.
+        At a hundredth (floored at 1e-3 tol_feas), Monza §7 at 10^6 points took 16 refinements, each a
+        KKT solve and a step pass (~0.1 s). It now takes 10, with the same 30 iterations and width
+        (4.18e-9). At 10^5 points the lap and time-accel keep their iterations, and their widths
+        stay within 1 %. All 144 `make compare` cases and all 80 gap-study cases were certified, the
+        widest at 6.1e-10 and 1.38e-9 (measured 2026-12-22)."""
         rows, st, sc, f, cx = self.rows, self.st, self.sc, self.f, self.cx
         cone_ops.combine(self.f_a, -sigma_mu, self.gs, self.gt, f)
         _, dy = self.kkt.solve(f, -ry, out=dx)
         checked = refine and self.refine_steps > 0
         step, finite = st.step_pass(sc.w_soc, sc.beta, dx, self.u, sigma_mu, self.x, rows.h, sc.s, sc.z, dz, ds,
                                     False, cap, rx, f if checked else None, self.threads)
-        good_enough = 0.01 * max(_max_abs(rx), self.tol)
+        good_enough = 0.1 * max(_max_abs(rx), self.tol)
         for _ in range(self.refine_steps if checked else 0):
             if st.n_eq:
                 f += rows.aeq_t @ dy
@@ -301,7 +307,7 @@ def interior_point(q: np.ndarray, st: KKTStructure, rows: SplitRows, settings: d
             x, s = x0, sw
     h_scale = max(1.0, _max_abs(h), _max_abs(beq))
     q_scale = max(1.0, _max_abs(q))
-    newton = _Newton(rows, st, cones, delta, int(opt["refine_steps"]), 1e-3 * opt["tol_feas"] * q_scale,
+    newton = _Newton(rows, st, cones, delta, int(opt["refine_steps"]), 1e-2 * opt["tol_feas"] * q_scale,
                      int(opt["threads"]) or numba.get_num_threads())
     rx, dx = np.empty(st.n_cols), np.empty(st.n_cols)
     dz, ds = np.empty(st.n_rows), np.empty(st.n_rows)
