@@ -524,6 +524,30 @@ def test_a_refined_step_satisfies_the_newton_equations(lap_problem):
     assert step == pytest.approx(cones.max_step(((s, ds), (z, dz))), rel=1e-12)  # of the refined step
 
 
+@pytest.mark.parametrize("refine_steps", [0, 8])
+def test_a_step_is_refined_until_its_dual_equation_holds_to_a_tenth_of_rx(lap_problem, refine_steps):
+    """The refinement gate (_Newton.combined): against a factorisation regularised by δ = 1e-2 the
+    unrefined step leaves GᵀΔz + AeqᵀΔy + rx at 0.21 of max|rx|; refined, at most a tenth of it (the
+    gate, a zero floor here), computed from scipy's G. Red with the gate at 10 (no refinement),
+    with the refinement loop removed, and with no floor (tol = inf: every step unrefined)."""
+    conic = build(lap_problem, "time")
+    kkt_st = structure_of(conic, lap_problem.n, lap_problem.closed)
+    rows = ipm.split_rows(conic, kkt_st)
+    rng = np.random.default_rng(7)
+    n_lin, n_soc, m, n = kkt_st.n_lin, kkt_st.n_soc, kkt_st.n_rows, kkt_st.n_cols
+    s, z = _interior(rng, n_lin, n_soc), _interior(rng, n_lin, n_soc)
+    x, q, y = rng.normal(size=n), rng.normal(size=n), np.zeros(kkt_st.n_eq)
+    newton = ipm._Newton(rows, kkt_st, ipm.Cones(n_lin, n_soc), 1e-2, refine_steps, 0.0)
+    rx, dx, dz, ds = np.empty(n), np.empty(n), np.empty(m), np.empty(m)
+    newton.scale(0.0, ds, dz, s, z, x, y, q, rx)
+    ry = rows.aeq @ x - rows.beq
+    newton.affine(ry, dx)
+    dy, _, _ = newton.combined(0.1, rx, ry, dx, dz, ds, np.inf)
+    g = conic.csr[rows.cone_rows][:, kkt_st.order]
+    left = np.max(np.abs(rx + g.T @ dz + rows.aeq.T @ dy)) / np.max(np.abs(rx))
+    assert left <= 0.1 if refine_steps else left > 0.1, left
+
+
 @pytest.mark.parametrize("near", ["s lin", "s soc", "z lin", "z soc"])
 @pytest.mark.parametrize("seed", range(4))
 def test_the_step_passes_find_the_cone_boundary_whichever_family_binds(lap_problem, near, seed):
