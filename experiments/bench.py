@@ -5,6 +5,7 @@
     python experiments/bench.py --groups dp,peers --sizes 100000,1000000,10000000   # peers: `make peers` first
     python experiments/bench.py --groups sweep --sizes ""                         # the sweep engine's overhead
     python experiments/bench.py --groups structured --sizes 10000,100000,1000000  # our IPM vs direct Clarabel
+    python experiments/bench.py --groups warmstart --sizes 20000,100000           # what a warm start could save
 
 A real circuit (TUMFTM Monza from ../shared/racetracks, or --track/--racetracks) is resampled to
 each n with a smooth spline. Rows: DP (loop reference vs vectorised), CVXPY+Clarabel vs direct
@@ -284,6 +285,41 @@ def bench_structured(track, config, n: int) -> list[dict]:
     return rows
 
 
+# The warm-start study's starts: the method's own optimum moved `shift` into the cone, and then
+# `rows` random nonnegative rows (seed 0) moved `bump` more in both s and z (a start right everywhere
+# but at a few cones, as an interpolated coarse solve would be at its switching points)
+WARM_STARTS = ((1e-2, 0, 0.0), (1e-3, 0, 0.0), (1e-4, 0, 0.0), (1e-4, 20, 0.1), (1e-4, 200, 0.1))
+
+
+def bench_warmstart(track, config, n: int) -> list[dict]:
+    """What any warm start could save the structured IPM (the §7 lap): iterations from CVXOPT's cold
+    start, from the DP's profile (the default) and from the method's own optimum (WARM_STARTS), the
+    bound on what a start from a coarser solve or an earlier case could do. Iterations and solve
+    times only: these runs are not certified (the default run's certificate is in the structured group)."""
+    from apexdp_opt.formulations import ipm
+
+    problem = build_problem(config, resampled(track, n), LapModel().options(config))
+    solve(build_problem(config, resampled(track, 200), problem.options), "structured", "time")  # numba's cache
+    st, rows, q, x0 = ipm.prepared(problem, "time")
+
+    def row(label: str, out: ipm.IPMOutcome) -> dict:
+        return {"group": "warmstart", "method": label, "problem": "lap", "status": out.status,
+                "solver_status": out.status, "build_s": None, "solve_s": out.time_s, "total_s": out.time_s,
+                "iterations": out.iterations, "n": n}
+
+    optimum = ipm.run(q, st, rows, None, x0)
+    out = [row("DP start", optimum), row("cold start", ipm.run(q, st, rows))]
+    rng = np.random.default_rng(0)
+    for shift, count, bump in WARM_STARTS:
+        start = ipm.Start.of_solution(st, rows, optimum.x, optimum.z, shift)
+        picked = rng.choice(st.n_lin, count, replace=False)
+        start.s[picked] += bump
+        start.z[picked] += bump
+        label = f"optimum+{shift:.0e}" + (f" {count} off" if count else "")  # off: bumped by `bump`
+        out.append(row(label, ipm.run(q, st, rows, None, None, start)))
+    return out
+
+
 def bench_size(track, config, n: int, groups: set[str]) -> list[dict]:
     tr = resampled(track, n)
     rows = []
@@ -293,6 +329,8 @@ def bench_size(track, config, n: int, groups: set[str]) -> list[dict]:
         rows += bench_peers(track, config, n)
     if "structured" in groups:
         rows += bench_structured(track, config, n)
+    if "warmstart" in groups:
+        rows += bench_warmstart(track, config, n)
     lap = LapModel().options(config)
     for name, options in (("max", SpeedOptions()), ("time-accel", SpeedOptions(accel_limited=True)), ("lap", lap)):
         if not ({"convex", "nlp"} & groups):
@@ -390,7 +428,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--track", default="Monza")
     add_car_args(p)
     p.add_argument("--groups", default="dp,convex,nlp",
-                   help="subset of dp,peers,convex,nlp,structured,sweep,load")
+                   help="subset of dp,peers,convex,nlp,structured,warmstart,sweep,load")
     p.add_argument("--out", type=Path, default=Path("results/bench.json"))
     args = p.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",") if s]

@@ -262,6 +262,38 @@ class _Newton:
         return dy, step, finite
 
 
+@dataclass
+class Start:
+    """A primal–dual start in the method's numbering (x over st's columns, y over the zero rows, s and z
+    over the cone rows in st's order), e.g. an earlier solve's iterate: `inside` checks that s and z
+    are strictly inside the cone and returns them. `of_solution` makes one from a solution of
+    conic.build's numbering, s = h - G x, both s and z moved `shift` along the cone's identity past
+    their violation."""
+
+    x: np.ndarray
+    y: np.ndarray
+    s: np.ndarray
+    z: np.ndarray
+
+    @classmethod
+    def of_solution(cls, st: KKTStructure, rows: SplitRows, x: np.ndarray, z: np.ndarray, shift: float) -> Start:
+        """From x (conic.build's columns) and z (over A's rows: IPMOutcome's), shifted by `shift` > 0."""
+        cones = Cones(st.n_lin, st.n_soc)
+        xm = st.to_perm(x)
+        s, zc = st.g_mul(xm, -1.0, rows.h), z[rows.cone_rows]
+        for v in (s, zc):
+            cones.shift(v, shift + max(cones.violation(v), 0.0))
+        return cls(xm, z[rows.zero_rows].copy(), s, zc)
+
+    def inside(self, cones: Cones) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(x, y, s, z), or ValueError naming the vector that is not strictly inside the cone."""
+        for name, v in (("s", self.s), ("z", self.z)):
+            worst = cones.violation(v)
+            if not worst < 0:
+                raise ValueError(f"the start's {name} is not strictly inside the cone (violation {worst:.3g})")
+        return self.x, self.y, self.s, self.z
+
+
 def _initial_point(rows: SplitRows, st: KKTStructure, cones: Cones, q: np.ndarray, delta: float
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """CVXOPT's starting point: x, s from min ||s|| s.t. G x + s = h, Aeq x = beq; z, y from min
@@ -283,12 +315,13 @@ def _initial_point(rows: SplitRows, st: KKTStructure, cones: Cones, q: np.ndarra
 
 
 def interior_point(q: np.ndarray, st: KKTStructure, rows: SplitRows, settings: dict[str, float] | None = None,
-                   x0: np.ndarray | None = None) -> IPMOutcome:
+                   x0: np.ndarray | None = None, start: Start | None = None) -> IPMOutcome:
     """Run the method on one conic problem (its objective q in the structure's numbering, `st.to_perm`
     of conic.build's; its structure `st`, its rows split; A itself is not read); see the module
     docstring for the algorithm and the statuses. `x0` (the structure's numbering too): a primal
     start, its slacks shifted into the cone by settings["warm_shift"] (x10 until inside); taken
-    over as the iterate (overwritten) when it is used. Every vector of
+    over as the iterate (overwritten) when it is used. `start`: a whole primal–dual start instead
+    (Start; taken over), for warm-start studies (experiments/bench.py --groups warmstart). Every vector of
     an iteration lives in buffers allocated here once (at 10^6 points one vector over the cone rows
     is 144 MB): four over the cone rows (s, z, Δs, Δz; u lives in Δs, rz is formed where used)."""
     opt = IPM_SETTINGS | (settings or {})
@@ -296,8 +329,11 @@ def interior_point(q: np.ndarray, st: KKTStructure, rows: SplitRows, settings: d
     cones = Cones(st.n_lin, st.n_soc)
     h, beq = rows.h, rows.beq
     delta = opt["static_reg"]
-    x, y, s, z = _initial_point(rows, st, cones, q, delta)
-    if x0 is not None and np.all(np.isfinite(x0)):
+    if start is not None:
+        x, y, s, z = start.inside(cones)
+    else:
+        x, y, s, z = _initial_point(rows, st, cones, q, delta)
+    if start is None and x0 is not None and np.all(np.isfinite(x0)):
         sw = st.g_mul(x0, -1.0, h)
         shift = opt["warm_shift"]
         while cones.violation_shifted(sw, shift) >= 0 and shift < 1e3:
@@ -415,6 +451,28 @@ def _heap_kept() -> Iterator[None]:
         trim(0)
 
 
+def prepared(problem: SpeedProblem, kind: Kind, settings: dict[str, float] | None = None
+             ) -> tuple[KKTStructure, SplitRows, np.ndarray, np.ndarray | None]:
+    """conic.build's rows for the method: (structure, rows split, q, the DP's start or None when it
+    is off or stands still), q and the start in the method's numbering only (conic.build's copies:
+    80 MB at 10^6 points). A is not kept through the method (0.5 GB at 10^6 points)."""
+    conic = build(problem, kind, speed_unit_mps(kind))
+    st = structure_of(conic, problem.n, problem.closed)
+    rows = split_rows(conic, st)
+    x0 = _dp_start(problem, conic) if (IPM_SETTINGS | (settings or {}))["warm_start"] else None
+    return st, rows, st.to_perm(conic.q), None if x0 is None else st.to_perm(x0)
+
+
+def run(q: np.ndarray, st: KKTStructure, rows: SplitRows, settings: dict[str, float] | None = None,
+        x0: np.ndarray | None = None, start: Start | None = None) -> IPMOutcome:
+    """interior_point with its big arrays from the heap (_heap_kept) and BLAS on one thread:
+    OpenBLAS's idle workers spin on a core after each call (the iteration's dot products), and the
+    passes' two threads then shared the other core. Monza §7 at 10^5 points: scale pass 33.6 -> 19.0
+    ms, affine 15.2 -> 9.0, step 13.7 -> 8.3, the solve 2.60 -> 1.83 s (measured 2026-12-18)."""
+    with _heap_kept(), threadpool_limits(limits=1, user_api="blas"):
+        return interior_point(q, st, rows, settings, x0, start)
+
+
 def solve_structured(problem: SpeedProblem, kind: Kind = "time", settings: dict[str, float] | None = None
                      ) -> SpeedProfile:
     """Solve P_max ('max') or P_time ('time') with the structured interior-point method.
@@ -428,21 +486,9 @@ def solve_structured(problem: SpeedProblem, kind: Kind = "time", settings: dict[
     :raises SolverError: when the conic rows do not have the per-point structure (MODEL.md §9)"""
     t0 = time.perf_counter()
     unit = speed_unit_mps(kind)
-    conic = build(problem, kind, unit)
-    st = structure_of(conic, problem.n, problem.closed)
-    rows = split_rows(conic, st)
-    x0 = _dp_start(problem, conic) if (IPM_SETTINGS | (settings or {}))["warm_start"] else None
-    # in the method's numbering only (conic.build's copies of q and the start: 80 MB at 10^6 points)
-    x0 = None if x0 is None else st.to_perm(x0)
-    q = st.to_perm(conic.q)
-    del conic  # A is not held through the method (0.5 GB at 10^6 points); built again for the proof
+    st, rows, q, x0 = prepared(problem, kind, settings)
     build_t = time.perf_counter() - t0  # the DP's start included
-    # BLAS on one thread while the method runs: OpenBLAS's idle workers spin on a core after each call
-    # (the iteration's dot products), and the passes' two threads then shared the other core. Monza §7
-    # at 10^5 points: scale pass 33.6 -> 19.0 ms, affine 15.2 -> 9.0, step 13.7 -> 8.3, the solve
-    # 2.60 -> 1.83 s (measured 2026-12-18, same session)
-    with _heap_kept(), threadpool_limits(limits=1, user_api="blas"):
-        out = interior_point(q, st, rows, settings, x0)
+    out = run(q, st, rows, settings, x0)
     extras = {"ipm_seconds_per_iteration": out.time_s / max(out.iterations, 1), "ipm_band_width": st.width}
     del st, rows  # the method's copy of G and h (0.9 GB at 10^6 points) is not held through the proof
     t1 = time.perf_counter()

@@ -500,6 +500,30 @@ def test_the_dp_start_saves_iterations(lap_problem):
     assert max(a.lower, b.lower) <= min(a.upper, b.upper)
 
 
+@pytest.mark.parametrize("exact_start", [False, True])
+def test_a_primal_dual_start_at_the_optimum_converges_at_once(lap_problem, exact_start):
+    """Start.of_solution from the method's own optimum (s and z moved 1e-6 into the cone) takes the
+    method back to the same optimum in a few iterations, where its DP start takes 20; with an exact
+    start (a zero row: y taken from z) too. A start outside the cone is refused, naming s or z."""
+    problem = lap_problem
+    if exact_start:
+        problem = build_problem(car(mass=1500.0, grip=1.2, beta=13.0, alpha=8.0, downforce=1.0),
+                                Track("stadium", stadium_points(200.0, 60.0, 5.0), closed=False),
+                                SpeedOptions(accel_limited=True, combined_grip=True, start="exactly",
+                                             initial_speed_mps=12.0))
+    st_, rows, q, x0 = ipm.prepared(problem, "time")
+    first = ipm.run(q, st_, rows, None, x0)
+    again = ipm.run(q, st_, rows, None, None, ipm.Start.of_solution(st_, rows, first.x, first.z, 1e-6))
+    assert first.status == again.status == "Solved" and first.iterations >= 15
+    assert again.iterations <= 5, (first.iterations, again.iterations)
+    assert abs(q @ st_.to_perm(again.x) - q @ st_.to_perm(first.x)) <= 1e-8 * abs(q @ st_.to_perm(first.x))
+    for name in ("s", "z"):
+        bad = ipm.Start.of_solution(st_, rows, first.x, first.z, 1e-6)
+        getattr(bad, name)[0] = -1.0  # a nonnegative row outside
+        with pytest.raises(ValueError, match=f"start's {name} is not strictly inside"):
+            ipm.run(q, st_, rows, None, None, bad)
+
+
 def test_a_refined_step_satisfies_the_newton_equations(lap_problem):
     """Refinement against a factorisation regularised by δ = 1e-3 (its corrections far above
     rounding; eight of them): Δs and Δz take every correction of Δx with it, so G Δx + Δs = -rz
