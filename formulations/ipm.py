@@ -236,8 +236,9 @@ class _Newton:
         W⁻² G δ, a product of small terms. Small means a tenth of rx, floored at 1e-2 tol_feas
         (relative to ||q||∞): a step then removes at least 90 % of what it would with an exact solve.
         At a hundredth (floored at 1e-3 tol_feas), Monza §7 at 10^6 points took 16 refinements, each a
-        KKT solve and a step pass (~0.1 s). It now takes 10, with the same 30 iterations and width
-        (4.18e-9). At 10^5 points the lap and time-accel keep their iterations, and their widths
+        KKT solve and a step pass (~0.11 s). It now takes 14 (one in each of the last 14 iterations;
+        counted again 2026-12-22, the first count's 10 was wrong), with the same 30 iterations and
+        width (4.18e-9). At 10^5 points the lap and time-accel keep their iterations, and their widths
         stay within 1 %. All 144 `make compare` cases and all 80 gap-study cases were certified, the
         widest at 6.1e-10 and 1.38e-9 (measured 2026-12-22)."""
         rows, st, sc, f, cx = self.rows, self.st, self.sc, self.f, self.cx
