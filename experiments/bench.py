@@ -6,6 +6,7 @@
     python experiments/bench.py --groups sweep --sizes ""                         # the sweep engine's overhead
     python experiments/bench.py --groups structured --sizes 10000,100000,1000000  # our IPM vs direct Clarabel
     python experiments/bench.py --groups warmstart --sizes 20000,100000           # what a warm start could save
+    python experiments/bench.py --groups passfloor --sizes 100000,1000000         # the scale pass vs its memory floor
 
 A real circuit (TUMFTM Monza from ../shared/racetracks, or --track/--racetracks) is resampled to
 each n with a smooth spline. Rows: DP (loop reference vs vectorised), CVXPY+Clarabel vs direct
@@ -27,6 +28,7 @@ from functools import partial
 from pathlib import Path
 from typing import TypeVar
 
+import numba
 import numpy as np
 
 
@@ -320,6 +322,69 @@ def bench_warmstart(track, config, n: int) -> list[dict]:
     return out
 
 
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def _stream(v: np.ndarray, part: int, parts: int, write: bool, acc: float) -> float:
+    """Part `part` of `parts` of a flat array streamed in order: read (G's cones) or read and written
+    (the vectors over rows and columns, H's band, the NT scaling), almost no arithmetic (fastmath: the
+    read's sum vectorised, not one chain of dependent additions, which bounded it at ~6 GB/s)."""
+    for k in range(len(v) * part // parts, len(v) * (part + 1) // parts):
+        if write:
+            v[k] = 0.5 * v[k] + acc
+        else:
+            acc += v[k]
+    return acc
+
+
+def _streamed(read: tuple, written: tuple, part: int, parts: int) -> float:
+    """_stream over every array: the scale pass's memory floor, one thread's part."""
+    acc = 0.0
+    for a in read:
+        acc = _stream(a.reshape(-1), part, parts, False, acc)
+    for a in written:
+        acc = _stream(a.reshape(-1), part, parts, True, acc)
+    return acc
+
+
+def bench_passfloor(track, config, n: int) -> list[dict]:
+    """The structured IPM's scale pass (the §7 lap, on a start inside the cone) against its memory
+    floor, a kernel streaming the same arrays (_streamed), on one thread and two: how far the pass is
+    from being bound by memory (medians of 9 calls)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from apexdp_opt.formulations import ipm
+    from apexdp_opt.formulations.ipm_kkt import KKTSolver
+
+    problem = build_problem(config, resampled(track, n), LapModel().options(config))
+    st, rows, q, x0 = ipm.prepared(problem, "time")
+    if x0 is None:
+        raise ValueError("the DP's profile stands still: no start to time the pass on")
+    start = ipm.Start.of_solution(st, rows, st.from_perm(x0), np.ones(rows.n_rows), 1.0)
+    x, s, z = start.x, start.s, start.z
+    kkt = KKTSolver(st, ipm.IPM_SETTINGS["static_reg"])
+    w_soc, beta = np.empty((st.n_soc, 3)), np.empty(st.n_soc)
+    ds, dz, u = np.zeros_like(s), np.zeros_like(s), np.empty_like(s)
+    rx, f, gs = (np.empty(st.n_cols) for _ in range(3))
+    # what the pass reads only, and what it writes (or updates in place)
+    read, written = (st.cols, st.lin_coef, st.soc_coef, ds, dz, rows.h, x), (s, z, u, kkt.ab, rx, f, gs, w_soc, beta)
+    pool = ThreadPoolExecutor(2)
+    out = []
+    for threads in (1, 2):
+        _, real = _best(partial(st.scale_pass, 0.0, ds, dz, s, z, x, rows.h, q, rx, w_soc, beta, kkt, u, f, gs,
+                                threads), 9)
+        def streamed(threads: int = threads) -> list[float]:
+            return list(pool.map(lambda k: _streamed(read, written, k, threads), range(threads)))
+
+        _, floor = _best(streamed, 9)
+        nbytes = sum(a.nbytes for a in (*read, *written))
+        for method, t in (("scale pass", real), ("memory floor", floor)):
+            out.append({"group": "passfloor", "method": f"{method}, {threads} thr", "problem": "lap",
+                        "status": "timed", "build_s": None, "solve_s": t.median_s, "total_s": t.median_s,
+                        "iterations": None, "n": n, "gbytes": nbytes / 1e9,
+                        **({"speedup_vs_floor": floor.median_s / real.median_s} if method == "scale pass" else {})})
+    pool.shutdown()
+    return out
+
+
 def bench_size(track, config, n: int, groups: set[str]) -> list[dict]:
     tr = resampled(track, n)
     rows = []
@@ -331,6 +396,8 @@ def bench_size(track, config, n: int, groups: set[str]) -> list[dict]:
         rows += bench_structured(track, config, n)
     if "warmstart" in groups:
         rows += bench_warmstart(track, config, n)
+    if "passfloor" in groups:
+        rows += bench_passfloor(track, config, n)
     lap = LapModel().options(config)
     for name, options in (("max", SpeedOptions()), ("time-accel", SpeedOptions(accel_limited=True)), ("lap", lap)):
         if not ({"convex", "nlp"} & groups):
@@ -428,7 +495,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--track", default="Monza")
     add_car_args(p)
     p.add_argument("--groups", default="dp,convex,nlp",
-                   help="subset of dp,peers,convex,nlp,structured,warmstart,sweep,load")
+                   help="subset of dp,peers,convex,nlp,structured,warmstart,passfloor,sweep,load")
     p.add_argument("--out", type=Path, default=Path("results/bench.json"))
     args = p.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",") if s]
