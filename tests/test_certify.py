@@ -330,6 +330,32 @@ def test_interval_mat_vec_encloses_the_exact_value(n_rows, n_cols, data):
         assert Fraction(s.lo[r]) <= Fraction(float(h[r])) - high and Fraction(float(h[r])) - low <= Fraction(s.hi[r])
 
 
+def test_a_row_whose_terms_cancel_is_enclosed_to_an_ulp_of_its_value():
+    """0.1·3 - 0.1·3 + 1.0·1e-20 (point x): the exact value is 1e-20, and the enclosure is that
+    narrow (TwoProduct's exact pairs, Sum2), where a γ_k Σ|terms| bound gave ~4e-16. A tight §7
+    power row at 10^6 points is this case: terms ~1, their sum ~1e-15."""
+    import scipy.sparse as sp
+
+    a = sp.csr_matrix(np.array([[0.1, -0.1, 1.0]]))
+    x = certify.Iv(np.array([3.0, 3.0, 1e-20]), np.array([3.0, 3.0, 1e-20]))
+    ax, s = certify.matvec(a, x), certify.slack(a, np.array([0.0]), x)
+    exact = Fraction(1e-20)
+    assert Fraction(ax.lo[0]) <= exact <= Fraction(ax.hi[0]) and ax.hi[0] - ax.lo[0] <= 1e-30
+    assert Fraction(s.lo[0]) <= -exact <= Fraction(s.hi[0]) and s.hi[0] - s.lo[0] <= 1e-30
+
+
+def test_a_row_that_overflows_encloses_nothing():
+    """1e300·1e10 + 1e300·1e10 is finite in exact arithmetic and overflows in floats: its enclosure
+    is (-inf, inf) and the slack's too, never a lower end of +inf (an overflowed sum taken as it is)
+    or a NaN, which the feasibility test `slack.lo < 0` would let by."""
+    import scipy.sparse as sp
+
+    a = sp.csr_matrix(np.array([[1e300, 1e300]]))
+    x = certify.Iv(np.array([1e10, 1e10]), np.array([1e10, 1e10]))
+    ax, s = certify.matvec(a, x), certify.slack(a, np.array([0.0]), x)
+    assert (ax.lo[0], ax.hi[0]) == (-np.inf, np.inf) and (s.lo[0], s.hi[0]) == (-np.inf, np.inf)
+
+
 def test_the_interval_mat_vec_on_threads_equals_it_on_one(monkeypatch):
     """Rows split into ranges on 3 threads give bitwise the one-range result (A x and h - A x)."""
     import scipy.sparse as sp
@@ -664,12 +690,14 @@ def _straight_at_full_power(points: int):
 
 def test_the_shrink_ladder_stops_at_the_first_step_that_holds_the_power_rows():
     """A straight at full power, 2 mm spacing (the power rows tight, their terms cancelling to 1e-9 of
-    b): the DP's profile fails at 1e-12 and 1e-10 (interval rounding), holds at 1e-9, and the ladder
-    returns that one, not 1e-8 (whose eps/2 was 5e-9 of the 10^6-point Monza certificate's width)."""
+    b): the DP's profile is over a power row by 7.5e-17 in exact arithmetic at 1e-12 (the mat-vec's
+    compensated rows enclose that slack to an ulp of it: it failed at 1e-10 too while rows were
+    bounded by γ Σ|terms|), holds at 1e-10, and the ladder returns that one, not 1e-9 or 1e-8."""
     p, conic, b = _straight_at_full_power(3000)
-    assert not certify.check_profile(p, conic, b * (1 - 1e-10)).ok
+    check = certify.check_profile(p, conic, b * (1 - 1e-12))
+    assert not check.ok and check.block == "power"
     shrunk, check = certify.shrink_to_feasible(p, conic, b)
-    assert check.ok and np.array_equal(shrunk, b * (1 - 1e-9))
+    assert check.ok and np.array_equal(shrunk, b * (1 - 1e-10))
 
 
 def test_a_block_checked_first_gives_the_same_verdict():

@@ -16,9 +16,12 @@ from .interval import Iv, fsum_up, matvec, outside_soc, slack, up
 # the ellipse share, the drag and the power rows all scale at least as fast as b), and makes tight
 # rows strictly slack. A DP profile on Monza at 10^5 points needs 1e-12 (braking rows whose rhs is
 # 5000x below b); the lap time moves by eps/2. 1e-9 since the 2026-12-18 third stop: Monza §7 at
-# 10^6 points (the structured method's repaired profile) fails 1e-12 and 1e-10 on the power rows,
+# 10^6 points (the structured method's repaired profile) failed 1e-12 and 1e-10 on the power rows,
 # tight at full power (interval slack down to -9e-16), and passed at 1e-8, whose eps/2 was 5.0e-9
-# of the certificate's 8.7e-9 width; it passes at 1e-9 (measured), the width then 4.2e-9.
+# of the certificate's 8.7e-9 width; it passed at 1e-9, the width then 4.2e-9. Since the mat-vec's
+# rows are compensated sums (2026-12-22, interval._matvec_into) a slack is enclosed to an ulp of
+# itself: that profile fails 1e-12 only (a power row over by 8e-19 in exact arithmetic) and holds
+# at 1e-10, the width 7.3e-10 (measured).
 SHRINK = (1e-12, 1e-10, 1e-9, 1e-8)
 # Blocks that define r and t rather than constrain the exact problem (r = sqrt b, t = the exact time).
 DEFINITIONAL = ("sqrt", "time")
@@ -127,8 +130,8 @@ def _block_failure(conic: ConicProblem, name: str, s: Iv) -> Feasibility | None:
 def shrink_to_feasible(problem: SpeedProblem, conic: ConicProblem, b: np.ndarray) -> tuple[np.ndarray, Feasibility]:
     """The first of b·(1 - eps), eps in SHRINK, that check_profile accepts (b_0 kept when the start
     speed is fixed), with its check; the last check when none is accepted. Each candidate's check
-    takes the block the last one failed on first (Monza §7 at 10^6 points: two rejections on the
-    power rows, 0.84 -> 0.45 s each)."""
+    takes the block the last one failed on first (Monza §7 at 10^6 points: a rejection on the power
+    rows, 0.84 -> 0.45 s; two before the compensated mat-vec)."""
     check = Feasibility(False, math.nan, "no candidate")
     cand = b
     for eps in SHRINK:

@@ -3,9 +3,10 @@
 Every elementary operation is done in float64 and widened outward by one ulp (`np.nextafter`; in
 compiled code and `up` / `down` the same step read off the float's bits, equal on every float),
 which contains the exact result of a round-to-nearest operation, subnormals included; where
-TwoSum or a power-of-two coefficient shows an operation exact, it is not widened. Row sums use
-the γ_k bound (Higham, Accuracy and Stability of Numerical Algorithms, §3.1), long sums
-`math.fsum` (correctly rounded) and one more ulp.
+TwoSum or a power-of-two coefficient shows an operation exact, it is not widened. The mat-vec's
+rows are compensated sums of exact products (TwoProduct, Sum2: Ogita, Rump and Oishi, "Accurate sum
+and dot product", SIAM J. Sci. Comput. 26, 2005) with their error bound; long sums `math.fsum`
+(correctly rounded) and one more ulp.
 """
 from __future__ import annotations
 
@@ -276,30 +277,89 @@ def _map4(op: int, alo: np.ndarray, ahi: np.ndarray, blo: np.ndarray, bhi: np.nd
             out[i] = _quotient(a, b, c, d, op == _DIV_HI)
 
 
+# Dekker's TwoProduct with Veltkamp's splitting is error-free in round to nearest while neither the
+# split overflows nor the error term leaves the normal range: both factors within [2^-400, 2^400]
+# (outside it a product is rounded outward as an interval's end is)
+_SPLIT = 134217729.0  # 2^27 + 1
+_TINY, _HUGE = 2.0 ** -400, 2.0 ** 400
+
+
+@numba.njit(cache=True, inline="always")
+def _product_error(a: float, b: float) -> tuple[float, float]:
+    """(fl(a b), the exact error a b - fl(a b)): Dekker's TwoProduct (no FMA: numba does not
+    contract without fastmath), for |a|, |b| in [_TINY, _HUGE]."""
+    p = a * b
+    c = _SPLIT * a
+    ah = c - (c - a)
+    al = a - ah
+    c = _SPLIT * b
+    bh = c - (c - b)
+    bl = b - bh
+    return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
+
+
+@numba.njit(cache=True, inline="always")
+def _enclosed(s: float, c: float, tmag: float, gamma: float, upper: bool) -> float:
+    """An end of an interval around s + T, T the exact sum of the TwoSum errors whose float sum is c
+    and whose magnitudes sum to tmag: s itself when every step was exact (tmag = 0), else
+    fl(s + c) widened by 2 (u |fl(s + c)| + γ tmag) (the rounding of c's sum, of s + c and of that
+    bound; the smallest subnormal for underflow) and one ulp. A sum that is not finite (overflow, or
+    an infinite or NaN term) encloses nothing: -inf or inf, never a NaN that a test `< 0` lets by."""
+    r = s + c
+    if not math.isfinite(r):
+        return math.inf if upper else -math.inf
+    if tmag == 0.0:
+        return s
+    err = next_up(2.0 * (UNIT_ROUNDOFF * abs(r) + gamma * tmag) + 5e-324)
+    return next_up(r + err) if upper else next_down(r - err)
+
+
 @numba.njit(cache=True, nogil=True)
 def _matvec_into(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, xl: np.ndarray, xh: np.ndarray,
                  gamma: float, lo: np.ndarray, hi: np.ndarray, h: np.ndarray, row_lo: int, row_hi: int) -> None:
-    """lo, hi <- A x (h empty) or h - A x (h given, one entry per row), rows row_lo..row_hi-1."""
+    """lo, hi <- A x (h empty) or h - A x (h given, one entry per row), rows row_lo..row_hi-1.
+
+    Each row is summed as compensated sums (Ogita, Rump and Oishi's Sum2): its point terms v·x as
+    the exact pairs TwoProduct gives, in one sum that both ends share, and its interval terms (or
+    point terms out of TwoProduct's range) by their outward-rounded ends, in one sum per end. So a
+    row whose terms cancel, such as a tight power row b_j - b_i + ... at 10^6 points, is enclosed
+    to about an ulp of its value, not of its terms. `gamma` is γ of the longest row's summand count
+    (two per term)."""
     slack = len(h) > 0
     for row in range(row_lo, row_hi):
-        sl, sh, mag, terms = 0.0, 0.0, 0.0, 0
+        # (sum, its TwoSum errors' float sum, their magnitudes, all exact) of the point terms, the
+        # lower and the upper ends of the interval terms
+        sp, cp, tp = 0.0, 0.0, 0.0
+        sl, cl, tl = 0.0, 0.0, 0.0
+        sh, ch, th = 0.0, 0.0, 0.0
         for k in range(indptr[row], indptr[row + 1]):
             v, a, b = data[k], xl[indices[k]], xh[indices[k]]
+            if a == b and _TINY <= abs(v) <= _HUGE and _TINY <= abs(a) <= _HUGE:
+                p, e = _product_error(v, a)
+                sp, t = _sum_error(sp, p)
+                cp += t
+                tp += abs(t)
+                sp, t = _sum_error(sp, e)  # (e = 0 adds nothing, exactly)
+                cp += t
+                tp += abs(t)
+                continue
             pl, ph = (v * a, v * b) if v >= 0 else (v * b, v * a)
             if not (a == b and _exact_term(v, a)):
                 pl, ph = next_down(pl), next_up(ph)
-            if pl != 0.0 or ph != 0.0:
-                terms += 1
-            sl += pl
-            sh += ph
-            mag += max(abs(pl), abs(ph))
-        if terms > 1:
-            err = next_up(2.0 * gamma * mag)
-            sl, sh = next_down(sl - err), next_up(sh + err)
+            sl, t = _sum_error(sl, pl)
+            cl += t
+            tl += abs(t)
+            sh, t = _sum_error(sh, ph)
+            ch += t
+            th += abs(t)
+        s, t = _sum_error(sp, sl)  # the lower end: the point terms' sum and the lower ends'
+        low = _enclosed(s, cp + cl + t, tp + tl + abs(t), gamma, False)
+        s, t = _sum_error(sp, sh)
+        high = _enclosed(s, cp + ch + t, tp + th + abs(t), gamma, True)
         if slack:
-            lo[row], hi[row] = _add_down(h[row], -sh), _add_up(h[row], -sl)  # h - A x, outward
+            lo[row], hi[row] = _add_down(h[row], -high), _add_up(h[row], -low)  # h - A x, outward
         else:
-            lo[row], hi[row] = sl, sh
+            lo[row], hi[row] = low, high
 
 
 def slack(a: sp.csr_matrix, h: np.ndarray, x: Iv, rows: slice | None = None) -> Iv:
@@ -308,10 +368,10 @@ def slack(a: sp.csr_matrix, h: np.ndarray, x: Iv, rows: slice | None = None) -> 
 
 
 def matvec(a: sp.csr_matrix, x: Iv) -> Iv:
-    """A x for interval x, outward rounded: per nonzero an interval product (exact where a factor
-    is 0 or the coefficient a power of two), per row a float sum widened by 2 γ_k Σ|terms| (k the
-    longest row; the factor 2 covers the rounding of Σ|terms| itself) and one ulp, unless the row
-    has at most one nonzero term (then the sum is that term). Compiled: one pass over A."""
+    """A x for interval x, outward rounded: per nonzero the exact product of a point term
+    (TwoProduct) or an interval product's outward ends (exact where a factor is 0 or the
+    coefficient a power of two), per row their compensated sum (Sum2) widened by its error bound,
+    not at all where every step was exact (_matvec_into). Compiled: one pass over A."""
     return _matvec(a, x, np.empty(0))
 
 
@@ -330,7 +390,7 @@ def _matvec(a: sp.csr_matrix, x: Iv, h: np.ndarray, rows: slice | None = None) -
     lo, hi = np.empty(n), np.empty(n)
     # the row range as a view of A's rows (indptr sliced: indices and data stay shared)
     args = (a.indptr[first:stop + 1], a.indices, a.data, np.ascontiguousarray(x.lo, dtype=float),
-            np.ascontiguousarray(x.hi, dtype=float), _gamma(k), lo, hi, h[first:stop] if len(h) else h)
+            np.ascontiguousarray(x.hi, dtype=float), _gamma(2 * k), lo, hi, h[first:stop] if len(h) else h)
     threads = numba.get_num_threads() if n >= PARALLEL_ROWS else 1
     cuts = np.linspace(0, n, threads + 1).astype(np.int64)
     if threads == 1:
