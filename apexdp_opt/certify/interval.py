@@ -299,6 +299,13 @@ def _product_error(a: float, b: float) -> tuple[float, float]:
 
 
 @numba.njit(cache=True, inline="always")
+def _accumulate(s: float, c: float, tmag: float, v: float) -> tuple[float, float, float]:
+    """One step of Sum2: s + v by TwoSum, its error added to c and its magnitude to tmag."""
+    s, t = _sum_error(s, v)
+    return s, c + t, tmag + abs(t)
+
+
+@numba.njit(cache=True, inline="always")
 def _enclosed(s: float, c: float, tmag: float, gamma: float, upper: bool) -> float:
     """An end of an interval around s + T, T the exact sum of the TwoSum errors whose float sum is c
     and whose magnitudes sum to tmag: s itself when every step was exact (tmag = 0), else
@@ -336,22 +343,14 @@ def _matvec_into(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, xl: 
             v, a, b = data[k], xl[indices[k]], xh[indices[k]]
             if a == b and _TINY <= abs(v) <= _HUGE and _TINY <= abs(a) <= _HUGE:
                 p, e = _product_error(v, a)
-                sp, t = _sum_error(sp, p)
-                cp += t
-                tp += abs(t)
-                sp, t = _sum_error(sp, e)  # (e = 0 adds nothing, exactly)
-                cp += t
-                tp += abs(t)
+                sp, cp, tp = _accumulate(sp, cp, tp, p)
+                sp, cp, tp = _accumulate(sp, cp, tp, e)  # (e = 0 adds nothing, exactly)
                 continue
             pl, ph = (v * a, v * b) if v >= 0 else (v * b, v * a)
             if not (a == b and _exact_term(v, a)):
                 pl, ph = next_down(pl), next_up(ph)
-            sl, t = _sum_error(sl, pl)
-            cl += t
-            tl += abs(t)
-            sh, t = _sum_error(sh, ph)
-            ch += t
-            th += abs(t)
+            sl, cl, tl = _accumulate(sl, cl, tl, pl)
+            sh, ch, th = _accumulate(sh, ch, th, ph)
         s, t = _sum_error(sp, sl)  # the lower end: the point terms' sum and the lower ends'
         low = _enclosed(s, cp + cl + t, tp + tl + abs(t), gamma, False)
         s, t = _sum_error(sp, sh)
