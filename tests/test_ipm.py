@@ -5,6 +5,7 @@ where the answer is known."""
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -502,9 +503,10 @@ def test_the_dp_start_saves_iterations(lap_problem):
 
 @pytest.mark.parametrize("exact_start", [False, True])
 def test_a_primal_dual_start_at_the_optimum_converges_at_once(lap_problem, exact_start):
-    """Start.of_solution from the method's own optimum (s and z moved 1e-6 into the cone) takes the
-    method back to the same optimum in a few iterations, where its DP start takes 20; with an exact
-    start (a zero row: y taken from z) too. A start outside the cone is refused, naming s or z."""
+    """Start.of_solution from the method's own optimum (s and z moved 1e-6 into the cone, at least
+    that far inside) takes the method back to the same optimum in a few iterations, where its DP
+    start takes 20; with an exact start (a zero row: y taken from z) too. A start outside the cone
+    is refused, naming s or z."""
     problem = lap_problem
     if exact_start:
         problem = build_problem(car(mass=1500.0, grip=1.2, beta=13.0, alpha=8.0, downforce=1.0),
@@ -513,7 +515,10 @@ def test_a_primal_dual_start_at_the_optimum_converges_at_once(lap_problem, exact
                                              initial_speed_mps=12.0))
     st_, rows, q, x0 = ipm.prepared(problem, "time")
     first = ipm.run(q, st_, rows, None, x0)
-    again = ipm.run(q, st_, rows, None, None, ipm.Start.of_solution(st_, rows, first.x, first.z, 1e-6))
+    start = ipm.Start.of_solution(st_, rows, first.x, first.z, 1e-6)
+    cones = ipm.Cones(st_.n_lin, st_.n_soc)
+    assert cones.violation(start.s) <= -0.99e-6 and cones.violation(start.z) <= -0.99e-6  # moved `shift` in
+    again = ipm.run(q, st_, rows, None, None, start)
     assert first.status == again.status == "Solved" and first.iterations >= 15
     assert again.iterations <= 5, (first.iterations, again.iterations)
     assert abs(q @ st_.to_perm(again.x) - q @ st_.to_perm(first.x)) <= 1e-8 * abs(q @ st_.to_perm(first.x))
@@ -524,28 +529,36 @@ def test_a_primal_dual_start_at_the_optimum_converges_at_once(lap_problem, exact
             ipm.run(q, st_, rows, None, None, bad)
 
 
-def test_a_refined_step_satisfies_the_newton_equations(lap_problem):
-    """Refinement against a factorisation regularised by δ = 1e-3 (its corrections far above
-    rounding; eight of them): Δs and Δz take every correction of Δx with it, so G Δx + Δs = -rz
-    holds to rounding whatever the corrections did (dropping one update of Δs: off by 0.17)."""
-    conic = build(lap_problem, "time")
-    kkt_st = structure_of(conic, lap_problem.n, lap_problem.closed)
+def _combined_step(problem, delta: float, refine_steps: int) -> SimpleNamespace:
+    """One predictor-corrector step of _Newton from a random interior point (seed 7), its KKT
+    solves regularised by `delta`: the iterate, the step's directions, Δy and its length, the cones,
+    the rows and scipy's G in the structure's numbering."""
+    conic = build(problem, "time")
+    kkt_st = structure_of(conic, problem.n, problem.closed)
     rows = ipm.split_rows(conic, kkt_st)
     rng = np.random.default_rng(7)
     n_lin, n_soc, m, n = kkt_st.n_lin, kkt_st.n_soc, kkt_st.n_rows, kkt_st.n_cols
     cones = ipm.Cones(n_lin, n_soc)
     s, z = _interior(rng, n_lin, n_soc), _interior(rng, n_lin, n_soc)
     x, q, y = rng.normal(size=n), rng.normal(size=n), np.zeros(kkt_st.n_eq)
-    newton = ipm._Newton(rows, kkt_st, cones, 1e-3, 8, 0.0)
+    newton = ipm._Newton(rows, kkt_st, cones, delta, refine_steps, 0.0)
     rx, dx, dz, ds = np.empty(n), np.empty(n), np.empty(m), np.empty(m)
     newton.scale(0.0, ds, dz, s, z, x, y, q, rx)
     ry = rows.aeq @ x - rows.beq
     newton.affine(ry, dx)
-    _, step, _ = newton.combined(0.1, rx, ry, dx, dz, ds, np.inf)
-    g = conic.csr[rows.cone_rows][:, kkt_st.order]
-    rz = g @ x + s - rows.h
-    np.testing.assert_allclose(g @ dx + ds, -rz, rtol=0, atol=1e-12 * np.max(np.abs(rz)))
-    assert step == pytest.approx(cones.max_step(((s, ds), (z, dz))), rel=1e-12)  # of the refined step
+    dy, step, _ = newton.combined(0.1, rx, ry, dx, dz, ds, np.inf)
+    return SimpleNamespace(s=s, z=z, x=x, rx=rx, dx=dx, dz=dz, ds=ds, dy=dy, step=step, cones=cones, rows=rows,
+                           g=conic.csr[rows.cone_rows][:, kkt_st.order])
+
+
+def test_a_refined_step_satisfies_the_newton_equations(lap_problem):
+    """Refinement against a factorisation regularised by δ = 1e-3 (its corrections far above
+    rounding; eight of them): Δs and Δz take every correction of Δx with it, so G Δx + Δs = -rz
+    holds to rounding whatever the corrections did (dropping one update of Δs: off by 0.17)."""
+    c = _combined_step(lap_problem, 1e-3, 8)
+    rz = c.g @ c.x + c.s - c.rows.h
+    np.testing.assert_allclose(c.g @ c.dx + c.ds, -rz, rtol=0, atol=1e-12 * np.max(np.abs(rz)))
+    assert c.step == pytest.approx(c.cones.max_step(((c.s, c.ds), (c.z, c.dz))), rel=1e-12)  # of the refined step
 
 
 @pytest.mark.parametrize("refine_steps", [0, 8])
@@ -554,21 +567,8 @@ def test_a_step_is_refined_until_its_dual_equation_holds_to_a_tenth_of_rx(lap_pr
     unrefined step leaves GᵀΔz + AeqᵀΔy + rx at 0.21 of max|rx|; refined, at most a tenth of it (the
     gate, a zero floor here), computed from scipy's G. Red with the gate at 10 (no refinement),
     with the refinement loop removed, and with no floor (tol = inf: every step unrefined)."""
-    conic = build(lap_problem, "time")
-    kkt_st = structure_of(conic, lap_problem.n, lap_problem.closed)
-    rows = ipm.split_rows(conic, kkt_st)
-    rng = np.random.default_rng(7)
-    n_lin, n_soc, m, n = kkt_st.n_lin, kkt_st.n_soc, kkt_st.n_rows, kkt_st.n_cols
-    s, z = _interior(rng, n_lin, n_soc), _interior(rng, n_lin, n_soc)
-    x, q, y = rng.normal(size=n), rng.normal(size=n), np.zeros(kkt_st.n_eq)
-    newton = ipm._Newton(rows, kkt_st, ipm.Cones(n_lin, n_soc), 1e-2, refine_steps, 0.0)
-    rx, dx, dz, ds = np.empty(n), np.empty(n), np.empty(m), np.empty(m)
-    newton.scale(0.0, ds, dz, s, z, x, y, q, rx)
-    ry = rows.aeq @ x - rows.beq
-    newton.affine(ry, dx)
-    dy, _, _ = newton.combined(0.1, rx, ry, dx, dz, ds, np.inf)
-    g = conic.csr[rows.cone_rows][:, kkt_st.order]
-    left = np.max(np.abs(rx + g.T @ dz + rows.aeq.T @ dy)) / np.max(np.abs(rx))
+    c = _combined_step(lap_problem, 1e-2, refine_steps)
+    left = np.max(np.abs(c.rx + c.g.T @ c.dz + c.rows.aeq.T @ c.dy)) / np.max(np.abs(c.rx))
     assert left <= 0.1 if refine_steps else left > 0.1, left
 
 
