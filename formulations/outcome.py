@@ -54,7 +54,9 @@ def convex_result(problem: SpeedProblem, conic: ConicProblem, method: str, label
                                extras={"proof": cert}, **timing)
     unit = conic.unit_mps
     speed = unit * np.sqrt(np.maximum(x[: problem.n], 0.0))
-    extras: dict[str, Any] = {"proof": cert}
+    # the solver's own x (conic.build's numbering) beside its certified dual (cert.dual): what the
+    # envelope-theorem sensitivities of a line's lap (apexdp_opt.line.laptime) are read from
+    extras: dict[str, Any] = {"proof": cert, "primal": x}
     if kind == "max" and not problem.has_extensions:
         extras["certificate"] = binding_rows(problem, z[conic.blocks["bound"]], z[conic.blocks["braking"]])
     t = x[conic.column("t", len(problem.segment_length_m))] if "t" in conic.columns else None
