@@ -14,8 +14,8 @@ from pathlib import Path
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from .cliargs import Parser, number, positive_int, run_guarded
-from .cliselect import (physics_args, problem_args, select_case, select_problem, select_problem_and_track, select_track,
+from .cliargs import Parser, add_line_args, lap_model_of, number, positive_int, run_guarded
+from .cliselect import (_need, physics_args, problem_args, select_case, select_problem, select_problem_and_track, select_track,
                         selection_args)
 from .assets import load_assets, load_seed_with_gui, load_tumftm, tumftm_names, write_project
 from .errors import ApexError, SolverError
@@ -334,6 +334,36 @@ def cmd_continuous(args: argparse.Namespace) -> int:
     return 0 if result.status == "solved" else 1
 
 
+def cmd_line(args: argparse.Namespace) -> int:
+    from .line.files import write_line
+    from .line.api import optimise_line
+
+    for path, flag in ((args.out, "--out"),):
+        if path is not None:
+            check_out_file(path, flag)
+    assets = load_assets(args.assets) if args.assets else load_assets()
+    track = select_track(args, assets)
+    car = assets.car(_need(args.car, "--car")).configure(args.tires, args.spoiler)
+    result = optimise_line(track, car, args.objective, args.method, args.margin_m, args.spacing_m, lap_model_of(args),
+                           max_steps=args.max_steps)
+    rec = {"track": track.name, "car": car.label, "margin_m": args.margin_m, "spacing_m": args.spacing_m,
+           "lap_model": lap_model_of(args).record(), **result.record()}
+    if result.points_m is not None and args.out is not None:
+        write_line(args.out, result, rec)
+        rec["line_file"] = str(args.out)
+    if args.json:
+        _print(rec)
+    elif result.lap is not None:
+        lap = result.lap
+        print(f"{car.label} on {track.name}: {args.objective} line ({result.status}: {result.message}), "
+              f"lap in [{lap.lower_s:.9g}, {lap.upper_s:.9g}] s ({'certified' if lap.certified else 'NOT certified'}, "
+              f"{len(lap.points_m)} points), DP {lap.dp_lap_s:.9g} s; band excess {result.band_excess_m * 1e3:.1f} mm "
+              f"({'inside' if result.band_excess_m <= 0 else 'OUTSIDE'}); {result.solve_time_s:.2f} s")
+    else:
+        print(f"{car.label} on {track.name}: {args.objective} line: {result.status}: {result.message}")
+    return 0 if result.success and result.band_excess_m <= 0 else 1
+
+
 def cmd_verify(args: argparse.Namespace) -> int:
     from . import certify
 
@@ -396,6 +426,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="certificate file: .json, .json.gz (gzip) or .npz (binary, for large problems)")
     command("continuous", cmd_continuous, "the continuous optimum of the line's spline (MODEL.md §10)",
             selection_args, physics_args)
+    p = command("line", cmd_line, "the racing line inside the road band (MODEL.md §11), its lap certified", selection_args)
+    add_line_args(p)
     p = command("verify", cmd_verify, "re-check a certificate file without any solver")
     p.add_argument("file", type=Path)
     p.add_argument("--json", action="store_true")

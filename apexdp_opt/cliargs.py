@@ -109,6 +109,25 @@ def add_lap_args(p: argparse.ArgumentParser, power_zero_is_none: bool = False) -
 STUDY_CAR = ("Porsche 911 GT3", "Slick", "RS")
 
 
+def add_line_args(p: argparse.ArgumentParser) -> None:
+    """The line flags of `apexdp line` and experiments/lines.py (MODEL.md §11), the lap model's too."""
+    from .line.api import DEFAULT_SPACING_M, OBJECTIVES
+    from .line.band import DEFAULT_MARGIN_M
+    from .line.objectives import LINE_METHODS
+
+    p.add_argument("--objective", choices=OBJECTIVES, default="curvature", help="the line's objective (default curvature)")
+    p.add_argument("--method", choices=LINE_METHODS, default=LINE_METHODS[0],
+                   help=f"the convex line method (default {LINE_METHODS[0]})")
+    p.add_argument("--margin-m", type=number(0.0), default=DEFAULT_MARGIN_M,
+                   help=f"safety margin kept from each road edge beyond half the car's width [m] (default {DEFAULT_MARGIN_M:g})")
+    p.add_argument("--spacing-m", type=number(0.0, low_open=True), default=DEFAULT_SPACING_M,
+                   help=f"grid step of the line and of its certified lap [m] (default {DEFAULT_SPACING_M:g})")
+    p.add_argument("--max-steps", type=positive_int, help="--objective time: step limit of route (a)")
+    p.add_argument("--out", type=Path, help="write the line (the database's raceline CSV + offset_m, speed_mps) "
+                                            "and a JSON beside it with the certified interval")
+    add_lap_args(p)
+
+
 def add_car_args(p: argparse.ArgumentParser) -> None:
     """--car, --tires and --spoiler of a study, defaults STUDY_CAR."""
     car, tires, spoiler = STUDY_CAR

@@ -1,0 +1,288 @@
+"""apexdp_opt.line (MODEL.md §11): the band, the offset line's geometry, the convex line objectives,
+the certified lap of a line, its sensitivities and route (a), `apexdp line`."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from apexdp_opt.cli import main
+from apexdp_opt.errors import ModelError
+from apexdp_opt.inputs import G_MPS2, LapModel, SpeedOptions, Track
+from apexdp_opt.line.api import optimise_line
+from apexdp_opt.line.band import band_of
+from apexdp_opt.line.laptime import (_proof_of, certified_lap, lap_gradient, lap_sensitivity, minimum_time,
+                                     offset_problem)
+from apexdp_opt.line.objectives import declare, iterated_curvature, solve_line, solve_program
+from apexdp_opt.line.offset import exact_geometry, linear_curvature
+from apexdp_opt.geometry import SplineLine
+from apexdp_opt.methods import solve
+from apexdp_opt.problem import build_problem
+from conftest import car as make_car
+
+PLAIN = LapModel(drag_coeff_kg_per_m=0.0, power_w=None, combined_grip=False)
+
+
+def annulus(radius_m: float = 60.0, half_width_m: float = 6.0, points: int = 240) -> Track:
+    """A closed ring road: the centerline a counter-clockwise circle, the same width to each side."""
+    a = np.linspace(0, 2 * np.pi, points, endpoint=False)
+    xy = radius_m * np.column_stack([np.cos(a), np.sin(a)])
+    w = np.full(points, half_width_m)
+    return Track(name="annulus", racing_line_m=xy, centerline_m=xy, width_left_m=w, width_right_m=w.copy(), closed=True)
+
+
+def wobbly(points: int = 300) -> Track:
+    """A closed band around an ellipse-like loop with two tight ends: a line with real corners."""
+    a = np.linspace(0, 2 * np.pi, points, endpoint=False)
+    xy = np.column_stack([150 * np.cos(a), 50 * np.sin(a) + 8 * np.sin(3 * a)])
+    w = np.full(points, 5.0)
+    return Track(name="wobbly", racing_line_m=xy, centerline_m=xy, width_left_m=w, width_right_m=w.copy(), closed=True)
+
+
+def circle_lap_s(radius_m: float, car) -> float:
+    """MODEL.md §11: a circle of radius r driven at its limit speed, T = 2π √(r (1 − μ C r / m) / (μ g))."""
+    mu, c, m = car.tire_grip_total, car.downforce_coeff_kg_per_m, car.mass_kg
+    return 2 * math.pi * math.sqrt(radius_m * (1 - mu * c * radius_m / m) / (mu * G_MPS2))
+
+
+# --- the band and the offset geometry ----------------------------------------------------------
+def test_band_of_a_circle_has_its_curvature_normals_and_equal_steps():
+    band = band_of(annulus(), 1.0, 2.0, 0.5)
+    assert band.step_m == pytest.approx(2 * math.pi * 60 / band.n, rel=1e-9)
+    assert np.allclose(band.curvature_per_m, 1 / 60, rtol=1e-4)  # left turn: positive (the spline of 240 points)
+    assert np.allclose(band.points_m(np.full(band.n, 10.0)), band.xy_m * (50 / 60), atol=1e-4)  # ν points inward
+    steps = np.hypot(*np.diff(band.xy_m, axis=0).T)
+    assert np.allclose(steps, steps[0], rtol=1e-6)
+    assert np.allclose(band.offset_hi_m, 6 - 1.0 - 0.5) and np.allclose(band.offset_lo_m, -(6 - 1.0 - 0.5))
+
+
+def test_exact_curvature_matches_a_dense_resampling_and_the_linearisation_is_second_order():
+    band = band_of(annulus(points=400), 0.5, 2.0, 0.0)
+    s = band.step_m * np.arange(band.n)
+    theta = s / 60.0
+    errors = []
+    for amplitude in (0.5, 1.0):
+        n = amplitude * np.sin(3 * theta) + amplitude * 0.5 * np.cos(5 * theta)
+        sigma, kappa = exact_geometry(band, n)
+        # the same line as a curve: its interpolating spline's own curvature at the grid points
+        spline = SplineLine.of(band.points_m(n), True)
+        pts = band.points_m(n)
+        chord = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(np.vstack([pts, pts[:1]]), axis=0).T))])
+        u = chord[:-1] / chord[-1]
+        k = spline.piece_of(u)
+        (_, _), (x1, y1), (x2, y2) = spline.derivatives(k, u, 2)
+        dense = (x1 * y2 - y1 * x2) / np.hypot(x1, y1) ** 3
+        assert np.max(np.abs(kappa - dense)) < 1e-4 * np.max(np.abs(dense))  # O(h²) apart at h = 0.5 m
+        assert np.sum(sigma) * band.step_m == pytest.approx(chord[-1], rel=1e-5)
+        m, k0 = linear_curvature(band)
+        errors.append(np.max(np.abs(kappa - (k0 + m @ n))))
+    assert 3.0 < errors[1] / errors[0] < 5.0  # doubling n quadruples the error: second order
+
+
+def test_crossing_normals_a_narrow_band_bad_widths_and_repeated_points_are_refused():
+    with pytest.raises(ModelError, match="normals cross"):
+        band_of(annulus(radius_m=5.0, half_width_m=6.0), 0.5, 2.0, 0.0)
+    with pytest.raises(ModelError, match="narrower than the car"):
+        band_of(annulus(half_width_m=1.2), 1.0, 2.0, 0.25)
+    for bad in (0.0, -1.0, math.nan):
+        t = annulus()
+        w = np.array(t.width_left_m)
+        w[17] = bad
+        with pytest.raises(ModelError, match="centerline point 17: width_left_m"):
+            band_of(Track("x", t.racing_line_m, centerline_m=t.centerline_m, width_left_m=w,
+                          width_right_m=t.width_right_m, closed=True), 1.0, 2.0, 0.25)
+    t = annulus()
+    xy = np.array(t.centerline_m)
+    xy[9] = xy[8]
+    with pytest.raises(ModelError, match="centerline point"):
+        band_of(Track("x", t.racing_line_m, centerline_m=xy, width_left_m=t.width_left_m,
+                      width_right_m=t.width_right_m, closed=True), 1.0, 2.0, 0.25)
+    open_loop = np.vstack([t.centerline_m, t.centerline_m[:1]])
+    w = np.full(len(open_loop), 6.0)
+    with pytest.raises(ModelError, match="open track's last point repeats its first"):
+        band_of(Track("x", open_loop, centerline_m=open_loop, width_left_m=w, width_right_m=w, closed=False),
+                1.0, 2.0, 0.25)
+
+
+# --- the convex objectives ---------------------------------------------------------------------
+@pytest.mark.parametrize("method", ["clarabel-direct", "clarabel"])
+def test_minimum_curvature_of_an_annulus_is_its_outermost_admissible_circle(method):
+    band = band_of(annulus(), 1.0, 2.0, 0.5)
+    out = solve_line(band, "curvature", method)
+    assert out.success
+    assert np.allclose(out.offset_m, band.offset_lo_m, atol=1e-6)  # outward: n at its lower bound everywhere
+    r = np.hypot(*band.points_m(out.offset_m).T)
+    assert np.allclose(r, 60 + 4.5, atol=1e-4)
+    # a closed curve inside a disc of radius R has ∫κ² ds ≥ 2π/R: the circle attains it
+    assert out.extras["curvature_exact"] == pytest.approx(2 * math.pi / 64.5, rel=1e-5)
+    _, it = iterated_curvature(band, 2.0, 0.5, method)
+    assert it.success and np.allclose(it.offset_m, it.offset_m[0], atol=1e-5)
+
+
+def test_the_bound_rows_hold_and_every_objective_on_a_straight_band_is_a_straight_line():
+    x = np.linspace(0, 400, 81)
+    xy = np.column_stack([x, np.zeros_like(x)])
+    w_left, w_right = 4 + np.sin(x / 40), 4 + np.cos(x / 30)
+    track = Track("straight", xy, centerline_m=xy, width_left_m=w_left, width_right_m=w_right, closed=False)
+    band = band_of(track, 2.0, 2.0, 0.25)
+    for objective in ("shortest", "curvature"):
+        out = solve_line(band, objective)
+        assert out.success
+        n = out.offset_m
+        assert np.all(n <= band.offset_hi_m + 1e-7) and np.all(n >= band.offset_lo_m - 1e-7)
+        pts = band.points_m(n)
+        # straight: every point on the chord between the ends
+        d = pts[-1] - pts[0]
+        dist = np.abs(d[0] * (pts[:, 1] - pts[0, 1]) - d[1] * (pts[:, 0] - pts[0, 0])) / np.hypot(*d)
+        # both objectives are flat along every straight line in the band (length to second order in a
+        # deviation δ, ~δ²/L; curvature exactly): the solvers' tolerances leave ~0.3 mm over 400 m
+        assert np.max(dist) < 1e-3, objective
+        assert np.max(np.abs(exact_geometry(band, n)[1])) < 1e-5, objective  # a 100 km radius at most
+
+
+def test_shortest_path_is_the_exact_polyline_length_and_the_two_renderings_agree():
+    band = band_of(wobbly(), 2.0, 2.0, 0.25)
+    direct, via_cvxpy = (solve_line(band, "shortest", m) for m in ("clarabel-direct", "clarabel"))
+    assert direct.success and via_cvxpy.success
+    pts = band.points_m(direct.offset_m)
+    length = float(np.sum(np.hypot(*np.diff(np.vstack([pts, pts[:1]]), axis=0).T)))
+    assert direct.objective == pytest.approx(length, rel=1e-7)
+    assert direct.objective == pytest.approx(via_cvxpy.objective, rel=1e-7)
+    centre = float(np.sum(np.hypot(*np.diff(np.vstack([band.xy_m, band.xy_m[:1]]), axis=0).T)))
+    assert direct.objective < centre
+    curv = solve_line(band, "curvature")
+    assert curv.objective < declare(band, "curvature").value(np.zeros(band.n))
+
+
+# --- a line's lap ------------------------------------------------------------------------------
+def test_concentric_circles_laps_match_the_closed_form():
+    car = make_car(mass=1500.0, grip=1.2, downforce=1.0)
+    band = band_of(annulus(points=2000), 1.0, 2.0, 0.5)
+    for n in (band.offset_lo_m[0], 0.0, band.offset_hi_m[0]):
+        radius = 60.0 - n
+        points = band.points_m(np.full(band.n, n))
+        proof = certified_lap(points, True, car, PLAIN, 0.5)
+        assert proof.certified
+        # the tolerance from the curve itself: the resampled spline's largest relative curvature
+        # deviation from 1/r (T ∝ κ^(-1/2) at the limit, so half of it, doubled for safety)
+        _, geometry = SplineLine.of(points, True).sample(len(proof.points_m))
+        tol = float(np.max(np.abs(geometry.curvature_per_m * radius - 1))) + 1e-9
+        expected = circle_lap_s(radius, car)
+        assert abs(proof.lower_s / expected - 1) <= tol and abs(proof.upper_s / expected - 1) <= tol
+
+
+def test_lap_sensitivities_match_finite_differences_of_the_certified_optimum():
+    car = make_car()
+    lap = LapModel(drag_coeff_kg_per_m=0.4, power_w=150e3, combined_grip=True)
+    band = band_of(wobbly(), 4.0, 2.0, 0.25)
+    n0 = solve_line(band, "curvature").offset_m
+    problem = offset_problem(band, n0, car, lap)
+    result = solve(problem, "clarabel-direct", "time")
+    dt_dd, dt_dk = lap_sensitivity(problem, result)
+
+    def lap_of(**arrays) -> float:
+        from dataclasses import replace
+        return solve(replace(problem, **arrays), "clarabel-direct", "time").extras["proof"].upper
+
+    # the data's own sensitivities: the heaviest-weighted segment and point, and a quiet one
+    for k in (int(np.argmax(np.abs(dt_dd))), 5):
+        step = 1e-4 * problem.segment_length_m[k]
+        d = np.array(problem.segment_length_m)
+        d[k] += step
+        up = lap_of(segment_length_m=d.copy())
+        d[k] -= 2 * step
+        fd = (up - lap_of(segment_length_m=d)) / (2 * step)
+        assert fd == pytest.approx(dt_dd[k], rel=2e-3, abs=1e-6)
+    p = int(np.argmax(np.abs(dt_dk)))
+    step = 1e-4 * problem.curvature_per_m[p]
+    kappa = np.array(problem.curvature_per_m)
+    kappa[p] += step
+    up = lap_of(curvature_per_m=kappa.copy())
+    kappa[p] -= 2 * step
+    fd = (up - lap_of(curvature_per_m=kappa)) / (2 * step)
+    assert dt_dk[p] > 0 and fd == pytest.approx(dt_dk[p], rel=2e-3)
+    # through the geometry: ∂T/∂n along a smooth direction against the certified laps at n ± ε·direction
+    grad = lap_gradient(band, n0, problem, result)
+    s = band.step_m * np.arange(band.n)
+    at = s[int(np.argmax(np.abs(grad)))]
+    gap = np.minimum(np.abs(s - at), band.length_m - np.abs(s - at))
+    direction = np.exp(-0.5 * (gap / 15.0) ** 2)  # a smooth 15 m bump where the lap is most sensitive
+    eps = 1e-2
+    laps = [_proof_of(offset_problem(band, n0 + sgn * eps * direction, car, lap), "clarabel-direct")[0].upper_s
+            for sgn in (1, -1)]
+    assert (laps[0] - laps[1]) / (2 * eps) == pytest.approx(grad @ direction, rel=1e-2)
+
+
+def test_route_a_lowers_the_certified_lap_at_every_accepted_step():
+    car = make_car()
+    lap = LapModel(drag_coeff_kg_per_m=0.4, power_w=150e3, combined_grip=True)
+    band = band_of(wobbly(), 4.0, 2.0, 0.25)
+    start = solve_line(band, "curvature").offset_m
+    run = minimum_time(band, start, car, lap, max_steps=8)
+    assert run.status in ("solved", "stopped")
+    accepted = [h for h in run.history if h.get("accepted")]
+    assert accepted
+    best = run.history[0]
+    for h in run.history[1:]:
+        if h["accepted"]:
+            assert h["lap_upper_s"] < best["lap_lower_s"]
+            best = h
+    assert np.all(run.offset_m <= band.offset_hi_m + 1e-9) and np.all(run.offset_m >= band.offset_lo_m - 1e-9)
+    assert run.proof.upper_s < run.history[0]["lap_lower_s"]
+
+
+def test_optimise_line_checks_the_resampled_curve_inside_the_band_and_certifies_its_lap():
+    car = make_car()
+    result = optimise_line(wobbly(), car, "curvature", spacing_m=3.0)
+    assert result.success and result.lap.certified and result.band_excess_m <= 0
+    assert result.lap.lower_s <= result.lap.dp_lap_s
+
+
+# --- the command ---------------------------------------------------------------------------------
+def _write_band(path, track: Track) -> None:
+    rows = np.column_stack([track.centerline_m, track.width_right_m, track.width_left_m])
+    (path / "tracks").mkdir(exist_ok=True)
+    (path / "racelines").mkdir(exist_ok=True)
+    np.savetxt(path / "tracks" / "Ring.csv", rows, delimiter=",", header="x_m,y_m,w_tr_right_m,w_tr_left_m")
+    np.savetxt(path / "racelines" / "Ring.csv", track.centerline_m, delimiter=",", header="x_m,y_m")
+
+
+def test_apexdp_line_writes_the_line_and_its_interval(tmp_path, capsys):
+    _write_band(tmp_path, annulus())
+    out = tmp_path / "line.csv"
+    rc = main(["line", "--racetracks", str(tmp_path), "--track", "Ring", "--car", "Porsche", "--objective", "curvature",
+               "--spacing-m", "2", "--out", str(out), "--json"])
+    assert rc == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["lap"]["certified"] and rec["inside_band"]
+    side = json.loads(out.with_suffix(".json").read_text())
+    assert side["lap"]["lap_time_lower_s"] == rec["lap"]["lap_time_lower_s"]
+    data = np.loadtxt(out, delimiter=",", comments="#")
+    assert data.shape[1] == 4 and np.all(data[:, 3] > 0)
+
+
+@pytest.mark.parametrize("margin, message", [("9", "narrower than the car"), ("-1", "--margin-m")])
+def test_apexdp_line_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, margin, message):
+    _write_band(tmp_path, annulus())
+    out = tmp_path / "line.csv"
+    try:
+        rc = main(["line", "--racetracks", str(tmp_path), "--track", "Ring", "--car", "Porsche", "--margin-m", margin,
+                   "--out", str(out)])
+    except SystemExit as exc:  # a flag's value: the parser's one line and exit 2
+        rc = exc.code
+    err = capsys.readouterr().err
+    assert rc == 2 and message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists() and not out.with_suffix(".json").exists()
+
+
+def test_a_zero_width_in_the_file_names_the_file_and_line(tmp_path, capsys):
+    t = annulus()
+    w = np.array(t.width_left_m)
+    w[4] = 0.0
+    _write_band(tmp_path, Track("Ring", t.racing_line_m, centerline_m=t.centerline_m, width_left_m=w,
+                                width_right_m=t.width_right_m, closed=True))
+    rc = main(["line", "--racetracks", str(tmp_path), "--track", "Ring", "--car", "Porsche"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Ring.csv:6" in err and "w_tr_left_m" in err
