@@ -9,6 +9,7 @@ nav:
   - Certificates: certificates.md
   - The lap-time problem: lap.md
   - The continuous limit: limit.md
+  - The line itself: line.md
   - The report: report.md
   - The command line: cli.md
   - Python API: api.md

@@ -10,16 +10,15 @@ import pytest
 
 from apexdp_opt.cli import main
 from apexdp_opt.errors import ModelError
-from apexdp_opt.inputs import G_MPS2, LapModel, SpeedOptions, Track
+from apexdp_opt.inputs import G_MPS2, LapModel, Track
 from apexdp_opt.line.api import optimise_line
 from apexdp_opt.line.band import band_of
 from apexdp_opt.line.laptime import (_proof_of, certified_lap, lap_gradient, lap_sensitivity, minimum_time,
                                      offset_problem)
-from apexdp_opt.line.objectives import declare, iterated_curvature, solve_line, solve_program
+from apexdp_opt.line.objectives import declare, iterated_curvature, solve_line
 from apexdp_opt.line.offset import exact_geometry, linear_curvature
 from apexdp_opt.geometry import SplineLine
 from apexdp_opt.methods import solve
-from apexdp_opt.problem import build_problem
 from conftest import car as make_car
 
 PLAIN = LapModel(drag_coeff_kg_per_m=0.0, power_w=None, combined_grip=False)
@@ -286,3 +285,23 @@ def test_a_zero_width_in_the_file_names_the_file_and_line(tmp_path, capsys):
     rc = main(["line", "--racetracks", str(tmp_path), "--track", "Ring", "--car", "Porsche"])
     err = capsys.readouterr().err
     assert rc == 2 and "Ring.csv:6" in err and "w_tr_left_m" in err
+
+
+def test_the_lines_study_writes_one_record_per_case_and_resumes(tmp_path, capsys):
+    import sys
+
+    from conftest import REPO
+    sys.path.insert(0, str(REPO / "experiments"))
+    import lines
+
+    _write_band(tmp_path, wobbly())
+    out = tmp_path / "run"
+    argv = ["--racetracks", str(tmp_path), "--objective", "curvature", "--objective", "database",
+            "--spacing-m", "4", "--out", str(out), "--jobs", "1", "--quiet"]
+    assert lines.main(argv) == 0
+    doc = json.loads((out / "lines.json").read_text())
+    assert [r["objective"] for r in doc["rows"]] == ["curvature", "database"] and doc["complete"]
+    assert all(r["lap_certified"] for r in doc["rows"])
+    before = (out / "cases.jsonl").read_text()
+    assert lines.main(["--resume", str(out), "--quiet"]) == 0
+    assert (out / "cases.jsonl").read_text() == before  # nothing recomputed

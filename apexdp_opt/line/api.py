@@ -12,7 +12,7 @@ import numpy as np
 from ..errors import ApexError, SolverError
 from ..geometry import SplineLine, segment_lengths_m
 from ..inputs import CarConfig, LapModel, Track
-from .band import DEFAULT_MARGIN_M, Band, band_of
+from .band import DEFAULT_MARGIN_M, Band, band_of, project
 from .laptime import DEFAULT_LAP_METHOD, LapProof, certified_lap, minimum_time
 from .objectives import LINE_METHODS, iterated_curvature, solve_line
 
@@ -63,18 +63,10 @@ def band_excess(check: Band, points_m: np.ndarray) -> tuple[float, np.ndarray]:
     """(largest excess [m] of the points' spline over the admissible offsets, the points' own
     offsets [m]): the spline sampled CHECK_SAMPLES times per point, each sample projected on the
     nearest point of the dense band `check` (offset along its normal)."""
-    from scipy.spatial import cKDTree
-
-    tree = cKDTree(check.xy_m)
     dense, _ = SplineLine.of(points_m, check.closed).sample(CHECK_SAMPLES * len(points_m))
-
-    def offsets(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        k = tree.query(p)[1]
-        return np.einsum("ij,ij->i", p - check.xy_m[k], check.normal[k]), k
-
-    off, k = offsets(dense)
+    off, k = project(check, dense)
     excess = float(np.max(np.maximum(off - check.offset_hi_m[k], check.offset_lo_m[k] - off)))
-    return excess, offsets(points_m)[0]
+    return excess, project(check, points_m)[0]
 
 
 def optimise_line(track: Track, car: CarConfig, objective: str = "curvature", method: str = "clarabel-direct",
@@ -113,7 +105,8 @@ def optimise_line(track: Track, car: CarConfig, objective: str = "curvature", me
         points = None if out.offset_m is None else band.points_m(out.offset_m)
         status, message = out.status, f"{method}: {out.solver_status}"
     elif objective == "curvature-iterated":
-        ref, out = iterated_curvature(band, car.width_m, margin_m + RESAMPLE_ALLOWANCE_M, method)
+        widths = band_of(track, CHECK_SPACING_M, car.width_m, margin_m)
+        ref, out = iterated_curvature(band, car.width_m, margin_m + RESAMPLE_ALLOWANCE_M, method, widths=widths)
         records.append(_solve_record(objective, out) | {"iterations": out.extras.get("iterations_history", [])})
         points = None if out.offset_m is None else ref.points_m(out.offset_m)
         status, message = out.status, f"{method}: {out.solver_status}, {len(out.extras.get('iterations_history', []))} QPs"

@@ -188,3 +188,12 @@ def band_of(track: Track, spacing_m: float, car_width_m: float, margin_m: float 
                          f"[{lo[i]:.3f}, {hi[i]:.3f}] m (refused, not smoothed)")
     return Band(track.name, track.closed, h, np.column_stack([x, y]), normal, kappa, dkappa_du / speed,
                 w_left, w_right, lo, hi, restricted)
+
+
+def project(band: Band, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(offsets [m], grid indices) of points on a (dense) band: each point's nearest grid point k and
+    its offset along ν_k, left positive. Accurate to about (Δs)² κ / 2 for a grid step Δs."""
+    from scipy.spatial import cKDTree
+
+    k = cKDTree(band.xy_m).query(points_m)[1]
+    return np.einsum("ij,ij->i", points_m - band.xy_m[k], band.normal[k]), k

@@ -153,7 +153,7 @@ def _geometry_jacobians(band: Band, offset_m: np.ndarray) -> tuple[sp.csr_matrix
     full = 3 * (n // 3) if closed else n
     colour = np.arange(n) % 3
     colour[full:] = 3 + np.arange(n - full)  # a closed lap's last one or two points: their own colours
-    rows_d, cols_d, vals_d, rows_k, cols_k, vals_k = [], [], [], [], [], []
+    parts: dict[str, tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]] = {"d": ([], [], []), "k": ([], [], [])}
     segs = n if closed else n - 1
     for c in range(int(colour.max()) + 1):
         pick = colour == c
@@ -162,8 +162,7 @@ def _geometry_jacobians(band: Band, offset_m: np.ndarray) -> tuple[sp.csr_matrix
         dd = (segment_lengths_m(pp, closed) - segment_lengths_m(pm, closed)) / (2 * eps)
         dk = (curvature_per_m(pp, closed) - curvature_per_m(pm, closed)) / (2 * eps)
         chosen = np.flatnonzero(pick)
-        for target, (rows, cols, vals), spread, size in ((dd, (rows_d, cols_d, vals_d), (0, 1), segs),
-                                                          (dk, (rows_k, cols_k, vals_k), (-1, 0, 1), n)):
+        for target, (rows, cols, vals), spread, size in ((dd, parts["d"], (0, 1), segs), (dk, parts["k"], (-1, 0, 1), n)):
             for off in spread:
                 r = chosen - off if size == segs else chosen + off
                 r = r % n if closed else r
@@ -171,8 +170,8 @@ def _geometry_jacobians(band: Band, offset_m: np.ndarray) -> tuple[sp.csr_matrix
                 rows.append(r[ok])
                 cols.append(chosen[ok])
                 vals.append(target[r[ok]])
-    jd = sp.csr_matrix((np.concatenate(vals_d), (np.concatenate(rows_d), np.concatenate(cols_d))), shape=(segs, n))
-    jk = sp.csr_matrix((np.concatenate(vals_k), (np.concatenate(rows_k), np.concatenate(cols_k))), shape=(n, n))
+    jd, jk = (sp.csr_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))), shape=(size, n))
+              for (r, c, v), size in ((parts["d"], segs), (parts["k"], n)))
     return jd, jk
 
 

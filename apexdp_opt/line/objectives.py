@@ -25,7 +25,7 @@ import scipy.sparse as sp
 
 from ..errors import SolverError
 from ..inputs import Track
-from .band import Band, band_of
+from .band import Band, band_of, project
 from .offset import exact_geometry, linear_curvature, linearisation_error
 
 Objective = Literal["shortest", "curvature"]
@@ -190,12 +190,15 @@ def solve_line(band: Band, objective: Objective, method: str = "clarabel-direct"
                                 "max_abs_curvature_per_m": float(np.max(np.abs(kappa), initial=0.0))})
 
 
-def reference_track(band: Band, offset_m: np.ndarray, name: str) -> Track:
-    """The line n on `band` as the next iteration's centerline: its points, with the widths moved
-    by n (w_l − n to the left, w_r + n to the right, to first order in the normals' turn)."""
-    return Track(name=name, racing_line_m=band.points_m(offset_m), centerline_m=band.points_m(offset_m),
-                 width_left_m=band.width_left_m - offset_m, width_right_m=band.width_right_m + offset_m,
-                 closed=band.closed, source=f"iterated reference of {band.name}")
+def reference_track(band: Band, offset_m: np.ndarray, name: str, widths: Band) -> Track:
+    """The line n on `band` as the next iteration's centerline: its points, with the road's widths
+    measured from them on the original band `widths` (each point projected on its dense grid: w_l − o
+    to the left, w_r + o to the right of its offset o, to first order in the normals' turn; measured
+    on the original band each time, so that errors do not accumulate over the iterations)."""
+    points = band.points_m(offset_m)
+    off, k = project(widths, points)
+    return Track(name=name, racing_line_m=points, centerline_m=points, width_left_m=widths.width_left_m[k] - off,
+                 width_right_m=widths.width_right_m[k] + off, closed=band.closed, source=f"iterated reference of {band.name}")
 
 
 def _within(band: Band, radius_m: float) -> Band:
@@ -205,18 +208,21 @@ def _within(band: Band, radius_m: float) -> Band:
 
 
 def iterated_curvature(band: Band, car_width_m: float, margin_m: float, method: str = "clarabel-direct",
-                       tolerance: float = ITERATION_TOLERANCE, max_iterations: int = MAX_ITERATIONS
-                       ) -> tuple[Band, LineSolve]:
+                       tolerance: float = ITERATION_TOLERANCE, max_iterations: int = MAX_ITERATIONS,
+                       widths: Band | None = None) -> tuple[Band, LineSolve]:
     """Minimum curvature re-linearised about its own solution (MODEL.md §11) until the solution's
     linearisation error ≤ tolerance · max|κ|; otherwise status "not converged" after
     max_iterations or once the trust region is below MIN_TRUST_M. After the first (plain) solve,
     each re-linearised step moves at most a trust radius (TRUST_M, halved whenever the exact
     h Σ κ² of the new line is not lower than the last): undamped, the full re-linearised steps
-    oscillated by several metres on Sochi and Shanghai (measured). Returns the last accepted
+    oscillated by several metres on Sochi and Shanghai (measured). `widths`: the band each reference's
+    widths are measured on (default `band`; a dense one is more accurate). Returns the last accepted
     reference band and the solve on it (its offsets relative to that band)."""
-    current, history = band, []
+    current = band
+    history: list[dict[str, Any]] = []
     total_time, radius = 0.0, math.inf
     accepted: LineSolve | None = None
+    accepted_band = band  # the band the accepted solve's offsets are on
     for it in range(1, max_iterations + 1):
         out = solve_line(_within(current, radius), "curvature", method)
         total_time += out.solve_time_s
@@ -229,10 +235,11 @@ def iterated_curvature(band: Band, car_width_m: float, margin_m: float, method: 
                         "solver_status": out.solver_status, "max_move_m": float(np.max(np.abs(out.offset_m))),
                         "restricted_points": current.restricted_points, "accepted": better})
         if better:
-            accepted = out
+            accepted, accepted_band = out, current
             if err <= tolerance * scale:
                 return current, replace(out, solve_time_s=total_time, extras=out.extras | {"iterations_history": history})
-            current = band_of(reference_track(current, out.offset_m, band.name), band.step_m, car_width_m, margin_m,
+            current = band_of(reference_track(current, out.offset_m, band.name, widths or band), band.step_m,
+                              car_width_m, margin_m,
                               restrict_crossing=True)
             radius = min(radius, TRUST_M)
         else:
@@ -240,5 +247,5 @@ def iterated_curvature(band: Band, car_width_m: float, margin_m: float, method: 
             if radius < MIN_TRUST_M:
                 break
     assert accepted is not None
-    return current, replace(accepted, status="not converged", solve_time_s=total_time,
+    return accepted_band, replace(accepted, status="not converged", solve_time_s=total_time,
                             extras=accepted.extras | {"iterations_history": history})
