@@ -116,7 +116,7 @@ def test_minimum_curvature_of_an_annulus_is_its_outermost_admissible_circle(meth
     assert np.allclose(r, 60 + 4.5, atol=1e-4)
     # a closed curve inside a disc of radius R has ∫κ² ds ≥ 2π/R: the circle attains it
     assert out.extras["curvature_exact"] == pytest.approx(2 * math.pi / 64.5, rel=1e-5)
-    _, it = iterated_curvature(band, 2.0, 0.5, method)
+    it = iterated_curvature(band, method)
     assert it.success and np.allclose(it.offset_m, it.offset_m[0], atol=1e-5)
 
 

@@ -105,10 +105,9 @@ def optimise_line(track: Track, car: CarConfig, objective: str = "curvature", me
         points = None if out.offset_m is None else band.points_m(out.offset_m)
         status, message = out.status, f"{method}: {out.solver_status}"
     elif objective == "curvature-iterated":
-        widths = band_of(track, CHECK_SPACING_M, car.width_m, margin_m)
-        ref, out = iterated_curvature(band, car.width_m, margin_m + RESAMPLE_ALLOWANCE_M, method, widths=widths)
+        out = iterated_curvature(band, method)
         records.append(_solve_record(objective, out) | {"iterations": out.extras.get("iterations_history", [])})
-        points = None if out.offset_m is None else ref.points_m(out.offset_m)
+        points = None if out.offset_m is None else band.points_m(out.offset_m)
         status, message = out.status, f"{method}: {out.solver_status}, {len(out.extras.get('iterations_history', []))} QPs"
     else:
         start = solve_line(band, "curvature", method)

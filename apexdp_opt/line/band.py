@@ -8,6 +8,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import minimum_filter1d
 
 from ..errors import ModelError
 from ..geometry import SplineLine, line_defect
@@ -19,9 +20,6 @@ DEFAULT_MARGIN_M = 0.25
 # |r'(u)| varies by a few per cent per piece, so linear interpolation of u in s on a grid 16x finer
 # places every point within ~1e-7 h of its equal-step position (checked in the tests).
 _FINE = 16
-# A reference line's band (iterated objectives) keeps offsets toward a corner's centre within this
-# share of its radius: n κ ≤ 1/2, where the exact geometry's 1/(1 − n κ) terms at most double.
-CROSSING_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -38,9 +36,9 @@ class Band:
     :param normal: ν(s_i), the unit normal to the left
     :param curvature_per_m: κ_c(s_i), signed (left turns positive) [1/m]
     :param curvature_slope_per_m2: κ_c'(s_i) = dκ_c/ds [1/m²]
-    :param width_left_m, width_right_m: road widths to each side [m]
+    :param width_left_m, width_right_m: road widths to each side [m]: at each grid point the narrowest
+        within one step either side
     :param offset_lo_m, offset_hi_m: the admissible offsets n: −(w_r − w_car/2 − e) ≤ n ≤ w_l − w_car/2 − e [m]
-    :param restricted_points: points whose offsets were cut so that normals do not cross (band_of)
     """
 
     name: str
@@ -54,7 +52,6 @@ class Band:
     width_right_m: np.ndarray
     offset_lo_m: np.ndarray
     offset_hi_m: np.ndarray
-    restricted_points: int = 0
 
     def __post_init__(self) -> None:
         for name in ("xy_m", "normal", "curvature_per_m", "curvature_slope_per_m2", "width_left_m",
@@ -117,15 +114,9 @@ def track_with_widths(track: Track) -> Track:
     return replace(track, width_left_m=half, width_right_m=half.copy())
 
 
-def band_of(track: Track, spacing_m: float, car_width_m: float, margin_m: float = DEFAULT_MARGIN_M,
-            restrict_crossing: bool = False) -> Band:
+def band_of(track: Track, spacing_m: float, car_width_m: float, margin_m: float = DEFAULT_MARGIN_M) -> Band:
     """The band of `track`'s centerline at a grid step close to `spacing_m` (the lap divided into
     equal steps), for a car `car_width_m` wide keeping `margin_m` from each edge.
-
-    `restrict_crossing` (for a reference line of the iterated objectives, not for a user's band):
-    instead of refusing crossing normals, the admissible offsets toward each corner's centre are
-    cut to CROSSING_SHARE of the reference's radius there (a restriction of the band, counted in
-    the returned band's `restricted_points`).
 
     :raises ModelError: naming the track and the centerline or grid point where a width is not a
         finite number > 0, two centerline points repeat, the band is narrower than the car plus its
@@ -163,7 +154,18 @@ def band_of(track: Track, spacing_m: float, car_width_m: float, margin_m: float 
     normal = np.column_stack([-y1, x1]) / speed[:, None]
     chord = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(np.vstack([centre, centre[:1]]) if track.closed
                                                                 else centre, axis=0).T))])
-    w_left, w_right = _widths_at(track, chord / chord[-1], u)
+    # each grid point takes the narrowest width within one step either side (on the fine samples):
+    # the line between two grid points must fit where the road narrows between them. Measured
+    # without it: Catalunya's iterated line 0.29 m outside on its resampled curve, where the
+    # database's width drops by 0.3 m within a few metres between two grid points.
+    fine_left, fine_right = _widths_at(track, chord / chord[-1], u_fine)
+    window = 2 * int(math.ceil(h / float(np.min(np.diff(s_fine))))) + 1
+    mode = "wrap" if track.closed else "nearest"
+    if track.closed:  # u_fine repeats the first sample at its end
+        fine_left, fine_right = fine_left[:-1], fine_right[:-1]
+    narrowest = [minimum_filter1d(w, window, mode=mode) for w in (fine_left, fine_right)]
+    at = np.minimum(np.searchsorted(s_fine, h * np.arange(n)), len(narrowest[0]) - 1)
+    w_left, w_right = narrowest[0][at], narrowest[1][at]
     half = car_width_m / 2 + margin_m
     lo, hi = -(w_right - half), w_left - half
     narrow = np.flatnonzero(hi < lo)
@@ -171,14 +173,6 @@ def band_of(track: Track, spacing_m: float, car_width_m: float, margin_m: float 
         i = int(narrow[0])
         raise ModelError(f"{where}: grid point {i} (s = {i * h:.1f} m): the band ({w_left[i] + w_right[i]:.3f} m) is "
                          f"narrower than the car ({car_width_m:g} m) plus its margins (2 x {margin_m:g} m)")
-    restricted = 0
-    if restrict_crossing:
-        with np.errstate(divide="ignore"):
-            cap = CROSSING_SHARE / np.abs(kappa)
-        new_hi = np.where(kappa > 0, np.minimum(hi, cap), hi)
-        new_lo = np.where(kappa < 0, np.maximum(lo, -cap), lo)
-        restricted = int(np.sum((new_hi < hi) | (new_lo > lo)))
-        lo, hi = new_lo, np.maximum(new_hi, new_lo)
     reach = np.maximum(hi * kappa, lo * kappa)
     crossing = np.flatnonzero(reach >= 1.0)
     if len(crossing):
@@ -187,7 +181,7 @@ def band_of(track: Track, spacing_m: float, car_width_m: float, margin_m: float 
                          f"centerline's radius {1 / abs(kappa[i]):.3f} m is within the admissible offset "
                          f"[{lo[i]:.3f}, {hi[i]:.3f}] m (refused, not smoothed)")
     return Band(track.name, track.closed, h, np.column_stack([x, y]), normal, kappa, dkappa_du / speed,
-                w_left, w_right, lo, hi, restricted)
+                w_left, w_right, lo, hi)
 
 
 def project(band: Band, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

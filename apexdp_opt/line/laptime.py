@@ -28,7 +28,7 @@ from ..methods import CONVEX_METHODS, solve
 from ..problem import SpeedProblem, build_problem
 from .band import Band
 from .objectives import LineProgram, solve_program
-from .offset import linear_curvature
+from .offset import linear_curvature, stencil_jacobian
 
 DEFAULT_LAP_METHOD = "clarabel-direct"
 
@@ -146,32 +146,12 @@ def lap_sensitivity(problem: SpeedProblem, result: Any) -> tuple[np.ndarray, np.
 
 
 def _geometry_jacobians(band: Band, offset_m: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_matrix]:
-    """(∂d/∂n, ∂κ/∂n) of the polyline c_i + n_i ν_i (chords, unsigned three-point curvature): central
-    differences, coloured so that one perturbation serves every third offset (a chord sees two
-    neighbouring offsets, a curvature three), step 1e-6 m."""
-    n, closed, eps = band.n, band.closed, 1e-6
-    full = 3 * (n // 3) if closed else n
-    colour = np.arange(n) % 3
-    colour[full:] = 3 + np.arange(n - full)  # a closed lap's last one or two points: their own colours
-    parts: dict[str, tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]] = {"d": ([], [], []), "k": ([], [], [])}
-    segs = n if closed else n - 1
-    for c in range(int(colour.max()) + 1):
-        pick = colour == c
-        delta = np.where(pick, eps, 0.0)
-        pp, pm = band.points_m(offset_m + delta), band.points_m(offset_m - delta)
-        dd = (segment_lengths_m(pp, closed) - segment_lengths_m(pm, closed)) / (2 * eps)
-        dk = (curvature_per_m(pp, closed) - curvature_per_m(pm, closed)) / (2 * eps)
-        chosen = np.flatnonzero(pick)
-        for target, (rows, cols, vals), spread, size in ((dd, parts["d"], (0, 1), segs), (dk, parts["k"], (-1, 0, 1), n)):
-            for off in spread:
-                r = chosen - off if size == segs else chosen + off
-                r = r % n if closed else r
-                ok = (r >= 0) & (r < size)
-                rows.append(r[ok])
-                cols.append(chosen[ok])
-                vals.append(target[r[ok]])
-    jd, jk = (sp.csr_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))), shape=(size, n))
-              for (r, c, v), size in ((parts["d"], segs), (parts["k"], n)))
+    """(∂d/∂n, ∂κ/∂n) of the polyline c_i + n_i ν_i (chords, unsigned three-point curvature)."""
+    segs = band.n if band.closed else band.n - 1
+    jd = stencil_jacobian(lambda n: segment_lengths_m(band.points_m(n), band.closed), offset_m, np.arange(segs),
+                          band.closed)
+    jk = stencil_jacobian(lambda n: curvature_per_m(band.points_m(n), band.closed), offset_m, np.arange(band.n),
+                          band.closed)
     return jd, jk
 
 

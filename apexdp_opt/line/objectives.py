@@ -8,9 +8,9 @@ once (`LineProgram`: sparse, banded arrays) and rendered by two paths: Clarabel 
   limit as h → 0).
 - **curvature**: x = n and min h Σ_i κ_i² with κ = κ_c + M n linearised (offset.linear_curvature): a
   QP whose Hessian 2h MᵀM is pentadiagonal (plus corners on a closed band). No dense inverse.
-- **curvature-iterated**: the curvature QP re-linearised about its own solution (the solution resampled
-  as the next reference line at equal steps, the widths moved with it) until the linearisation error
-  of the solution is at most `ITERATION_TOLERANCE` of its largest curvature.
+- **curvature-iterated**: the exact curvature re-linearised about the last solution (Gauss–Newton
+  steps in a trust region, `iterated_curvature`) until a step's linearisation error is at most
+  `ITERATION_TOLERANCE` of the line's largest curvature.
 Every program carries the band's bounds lo ≤ n ≤ hi as nonnegative rows.
 """
 from __future__ import annotations
@@ -24,21 +24,19 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import SolverError
-from ..inputs import Track
-from .band import Band, band_of, project
-from .offset import exact_geometry, linear_curvature, linearisation_error
+from .band import Band
+from .offset import curvature_jacobian, exact_geometry, linear_curvature, linearisation_error
 
 Objective = Literal["shortest", "curvature"]
 LINE_METHODS = ("clarabel-direct", "clarabel")
-# Iterated minimum curvature stops when max |κ_exact − κ_linear| of the solution is at most this
-# share of its largest |κ| (the linearisation's error is then below the curvature's own
-# discretisation error at 1-2 m spacing), or after MAX_ITERATIONS. A step is accepted unless its
-# ∫κ² ds is more than ACCEPT_SLACK above the last accepted line's: resampling the reference moves
-# that integral by ~1e-4 (measured on Sochi at 2 m: a converged line's next steps 0.34108 -> 0.34120).
-ITERATION_TOLERANCE = 1e-2
+# Iterated minimum curvature stops when a step's max |κ_exact − κ_linear| is at most this share of
+# the line's largest |κ|, or after MAX_ITERATIONS.
+ITERATION_TOLERANCE = 1e-3
+# ... or once an accepted step lowers ∫κ² ds by less than this share (stationary: on Sochi at 2 m the
+# steps kept filling a shrinking trust region at 0.3514 1/m, to the fourth digit, measured)
+STATIONARY = 1e-5
 MAX_ITERATIONS = 20
 TRUST_M = 2.0
-ACCEPT_SLACK = 1e-3
 MIN_TRUST_M = 0.01
 
 
@@ -190,62 +188,82 @@ def solve_line(band: Band, objective: Objective, method: str = "clarabel-direct"
                                 "max_abs_curvature_per_m": float(np.max(np.abs(kappa), initial=0.0))})
 
 
-def reference_track(band: Band, offset_m: np.ndarray, name: str, widths: Band) -> Track:
-    """The line n on `band` as the next iteration's centerline: its points, with the road's widths
-    measured from them on the original band `widths` (each point projected on its dense grid: w_l − o
-    to the left, w_r + o to the right of its offset o, to first order in the normals' turn; measured
-    on the original band each time, so that errors do not accumulate over the iterations)."""
-    points = band.points_m(offset_m)
-    off, k = project(widths, points)
-    return Track(name=name, racing_line_m=points, centerline_m=points, width_left_m=widths.width_left_m[k] - off,
-                 width_right_m=widths.width_right_m[k] + off, closed=band.closed, source=f"iterated reference of {band.name}")
+def _gauss_newton_program(band: Band, offset_m: np.ndarray, radius_m: float) -> LineProgram:
+    """The curvature objective linearised about offsets n: min h Σ (κ(n) + J(n) δ)², J = ∂κ/∂n of the
+    exact formula, lo − n ≤ δ ≤ hi − n and |δ| ≤ radius_m. Its columns are the step δ."""
+    kappa = exact_geometry(band, offset_m)[1]
+    w = np.full(len(kappa), math.sqrt(band.step_m))
+    jac = curvature_jacobian(band, offset_m)
+    n = band.n
+    hi = np.minimum(band.offset_hi_m - offset_m, radius_m)
+    lo = np.maximum(band.offset_lo_m - offset_m, -radius_m)
+    return LineProgram("curvature", n, sp.diags(w) @ jac, w * kappa, np.zeros(n),
+                       sp.vstack([sp.eye(n), -sp.eye(n)]).tocsc(), np.concatenate([hi, -lo]), 2 * n, 0)
 
 
-def _within(band: Band, radius_m: float) -> Band:
-    """The band with offsets also limited to |n| ≤ radius_m (an iteration's trust region)."""
-    lo, hi = np.maximum(band.offset_lo_m, -radius_m), np.minimum(band.offset_hi_m, radius_m)
-    return replace(band, offset_lo_m=np.minimum(lo, 0.0), offset_hi_m=np.maximum(hi, 0.0))
+def _exact_objective(band: Band, offset_m: np.ndarray) -> float:
+    """The curvature objective with the exact curvature: h Σ κ_exact² [1/m] (the plain QP's h Σ κ_lin²
+    with κ exact; weighting each point by the line's own step σ' h instead made the Gauss–Newton
+    model miss the weights' own change, and steps stalled on Sochi, measured)."""
+    kappa = exact_geometry(band, offset_m)[1]
+    return float(band.step_m * kappa @ kappa)
 
 
-def iterated_curvature(band: Band, car_width_m: float, margin_m: float, method: str = "clarabel-direct",
-                       tolerance: float = ITERATION_TOLERANCE, max_iterations: int = MAX_ITERATIONS,
-                       widths: Band | None = None) -> tuple[Band, LineSolve]:
-    """Minimum curvature re-linearised about its own solution (MODEL.md §11) until the solution's
-    linearisation error ≤ tolerance · max|κ|; otherwise status "not converged" after
-    max_iterations or once the trust region is below MIN_TRUST_M. After the first (plain) solve,
-    each re-linearised step moves at most a trust radius (TRUST_M, halved whenever the exact
-    h Σ κ² of the new line is not lower than the last): undamped, the full re-linearised steps
-    oscillated by several metres on Sochi and Shanghai (measured). `widths`: the band each reference's
-    widths are measured on (default `band`; a dense one is more accurate). Returns the last accepted
-    reference band and the solve on it (its offsets relative to that band)."""
-    current = band
-    history: list[dict[str, Any]] = []
-    total_time, radius = 0.0, math.inf
-    accepted: LineSolve | None = None
-    accepted_band = band  # the band the accepted solve's offsets are on
-    for it in range(1, max_iterations + 1):
-        out = solve_line(_within(current, radius), "curvature", method)
-        total_time += out.solve_time_s
-        if out.offset_m is None:
-            return current, replace(out, solve_time_s=total_time, extras={"iterations_history": history})
-        err, scale = out.extras["linearisation_error_per_m"], out.extras["max_abs_curvature_per_m"]
-        better = accepted is None or out.extras["curvature_exact"] < (1 + ACCEPT_SLACK) * accepted.extras["curvature_exact"]
-        history.append({"iteration": it, "trust_radius_m": radius, "linearisation_error_per_m": err,
-                        "max_abs_curvature_per_m": scale, "curvature_exact": out.extras["curvature_exact"],
-                        "solver_status": out.solver_status, "max_move_m": float(np.max(np.abs(out.offset_m))),
-                        "restricted_points": current.restricted_points, "accepted": better})
-        if better:
-            accepted, accepted_band = out, current
-            if err <= tolerance * scale:
-                return current, replace(out, solve_time_s=total_time, extras=out.extras | {"iterations_history": history})
-            current = band_of(reference_track(current, out.offset_m, band.name, widths or band), band.step_m,
-                              car_width_m, margin_m,
-                              restrict_crossing=True)
-            radius = min(radius, TRUST_M)
+def iterated_curvature(band: Band, method: str = "clarabel-direct", tolerance: float = ITERATION_TOLERANCE,
+                       max_iterations: int = MAX_ITERATIONS) -> LineSolve:
+    """Minimum curvature re-linearised about its own solution (MODEL.md §11): after the plain QP,
+    Gauss–Newton steps on the exact curvature of the offset line (`_gauss_newton_program`) on the
+    same band, each within a trust radius (TRUST_M, halved whenever ∫κ² ds does not decrease),
+    until the last accepted step's linearisation error max |κ_exact(n + δ) − (κ(n) + J δ)| is at
+    most tolerance · max|κ|, or it lowers ∫κ² ds by less than STATIONARY, or a rejected step's own model
+    promised less than that (status "solved"; else "not converged" after max_iterations or once the
+    radius is below MIN_TRUST_M).
+
+    Deviation from §11: the re-linearisation is about the solution on the original grid (the exact
+    formula's Jacobian), not about the solution resampled as a new reference line with its widths
+    moved. Measured with the resampled reference (2026-12-24): the moved widths missed where the
+    road narrows between reference points (Catalunya's line 0.29 m outside), and on Austin the
+    references drifted over 20 iterations (lap 124.7 -> 130.8 s) with up to 77 points whose offsets
+    had to be cut so that the reference's normals would not cross."""
+    first = solve_line(band, "curvature", method)
+    if first.offset_m is None:
+        return first
+    n_cur, value = first.offset_m, _exact_objective(band, first.offset_m)
+    history: list[dict[str, Any]] = [{"iteration": 1, "trust_radius_m": math.inf, "objective_exact": value,
+                                      "linearisation_error_per_m": first.extras["linearisation_error_per_m"],
+                                      "solver_status": first.solver_status, "accepted": True}]
+    total, radius, status = first.solve_time_s, TRUST_M, "not converged"
+    for it in range(2, max_iterations + 1):
+        prog = _gauss_newton_program(band, n_cur, radius)
+        step = solve_program(prog, method)
+        total += step.solve_time_s
+        if step.offset_m is None:
+            return replace(step, solve_time_s=total, extras={"iterations_history": history})
+        n_new = np.clip(n_cur + step.offset_m, band.offset_lo_m, band.offset_hi_m)
+        predicted = (prog.ls_matrix @ step.offset_m + prog.ls_vector) / math.sqrt(band.step_m)  # κ(n) + J δ
+        kappa_new = exact_geometry(band, n_new)[1]
+        err = float(np.max(np.abs(kappa_new - predicted)))
+        new_value = _exact_objective(band, n_new)
+        accepted = new_value < value
+        history.append({"iteration": it, "trust_radius_m": radius, "objective_exact": new_value,
+                        "linearisation_error_per_m": err, "max_move_m": float(np.max(np.abs(step.offset_m))),
+                        "solver_status": step.solver_status, "accepted": accepted})
+        if accepted:
+            gain = (value - new_value) / value
+            n_cur, value = n_new, new_value
+            if err <= tolerance * float(np.max(np.abs(kappa_new))) or gain <= STATIONARY:
+                status = "solved"
+                break
+        elif (value - prog.value(step.offset_m)) <= STATIONARY * value:
+            status = "solved"  # the model itself promises less than STATIONARY: stationary
+            break
         else:
             radius /= 2
             if radius < MIN_TRUST_M:
                 break
-    assert accepted is not None
-    return accepted_band, replace(accepted, status="not converged", solve_time_s=total_time,
-                            extras=accepted.extras | {"iterations_history": history})
+    sigma, kappa = exact_geometry(band, n_cur)
+    return replace(first, status=status, offset_m=n_cur, objective=value, solve_time_s=total,
+                   extras=first.extras | {"linearisation_error_per_m": history[-1]["linearisation_error_per_m"],
+                                          "curvature_exact": float(band.step_m * (kappa * sigma) @ kappa),
+                                          "max_abs_curvature_per_m": float(np.max(np.abs(kappa), initial=0.0)),
+                                          "iterations_history": history})

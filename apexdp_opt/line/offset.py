@@ -11,7 +11,13 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from collections.abc import Callable
+
 from .band import Band
+
+# The step of the coloured central differences in `stencil_jacobian` [m]: the geometry's rounding
+# (coordinates ~1e3 m, an ulp ~1e-13 m, over h² ~ 1-4 m²) is ~1e-10 of its derivatives at this step.
+JACOBIAN_STEP_M = 1e-6
 
 
 def curvature_rows(band: Band) -> np.ndarray:
@@ -64,3 +70,36 @@ def linearisation_error(band: Band, offset_m: np.ndarray) -> float:
     curvature is from the solution's own."""
     m, k0 = linear_curvature(band)
     return float(np.max(np.abs(exact_geometry(band, offset_m)[1] - (k0 + m @ offset_m)), initial=0.0))
+
+
+def stencil_jacobian(func: Callable[[np.ndarray], np.ndarray], x: np.ndarray, out_point: np.ndarray,
+                     closed: bool) -> sp.csr_matrix:
+    """The Jacobian of `func` at x, shape (len(out_point), len(x)), for a func whose output r depends
+    on x only at points out_point[r] − 1, out_point[r], out_point[r] + 1 (wrapping when closed): central
+    differences, one evaluation pair per colour (every third point; a closed lap's last one or two
+    points their own colours), JACOBIAN_STEP_M."""
+    n = len(x)
+    full = 3 * (n // 3) if closed else n
+    colour = np.arange(n) % 3
+    colour[full:] = 3 + np.arange(n - full)
+    rows, cols, vals = [], [], []
+    for c in range(int(colour.max()) + 1):
+        pick = colour == c
+        delta = np.where(pick, JACOBIAN_STEP_M, 0.0)
+        change = (func(x + delta) - func(x - delta)) / (2 * JACOBIAN_STEP_M)
+        for off in (-1, 0, 1):  # which perturbed point sits in output r's stencil
+            source = out_point + off
+            source = source % n if closed else source
+            ok = (source >= 0) & (source < n)
+            ok[ok] &= pick[source[ok]]
+            r = np.flatnonzero(ok)
+            rows.append(r)
+            cols.append(source[r])
+            vals.append(change[r])
+    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                         shape=(len(out_point), n))
+
+
+def curvature_jacobian(band: Band, offset_m: np.ndarray) -> sp.csr_matrix:
+    """∂κ_exact/∂n [1/m²] on the curvature rows (exact_geometry), shape (rows, N), tridiagonal."""
+    return stencil_jacobian(lambda n: exact_geometry(band, n)[1], offset_m, curvature_rows(band), band.closed)
