@@ -345,7 +345,7 @@ def cmd_line(args: argparse.Namespace) -> int:
     track = select_track(args, assets)
     car = assets.car(_need(args.car, "--car")).configure(args.tires, args.spoiler)
     result = optimise_line(track, car, args.objective, args.method, args.margin_m, args.spacing_m, lap_model_of(args),
-                           max_steps=args.max_steps)
+                           max_steps=args.max_steps, route=args.route)
     rec = {"track": track.name, "car": car.label, "margin_m": args.margin_m, "spacing_m": args.spacing_m,
            "lap_model": lap_model_of(args).record(), **result.record()}
     if result.points_m is not None and args.out is not None:

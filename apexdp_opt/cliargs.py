@@ -122,6 +122,8 @@ def add_line_args(p: argparse.ArgumentParser) -> None:
                    help=f"safety margin kept from each road edge beyond half the car's width [m] (default {DEFAULT_MARGIN_M:g})")
     p.add_argument("--spacing-m", type=number(0.0, low_open=True), default=DEFAULT_SPACING_M,
                    help=f"grid step of the line and of its certified lap [m] (default {DEFAULT_SPACING_M:g})")
+    p.add_argument("--route", choices=("nlp", "sequential", "both"), default="nlp",
+                   help="--objective time: route (b) IPOPT (nlp, default), route (a) sequential convex steps, or both")
     p.add_argument("--max-steps", type=positive_int, help="--objective time: step limit of route (a)")
     p.add_argument("--out", type=Path, help="write the line (the database's raceline CSV + offset_m, speed_mps) "
                                             "and a JSON beside it with the certified interval")

@@ -148,10 +148,12 @@ class SpeedProblem:
         drag takes. The discretisation needs delta < 1 (checked by build_problem)."""
         return self.options.drag_coeff_kg_per_m * self.segment_length_m / self.mass_kg
 
-    def longitudinal_m2ps2(self, b_from: Expr, b_to: Expr, seg: Any = slice(None)) -> Expr:
+    def longitudinal_m2ps2(self, b_from: Expr, b_to: Expr, seg: Any = slice(None), length_m: Expr | None = None) -> Expr:
         """2 d_k F_k / m [m²/s²] on segment k: F_k = m (b_j - b_i)/(2 d_k) + k_d (b_i + b_j)/2 is the
-        tyre force with drag at the mean squared speed. Without drag: b_j - b_i."""
-        delta = self.drag_share[seg]
+        tyre force with drag at the mean squared speed. Without drag: b_j - b_i. `length_m`: the
+        segments' lengths d as an expression (a line being optimised, apexdp_opt.line.nlp) instead
+        of the problem's own."""
+        delta = self.drag_share[seg] if length_m is None else self.options.drag_coeff_kg_per_m * length_m / self.mass_kg
         return b_to * (1 + delta) - b_from * (1 - delta)
 
     def tyre_force_n(self, b_from: Expr, b_to: Expr, seg: Any = slice(None)) -> Expr:
@@ -196,9 +198,10 @@ class SpeedProblem:
         assert power_w is not None, "power_rhs_m2ps2 needs options.power_w"
         return 2 * power_w * time_s / self.mass_kg
 
-    def segment_time_s(self, v_from: Expr, v_to: Expr, seg: Any = slice(None)) -> Expr:
-        """t_k = 2 d_k / (v_i + v_j) [s]: uniform acceleration on the segment."""
-        return 2 * self.segment_length_m[seg] / (v_from + v_to)
+    def segment_time_s(self, v_from: Expr, v_to: Expr, seg: Any = slice(None), length_m: Expr | None = None) -> Expr:
+        """t_k = 2 d_k / (v_i + v_j) [s]: uniform acceleration on the segment (`length_m` as in
+        longitudinal_m2ps2)."""
+        return 2 * (self.segment_length_m[seg] if length_m is None else length_m) / (v_from + v_to)
 
     def limit_sq(self) -> np.ndarray:
         """L_i² [m²/s²]: mu g / (kappa_i - mu C/m) at cornering points (kappa_i > EPS and

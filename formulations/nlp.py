@@ -44,40 +44,67 @@ IPOPT_STATUS: dict[str, Status] = {"Solve_Succeeded": "solved", "Solved_To_Accep
                 "Infeasible_Problem_Detected": "infeasible"}
 
 
-def formulate(problem: SpeedProblem, kind: Kind) -> tuple[dict, dict]:
-    """The NLP {x, f, g} in v / NLP_SPEED_UNIT_MPS and its bounds {lbx, ubx, lbg, ubg}."""
-    n, i, j = problem.n, problem.seg_from, problem.seg_to
-    d, m = problem.segment_length_m, problem.mass_kg
-    kappa, nseg = problem.curvature_per_m, len(d)
-    corner = np.flatnonzero(problem.cornering)
-    x = ca.MX.sym("v", n)
-    v = NLP_SPEED_UNIT_MPS * x
+def speed_rows(problem: SpeedProblem, v: Any, length_m: Any = None, curvature_per_m: Any = None
+               ) -> tuple[list[Any], list[np.ndarray], list[np.ndarray], Any]:
+    """The §6/§7 rows in speeds v [m/s] (a CasADi vector of n) as (rows, lower, upper, lap time
+    expression). `length_m` (segments) and `curvature_per_m` (points, signed allowed): the line's
+    geometry as expressions instead of the problem's arrays (apexdp_opt.line.nlp); the lateral row
+    is then written squared, (m v² κ)² ≤ (μ (m g + C v²))², valid at every point whatever κ's sign."""
+    i, j = problem.seg_from, problem.seg_to
+    m = problem.mass_kg
+    given = length_m is None
+    d = problem.segment_length_m if given else length_m
+    kappa: Any = problem.curvature_per_m if curvature_per_m is None else curvature_per_m
     v2 = v**2
     vi, vj = v[ca.DM(i)], v[ca.DM(j)]  # a DM index: 0.01 s at n = 10^5, a Python list 0.22 s
-    g, lbg, ubg = [], [], []
+    g: list[Any] = []
+    lbg: list[np.ndarray] = []
+    ubg: list[np.ndarray] = []
 
     def row(expr, lower, upper) -> None:
         g.append(expr)
         lbg.append(np.broadcast_to(lower, (expr.shape[0],)))
         ubg.append(np.broadcast_to(upper, (expr.shape[0],)))
 
-    # lateral with downforce, nonlinear form: m v² kappa <= mu (m g + C v²)
-    vc2 = v2[ca.DM(corner)]
-    row(m * vc2 * kappa[corner] - problem.grip * problem.downforce_coeff_kg_per_m * vc2, -np.inf,
-        problem.grip * m * G_MPS2)
-    longitudinal = problem.longitudinal_m2ps2(vi**2, vj**2)  # 2 d F / m
-    if not problem.options.combined_grip:
+    grip_load = problem.grip * (m * G_MPS2 + problem.downforce_coeff_kg_per_m * v2)
+    if curvature_per_m is None:
+        # lateral with downforce, nonlinear form: m v² kappa <= mu (m g + C v²)
+        corner = np.flatnonzero(problem.cornering)
+        vc2 = v2[ca.DM(corner)]
+        row(m * vc2 * kappa[corner] - problem.grip * problem.downforce_coeff_kg_per_m * vc2, -np.inf,
+            problem.grip * m * G_MPS2)
+    else:
+        weight = m * G_MPS2  # in units of the car's weight: the squares stay O(1)
+        row((m * v2 * kappa / weight) ** 2 - (grip_load / weight) ** 2, -np.inf, 0.0)
+    longitudinal = problem.longitudinal_m2ps2(vi**2, vj**2, length_m=length_m)  # 2 d F / m
+    if not problem.options.combined_grip and given:
         row(longitudinal, -problem.braking_rhs_m2ps2,
             problem.accel_rhs_m2ps2 if problem.options.accel_limited else np.inf)
+    elif not problem.options.combined_grip:  # the bounds move with the line's d: rows, not bounds
+        row(longitudinal + 2 * problem.braking_decel_mps2 * d, 0.0, np.inf)
+        if problem.options.accel_limited:
+            row(longitudinal - 2 * problem.accel_mps2 * d, -np.inf, 0.0)
     else:
+        kj, ki = (kappa[j], kappa[i]) if given else (kappa[ca.DM(j)], kappa[ca.DM(i)])
         brake_use = ca.fmax(0, -longitudinal) / (2 * d)  # braking deceleration the tyre provides [m/s²]
-        row(problem.ellipse_excess(brake_use, problem.braking_decel_mps2, vj**2, kappa[j]), -np.inf, 0.0)
+        row(problem.ellipse_excess(brake_use, problem.braking_decel_mps2, vj**2, kj), -np.inf, 0.0)
         if problem.options.accel_limited:
             drive_use = ca.fmax(0, longitudinal) / (2 * d)
-            row(problem.ellipse_excess(drive_use, problem.accel_mps2, vi**2, kappa[i]), -np.inf, 0.0)
+            row(problem.ellipse_excess(drive_use, problem.accel_mps2, vi**2, ki), -np.inf, 0.0)
     if problem.has_power:
         # F d <= P t with t = 2d/(v_i + v_j):  longitudinal·(v_i + v_j) <= power_rhs(2 d)
-        row(longitudinal * (vi + vj), -np.inf, problem.power_rhs_m2ps2(2 * d) + np.zeros(nseg))
+        if given:
+            row(longitudinal * (vi + vj), -np.inf, problem.power_rhs_m2ps2(2 * d) + np.zeros(len(d)))
+        else:
+            row(longitudinal * (vi + vj) - problem.power_rhs_m2ps2(2 * d), -np.inf, 0.0)
+    return g, lbg, ubg, ca.sum1(problem.segment_time_s(vi, vj, length_m=length_m))
+
+
+def formulate(problem: SpeedProblem, kind: Kind) -> tuple[dict, dict]:
+    """The NLP {x, f, g} in v / NLP_SPEED_UNIT_MPS and its bounds {lbx, ubx, lbg, ubg}."""
+    n = problem.n
+    x = ca.MX.sym("v", n)
+    g, lbg, ubg, lap = speed_rows(problem, NLP_SPEED_UNIT_MPS * x)
     lbx = np.full(n, SPEED_FLOOR_MPS / NLP_SPEED_UNIT_MPS)
     ubx = np.full(n, problem.speed_cap_mps / NLP_SPEED_UNIT_MPS)
     if problem.start_bound_sq is not None and problem.options.initial_speed_mps is not None:
@@ -87,7 +114,7 @@ def formulate(problem: SpeedProblem, kind: Kind) -> tuple[dict, dict]:
             lbx[0] = v0
     if np.any(lbx > ubx):
         lbx = np.minimum(lbx, ubx)  # a start slower than the floor: the floor yields to it
-    f = -x[0] if kind == "max" else ca.sum1(problem.segment_time_s(vi, vj))
+    f = -x[0] if kind == "max" else lap
     return {"x": x, "f": f, "g": ca.vertcat(*g)}, {"lbx": lbx, "ubx": ubx, "lbg": np.concatenate(lbg),
                                                       "ubg": np.concatenate(ubg)}
 

@@ -16,6 +16,7 @@ from apexdp_opt.line.band import band_of
 from apexdp_opt.line.laptime import (_proof_of, certified_lap, lap_gradient, lap_sensitivity, minimum_time,
                                      offset_problem)
 from apexdp_opt.line.objectives import declare, iterated_curvature, solve_line
+from apexdp_opt.line.nlp import minimum_time_nlp
 from apexdp_opt.line.offset import exact_geometry, linear_curvature
 from apexdp_opt.geometry import SplineLine
 from apexdp_opt.methods import solve
@@ -305,3 +306,42 @@ def test_the_lines_study_writes_one_record_per_case_and_resumes(tmp_path, capsys
     before = (out / "cases.jsonl").read_text()
     assert lines.main(["--resume", str(out), "--quiet"]) == 0
     assert (out / "cases.jsonl").read_text() == before  # nothing recomputed
+
+
+def test_route_b_solves_and_route_a_from_its_line_finds_no_lower_certified_lap():
+    car = make_car()
+    lap = LapModel(drag_coeff_kg_per_m=0.4, power_w=150e3, combined_grip=True)
+    band = band_of(wobbly(), 4.0, 2.0, 0.25)
+    start = solve_line(band, "curvature").offset_m
+    nlp = minimum_time_nlp(band, start, car, lap)
+    assert nlp.status == "solved" and nlp.solver_status == "Solve_Succeeded"
+    assert np.all(nlp.offset_m <= band.offset_hi_m + 1e-9) and np.all(nlp.offset_m >= band.offset_lo_m - 1e-9)
+    proof_b = _proof_of(offset_problem(band, nlp.offset_m, car, lap), "clarabel-direct")[0]
+    proof_start = _proof_of(offset_problem(band, start, car, lap), "clarabel-direct")[0]
+    assert proof_b.certified and proof_b.upper_s < proof_start.lower_s
+    # IPOPT's own objective is the same lap as the certified one on its line, to its tolerance
+    assert nlp.lap_time_s == pytest.approx(proof_b.upper_s, rel=1e-6)
+    check = minimum_time(band, nlp.offset_m, car, lap, max_steps=6)
+    assert check.proof.upper_s >= proof_b.lower_s * (1 - 1e-4)
+
+
+def test_an_nlp_that_does_not_converge_is_reported_with_its_status_and_no_line():
+    car = make_car()
+    band = band_of(wobbly(), 4.0, 2.0, 0.25)
+    start = solve_line(band, "curvature").offset_m
+    out = minimum_time_nlp(band, start, car, LapModel(), max_iter=3)
+    assert out.status != "solved" and out.solver_status == "Maximum_Iterations_Exceeded" and out.offset_m is None
+
+
+def test_route_b_on_an_annulus_moves_from_the_outer_circle_to_the_inner_one_or_better():
+    # plain §5 rows (no drag, power or combined grip): a circle at its limit speed takes T ∝ √r, so
+    # the innermost admissible circle beats the outermost (the minimum-curvature line) by √(r_o/r_i)
+    car = make_car(downforce=0.0)
+    band = band_of(annulus(), 2.0, 2.0, 0.5)
+    outer, inner = 60 + 4.5, 60 - 4.5
+    nlp = minimum_time_nlp(band, band.offset_lo_m.copy(), car, PLAIN)
+    assert nlp.status == "solved"
+    proof = certified_lap(band.points_m(nlp.offset_m), True, car, PLAIN, 1.0)
+    assert proof.certified
+    assert proof.upper_s < circle_lap_s(outer, car) * 0.99
+    assert proof.lower_s <= circle_lap_s(inner, car) * (1 + 2e-3)

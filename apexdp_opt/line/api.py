@@ -13,10 +13,18 @@ from ..errors import ApexError, SolverError
 from ..geometry import SplineLine, segment_lengths_m
 from ..inputs import CarConfig, LapModel, Track
 from .band import DEFAULT_MARGIN_M, Band, band_of, project
-from .laptime import DEFAULT_LAP_METHOD, LapProof, certified_lap, minimum_time
+from .laptime import DEFAULT_LAP_METHOD, LapProof, _proof_of, certified_lap, minimum_time, offset_problem
+from .nlp import minimum_time_nlp
 from .objectives import LINE_METHODS, iterated_curvature, solve_line
 
 OBJECTIVES = ("centerline", "shortest", "curvature", "curvature-iterated", "time", "database")
+TIME_ROUTES = ("nlp", "sequential", "both")
+# Routes (a) and (b) pose one problem (the polyline's certified lap over the same control offsets):
+# they agree when their proven polyline laps are within this share. Both are local methods on a
+# piecewise-smooth value function; (a)'s stop (a predicted decrease below 1e-6 of the lap) is far
+# tighter than this, so a larger difference means they ended at different places, not tolerances.
+ROUTES_AGREE = 1e-4
+CHECK_STEPS = 20  # route "both": route (a)'s steps from route (b)'s line
 DEFAULT_SPACING_M = 2.0
 # The dense check's steps: the centerline band at 0.1 m, the line's spline sampled 8 times per point.
 CHECK_SPACING_M = 0.1
@@ -72,7 +80,7 @@ def band_excess(check: Band, points_m: np.ndarray) -> tuple[float, np.ndarray]:
 def optimise_line(track: Track, car: CarConfig, objective: str = "curvature", method: str = "clarabel-direct",
                   margin_m: float = DEFAULT_MARGIN_M, spacing_m: float = DEFAULT_SPACING_M,
                   lap: LapModel | None = None, lap_method: str = DEFAULT_LAP_METHOD,
-                  max_steps: int | None = None) -> LineResult:
+                  max_steps: int | None = None, route: str = "nlp") -> LineResult:
     """The line of `objective` inside `track`'s band, for `car` (its width) keeping `margin_m` [m]
     from each edge, on a grid of about `spacing_m` [m]; its lap certified at the same spacing.
 
@@ -81,11 +89,15 @@ def optimise_line(track: Track, car: CarConfig, objective: str = "curvature", me
     :param method: the convex line method, "clarabel-direct" or "clarabel" (CVXPY)
     :param lap: the §7 lap model (default LapModel(): drag 0.4 kg/m, 300 kW, combined grip)
     :param lap_method: the convex speed method whose dual certifies each lap
+    :param route: objective "time": "nlp" (route (b), IPOPT), "sequential" (route (a), `max_steps`
+        steps at most) or "both" (the line with the lower proven lap, both recorded)
     :returns: a LineResult; status "solved" only when the line's optimiser succeeded and its lap is
         certified; otherwise the status says which failed and the line is None
     :raises ModelError: a band the model refuses (band.band_of)"""
     if objective not in OBJECTIVES:
         raise ApexError(f"unknown line objective {objective!r}; valid: {', '.join(OBJECTIVES)}")
+    if route not in TIME_ROUTES:
+        raise ApexError(f"unknown minimum-time route {route!r}; valid: {', '.join(TIME_ROUTES)}")
     if method not in LINE_METHODS:
         raise SolverError(f"unknown line method {method!r}; valid: {', '.join(LINE_METHODS)}")
     lap = lap or LapModel()
@@ -115,13 +127,8 @@ def optimise_line(track: Track, car: CarConfig, objective: str = "curvature", me
         if start.offset_m is None:
             points, status, message = None, "failed", f"the minimum-curvature start failed: {start.solver_status}"
         else:
-            run = minimum_time(band, start.offset_m, car, lap, lap_method,
-                               **({} if max_steps is None else {"max_steps": max_steps}), surface_grip=track.surface_grip)
-            records.append({"objective": "time", "route": "sequential convex", "status": run.status, "message": run.message,
-                            "steps": run.steps, "solve_time_s": run.solve_time_s, "history": run.history})
-            points = None if run.offset_m is None or run.status == "failed" else band.points_m(run.offset_m)
-            status = "solved" if run.status in ("solved", "stopped") else run.status
-            message = f"route (a): {run.status}: {run.message}"
+            points, status, message = _minimum_time(band, start.offset_m, car, lap, lap_method, route, max_steps,
+                                                    track.surface_grip, records)
     if points is None:
         return LineResult(objective, method, status if status != "solved" else "failed", message, None, None, None,
                           math.nan, time.perf_counter() - t0, records)
@@ -132,6 +139,59 @@ def optimise_line(track: Track, car: CarConfig, objective: str = "curvature", me
     excess, offsets = band_excess(band_of(track, CHECK_SPACING_M, car.width_m, margin_m), proof.points_m)
     return LineResult(objective, method, status, message, proof.points_m, offsets, proof, excess,
                       time.perf_counter() - t0, records)
+
+
+def _minimum_time(band: Band, start: np.ndarray, car: CarConfig, lap: LapModel, lap_method: str, route: str,
+                  max_steps: int | None, surface_grip: float, records: list[dict[str, Any]]
+                  ) -> tuple[np.ndarray | None, str, str]:
+    """Route (a), (b) or both from the minimum-curvature line `start`: (the chosen line's points,
+    status, message), each route's record appended. With both, the line is the one whose polyline
+    lap is proven lower, and the message states how far apart the two routes ended."""
+    laps: dict[str, tuple[float, np.ndarray]] = {}
+    notes = []
+    if route in ("nlp", "both"):
+        nlp = minimum_time_nlp(band, start, car, lap, surface_grip)
+        records.append({"objective": "time", "route": "nlp", "status": nlp.status, "solver_status": nlp.solver_status,
+                        "lap_time_s": nlp.lap_time_s, "iterations": nlp.iterations, "solve_time_s": nlp.solve_time_s,
+                        **nlp.extras})
+        notes.append(f"route (b): IPOPT {nlp.solver_status} in {nlp.iterations} iterations")
+        if nlp.offset_m is not None:
+            proof = _proof_of(offset_problem(band, nlp.offset_m, car, lap, surface_grip), lap_method)[0]
+            if proof.certified:
+                laps["nlp"] = (proof.upper_s, nlp.offset_m)
+                records[-1]["polyline_lap_upper_s"] = proof.upper_s
+    if route in ("sequential", "both"):
+        run = minimum_time(band, start, car, lap, lap_method, **({} if max_steps is None else {"max_steps": max_steps}),
+                           surface_grip=surface_grip)
+        records.append({"objective": "time", "route": "sequential", "status": run.status, "message": run.message,
+                        "steps": run.steps, "solve_time_s": run.solve_time_s, "history": run.history,
+                        "polyline_lap_upper_s": None if run.proof is None else run.proof.upper_s})
+        notes.append(f"route (a): {run.status}: {run.message}")
+        if run.status != "failed" and run.offset_m is not None and run.proof is not None:
+            laps["sequential"] = (run.proof.upper_s, run.offset_m)
+    if route == "both" and "nlp" in laps:
+        # (a) started at (b)'s line: a certified lower lap there would show (b) stopped short
+        check = minimum_time(band, laps["nlp"][1], car, lap, lap_method, max_steps=CHECK_STEPS, surface_grip=surface_grip)
+        gain = (laps["nlp"][0] - check.proof.upper_s) / laps["nlp"][0] if check.proof is not None else math.nan
+        records.append({"objective": "time", "route": "sequential from nlp", "status": check.status,
+                        "message": check.message, "steps": check.steps, "solve_time_s": check.solve_time_s,
+                        "relative_gain": gain})
+        if check.proof is not None and check.proof.certified and not any(h.get("accepted") for h in check.history):
+            notes.append(f"(a) from (b)'s line: no lower certified lap in {check.steps} steps (b's line is locally "
+                         "optimal as far as (a) sees)")
+        else:
+            notes.append(f"(a) from (b)'s line: {check.status} after {check.steps} steps, certified gain {gain:.1e}")
+        if check.offset_m is not None and check.proof is not None and check.status != "failed":
+            laps["sequential from nlp"] = (check.proof.upper_s, check.offset_m)
+    if not laps:
+        return None, "failed", "; ".join(notes)
+    best = min(laps, key=lambda k: laps[k][0])
+    if len(laps) == 2:
+        a, b = laps["sequential"][0], laps["nlp"][0]
+        notes.append(f"polyline laps: (a) {a:.6f} s, (b) {b:.6f} s, apart {abs(a - b) / b:.2e} "
+                     f"({'agree' if abs(a - b) <= ROUTES_AGREE * b else 'two different ends: both reported'}); "
+                     f"the line of {best}")
+    return band.points_m(laps[best][1]), "solved", "; ".join(notes)
 
 
 def _solve_record(objective: str, out: Any) -> dict[str, Any]:

@@ -181,6 +181,9 @@ SMOOTH_LENGTH_M = 50.0
 # alternating 0.0103 / 0.0010 / 0.0102 1/m at 9 mm amplitude) that the polyline's lap rewards and
 # the spline of the same points does not (polyline lap 102.78 s, resampled 103.38 s).
 CONTROL_SPACING_M = 5.0
+# ... and at least this many grid steps apart: route (b) at 4 m with controls 5 m apart reached a
+# polyline lap of 101.71 s on Monza whose resampled curve certifies at 103.57 s (measured)
+CONTROL_STEPS = 3
 FIRST_STEP_M = 1.0
 GOOD_RATIO = 0.5
 STOP_REL = 1e-6  # stop when a step's predicted decrease is below this share of the lap
@@ -204,9 +207,10 @@ class TimeSolve:
 
 def control_basis(band: Band, spacing_m: float = CONTROL_SPACING_M) -> sp.csr_matrix:
     """B, shape (N, controls): the uniform cubic B-spline basis (periodic on a closed band, clamped
-    open) that carries a step δ = B δz from control offsets about `spacing_m` apart onto the grid."""
+    open) that carries a step δ = B δz from control offsets about max(spacing_m, CONTROL_STEPS grid
+    steps) apart onto the grid."""
     n = band.n
-    controls = max(int(round(band.length_m / spacing_m)), 4)
+    controls = max(int(round(band.length_m / max(spacing_m, CONTROL_STEPS * band.step_m))), 4)
     t = np.arange(n) * (controls / (n if band.closed else n - 1))
     j = np.floor(t).astype(int)
     u = t - j

@@ -1,0 +1,102 @@
+"""Route (b) of MODEL.md §11: the minimum lap time as one CasADi/IPOPT NLP in the speeds and the line.
+
+Variables: the speeds v_i [m/s] at the grid's points and the control offsets z of the same cubic
+B-spline as route (a) (laptime.control_basis), n = n_0 + B z. The line's geometry is the polyline
+c_i + n_i ν_i's own (chords, three-point curvature, written as expressions), and every speed row is
+formulations.nlp.speed_rows, the §6/§7 rows of the speed NLP itself with that geometry, the lateral
+row squared. The band's bounds are linear rows on n. Both routes therefore pose one problem:
+T*(n_0 + B z) over z.
+
+Deviation from §11: §11 writes route (b) in curvilinear coordinates (n, the heading ξ, dt/ds = (1 −
+nκ_c)/(v cos ξ)); this NLP keeps the offsets on the centerline's grid and takes the heading and
+curvature from the offset points themselves, which is the same line to O(h²) and exactly the
+geometry route (a) and the speed problems use.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ..formulations.nlp import (IPOPT_OPTIONS, IPOPT_STATUS, NLP_SPEED_UNIT_MPS, SPEED_FLOOR_MPS, initial_guess_mps,
+                               speed_rows)
+from ..inputs import CarConfig, LapModel
+from .band import Band
+from .laptime import control_basis, offset_problem
+
+
+@dataclass(frozen=True)
+class NlpLine:
+    """Route (b)'s outcome: IPOPT's status ("solved" only for Solve_Succeeded), the offsets [m] (None
+    unless solved), its lap on the polyline [s], iterations, times [s]."""
+
+    status: str
+    solver_status: str
+    offset_m: np.ndarray | None
+    lap_time_s: float
+    iterations: int
+    solve_time_s: float
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+def _polyline_geometry(cx: Any, cy: Any, closed: bool) -> tuple[Any, Any]:
+    """(chords d_k, signed three-point curvature κ_i) of the points (cx, cy) as CasADi expressions;
+    an open line's end curvatures are 0 (MODEL.md §2)."""
+    n = cx.shape[0]
+    nxt = np.r_[np.arange(1, n), 0] if closed else np.arange(1, n)
+    seg_from = np.arange(n) if closed else np.arange(n - 1)
+    dx, dy = cx[ca.DM(nxt)] - cx[ca.DM(seg_from)], cy[ca.DM(nxt)] - cy[ca.DM(seg_from)]
+    d = ca.sqrt(dx**2 + dy**2)
+    mid = np.arange(n) if closed else np.arange(1, n - 1)
+    prev, after = (mid - 1) % n, (mid + 1) % n
+    ax, ay = cx[ca.DM(mid)] - cx[ca.DM(prev)], cy[ca.DM(mid)] - cy[ca.DM(prev)]
+    bx, by = cx[ca.DM(after)] - cx[ca.DM(mid)], cy[ca.DM(after)] - cy[ca.DM(mid)]
+    ex, ey = cx[ca.DM(after)] - cx[ca.DM(prev)], cy[ca.DM(after)] - cy[ca.DM(prev)]
+    kappa_mid = 2 * (ax * by - ay * bx) / ca.sqrt((ax**2 + ay**2) * (bx**2 + by**2) * (ex**2 + ey**2))
+    kappa = kappa_mid if closed else ca.vertcat(0, kappa_mid, 0)
+    return d, kappa
+
+
+def minimum_time_nlp(band: Band, start_offset_m: np.ndarray, car: CarConfig, lap: LapModel,
+                     surface_grip: float = 1.0, max_iter: int = 3000, warm: bool = False) -> NlpLine:
+    """Route (b) from `start_offset_m` (the minimum-curvature line), warm-started with the DP's
+    profile on that line. Only IPOPT's Solve_Succeeded counts; anything else is reported with its
+    status and no line."""
+    t0 = time.perf_counter()
+    n0 = np.clip(np.asarray(start_offset_m, dtype=float), band.offset_lo_m, band.offset_hi_m)
+    problem = offset_problem(band, n0, car, lap, surface_grip)  # the physics (and the start's DP profile)
+    basis = control_basis(band)
+    size = basis.shape[1]
+    x = ca.MX.sym("x", band.n + size)
+    v = NLP_SPEED_UNIT_MPS * x[: band.n]
+    z = x[band.n:]
+    bm = ca.DM(basis)
+    offset = n0 + ca.mtimes(bm, z)
+    cx = band.xy_m[:, 0] + offset * band.normal[:, 0]
+    cy = band.xy_m[:, 1] + offset * band.normal[:, 1]
+    d, kappa = _polyline_geometry(cx, cy, band.closed)
+    g, lbg, ubg, lap_time = speed_rows(problem, v, d, kappa)
+    g.append(offset)
+    lbg.append(band.offset_lo_m)
+    ubg.append(band.offset_hi_m)
+    lbx = np.concatenate([np.full(band.n, SPEED_FLOOR_MPS / NLP_SPEED_UNIT_MPS), np.full(size, -np.inf)])
+    ubx = np.concatenate([np.full(band.n, problem.speed_cap_mps / NLP_SPEED_UNIT_MPS), np.full(size, np.inf)])
+    x0 = np.concatenate([initial_guess_mps(problem, warm) / NLP_SPEED_UNIT_MPS, np.zeros(size)])
+    solver = ca.nlpsol("apexdp_line", "ipopt", {"x": x, "f": lap_time, "g": ca.vertcat(*g)},
+                       IPOPT_OPTIONS | {"ipopt.max_iter": max_iter, "ipopt.tol": 1e-8})
+    build = time.perf_counter() - t0
+    sol = solver(x0=np.clip(x0, lbx, ubx), lbx=lbx, ubx=ubx, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
+    stats = solver.stats()
+    raw = str(stats["return_status"])
+    status = IPOPT_STATUS.get(raw, "failed")
+    xs = np.asarray(sol["x"]).ravel()
+    offsets = n0 + basis @ xs[band.n:]
+    elapsed = time.perf_counter() - t0
+    extras = {"build_time_s": build, "controls": size}
+    if status != "solved":
+        return NlpLine(status, raw, None, float(sol["f"]), int(stats.get("iter_count", -1)), elapsed, extras)
+    return NlpLine("solved", raw, np.clip(offsets, band.offset_lo_m, band.offset_hi_m), float(sol["f"]),
+                   int(stats.get("iter_count", -1)), elapsed, extras)
