@@ -338,9 +338,11 @@ def cmd_line(args: argparse.Namespace) -> int:
     from .line.files import write_line
     from .line.api import optimise_line
 
-    for path, flag in ((args.out, "--out"),):
+    for path, flag in ((args.out, "--out"), (args.figure, "--figure")):
         if path is not None:
             check_out_file(path, flag)
+    if args.figure is not None:
+        check_format(args.figure, FIGURE_FORMATS, "--figure")
     assets = load_assets(args.assets) if args.assets else load_assets()
     track = select_track(args, assets)
     car = assets.car(_need(args.car, "--car")).configure(args.tires, args.spoiler)
@@ -351,6 +353,15 @@ def cmd_line(args: argparse.Namespace) -> int:
     if result.points_m is not None and args.out is not None:
         write_line(args.out, result, rec)
         rec["line_file"] = str(args.out)
+    if result.points_m is not None and args.figure is not None:
+        from .plots import line_figure, save
+
+        lines = {args.objective: (result.points_m, None if result.lap is None else result.lap.speed_mps),
+                 "centerline": (track.centerline_m, None)}
+        if track.centerline_m is not None and args.objective != "database":
+            lines["database"] = (track.racing_line_m, None)
+        save(line_figure(track, lines, track.closed), args.figure)
+        rec["figure"] = str(args.figure)
     if args.json:
         _print(rec)
     elif result.lap is not None:

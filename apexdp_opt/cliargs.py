@@ -127,6 +127,8 @@ def add_line_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-steps", type=positive_int, help="--objective time: step limit of route (a)")
     p.add_argument("--out", type=Path, help="write the line (the database's raceline CSV + offset_m, speed_mps) "
                                             "and a JSON beside it with the certified interval")
+    p.add_argument("--figure", type=Path, help="draw the band, the line coloured by speed and a zoom on its slowest "
+                                               "corner (png, svg or pdf)")
     add_lap_args(p)
 
 

@@ -11,6 +11,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 
 from .model import G_MPS2, KMH_PER_MPS, SpeedProblem, Track
 from .outfiles import FIGURE_FORMATS, check_format, write_with
@@ -259,3 +260,44 @@ def save(fig: Figure, path: Path | str) -> Path:
     fmt = check_format(path, FIGURE_FORMATS)
     write_with(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format=fmt))
     return path
+
+
+def line_figure(track: Track, lines: dict[str, tuple[np.ndarray, np.ndarray | None]], closed: bool,
+                zoom_half_m: float = 90.0) -> Figure:
+    """The road band and racing lines (MODEL.md §11): the whole circuit and a zoom on the first
+    line's slowest corner. `lines`: name -> (points shape (n, 2) [m], speeds (n,) [m/s] or None);
+    the first is drawn coloured by its speed [km/h], the others as thin lines."""
+    fig = Figure(figsize=(13, 6), layout="constrained")
+    full, zoom = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.4, 1]})
+    edges = band_edges_m(track)
+    (main_name, (main_xy, main_v)), *others = lines.items()
+    slowest = main_xy[int(np.argmin(main_v))] if main_v is not None else main_xy[0]
+    lc = None
+    for ax in (full, zoom):
+        if edges is not None:
+            for edge in edges:
+                e = np.vstack([edge, edge[:1]]) if closed else edge
+                ax.plot(e[:, 0], e[:, 1], color="0.35", lw=0.8)
+        for k, (name, (xy, _)) in enumerate(others):
+            p = np.vstack([xy, xy[:1]]) if closed else xy
+            ax.plot(p[:, 0], p[:, 1], lw=0.9 if ax is full else 1.4, color=f"C{k}", label=name)
+        if main_v is not None:
+            lc = coloured_line(ax, main_xy, main_v * KMH, closed=closed, width=1.6 if ax is full else 3.0)
+        else:
+            ax.plot(main_xy[:, 0], main_xy[:, 1], color="k", lw=1.6, label=main_name)
+        ax.set_aspect("equal")
+    full.autoscale()
+    full.add_patch(Rectangle(tuple(slowest - zoom_half_m), 2 * zoom_half_m, 2 * zoom_half_m, fill=False, ls="--",
+                             color="k", lw=0.8))
+    zoom.set_xlim(slowest[0] - zoom_half_m, slowest[0] + zoom_half_m)
+    zoom.set_ylim(slowest[1] - zoom_half_m, slowest[1] + zoom_half_m)
+    full.set_title(f"{track.name}: {main_name} line (colour: speed) in the band")
+    zoom.set_title("its slowest corner")
+    for ax in (full, zoom):
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+    if others:
+        zoom.legend(fontsize=8, loc="best")
+    if lc is not None:
+        fig.colorbar(lc, ax=zoom, label=f"{main_name} speed [km/h]")
+    return fig

@@ -7,6 +7,7 @@
     python experiments/bench.py --groups structured --sizes 10000,100000,1000000  # our IPM vs direct Clarabel
     python experiments/bench.py --groups warmstart --sizes 20000,100000           # what a warm start could save
     python experiments/bench.py --groups passfloor --sizes 100000,1000000         # the scale pass vs its memory floor
+    python experiments/bench.py --groups line --sizes "" --track Sochi --spacings 3,1  # min curvature vs TUM's opt_min_curv
 
 A real circuit (TUMFTM Monza from ../shared/racetracks, or --track/--racetracks) is resampled to
 each n with a smooth spline. Rows: DP (loop reference vs vectorised), CVXPY+Clarabel vs direct
@@ -216,6 +217,83 @@ def bench_peers(track, config, n: int) -> list[dict]:
                               lap_rel_diff_vs_ours=(lap - lin.lap_time_s(v_base)) / lin.lap_time_s(v_base),
                               ours_faster_x=t_tp / t_base))
     return rows
+
+
+# TUM's opt_min_curv inverts a dense 4N x 4N spline matrix: it runs in a child process under this
+# address-space limit, so that a size it cannot hold is reported as out of memory, not a crash
+TPH_LINE_MEMORY_GB = 16
+
+
+def _tph_min_curv(reftrack: np.ndarray, w_veh: float, kappa_bound: float) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """TUM's minimum curvature on a closed reference (x, y, w_right, w_left): (alpha along its normals
+    [m], the normals, its own curvature error, seconds for calc_splines + opt_min_curv)."""
+    from trajectory_planning_helpers.calc_splines import calc_splines
+    from trajectory_planning_helpers.opt_min_curv import opt_min_curv
+
+    t0 = time.perf_counter()
+    _, _, m, normvec = calc_splines(path=np.vstack([reftrack[:, :2], reftrack[:1, :2]]))
+    alpha, error = opt_min_curv(reftrack, normvec, m, kappa_bound, w_veh, closed=True)
+    return alpha, normvec, float(error), time.perf_counter() - t0
+
+
+def _limited(gb: float) -> None:
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_AS, (int(gb * 2 ** 30), int(gb * 2 ** 30)))
+
+
+def bench_line(track, config, spacing_m: float) -> list[dict]:
+    """Minimum curvature (MODEL.md §11) on `track`'s band at `spacing_m`: ours (the banded QP by Clarabel,
+    its solve and the band's construction) beside TUM's opt_min_curv (trajectory_planning_helpers, its
+    dense spline matrix and quadprog) on the same reference points, widths and car width (the car's
+    width plus both margins as TUM's w_veh; its curvature bound set far above any corner, 10 1/m):
+    times, the offsets' difference, each line's linearised objective on our linearisation and each
+    line's exact h Σ κ² on our grid. `make peers` installs TUM's package."""
+    from concurrent.futures import ProcessPoolExecutor
+    import multiprocessing
+
+    from apexdp_opt.line.band import DEFAULT_MARGIN_M, band_of
+    from apexdp_opt.line.objectives import declare, solve_program
+    from apexdp_opt.line.offset import exact_geometry
+
+    band, t_band = _timed(lambda: band_of(track, spacing_m, config.width_m, DEFAULT_MARGIN_M))
+    prog = declare(band, "curvature")
+    ours, t_ours = _best(lambda: solve_program(prog), repeat=5)
+    n_ours = ours.offset_m
+
+    def exact(n: np.ndarray) -> float:
+        kappa = exact_geometry(band, n)[1]
+        return float(band.step_m * kappa @ kappa)
+
+    base = {"group": "line", "problem": f"min-curvature {spacing_m:g} m", "n": band.n, "build_s": t_band,
+            "iterations": None}
+    rows = [base | {"method": "apexdp clarabel-direct", "status": ours.solver_status, "solve_s": t_ours,
+                    "total_s": t_band + t_ours, "objective_linear": prog.value(np.concatenate([n_ours])),
+                    "objective_exact": exact(n_ours)}]
+    reftrack = np.column_stack([band.xy_m, band.width_right_m, band.width_left_m])
+    try:
+        import trajectory_planning_helpers  # noqa: F401
+    except ImportError:
+        return rows + [base | {"method": "tph opt_min_curv", "status": "not installed (make peers)", "solve_s": None,
+                               "total_s": None}]
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_limited,
+                             initargs=(TPH_LINE_MEMORY_GB,)) as pool:
+        try:
+            alpha, normvec, error, t_tph = pool.submit(_tph_min_curv, reftrack, config.width_m + 2 * DEFAULT_MARGIN_M,
+                                                       10.0).result()
+        except MemoryError:
+            return rows + [base | {"method": "tph opt_min_curv", "status": f"out of memory ({TPH_LINE_MEMORY_GB} GB)",
+                                   "solve_s": None, "total_s": None}]
+        except Exception as exc:  # the child died (the OS's out-of-memory killer) or raised
+            return rows + [base | {"method": "tph opt_min_curv", "status": f"failed: {type(exc).__name__}: {exc}",
+                                   "solve_s": None, "total_s": None}]
+    # TUM's line in our offsets: its points projected on our normals (its normals point right)
+    points = band.xy_m + alpha[:, None] * normvec
+    n_tph = np.einsum("ij,ij->i", points - band.xy_m, band.normal)
+    return rows + [base | {"method": "tph opt_min_curv", "status": "solved", "solve_s": t_tph, "total_s": t_tph,
+                           "objective_linear": prog.value(n_tph), "objective_exact": exact(n_tph),
+                           "tph_curvature_error": error, "max_offset_diff_m": float(np.max(np.abs(n_tph - n_ours))),
+                           "ours_faster_x": t_tph / (t_band + t_ours), "solve_ratio": t_tph / t_ours}]
 
 
 def bench_sweep(tasks: int = 200) -> list[dict]:
@@ -471,7 +549,9 @@ def print_table(rows: list[dict]) -> None:
     print(head)
     for r in rows:
         ratio = next((f"{k.replace('speedup_vs_', 'x vs ')}={v:.2f}" for k, v in r.items() if k.startswith("speedup")), "")
-        if "ours_faster_x" in r:
+        if r["group"] == "line" and "ours_faster_x" in r:
+            ratio = f"apexdp {r['ours_faster_x']:.0f}x faster in all, {r['solve_ratio']:.0f}x in the solve"
+        elif "ours_faster_x" in r:
             ratio = f"apexdp {r['ours_faster_x']:.0f}x faster; lap {r['lap_time_s']:.4f} s ({r['lap_rel_diff_vs_ours']:+.1e})"
         elif r["group"] == "peers" and r.get("lap_time_s") is not None:
             ratio = f"lap {r['lap_time_s']:.4f} s"
@@ -495,7 +575,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--track", default="Monza")
     add_car_args(p)
     p.add_argument("--groups", default="dp,convex,nlp",
-                   help="subset of dp,peers,convex,nlp,structured,warmstart,passfloor,sweep,load")
+                   help="subset of dp,peers,convex,nlp,structured,warmstart,passfloor,sweep,load,line")
+    p.add_argument("--spacings", type=lambda t: [float(x) for x in t.split(",") if x], default=[3.0, 1.0],
+                   help="line group: grid spacings [m] (default 3,1)")
     p.add_argument("--out", type=Path, default=Path("results/bench.json"))
     args = p.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",") if s]
@@ -518,6 +600,16 @@ def main(argv: list[str] | None = None) -> int:
         for r in new:
             print(f"  {r['method']}: start-up {r['startup_s']:.2f} s, {r['per_task_ms']:.2f} ms per task")
         rows += new
+    if "line" in groups:
+        for spacing in args.spacings:
+            new = bench_line(track, config, spacing)
+            print_table(new)
+            for r in new:
+                extra = {k: r[k] for k in ("objective_linear", "objective_exact", "max_offset_diff_m", "ours_faster_x",
+                                           "solve_ratio") if k in r}
+                print(f"  {r['method']} {r['problem']}: " + ", ".join(f"{k} {v:.6g}" for k, v in extra.items()))
+            rows += new
+        groups = groups - {"line"}
     if "load" in groups:
         new = bench_load(track, config, [n for n in sizes if n >= 10_000] or [10_000])
         print_table(new)

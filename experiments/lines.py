@@ -23,7 +23,7 @@ from apexdp_opt.assets import load_tumftm, match_tumftm, tumftm_names
 from apexdp_opt.cliargs import (Parser, add_car_args, add_lap_args, add_sweep_args, config_of, lap_model_of,
                                 parse_sweep_args, positive_int, run_guarded, sweep_status, number)
 from apexdp_opt.inputs import CarConfig, LapModel
-from apexdp_opt.line.api import DEFAULT_SPACING_M, OBJECTIVES, optimise_line
+from apexdp_opt.line.api import DEFAULT_SPACING_M, OBJECTIVES, TIME_ROUTES, optimise_line
 from apexdp_opt.line.band import DEFAULT_MARGIN_M
 from apexdp_opt.outfiles import write_text
 from apexdp_opt.reportfiles import fmt, print_table
@@ -32,10 +32,10 @@ from apexdp_opt.sweep import STUDY_WORK, Case, resolve_jobs, run_sweep
 
 
 def line_case(config: CarConfig, lap: LapModel, racetracks: Path, name: str, objective: str, margin_m: float,
-              spacing_m: float, max_steps: int | None) -> dict[str, Any]:
+              spacing_m: float, max_steps: int | None, route: str = "both") -> dict[str, Any]:
     """One circuit's line of one objective: its record (status, band check, certified lap)."""
     result = optimise_line(load_tumftm(racetracks, name), config, objective, margin_m=margin_m, spacing_m=spacing_m,
-                           lap=lap, max_steps=max_steps)
+                           lap=lap, max_steps=max_steps, route=route)
     rec = result.record()
     lap_rec = rec.pop("lap") or {}
     # a solver's per-step history stays in `apexdp line --json`; the study keeps its length
@@ -52,6 +52,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--margin-m", type=number(0.0), default=DEFAULT_MARGIN_M)
     p.add_argument("--spacing-m", type=number(0.0, low_open=True), default=DEFAULT_SPACING_M)
     p.add_argument("--max-steps", type=positive_int, help="route (a)'s step limit (default the library's)")
+    p.add_argument("--route", choices=TIME_ROUTES, default="both", help="the time objective's route(s) (default both)")
     add_car_args(p)
     add_lap_args(p)
     p.add_argument("--out", type=Path, default=Path("results/lines"))
@@ -68,7 +69,7 @@ def _run(args: argparse.Namespace) -> int:
     objectives = args.objective or list(OBJECTIVES)
     open_run(args.out, {"argv": args.argv}, args.resume is not None)
     cases = [Case(f"{name} {objective}", (config, lap, args.racetracks, name, objective, args.margin_m, args.spacing_m,
-                                          args.max_steps), {"circuit": name, "objective": objective})
+                                          args.max_steps, args.route), {"circuit": name, "objective": objective})
              for name in names for objective in objectives]
     jobs = resolve_jobs(args.jobs, STUDY_WORK if len(cases) > 1 else 0, args.scheduler)
     outcome = run_sweep(line_case, cases, args.out, jobs=jobs, scheduler=args.scheduler, resume=args.resume is not None,
