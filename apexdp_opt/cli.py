@@ -14,6 +14,8 @@ from pathlib import Path
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numpy as np
+
 from .cliargs import Parser, add_line_args, lap_model_of, number, positive_int, run_guarded
 from .cliselect import (_need, physics_args, problem_args, select_case, select_problem, select_problem_and_track, select_track,
                         selection_args)
@@ -356,9 +358,11 @@ def cmd_line(args: argparse.Namespace) -> int:
     if result.points_m is not None and args.figure is not None:
         from .plots import line_figure, save
 
-        lines = {args.objective: (result.points_m, None if result.lap is None else result.lap.speed_mps),
-                 "centerline": (track.centerline_m, None)}
-        if track.centerline_m is not None and args.objective != "database":
+        lines: dict[str, tuple[np.ndarray, np.ndarray | None]] = {
+            args.objective: (result.points_m, None if result.lap is None else result.lap.speed_mps)}
+        if track.centerline_m is not None:
+            lines["centerline"] = (track.centerline_m, None)
+        if args.objective != "database":
             lines["database"] = (track.racing_line_m, None)
         save(line_figure(track, lines, track.closed), args.figure)
         rec["figure"] = str(args.figure)

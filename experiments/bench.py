@@ -259,6 +259,9 @@ def bench_line(track, config, spacing_m: float) -> list[dict]:
     band, t_band = _timed(lambda: band_of(track, spacing_m, config.width_m, DEFAULT_MARGIN_M))
     prog = declare(band, "curvature")
     ours, t_ours = _best(lambda: solve_program(prog), repeat=5)
+    if ours.offset_m is None:
+        return [{"group": "line", "problem": f"min-curvature {spacing_m:g} m", "n": band.n, "method": "apexdp clarabel-direct",
+                 "status": ours.solver_status, "build_s": t_band, "solve_s": t_ours, "total_s": None, "iterations": None}]
     n_ours = ours.offset_m
 
     def exact(n: np.ndarray) -> float:
