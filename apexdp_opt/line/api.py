@@ -185,13 +185,23 @@ def _minimum_time(band: Band, start: np.ndarray, car: CarConfig, lap: LapModel, 
             laps["sequential from nlp"] = (check.proof.upper_s, check.offset_m)
     if not laps:
         return None, "failed", "; ".join(notes)
-    best = min(laps, key=lambda k: laps[k][0])
-    if len(laps) == 2:
+    if "sequential" in laps and "nlp" in laps:
         a, b = laps["sequential"][0], laps["nlp"][0]
         notes.append(f"polyline laps: (a) {a:.6f} s, (b) {b:.6f} s, apart {abs(a - b) / b:.2e} "
-                     f"({'agree' if abs(a - b) <= ROUTES_AGREE * b else 'two different ends: both reported'}); "
-                     f"the line of {best}")
-    return band.points_m(laps[best][1]), "solved", "; ".join(notes)
+                     f"({'agree' if abs(a - b) <= ROUTES_AGREE * b else 'two different ends: both reported'})")
+    # the line is chosen on the lap every line is proven by (resampled at the common spacing), the
+    # start among the candidates: a polyline optimum that does not carry over to its curve is not kept
+    spacing = band.step_m
+    candidates = {name: off for name, (_, off) in laps.items()} | {"start (minimum curvature)": start}
+    proven = {name: certified_lap(band.points_m(off), band.closed, car, lap, spacing, lap_method, band.name,
+                                  surface_grip) for name, off in candidates.items()}
+    records.append({"objective": "time", "route": "choice", "resampled_lap_upper_s":
+                    {k: (p.upper_s if p.certified else None) for k, p in proven.items()}})
+    best = min((k for k in proven if proven[k].certified), key=lambda k: proven[k].upper_s, default=None)
+    if best is None:
+        return None, "failed", "; ".join(notes + ["no candidate's resampled lap is certified"])
+    notes.append(f"the line of {best} (resampled lap {proven[best].upper_s:.6f} s)")
+    return band.points_m(candidates[best]), "solved", "; ".join(notes)
 
 
 def _solve_record(objective: str, out: Any) -> dict[str, Any]:

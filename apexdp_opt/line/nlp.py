@@ -28,6 +28,14 @@ from .band import Band
 from .laptime import control_basis, offset_problem
 
 
+# IPOPT's attempts in turn: its monotone barrier (the speed NLP's setting) within a minute, then the
+# adaptive one. Measured at 2 m (2026-12-24): monotone Monza 46 iterations 1.0 s, Austin 451 / 16 s,
+# Hockenheim 370 / 270 s, Montreal over 600 s; adaptive Monza 548 / 20 s, Austin 819 / 28 s,
+# Hockenheim 464 / 23 s, Montreal 1099 / 29 s, every solved lap the same to 1e-7.
+ATTEMPTS: tuple[dict[str, Any], ...] = ({"ipopt.max_cpu_time": 60.0},
+                                        {"ipopt.mu_strategy": "adaptive", "ipopt.max_cpu_time": 240.0})
+
+
 @dataclass(frozen=True)
 class NlpLine:
     """Route (b)'s outcome: IPOPT's status ("solved" only for Solve_Succeeded), the offsets [m] (None
@@ -62,9 +70,10 @@ def _polyline_geometry(cx: Any, cy: Any, closed: bool) -> tuple[Any, Any]:
 
 def minimum_time_nlp(band: Band, start_offset_m: np.ndarray, car: CarConfig, lap: LapModel,
                      surface_grip: float = 1.0, max_iter: int = 3000, warm: bool = False) -> NlpLine:
-    """Route (b) from `start_offset_m` (the minimum-curvature line), warm-started with the DP's
-    profile on that line. Only IPOPT's Solve_Succeeded counts; anything else is reported with its
-    status and no line."""
+    """Route (b) from `start_offset_m` (the minimum-curvature line), the speeds started at a constant
+    fraction of the slowest limit (formulations.nlp.initial_guess_mps; `warm`: the DP's profile on the
+    start line), IPOPT tried with ATTEMPTS in turn (extras["attempts"]). Only Solve_Succeeded counts;
+    anything else is reported with its status and no line."""
     t0 = time.perf_counter()
     n0 = np.clip(np.asarray(start_offset_m, dtype=float), band.offset_lo_m, band.offset_hi_m)
     problem = offset_problem(band, n0, car, lap, surface_grip)  # the physics (and the start's DP profile)
@@ -85,18 +94,26 @@ def minimum_time_nlp(band: Band, start_offset_m: np.ndarray, car: CarConfig, lap
     lbx = np.concatenate([np.full(band.n, SPEED_FLOOR_MPS / NLP_SPEED_UNIT_MPS), np.full(size, -np.inf)])
     ubx = np.concatenate([np.full(band.n, problem.speed_cap_mps / NLP_SPEED_UNIT_MPS), np.full(size, np.inf)])
     x0 = np.concatenate([initial_guess_mps(problem, warm) / NLP_SPEED_UNIT_MPS, np.zeros(size)])
-    solver = ca.nlpsol("apexdp_line", "ipopt", {"x": x, "f": lap_time, "g": ca.vertcat(*g)},
-                       IPOPT_OPTIONS | {"ipopt.max_iter": max_iter, "ipopt.tol": 1e-8})
+    nlp = {"x": x, "f": lap_time, "g": ca.vertcat(*g)}
+    bounds = {"lbx": lbx, "ubx": ubx, "lbg": np.concatenate(lbg), "ubg": np.concatenate(ubg)}
     build = time.perf_counter() - t0
-    sol = solver(x0=np.clip(x0, lbx, ubx), lbx=lbx, ubx=ubx, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
-    stats = solver.stats()
-    raw = str(stats["return_status"])
+    attempts: list[dict[str, Any]] = []
+    for settings in ATTEMPTS:
+        solver = ca.nlpsol("apexdp_line", "ipopt", nlp, IPOPT_OPTIONS | {"ipopt.max_iter": max_iter, "ipopt.tol": 1e-8}
+                           | settings)
+        sol = solver(x0=np.clip(x0, lbx, ubx), **bounds)
+        stats = solver.stats()
+        raw = str(stats["return_status"])
+        attempts.append({"settings": settings, "solver_status": raw, "iterations": int(stats.get("iter_count", -1))})
+        if IPOPT_STATUS.get(raw, "failed") == "solved":
+            break
     status = IPOPT_STATUS.get(raw, "failed")
     xs = np.asarray(sol["x"]).ravel()
     offsets = n0 + basis @ xs[band.n:]
     elapsed = time.perf_counter() - t0
-    extras = {"build_time_s": build, "controls": size}
+    extras = {"build_time_s": build, "controls": size, "attempts": attempts}
+    iterations = sum(a["iterations"] for a in attempts)
     if status != "solved":
-        return NlpLine(status, raw, None, float(sol["f"]), int(stats.get("iter_count", -1)), elapsed, extras)
-    return NlpLine("solved", raw, np.clip(offsets, band.offset_lo_m, band.offset_hi_m), float(sol["f"]),
-                   int(stats.get("iter_count", -1)), elapsed, extras)
+        return NlpLine(status, raw, None, float(sol["f"]), iterations, elapsed, extras)
+    return NlpLine("solved", raw, np.clip(offsets, band.offset_lo_m, band.offset_hi_m), float(sol["f"]), iterations,
+                   elapsed, extras)
