@@ -207,6 +207,15 @@ def parse_sweep_args(p: argparse.ArgumentParser, argv: Sequence[str] | None,
     return args
 
 
+
+def parse_study_args(p: argparse.ArgumentParser, argv: Sequence[str] | None) -> argparse.Namespace:
+    """parse_sweep_args for a study over the racetrack database: --racetracks is required unless
+    --resume takes it from the run's own arguments."""
+    args = parse_sweep_args(p, argv)
+    if args.racetracks is None:
+        p.error("the following arguments are required: --racetracks")
+    return args
+
 def _jobs(text: str) -> int | str:
     if text == "auto":
         return text

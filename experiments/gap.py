@@ -24,7 +24,7 @@ import numpy as np
 from apexdp_opt import build_problem, solve
 from apexdp_opt.assets import load_tumftm, match_tumftm, tumftm_names
 from apexdp_opt.cliargs import (Parser, add_car_args, add_convex_method_arg, add_lap_args, add_sweep_args, config_of,
-                                lap_model_of, parse_sweep_args, positive_ints, run_guarded, sweep_status)
+                                lap_model_of, parse_study_args, positive_ints, run_guarded, sweep_status)
 from apexdp_opt.crossval import Tolerances
 from apexdp_opt.model import CarConfig, SpeedOptions, resampled
 from apexdp_opt.outfiles import write_text, write_with
@@ -62,9 +62,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_convex_method_arg(p)
     p.add_argument("--out", type=Path, default=Path("results/gap"))
     add_sweep_args(p)
-    args = parse_sweep_args(p, argv)
-    if args.racetracks is None:
-        p.error("the following arguments are required: --racetracks")
+    args = parse_study_args(p, argv)
     return run_guarded("gap.py", lambda: _run(args))
 
 

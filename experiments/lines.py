@@ -21,7 +21,7 @@ from typing import Any
 
 from apexdp_opt.assets import load_tumftm, match_tumftm, tumftm_names
 from apexdp_opt.cliargs import (Parser, add_car_args, add_lap_args, add_sweep_args, config_of, lap_model_of,
-                                parse_sweep_args, positive_int, run_guarded, sweep_status, number)
+                                parse_study_args, positive_int, run_guarded, sweep_status, number)
 from apexdp_opt.inputs import CarConfig, LapModel
 from apexdp_opt.line.api import DEFAULT_SPACING_M, OBJECTIVES, TIME_ROUTES, optimise_line
 from apexdp_opt.line.band import DEFAULT_MARGIN_M
@@ -57,9 +57,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_lap_args(p)
     p.add_argument("--out", type=Path, default=Path("results/lines"))
     add_sweep_args(p)
-    args = parse_sweep_args(p, argv)
-    if args.racetracks is None:
-        p.error("the following arguments are required: --racetracks")
+    args = parse_study_args(p, argv)
     return run_guarded("lines.py", lambda: _run(args))
 
 

@@ -41,6 +41,13 @@ def wobbly(points: int = 300) -> Track:
     return Track(name="wobbly", racing_line_m=xy, centerline_m=xy, width_left_m=w, width_right_m=w.copy(), closed=True)
 
 
+def wobbly_case(spacing_m: float = 4.0):
+    """(car, §7 lap model, the wobbly band, its minimum-curvature offsets): the minimum-time tests' case."""
+    band = band_of(wobbly(), spacing_m, 2.0, 0.25)
+    return (make_car(), LapModel(drag_coeff_kg_per_m=0.4, power_w=150e3, combined_grip=True), band,
+            solve_line(band, "curvature").offset_m)
+
+
 def circle_lap_s(radius_m: float, car) -> float:
     """MODEL.md §11: a circle of radius r driven at its limit speed, T = 2π √(r (1 − μ C r / m) / (μ g))."""
     mu, c, m = car.tire_grip_total, car.downforce_coeff_kg_per_m, car.mass_kg
@@ -174,35 +181,29 @@ def test_concentric_circles_laps_match_the_closed_form():
 
 
 def test_lap_sensitivities_match_finite_differences_of_the_certified_optimum():
-    car = make_car()
-    lap = LapModel(drag_coeff_kg_per_m=0.4, power_w=150e3, combined_grip=True)
-    band = band_of(wobbly(), 4.0, 2.0, 0.25)
-    n0 = solve_line(band, "curvature").offset_m
+    car, lap, band, n0 = wobbly_case()
     problem = offset_problem(band, n0, car, lap)
     result = solve(problem, "clarabel-direct", "time")
     dt_dd, dt_dk = lap_sensitivity(problem, result)
 
-    def lap_of(**arrays) -> float:
+    def central_difference(field: str, index: int) -> float:
+        """(T*(θ + δ) − T*(θ − δ)) / 2δ for one entry of a problem array, δ = 1e-4 of it."""
         from dataclasses import replace
-        return solve(replace(problem, **arrays), "clarabel-direct", "time").extras["proof"].upper
 
-    # the data's own sensitivities: the heaviest-weighted segment and point, and a quiet one
+        base = np.array(getattr(problem, field))
+        step = 1e-4 * base[index]
+        laps = []
+        for sign in (1, -1):
+            arr = base.copy()
+            arr[index] += sign * step
+            laps.append(solve(replace(problem, **{field: arr}), "clarabel-direct", "time").extras["proof"].upper)
+        return (laps[0] - laps[1]) / (2 * step)
+
+    # the data's own sensitivities: the heaviest-weighted segment and point, and a quiet segment
     for k in (int(np.argmax(np.abs(dt_dd))), 5):
-        step = 1e-4 * problem.segment_length_m[k]
-        d = np.array(problem.segment_length_m)
-        d[k] += step
-        up = lap_of(segment_length_m=d.copy())
-        d[k] -= 2 * step
-        fd = (up - lap_of(segment_length_m=d)) / (2 * step)
-        assert fd == pytest.approx(dt_dd[k], rel=2e-3, abs=1e-6)
+        assert central_difference("segment_length_m", k) == pytest.approx(dt_dd[k], rel=2e-3, abs=1e-6)
     p = int(np.argmax(np.abs(dt_dk)))
-    step = 1e-4 * problem.curvature_per_m[p]
-    kappa = np.array(problem.curvature_per_m)
-    kappa[p] += step
-    up = lap_of(curvature_per_m=kappa.copy())
-    kappa[p] -= 2 * step
-    fd = (up - lap_of(curvature_per_m=kappa)) / (2 * step)
-    assert dt_dk[p] > 0 and fd == pytest.approx(dt_dk[p], rel=2e-3)
+    assert dt_dk[p] > 0 and central_difference("curvature_per_m", p) == pytest.approx(dt_dk[p], rel=2e-3)
     # through the geometry: ∂T/∂n along a smooth direction against the certified laps at n ± ε·direction
     grad = lap_gradient(band, n0, problem, result)
     s = band.step_m * np.arange(band.n)
@@ -216,10 +217,7 @@ def test_lap_sensitivities_match_finite_differences_of_the_certified_optimum():
 
 
 def test_route_a_lowers_the_certified_lap_at_every_accepted_step():
-    car = make_car()
-    lap = LapModel(drag_coeff_kg_per_m=0.4, power_w=150e3, combined_grip=True)
-    band = band_of(wobbly(), 4.0, 2.0, 0.25)
-    start = solve_line(band, "curvature").offset_m
+    car, lap, band, start = wobbly_case()
     run = minimum_time(band, start, car, lap, max_steps=8)
     assert run.status in ("solved", "stopped")
     accepted = [h for h in run.history if h.get("accepted")]
@@ -309,10 +307,7 @@ def test_the_lines_study_writes_one_record_per_case_and_resumes(tmp_path, capsys
 
 
 def test_route_b_solves_and_route_a_from_its_line_finds_no_lower_certified_lap():
-    car = make_car()
-    lap = LapModel(drag_coeff_kg_per_m=0.4, power_w=150e3, combined_grip=True)
-    band = band_of(wobbly(), 4.0, 2.0, 0.25)
-    start = solve_line(band, "curvature").offset_m
+    car, lap, band, start = wobbly_case()
     nlp = minimum_time_nlp(band, start, car, lap)
     assert nlp.status == "solved" and nlp.solver_status == "Solve_Succeeded"
     assert np.all(nlp.offset_m <= band.offset_hi_m + 1e-9) and np.all(nlp.offset_m >= band.offset_lo_m - 1e-9)
@@ -326,9 +321,7 @@ def test_route_b_solves_and_route_a_from_its_line_finds_no_lower_certified_lap()
 
 
 def test_an_nlp_that_does_not_converge_is_reported_with_its_status_and_no_line():
-    car = make_car()
-    band = band_of(wobbly(), 4.0, 2.0, 0.25)
-    start = solve_line(band, "curvature").offset_m
+    car, _, band, start = wobbly_case()
     out = minimum_time_nlp(band, start, car, LapModel(), max_iter=3)
     assert out.status != "solved" and out.solver_status == "Maximum_Iterations_Exceeded" and out.offset_m is None
 
