@@ -10,6 +10,7 @@ nav:
   - The lap-time problem: lap.md
   - The continuous limit: limit.md
   - The line itself: line.md
+  - The lines study: lines-results.md
   - The report: report.md
   - The command line: cli.md
   - Python API: api.md

@@ -95,10 +95,35 @@ def _run(args: argparse.Namespace) -> int:
     for m in margins:
         print(f"{m['circuit']:<14} minimum-time line proven faster than: " + ", ".join(
             f"{k[12:-2]} by {v:.4f} s" for k, v in m.items() if k.startswith("faster_than")))
+    write_text(args.out / "lines.md", _markdown(rows, names, margins))
     write_text(args.out / "lines.json", json.dumps({"config": config.label, "lap_model": lap.record(),
                                                     "complete": not outcome.interrupted and len(rows) == len(cases),
                                                     "rows": rows, "margins": margins}, indent=1, default=str))
     return sweep_status(outcome.interrupted, bool(outcome.failed))
+
+
+def _markdown(rows: list[dict[str, Any]], names: list[str], margins: list[dict[str, Any]]) -> str:
+    """The results page: one table of every circuit's certified laps by line, then the minimum-time
+    line's proven margins and where each line stands against the band."""
+    order = ("centerline", "shortest", "curvature", "curvature-iterated", "time", "database")
+    by = {(r["circuit"], r["objective"]): r for r in rows}
+
+    def cell(r: dict[str, Any] | None) -> str:
+        if r is None:
+            return "—"
+        if r["error"] is not None:
+            return f"{r['status']}"
+        if not r.get("lap_certified"):
+            return f"{r['status']}, not certified"
+        return f"{r['lap_time_upper_s']:.3f}" + ("" if r["band_excess_m"] <= 0 else f" (out {r['band_excess_m']:.2f} m)")
+
+    lines = ["| circuit | " + " | ".join(order) + " |", "|---" * (len(order) + 1) + "|"]
+    lines += [f"| {name} | " + " | ".join(cell(by.get((name, o))) for o in order) + " |" for name in names]
+    lines += ["", "| circuit | minimum time [s] | faster than the database line by [s] | faster than minimum curvature by [s] |",
+              "|---|---|---|---|"]
+    lines += [f"| {m['circuit']} | {m['time_upper_s']:.3f} | {m.get('faster_than_database_s', float('nan')):.3f} | "
+              f"{m.get('faster_than_curvature_s', float('nan')):.3f} |" for m in margins]
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

@@ -14,7 +14,6 @@ from ..geometry import SplineLine, segment_lengths_m
 from ..inputs import CarConfig, LapModel, Track
 from .band import DEFAULT_MARGIN_M, Band, band_of, project
 from .laptime import DEFAULT_LAP_METHOD, LapProof, _proof_of, certified_lap, minimum_time, offset_problem
-from .nlp import minimum_time_nlp
 from .objectives import LINE_METHODS, iterated_curvature, solve_line
 
 OBJECTIVES = ("centerline", "shortest", "curvature", "curvature-iterated", "time", "database")
@@ -147,6 +146,8 @@ def _minimum_time(band: Band, start: np.ndarray, car: CarConfig, lap: LapModel, 
     """Route (a), (b) or both from the minimum-curvature line `start`: (the chosen line's points,
     status, message), each route's record appended. With both, the line is the one whose polyline
     lap is proven lower, and the message states how far apart the two routes ended."""
+    from .nlp import minimum_time_nlp  # CasADi: only when route (b) runs (the CLI's parser imports this module)
+
     laps: dict[str, tuple[float, np.ndarray]] = {}
     notes = []
     if route in ("nlp", "both"):
