@@ -126,8 +126,16 @@ def optimise_line(track: Track, car: CarConfig, objective: str = "curvature", me
         if start.offset_m is None:
             points, status, message = None, "failed", f"the minimum-curvature start failed: {start.solver_status}"
         else:
+            # route (b) also starts from the iterated minimum-curvature line: measured on Sochi at 2 m,
+            # 118.971 s from it against 120.803 s from the plain one (YasMarina 125.042 against 124.886)
+            extra: dict[str, np.ndarray] = {}
+            if route in ("nlp", "both"):
+                iterated = iterated_curvature(band, method)
+                records.append(_solve_record("curvature-iterated", iterated))
+                if iterated.offset_m is not None:
+                    extra["iterated minimum curvature"] = iterated.offset_m
             points, status, message = _minimum_time(band, start.offset_m, car, lap, lap_method, route, max_steps,
-                                                    track.surface_grip, records)
+                                                    track.surface_grip, records, extra)
     if points is None:
         return LineResult(objective, method, status if status != "solved" else "failed", message, None, None, None,
                           math.nan, time.perf_counter() - t0, records)
@@ -141,15 +149,24 @@ def optimise_line(track: Track, car: CarConfig, objective: str = "curvature", me
 
 
 def _minimum_time(band: Band, start: np.ndarray, car: CarConfig, lap: LapModel, lap_method: str, route: str,
-                  max_steps: int | None, surface_grip: float, records: list[dict[str, Any]]
-                  ) -> tuple[np.ndarray | None, str, str]:
-    """Route (a), (b) or both from the minimum-curvature line `start`: (the chosen line's points,
-    status, message), each route's record appended. With both, the line is the one whose polyline
-    lap is proven lower, and the message states how far apart the two routes ended."""
+                  max_steps: int | None, surface_grip: float, records: list[dict[str, Any]],
+                  extra_starts: dict[str, np.ndarray]) -> tuple[np.ndarray | None, str, str]:
+    """Route (a), (b) or both from the minimum-curvature line `start`, and route (b) from each of
+    `extra_starts` too (a local method: another start can end lower): (the chosen line's points,
+    status, message), each route's record appended. The line is the candidate whose resampled lap is
+    proven lowest; the message states how far apart the two routes ended from `start`."""
     from .nlp import minimum_time_nlp  # CasADi: only when route (b) runs (the CLI's parser imports this module)
 
     laps: dict[str, tuple[float, np.ndarray]] = {}
     notes = []
+    for name, offsets in extra_starts.items():
+        other = minimum_time_nlp(band, offsets, car, lap, surface_grip)
+        records.append({"objective": "time", "route": f"nlp from the {name} line", "status": other.status,
+                        "solver_status": other.solver_status, "lap_time_s": other.lap_time_s,
+                        "iterations": other.iterations, "solve_time_s": other.solve_time_s, **other.extras})
+        notes.append(f"route (b) from the {name} line: IPOPT {other.solver_status}")
+        if other.offset_m is not None:
+            laps[f"nlp from the {name} line"] = (other.lap_time_s, other.offset_m)
     if route in ("nlp", "both"):
         nlp = minimum_time_nlp(band, start, car, lap, surface_grip)
         records.append({"objective": "time", "route": "nlp", "status": nlp.status, "solver_status": nlp.solver_status,
