@@ -338,3 +338,18 @@ def test_route_b_on_an_annulus_moves_from_the_outer_circle_to_the_inner_one_or_b
     assert proof.certified
     assert proof.upper_s < circle_lap_s(outer, car) * 0.99
     assert proof.lower_s <= circle_lap_s(inner, car) * (1 + 2e-3)
+
+
+@pytest.mark.parametrize("defect, message", [("crossing", "normals cross"), ("repeated", "Ring.csv:")])
+def test_crossing_normals_and_a_repeated_point_in_a_file_are_one_line_exit_2(tmp_path, capsys, defect, message):
+    t = annulus(radius_m=4.5, half_width_m=6.0) if defect == "crossing" else annulus()
+    xy = np.array(t.centerline_m)
+    if defect == "repeated":
+        xy[9] = xy[8]
+    _write_band(tmp_path, Track("Ring", xy, centerline_m=xy, width_left_m=t.width_left_m,
+                                width_right_m=t.width_right_m, closed=True))
+    out = tmp_path / "line.csv"
+    rc = main(["line", "--racetracks", str(tmp_path), "--track", "Ring", "--car", "Porsche", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
