@@ -135,7 +135,7 @@ def optimise_line(track: Track, car: CarConfig, objective: str = "curvature", me
                 if iterated.offset_m is not None:
                     extra["iterated minimum curvature"] = iterated.offset_m
             points, status, message = _minimum_time(band, start.offset_m, car, lap, lap_method, route, max_steps,
-                                                    track.surface_grip, records, extra)
+                                                    track.surface_grip, records, extra, spacing_m)
     if points is None:
         return LineResult(objective, method, status if status != "solved" else "failed", message, None, None, None,
                           math.nan, time.perf_counter() - t0, records)
@@ -150,7 +150,7 @@ def optimise_line(track: Track, car: CarConfig, objective: str = "curvature", me
 
 def _minimum_time(band: Band, start: np.ndarray, car: CarConfig, lap: LapModel, lap_method: str, route: str,
                   max_steps: int | None, surface_grip: float, records: list[dict[str, Any]],
-                  extra_starts: dict[str, np.ndarray]) -> tuple[np.ndarray | None, str, str]:
+                  extra_starts: dict[str, np.ndarray], spacing_m: float) -> tuple[np.ndarray | None, str, str]:
     """Route (a), (b) or both from the minimum-curvature line `start`, and route (b) from each of
     `extra_starts` too (a local method: another start can end lower): (the chosen line's points,
     status, message), each route's record appended. The line is the candidate whose resampled lap is
@@ -209,7 +209,7 @@ def _minimum_time(band: Band, start: np.ndarray, car: CarConfig, lap: LapModel, 
                      f"({'agree' if abs(a - b) <= ROUTES_AGREE * b else 'two different ends: both reported'})")
     # the line is chosen on the lap every line is proven by (resampled at the common spacing), the
     # start among the candidates: a polyline optimum that does not carry over to its curve is not kept
-    spacing = band.step_m
+    spacing = spacing_m  # the final proof's spacing, so that the chosen line's lap is the one reported
     candidates = {name: off for name, (_, off) in laps.items()} | {"start (minimum curvature)": start}
     proven = {name: certified_lap(band.points_m(off), band.closed, car, lap, spacing, lap_method, band.name,
                                   surface_grip) for name, off in candidates.items()}
