@@ -271,7 +271,7 @@ def bench_line(track, config, spacing_m: float) -> list[dict]:
     base = {"group": "line", "problem": f"min-curvature {spacing_m:g} m", "n": band.n, "build_s": t_band,
             "iterations": None}
     rows = [base | {"method": "apexdp clarabel-direct", "status": ours.solver_status, "solve_s": t_ours,
-                    "total_s": t_band + t_ours, "objective_linear": prog.value(np.concatenate([n_ours])),
+                    "total_s": t_band + t_ours, "objective_linear": prog.value(n_ours),
                     "objective_exact": exact(n_ours)}]
     reftrack = np.column_stack([band.xy_m, band.width_right_m, band.width_left_m])
     try:

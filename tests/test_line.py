@@ -13,9 +13,9 @@ from apexdp_opt.errors import ModelError
 from apexdp_opt.inputs import G_MPS2, LapModel, Track
 from apexdp_opt.line.api import optimise_line
 from apexdp_opt.line.band import band_of
-from apexdp_opt.line.laptime import (_proof_of, certified_lap, lap_gradient, lap_sensitivity, minimum_time,
-                                     offset_problem)
-from apexdp_opt.line.objectives import declare, iterated_curvature, solve_line
+from apexdp_opt.line.laptime import (_proof_of, _step_program, certified_lap, control_basis, lap_gradient,
+                                     lap_sensitivity, minimum_time, offset_problem)
+from apexdp_opt.line.objectives import declare, iterated_curvature, solve_line, solve_program
 from apexdp_opt.line.nlp import minimum_time_nlp
 from apexdp_opt.line.offset import exact_geometry, linear_curvature
 from apexdp_opt.geometry import SplineLine
@@ -86,6 +86,32 @@ def test_exact_curvature_matches_a_dense_resampling_and_the_linearisation_is_sec
         m, k0 = linear_curvature(band)
         errors.append(np.max(np.abs(kappa - (k0 + m @ n))))
     assert 3.0 < errors[1] / errors[0] < 5.0  # doubling n quadruples the error: second order
+
+
+def test_exact_curvature_holds_where_the_centerline_curvature_varies():
+    # the wobbly loop's κ_c' is not zero, so the n n' κ_c' term counts (~1e-3 of κ here), which a
+    # circle cannot show
+    band = band_of(wobbly(points=600), 0.5, 2.0, 0.0)
+    s = band.step_m * np.arange(band.n)
+    n = 2.0 * np.sin(2 * np.pi * 3 * s / band.length_m)
+    kappa = exact_geometry(band, n)[1]
+    pts = band.points_m(n)
+    chord = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(np.vstack([pts, pts[:1]]), axis=0).T))])
+    u = chord[:-1] / chord[-1]
+    spline = SplineLine.of(pts, True)
+    (_, _), (x1, y1), (x2, y2) = spline.derivatives(spline.piece_of(u), u, 2)
+    dense = (x1 * y2 - y1 * x2) / np.hypot(x1, y1) ** 3
+    assert np.max(np.abs(kappa - dense)) < 1e-4 * np.max(np.abs(dense))
+
+
+def test_the_band_takes_the_narrowest_width_between_grid_points():
+    t = annulus(points=2000)
+    w = np.array(t.width_left_m)
+    w[1001] = 3.0  # a narrowing at one point, 0.19 m either side: between two 2 m grid points
+    band = band_of(Track("x", t.racing_line_m, centerline_m=t.centerline_m, width_left_m=w,
+                         width_right_m=t.width_right_m, closed=True), 2.0, 2.0, 0.0)
+    assert np.min(band.width_left_m) == pytest.approx(3.0, abs=1e-9)
+    assert np.min(band.offset_hi_m) == pytest.approx(3.0 - 1.0, abs=1e-9)
 
 
 def test_crossing_normals_a_narrow_band_bad_widths_and_repeated_points_are_refused():
@@ -336,6 +362,9 @@ def test_route_b_on_an_annulus_moves_from_the_outer_circle_to_the_inner_one_or_b
     assert nlp.status == "solved"
     proof = certified_lap(band.points_m(nlp.offset_m), True, car, PLAIN, 1.0)
     assert proof.certified
+    # IPOPT's own lap is its polyline's certified lap: its rows are the speed problem's
+    own = _proof_of(offset_problem(band, nlp.offset_m, car, PLAIN), "clarabel-direct")[0]
+    assert nlp.lap_time_s == pytest.approx(own.upper_s, rel=1e-6)
     assert proof.upper_s < circle_lap_s(outer, car) * 0.99
     assert proof.lower_s <= circle_lap_s(inner, car) * (1 + 2e-3)
 
@@ -353,3 +382,16 @@ def test_crossing_normals_and_a_repeated_point_in_a_file_are_one_line_exit_2(tmp
     err = capsys.readouterr().err
     assert rc == 2 and message in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_a_route_a_step_stays_in_the_band():
+    car, lap, band, start = wobbly_case()
+    problem = offset_problem(band, start, car, lap)
+    grad = lap_gradient(band, start, problem, solve(problem, "clarabel-direct", "time"))
+    basis = control_basis(band)
+    curvature_basis = (linear_curvature(band)[0] @ basis).tocsr()
+    step = solve_program(_step_program(band, basis, curvature_basis, start, 100 * grad, 1e-6))
+    moved = start + basis @ step.offset_m
+    assert np.all(moved <= band.offset_hi_m + 1e-6) and np.all(moved >= band.offset_lo_m - 1e-6)
+    # a long step: the band, not the proximal term, stops it somewhere
+    assert np.any(np.abs(moved - band.offset_hi_m) < 1e-6) or np.any(np.abs(moved - band.offset_lo_m) < 1e-6)

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ApexError, SolverError
-from ..geometry import SplineLine, segment_lengths_m
+from ..geometry import SplineLine
 from ..inputs import CarConfig, LapModel, Track
 from .band import DEFAULT_MARGIN_M, Band, band_of, project
 from .laptime import DEFAULT_LAP_METHOD, LapProof, _proof_of, certified_lap, minimum_time, offset_problem
@@ -101,10 +101,10 @@ def optimise_line(track: Track, car: CarConfig, objective: str = "curvature", me
         raise SolverError(f"unknown line method {method!r}; valid: {', '.join(LINE_METHODS)}")
     lap = lap or LapModel()
     t0 = time.perf_counter()
-    band_of(track, spacing_m, car.width_m, margin_m)  # the band's errors name the user's margin
-    band = band_of(track, spacing_m, car.width_m, margin_m + RESAMPLE_ALLOWANCE_M)
+    band = band_of(track, spacing_m, car.width_m, margin_m, RESAMPLE_ALLOWANCE_M)
     records: list[dict[str, Any]] = []
     points: np.ndarray | None
+    proof: LapProof | None = None  # the time objective proves its candidates itself
     status, message = "solved", ""
     if objective == "centerline":
         points = band.points_m(np.zeros(band.n))
@@ -134,12 +134,13 @@ def optimise_line(track: Track, car: CarConfig, objective: str = "curvature", me
                 records.append(_solve_record("curvature-iterated", iterated))
                 if iterated.offset_m is not None:
                     extra["iterated minimum curvature"] = iterated.offset_m
-            points, status, message = _minimum_time(band, start.offset_m, car, lap, lap_method, route, max_steps,
-                                                    track.surface_grip, records, extra, spacing_m)
+            points, proof, status, message = _minimum_time(band, start.offset_m, car, lap, lap_method, route,
+                                                           max_steps, track.surface_grip, records, extra, spacing_m)
     if points is None:
         return LineResult(objective, method, status if status != "solved" else "failed", message, None, None, None,
                           math.nan, time.perf_counter() - t0, records)
-    proof = certified_lap(points, band.closed, car, lap, spacing_m, lap_method, track.name, track.surface_grip)
+    if proof is None:
+        proof = certified_lap(points, band.closed, car, lap, spacing_m, lap_method, track.name, track.surface_grip)
     if not proof.certified:
         status, message = "unproven", f"{message}; lap not certified: {proof.message}"
     # the proven points are the line from here on: the band is checked on their spline
@@ -150,10 +151,11 @@ def optimise_line(track: Track, car: CarConfig, objective: str = "curvature", me
 
 def _minimum_time(band: Band, start: np.ndarray, car: CarConfig, lap: LapModel, lap_method: str, route: str,
                   max_steps: int | None, surface_grip: float, records: list[dict[str, Any]],
-                  extra_starts: dict[str, np.ndarray], spacing_m: float) -> tuple[np.ndarray | None, str, str]:
+                  extra_starts: dict[str, np.ndarray], spacing_m: float
+                  ) -> tuple[np.ndarray | None, LapProof | None, str, str]:
     """Route (a), (b) or both from the minimum-curvature line `start`, and route (b) from each of
-    `extra_starts` too (a local method: another start can end lower): (the chosen line's points,
-    status, message), each route's record appended. The line is the candidate whose resampled lap is
+    `extra_starts` too (a local method: another start can end lower): (the chosen line's points, its
+    certified lap at `spacing_m`, status, message), each route's record appended. The line is the candidate whose resampled lap is
     proven lowest; the message states how far apart the two routes ended from `start`."""
     from .nlp import minimum_time_nlp  # CasADi: only when route (b) runs (the CLI's parser imports this module)
 
@@ -202,24 +204,23 @@ def _minimum_time(band: Band, start: np.ndarray, car: CarConfig, lap: LapModel, 
         if check.offset_m is not None and check.proof is not None and check.status != "failed":
             laps["sequential from nlp"] = (check.proof.upper_s, check.offset_m)
     if not laps:
-        return None, "failed", "; ".join(notes)
+        return None, None, "failed", "; ".join(notes)
     if "sequential" in laps and "nlp" in laps:
         a, b = laps["sequential"][0], laps["nlp"][0]
         notes.append(f"polyline laps: (a) {a:.6f} s, (b) {b:.6f} s, apart {abs(a - b) / b:.2e} "
                      f"({'agree' if abs(a - b) <= ROUTES_AGREE * b else 'two different ends: both reported'})")
     # the line is chosen on the lap every line is proven by (resampled at the common spacing), the
     # start among the candidates: a polyline optimum that does not carry over to its curve is not kept
-    spacing = spacing_m  # the final proof's spacing, so that the chosen line's lap is the one reported
     candidates = {name: off for name, (_, off) in laps.items()} | {"start (minimum curvature)": start}
-    proven = {name: certified_lap(band.points_m(off), band.closed, car, lap, spacing, lap_method, band.name,
+    proven = {name: certified_lap(band.points_m(off), band.closed, car, lap, spacing_m, lap_method, band.name,
                                   surface_grip) for name, off in candidates.items()}
     records.append({"objective": "time", "route": "choice", "resampled_lap_upper_s":
                     {k: (p.upper_s if p.certified else None) for k, p in proven.items()}})
     best = min((k for k in proven if proven[k].certified), key=lambda k: proven[k].upper_s, default=None)
     if best is None:
-        return None, "failed", "; ".join(notes + ["no candidate's resampled lap is certified"])
+        return None, None, "failed", "; ".join(notes + ["no candidate's resampled lap is certified"])
     notes.append(f"the line of {best} (resampled lap {proven[best].upper_s:.6f} s)")
-    return band.points_m(candidates[best]), "solved", "; ".join(notes)
+    return band.points_m(candidates[best]), proven[best], "solved", "; ".join(notes)
 
 
 def _solve_record(objective: str, out: Any) -> dict[str, Any]:
@@ -227,7 +228,3 @@ def _solve_record(objective: str, out: Any) -> dict[str, Any]:
             "objective_value": out.objective, "solve_time_s": out.solve_time_s, "iterations": out.iterations,
             **{k: v for k, v in out.extras.items() if k != "iterations_history"}}
 
-
-def line_length_m(points_m: np.ndarray, closed: bool) -> float:
-    """The polyline's length [m]."""
-    return float(np.sum(segment_lengths_m(points_m, closed)))

@@ -114,9 +114,12 @@ def track_with_widths(track: Track) -> Track:
     return replace(track, width_left_m=half, width_right_m=half.copy())
 
 
-def band_of(track: Track, spacing_m: float, car_width_m: float, margin_m: float = DEFAULT_MARGIN_M) -> Band:
+def band_of(track: Track, spacing_m: float, car_width_m: float, margin_m: float = DEFAULT_MARGIN_M,
+            allowance_m: float = 0.0) -> Band:
     """The band of `track`'s centerline at a grid step close to `spacing_m` (the lap divided into
-    equal steps), for a car `car_width_m` wide keeping `margin_m` from each edge.
+    equal steps), for a car `car_width_m` wide keeping `margin_m` from each edge, and `allowance_m`
+    more at the grid points where the band leaves room for it (an optimiser's reserve for the curve
+    between them; where it does not, the offsets close on the band's middle).
 
     :raises ModelError: naming the track and the centerline or grid point where a width is not a
         finite number > 0, two centerline points repeat, the band is narrower than the car plus its
@@ -173,6 +176,9 @@ def band_of(track: Track, spacing_m: float, car_width_m: float, margin_m: float 
         i = int(narrow[0])
         raise ModelError(f"{where}: grid point {i} (s = {i * h:.1f} m): the band ({w_left[i] + w_right[i]:.3f} m) is "
                          f"narrower than the car ({car_width_m:g} m) plus its margins (2 x {margin_m:g} m)")
+    if allowance_m > 0:
+        mid = 0.5 * (lo + hi)
+        lo, hi = np.minimum(lo + allowance_m, mid), np.maximum(hi - allowance_m, mid)
     reach = np.maximum(hi * kappa, lo * kappa)
     crossing = np.flatnonzero(reach >= 1.0)
     if len(crossing):

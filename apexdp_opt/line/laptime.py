@@ -27,7 +27,7 @@ from ..inputs import CarConfig, LapModel, Track, resampled
 from ..methods import CONVEX_METHODS, solve
 from ..problem import SpeedProblem, build_problem
 from .band import Band
-from .objectives import LineProgram, solve_program
+from .objectives import LineProgram, bound_rows, solve_program
 from .offset import linear_curvature, stencil_jacobian
 
 DEFAULT_LAP_METHOD = "clarabel-direct"
@@ -73,11 +73,6 @@ def _proof_of(problem: SpeedProblem, method: str) -> tuple[LapProof, Any]:
                     result.message, problem.xy_m, result.speed_mps, elapsed), result
 
 
-def lap_options(car: CarConfig, lap: LapModel, closed: bool):
-    """The §7 lap problem's options for a line: the lap model on `car`, closed or open with a free start."""
-    return lap.options(car, closed=closed)
-
-
 def certified_lap(points_m: np.ndarray, closed: bool, car: CarConfig, lap: LapModel, spacing_m: float,
                   method: str = DEFAULT_LAP_METHOD, name: str = "line", surface_grip: float = 1.0) -> LapProof:
     """The line through `points_m` (shape (m, 2) [m]) resampled by its spline at about `spacing_m`
@@ -87,12 +82,14 @@ def certified_lap(points_m: np.ndarray, closed: bool, car: CarConfig, lap: LapMo
     length = float(np.sum(segment_lengths_m(pts, closed)))
     n = max(int(round(length / spacing_m)) + (0 if closed else 1), 8)
     track = resampled(Track(name=name, racing_line_m=pts, surface_grip=surface_grip, closed=closed), n)
-    return _proof_of(build_problem(car, track, lap_options(car, lap, closed)), method)[0]
+    return _proof_of(build_problem(car, track, lap.options(car, closed=closed)), method)[0]
 
 
 # --- sensitivities -----------------------------------------------------------------------------
-SEGMENT_BLOCKS = ("braking", "accel", "brake_share", "drive_share", "power", "time", "brake_ellipse", "drive_ellipse")
-POINT_BLOCKS = ("bound", "sqrt", "lower", "start")
+# The row blocks whose coefficients depend on segment lengths, one segment per row (per triple in
+# the time cones); curvature enters the bound rows (one point each) and the ellipses (their exit or
+# entry point). `_owners` attributes each row; a row that changes without an owner is an error.
+LENGTH_BLOCKS = ("braking", "accel", "brake_share", "drive_share", "power", "time")
 # Relative step of the rows' central differences: their coefficients are affine in d and κ but for
 # √d (the time cone) and μg/(κ − μC/m) (the bound row), whose second derivatives make the error
 # ~1e-10 relative at this step, far below what the certificate's width resolves.
@@ -106,7 +103,7 @@ def _owners(problem: SpeedProblem, conic: Any, of: str) -> np.ndarray:
     i, j = problem.seg_from, problem.seg_to
     for name, rows in conic.blocks.items():
         k = np.arange(rows.stop - rows.start) // (3 if conic.block_cones[name] == "soc3" else 1)
-        if of == "d" and name in SEGMENT_BLOCKS and not name.endswith("ellipse"):
+        if of == "d" and name in LENGTH_BLOCKS:
             owner[rows] = k
         elif of == "kappa" and name == "bound":
             owner[rows] = k
@@ -160,7 +157,7 @@ def offset_problem(band: Band, offset_m: np.ndarray, car: CarConfig, lap: LapMod
     """The §7 lap problem on the polyline c_i + n_i ν_i of the band's grid (its chords and
     three-point curvature: the line taken as given, MODEL.md §2)."""
     track = Track(name=band.name, racing_line_m=band.points_m(offset_m), surface_grip=surface_grip, closed=band.closed)
-    return build_problem(car, track, lap_options(car, lap, band.closed))
+    return build_problem(car, track, lap.options(car, closed=band.closed))
 
 
 def lap_gradient(band: Band, offset_m: np.ndarray, problem: SpeedProblem, result: Any) -> np.ndarray:
@@ -226,14 +223,13 @@ def control_basis(band: Band, spacing_m: float = CONTROL_SPACING_M) -> sp.csr_ma
     return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, size))
 
 
-def _step_program(band: Band, basis: sp.csr_matrix, offset_m: np.ndarray, grad: np.ndarray, lam: float) -> LineProgram:
+def _step_program(band: Band, basis: sp.csr_matrix, curvature_basis: sp.csr_matrix, offset_m: np.ndarray,
+                  grad: np.ndarray, lam: float) -> LineProgram:
     """The step QP in the control offsets δz (δ = B δz on the grid): min gᵀBδz + the proximal
-    terms, lo − n ≤ B δz ≤ hi − n."""
-    m, _ = linear_curvature(band)
+    terms, lo − n ≤ B δz ≤ hi − n; `curvature_basis` is M B (M the linearised curvature operator)."""
     w = math.sqrt(lam * band.step_m / 2)
-    ls = sp.vstack([w * (m @ basis), (w / SMOOTH_LENGTH_M ** 2) * basis]).tocsr()
-    a = sp.vstack([basis, -basis]).tocsc()
-    g = np.concatenate([band.offset_hi_m - offset_m, offset_m - band.offset_lo_m])
+    ls = sp.vstack([w * curvature_basis, (w / SMOOTH_LENGTH_M ** 2) * basis]).tocsr()
+    a, g = bound_rows(basis, band.offset_lo_m - offset_m, band.offset_hi_m - offset_m)
     return LineProgram("curvature", basis.shape[1], ls, np.zeros(ls.shape[0]), basis.T @ grad, a, g, 2 * band.n, 0)
 
 
@@ -251,16 +247,17 @@ def minimum_time(band: Band, start_offset_m: np.ndarray, car: CarConfig, lap: La
     history: list[dict[str, Any]] = [{"step": 0, "lap_upper_s": proof.upper_s, "lap_lower_s": proof.lower_s}]
     lam: float | None = None
     basis = control_basis(band)
+    curvature_basis = (linear_curvature(band)[0] @ basis).tocsr()
     grad = lap_gradient(band, n_cur, problem, result)
     rejections, status, message, steps = 0, "stopped", f"step limit {max_steps} reached", 0
     for steps in range(1, max_steps + 1):
         if lam is None:  # scale λ so that the first step moves about FIRST_STEP_M
-            trial = solve_program(_step_program(band, basis, n_cur, grad, 1.0), "clarabel-direct")
+            trial = solve_program(_step_program(band, basis, curvature_basis, n_cur, grad, 1.0), "clarabel-direct")
             if trial.offset_m is None:
                 return TimeSolve("failed", f"step QP: {trial.solver_status}", n_cur, proof, steps, time.perf_counter() - t0,
                                  history)
             lam = max(float(np.max(np.abs(basis @ trial.offset_m))), 1e-12) / FIRST_STEP_M
-        step = solve_program(_step_program(band, basis, n_cur, grad, lam), "clarabel-direct")
+        step = solve_program(_step_program(band, basis, curvature_basis, n_cur, grad, lam), "clarabel-direct")
         if step.offset_m is None:
             return TimeSolve("failed", f"step QP: {step.solver_status}", n_cur, proof, steps, time.perf_counter() - t0,
                              history)

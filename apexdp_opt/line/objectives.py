@@ -54,27 +54,31 @@ class LineProgram:
     g: np.ndarray
     nonneg_rows: int
     soc3_count: int
-    constant: float = 0.0
 
     @property
     def n_vars(self) -> int:
         return self.a.shape[1]
 
     def value(self, x: np.ndarray) -> float:
-        """The objective at x (with its constant)."""
+        """The objective at x."""
         r = self.ls_matrix @ x + self.ls_vector
-        return float(r @ r + self.linear @ x + self.constant)
+        return float(r @ r + self.linear @ x)
+
+
+def bound_rows(to_offsets: sp.spmatrix, lo: np.ndarray, hi: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
+    """(A, g) of lo ≤ T x ≤ hi as 2N nonnegative rows (g − A x ≥ 0), T mapping a program's variables
+    to the N offsets it moves: every line program's band rows."""
+    return sp.vstack([to_offsets, -to_offsets]).tocsc(), np.concatenate([hi, -lo])
 
 
 def declare(band: Band, objective: Objective) -> LineProgram:
     """The program of `objective` on `band` (see the module docstring)."""
     n = band.n
-    bounds = sp.vstack([sp.eye(n), -sp.eye(n)])
-    g_bounds = np.concatenate([band.offset_hi_m, -band.offset_lo_m])
+    bounds, g_bounds = bound_rows(sp.eye(n), band.offset_lo_m, band.offset_hi_m)
     if objective == "curvature":
         m, k0 = linear_curvature(band)
         w = math.sqrt(band.step_m)
-        return LineProgram("curvature", n, (w * m).tocsr(), w * k0, np.zeros(n), bounds.tocsc(), g_bounds, 2 * n, 0)
+        return LineProgram("curvature", n, (w * m).tocsr(), w * k0, np.zeros(n), bounds, g_bounds, 2 * n, 0)
     if objective != "shortest":
         raise SolverError(f"unknown line objective {objective!r}")
     segs = n if band.closed else n - 1
@@ -195,10 +199,9 @@ def _gauss_newton_program(band: Band, offset_m: np.ndarray, radius_m: float) -> 
     w = np.full(len(kappa), math.sqrt(band.step_m))
     jac = curvature_jacobian(band, offset_m)
     n = band.n
-    hi = np.minimum(band.offset_hi_m - offset_m, radius_m)
-    lo = np.maximum(band.offset_lo_m - offset_m, -radius_m)
-    return LineProgram("curvature", n, sp.diags(w) @ jac, w * kappa, np.zeros(n),
-                       sp.vstack([sp.eye(n), -sp.eye(n)]).tocsc(), np.concatenate([hi, -lo]), 2 * n, 0)
+    a, g = bound_rows(sp.eye(n), np.maximum(band.offset_lo_m - offset_m, -radius_m),
+                      np.minimum(band.offset_hi_m - offset_m, radius_m))
+    return LineProgram("curvature", n, sp.diags(w) @ jac, w * kappa, np.zeros(n), a, g, 2 * n, 0)
 
 
 def _exact_objective(band: Band, offset_m: np.ndarray) -> float:
