@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 from importlib import metadata
 from pathlib import Path
@@ -325,6 +326,11 @@ def cmd_continuous(args: argparse.Namespace) -> int:
     result = line_optimum(problem.xy_m, problem.closed, ContinuousModel.of(problem.car, o, track.surface_grip),
                           o.start, o.initial_speed_mps, problem.track_name)
     rec = {**_ident(problem), "closed": problem.closed, "n_given_points": problem.n, **result.record()}
+    if result.curvature_jumps:
+        first = result.curvature_jumps[0]
+        sys.stderr.write(f"apexdp: warning: {problem.track_name}: the curvature jumps at point {first['point']} "
+                         f"(s = {first['s_m']:.3f} m) and {len(result.curvature_jumps) - 1} more: no bar holds for a "
+                         f"spline through these points; give the line as a curvature function\n")
     if args.json:
         _print(rec)
     elif result.status == "solved":

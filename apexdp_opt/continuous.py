@@ -19,51 +19,40 @@ derivative jumps at its breakpoints: a spline's knots, a curvature function's st
 rises above L; the envelope min(L, arcs) is split where its active member changes and integrated by
 20-point Gauss–Legendre on each smooth part. The result is reported with the difference between two
 tolerances (1e-10, 1e-12) as its error; an integration that fails makes it `inaccurate`.
+
+All of it is compiled (apexdp_opt._continuous_kernels): a spline's pieces are evaluated from their
+polynomial coefficients; any other curve (a curvature function, a Curve of the caller's) from
+Chebyshev series fitted to its own functions on each piece to rounding (`_fitted`). Arcs from
+different candidates, and the quadrature of different pieces, run on threads.
 """
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
-from scipy.integrate import DOP853, OdeSolution
-from scipy.optimize import brentq
 
+from . import _continuous_kernels as ck
 from .errors import ModelError
-from ._kernels import limit_sq_into
-from .geometry import SplineLine
+from .geometry import SplineLine, curvature_jumps, curvature_per_m, segment_lengths_m
 from .inputs import G_MPS2, CarConfig, SpeedOptions
 
 Status = Literal["solved", "infeasible", "stalled", "inaccurate"]
-_GL_X, _GL_W = np.polynomial.legendre.leggauss(20)
-SAMPLES_PER_PIECE = 16  # where g (or the two one-sided conditions) is sampled for sign changes
-# an arc stops once this far above L (relative): arcs leave a switching point tangent to L, so a
-# margin well above the integration error keeps them from stopping at their start
-STOP_ABOVE = 1e-6
-FIRST_STEP = 1e-6  # an arc's first step, as a share of its first piece
-NEAR_ROOT = 1e-9  # where a root's conditions are also read, as a share of its piece
-QUADRATURE_RTOL = 1e-15
 ROUNDING_FLOOR = 1e-13  # relative: the least lap_time_error_s claimed
-
-
-def _root(fn: Callable[[float], float], a: float, b: float) -> float:
-    """A sign change of fn in [a, b]: Brent's method, or bisection on the sign where fn jumps
-    (a kink of L at the speed cap, a non-finite side)."""
-    try:
-        return float(brentq(fn, a, b, xtol=1e-15 * max(1.0, abs(a)), rtol=1e-15))
-    except ValueError:
-        fa = fn(a) > 0
-        for _ in range(200):
-            mid = 0.5 * (a + b)
-            if mid in (a, b):
-                break
-            if (fn(mid) > 0) == fa:
-                a = mid
-            else:
-                b = mid
-        return 0.5 * (a + b)
+MIN_RTOL = 1e-14  # below this DOP853's error estimate is rounding: steps shrink without end
+CHEBYSHEV_POINTS = 32  # a fitted piece's series: degree 31, checked between its nodes
+# the fit's largest error, relative to the function's largest value on the curve: the series' own
+# rounding is ~1.5e-14 of it (a Gaussian corner's curvature, measured), so 1e-13 is rounding's order
+FIT_RTOL = 1e-13
+MAX_FIT_HALVINGS = 60
+PARALLEL_PIECES = 4000  # below this many pieces one thread does it all
+SAMPLES = 2  # profile samples per piece
+ARC_ORDER_SEED = 20261224  # the arcs' order within a thread (add_arcs) (ContinuousResult.s_m, speed_mps)
 
 
 @dataclass(frozen=True)
@@ -76,19 +65,9 @@ class Curve:
     breaks: np.ndarray
     closed: bool
     evaluate: Callable[[int, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
-
-    def piece_of(self, u: float) -> int:
-        """The piece holding u (the last one for its end)."""
-        at = int(np.searchsorted(self.breaks, u, side="right")) - 1
-        return min(max(at, 0), len(self.breaks) - 2)
-
-    def piece_length_m(self, k: int, lo: float | None = None, hi: float | None = None) -> float:
-        """Arc length [m] of piece k (or of its part [lo, hi])."""
-        a = self.breaks[k] if lo is None else lo
-        b = self.breaks[k + 1] if hi is None else hi
-        u = 0.5 * (b - a) * _GL_X + 0.5 * (a + b)
-        sigma, _, _ = self.evaluate(k, u)
-        return float(0.5 * (b - a) * (_GL_W @ sigma))
+    # the compiled geometry (_continuous_kernels.geometry's `geo`) when the curve has one of its own
+    # (a spline's coefficients); else fitted from `evaluate` (`_fitted`)
+    geo: tuple | None = field(default=None, repr=False, compare=False)
 
 
 def curvature_curve(kappa: Callable[[np.ndarray], np.ndarray], length_m: float, closed: bool = True,
@@ -130,7 +109,47 @@ def spline_curve(xy_m: np.ndarray, closed: bool, name: str = "line", degree: int
         dk = (x1 * y3 - y1 * x3) / sigma ** 3 - 3 * cross * (x1 * x2 + y1 * y2) / sigma ** 5
         return sigma, np.abs(kap), np.sign(kap) * dk
 
-    return Curve(name, line.breaks, closed, evaluate)
+    geo = (0, line.breaks, np.ascontiguousarray(line.cx), np.ascontiguousarray(line.cy), np.zeros((1, 1)))
+    return Curve(name, line.breaks, closed, evaluate, geo)
+
+
+
+def _fitted(curve: Curve) -> tuple:
+    """The compiled geometry of a curve given by its functions: on each piece Chebyshev series of σ,
+    |κ| and d|κ|/du through CHEBYSHEV_POINTS first-kind nodes, each checked at the points between the
+    nodes to FIT_RTOL of that function's largest value on the curve; a piece that misses is halved
+    (its halves evaluated as the piece they came from) until it fits or is 64 ulp wide: a jump inside
+    a piece (d|κ|/du changes sign where a signed curvature crosses 0) then sits at a break, located
+    to rounding, as a stated break would.
+    :raises ModelError: a piece still missing after MAX_FIT_HALVINGS halvings (non-finite geometry)"""
+    n = CHEBYSHEV_POINTS
+    nodes = np.cos(np.pi * (np.arange(n) + 0.5) / n)
+    checks = np.cos(np.pi * np.arange(1, n) / n)
+    basis = np.cos(np.outer(np.arange(n), np.pi * (np.arange(n) + 0.5) / n)) * (2.0 / n)
+    basis[0] *= 0.5
+    at_checks = np.polynomial.chebyshev.chebvander(checks, n - 1)
+    todo = [(k, float(curve.breaks[k]), float(curve.breaks[k + 1]), 0) for k in range(len(curve.breaks) - 1)]
+    values = [np.stack(curve.evaluate(k, a + (b - a) * (nodes + 1) / 2)) for k, a, b, _ in todo]
+    scale = np.max(np.abs(np.concatenate(values, axis=1)), axis=1)
+    scale = np.where(scale > 0, scale, 1.0)
+    done: list[tuple[float, float, np.ndarray]] = []
+    while todo:
+        k, a, b, depth = todo.pop()
+        coeff = np.stack(curve.evaluate(k, a + (b - a) * (nodes + 1) / 2)) @ basis.T  # (3, n)
+        truth = np.stack(curve.evaluate(k, a + (b - a) * (checks + 1) / 2))
+        miss = np.max(np.abs(coeff @ at_checks.T - truth), axis=1)
+        if np.all(miss <= FIT_RTOL * scale) or b - a <= 64 * np.spacing(max(abs(a), abs(b))):
+            done.append((a, b, coeff))
+        elif depth >= MAX_FIT_HALVINGS:
+            raise ModelError(f"curve {curve.name!r}: its geometry on [{a:.9g}, {b:.9g}] is not smooth (give a break "
+                             f"where its curvature or the curvature's derivative jumps)")
+        else:
+            mid = 0.5 * (a + b)
+            todo += [(k, mid, b, depth + 1), (k, a, mid, depth + 1)]
+    done.sort(key=lambda piece: piece[0])
+    breaks = np.array([a for a, _, _ in done] + [done[-1][1]])
+    c = np.stack([coeff for _, _, coeff in done])  # (pieces, 3, n)
+    return (1, breaks, np.ascontiguousarray(c[:, 0]), np.ascontiguousarray(c[:, 1]), np.ascontiguousarray(c[:, 2]))
 
 
 @dataclass(frozen=True)
@@ -162,89 +181,14 @@ class ContinuousModel:
         """μ C / m [1/m]: how much downforce lowers the curvature the lateral limit sees."""
         return self.grip * self.downforce_kg_per_m / self.mass_kg
 
-    def lateral(self, kappa: np.ndarray) -> np.ndarray:
-        """μ g / (κ - μ C/m) where that is a cornering point, else inf: SpeedProblem.limit_sq's own
-        kernel (one rule for what counts as a corner), uncapped."""
-        out = np.empty(np.shape(kappa))
-        limit_sq_into(np.ascontiguousarray(kappa, dtype=float), self.relief, self.grip * G_MPS2, np.inf, out)
-        return out
-
-    def limit(self, kappa: np.ndarray, dkappa_ds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(L [m²/s²], dL/ds [m/s²]) at curvature κ with dκ/ds."""
-        lat = self.lateral(kappa)
-        cap = self.speed_cap_mps ** 2
-        on_lat = lat < cap
-        big_l = np.where(on_lat, lat, cap)
-        dl = np.where(on_lat, -np.where(on_lat, lat, 0.0) ** 2 / (self.grip * G_MPS2) * dkappa_ds, 0.0)
-        return big_l, dl
-
-    def _room(self, kappa: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """sqrt(N² - (m κ b / μ)²) / (m g) [-] (0 at and above the lateral limit), factored as
-        (N - Y)(N + Y) with N - Y = (m/μ)(κ - μC/m)(L_lat - b) so that no cancellation occurs near L."""
-        m, mu = self.mass_kg, self.grip
-        n = m * G_MPS2 + self.downforce_kg_per_m * b
-        y = m * kappa * b / mu
-        coeff = kappa - self.relief
-        lat = self.lateral(kappa)
-        minus = np.where(np.isfinite(lat), (m / mu) * coeff * (np.where(np.isfinite(lat), lat, 0.0) - b), n - y)
-        return np.sqrt(np.maximum(minus, 0.0) * (n + y)) / (m * G_MPS2)
-
-    def _share(self, kappa: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """The longitudinal share of the grip at b: the ellipse's room with combined grip, else 1."""
-        return self._room(kappa, b) if self.combined_grip else np.ones_like(b)
-
-    def power_margin(self, kappa: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Grip's driving force minus power's, P / √b [N]: > 0 where power binds."""
-        assert self.power_w is not None
-        return self.mass_kg * self.accel_mps2 * self._share(kappa, b) - self.power_w / np.sqrt(np.maximum(b, 1e-300))
-
-    def slopes(self, kappa: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(D, B): the largest and smallest db/ds at squared speed b [m/s² · 1]: (2/m)(F - k_d b)
-        for the largest driving and the largest braking force."""
-        m = self.mass_kg
-        b = np.maximum(b, 0.0)
-        share = self._share(kappa, b)
-        drive, brake = m * self.accel_mps2 * share, m * self.braking_mps2 * share
-        if not self.accel_limited:
-            drive = np.full_like(b, np.inf)
-        elif self.power_w is not None:
-            drive = np.minimum(drive, self.power_w / np.sqrt(np.maximum(b, 1e-300)))
-        drag = self.drag_kg_per_m * b
-        return 2.0 / m * (drive - drag), 2.0 / m * (-brake - drag)
-
-
-@dataclass
-class _Arc:
-    """One maximum-driving (direction +1) or maximum-braking (direction -1, integrated backward)
-    arc: per piece it visited, each visit's (u_lo, u_hi, dense output); `end` its last (u, b)."""
-
-    start_u: float
-    start_b: float
-    direction: int
-    pieces: dict[int, list[tuple[float, float, OdeSolution]]] = field(default_factory=dict)
-    end: tuple[float, float] = (math.nan, math.nan)
-
-    def add(self, k: int, ts: list[float], interpolants: list[object]) -> None:
-        if not interpolants:
-            return
-        order = ts if self.direction > 0 else ts[::-1]
-        parts = interpolants if self.direction > 0 else interpolants[::-1]
-        self.pieces.setdefault(k, []).append((order[0], order[-1], OdeSolution(order, parts)))
-
-    def covers(self, k: int) -> tuple[float, float] | None:
-        visits = self.pieces.get(k)
-        if not visits:
-            return None
-        return min(v[0] for v in visits), max(v[1] for v in visits)
-
-    def value(self, k: int, u: np.ndarray) -> np.ndarray:
-        """b at u (inside its coverage of piece k; inf outside)."""
-        out = np.full(np.shape(u), np.inf)
-        for lo, hi, sol in self.pieces.get(k, []):
-            inside = (u >= lo) & (u <= hi)
-            if np.any(inside):
-                out[inside] = np.minimum(out[inside], np.asarray(sol(u[inside])).reshape(-1))
-        return out
+    def params(self) -> np.ndarray:
+        """The kernels' model vector (_continuous_kernels.MODEL_FIELDS)."""
+        values = {"mass_kg": self.mass_kg, "grip": self.grip, "downforce_kg_per_m": self.downforce_kg_per_m,
+                  "braking_mps2": self.braking_mps2, "accel_mps2": self.accel_mps2,
+                  "accel_limited": float(self.accel_limited), "combined_grip": float(self.combined_grip),
+                  "drag_kg_per_m": self.drag_kg_per_m, "power_w": math.nan if self.power_w is None else self.power_w,
+                  "speed_cap_sq": self.speed_cap_mps ** 2, "relief": self.relief, "grip_g": self.grip * G_MPS2}
+        return np.array([float(values[name]) for name in ck.MODEL_FIELDS])
 
 
 @dataclass(frozen=True)
@@ -266,371 +210,193 @@ class ContinuousResult:
     # part of lap_time_error_s [s] owed to the interpolation of given points (line_optimum); 0 for a
     # curve taken as exact
     interpolation_error_s: float = 0.0
+    # where the given points' curvature jumps (line_optimum: geometry.curvature_jumps): point index,
+    # s [m] along the points, the curvature [1/m] before and after
+    curvature_jumps: list[dict[str, float]] = field(default_factory=list)
 
     def record(self) -> dict[str, object]:
         """The JSON fields."""
         return {"status": self.status, "lap_time_s": self.lap_time_s, "lap_time_error_s": self.lap_time_error_s,
                 "interpolation_error_s": self.interpolation_error_s,
                 "length_m": self.length_m, "switching_points": self.switching_points, "arcs": self.arcs,
-                "message": self.message}
+                "curvature_jumps": self.curvature_jumps, "message": self.message}
 
 
-class _Solver:
-    """One construction of b* at one tolerance."""
+def _workers() -> int:
+    """Threads for the arcs and the quadrature: the CPUs this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
 
-    def __init__(self, curve: Curve, model: ContinuousModel, rtol: float, start: str, v0: float | None) -> None:
-        self.curve, self.model, self.rtol = curve, model, rtol
-        self.start, self.v0 = start, v0
-        self.n_pieces = len(curve.breaks) - 1
-        self.span = curve.breaks[-1] - curve.breaks[0]
-        self.failures = 0  # arcs whose integration failed (DOP853's status)
 
-    # --- the limit curve in the parameter u ------------------------------------------------
-    def limit_u(self, k: int, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(L, dL/ds, D at L, B at L) on piece k."""
-        sigma, kap, dk = self.curve.evaluate(k, u)
-        big_l, dl = self.model.limit(kap, dk / sigma)
-        # with combined grip the room is exactly 0 on the lateral limit (ContinuousModel._room's
-        # factored form), so D = B = -2 k_d L / m there, the forced slope, with no rounding
-        d, b = self.model.slopes(kap, big_l)
-        return big_l, dl, d, b
+def _chunks(n: int, parts: int) -> list[tuple[int, int]]:
+    edges = np.linspace(0, n, parts + 1).round().astype(int)
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
 
-    def _conditions(self, k: int, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        big_l, dl, d, b = self.limit_u(k, u)
-        scale = np.abs(dl) + np.abs(d) + np.abs(b) + 1e-12 * big_l
-        return (d - dl) / scale, (dl - b) / scale, big_l
 
-    def candidates(self) -> list[tuple[float, float]]:
-        """(u, b) where b* may touch L (a superset, see the module docstring); at a breakpoint b is
-        the lower of L's one-sided values (a jump of L: a driving arc arrives at, or a braking arc
-        leaves, the lower side freely)."""
-        out: list[tuple[float, float]] = []
-        tol = 1e-9
-        one = np.array([0.0])
-        for k in range(self.n_pieces):
-            lo, hi = self.curve.breaks[k], self.curve.breaks[k + 1]
-            u = np.linspace(lo, hi, SAMPLES_PER_PIECE + 1)
-            arrive, leave, big_l = self._conditions(k, u)
-            prev = k - 1 if k > 0 else (self.n_pieces - 1 if self.curve.closed else None)
-            if prev is None:
-                if leave[0] >= -tol:
-                    out.append((float(lo), float(big_l[0])))
-            else:
-                one[0] = self.curve.breaks[prev + 1]
-                arrive_left, _, left_l = self._conditions(prev, one)
-                b_here = min(float(left_l[0]), float(big_l[0]))
-                ok_in = left_l[0] > b_here * (1 + 1e-12) or arrive_left[0] >= -tol
-                ok_out = big_l[0] > b_here * (1 + 1e-12) or leave[0] >= -tol
-                if ok_in and ok_out and math.isfinite(b_here):
-                    out.append((float(lo), b_here))
-            for f, vals in ((0, arrive), (1, leave)):
-                for i in np.flatnonzero(np.sign(vals[:-1]) != np.sign(vals[1:])):
-                    def fn(x: float, f: int = f, k: int = k) -> float:
-                        return float(self._conditions(k, np.array([x]))[f][0])
-                    root = _root(fn, u[i], u[i + 1])
-                    # both conditions hold at the root, or arbitrarily close to it: without drag D =
-                    # B = 0 and both are ±L'/|L'|, so at a smooth minimum of L one of them is -1 at
-                    # any root short of L' = 0 exactly (such minima were missed: a smooth line 9 %
-                    # fast without drag, measured); each is checked just left and right as well
-                    near = np.array([max(lo, root - NEAR_ROOT * (hi - lo)), root, min(hi, root + NEAR_ROOT * (hi - lo))])
-                    a, c, b_root = self._conditions(k, near)
-                    if a.max() >= -1e-6 and c.max() >= -1e-6 and math.isfinite(b_root[1]):
-                        out.append((float(root), float(b_root[1])))
-        if not self.curve.closed:
-            end = np.array([self.curve.breaks[-1]])
-            big_l = self._conditions(self.n_pieces - 1, end)[2]
-            out.append((float(end[0]), float(big_l[0])))
-        return sorted(set(out))
+@dataclass
+class _Construction:
+    """One construction of b* at one tolerance: the arcs' step records sorted by piece (records of
+    piece k are rec[first[k]:first[k + 1]], ids their (arc, piece)), each arc's direction."""
 
-    # --- arcs --------------------------------------------------------------------------------
-    def _rhs(self, k: int, direction: int) -> Callable[[float, np.ndarray], np.ndarray]:
-        model = self.model
+    geo: tuple
+    mp: np.ndarray
+    closed: bool
+    rtol: float
+    rec: np.ndarray = field(default_factory=lambda: np.empty((0, ck.RECORD)))
+    ids: np.ndarray = field(default_factory=lambda: np.empty((0, 2), dtype=np.int64))
+    first: np.ndarray = field(init=False)
+    directions: list[int] = field(default_factory=list)
+    failures: int = 0
 
-        def f(u: float, y: np.ndarray) -> np.ndarray:
-            sigma, kap, _ = self.curve.evaluate(k, np.array([u]))
-            d, b = model.slopes(kap, np.array([y[0]]))
-            return (d if direction > 0 else b) * sigma
+    def __post_init__(self) -> None:
+        self.first = np.zeros(len(self.breaks), dtype=np.int64)  # no records yet
 
-        return f
-
-    def arc(self, u0: float, b0: float, direction: int, stop_above: bool = True) -> _Arc:
-        """Integrate from (u0, b0) in `direction` until the arc rises above L by STOP_ABOVE (unless
-        `stop_above` is False), reaches the open path's end, or (closed) has gone once round."""
-        arc = _Arc(u0, b0, direction)
-        breaks, closed = self.curve.breaks, self.curve.closed
-        k = self.curve.piece_of(u0)
-        if direction < 0 and u0 == breaks[k]:  # backward from a piece's start: into the piece before
-            if k == 0 and not closed:
-                return arc
-            k, u0 = (k - 1, u0) if k > 0 else (self.n_pieces - 1, breaks[-1])
-        if direction > 0 and u0 == breaks[k + 1]:  # forward from the path's end
-            if not closed:
-                return arc
-            k, u0 = 0, breaks[0]
-        u, b = u0, b0
-        travelled = 0.0
-        while True:
-            end = breaks[k + 1] if direction > 0 else breaks[k]
-            if u != end:
-                ts, parts, u_end, b, reason = self._piece(k, direction, u, b, end, travelled == 0, stop_above)
-                arc.add(k, ts, parts)
-                travelled += abs(u_end - u)
-                u = u_end
-                arc.end = (u, b)
-                if reason:
-                    self.failures += reason == "failed"
-                    return arc
-            if travelled >= self.span * (1 - 1e-12):
-                return arc
-            if direction > 0:
-                if k + 1 < self.n_pieces:
-                    k += 1
-                elif closed:
-                    k, u = 0, breaks[0]
-                else:
-                    return arc
-            else:
-                if k > 0:
-                    k -= 1
-                elif closed:
-                    k, u = self.n_pieces - 1, breaks[-1]
-                else:
-                    return arc
-
-    def _piece(self, k: int, direction: int, u: float, b: float, end: float, first: bool, stop_above: bool = True
-               ) -> tuple[list[float], list[object], float, float, str]:
-        """Integrate one arc across piece k from (u, b) towards `end`: (step ends, interpolants,
-        where it stopped, b there, why: "" at `end`, "limit" above L, "rest" at b <= 0, "failed").
-        Where the power row starts or stops binding the driving force has a kink in b: the step is
-        cut there (root of the margin on the dense output) and the integration restarted, else
-        DOP853 carries an error of 5e-7 past it at rtol 1e-10 (Monza, measured)."""
-        ts: list[float] = [u]
-        parts: list[object] = []
-        one = np.array([0.0])
-
-        def margin(x: float, y: float) -> float:
-            one[0] = x
-            sigma, kap, _ = self.curve.evaluate(k, one)
-            return float(self.model.power_margin(kap, np.array([y]))[0])
-
-        watch = direction > 0 and self.model.power_w is not None and self.model.accel_limited
-        side = restarted = False
-        while True:
-            # off a switching point the room grows like sqrt(L - b) while f(u0) = 0: the default
-            # first step (from f and its first difference) is far too long there
-            solver = DOP853(self._rhs(k, direction), u, np.array([b]), end, rtol=self.rtol,
-                            atol=self.rtol * max(b, 1.0), first_step=FIRST_STEP * abs(end - u) if first else None)
-            first = False
-            side = (not side if restarted else margin(u, b) > 0) if watch else False
-            restarted = False
-            while solver.status == "running":
-                t_old, y_old = solver.t, solver.y.copy()
-                solver.step()
-                if solver.status == "failed":
-                    return ts, parts, solver.t, float(solver.y[0]), "failed"
-                dense = solver.dense_output()
-                t_new, b_new = solver.t, float(solver.y[0])
-                if watch and (margin(t_new, b_new) > 0) != side and not t_old == u == t_new:
-                    def cross(x: float, dense: object = dense) -> float:
-                        return margin(x, float(dense(x)[0]))  # type: ignore[operator]
-
-                    t_cut = _root(cross, min(t_old, t_new), max(t_old, t_new))
-                    # the step's stages straddled the kink: integrate again from its start to the cut
-                    sub = DOP853(self._rhs(k, direction), t_old, y_old, t_cut, rtol=self.rtol,
-                                 atol=self.rtol * max(float(y_old[0]), 1.0))
-                    while sub.status == "running":
-                        sub.step()
-                        if sub.status == "running" or sub.status == "finished":
-                            ts.append(sub.t)
-                            parts.append(sub.dense_output())
-                    if sub.status == "failed":
-                        return ts, parts, sub.t, float(sub.y[0]), "failed"
-                    u, b = sub.t, float(sub.y[0])
-                    restarted = True
-                    break
-                ts.append(t_new)
-                parts.append(dense)
-                big_l = self.limit_u(k, np.array([t_new]))[0][0]
-                if stop_above and b_new > big_l * (1 + STOP_ABOVE):
-                    return ts, parts, t_new, b_new, "limit"
-                if b_new <= 0:
-                    return ts, parts, t_new, b_new, "rest"
-            if not restarted:
-                return ts, parts, solver.t, float(solver.y[0]), ""
-            if u == end:
-                return ts, parts, u, b, ""
-
-    def periodic_orbit(self) -> _Arc | None:
-        """Where b* touches L nowhere on a closed lap (a circle with drag; IMS at 300 kW, whose
-        candidates all lie above the car's top speed: their arcs ran a lap and were still 3.5 % high)
-        b* is a periodic maximum-driving arc: b(u0) a fixed point of the one-lap return map P
-        (increasing), u0 the breakpoint where L is least, by Brent's method on P(b) - b, the arcs not
-        stopped above L. None when P(L(u0)) >= L(u0). Taken only when no candidate is touched: with
-        touches, arcs from them bound b* tightly, and one root of P(b) - b need not be the greatest
-        (on Monza the orbit moved the lap by 4.3e-9 s, six times the bar)."""
-        starts = self.curve.breaks[:-1]
-        values = [self.limit_at(float(u)) for u in starts]
-        at = int(np.argmin(values))
-        u0, top = float(starts[at]), float(values[at])
-        if not math.isfinite(top):
-            return None
-
-        def excess(b0: float) -> float:
-            return self.arc(u0, b0, +1, stop_above=False).end[1] - b0
-
-        if excess(top) >= 0:
-            return None
-        b0 = brentq(excess, 1e-9 * top, top, xtol=1e-15 * top, rtol=1e-15)
-        return self.arc(u0, b0, +1, stop_above=False)
-
-    def touching(self, arcs: list[_Arc], points: list[tuple[float, float]]) -> list[tuple[float, float]]:
-        """The candidates (u, L) where the envelope of `arcs` reaches L (to 1e-9 relative)."""
-        out = []
-        for p, big_l in points:
-            k = self.curve.piece_of(p)
-            at = np.array([p])
-            b_star = min([self.envelope(arcs, k, at)[0][0]] + [a.value(k - 1, at)[0] for a in arcs if k > 0])
-            if math.isfinite(big_l) and b_star >= big_l * (1 - 1e-9):
-                out.append((p, big_l))
-        return out
+    @property
+    def breaks(self) -> np.ndarray:
+        return self.geo[1]
 
     def limit_at(self, u: float) -> float:
-        k = self.curve.piece_of(u)
-        return float(self.limit_u(k, np.array([u]))[0][0])
+        return float(ck.limit_at(self.geo, self.mp, ck.piece_of(self.breaks, u), u)[0])
 
-    # --- the envelope --------------------------------------------------------------------------
-    def envelope(self, arcs: list[_Arc], k: int, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(b*, which: -1 for L, else the arc's index) on piece k."""
-        big_l = self.limit_u(k, u)[0]
-        best, which = big_l.copy(), np.full(len(u), -1)
-        for i, a in enumerate(arcs):
-            if a.covers(k) is None:
-                continue
-            v = a.value(k, u)
-            better = v < best
-            best[better], which[better] = v[better], i
-        return best, which
+    def _add(self, rec: np.ndarray, ids: np.ndarray) -> None:
+        rec, ids = np.concatenate([self.rec, rec]), np.concatenate([self.ids, ids])
+        order = np.argsort(ids[:, 1], kind="stable")
+        self.rec, self.ids = np.ascontiguousarray(rec[order]), np.ascontiguousarray(ids[order])
+        self.first = np.searchsorted(self.ids[:, 1], np.arange(len(self.breaks)), side="left").astype(np.int64)
 
-    def _gauss(self, arcs: list[_Arc], k: int, p0: float, p1: float, root: tuple[float, float] | None
-               ) -> tuple[float, float]:
-        """20-point Gauss–Legendre of σ / √b* over [p0, p1]; with `root` = (u0, Δ) the interval is in
-        τ and u = u0 + Δ τ² (du = 2 Δ τ dτ): a part that starts at rest, where 1/√b* ~ 1/√(u - u0)."""
-        x = 0.5 * (p1 - p0) * _GL_X + 0.5 * (p0 + p1)
-        jac = np.ones_like(x)
-        if root is not None:
-            jac = 2 * root[1] * x
-            x = root[0] + root[1] * x * x
-        b_star, _ = self.envelope(arcs, k, x)
-        sigma = self.curve.evaluate(k, x)[0]
-        with np.errstate(divide="ignore", invalid="ignore"):  # at rest the lap is inf: "stalled"
-            value = 0.5 * (p1 - p0) * float(_GL_W @ (jac * sigma / np.sqrt(np.maximum(b_star, 0.0))))
-        return value, float(np.min(b_star))
+    def add_arcs(self, starts: list[tuple[float, float, int]], pool: ThreadPoolExecutor | None) -> None:
+        """Integrate the arcs from `starts` (u, b, direction), independent of each other: on threads."""
+        if not starts:
+            return
+        u0, b0, dirs = (np.array(col) for col in zip(*starts, strict=True))
+        ident = np.arange(len(self.directions), len(self.directions) + len(starts), dtype=np.int64)
+        self.directions += [int(d) for d in dirs]
+        # an arc stops where an earlier one of its direction in the same call passed below it
+        # (_continuous_kernels.arc): each thread takes one direction's arcs, contiguous in u, in a
+        # shuffled order (seeded: the same every run). Near an apex the spline's knots give a cluster
+        # of candidates whose arcs run side by side; taken in order of u each could pass below the one
+        # before (all of them whole: 1.68 M records at 130 750 points), shuffled about ln(cluster)
+        # of them are (measured below in the docstring of ARC_ORDER_SEED)
+        workers = 1 if pool is None else pool._max_workers
+        groups = [np.flatnonzero(dirs > 0), np.flatnonzero(dirs < 0)]
+        shuffle = np.random.default_rng(ARC_ORDER_SEED)
+        tasks = [shuffle.permutation(g[a:b]) for g in groups for a, b in _chunks(len(g), max(1, workers // 2))]
 
-    def _quadrature(self, arcs: list[_Arc], k: int, p0: float, p1: float, whole: float | None = None,
-                    depth: int = 0, root: tuple[float, float] | None = None) -> tuple[float, float]:
-        """∫ σ / √b* du over [p0, p1] (b* smooth there) by 20-point Gauss–Legendre, halved until the
-        halves agree with the whole to QUADRATURE_RTOL (one rule over a 300 m straight of the
-        stadium was 2.8e-9 s off: 1/√b varies fivefold along it); (value, smallest b* seen). A part
-        starting at rest (b* = 0 at p0: an exact start at 0) is integrated in τ, u = p0 + (p1 - p0) τ²
-        (without: 5.3e-10 s off a closed form, 90 bars)."""
-        if depth == 0 and root is None:
-            b_start = self.envelope(arcs, k, np.array([p0]))[0][0]
-            if b_start <= 1e-12 * max(1.0, float(self.envelope(arcs, k, np.array([p1]))[0][0])):
-                return self._quadrature(arcs, k, 0.0, 1.0, None, 0, (p0, p1 - p0))
-        if whole is None:
-            whole, _ = self._gauss(arcs, k, p0, p1, root)
-        mid = 0.5 * (p0 + p1)
-        left, low_l = self._gauss(arcs, k, p0, mid, root)
-        right, low_r = self._gauss(arcs, k, mid, p1, root)
-        if abs(left + right - whole) <= QUADRATURE_RTOL * abs(left + right) or depth >= 40 or not math.isfinite(whole):
-            return left + right, min(low_l, low_r)
-        a, la = self._quadrature(arcs, k, p0, mid, left, depth + 1, root)
-        b, lb = self._quadrature(arcs, k, mid, p1, right, depth + 1, root)
-        return a + b, min(la, lb)
+        def run(take: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+            return ck.arcs(self.geo, self.mp, self.closed, u0[take].astype(float), b0[take].astype(float),
+                           dirs[take].astype(np.int64), ident[take], self.rtol)
 
-    def lap_time(self, arcs: list[_Arc]) -> tuple[float, float, list[tuple[float, float]]]:
-        """(∫ σ / √b* du, min b*, samples (u, b*)) over every piece."""
-        total = 0.0
-        lowest = math.inf
-        samples: list[tuple[float, float]] = []
-        for k in range(self.n_pieces):
-            lo, hi = self.curve.breaks[k], self.curve.breaks[k + 1]
-            cuts = [lo, hi]
-            for a in arcs:
-                cov = a.covers(k)
-                if cov is not None:
-                    cuts += [c for c in cov if lo < c < hi]
-                    cuts += [s[0] for s in a.pieces[k] if lo < s[0] < hi]  # steps end where DOP853 chose
-            cuts = sorted(set(cuts))
-            for a0, a1 in zip(cuts[:-1], cuts[1:], strict=True):
-                grid = np.linspace(a0, a1, 9)
-                vals, which = self.envelope(arcs, k, grid)
-                parts = [a0]
-                for i in np.flatnonzero(which[:-1] != which[1:]):
-                    w0, w1 = which[i], which[i + 1]
+        done = list(map(run, tasks) if pool is None else pool.map(run, tasks))
+        self.failures += sum(f for _, _, f in done)
+        self._add(np.concatenate([r for r, _, _ in done]), np.concatenate([i for _, i, _ in done]))
 
-                    def diff(x: float, w0: int = w0, w1: int = w1, k: int = k) -> float:
-                        xs = np.array([x])
-                        f0 = self.limit_u(k, xs)[0][0] if w0 < 0 else arcs[w0].value(k, xs)[0]
-                        f1 = self.limit_u(k, xs)[0][0] if w1 < 0 else arcs[w1].value(k, xs)[0]
-                        return float(f0 - f1) if math.isfinite(f0 - f1) else (1.0 if f0 > f1 else -1.0)
+    def lap_time(self, pool: ThreadPoolExecutor | None) -> tuple[float, float]:
+        """(∫ σ / √b* du, least b*): pieces on threads, summed in order."""
+        spans = _chunks(len(self.breaks) - 1, 1 if pool is None else 8 * pool._max_workers)
 
-                    parts.append(_root(diff, grid[i], grid[i + 1]))
-                parts.append(a1)
-                for p0, p1 in zip(parts[:-1], parts[1:], strict=True):
-                    if p1 > p0:
-                        value, low = self._quadrature(arcs, k, p0, p1)
-                        total += value
-                        lowest = min(lowest, low)
-                samples += list(zip(grid[:-1].tolist(), vals[:-1].tolist(), strict=True))
-        samples.append((float(self.curve.breaks[-1]), float(self.envelope(arcs, self.n_pieces - 1,
-                                                                           np.array([self.curve.breaks[-1]]))[0][0])))
-        return total, lowest, samples
+        def run(span: tuple[int, int]) -> tuple[float, float]:
+            return ck.lap_time(self.geo, self.mp, self.rec, self.ids, self.first, span[0], span[1])
 
-    def solve(self) -> tuple[Status, float, list[_Arc], list[tuple[float, float]], list[tuple[float, float]], str]:
-        model = self.model
-        if not model.braking_mps2 > 0:
-            raise ModelError("continuous optimum: the car needs a braking limit > 0")
-        points = self.candidates()
-        arcs: list[_Arc] = []
-        u_start = float(self.curve.breaks[0])
-        if not self.curve.closed:
-            b0 = self.limit_at(u_start)
-            if self.start != "free" and self.v0 is not None:
-                b0 = min(b0, self.v0 ** 2) if self.start == "at_most" else self.v0 ** 2
-            if model.accel_limited:
-                arcs.append(self.arc(u_start, b0, +1))
-            elif self.start != "free":
-                arcs.append(_Arc(u_start, b0, +1))  # no driving limit: the start bounds only b(0)
-        for p, b in points:
-            if not math.isfinite(b):
-                continue
-            if model.accel_limited:
-                arcs.append(self.arc(p, b, +1))
-            arcs.append(self.arc(p, b, -1))
-        if self.curve.closed and model.accel_limited and not self.touching(arcs, points):
-            # b* touches L nowhere (every candidate's own lap came back below it): its periodic orbit
-            orbit = self.periodic_orbit()
-            if orbit is not None:
-                arcs.append(orbit)
-        lap, lowest, samples = self.lap_time(arcs)
-        if self.start == "exactly" and self.v0 is not None and not self.curve.closed:
-            braking_bound = min([a.value(0, np.array([u_start]))[0] for a in arcs if a.direction < 0] + [math.inf])
-            if braking_bound < self.v0 ** 2 * (1 - 1e-9) or self.v0 ** 2 > self.limit_at(u_start) * (1 + 1e-12):
-                return ("infeasible", math.inf, arcs, points, samples,
-                        f"no feasible profile starts at exactly {self.v0} m/s: at most "
-                        f"{math.sqrt(max(min(braking_bound, self.limit_at(u_start)), 0.0)):.9g} m/s")
-        if not (math.isfinite(lap) and lowest > 0):
-            return ("stalled", math.inf, arcs, points, samples,
-                    "the car comes to rest on the line (no finite lap time)")
-        if self.failures:
-            return ("inaccurate", lap, arcs, points, samples,
-                    f"{self.failures} arc integration(s) failed (DOP853): their bounds are missing")
-        return "solved", lap, arcs, points, samples, ""
+        done = list(map(run, spans) if pool is None else pool.map(run, spans))
+        return math.fsum(t for t, _ in done), min(low for _, low in done)
+
+    def envelope_at(self, u: np.ndarray) -> np.ndarray:
+        return ck.envelope_at(self.geo, self.mp, self.rec, self.ids, self.first, np.ascontiguousarray(u, dtype=float))
+
+    def touching(self, cu: np.ndarray, cb: np.ndarray) -> np.ndarray:
+        return ck.touching(self.geo, self.mp, self.rec, self.ids, self.first, cu, cb)
+
+    def braking_bound_at_start(self) -> float:
+        """The least braking arc's b at the open path's start (inf where none reaches it)."""
+        u = float(self.breaks[0])
+        rows = range(int(self.first[0]), int(self.first[1]))
+        values = [ck.dense_value(self.rec[r], u) for r in rows if self.directions[self.ids[r, 0]] < 0
+                  and min(self.rec[r, 0], self.rec[r, 0] + self.rec[r, 1]) <= u <= max(self.rec[r, 0], self.rec[r, 0]
+                                                                                      + self.rec[r, 1])]
+        return min(values + [math.inf])
+
+
+def _candidates(geo: tuple, mp: np.ndarray, closed: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The switching-point candidates (u, L), sorted, each once (they do not depend on the tolerance)."""
+    raw_u, raw_b = ck.candidates(geo, mp, closed)
+    order = np.lexsort((raw_b, raw_u))
+    cu, cb = raw_u[order], raw_b[order]
+    keep = np.ones(len(cu), dtype=bool)
+    keep[1:] = (cu[1:] != cu[:-1]) | (cb[1:] != cb[:-1])
+    return np.ascontiguousarray(cu[keep]), np.ascontiguousarray(cb[keep])
+
+
+_Outcome = tuple[Status, float, "_Construction", int, str]  # status, lap [s], construction, arcs, message
+
+
+def _construct(geo: tuple, model: ContinuousModel, closed: bool, rtol: float, start: str, v0: float | None,
+               cu: np.ndarray, cb: np.ndarray, pool: ThreadPoolExecutor | None) -> _Outcome:
+    """(status, lap time [s], the construction, arcs, message) at one tolerance from the candidates."""
+    mp = model.params()
+    run = _Construction(geo, mp, closed, rtol)
+    starts: list[tuple[float, float, int]] = []
+    extra = 0  # an exact start without driving limits bounds b(0) alone: an arc with no extent
+    u_start = float(geo[1][0])
+    if not closed:
+        b0 = run.limit_at(u_start)
+        if start != "free" and v0 is not None:
+            b0 = min(b0, v0 ** 2) if start == "at_most" else v0 ** 2
+        if model.accel_limited:
+            starts.append((u_start, b0, 1))
+        elif start != "free":
+            extra = 1
+    for p, b in zip(cu.tolist(), cb.tolist(), strict=True):
+        if not math.isfinite(b):
+            continue
+        if model.accel_limited:
+            starts.append((p, b, 1))
+        starts.append((p, b, -1))
+    run.add_arcs(starts, pool)
+    if closed and model.accel_limited and not np.any(run.touching(cu, cb)):
+        # b* touches L nowhere (every candidate's own lap came back below it): its periodic orbit
+        # (IMS at 300 kW: its candidates' arcs ran a lap and were still 3.5 % high)
+        rec, ids, failed, found = ck.periodic_orbit(geo, mp, rtol, len(run.directions))
+        if found:
+            run.directions.append(1)
+            run.failures += failed
+            run._add(rec, ids)
+    arcs = len(run.directions) + extra
+    lap, lowest = run.lap_time(pool)
+    if start == "exactly" and v0 is not None and not closed:
+        braking_bound = run.braking_bound_at_start()
+        if braking_bound < v0 ** 2 * (1 - 1e-9) or v0 ** 2 > run.limit_at(u_start) * (1 + 1e-12):
+            return ("infeasible", math.inf, run, arcs,
+                    f"no feasible profile starts at exactly {v0} m/s: at most "
+                    f"{math.sqrt(max(min(braking_bound, run.limit_at(u_start)), 0.0)):.9g} m/s")
+    if not (math.isfinite(lap) and lowest > 0):
+        return "stalled", math.inf, run, arcs, "the car comes to rest on the line (no finite lap time)"
+    if run.failures:
+        return ("inaccurate", lap, run, arcs,
+                f"{run.failures} arc integration(s) failed (DOP853: a step below 10 ulp of u, or over "
+                f"{ck.MAX_STEPS_PER_PIECE} steps across one piece): their bounds are missing")
+    return "solved", lap, run, arcs, ""
+
+
+def _constructions(curve: Curve, model: ContinuousModel, start: str, v0: float | None, tolerances: tuple[float, ...],
+                   threads: int | None) -> tuple[tuple, np.ndarray, np.ndarray, list[_Outcome]]:
+    """The curve's geometry, its candidates (u, L) and one construction per tolerance."""
+    if not model.braking_mps2 > 0:
+        raise ModelError("continuous optimum: the car needs a braking limit > 0")
+    if not all(MIN_RTOL <= tol <= 1e-3 for tol in tolerances):
+        raise ModelError(f"continuous optimum: tolerances must lie in [{MIN_RTOL:g}, 1e-3] (rounding sets the "
+                         f"least), got {tolerances}")
+    geo = curve.geo if curve.geo is not None else _fitted(curve)
+    workers = threads if threads is not None else (_workers() if len(geo[1]) - 1 >= PARALLEL_PIECES else 1)
+    cu, cb = _candidates(geo, model.params(), curve.closed)
+    with ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
+        runs = [_construct(geo, model, curve.closed, tol, start, v0, cu, cb, pool) for tol in tolerances]
+    return geo, cu, cb, runs
 
 
 def continuous_optimum(curve: Curve, model: ContinuousModel, start: str = "free", initial_speed_mps: float | None = None,
-                       tolerances: tuple[float, float] = (1e-10, 1e-12)) -> ContinuousResult:
+                       tolerances: tuple[float, float] = (1e-10, 1e-12), threads: int | None = None) -> ContinuousResult:
     """The continuous optimum of the §7 model on `curve` (MODEL.md §10).
 
     :param curve: spline_curve(...) of a racing line, or curvature_curve(...) of a curvature function
@@ -639,40 +405,42 @@ def continuous_optimum(curve: Curve, model: ContinuousModel, start: str = "free"
     :param initial_speed_mps: the start speed [m/s] for "at_most"/"exactly"
     :param tolerances: the two DOP853 relative tolerances; the lap time is the finer one's, its error
         the difference
+    :param threads: threads for the arcs and the quadrature (default: the CPUs this process may use;
+        one below PARALLEL_PIECES pieces)
     :returns: a ContinuousResult (lap time [s], its error [s], switching points, the sampled profile)"""
-    solvers = [_Solver(curve, model, tol, start, initial_speed_mps) for tol in tolerances]
-    coarse, fine = (one.solve() for one in solvers)
-    solver = solvers[1]
-    status, lap, arcs, points, samples, message = fine
+    geo, cu, cb, (coarse, fine) = _constructions(curve, model, start, initial_speed_mps, tolerances, threads)
+    status, lap, run, arcs, message = fine
     if status == "solved" and coarse[0] == "solved":
         # the two tolerances' difference, never below the rounding of the sum over the pieces
         error = max(abs(fine[1] - coarse[1]), ROUNDING_FLOOR * fine[1])
     else:
         error = math.inf
         if status == "solved":
-            status, message = "inaccurate", f"the coarser tolerance ended {coarse[0]}: {coarse[5]}"
-    u = np.array([s for s, _ in samples])
-    b = np.array([v for _, v in samples])
-    lengths = np.array([curve.piece_length_m(k) for k in range(solver.n_pieces)])
-    starts = np.concatenate([[0.0], np.cumsum(lengths)])
+            status, message = "inaccurate", f"the coarser tolerance ended {coarse[0]}: {coarse[4]}"
+    starts = np.concatenate([[0.0], np.cumsum(ck.piece_lengths(geo))])
+    breaks = geo[1]
+    u = np.concatenate([(breaks[:-1, None] + np.diff(breaks)[:, None] * np.arange(SAMPLES) / SAMPLES).ravel(),
+                        breaks[-1:]])
+    b = run.envelope_at(u)
+    touched = run.touching(cu, cb)
+    s_touch = ck.arc_lengths(geo, starts, np.ascontiguousarray(cu[touched]))
+    touching = [{"s_m": float(s), "speed_mps": math.sqrt(big_l)} for s, big_l in zip(s_touch, cb[touched], strict=True)]
+    return ContinuousResult(status, lap, error, touching, ck.arc_lengths(geo, starts, u), np.sqrt(np.maximum(b, 0.0)),
+                            float(starts[-1]), message or f"{len(touching)} switching points, {arcs} arcs", arcs,
+                            run.envelope_at)
 
-    def arc_length(x: float) -> float:
-        k = curve.piece_of(x)
-        return float(starts[k] + curve.piece_length_m(k, curve.breaks[k], x))
 
-    touching = [{"s_m": arc_length(p), "speed_mps": math.sqrt(big_l)} for p, big_l in solver.touching(arcs, points)]
-    s_m = np.array([arc_length(x) for x in u])
-
-    def squared_speed_at(where: np.ndarray) -> np.ndarray:
-        where = np.atleast_1d(np.asarray(where, dtype=float))
-        out = np.empty(len(where))
-        for i, x in enumerate(where):
-            out[i] = solver.envelope(arcs, curve.piece_of(x), np.array([x]))[0][0]
-        return out
-
-    return ContinuousResult(status, lap, error, touching, s_m, np.sqrt(np.maximum(b, 0.0)), float(starts[-1]),
-                            message or f"{len(touching)} switching points, {len(arcs)} arcs", len(arcs),
-                            squared_speed_at)
+def jumps_of(xy_m: np.ndarray, closed: bool) -> list[dict[str, float]]:
+    """geometry.curvature_jumps as records: point index, s [m] along the points (chords), the
+    three-point curvature [1/m] two points before and three after (outside the jump's increments)."""
+    at = curvature_jumps(xy_m, closed)
+    if not len(at):
+        return []
+    kappa = curvature_per_m(xy_m, closed)
+    s = np.concatenate([[0.0], np.cumsum(segment_lengths_m(xy_m, closed))])
+    n = len(kappa)
+    return [{"point": int(i), "s_m": float(s[i]), "kappa_before_per_m": float(kappa[(i - 2) % n]),
+             "kappa_after_per_m": float(kappa[(i + 3) % n])} for i in at]
 
 
 # The interpolation bar is this multiple of |T(cubic) - T(quintic)|: on a smooth line the quintic's
@@ -696,16 +464,29 @@ def line_optimum(xy_m: np.ndarray, closed: bool, model: ContinuousModel, start: 
     :returns: the cubic's ContinuousResult with the widened bar ("inaccurate", bar inf, when the
         quintic's construction does not end solved)"""
     cubic = continuous_optimum(spline_curve(xy_m, closed, name), model, start, initial_speed_mps)
+    jumps = jumps_of(xy_m, closed)
+    if jumps:
+        # the quintic rings as the cubic does: their difference does not measure the overshoot
+        first = jumps[0]
+        return replace(cubic, status="inaccurate" if cubic.status == "solved" else cubic.status,
+                       lap_time_error_s=math.inf, interpolation_error_s=math.inf, curvature_jumps=jumps,
+                       message=f"the line's curvature jumps at {len(jumps)} point(s) (first: point {first['point']}, "
+                               f"s = {first['s_m']:.3f} m, {first['kappa_before_per_m']:.6g} -> "
+                               f"{first['kappa_after_per_m']:.6g} 1/m): a spline through points overshoots each "
+                               f"jump by 13-14 % of it at any spacing, moving the lap by an amount no bar here "
+                               f"measures (1-2 % on a stadium); {cubic.lap_time_s:.10g} s is the spline's own "
+                               f"optimum (+- {cubic.lap_time_error_s:.1e} s); give the line as a curvature function "
+                               f"with breaks there (apexdp_opt.curvature_curve)")
     if cubic.status != "solved":
         return cubic
     try:
-        quintic = continuous_optimum(spline_curve(xy_m, closed, name, degree=5), model, start, initial_speed_mps,
-                                     tolerances=(1e-10, 1e-10))
+        _, _, _, ((q_status, q_lap, _, _, q_message),) = _constructions(
+            spline_curve(xy_m, closed, name, degree=5), model, start, initial_speed_mps, (1e-10,), None)
     except ModelError as exc:  # too few points for a quintic: the interpolation is not measured
         return replace(cubic, status="inaccurate", lap_time_error_s=math.inf, interpolation_error_s=math.inf,
                        message=f"the interpolation error is not measured: {exc}")
-    if quintic.status != "solved":
+    if q_status != "solved":
         return replace(cubic, status="inaccurate", lap_time_error_s=math.inf, interpolation_error_s=math.inf,
-                       message=f"the quintic spline's construction ended {quintic.status}: {quintic.message}")
-    spread = INTERPOLATION_FACTOR * abs(cubic.lap_time_s - quintic.lap_time_s)
+                       message=f"the quintic spline's construction ended {q_status}: {q_message}")
+    spread = INTERPOLATION_FACTOR * abs(cubic.lap_time_s - q_lap)
     return replace(cubic, lap_time_error_s=cubic.lap_time_error_s + spread, interpolation_error_s=spread)

@@ -98,6 +98,34 @@ def line_defect(xy_m: np.ndarray, closed: bool) -> tuple[int, str] | None:
     return None
 
 
+# A curvature jump between points (straights and arcs given as points): the three-point curvature
+# changes over three consecutive increments by this many times more than over the three either side,
+# and by at least JUMP_SIZE of the line's largest curvature. Measured: the stadium (R = 60 m) given
+# every 2, 1, 0.5, 0.1, 0.01 m: all four junctions found, ratios 4e8 … 1.6e12; a smooth closed line at
+# 1 308 … 10^6 points and the 20 database racing lines: none (their largest ratio 1.0 and 6).
+JUMP_RATIO = 20.0
+JUMP_SIZE = 1e-3
+
+
+def curvature_jumps(xy_m: np.ndarray, closed: bool) -> np.ndarray:
+    """The points where a line's curvature jumps (JUMP_RATIO, JUMP_SIZE): one index per jump, the
+    middle of its three increments. An interpolating spline cannot follow such a jump: its curvature
+    overshoots it by 13–14 % whatever the spacing (docs/limit.md). Lines must pass `line_defect`."""
+    kappa = curvature_per_m(xy_m, closed)
+    n = len(kappa)
+    if n < 8:
+        return np.empty(0, dtype=int)
+    step = np.abs(np.diff(np.concatenate([kappa, kappa[:1]])))
+    window = np.roll(step, 1) + step + np.roll(step, -1)  # increments i-1, i, i+1
+    beside = np.maximum(np.roll(window, 3), np.roll(window, -3))
+    peak = ((window >= np.roll(window, 1)) & (window > np.roll(window, -1))
+            & (window >= np.roll(window, 2)) & (window > np.roll(window, -2)))
+    hit = peak & (window > JUMP_RATIO * beside) & (window > JUMP_SIZE * np.max(kappa))
+    if not closed:  # an open path's end curvatures are 0 by definition: no jump there
+        hit[:4] = hit[-5:] = False
+    return np.flatnonzero(hit)
+
+
 # Corners with a radius under this [m] are where the local limit binds; the rounding share is
 # judged there (a near-straight's curvature is tiny and its limit is the speed cap anyway)
 ROUNDING_RADIUS_M = 1000.0

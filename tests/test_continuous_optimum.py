@@ -14,6 +14,7 @@ from scipy.optimize import brentq
 
 from apexdp_opt import SpeedOptions, Track, build_problem, solve
 from apexdp_opt.cli import main
+from apexdp_opt.errors import ModelError
 from apexdp_opt.continuous import ContinuousModel, Curve, continuous_optimum, curvature_curve, line_optimum, spline_curve
 from apexdp_opt.model import G_MPS2, resampled
 from apexdp_opt.references import orders, stadium_lap_s
@@ -272,24 +273,21 @@ def test_a_car_that_cannot_drive_off_from_rest_is_stalled():
     assert res.status == "stalled" and not math.isfinite(res.lap_time_s)
 
 
-def test_a_failed_integration_is_reported_not_passed_off(monkeypatch):
-    """An arc whose DOP853 integration fails leaves its bound out: the result must say so."""
-    import apexdp_opt.continuous as continuous
+def test_a_failed_integration_is_reported_not_passed_off():
+    """An arc whose integration fails leaves its bound out: the result must say so. An open straight
+    from exactly 10 m/s with a driving limit of NaN: the start's driving arc has a NaN error
+    estimate, its steps rejected until they fall below 10 ulp of s (the braking arc from the free
+    end still integrates). A tolerance below rounding is refused."""
+    from dataclasses import replace
 
-    class Failing(continuous.DOP853):
-        calls = 0
-
-        def step(self):
-            Failing.calls += 1
-            if Failing.calls == 5:
-                self.status = "failed"
-                return "forced"
-            return super().step()
-
-    monkeypatch.setattr(continuous, "DOP853", Failing)
-    res = continuous_optimum(_stadium(200.0, 60.0), ContinuousModel.of(CAR, SpeedOptions(accel_limited=True,
-                                                                                           combined_grip=True)))
-    assert res.status == "inaccurate" and "failed" in res.message
+    curve = curvature_curve(lambda s: np.zeros(np.shape(s)), 300.0, closed=False)
+    model = ContinuousModel.of(CAR, SpeedOptions(accel_limited=True, combined_grip=True))
+    res = continuous_optimum(curve, replace(model, accel_mps2=math.nan), "exactly", 10.0)
+    assert res.status == "inaccurate" and "1 arc integration(s) failed" in res.message
+    assert res.lap_time_error_s == math.inf
+    assert continuous_optimum(curve, model, "exactly", 10.0).status == "solved"
+    with pytest.raises(ModelError, match="tolerances must lie in"):
+        continuous_optimum(curve, model, tolerances=(1e-10, 1e-19))
 
 
 def test_the_limit_study_measures_against_the_continuous_optimum():
