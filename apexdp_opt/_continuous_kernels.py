@@ -585,36 +585,7 @@ def arcs(geo: tuple, mp: np.ndarray, closed: bool, u0: np.ndarray, b0: np.ndarra
         _, _, failed, rec, ids, n = arc(geo, mp, closed, u0[i], b0[i], direction[i], True, rtol, rec, ids, n,
                                         arc_id[i], passed)
         failures += failed
-    keep = _undominated(breaks, rec, ids, n)
-    return rec[:n][keep], ids[:n][keep], failures
-
-
-@njit(cache=True, nogil=True)
-def _undominated(breaks: np.ndarray, rec: np.ndarray, ids: np.ndarray, n: int) -> np.ndarray:
-    """Which of the first n records (each arc's contiguous, in the order integrated) to keep: an arc
-    that went through a break above the least of its direction there is nowhere below that arc
-    from there on (`arc`; what the order of integration let through), so its records from that
-    break on go."""
-    passed = np.full((2, breaks.shape[0]), np.inf)
-    at = np.full(n, -1, dtype=np.int64)
-    for r in range(n):
-        k, t0, h = ids[r, 1], rec[r, 0], rec[r, 1]
-        if h > 0 and t0 == breaks[k]:
-            at[r] = k
-        elif h < 0 and t0 == breaks[k + 1]:
-            at[r] = k + 1
-        if at[r] >= 0:
-            side = 0 if h > 0 else 1
-            passed[side, at[r]] = min(passed[side, at[r]], rec[r, 2])
-    keep = np.ones(n, dtype=np.bool_)
-    dead = False
-    for r in range(n):
-        if r == 0 or ids[r, 0] != ids[r - 1, 0]:
-            dead = False
-        if not dead and at[r] >= 0 and rec[r, 2] > passed[0 if rec[r, 1] > 0 else 1, at[r]]:
-            dead = True
-        keep[r] = not dead
-    return keep
+    return rec[:n].copy(), ids[:n].copy(), failures
 
 
 @njit(cache=True, nogil=True)

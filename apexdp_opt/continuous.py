@@ -119,8 +119,8 @@ def _fitted(curve: Curve) -> tuple:
     |κ| and d|κ|/du through CHEBYSHEV_POINTS first-kind nodes, each checked at the points between the
     nodes to FIT_RTOL of that function's largest value on the curve; a piece that misses is halved
     (its halves evaluated as the piece they came from) until it fits or is 64 ulp wide: a jump inside
-    a piece (d|κ|/du changes sign where a signed curvature crosses 0) then sits at a break, located
-    to rounding, as a stated break would.
+    a piece (a curvature function's jump without its break; d|κ|/du where a signed curvature crosses
+    0) then becomes a break, located to rounding.
     :raises ModelError: a piece still missing after MAX_FIT_HALVINGS halvings (non-finite geometry)"""
     n = CHEBYSHEV_POINTS
     nodes = np.cos(np.pi * (np.arange(n) + 0.5) / n)
@@ -132,14 +132,15 @@ def _fitted(curve: Curve) -> tuple:
     values = [np.stack(curve.evaluate(k, a + (b - a) * (nodes + 1) / 2)) for k, a, b, _ in todo]
     scale = np.max(np.abs(np.concatenate(values, axis=1)), axis=1)
     scale = np.where(scale > 0, scale, 1.0)
-    done: list[tuple[float, float, np.ndarray]] = []
+    done: list[tuple[float, float, np.ndarray, bool]] = []
     while todo:
         k, a, b, depth = todo.pop()
         coeff = np.stack(curve.evaluate(k, a + (b - a) * (nodes + 1) / 2)) @ basis.T  # (3, n)
         truth = np.stack(curve.evaluate(k, a + (b - a) * (checks + 1) / 2))
         miss = np.max(np.abs(coeff @ at_checks.T - truth), axis=1)
-        if np.all(miss <= FIT_RTOL * scale) or b - a <= 64 * np.spacing(max(abs(a), abs(b))):
-            done.append((a, b, coeff))
+        tiny = b - a <= 64 * np.spacing(max(abs(a), abs(b)))
+        if np.all(miss <= FIT_RTOL * scale) or tiny:
+            done.append((a, b, coeff, tiny))
         elif depth >= MAX_FIT_HALVINGS:
             raise ModelError(f"curve {curve.name!r}: its geometry on [{a:.9g}, {b:.9g}] is not smooth (give a break "
                              f"where its curvature or the curvature's derivative jumps)")
@@ -147,8 +148,23 @@ def _fitted(curve: Curve) -> tuple:
             mid = 0.5 * (a + b)
             todo += [(k, mid, b, depth + 1), (k, a, mid, depth + 1)]
     done.sort(key=lambda piece: piece[0])
-    breaks = np.array([a for a, _, _ in done] + [done[-1][1]])
-    c = np.stack([coeff for _, _, coeff in done])  # (pieces, 3, n)
+    # a jump located to 64 ulp becomes a break: its piece is dropped, its neighbours meet in its middle
+    # (an arc cannot step across a jump inside a piece: DOP853's steps shrink below 10 ulp and fail)
+    pieces: list[list] = []
+    start: float | None = None
+    for i, (a, b, coeff, tiny) in enumerate(done):
+        if tiny:
+            if not pieces:
+                start = a
+            elif i == len(done) - 1:
+                pieces[-1][1] = b
+            else:
+                pieces[-1][1] = start = 0.5 * (a + b)
+            continue
+        pieces.append([a if start is None else start, b, coeff])
+        start = None
+    breaks = np.array([a for a, _, _ in pieces] + [pieces[-1][1]])
+    c = np.stack([coeff for _, _, coeff in pieces])  # (pieces, 3, n)
     return (1, breaks, np.ascontiguousarray(c[:, 0]), np.ascontiguousarray(c[:, 1]), np.ascontiguousarray(c[:, 2]))
 
 
@@ -278,7 +294,7 @@ class _Construction:
         # shuffled order (seeded: the same every run). Near an apex the spline's knots give a cluster
         # of candidates whose arcs run side by side; taken in order of u each could pass below the one
         # before (all of them whole: 1.68 M records at 130 750 points), shuffled about ln(cluster)
-        # of them are (measured below in the docstring of ARC_ORDER_SEED)
+        # of them are (808 939 records there; 6.1 M without stopping them)
         workers = 1 if pool is None else pool._max_workers
         groups = [np.flatnonzero(dirs > 0), np.flatnonzero(dirs < 0)]
         shuffle = np.random.default_rng(ARC_ORDER_SEED)

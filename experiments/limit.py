@@ -35,7 +35,7 @@ from apexdp_opt.cliargs import (HOW_FLAGS, Parser, add_car_args, add_convex_meth
 from apexdp_opt.geometry import segment_lengths_m
 from apexdp_opt.model import CarConfig, SpeedOptions, Track, resampled
 from apexdp_opt.outfiles import write_text, write_with
-from apexdp_opt.continuous import ContinuousModel, continuous_optimum, spline_curve
+from apexdp_opt.continuous import ContinuousModel, continuous_optimum, jumps_of, spline_curve
 from apexdp_opt.references import orders, richardson
 from apexdp_opt.reportfiles import fmt, print_table
 from apexdp_opt.runstore import open_run
@@ -69,6 +69,7 @@ def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings:
     Richardson estimate with its bar checked against that reference; and the DP alone on the spline
     resampled to each of `dp_points` (the DP's lap minus the continuous optimum, `dp_rows`)."""
     length = line_length_m(track)
+    jumps = jumps_of(track.racing_line_m, track.closed)
     ref = continuous_optimum(spline_curve(track.racing_line_m, track.closed, track.name),
                              ContinuousModel.of(config, options, track.surface_grip), options.start,
                              options.initial_speed_mps) if reference else None
@@ -102,6 +103,7 @@ def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings:
     finite = all(math.isfinite(e) and e > 0 for e in opt_err + dp_err)
     dp_rel = dp_err[-1] / exact if finite else math.nan
     return {"circuit": track.name, "length_m": length, "spacings_m": spacings, "lap_times_s": times,
+            "curvature_jumps": jumps, "claims": claims(jumps),
             "continuous_status": None if ref is None else ref.status, "continuous_lap_s": exact,
             "continuous_lap_error_s": None if ref is None else ref.lap_time_error_s,
             "switching_points": None if ref is None else len(ref.switching_points),
@@ -113,6 +115,17 @@ def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings:
             "richardson_bar_holds": None if estimate is None or error is None or not math.isfinite(exact) else bool(
                 abs(estimate - exact) <= error),
             "rows": rows, "dp_rows": dp_rows}
+
+
+def claims(jumps: list[dict[str, float]]) -> str:
+    """What a case can claim: every row compares with the continuous optimum of the line's spline
+    (what each resampling samples); where the points' curvature jumps that spline overshoots each jump
+    (13-14 %), so nothing is claimed for the curve of straights and arcs the points came from."""
+    if not jumps:
+        return "the spline's continuous optimum and every discrete lap's distance from it"
+    return (f"the spline's continuous optimum and every discrete lap's distance from it; not the lap of the line "
+            f"the points came from: its curvature jumps at {len(jumps)} point(s) (first at s = {jumps[0]['s_m']:.3f} m), "
+            f"where the spline overshoots (give it as a curvature function: apexdp_opt.curvature_curve)")
 
 
 def spacings_arg(text: str) -> list[float]:
@@ -194,6 +207,9 @@ def _run(args: argparse.Namespace) -> int:
 
         print_table(records, f"{'circuit':<14} {'continuous s':>14} {'+-':>7} {'§7 minus continuous, coarse to fine [s]':<48} "
                              f"{'order':>5} {'DP-cont.':>9} {'DP 1e-6 h':>9} Richardson estimate (bar vs reference)", line)
+        for r in records:
+            if r.get("curvature_jumps"):
+                print(f"{r['circuit']}: claims {r['claims']}")
     _figure(args.out, [r for r in records if r["error"] is None and r["orders_vs_continuous"] is not None])
     return sweep_status(outcome.interrupted, bool(outcome.failed))
 

@@ -54,7 +54,7 @@ def test_the_circle_with_drag_and_power_runs_at_its_steady_state():
     assert abs(res.lap_time_s - exact) <= res.lap_time_error_s  # the error bar holds the truth
 
 
-def _stadium(straight: float, radius: float):
+def _stadium(straight: float, radius: float, stated_breaks: bool = True):
     per = 2 * straight + 2 * math.pi * radius
     arc_ends = [straight, straight + math.pi * radius, 2 * straight + math.pi * radius]
 
@@ -62,7 +62,7 @@ def _stadium(straight: float, radius: float):
         s = np.asarray(s)
         return np.where(((s > arc_ends[0]) & (s < arc_ends[1])) | (s > arc_ends[2]), 1 / radius, 0.0)
 
-    return curvature_curve(kappa, per, closed=True, breaks=arc_ends, name="stadium")
+    return curvature_curve(kappa, per, closed=True, breaks=arc_ends if stated_breaks else None, name="stadium")
 
 
 @pytest.mark.parametrize("straight, radius", [(200.0, 60.0), (500.0, 25.0)])
@@ -440,3 +440,81 @@ def test_a_line_too_short_for_a_spline_is_a_clear_answer(tmp_path, capsys):
     rec = json.loads(capsys.readouterr().out)
     assert rec["status"] == "inaccurate" and rec["lap_time_error_s"] is None and rec["interpolation_error_s"] is None
     assert "degree 5" in rec["message"] and rec["lap_time_s"] > 0
+
+
+def test_a_jump_inside_a_piece_of_a_curvature_function_becomes_a_break():
+    """The stadium as a curvature function without its breaks: the Chebyshev fit halves the piece
+    round each jump until it is 64 ulp wide and drops it, so the jump sits at a break located to
+    rounding; the lap then matches the closed form as the stated breaks do (without the drop the
+    arcs' steps across the jump fell below 10 ulp and failed)."""
+    straight, radius = 200.0, 60.0
+    bare = _stadium(straight, radius, stated_breaks=False)
+    assert len(bare.breaks) == 2  # one piece: [0, perimeter]
+    res = continuous_optimum(bare, ContinuousModel.of(CAR, SpeedOptions(accel_limited=True, combined_grip=True)))
+    exact = stadium_lap_s(CAR, straight, radius)
+    assert res.status == "solved"
+    assert abs(res.lap_time_s - exact) <= 1e-12 * exact
+
+
+def _dense_smooth_line() -> Curve:
+    return spline_curve(_smooth_closed_line(0.08), closed=True)
+
+
+def test_an_arc_stopped_by_an_earlier_one_leaves_the_envelope_unchanged():
+    """Arcs integrated in one call stop where an earlier one of their direction passed a break below
+    them (the clusters of candidates a fine spline has near each apex); integrated one per call none
+    stops. Both envelopes agree to integration error along the whole lap, with fewer records."""
+    import apexdp_opt.continuous as continuous
+    from apexdp_opt import _continuous_kernels as ck
+
+    curve, model = _dense_smooth_line(), ContinuousModel.of(CAR, LAP)
+    mp = model.params()
+    cu, cb = continuous._candidates(curve.geo, mp, True)
+    starts = [(p, b, d) for p, b in zip(cu.tolist(), cb.tolist(), strict=True) for d in (1, -1)]
+    together = continuous._Construction(curve.geo, mp, True, 1e-12)
+    together.add_arcs(starts, None)
+    alone = continuous._Construction(curve.geo, mp, True, 1e-12)
+    for start in starts:
+        alone.add_arcs([start], None)
+    assert len(together.rec) < 0.5 * len(alone.rec)
+    u = np.linspace(0.0, 1.0, 20001)
+    np.testing.assert_allclose(together.envelope_at(u), alone.envelope_at(u), rtol=1e-11)
+    assert together.lap_time(None)[0] == pytest.approx(alone.lap_time(None)[0], rel=1e-12)
+
+
+def test_threads_change_nothing_but_the_time():
+    curve, model = _dense_smooth_line(), ContinuousModel.of(CAR, LAP)
+    one, two = (continuous_optimum(curve, model, threads=t) for t in (1, 2))
+    assert one.status == two.status == "solved"
+    assert one.lap_time_s == pytest.approx(two.lap_time_s, rel=1e-13)
+    assert one.switching_points == two.switching_points
+
+
+def test_a_line_whose_curvature_jumps_gets_no_bar_that_cannot_hold(tmp_path, capsys):
+    """Straights and arcs given as points (the stadium every 0.5 m): the spline overshoots each of the
+    four jumps, so `continuous` says where (one warning line, the JSON's curvature_jumps), reports
+    the spline's lap as inaccurate with no bar (exit 1); a smooth line and Monza's database points
+    have no jump."""
+    from apexdp_opt.geometry import curvature_jumps
+    from apexdp_opt.references import stadium_points
+
+    straight, radius = 200.0, 60.0
+    line = tmp_path / "stadium.txt"
+    np.savetxt(line, stadium_points(straight, radius, 0.5))
+    args = ["continuous", "--racing-line", str(line), "--closed", "--car", "BMW", "--accel-limited", "--combined-grip"]
+    assert main(args + ["--json"]) == 1
+    captured = capsys.readouterr()
+    rec = json.loads(captured.out)
+    assert rec["status"] == "inaccurate" and rec["lap_time_error_s"] is None  # inf in JSON: null
+    junctions = [straight, straight + math.pi * radius, 2 * straight + math.pi * radius, 2 * straight + 2 * math.pi * radius]
+    found = sorted(j["s_m"] for j in rec["curvature_jumps"])
+    assert len(found) == 4 and all(abs(f - j) < 1.0 for f, j in zip(found, junctions, strict=True)), found
+    warning = captured.err.strip().splitlines()
+    assert len(warning) == 1 and "curvature jumps at point" in warning[0]
+    assert len(curvature_jumps(_smooth_closed_line(2.0), True)) == 0
+    from conftest import SHARED
+
+    from apexdp_opt.assets import load_tumftm
+
+    monza = load_tumftm(SHARED / "racetracks", "Monza")
+    assert len(curvature_jumps(monza.racing_line_m, True)) == 0
