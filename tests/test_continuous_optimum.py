@@ -465,7 +465,6 @@ def test_an_arc_stopped_by_an_earlier_one_leaves_the_envelope_unchanged():
     them (the clusters of candidates a fine spline has near each apex); integrated one per call none
     stops. Both envelopes agree to integration error along the whole lap, with fewer records."""
     import apexdp_opt.continuous as continuous
-    from apexdp_opt import _continuous_kernels as ck
 
     curve, model = _dense_smooth_line(), ContinuousModel.of(CAR, LAP)
     mp = model.params()
