@@ -42,8 +42,6 @@ SAMPLES_PER_PIECE = 16  # where the two switching conditions are sampled for sig
 STOP_ABOVE = 1e-6  # an arc stops once this far above L (relative): well above its integration error
 FIRST_STEP = 1e-6  # an arc's first step, as a share of its first piece (off a switching point b' ~ √(L - b))
 NEAR_ROOT = 1e-9  # where a root's conditions are also read, as a share of its piece
-QUADRATURE_RTOL = 1e-15
-MAX_HALVINGS = 40
 SAFETY, MIN_FACTOR, MAX_FACTOR = 0.9, 0.2, 10.0
 REASON_END, REASON_LIMIT, REASON_REST, REASON_FAILED = 0, 1, 2, 3
 MAX_STEPS_PER_PIECE = 100_000  # more steps across one piece is a failed integration, not a slow one
@@ -690,38 +688,24 @@ def _gauss(geo: tuple, mp: np.ndarray, rec: np.ndarray, ids: np.ndarray, first: 
 @njit(cache=True, nogil=True)
 def _quadrature(geo: tuple, mp: np.ndarray, rec: np.ndarray, ids: np.ndarray, first: np.ndarray, k: int,
                 p0: float, p1: float) -> tuple[float, float]:
-    """∫ σ / √b* du over [p0, p1] (b* smooth there), halved until the halves agree with the whole to
-    QUADRATURE_RTOL; a part starting at rest in τ (u = p0 + (p1 - p0) τ²): (value, least b*)."""
+    """∫ σ / √b* du over [p0, p1], a part inside one step record of the active arc (or on L): 20-point
+    Gauss–Legendre, in τ (u = p0 + (p1 - p0) τ²) where the part starts at rest: (value, least b*).
+    Within one DOP853 step b* is its degree-7 dense output, so one rule suffices: halving each part
+    until the halves agreed to 1e-15 (what the Python construction needed, whose parts spanned many
+    steps) moved no lap by more than 3e-14 of it (Monza, Austin, IMS, a stadium, a start at rest)."""
     rest_u, rest_span = 0.0, 0.0
     b_start = envelope(geo, mp, rec, ids, first, k, p0)[0]
     if b_start <= 1e-12 * max(1.0, envelope(geo, mp, rec, ids, first, k, p1)[0]):
         rest_u, rest_span, p0, p1 = p0, p1 - p0, 0.0, 1.0
-    stack = np.empty((MAX_HALVINGS + 2, 4))
-    whole, low = _gauss(geo, mp, rec, ids, first, k, p0, p1, rest_u, rest_span)
-    stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3] = p0, p1, whole, 0
-    top = 1
-    total = 0.0
-    while top > 0:
-        top -= 1
-        a, b, whole, depth = stack[top, 0], stack[top, 1], stack[top, 2], stack[top, 3]
-        mid = 0.5 * (a + b)
-        left, low_l = _gauss(geo, mp, rec, ids, first, k, a, mid, rest_u, rest_span)
-        right, low_r = _gauss(geo, mp, rec, ids, first, k, mid, b, rest_u, rest_span)
-        low = min(low, low_l, low_r)
-        if abs(left + right - whole) <= QUADRATURE_RTOL * abs(left + right) or depth >= MAX_HALVINGS or not math.isfinite(whole):
-            total += left + right
-            continue
-        stack[top, 0], stack[top, 1], stack[top, 2], stack[top, 3] = mid, b, right, depth + 1
-        stack[top + 1, 0], stack[top + 1, 1], stack[top + 1, 2], stack[top + 1, 3] = a, mid, left, depth + 1
-        top += 2
-    return total, low
+    return _gauss(geo, mp, rec, ids, first, k, p0, p1, rest_u, rest_span)
 
 
 @njit(cache=True, nogil=True)
 def lap_time(geo: tuple, mp: np.ndarray, rec: np.ndarray, ids: np.ndarray, first: np.ndarray, k0: int, k1: int
              ) -> tuple[float, float]:
-    """(∫ σ / √b* du, least b*) over pieces k0 … k1 - 1: each piece cut at its records' ends, each part
-    split where the envelope's member changes (Brent on the two members' difference), 9 points apart."""
+    """(∫ σ / √b* du, least b*) over pieces k0 … k1 - 1: each piece cut at its records' ends (so that
+    every part lies inside one step of each arc), each part split where the envelope's member changes
+    (Brent on the two members' difference, sampled 9 points apart)."""
     breaks = geo[1]
     total = 0.0
     lowest = np.inf

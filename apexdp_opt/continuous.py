@@ -467,7 +467,8 @@ INTERPOLATION_FACTOR = 2.0
 
 
 def line_optimum(xy_m: np.ndarray, closed: bool, model: ContinuousModel, start: str = "free",
-                 initial_speed_mps: float | None = None, name: str = "line") -> ContinuousResult:
+                 initial_speed_mps: float | None = None, name: str = "line", threads: int | None = None
+                 ) -> ContinuousResult:
     """The continuous optimum of a line given as points: on its cubic spline (the curve every
     resampling samples; continuous_optimum), with lap_time_error_s widened by how far the answer
     depends on that interpolation: INTERPOLATION_FACTOR |T(cubic) - T(quintic)|, the quintic spline
@@ -477,9 +478,10 @@ def line_optimum(xy_m: np.ndarray, closed: bool, model: ContinuousModel, start: 
 
     :param xy_m: the line's points, shape (n, 2) [m]
     :param closed: a closed lap (periodic splines)
+    :param threads: as continuous_optimum's
     :returns: the cubic's ContinuousResult with the widened bar ("inaccurate", bar inf, when the
         quintic's construction does not end solved)"""
-    cubic = continuous_optimum(spline_curve(xy_m, closed, name), model, start, initial_speed_mps)
+    cubic = continuous_optimum(spline_curve(xy_m, closed, name), model, start, initial_speed_mps, threads=threads)
     jumps = jumps_of(xy_m, closed)
     if jumps:
         # the quintic rings as the cubic does: their difference does not measure the overshoot
@@ -497,7 +499,7 @@ def line_optimum(xy_m: np.ndarray, closed: bool, model: ContinuousModel, start: 
         return cubic
     try:
         _, _, _, ((q_status, q_lap, _, _, q_message),) = _constructions(
-            spline_curve(xy_m, closed, name, degree=5), model, start, initial_speed_mps, (1e-10,), None)
+            spline_curve(xy_m, closed, name, degree=5), model, start, initial_speed_mps, (1e-10,), threads)
     except ModelError as exc:  # too few points for a quintic: the interpolation is not measured
         return replace(cubic, status="inaccurate", lap_time_error_s=math.inf, interpolation_error_s=math.inf,
                        message=f"the interpolation error is not measured: {exc}")

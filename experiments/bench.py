@@ -8,6 +8,7 @@
     python experiments/bench.py --groups warmstart --sizes 20000,100000           # what a warm start could save
     python experiments/bench.py --groups passfloor --sizes 100000,1000000         # the scale pass vs its memory floor
     python experiments/bench.py --groups line --sizes "" --track Sochi --spacings 3,1  # min curvature vs TUM's opt_min_curv
+    python experiments/bench.py --groups continuous --sizes 13000,130000      # the continuous optimum, 1 vs 2 threads
 
 A real circuit (TUMFTM Monza from ../shared/racetracks, or --track/--racetracks) is resampled to
 each n with a smooth spline. Rows: DP (loop reference vs vectorised), CVXPY+Clarabel vs direct
@@ -299,6 +300,30 @@ def bench_line(track, config, spacing_m: float) -> list[dict]:
                            "ours_faster_x": t_tph / (t_band + t_ours), "solve_ratio": t_tph / t_ours}]
 
 
+def bench_continuous(track, config, n: int) -> list[dict]:
+    """The continuous optimum as `apexdp continuous` computes it (line_optimum: the cubic at two
+    tolerances and the quintic) on `track`'s racing line (n = 0: its own points; else its spline
+    resampled to n points, a smooth closed line), on one thread and on all this process may use,
+    side by side; each once (they take seconds). The Python construction it replaced is in git
+    (before 8219485): docs/limit.md has both timed in one session."""
+    from apexdp_opt.continuous import ContinuousModel, line_optimum
+
+    xy = track.racing_line_m if n == 0 else resampled(track, n).racing_line_m
+    model = ContinuousModel.of(config, LapModel().options(config), track.surface_grip)
+    rows, laps = [], []
+    for threads in (1, None):
+        res, t = _timed(partial(line_optimum, xy, track.closed, model, name=track.name, threads=threads))
+        laps.append(res.lap_time_s)
+        rows.append({"group": "continuous", "method": f"line_optimum {'1 thread' if threads == 1 else 'threads'}",
+                     "problem": "given points" if n == 0 else "spline at n", "n": len(xy), "status": res.status,
+                     "build_s": 0.0, "solve_s": t, "total_s": t, "iterations": None, "ns_per_point": 1e9 * t / len(xy),
+                     "lap_time_s": res.lap_time_s, "lap_time_error_s": res.lap_time_error_s, "arcs": res.arcs,
+                     **_spread(t)})
+    rows[1]["speedup_vs_1_thread"] = rows[0]["solve_s"] / rows[1]["solve_s"]
+    rows[1]["lap_rel_diff_vs_1_thread"] = (laps[1] - laps[0]) / laps[0]
+    return rows
+
+
 def bench_sweep(tasks: int = 200) -> list[dict]:
     """The sweep engine's own cost: a trivial task (dict of one pair) through run_sweep in this
     process and on an embedded LocalCluster of 2 workers. Start-up is a run of one case; the
@@ -578,7 +603,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--track", default="Monza")
     add_car_args(p)
     p.add_argument("--groups", default="dp,convex,nlp",
-                   help="subset of dp,peers,convex,nlp,structured,warmstart,passfloor,sweep,load,line")
+                   help="subset of dp,peers,convex,nlp,structured,warmstart,passfloor,sweep,load,line,continuous")
     p.add_argument("--spacings", type=lambda t: [float(x) for x in t.split(",") if x], default=[3.0, 1.0],
                    help="line group: grid spacings [m] (default 3,1)")
     p.add_argument("--out", type=Path, default=Path("results/bench.json"))
@@ -613,6 +638,15 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"  {r['method']} {r['problem']}: " + ", ".join(f"{k} {v:.6g}" for k, v in extra.items()))
             rows += new
         groups = groups - {"line"}
+    if "continuous" in groups:
+        for n in [0, *sizes]:
+            new = bench_continuous(track, config, n)
+            print_table(new)
+            for r in new:
+                print(f"  {r['method']} n={r['n']}: {r['status']}, lap {r['lap_time_s']:.10f} s +- "
+                      f"{r['lap_time_error_s']:.1e}, {r['arcs']} arcs")
+            rows += new
+        groups = groups - {"continuous"}
     if "load" in groups:
         new = bench_load(track, config, [n for n in sizes if n >= 10_000] or [10_000])
         print_table(new)

@@ -141,7 +141,9 @@ def test_the_limit_study_makes_no_estimate_on_the_stadium_given_as_points(porsch
     at the odd knots next to it (docs/limit.md); every resampling carries the spline's own curvature,
     so the laps at 2 and 1 m (samples on every 4th and 2nd knot) miss the peaks and the lap at 0.5 m
     (on every knot) meets them: measured +8.6e-3, -6.9e-3, +0.50 s from the exact curve's closed
-    form. The differences grow, and the study gives no estimate rather than one beside the truth."""
+    form. The differences grow, and the study gives no estimate rather than one beside the truth.
+    Its reference, the spline's continuous optimum (seconds since it is compiled), is what the rows
+    converge to; the case says it claims nothing for the curve the points came from (its four jumps)."""
     import sys
 
     from conftest import REPO
@@ -151,9 +153,10 @@ def test_the_limit_study_makes_no_estimate_on_the_stadium_given_as_points(porsch
 
     straight, radius = 200.0, 200.0 / math.pi
     line = Track("stadium", stadium(straight, radius, 0.5), closed=True)
-    # reference=False: the continuous optimum of this spline takes minutes (a candidate at every ripple)
-    case = limit.limit_case(porsche, porsche.lap_options(combined_grip=True), line, [2.0, 1.0, 0.5], reference=False)
+    case = limit.limit_case(porsche, porsche.lap_options(combined_grip=True), line, [2.0, 1.0, 0.5])
     exact = stadium_lap_s(porsche, straight, radius)
+    assert case["continuous_status"] == "solved" and len(case["curvature_jumps"]) == 4
+    assert "not the lap of the line the points came from" in case["claims"]
     assert all(r["certified"] for r in case["rows"])
     above = [t - exact for t in case["lap_times_s"]]
     assert abs(above[0]) < 0.02 and abs(above[1]) < 0.02 and above[2] > 0.4, above
