@@ -39,7 +39,8 @@ import numpy as np
 
 from . import _continuous_kernels as ck
 from .errors import ModelError
-from .geometry import SplineLine, curvature_jumps, curvature_per_m, segment_lengths_m
+from .geometry import (ROUNDING_WARN, SplineLine, curvature_jumps, curvature_per_m, rounding_share,
+                       segment_lengths_m)
 from .inputs import G_MPS2, CarConfig, SpeedOptions
 
 Status = Literal["solved", "infeasible", "stalled", "inaccurate"]
@@ -480,7 +481,8 @@ def line_optimum(xy_m: np.ndarray, closed: bool, model: ContinuousModel, start: 
     :param closed: a closed lap (periodic splines)
     :param threads: as continuous_optimum's
     :returns: the cubic's ContinuousResult with the widened bar ("inaccurate", bar inf, when the
-        quintic's construction does not end solved)"""
+        quintic's construction does not end solved, the points' curvature jumps, or their rounding
+        moves it by more than geometry.ROUNDING_WARN)"""
     cubic = continuous_optimum(spline_curve(xy_m, closed, name), model, start, initial_speed_mps, threads=threads)
     jumps = jumps_of(xy_m, closed)
     if jumps:
@@ -497,6 +499,15 @@ def line_optimum(xy_m: np.ndarray, closed: bool, model: ContinuousModel, start: 
                                f"with breaks there (apexdp_opt.curvature_curve)")
     if cubic.status != "solved":
         return cubic
+    share = rounding_share(xy_m, segment_lengths_m(xy_m, closed), curvature_per_m(xy_m, closed), closed)
+    if share > ROUNDING_WARN:
+        # the spline's curvature carries the points' rounding over h² (the smooth line at 10^6 points,
+        # share 4.5e-6: its lap 8.8e-6 s from the same line's at 130 750 points, outside its bar of 3.8e-6)
+        return replace(cubic, status="inaccurate", lap_time_error_s=math.inf, interpolation_error_s=math.inf,
+                       message=f"points this dense carry their coordinates' rounding into the spline's curvature "
+                               f"(median {share:.1e} of it at the corners, over {ROUNDING_WARN:g}), which no bar here "
+                               f"measures; {cubic.lap_time_s:.10g} s is that spline's own optimum (+- "
+                               f"{cubic.lap_time_error_s:.1e} s); give the coarser source line")
     try:
         _, _, _, ((q_status, q_lap, _, _, q_message),) = _constructions(
             spline_curve(xy_m, closed, name, degree=5), model, start, initial_speed_mps, (1e-10,), threads)

@@ -517,3 +517,17 @@ def test_a_line_whose_curvature_jumps_gets_no_bar_that_cannot_hold(tmp_path, cap
 
     monza = load_tumftm(SHARED / "racetracks", "Monza")
     assert len(curvature_jumps(monza.racing_line_m, True)) == 0
+
+
+def test_points_too_dense_for_their_rounding_get_no_bar():
+    """A circle (R = 100 m) every 5 cm: centred at the origin its lap is solved; 1000 km out its
+    coordinates' rounding over h² moves the curvature by ~1e-5 at every point (geometry.rounding_share
+    over ROUNDING_WARN), which the cubic-quintic bar does not see (the smooth line at 10^6 points: its
+    lap 8.8e-6 s from the 130 750-point one's, outside its bar of 3.8e-6): inaccurate, no bar."""
+    theta = np.linspace(0.0, 2 * np.pi, int(round(2 * np.pi * 100 / 0.05)), endpoint=False)
+    circle = 100 * np.column_stack([np.cos(theta), np.sin(theta)])
+    model = ContinuousModel.of(CAR, LAP)
+    here = line_optimum(circle, True, model)
+    assert here.status == "solved" and here.lap_time_error_s < 1e-6
+    far = line_optimum(circle + [1e6, 0.0], True, model)
+    assert far.status == "inaccurate" and far.lap_time_error_s == math.inf and "rounding" in far.message
