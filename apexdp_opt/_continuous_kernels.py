@@ -644,15 +644,7 @@ def member(geo: tuple, mp: np.ndarray, rec: np.ndarray, ids: np.ndarray, first: 
     """b of one member of the envelope at u (L for -1; inf where that arc does not cover u)."""
     if which < 0:
         return limit_at(geo, mp, k, u)[0]
-    best = np.inf
-    for r in range(first[k], first[k + 1]):
-        if ids[r, 0] != which:
-            continue
-        t0, h = rec[r, 0], rec[r, 1]
-        lo, hi = (t0, t0 + h) if h > 0 else (t0 + h, t0)
-        if lo <= u <= hi:
-            best = min(best, dense_value(rec[r], u))
-    return best
+    return arcs_min(rec, ids, first, k, u, which)
 
 
 @njit(cache=True, nogil=True)
@@ -770,16 +762,22 @@ def touching(geo: tuple, mp: np.ndarray, rec: np.ndarray, ids: np.ndarray, first
         k = piece_of(geo[1], cu[i])
         b_star = envelope(geo, mp, rec, ids, first, k, cu[i])[0]
         if k > 0:
-            b_star = min(b_star, member_min(rec, first, k - 1, cu[i]))
+            b_star = min(b_star, arcs_min(rec, ids, first, k - 1, cu[i], ANY_ARC))
         out[i] = math.isfinite(cb[i]) and b_star >= cb[i] * (1 - 1e-9)
     return out
 
 
+ANY_ARC = -2
+
+
 @njit(cache=True, nogil=True)
-def member_min(rec: np.ndarray, first: np.ndarray, k: int, u: float) -> float:
-    """The least recorded arc value of piece k at u (inf where none covers it)."""
+def arcs_min(rec: np.ndarray, ids: np.ndarray, first: np.ndarray, k: int, u: float, which: int) -> float:
+    """The least value at u of arc `which`'s records of piece k (of every arc's with ANY_ARC; inf
+    where none covers u)."""
     best = np.inf
     for r in range(first[k], first[k + 1]):
+        if which != ANY_ARC and ids[r, 0] != which:
+            continue
         t0, h = rec[r, 0], rec[r, 1]
         lo, hi = (t0, t0 + h) if h > 0 else (t0 + h, t0)
         if lo <= u <= hi:
