@@ -261,6 +261,7 @@ class _Construction:
     mp: np.ndarray
     closed: bool
     rtol: float
+    threads: int = 1  # the pool's size, when one is given
     rec: np.ndarray = field(default_factory=lambda: np.empty((0, ck.RECORD)))
     ids: np.ndarray = field(default_factory=lambda: np.empty((0, 2), dtype=np.int64))
     first: np.ndarray = field(init=False)
@@ -296,7 +297,7 @@ class _Construction:
         # of candidates whose arcs run side by side; taken in order of u each could pass below the one
         # before (all of them whole: 1.68 M records at 130 750 points), shuffled about ln(cluster)
         # of them are (808 939 records there; 6.1 M without stopping them)
-        workers = 1 if pool is None else pool._max_workers
+        workers = 1 if pool is None else self.threads
         groups = [np.flatnonzero(dirs > 0), np.flatnonzero(dirs < 0)]
         shuffle = np.random.default_rng(ARC_ORDER_SEED)
         tasks = [shuffle.permutation(g[a:b]) for g in groups for a, b in _chunks(len(g), max(1, workers // 2))]
@@ -311,7 +312,7 @@ class _Construction:
 
     def lap_time(self, pool: ThreadPoolExecutor | None) -> tuple[float, float]:
         """(∫ σ / √b* du, least b*): pieces on threads, summed in order."""
-        spans = _chunks(len(self.breaks) - 1, 1 if pool is None else 8 * pool._max_workers)
+        spans = _chunks(len(self.breaks) - 1, 1 if pool is None else 8 * self.threads)
 
         def run(span: tuple[int, int]) -> tuple[float, float]:
             return ck.lap_time(self.geo, self.mp, self.rec, self.ids, self.first, span[0], span[1])
@@ -349,10 +350,10 @@ _Outcome = tuple[Status, float, "_Construction", int, str]  # status, lap [s], c
 
 
 def _construct(geo: tuple, model: ContinuousModel, closed: bool, rtol: float, start: str, v0: float | None,
-               cu: np.ndarray, cb: np.ndarray, pool: ThreadPoolExecutor | None) -> _Outcome:
+               cu: np.ndarray, cb: np.ndarray, pool: ThreadPoolExecutor | None, workers: int) -> _Outcome:
     """(status, lap time [s], the construction, arcs, message) at one tolerance from the candidates."""
     mp = model.params()
-    run = _Construction(geo, mp, closed, rtol)
+    run = _Construction(geo, mp, closed, rtol, workers)
     starts: list[tuple[float, float, int]] = []
     extra = 0  # an exact start without driving limits bounds b(0) alone: an arc with no extent
     u_start = float(geo[1][0])
@@ -408,7 +409,7 @@ def _constructions(curve: Curve, model: ContinuousModel, start: str, v0: float |
     workers = threads if threads is not None else (_workers() if len(geo[1]) - 1 >= PARALLEL_PIECES else 1)
     cu, cb = _candidates(geo, model.params(), curve.closed)
     with ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
-        runs = [_construct(geo, model, curve.closed, tol, start, v0, cu, cb, pool) for tol in tolerances]
+        runs = [_construct(geo, model, curve.closed, tol, start, v0, cu, cb, pool, workers) for tol in tolerances]
     return geo, cu, cb, runs
 
 
