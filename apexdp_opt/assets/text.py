@@ -59,6 +59,15 @@ def _fields(line: str) -> list[str]:
 
 def read_points(path: Path, columns: tuple[str, ...] = ("x_m", "y_m"), closed: bool = False,
                 header: bool | None = None, positive: tuple[str, ...] = ()) -> np.ndarray:
+    """Rows of numbers (`read_rows`) whose first two columns are a line's points, checked by
+    `geometry.line_defect` (its error names the point's line in the file)."""
+    arr, rows = read_rows(path, columns, header, positive)
+    _check_points(arr[:, :2], rows, path, closed)
+    return arr
+
+
+def read_rows(path: Path, columns: tuple[str, ...], header: bool | None = None, positive: tuple[str, ...] = ()
+              ) -> tuple[np.ndarray, list[int]]:
     """Rows of numbers from a CSV (comma) or whitespace file, exactly len(columns) per row.
 
     Lines starting with '#' are comments and a UTF-8 BOM is stripped. A number is what Python
@@ -66,8 +75,8 @@ def read_points(path: Path, columns: tuple[str, ...] = ("x_m", "y_m"), closed: b
     header when it is names: no field reads as a number and every field starts with a letter or
     '_' (`x_m`, `y`); a first row with a number in it is data; a first row that is neither (`1.O
     2.O`) is an error naming its line, never a silently dropped row. `header=True`: the first row is
-    always a header; `False`: never. Every other field must be a finite number; points are checked by `geometry.line_defect` on
-    the first two columns; `positive` columns must be > 0. Returns an array (rows, len(columns)).
+    always a header; `False`: never. Every other field must be a finite number;
+    `positive` columns must be > 0. Returns an array (rows, len(columns)) and each row's line number.
     """
     text = _read_text(path)
     rows: list[int] = []
@@ -92,9 +101,7 @@ def read_points(path: Path, columns: tuple[str, ...] = ("x_m", "y_m"), closed: b
                 raise AssetError(path, f"must be positive, got {value}", lineno, c)
         numbers.append(row)
         rows.append(lineno)
-    arr = np.array(numbers, dtype=float).reshape(-1, len(columns))
-    _check_points(arr[:, :2], rows, path, closed)
-    return arr
+    return np.array(numbers, dtype=float).reshape(-1, len(columns)), rows
 
 
 def _is_float(text: str) -> bool:

@@ -1,0 +1,1 @@
+"""Cars as tables (MODEL.md §12): g-g-v diagrams, machine limits, a friction factor along the lap."""

@@ -1,0 +1,171 @@
+"""The DP with MODEL.md §12's rows, compiled: forward-backward passes on a line (κ [1/m], segment
+lengths d [m], a friction factor μ_i per point) for a car given by tables (tables.car.TableCar).
+
+Rows, stated once (MODEL.md §12). Segment k from point i to j: its tyre acceleration
+a_k = (b_j - b_i) / (2 d_k) + k_d (b_i + b_j) / (2 m). Braking is checked at the exit j, driving at
+the entry i, each against the longitudinal room at that point's speed and lateral demand κ b:
+A(i, b) = μ_i ax(√b) (1 - (κ_i b / (μ_i ay(√b)))^p)^(1/p) (0 past the lateral limit), ax and ay the
+g-g-v table interpolated linearly in v (the braking column for braking), so that
+  braking   a_k >= -A_brake(j, b_j),   driving   a_k <= A_drive(i, b_i)   and   a_k <= ax_mach(v_i),
+the machine table bounding the tyre's driving force per mass (drag is not in it: TUMFTM's
+calc_vel_profile takes min(tyre, machine) and then subtracts drag; MODEL.md §12 writes the machine
+row on a_k - k_d(...)/m, which would bound the net acceleration instead: we follow the tools whose
+tables these are, and say so in docs/tables.md). Each point also has b_i <= L_i, the greatest speed
+below v_max up to which κ_i v² <= μ_i ay(v) holds (the first crossing; ay linear in v on each row
+interval, so the crossing is a quadratic's root). With the known end these rows are explicit steps,
+taken by the passes below; with a speed-dependent table the steps need not be nondecreasing in
+their known end, so the DP is a heuristic there (MODEL.md §12), its profile meeting every row.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .._kernels import lap_time_s
+from .car import TableCar
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _interp(v: float, xs: np.ndarray, ys: np.ndarray) -> float:
+    """ys at v, linear between rows (the last row beyond the table: tables cover [0, v_max])."""
+    n = xs.shape[0]
+    if v <= xs[0]:
+        return ys[0]
+    if v >= xs[n - 1]:
+        return ys[n - 1]
+    k = np.searchsorted(xs, v, side="right") - 1
+    t = (v - xs[k]) / (xs[k + 1] - xs[k])
+    return ys[k] + t * (ys[k + 1] - ys[k])
+
+
+@njit(cache=True, nogil=True)
+def lateral_limit(kappa: float, mu: float, v_max: float, tv: np.ndarray, ay: np.ndarray) -> float:
+    """L [m²/s²]: the greatest b <= v_max² with κ w² <= μ ay(w) for every w <= √b."""
+    if kappa <= 0.0:
+        return v_max * v_max
+    for k in range(tv.shape[0] - 1):
+        va, vb = tv[k], min(tv[k + 1], v_max)
+        if va >= v_max:
+            break
+        slope = (ay[k + 1] - ay[k]) / (tv[k + 1] - tv[k])
+        if mu * (ay[k] + slope * (vb - va)) - kappa * vb * vb >= 0.0:
+            continue
+        # f(v) = μ (ay_k + s (v - v_a)) - κ v² is concave, >= 0 at v_a, < 0 at v_b: its larger root
+        c0 = mu * (ay[k] - slope * va)
+        disc = mu * slope * mu * slope + 4.0 * kappa * c0
+        root = (mu * slope + math.sqrt(max(disc, 0.0))) / (2.0 * kappa)
+        root = min(max(root, va), vb)
+        return root * root
+    return v_max * v_max
+
+
+@njit(cache=True, nogil=True, inline="always")
+def room(kappa: float, mu: float, b: float, p: float, ax: float, ay: float) -> float:
+    """μ ax (1 - (κ b / (μ ay))^p)^(1/p) [m/s²]; 0 past the lateral limit."""
+    if ay <= 0.0:
+        return 0.0
+    ratio = kappa * b / (mu * ay)
+    if ratio >= 1.0:
+        return 0.0
+    return mu * ax * (1.0 - ratio ** p) ** (1.0 / p)
+
+
+@njit(cache=True, nogil=True)
+def limits(kappa: np.ndarray, mu: np.ndarray, v_max: float, tv: np.ndarray, ay: np.ndarray) -> np.ndarray:
+    out = np.empty(kappa.shape[0])
+    for i in range(kappa.shape[0]):
+        out[i] = lateral_limit(kappa[i], mu[i], v_max, tv, ay)
+    return out
+
+
+@njit(cache=True, nogil=True, inline="always")
+def brake_step(b_j: float, d: float, delta: float, a: float) -> float:
+    """The largest b_i braking to b_j over d with room a at j: (b_j (1 + δ) + 2 d a) / (1 - δ)."""
+    return (b_j * (1.0 + delta) + 2.0 * d * a) / (1.0 - delta)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def drive_step(b_i: float, d: float, delta: float, a: float) -> float:
+    """The largest b_j from b_i over d with room a at i: max(0, (b_i (1 - δ) + 2 d a) / (1 + δ))."""
+    return max(0.0, (b_i * (1.0 - delta) + 2.0 * d * a) / (1.0 + delta))
+
+
+@njit(cache=True, nogil=True)
+def profile(kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, closed: bool, mass: float, drag: float, v_max: float,
+            p: float, tv: np.ndarray, ax: np.ndarray, axb: np.ndarray, ay: np.ndarray, mv: np.ndarray,
+            ma: np.ndarray, b_start: float) -> np.ndarray:
+    """The DP's squared-speed profile [m²/s²]: a backward (braking) pass, then a forward (driving)
+    pass under it, each bounded by L; an open line from b(0) <= b_start (inf: free) to a free end;
+    a closed lap from the point of least L, each pass twice round (the second makes it periodic)."""
+    n = kappa.shape[0]
+    big_l = limits(kappa, mu, v_max, tv, ay)
+    back = big_l.copy()
+    origin = int(np.argmin(big_l)) if closed else n - 1
+    laps = 2 if closed else 1
+    j = origin
+    for _ in range(laps * n - 1 if closed else n - 1):
+        i = j - 1 if j > 0 else n - 1
+        k = i  # segment i -> i + 1 (mod n)
+        v = math.sqrt(back[j])
+        a = room(kappa[j], mu[j], back[j], p, _interp(v, tv, axb), _interp(v, tv, ay))
+        back[i] = min(back[i], brake_step(back[j], d[k], drag * d[k] / mass, a))
+        j = i
+    fwd = back.copy()
+    if not closed:
+        fwd[0] = min(fwd[0], b_start)
+        origin = 0
+    else:
+        origin = int(np.argmin(back))
+    i = origin
+    for _ in range(laps * n - 1 if closed else n - 1):
+        j = i + 1 if i < n - 1 else 0
+        v = math.sqrt(fwd[i])
+        a = room(kappa[i], mu[i], fwd[i], p, _interp(v, tv, ax), _interp(v, tv, ay))
+        if mv.shape[0] > 0:
+            a = min(a, _interp(v, mv, ma))
+        fwd[j] = min(fwd[j], drive_step(fwd[i], d[i], drag * d[i] / mass, a))
+        i = j
+    return fwd
+
+
+@njit(cache=True, nogil=True)
+def row_excess(b: np.ndarray, kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, closed: bool, mass: float,
+               drag: float, v_max: float, p: float, tv: np.ndarray, ax: np.ndarray, axb: np.ndarray, ay: np.ndarray,
+               mv: np.ndarray, ma: np.ndarray) -> float:
+    """The largest violation of §12's rows by profile b, relative: each row's excess over the
+    size of its terms (<= 0 where all hold)."""
+    n = b.shape[0]
+    worst = -np.inf
+    for i in range(n):
+        big_l = lateral_limit(kappa[i], mu[i], v_max, tv, ay)
+        worst = max(worst, (b[i] - big_l) / max(big_l, 1.0))
+    for k in range(n if closed else n - 1):
+        i, j = k, (k + 1) % n
+        acc = (b[j] - b[i]) / (2.0 * d[k]) + drag * (b[i] + b[j]) / (2.0 * mass)
+        vi, vj = math.sqrt(max(b[i], 0.0)), math.sqrt(max(b[j], 0.0))
+        brake = room(kappa[j], mu[j], b[j], p, _interp(vj, tv, axb), _interp(vj, tv, ay))
+        drive = room(kappa[i], mu[i], b[i], p, _interp(vi, tv, ax), _interp(vi, tv, ay))
+        if mv.shape[0] > 0:
+            drive = min(drive, _interp(vi, mv, ma))
+        scale = max(abs(b[i]) + abs(b[j]), 1.0) / (2.0 * d[k])
+        worst = max(worst, (-acc - brake) / scale, (acc - drive) / scale)
+    return worst
+
+
+def solve_tables(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bool, friction: np.ndarray | None = None,
+                 start_mps: float = math.inf) -> tuple[np.ndarray, float, float]:
+    """(speeds [m/s], lap time [s], the largest relative row excess) of the DP for `car`
+    (tables.car.TableCar) on a line with curvature κ [1/m] and segment lengths d [m] (n on a closed
+    lap, n - 1 open), friction factor per point (default 1), an open line's start at most start_mps."""
+    kappa = np.ascontiguousarray(np.abs(kappa), dtype=float)
+    d = np.ascontiguousarray(d, dtype=float)
+    mu = np.ones(len(kappa)) if friction is None else np.ascontiguousarray(friction, dtype=float)
+    tv, ax, axb, ay, mv, ma = car.arrays()
+    b = profile(kappa, d, mu, closed, car.mass_kg, car.drag_kg_per_m, car.v_max_mps, car.exponent, tv, ax, axb, ay,
+                mv, ma, start_mps ** 2)
+    excess = row_excess(b, kappa, d, mu, closed, car.mass_kg, car.drag_kg_per_m, car.v_max_mps, car.exponent, tv, ax,
+                        axb, ay, mv, ma)
+    speed = np.sqrt(b)
+    return speed, float(lap_time_s(speed, d, closed)), float(excess)

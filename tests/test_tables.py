@@ -1,0 +1,127 @@
+"""Cars as tables (MODEL.md §12; apexdp_opt/tables): the table files refused row by row, the rows
+against hand values, and the DP with §7's own car as a table converging to §7's DP lap at the
+interpolation's own order."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from apexdp_opt import SpeedOptions, Track, build_problem, solve
+from apexdp_opt.errors import AssetError, ModelError
+from apexdp_opt.model import G_MPS2, resampled
+from apexdp_opt.references import stadium_points
+from apexdp_opt.tables.car import Table, TableCar, read_ggv, read_machines
+from apexdp_opt.tables.dp import room, solve_tables
+from conftest import car
+
+CAR = car(mass=1500.0, grip=1.2, beta=13.0, alpha=8.0, downforce=1.0)
+
+
+def _table(v, **columns) -> Table:
+    return Table("test", np.asarray(v, float), {k: np.asarray(c, float) for k, c in columns.items()},
+                 list(range(1, len(v) + 1)))
+
+
+def _flat(ax: float = 10.0, ay: float = 12.0, v_max: float = 60.0, p: float = 2.0, machines: Table | None = None,
+          drag: float = 0.0) -> TableCar:
+    return TableCar("flat", 1000.0, drag, v_max, p, _table([0.0, v_max], ax_max_mps2=[ax, ax], ay_max_mps2=[ay, ay]),
+                    machines)
+
+
+def test_the_combined_limit_takes_its_exponent():
+    """κ b / (μ ay) = 1/2, ax = 10: the diamond (p = 1) leaves 5, the ellipse (p = 2) 10 √(3/4)."""
+    assert room(0.01, 1.0, 600.0, 1.0, 10.0, 12.0) == pytest.approx(5.0, rel=1e-15)
+    assert room(0.01, 1.0, 600.0, 2.0, 10.0, 12.0) == pytest.approx(10.0 * math.sqrt(0.75), rel=1e-15)
+    assert room(0.01, 1.0, 1200.0, 2.0, 10.0, 12.0) == 0.0  # on the lateral limit: no room
+
+
+def _line(points: np.ndarray, closed: bool):
+    p = build_problem(CAR, Track("t", points, closed=closed), SpeedOptions(accel_limited=True))
+    return p.curvature_per_m, p.segment_length_m
+
+
+def test_section_7s_car_as_its_own_table_converges_to_section_7s_lap_at_second_order():
+    """§7's car (combined grip, drag 0.4, no power) as a table: ax = α s(v), braking β s(v),
+    ay = μ g s(v), s = 1 + C v² / (m g), p = 2: the §12 rows are then §7's but for the table's
+    linear interpolation of s, which overestimates it by at most w Δv² / 4 (w = C / (m g)); the lap
+    is within that share of §7's DP lap, faster (the chords lie above s), the error falling 4-fold
+    when Δv halves (Monza's spline at 20 000 points, measured: -1.18e-5, -3.02e-6 at 1 and 0.5 m/s)."""
+    from conftest import SHARED
+
+    from apexdp_opt.assets import load_tumftm
+
+    options = SpeedOptions(accel_limited=True, combined_grip=True, drag_coeff_kg_per_m=0.4)
+    track = load_tumftm(SHARED / "racetracks", "Monza")
+    p = build_problem(CAR, resampled(track, 20_000), options)
+    ref = solve(p, "dp", "time").lap_time_s
+    m, mu, c = CAR.mass_kg, CAR.tire_grip_total * track.surface_grip, CAR.downforce_coeff_kg_per_m
+    w, cap = c / (m * G_MPS2), options.speed_cap_mps
+    errors = []
+    for dv in (1.0, 0.5):
+        v = np.arange(0.0, cap + dv, dv)
+        s = 1 + w * v * v
+        ggv = _table(v, ax_max_mps2=CAR.accel_mps2 * s, ay_max_mps2=mu * G_MPS2 * s,
+                     ax_brake_max_mps2=CAR.braking_decel_mps2 * s)
+        _, lap, excess = solve_tables(TableCar("§7", m, 0.4, cap, 2.0, ggv), p.curvature_per_m, p.segment_length_m, True)
+        assert excess <= 1e-14  # the DP's profile meets every row
+        errors.append((lap - ref) / ref)
+        assert -w * dv * dv / 4 <= errors[-1] < 0
+    assert 3.5 < errors[0] / errors[1] < 4.5
+
+
+def test_a_friction_factor_scales_both_tyre_limits():
+    """μ_i = 0.6 everywhere is the car whose ax and ay are 0.6 times as large (and no machine limit),
+    to rounding amplified on the arcs: at b = L the room (1 - r²)^(1/2) of r = κ b / (μ ay) = 1 ± ulp
+    is 0 or ~2e-8 of ax (measured 1.5e-9 of the lap between the two)."""
+    kappa, d = _line(stadium_points(200.0, 60.0, 2.0), True)
+    _, slow, _ = solve_tables(_flat(), kappa, d, True, friction=np.full(len(kappa), 0.6))
+    _, scaled, _ = solve_tables(_flat(ax=6.0, ay=7.2), kappa, d, True)
+    _, full, _ = solve_tables(_flat(), kappa, d, True)
+    assert slow == pytest.approx(scaled, rel=1e-8) and slow > full * 1.1
+
+
+def test_the_machine_limit_bounds_driving_only():
+    """A powertrain of 1 m/s²: the lap is slower, and the braking into each arc still uses the
+    tyres' 10 m/s² (every braking segment's deceleration, where the tyres bind, above 1)."""
+    kappa, d = _line(stadium_points(300.0, 40.0, 1.0), True)
+    weak = _table([0.0, 60.0], ax_max_machines_mps2=[1.0, 1.0])
+    speed, lap, excess = solve_tables(_flat(machines=weak), kappa, d, True)
+    _, free, _ = solve_tables(_flat(), kappa, d, True)
+    assert lap > free and excess <= 1e-14
+    b = speed ** 2
+    acc = (np.roll(b, -1) - b) / (2 * d)
+    assert acc.max() <= 1.0 + 1e-9 and acc.min() < -9.0
+
+
+@pytest.mark.parametrize("text, line, field, what", [
+    ("0, 10, 12\n", 1, None, "at least 2 rows"),
+    ("0, 10, 12\n20, 10, 12\n10, 10, 12\n", 3, "v_mps", "is below the row before"),
+    ("0, 10, 12\n20, 10, 12\n20, 10, 12\n", 3, "v_mps", "repeats the row before"),
+    ("0, 10, 12\n20, -1, 12\n", 2, "ax_max_mps2", "cannot be negative"),
+    ("0, 10, 12\n20, 10, 51\n", 2, "ay_max_mps2", "above the physical guard 50"),
+    ("0, 10, 12\n20, nan, 12\n", 2, "ax_max_mps2", "finite"),
+    ("5, 10, 12\n20, 10, 12\n", 1, "v_mps", "must start at v = 0"),
+])
+def test_a_bad_ggv_table_is_one_error_naming_file_line_and_field(tmp_path, text, line, field, what):
+    path = tmp_path / "ggv.csv"
+    path.write_text("# v_mps, ax_max_mps2, ay_max_mps2\n" + text)
+    with pytest.raises(AssetError) as err:
+        read_ggv(path)
+    message = str(err.value)
+    assert message.startswith(f"{path}:{line + 1}") and what in message and "\n" not in message
+    if field is not None:
+        assert f"({field})" in message
+
+
+def test_tables_that_stop_below_v_max_or_machines_above_their_guard_are_refused(tmp_path):
+    ggv, machines = tmp_path / "ggv.csv", tmp_path / "ax_max_machines.csv"
+    ggv.write_text("# v_mps, ax_max_mps2, ay_max_mps2\n0, 10, 12\n50, 10, 12\n")
+    machines.write_text("# v_mps, ax_max_machines_mps2\n0, 21\n80, 5\n")
+    with pytest.raises(AssetError, match=r"ax_max_machines.csv:2 \(ax_max_machines_mps2\).*guard 20"):
+        read_machines(machines)
+    with pytest.raises(AssetError, match=r"ggv.csv:3 \(v_mps\).*below v_max 70"):
+        TableCar.of_files(ggv, None, 1160.0, 0.854, 70.0, 1.0)
+    with pytest.raises(ModelError, match="exponent"):
+        TableCar.of_files(ggv, None, 1160.0, 0.854, 40.0, 2.5)
