@@ -310,16 +310,18 @@ def bench_continuous(track, config, n: int) -> list[dict]:
 
     xy = track.racing_line_m if n == 0 else resampled(track, n).racing_line_m
     model = ContinuousModel.of(config, LapModel().options(config), track.surface_grip)
-    rows, laps = [], []
+    rows: list[dict] = []
+    laps, times = [], []
     for threads in (1, None):
         res, t = _timed(partial(line_optimum, xy, track.closed, model, name=track.name, threads=threads))
+        times.append(float(t))
         laps.append(res.lap_time_s)
         rows.append({"group": "continuous", "method": f"line_optimum {'1 thread' if threads == 1 else 'threads'}",
                      "problem": "given points" if n == 0 else "spline at n", "n": len(xy), "status": res.status,
                      "build_s": 0.0, "solve_s": t, "total_s": t, "iterations": None, "ns_per_point": 1e9 * t / len(xy),
                      "lap_time_s": res.lap_time_s, "lap_time_error_s": res.lap_time_error_s, "arcs": res.arcs,
                      **_spread(t)})
-    rows[1]["speedup_vs_1_thread"] = rows[0]["solve_s"] / rows[1]["solve_s"]
+    rows[1]["speedup_vs_1_thread"] = times[0] / times[1]
     rows[1]["lap_rel_diff_vs_1_thread"] = (laps[1] - laps[0]) / laps[0]
     return rows
 
