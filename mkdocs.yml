@@ -11,6 +11,7 @@ nav:
   - The continuous limit: limit.md
   - The line itself: line.md
   - The lines study: lines-results.md
+  - Cars as tables: tables.md
   - The report: report.md
   - The command line: cli.md
   - Python API: api.md
