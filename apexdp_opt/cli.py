@@ -17,15 +17,15 @@ from typing import Any
 
 import numpy as np
 
-from .cliargs import Parser, add_line_args, lap_model_of, number, positive_int, run_guarded
+from .cliargs import Parser, add_line_args, add_table_args, lap_model_of, number, positive_int, run_guarded
 from .cliselect import (_need, physics_args, problem_args, select_case, select_problem, select_problem_and_track, select_track,
                         selection_args)
 from .assets import load_assets, load_seed_with_gui, load_tumftm, tumftm_names, write_project
 from .errors import ApexError, SolverError
-from .geometry import band_check, segment_lengths_m
+from .geometry import band_check, curvature_per_m, segment_lengths_m
 from .methods import CONVEX_METHODS, solve
 from .model import KMH_PER_MPS as KMH
-from .model import Kind, SpeedProblem, SpeedProfile, build_problems, json_safe
+from .model import Kind, SpeedProblem, SpeedProfile, build_problems, json_safe, resampled
 from .dp import solve_dp_batch
 from .report import check_out_dir, check_out_file, relative_gap
 from .simulate import simulate
@@ -385,6 +385,40 @@ def cmd_line(args: argparse.Namespace) -> int:
     return 0 if result.success and result.band_excess_m <= 0 else 1
 
 
+def cmd_tables(args: argparse.Namespace) -> int:
+    from .tables.car import TableCar, read_friction
+    from .tables.dp import solve_tables
+
+    track = select_track(args, load_assets(args.assets))
+    if args.resample is not None:
+        track = resampled(track, args.resample)
+    car = TableCar.of_files(args.ggv, args.ax_machines, args.mass_kg, args.drag_coeff, args.v_max_kmh / 3.6,
+                            args.ggv_exponent, name=str(args.ggv))
+    xy = track.racing_line_m
+    if track.geometry is not None:
+        d, kappa = track.geometry.for_path(track.closed)
+    else:
+        d, kappa = segment_lengths_m(xy, track.closed), curvature_per_m(xy, track.closed)
+    s = np.concatenate([[0.0], np.cumsum(d)])[:len(xy)]
+    friction = None if args.friction_map is None else read_friction(args.friction_map, s, float(np.sum(d)))
+    t0 = time.perf_counter()
+    speed, lap, excess = solve_tables(car, kappa, d, track.closed, friction)
+    rec = {"track": track.name, "closed": track.closed, "points": len(xy), "ggv": str(args.ggv),
+           "ax_machines": None if args.ax_machines is None else str(args.ax_machines), "exponent": args.ggv_exponent,
+           "mass_kg": args.mass_kg, "drag_coeff_kg_per_m": args.drag_coeff, "v_max_mps": car.v_max_mps,
+           "friction_map": None if args.friction_map is None else str(args.friction_map),
+           "method": "dp (MODEL.md §12 rows; a heuristic where the table is not homothetic: no proven bracket yet)",
+           "lap_time_s": lap, "row_excess_rel": excess, "speed_min_mps": float(speed.min()),
+           "speed_max_mps": float(speed.max()), "solve_time_s": time.perf_counter() - t0}
+    if args.json:
+        _print(rec)
+    else:
+        print(f"{track.name} ({len(xy)} points), table car {args.ggv}: DP lap {lap:.6f} s, speeds "
+              f"{speed.min() * 3.6:.1f}-{speed.max() * 3.6:.1f} km/h, rows met to {excess:.1e} (relative); a heuristic "
+              f"on §12's rows, no proven bracket yet")
+    return 0
+
+
 def cmd_verify(args: argparse.Namespace) -> int:
     from . import certify
 
@@ -449,6 +483,10 @@ def build_parser() -> argparse.ArgumentParser:
             selection_args, physics_args)
     p = command("line", cmd_line, "the racing line inside the road band (MODEL.md §11), its lap certified", selection_args)
     add_line_args(p)
+    p = command("tables", cmd_tables, "the DP for a car given as tables (MODEL.md §12: g-g-v, machines, friction)",
+                _no_car)
+    add_table_args(p)
+    p.add_argument("--resample", type=positive_int, metavar="N", help="resample the racing line to N points")
     p = command("verify", cmd_verify, "re-check a certificate file without any solver")
     p.add_argument("file", type=Path)
     p.add_argument("--json", action="store_true")

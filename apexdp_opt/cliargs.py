@@ -132,6 +132,19 @@ def add_line_args(p: argparse.ArgumentParser) -> None:
     add_lap_args(p)
 
 
+def add_table_args(p: argparse.ArgumentParser) -> None:
+    """A car as tables (MODEL.md §12): `apexdp tables`."""
+    p.add_argument("--ggv", type=Path, required=True, help="g-g-v table: v_mps, ax_max_mps2, ay_max_mps2[, ax_brake_max_mps2]")
+    p.add_argument("--ax-machines", type=Path, help="machine table: v_mps, ax_max_machines_mps2 (default: none)")
+    p.add_argument("--ggv-exponent", type=number(1.0, 2.0), default=1.0,
+                   help="p of the combined limit (|ax|/ax_max)^p + (|ay|/ay_max)^p <= 1 (1: diamond, default; 2: ellipse)")
+    p.add_argument("--mass-kg", type=number(0.0, low_open=True), required=True)
+    p.add_argument("--drag-coeff", type=number(0.0), default=0.0, help="k_d [kg/m] (drag force k_d v²)")
+    p.add_argument("--v-max-kmh", type=number(0.0, low_open=True), required=True, help="top speed; the tables must reach it")
+    p.add_argument("--friction-map", type=Path,
+                   help="friction factor along the line: one column mu per point, or s_m, mu along the line")
+
+
 def add_car_args(p: argparse.ArgumentParser) -> None:
     """--car, --tires and --spoiler of a study, defaults STUDY_CAR."""
     car, tires, spoiler = STUDY_CAR

@@ -125,3 +125,36 @@ def test_tables_that_stop_below_v_max_or_machines_above_their_guard_are_refused(
         TableCar.of_files(ggv, None, 1160.0, 0.854, 70.0, 1.0)
     with pytest.raises(ModelError, match="exponent"):
         TableCar.of_files(ggv, None, 1160.0, 0.854, 40.0, 2.5)
+
+
+def test_the_cli_runs_a_table_car_and_refuses_a_bad_table_in_one_line(tmp_path, capsys):
+    """`apexdp tables` on a built-in track: the lap of the table car, its rows met; a friction map
+    of 0.8 along the line (s_m, mu) is slower, one per point the same; a table short of v_max, or a
+    map that stops before the line's end: exit 2, one line naming file, line and field."""
+    import json
+
+    from apexdp_opt.cli import main
+
+    ggv = tmp_path / "ggv.csv"
+    ggv.write_text("# v_mps, ax_max_mps2, ay_max_mps2\n0, 12, 14\n40, 10, 13\n90, 8, 12\n")
+    base = ["tables", "--track", "Cherry", "--ggv", str(ggv), "--mass-kg", "1200", "--drag-coeff", "0.4",
+            "--v-max-kmh", "300", "--json"]
+    assert main(base) == 0
+    plain = json.loads(capsys.readouterr().out)
+    assert plain["row_excess_rel"] <= 1e-14 and plain["lap_time_s"] > 0
+    along = tmp_path / "mu_s.csv"
+    along.write_text("# s_m, mu\n0, 0.8\n100000, 0.8\n")
+    assert main(base + ["--friction-map", str(along)]) == 0
+    slow = json.loads(capsys.readouterr().out)
+    per_point = tmp_path / "mu.csv"
+    per_point.write_text("# mu\n" + "0.8\n" * plain["points"])
+    assert main(base + ["--friction-map", str(per_point)]) == 0
+    same = json.loads(capsys.readouterr().out)
+    assert slow["lap_time_s"] > plain["lap_time_s"] and same["lap_time_s"] == pytest.approx(slow["lap_time_s"], rel=1e-12)
+    short = tmp_path / "short.csv"
+    short.write_text("# s_m, mu\n0, 0.8\n10, 0.8\n")
+    for args, where in ((base[:-3] + ["--v-max-kmh", "400"], f"{ggv}:4 (v_mps)"),
+                        (base + ["--friction-map", str(short)], f"{short}:3 (s_m)")):
+        assert main(args) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and where in err[0], err

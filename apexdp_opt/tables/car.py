@@ -117,3 +117,28 @@ class TableCar:
             mv, ma = self.machines.v_mps, self.machines.columns["ax_max_machines_mps2"]
         return tuple(np.ascontiguousarray(a, dtype=float) for a in (self.ggv.v_mps, cols["ax_max_mps2"], brake,
                                                                      cols["ay_max_mps2"], mv, ma))
+
+
+def read_friction(path: Path | str, s_m: np.ndarray, length_m: float) -> np.ndarray:
+    """A friction factor per point from a file of one column `mu` (one row per point of the line)
+    or two, `s_m, mu` (along the line from 0 to at least its length, interpolated linearly at
+    each point's s [m]); every factor finite and > 0.
+    :raises AssetError: naming the file, line and field"""
+    first = next((line for line in _read_text(Path(path)).splitlines() if line.strip() and not line.strip().startswith("#")),
+                 "")
+    columns = ("s_m", "mu") if len(_fields(first.strip())) == 2 else ("mu",)
+    arr, lines = read_rows(Path(path), columns, positive=("mu",))
+    if columns == ("mu",):
+        if len(arr) != len(s_m):
+            raise AssetError(path, f"one factor per point: the line has {len(s_m)} points, the file {len(arr)} rows",
+                             lines[-1] if lines else None, "mu")
+        return arr[:, 0]
+    s = arr[:, 0]
+    if len(s) < 2 or s[0] != 0.0:
+        raise AssetError(path, "a map along the line needs >= 2 rows from s = 0", lines[0] if lines else None, "s_m")
+    for k in range(1, len(s)):
+        if not s[k] > s[k - 1]:
+            raise AssetError(path, f"s {s[k]:g} m does not increase on the row before ({s[k - 1]:g})", lines[k], "s_m")
+    if s[-1] < length_m * (1 - 1e-9):
+        raise AssetError(path, f"the map ends at s = {s[-1]:g} m, before the line's end ({length_m:g} m)", lines[-1], "s_m")
+    return np.interp(s_m, s, arr[:, 1])
