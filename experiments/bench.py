@@ -9,6 +9,7 @@
     python experiments/bench.py --groups passfloor --sizes 100000,1000000         # the scale pass vs its memory floor
     python experiments/bench.py --groups line --sizes "" --track Sochi --spacings 3,1  # min curvature vs TUM's opt_min_curv
     python experiments/bench.py --groups continuous --sizes 13000,130000      # the continuous optimum, 1 vs 2 threads
+    python experiments/bench.py --groups tables --sizes 10000,100000          # a table car's DP vs TUM's calc_vel_profile
 
 A real circuit (TUMFTM Monza from ../shared/racetracks, or --track/--racetracks) is resampled to
 each n with a smooth spline. Rows: DP (loop reference vs vectorised), CVXPY+Clarabel vs direct
@@ -326,6 +327,44 @@ def bench_continuous(track, config, n: int) -> list[dict]:
     return rows
 
 
+def bench_tables(track, n: int) -> list[dict]:
+    """The DP of a car given as tables (MODEL.md §12) on `track`'s spline resampled to n points,
+    beside TUM's calc_vel_profile (trajectory_planning_helpers; `make peers`) on the same κ and
+    segment lengths: constant g-g-v 13 m/s², the reference folder's machine table, 1160 kg, 0.854
+    kg/m, p = 1, 70 m/s (the numbers of TUM's published profiles, MODEL.md §12); times and the
+    largest relative difference of the two profiles."""
+    from apexdp_opt.tables.car import Table, TableCar, read_machines
+    from apexdp_opt.tables.dp import solve_tables
+
+    machines = read_machines(DEFAULT_RACETRACKS / "reference-profiles" / "ax_max_machines.csv")
+    ggv = Table("ggv 13", np.array([0.0, 80.0]), {"ax_max_mps2": np.array([13.0, 13.0]),
+                                                  "ay_max_mps2": np.array([13.0, 13.0])}, [1, 2])
+    car = TableCar("TUM reference", 1160.0, 0.854, 70.0, 1.0, ggv, machines)
+    line = resampled(track, n)
+    assert line.geometry is not None
+    d, kappa = line.geometry.for_path(True)
+    solve_tables(car, kappa[:10], d[:10], True)  # compiled or loaded before the clock
+    (speed, lap, excess), t_ours = _best(lambda: solve_tables(car, kappa, d, True), repeat=5)
+    base = {"group": "tables", "problem": "ggv 13, TUM machines", "n": n, "build_s": 0.0, "iterations": None}
+    rows = [base | {"method": "apexdp dp-tables", "status": "solved", "solve_s": t_ours, "total_s": t_ours,
+                    "ns_per_point": 1e9 * t_ours / n, "lap_time_s": lap, "row_excess": excess, **_spread(t_ours)}]
+    try:
+        import trajectory_planning_helpers as tph
+    except ImportError:
+        return rows + [base | {"method": "tph calc_vel_profile", "status": "not installed (make peers)",
+                               "solve_s": None, "total_s": None}]
+    mach = np.column_stack([machines.v_mps, machines.columns["ax_max_machines_mps2"]])
+    tum_ggv = np.array([[0.0, 13.0, 13.0], [80.0, 13.0, 13.0]])
+    vx, t_tph = _timed(lambda: tph.calc_vel_profile.calc_vel_profile(
+        ax_max_machines=mach, kappa=kappa, el_lengths=d, closed=True, drag_coeff=0.854, m_veh=1160.0, ggv=tum_ggv,
+        v_max=70.0, dyn_model_exp=1.0))
+    lap_tph = float(np.sum(2 * d / (vx + np.roll(vx, -1))))
+    return rows + [base | {"method": "tph calc_vel_profile", "status": "solved", "solve_s": t_tph, "total_s": t_tph,
+                           "ns_per_point": 1e9 * t_tph / n, "lap_time_s": lap_tph, "ours_faster_x": t_tph / t_ours,
+                           "lap_rel_diff_vs_ours": (lap_tph - lap) / lap,
+                           "max_rel_diff_vs_ours": float(np.max(np.abs(vx - speed) / speed))}]
+
+
 def bench_sweep(tasks: int = 200) -> list[dict]:
     """The sweep engine's own cost: a trivial task (dict of one pair) through run_sweep in this
     process and on an embedded LocalCluster of 2 workers. Start-up is a run of one case; the
@@ -605,7 +644,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--track", default="Monza")
     add_car_args(p)
     p.add_argument("--groups", default="dp,convex,nlp",
-                   help="subset of dp,peers,convex,nlp,structured,warmstart,passfloor,sweep,load,line,continuous")
+                   help="subset of dp,peers,convex,nlp,structured,warmstart,passfloor,sweep,load,line,continuous,tables")
     p.add_argument("--spacings", type=lambda t: [float(x) for x in t.split(",") if x], default=[3.0, 1.0],
                    help="line group: grid spacings [m] (default 3,1)")
     p.add_argument("--out", type=Path, default=Path("results/bench.json"))
@@ -640,6 +679,12 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"  {r['method']} {r['problem']}: " + ", ".join(f"{k} {v:.6g}" for k, v in extra.items()))
             rows += new
         groups = groups - {"line"}
+    if "tables" in groups:
+        for n in sizes:
+            new = bench_tables(track, n)
+            print_table(new)
+            rows += new
+        groups = groups - {"tables"}
     if "continuous" in groups:
         for n in [0, *sizes]:
             new = bench_continuous(track, config, n)

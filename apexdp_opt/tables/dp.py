@@ -40,6 +40,25 @@ def _interp(v: float, xs: np.ndarray, ys: np.ndarray) -> float:
     return ys[k] + t * (ys[k + 1] - ys[k])
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _row(v: float, xs: np.ndarray, k: int) -> int:
+    """The table interval holding v, walked from k (the last one's: speeds change little from one
+    point to the next, so the walk is a step or none; a search per call cost 20 ns a point)."""
+    last = xs.shape[0] - 2
+    while k > 0 and v < xs[k]:
+        k -= 1
+    while k < last and v >= xs[k + 1]:
+        k += 1
+    return k
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _at(v: float, xs: np.ndarray, ys: np.ndarray, k: int) -> float:
+    """ys at v on interval k (clamped to the table's ends: tables cover [0, v_max])."""
+    t = min(max((v - xs[k]) / (xs[k + 1] - xs[k]), 0.0), 1.0)
+    return ys[k] + t * (ys[k + 1] - ys[k])
+
+
 @njit(cache=True, nogil=True)
 def lateral_limit(kappa: float, mu: float, v_max: float, tv: np.ndarray, ay: np.ndarray) -> float:
     """L [m²/s²]: the greatest b <= v_max² with κ w² <= μ ay(w) for every w <= √b."""
@@ -69,6 +88,10 @@ def room(kappa: float, mu: float, b: float, p: float, ax: float, ay: float) -> f
     ratio = kappa * b / (mu * ay)
     if ratio >= 1.0:
         return 0.0
+    if p == 1.0:  # the diamond and the ellipse without pow (4x the step's cost)
+        return mu * ax * (1.0 - ratio)
+    if p == 2.0:
+        return mu * ax * math.sqrt((1.0 - ratio) * (1.0 + ratio))
     return mu * ax * (1.0 - ratio ** p) ** (1.0 / p)
 
 
@@ -97,20 +120,23 @@ def profile(kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, closed: bool, mass
             p: float, tv: np.ndarray, ax: np.ndarray, axb: np.ndarray, ay: np.ndarray, mv: np.ndarray,
             ma: np.ndarray, b_start: float) -> np.ndarray:
     """The DP's squared-speed profile [m²/s²]: a backward (braking) pass, then a forward (driving)
-    pass under it, each bounded by L; an open line from b(0) <= b_start (inf: free) to a free end;
-    a closed lap from the point of least L, each pass twice round (the second makes it periodic)."""
+    pass under it, each bounded by L; an open line from b(0) <= b_start (inf: free) to a free end.
+    A closed lap: the backward pass once round from the point of least L (a braking step never
+    lowers b, so every b stays >= that least L and the start holds); the forward pass from the
+    least point of the backward profile, on round until a point keeps its value (with drag a
+    driving step can lower b, so the start may need lowering: at most a second lap)."""
     n = kappa.shape[0]
     big_l = limits(kappa, mu, v_max, tv, ay)
     back = big_l.copy()
     origin = int(np.argmin(big_l)) if closed else n - 1
-    laps = 2 if closed else 1
     j = origin
-    for _ in range(laps * n - 1 if closed else n - 1):
-        i = j - 1 if j > 0 else n - 1
-        k = i  # segment i -> i + 1 (mod n)
+    row = 0
+    for _ in range(n - 1):
+        i = j - 1 if j > 0 else n - 1  # segment i -> j = i + 1 (mod n)
         v = math.sqrt(back[j])
-        a = room(kappa[j], mu[j], back[j], p, _interp(v, tv, axb), _interp(v, tv, ay))
-        back[i] = min(back[i], brake_step(back[j], d[k], drag * d[k] / mass, a))
+        row = _row(v, tv, row)
+        a = room(kappa[j], mu[j], back[j], p, _at(v, tv, axb, row), _at(v, tv, ay, row))
+        back[i] = min(back[i], brake_step(back[j], d[i], drag * d[i] / mass, a))
         j = i
     fwd = back.copy()
     if not closed:
@@ -119,13 +145,20 @@ def profile(kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, closed: bool, mass
     else:
         origin = int(np.argmin(back))
     i = origin
-    for _ in range(laps * n - 1 if closed else n - 1):
+    row = machine = 0
+    for step in range(2 * n - 1 if closed else n - 1):
         j = i + 1 if i < n - 1 else 0
         v = math.sqrt(fwd[i])
-        a = room(kappa[i], mu[i], fwd[i], p, _interp(v, tv, ax), _interp(v, tv, ay))
+        row = _row(v, tv, row)
+        a = room(kappa[i], mu[i], fwd[i], p, _at(v, tv, ax, row), _at(v, tv, ay, row))
         if mv.shape[0] > 0:
-            a = min(a, _interp(v, mv, ma))
-        fwd[j] = min(fwd[j], drive_step(fwd[i], d[i], drag * d[i] / mass, a))
+            machine = _row(v, mv, machine)
+            a = min(a, _at(v, mv, ma, machine))
+        reached = drive_step(fwd[i], d[i], drag * d[i] / mass, a)
+        if reached < fwd[j]:
+            fwd[j] = reached
+        elif step >= n - 1:  # on the second lap a point kept its value: so do all after it
+            break
         i = j
     return fwd
 
