@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .._kernels import lap_time_s
 from .car import TableCar
@@ -59,7 +59,7 @@ def _at(v: float, xs: np.ndarray, ys: np.ndarray, k: int) -> float:
     return ys[k] + t * (ys[k + 1] - ys[k])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def lateral_limit(kappa: float, mu: float, v_max: float, tv: np.ndarray, ay: np.ndarray) -> float:
     """L [m²/s²]: the greatest b <= v_max² with κ w² <= μ ay(w) for every w <= √b."""
     if kappa <= 0.0:
@@ -95,10 +95,11 @@ def room(kappa: float, mu: float, b: float, p: float, ax: float, ay: float) -> f
     return mu * ax * (1.0 - ratio ** p) ** (1.0 / p)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, parallel=True)
 def limits(kappa: np.ndarray, mu: np.ndarray, v_max: float, tv: np.ndarray, ay: np.ndarray) -> np.ndarray:
+    """L at every point (independent: on threads)."""
     out = np.empty(kappa.shape[0])
-    for i in range(kappa.shape[0]):
+    for i in prange(kappa.shape[0]):
         out[i] = lateral_limit(kappa[i], mu[i], v_max, tv, ay)
     return out
 
@@ -188,10 +189,11 @@ def row_excess(b: np.ndarray, kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, 
 
 
 def solve_tables(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bool, friction: np.ndarray | None = None,
-                 start_mps: float = math.inf) -> tuple[np.ndarray, float, float]:
+                 start_mps: float = math.inf, check: bool = True) -> tuple[np.ndarray, float, float]:
     """(speeds [m/s], lap time [s], the largest relative row excess) of the DP for `car`
     (tables.car.TableCar) on a line with curvature κ [1/m] and segment lengths d [m] (n on a closed
-    lap, n - 1 open), friction factor per point (default 1), an open line's start at most start_mps."""
+    lap, n - 1 open), friction factor per point (default 1), an open line's start at most start_mps;
+    `check` False skips the rows' check (the excess is then NaN: a benchmark's DP alone)."""
     kappa = np.ascontiguousarray(np.abs(kappa), dtype=float)
     d = np.ascontiguousarray(d, dtype=float)
     mu = np.ones(len(kappa)) if friction is None else np.ascontiguousarray(friction, dtype=float)
@@ -199,6 +201,6 @@ def solve_tables(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bool, 
     b = profile(kappa, d, mu, closed, car.mass_kg, car.drag_kg_per_m, car.v_max_mps, car.exponent, tv, ax, axb, ay,
                 mv, ma, start_mps ** 2)
     excess = row_excess(b, kappa, d, mu, closed, car.mass_kg, car.drag_kg_per_m, car.v_max_mps, car.exponent, tv, ax,
-                        axb, ay, mv, ma)
+                        axb, ay, mv, ma) if check else math.nan
     speed = np.sqrt(b)
     return speed, float(lap_time_s(speed, d, closed)), float(excess)
