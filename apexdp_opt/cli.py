@@ -402,21 +402,26 @@ def cmd_tables(args: argparse.Namespace) -> int:
     s = np.concatenate([[0.0], np.cumsum(d)])[:len(xy)]
     friction = None if args.friction_map is None else read_friction(args.friction_map, s, float(np.sum(d)))
     t0 = time.perf_counter()
-    speed, lap, excess = solve_tables(car, kappa, d, track.closed, friction)
+    res = solve_tables(car, kappa, d, track.closed, friction, "exactly" if args.initial_speed_kmh is not None else "free",
+                       None if args.initial_speed_kmh is None else args.initial_speed_kmh / 3.6)
+    speed, lap, excess = res.speed_mps, res.lap_time_s, res.row_excess
     rec = {"track": track.name, "closed": track.closed, "points": len(xy), "ggv": str(args.ggv),
            "ax_machines": None if args.ax_machines is None else str(args.ax_machines), "exponent": args.ggv_exponent,
            "mass_kg": args.mass_kg, "drag_coeff_kg_per_m": args.drag_coeff, "v_max_mps": car.v_max_mps,
            "friction_map": None if args.friction_map is None else str(args.friction_map),
            "method": "dp (MODEL.md §12 rows; a heuristic where the table is not homothetic: no proven bracket yet)",
-           "lap_time_s": lap, "row_excess_rel": excess, "speed_min_mps": float(speed.min()),
+           "status": res.status, "message": res.message, "lap_time_s": lap, "row_excess_rel": excess,
+           "speed_min_mps": float(speed.min()),
            "speed_max_mps": float(speed.max()), "solve_time_s": time.perf_counter() - t0}
     if args.json:
         _print(rec)
+    elif res.status != "solved":
+        print(f"{track.name}: {res.status}: {res.message}")
     else:
         print(f"{track.name} ({len(xy)} points), table car {args.ggv}: DP lap {lap:.6f} s, speeds "
               f"{speed.min() * 3.6:.1f}-{speed.max() * 3.6:.1f} km/h, rows met to {excess:.1e} (relative); a heuristic "
               f"on §12's rows, no proven bracket yet")
-    return 0
+    return 0 if res.status == "solved" else 1
 
 
 def cmd_verify(args: argparse.Namespace) -> int:

@@ -143,6 +143,7 @@ def add_table_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--v-max-kmh", type=number(0.0, low_open=True), required=True, help="top speed; the tables must reach it")
     p.add_argument("--friction-map", type=Path,
                    help="friction factor along the line: one column mu per point, or s_m, mu along the line")
+    p.add_argument("--initial-speed-kmh", type=number(0.0), help="an open line starts at exactly this speed")
 
 
 def add_car_args(p: argparse.ArgumentParser) -> None:

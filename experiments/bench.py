@@ -344,8 +344,9 @@ def bench_tables(track, n: int) -> list[dict]:
     assert line.geometry is not None
     d, kappa = line.geometry.for_path(True)
     solve_tables(car, kappa[:10], d[:10], True)  # compiled or loaded before the clock
-    (speed, lap, _), t_ours = _best(lambda: solve_tables(car, kappa, d, True, check=False), repeat=5)
-    excess = solve_tables(car, kappa, d, True)[2]  # the rows' check, outside the clock
+    res, t_ours = _best(lambda: solve_tables(car, kappa, d, True, check=False), repeat=5)
+    speed, lap = res.speed_mps, res.lap_time_s
+    excess = solve_tables(car, kappa, d, True).row_excess  # the rows' check, outside the clock
     base = {"group": "tables", "problem": "ggv 13, TUM machines", "n": n, "build_s": 0.0, "iterations": None}
     rows = [base | {"method": "apexdp dp-tables", "status": "solved", "solve_s": t_ours, "total_s": t_ours,
                     "ns_per_point": 1e9 * t_ours / n, "lap_time_s": lap, "row_excess": excess, **_spread(t_ours)}]

@@ -64,7 +64,8 @@ def test_section_7s_car_as_its_own_table_converges_to_section_7s_lap_at_second_o
         s = 1 + w * v * v
         ggv = _table(v, ax_max_mps2=CAR.accel_mps2 * s, ay_max_mps2=mu * G_MPS2 * s,
                      ax_brake_max_mps2=CAR.braking_decel_mps2 * s)
-        _, lap, excess = solve_tables(TableCar("§7", m, 0.4, cap, 2.0, ggv), p.curvature_per_m, p.segment_length_m, True)
+        res = solve_tables(TableCar("§7", m, 0.4, cap, 2.0, ggv), p.curvature_per_m, p.segment_length_m, True)
+        lap, excess = res.lap_time_s, res.row_excess
         assert excess <= 1e-14  # the DP's profile meets every row
         errors.append((lap - ref) / ref)
         assert -w * dv * dv / 4 <= errors[-1] < 0
@@ -76,9 +77,9 @@ def test_a_friction_factor_scales_both_tyre_limits():
     to rounding amplified on the arcs: at b = L the room (1 - r²)^(1/2) of r = κ b / (μ ay) = 1 ± ulp
     is 0 or ~2e-8 of ax (measured 1.5e-9 of the lap between the two)."""
     kappa, d = _line(stadium_points(200.0, 60.0, 2.0), True)
-    _, slow, _ = solve_tables(_flat(), kappa, d, True, friction=np.full(len(kappa), 0.6))
-    _, scaled, _ = solve_tables(_flat(ax=6.0, ay=7.2), kappa, d, True)
-    _, full, _ = solve_tables(_flat(), kappa, d, True)
+    slow = solve_tables(_flat(), kappa, d, True, friction=np.full(len(kappa), 0.6)).lap_time_s
+    scaled = solve_tables(_flat(ax=6.0, ay=7.2), kappa, d, True).lap_time_s
+    full = solve_tables(_flat(), kappa, d, True).lap_time_s
     assert slow == pytest.approx(scaled, rel=1e-8) and slow > full * 1.1
 
 
@@ -87,8 +88,9 @@ def test_the_machine_limit_bounds_driving_only():
     tyres' 10 m/s² (every braking segment's deceleration, where the tyres bind, above 1)."""
     kappa, d = _line(stadium_points(300.0, 40.0, 1.0), True)
     weak = _table([0.0, 60.0], ax_max_machines_mps2=[1.0, 1.0])
-    speed, lap, excess = solve_tables(_flat(machines=weak), kappa, d, True)
-    _, free, _ = solve_tables(_flat(), kappa, d, True)
+    res = solve_tables(_flat(machines=weak), kappa, d, True)
+    speed, lap, excess = res.speed_mps, res.lap_time_s, res.row_excess
+    free = solve_tables(_flat(), kappa, d, True).lap_time_s
     assert lap > free and excess <= 1e-14
     b = speed ** 2
     acc = (np.roll(b, -1) - b) / (2 * d)
@@ -158,3 +160,49 @@ def test_the_cli_runs_a_table_car_and_refuses_a_bad_table_in_one_line(tmp_path, 
         assert main(args) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and where in err[0], err
+
+
+def _as_table(config, options, surface_grip: float, dv: float) -> TableCar:
+    """§7's car (combined grip, no power) as a table at Δv: ax = α s, braking β s, ay = μ g s."""
+    m, mu, c = config.mass_kg, config.tire_grip_total * surface_grip, config.downforce_coeff_kg_per_m
+    cap = options.speed_cap_mps
+    v = np.arange(0.0, cap + dv, dv)
+    s = 1 + c * v * v / (m * G_MPS2)
+    ggv = _table(v, ax_max_mps2=config.accel_mps2 * s, ay_max_mps2=mu * G_MPS2 * s,
+                 ax_brake_max_mps2=config.braking_decel_mps2 * s)
+    return TableCar(config.label, m, options.drag_coeff_kg_per_m, cap, 2.0, ggv)
+
+
+def test_section_7s_car_as_its_own_table_on_every_compare_case():
+    """Every configuration on every built-in track (the cases of `make compare`), §7's lap model
+    without power, free start: the table car's lap within w Δv² / 4 of §7's DP lap (w = C / (m g)
+    of that car; Δv = 0.5 m/s), never slower, both up to rounding: the room at b = L is
+    √((1 - r)(1 + r)) of r = 1 ± ulp, up to 2e-8 of ax (measured: 4.4e-12 of the lap on Highway Rise
+    with the BMW, which has no downforce, so no interpolation error)."""
+    from apexdp_opt import load_assets
+
+    assets = load_assets()
+    options = SpeedOptions(accel_limited=True, combined_grip=True, drag_coeff_kg_per_m=0.4)
+    dv = 0.5
+    cases = 0
+    for track in assets.tracks:
+        for config in assets.configurations():
+            p = build_problem(config, track, options)
+            ref = solve(p, "dp", "time").lap_time_s
+            res = solve_tables(_as_table(config, options, track.surface_grip, dv), p.curvature_per_m,
+                               p.segment_length_m, track.closed)
+            bound = config.downforce_coeff_kg_per_m / (config.mass_kg * G_MPS2) * dv * dv / 4
+            assert res.status == "solved" and res.row_excess <= 1e-14
+            assert -bound - 1e-10 <= (res.lap_time_s - ref) / ref <= 1e-10, (track.name, config.label)
+            cases += 1
+    assert cases == len(assets.tracks) * len(assets.configurations())
+
+
+def test_an_exact_start_the_table_car_cannot_brake_from_is_infeasible():
+    """An open line (a straight into a 40 m arc): from exactly 10 m/s it is solved and starts there;
+    from exactly 120 m/s (above what the braking can shed before the arc) infeasible, no lap."""
+    kappa, d = _line(stadium_points(300.0, 40.0, 1.0)[:400], False)
+    ok = solve_tables(_flat(v_max=150.0), kappa, d, False, start="exactly", initial_speed_mps=10.0)
+    assert ok.status == "solved" and ok.speed_mps[0] == pytest.approx(10.0, rel=1e-12)
+    bad = solve_tables(_flat(v_max=150.0), kappa, d, False, start="exactly", initial_speed_mps=120.0)
+    assert bad.status == "infeasible" and bad.lap_time_s == math.inf and "above the maximum safe speed" in bad.message

@@ -19,6 +19,7 @@ their known end, so the DP is a heuristic there (MODEL.md §12), its profile mee
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, prange
@@ -188,19 +189,38 @@ def row_excess(b: np.ndarray, kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, 
     return worst
 
 
+@dataclass(frozen=True)
+class TableResult:
+    """The DP's answer for a table car: status ("solved", or "infeasible" for an exact start the
+    car cannot brake from), speeds [m/s], lap time [s] (inf unless solved), the profile's largest
+    relative row excess (NaN when not checked), and a message."""
+
+    status: str
+    speed_mps: np.ndarray
+    lap_time_s: float
+    row_excess: float
+    message: str
+
+
 def solve_tables(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bool, friction: np.ndarray | None = None,
-                 start_mps: float = math.inf, check: bool = True) -> tuple[np.ndarray, float, float]:
-    """(speeds [m/s], lap time [s], the largest relative row excess) of the DP for `car`
-    (tables.car.TableCar) on a line with curvature κ [1/m] and segment lengths d [m] (n on a closed
-    lap, n - 1 open), friction factor per point (default 1), an open line's start at most start_mps;
-    `check` False skips the rows' check (the excess is then NaN: a benchmark's DP alone)."""
+                 start: str = "free", initial_speed_mps: float | None = None, check: bool = True) -> TableResult:
+    """The DP for `car` (tables.car.TableCar) on a line with curvature κ [1/m] and segment lengths
+    d [m] (n on a closed lap, n - 1 open) and a friction factor per point (default 1). An open line
+    starts as §7's do (SpeedOptions.start): "free", "at_most" or "exactly" initial_speed_mps (a closed
+    lap ignores it); its end is free. `check` False skips the rows' check (excess NaN: a benchmark)."""
     kappa = np.ascontiguousarray(np.abs(kappa), dtype=float)
     d = np.ascontiguousarray(d, dtype=float)
     mu = np.ones(len(kappa)) if friction is None else np.ascontiguousarray(friction, dtype=float)
+    start_sq = math.inf if closed or start == "free" or initial_speed_mps is None else initial_speed_mps ** 2
     tv, ax, axb, ay, mv, ma = car.arrays()
     b = profile(kappa, d, mu, closed, car.mass_kg, car.drag_kg_per_m, car.v_max_mps, car.exponent, tv, ax, axb, ay,
-                mv, ma, start_mps ** 2)
+                mv, ma, start_sq)
+    speed = np.sqrt(b)
+    if not closed and start == "exactly" and b[0] < start_sq * (1 - 1e-12):
+        return TableResult("infeasible", speed, math.inf, math.nan,
+                           f"infeasible: initial speed above the maximum safe speed ({initial_speed_mps:.6g} > "
+                           f"{speed[0]:.6g} m/s)")
     excess = row_excess(b, kappa, d, mu, closed, car.mass_kg, car.drag_kg_per_m, car.v_max_mps, car.exponent, tv, ax,
                         axb, ay, mv, ma) if check else math.nan
-    speed = np.sqrt(b)
-    return speed, float(lap_time_s(speed, d, closed)), float(excess)
+    return TableResult("solved", speed, float(lap_time_s(speed, d, closed)), float(excess),
+                       "forward-backward on MODEL.md §12's rows (a heuristic where the table is not homothetic)")
