@@ -402,26 +402,37 @@ def cmd_tables(args: argparse.Namespace) -> int:
     s = np.concatenate([[0.0], np.cumsum(d)])[:len(xy)]
     friction = None if args.friction_map is None else read_friction(args.friction_map, s, float(np.sum(d)))
     t0 = time.perf_counter()
-    res = solve_tables(car, kappa, d, track.closed, friction, "exactly" if args.initial_speed_kmh is not None else "free",
-                       None if args.initial_speed_kmh is None else args.initial_speed_kmh / 3.6)
-    speed, lap, excess = res.speed_mps, res.lap_time_s, res.row_excess
+    if args.method == "ipopt":
+        if args.initial_speed_kmh is not None:
+            raise ApexError("--initial-speed-kmh applies to --method dp only (the table NLP has a free start)")
+        from .tables.nlp import solve_tables_nlp
+
+        got = solve_tables_nlp(car, kappa, d, track.closed, friction)
+        status, message = got.status, f"IPOPT {got.ipopt_status} in {got.iterations} iterations (a local optimum)"
+        speed, lap, excess = got.speed_mps, got.lap_time_s, got.row_excess
+    else:
+        res = solve_tables(car, kappa, d, track.closed, friction,
+                           "exactly" if args.initial_speed_kmh is not None else "free",
+                           None if args.initial_speed_kmh is None else args.initial_speed_kmh / 3.6)
+        status, message = res.status, res.message
+        speed, lap, excess = res.speed_mps, res.lap_time_s, res.row_excess
     rec = {"track": track.name, "closed": track.closed, "points": len(xy), "ggv": str(args.ggv),
            "ax_machines": None if args.ax_machines is None else str(args.ax_machines), "exponent": args.ggv_exponent,
            "mass_kg": args.mass_kg, "drag_coeff_kg_per_m": args.drag_coeff, "v_max_mps": car.v_max_mps,
            "friction_map": None if args.friction_map is None else str(args.friction_map),
-           "method": "dp (MODEL.md §12 rows; a heuristic where the table is not homothetic: no proven bracket yet)",
-           "status": res.status, "message": res.message, "lap_time_s": lap, "row_excess_rel": excess,
+           "method": args.method, "bracket": "not built yet (MODEL.md §12): the lap is not proven",
+           "status": status, "message": message, "lap_time_s": lap, "row_excess_rel": excess,
            "speed_min_mps": float(speed.min()),
            "speed_max_mps": float(speed.max()), "solve_time_s": time.perf_counter() - t0}
     if args.json:
         _print(rec)
-    elif res.status != "solved":
-        print(f"{track.name}: {res.status}: {res.message}")
+    elif status != "solved":
+        print(f"{track.name}: {status}: {message}")
     else:
-        print(f"{track.name} ({len(xy)} points), table car {args.ggv}: DP lap {lap:.6f} s, speeds "
-              f"{speed.min() * 3.6:.1f}-{speed.max() * 3.6:.1f} km/h, rows met to {excess:.1e} (relative); a heuristic "
-              f"on §12's rows, no proven bracket yet")
-    return 0 if res.status == "solved" else 1
+        print(f"{track.name} ({len(xy)} points), table car {args.ggv}: {args.method} lap {lap:.6f} s, speeds "
+              f"{speed.min() * 3.6:.1f}-{speed.max() * 3.6:.1f} km/h, rows met to {excess:.1e} (relative); "
+              f"{'a heuristic' if args.method == 'dp' else 'a local optimum'} on §12's rows, no proven bracket yet")
+    return 0 if status == "solved" else 1
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
@@ -492,6 +503,8 @@ def build_parser() -> argparse.ArgumentParser:
                 _no_car)
     add_table_args(p)
     p.add_argument("--resample", type=positive_int, metavar="N", help="resample the racing line to N points")
+    p.add_argument("--method", choices=("dp", "ipopt"), default="dp",
+                   help="the DP (default) or IPOPT on the same rows from the DP's profile")
     p = command("verify", cmd_verify, "re-check a certificate file without any solver")
     p.add_argument("file", type=Path)
     p.add_argument("--json", action="store_true")

@@ -206,3 +206,27 @@ def test_an_exact_start_the_table_car_cannot_brake_from_is_infeasible():
     assert ok.status == "solved" and ok.speed_mps[0] == pytest.approx(10.0, rel=1e-12)
     bad = solve_tables(_flat(v_max=150.0), kappa, d, False, start="exactly", initial_speed_mps=120.0)
     assert bad.status == "infeasible" and bad.lap_time_s == math.inf and "above the maximum safe speed" in bad.message
+
+
+def test_ipopt_on_the_same_rows_meets_the_dp_where_it_is_exact_and_beats_it_where_not():
+    """The stadium (2 m), drag 0.4. p = 1 with constant tables: every braking step is nondecreasing
+    in its known end (2 d κ ax / ay ≤ 1 + δ), so the DP is exact and IPOPT, started from it, ends on
+    the same lap (measured 4e-9 apart). p = 2: the room √(1 - r²) falls steeply near L, a braking
+    step need not be monotone, and IPOPT finds a faster profile on the same rows (measured 1.0e-4 of
+    the lap); with speed-dependent tables and a machine curve as well. Every IPOPT profile meets the
+    exact rows to its tolerance (row_excess, tables.dp)."""
+    from apexdp_opt.tables.nlp import solve_tables_nlp
+
+    kappa, d = _line(stadium_points(200.0, 60.0, 2.0), True)
+    v = np.array([0.0, 20.0, 40.0, 60.0])
+    dependent = TableCar("speed-dependent", 1000.0, 0.4, 60.0, 2.0,
+                         _table(v, ax_max_mps2=[12, 11, 9, 7], ay_max_mps2=[14, 13.5, 12, 11]),
+                         _table([0.0, 30.0, 60.0], ax_max_machines_mps2=[8, 6, 3]))
+    for table_car, exact in ((_flat(p=1.0, drag=0.4), True), (_flat(p=2.0, drag=0.4), False), (dependent, False)):
+        dp = solve_tables(table_car, kappa, d, True)
+        nlp = solve_tables_nlp(table_car, kappa, d, True)
+        assert nlp.status == "solved" and nlp.row_excess <= 1e-7, nlp.ipopt_status
+        if exact:
+            assert nlp.lap_time_s == pytest.approx(dp.lap_time_s, rel=1e-7)
+        else:
+            assert nlp.lap_time_s < dp.lap_time_s * (1 - 2e-5)
