@@ -230,3 +230,28 @@ def test_ipopt_on_the_same_rows_meets_the_dp_where_it_is_exact_and_beats_it_wher
             assert nlp.lap_time_s == pytest.approx(dp.lap_time_s, rel=1e-7)
         else:
             assert nlp.lap_time_s < dp.lap_time_s * (1 - 2e-5)
+
+
+def test_the_dp_profile_meets_every_row_of_random_tables():
+    """Property (hypothesis): whatever the tables (3-6 rows, limits 1-30 m/s², any shape in v), the
+    exponent and the machine curve, the DP's profile on a closed stadium meets §12's exact rows to
+    rounding (row_excess) and its lap is finite: a heuristic's answer, but always a feasible one."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    kappa, d = _line(stadium_points(150.0, 35.0, 3.0), True)
+    limits = st.lists(st.floats(1.0, 30.0), min_size=3, max_size=6)
+
+    @settings(max_examples=40, deadline=None)
+    @given(limits, limits, limits, st.floats(1.0, 2.0), st.booleans(), st.floats(0.0, 1.0))
+    def check(ax, ay, mach, p, with_machines, drag):
+        rows = min(len(ax), len(ay))
+        v = np.linspace(0.0, 70.0, rows)
+        machines = _table(np.linspace(0.0, 70.0, len(mach)), ax_max_machines_mps2=np.minimum(mach, 20.0))
+        table_car = TableCar("random", 1200.0, drag, 70.0, p, _table(v, ax_max_mps2=ax[:rows], ay_max_mps2=ay[:rows]),
+                             machines if with_machines else None)
+        res = solve_tables(table_car, kappa, d, True)
+        assert res.status == "solved" and math.isfinite(res.lap_time_s)
+        assert res.row_excess <= 1e-12
+
+    check()
