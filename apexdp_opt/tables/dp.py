@@ -29,19 +29,6 @@ from .car import TableCar
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _interp(v: float, xs: np.ndarray, ys: np.ndarray) -> float:
-    """ys at v, linear between rows (the last row beyond the table: tables cover [0, v_max])."""
-    n = xs.shape[0]
-    if v <= xs[0]:
-        return ys[0]
-    if v >= xs[n - 1]:
-        return ys[n - 1]
-    k = np.searchsorted(xs, v, side="right") - 1
-    t = (v - xs[k]) / (xs[k + 1] - xs[k])
-    return ys[k] + t * (ys[k + 1] - ys[k])
-
-
-@njit(cache=True, nogil=True, inline="always")
 def _row(v: float, xs: np.ndarray, k: int) -> int:
     """The table interval holding v, walked from k (the last one's: speeds change little from one
     point to the next, so the walk is a step or none; a search per call cost 20 ns a point)."""
@@ -54,9 +41,14 @@ def _row(v: float, xs: np.ndarray, k: int) -> int:
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _at(v: float, xs: np.ndarray, ys: np.ndarray, k: int) -> float:
-    """ys at v on interval k (clamped to the table's ends: tables cover [0, v_max])."""
-    t = min(max((v - xs[k]) / (xs[k + 1] - xs[k]), 0.0), 1.0)
+def _share(v: float, xs: np.ndarray, k: int, inv: np.ndarray) -> float:
+    """Where v lies on interval k, in [0, 1] (clamped to the table's ends: tables cover [0, v_max]);
+    inv: the intervals' reciprocal widths (a multiplication in the passes' chain, not a division)."""
+    return min(max((v - xs[k]) * inv[k], 0.0), 1.0)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _lerp(ys: np.ndarray, k: int, t: float) -> float:
     return ys[k] + t * (ys[k + 1] - ys[k])
 
 
@@ -105,16 +97,19 @@ def limits(kappa: np.ndarray, mu: np.ndarray, v_max: float, tv: np.ndarray, ay: 
     return out
 
 
-@njit(cache=True, nogil=True, inline="always")
-def brake_step(b_j: float, d: float, delta: float, a: float) -> float:
-    """The largest b_i braking to b_j over d with room a at j: (b_j (1 + δ) + 2 d a) / (1 - δ)."""
-    return (b_j * (1.0 + delta) + 2.0 * d * a) / (1.0 - delta)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def drive_step(b_i: float, d: float, delta: float, a: float) -> float:
-    """The largest b_j from b_i over d with room a at i: max(0, (b_i (1 - δ) + 2 d a) / (1 + δ))."""
-    return max(0.0, (b_i * (1.0 - delta) + 2.0 * d * a) / (1.0 + delta))
+@njit(cache=True, nogil=True, parallel=True)
+def step_coefficients(d: np.ndarray, drag: float, mass: float) -> np.ndarray:
+    """Per segment (δ = k_d d / m): the braking step b_i = b_j (1 + δ)/(1 - δ) + a 2d/(1 - δ) and the
+    driving step b_j = max(0, b_i (1 - δ)/(1 + δ) + a 2d/(1 + δ)) as those four factors (columns),
+    off the passes' chain of dependent divisions (48 -> 38 ns a point at 10^6, measured)."""
+    out = np.empty((d.shape[0], 4))
+    for k in prange(d.shape[0]):
+        delta = drag * d[k] / mass
+        out[k, 0] = (1.0 + delta) / (1.0 - delta)
+        out[k, 1] = 2.0 * d[k] / (1.0 - delta)
+        out[k, 2] = (1.0 - delta) / (1.0 + delta)
+        out[k, 3] = 2.0 * d[k] / (1.0 + delta)
+    return out
 
 
 @njit(cache=True, nogil=True)
@@ -129,6 +124,9 @@ def profile(kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, closed: bool, mass
     driving step can lower b, so the start may need lowering: at most a second lap)."""
     n = kappa.shape[0]
     big_l = limits(kappa, mu, v_max, tv, ay)
+    steps = step_coefficients(d, drag, mass)
+    inv_t = 1.0 / np.diff(tv)
+    inv_m = 1.0 / np.diff(mv) if mv.shape[0] > 1 else np.empty(0)
     back = big_l.copy()
     origin = int(np.argmin(big_l)) if closed else n - 1
     j = origin
@@ -137,8 +135,9 @@ def profile(kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, closed: bool, mass
         i = j - 1 if j > 0 else n - 1  # segment i -> j = i + 1 (mod n)
         v = math.sqrt(back[j])
         row = _row(v, tv, row)
-        a = room(kappa[j], mu[j], back[j], p, _at(v, tv, axb, row), _at(v, tv, ay, row))
-        back[i] = min(back[i], brake_step(back[j], d[i], drag * d[i] / mass, a))
+        t = _share(v, tv, row, inv_t)
+        a = room(kappa[j], mu[j], back[j], p, _lerp(axb, row, t), _lerp(ay, row, t))
+        back[i] = min(back[i], back[j] * steps[i, 0] + a * steps[i, 1])
         j = i
     fwd = back.copy()
     if not closed:
@@ -152,11 +151,12 @@ def profile(kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, closed: bool, mass
         j = i + 1 if i < n - 1 else 0
         v = math.sqrt(fwd[i])
         row = _row(v, tv, row)
-        a = room(kappa[i], mu[i], fwd[i], p, _at(v, tv, ax, row), _at(v, tv, ay, row))
+        t = _share(v, tv, row, inv_t)
+        a = room(kappa[i], mu[i], fwd[i], p, _lerp(ax, row, t), _lerp(ay, row, t))
         if mv.shape[0] > 0:
             machine = _row(v, mv, machine)
-            a = min(a, _at(v, mv, ma, machine))
-        reached = drive_step(fwd[i], d[i], drag * d[i] / mass, a)
+            a = min(a, _lerp(ma, machine, _share(v, mv, machine, inv_m)))
+        reached = max(0.0, fwd[i] * steps[i, 2] + a * steps[i, 3])
         if reached < fwd[j]:
             fwd[j] = reached
         elif step >= n - 1:  # on the second lap a point kept its value: so do all after it
@@ -173,17 +173,27 @@ def row_excess(b: np.ndarray, kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, 
     size of its terms (<= 0 where all hold)."""
     n = b.shape[0]
     worst = -np.inf
+    inv_t = 1.0 / np.diff(tv)
+    inv_m = 1.0 / np.diff(mv) if mv.shape[0] > 1 else np.empty(0)
     for i in range(n):
         big_l = lateral_limit(kappa[i], mu[i], v_max, tv, ay)
         worst = max(worst, (b[i] - big_l) / max(big_l, 1.0))
+    row_i = row_j = machine = 0
     for k in range(n if closed else n - 1):
         i, j = k, (k + 1) % n
         acc = (b[j] - b[i]) / (2.0 * d[k]) + drag * (b[i] + b[j]) / (2.0 * mass)
         vi, vj = math.sqrt(max(b[i], 0.0)), math.sqrt(max(b[j], 0.0))
-        brake = room(kappa[j], mu[j], b[j], p, _interp(vj, tv, axb), _interp(vj, tv, ay))
-        drive = room(kappa[i], mu[i], b[i], p, _interp(vi, tv, ax), _interp(vi, tv, ay))
+        # the tables read as the passes read them (the same rounding: near L the room's root
+        # amplifies an ulp of ay to 1e-9 of the room)
+        row_j = _row(vj, tv, row_j)
+        tj = _share(vj, tv, row_j, inv_t)
+        brake = room(kappa[j], mu[j], b[j], p, _lerp(axb, row_j, tj), _lerp(ay, row_j, tj))
+        row_i = _row(vi, tv, row_i)
+        ti = _share(vi, tv, row_i, inv_t)
+        drive = room(kappa[i], mu[i], b[i], p, _lerp(ax, row_i, ti), _lerp(ay, row_i, ti))
         if mv.shape[0] > 0:
-            drive = min(drive, _interp(vi, mv, ma))
+            machine = _row(vi, mv, machine)
+            drive = min(drive, _lerp(ma, machine, _share(vi, mv, machine, inv_m)))
         scale = max(abs(b[i]) + abs(b[j]), 1.0) / (2.0 * d[k])
         worst = max(worst, (-acc - brake) / scale, (acc - drive) / scale)
     return worst
