@@ -275,13 +275,13 @@ def candidates(geo: tuple, mp: np.ndarray, closed: bool) -> tuple[np.ndarray, np
     big = np.empty(SAMPLES_PER_PIECE + 1)
     grid = np.empty(SAMPLES_PER_PIECE + 1)
     st = np.empty(ROOT_STATE)
+    found_u = np.empty(2 * SAMPLES_PER_PIECE + 1)  # one piece's candidates
+    found_b = np.empty(2 * SAMPLES_PER_PIECE + 1)
     for k in range(n):
         lo, hi = breaks[k], breaks[k + 1]
         for i in range(SAMPLES_PER_PIECE + 1):
             grid[i] = lo + (hi - lo) * i / SAMPLES_PER_PIECE
             arrive[i], leave[i], big[i] = conditions(geo, mp, k, grid[i])
-        found_u = np.empty(2 * SAMPLES_PER_PIECE + 1)
-        found_b = np.empty(2 * SAMPLES_PER_PIECE + 1)
         found = 0
         prev = k - 1 if k > 0 else (n - 1 if closed else -1)
         if prev < 0:

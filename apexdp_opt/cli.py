@@ -22,10 +22,10 @@ from .cliselect import (_need, physics_args, problem_args, select_case, select_p
                         selection_args)
 from .assets import load_assets, load_seed_with_gui, load_tumftm, tumftm_names, write_project
 from .errors import ApexError, SolverError
-from .geometry import band_check, curvature_per_m, segment_lengths_m
+from .geometry import band_check, segment_lengths_m
 from .methods import CONVEX_METHODS, solve
 from .model import KMH_PER_MPS as KMH
-from .model import Kind, SpeedProblem, SpeedProfile, build_problems, json_safe, resampled
+from .model import Kind, SpeedProblem, SpeedProfile, build_problems, json_safe, resampled, track_geometry
 from .dp import solve_dp_batch
 from .report import check_out_dir, check_out_file, relative_gap
 from .simulate import simulate
@@ -395,10 +395,7 @@ def cmd_tables(args: argparse.Namespace) -> int:
     car = TableCar.of_files(args.ggv, args.ax_machines, args.mass_kg, args.drag_coeff, args.v_max_kmh / 3.6,
                             args.ggv_exponent, name=str(args.ggv))
     xy = track.racing_line_m
-    if track.geometry is not None:
-        d, kappa = track.geometry.for_path(track.closed)
-    else:
-        d, kappa = segment_lengths_m(xy, track.closed), curvature_per_m(xy, track.closed)
+    d, kappa = track_geometry(track, track.closed)
     s = np.concatenate([[0.0], np.cumsum(d)])[:len(xy)]
     friction = None if args.friction_map is None else read_friction(args.friction_map, s, float(np.sum(d)))
     t0 = time.perf_counter()

@@ -448,14 +448,14 @@ def continuous_optimum(curve: Curve, model: ContinuousModel, start: str = "free"
                             run.envelope_at)
 
 
-def jumps_of(xy_m: np.ndarray, closed: bool) -> list[dict[str, float]]:
-    """geometry.curvature_jumps as records: point index, s [m] along the points (chords), the
-    three-point curvature [1/m] two points before and three after (outside the jump's increments)."""
-    at = curvature_jumps(xy_m, closed)
+def jumps_of(kappa: np.ndarray, segment_m: np.ndarray, closed: bool) -> list[dict[str, float]]:
+    """geometry.curvature_jumps of points with three-point curvature κ [1/m] and chords [m], as
+    records: point index, s [m] along the points, κ two points before and three after (outside the
+    jump's increments)."""
+    at = curvature_jumps(kappa, closed)
     if not len(at):
         return []
-    kappa = curvature_per_m(xy_m, closed)
-    s = np.concatenate([[0.0], np.cumsum(segment_lengths_m(xy_m, closed))])
+    s = np.concatenate([[0.0], np.cumsum(segment_m)])
     n = len(kappa)
     return [{"point": int(i), "s_m": float(s[i]), "kappa_before_per_m": float(kappa[(i - 2) % n]),
              "kappa_after_per_m": float(kappa[(i + 3) % n])} for i in at]
@@ -485,7 +485,8 @@ def line_optimum(xy_m: np.ndarray, closed: bool, model: ContinuousModel, start: 
         quintic's construction does not end solved, the points' curvature jumps, or their rounding
         moves it by more than geometry.ROUNDING_WARN)"""
     cubic = continuous_optimum(spline_curve(xy_m, closed, name), model, start, initial_speed_mps, threads=threads)
-    jumps = jumps_of(xy_m, closed)
+    kappa, chords = curvature_per_m(xy_m, closed), segment_lengths_m(xy_m, closed)
+    jumps = jumps_of(kappa, chords, closed)
     if jumps:
         # the quintic rings as the cubic does: their difference does not measure the overshoot
         first = jumps[0]
@@ -500,7 +501,7 @@ def line_optimum(xy_m: np.ndarray, closed: bool, model: ContinuousModel, start: 
                                f"with breaks there (apexdp_opt.curvature_curve)")
     if cubic.status != "solved":
         return cubic
-    share = rounding_share(xy_m, segment_lengths_m(xy_m, closed), curvature_per_m(xy_m, closed), closed)
+    share = rounding_share(xy_m, chords, kappa, closed)
     if share > ROUNDING_WARN:
         # the spline's curvature carries the points' rounding over h² (the smooth line at 10^6 points,
         # share 4.5e-6: its lap 8.8e-6 s from the same line's at 130 750 points, outside its bar of 3.8e-6)

@@ -107,11 +107,11 @@ JUMP_RATIO = 20.0
 JUMP_SIZE = 1e-3
 
 
-def curvature_jumps(xy_m: np.ndarray, closed: bool) -> np.ndarray:
-    """The points where a line's curvature jumps (JUMP_RATIO, JUMP_SIZE): one index per jump, the
-    middle of its three increments. An interpolating spline cannot follow such a jump: its curvature
-    overshoots it by 13–14 % whatever the spacing (docs/limit.md). Lines must pass `line_defect`."""
-    kappa = curvature_per_m(xy_m, closed)
+def curvature_jumps(kappa: np.ndarray, closed: bool) -> np.ndarray:
+    """The points where a line's curvature jumps (JUMP_RATIO, JUMP_SIZE), from its points'
+    three-point curvature [1/m] (`curvature_per_m`): one index per jump, the middle of its three
+    increments. An interpolating spline cannot follow such a jump: its curvature overshoots it by
+    13–14 % whatever the spacing (docs/limit.md)."""
     n = len(kappa)
     if n < 8:
         return np.empty(0, dtype=int)

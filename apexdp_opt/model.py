@@ -5,10 +5,10 @@ from __future__ import annotations
 
 from .inputs import (G_MPS2, KMH_PER_MPS, MAIN, SLICK_GRIP, SPEED_CAP_MPS, SPOILER_DOWNFORCE_KG_PER_M, CarConfig,
                      CarFamily, LapModel, SpeedOptions, StartCondition, Track, check_car, resampled)
-from .problem import Expr, SpeedProblem, build_problem, build_problems
+from .problem import Expr, SpeedProblem, build_problem, build_problems, track_geometry
 from .result import Kind, SpeedProfile, Status, json_safe, json_safe_dict
 
 __all__ = ["G_MPS2", "KMH_PER_MPS", "MAIN", "SLICK_GRIP", "SPEED_CAP_MPS", "SPOILER_DOWNFORCE_KG_PER_M", "CarConfig",
            "CarFamily", "LapModel", "SpeedOptions", "StartCondition", "Track", "check_car", "resampled", "Expr",
-           "SpeedProblem", "build_problem", "build_problems", "Kind", "SpeedProfile", "Status", "json_safe",
+           "SpeedProblem", "build_problem", "build_problems", "track_geometry", "Kind", "SpeedProfile", "Status", "json_safe",
            "json_safe_dict"]

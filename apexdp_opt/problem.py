@@ -261,19 +261,11 @@ def _geometry(xy: np.ndarray, closed: bool,
     return defect, d, kappa
 
 
-def build_problem(car: CarConfig, track: Track, options: SpeedOptions | None = None) -> SpeedProblem:
-    """Geometry and limits of (car, track, options), checked for values the model rejects.
-
-    :param car: one configuration (mass [kg], grip [-], beta, alpha [m/s²], C [kg/m])
-    :param track: its racing line, shape (n, 2) [m], and surface grip
-    :param options: how the problem is posed (default: braking only, free start)
-    :returns: a SpeedProblem with segment_length_m shape (n - 1,) open or (n,) closed [m] and
-        curvature_per_m shape (n,) [1/m]; a line's geometry is computed once per track array
-    :raises ModelError: naming the track, point or field the model rejects"""
-    options = options or SpeedOptions()
-    closed = track.closed if options.closed is None else options.closed
-    if closed != options.closed:
-        options = replace(options, closed=closed)
+def track_geometry(track: Track, closed: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(segment lengths [m], curvature [1/m]) of the track's line driven open or as a closed lap:
+    its sampled curve's own geometry, else the points' chords and three-point curvature; the points
+    checked as a drivable line either way.
+    :raises ModelError: naming the track and the point it rejects"""
     xy = np.asarray(track.racing_line_m, dtype=float)
     if xy.ndim != 2 or xy.shape[1] != 2:
         raise ModelError(f"track {track.name!r}: racing line must be an array of (x, y) points")
@@ -288,6 +280,24 @@ def build_problem(car: CarConfig, track: Track, options: SpeedOptions | None = N
                 raise ModelError(f"track {track.name!r}: {exc}") from None
     if defect is not None:
         raise ModelError(f"track {track.name!r}: racing line point {defect[0]}: {defect[1]}")
+    return d, kappa
+
+
+def build_problem(car: CarConfig, track: Track, options: SpeedOptions | None = None) -> SpeedProblem:
+    """Geometry and limits of (car, track, options), checked for values the model rejects.
+
+    :param car: one configuration (mass [kg], grip [-], beta, alpha [m/s²], C [kg/m])
+    :param track: its racing line, shape (n, 2) [m], and surface grip
+    :param options: how the problem is posed (default: braking only, free start)
+    :returns: a SpeedProblem with segment_length_m shape (n - 1,) open or (n,) closed [m] and
+        curvature_per_m shape (n,) [1/m]; a line's geometry is computed once per track array
+    :raises ModelError: naming the track, point or field the model rejects"""
+    options = options or SpeedOptions()
+    closed = track.closed if options.closed is None else options.closed
+    if closed != options.closed:
+        options = replace(options, closed=closed)
+    xy = np.asarray(track.racing_line_m, dtype=float)
+    d, kappa = track_geometry(track, closed)
     check_car(car)
     if not (track.surface_grip > 0 and math.isfinite(track.surface_grip)):
         raise ModelError(f"track {track.name!r}: surface_grip must be a finite number > 0, got {track.surface_grip}")

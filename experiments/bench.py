@@ -40,7 +40,7 @@ from apexdp_opt.assets import load_tumftm
 from apexdp_opt.dp import (backward_loop_linear_sq, backward_loop_sq, backward_sq, extension_steps,
                            forward_loop_linear_sq, forward_loop_sq, forward_sq, greatest_profile_sq, solve_dp_batch)
 from apexdp_opt.cliargs import Parser, add_car_args, config_of
-from apexdp_opt.model import G_MPS2, LapModel, build_problems, resampled
+from apexdp_opt.model import G_MPS2, LapModel, build_problems, resampled, track_geometry
 from apexdp_opt.outfiles import write_text
 from apexdp_opt.sweep import Case, run_sweep
 
@@ -340,9 +340,7 @@ def bench_tables(track, n: int) -> list[dict]:
     ggv = Table("ggv 13", np.array([0.0, 80.0]), {"ax_max_mps2": np.array([13.0, 13.0]),
                                                   "ay_max_mps2": np.array([13.0, 13.0])}, [1, 2])
     car = TableCar("TUM reference", 1160.0, 0.854, 70.0, 1.0, ggv, machines)
-    line = resampled(track, n)
-    assert line.geometry is not None
-    d, kappa = line.geometry.for_path(True)
+    d, kappa = track_geometry(resampled(track, n), True)
     solve_tables(car, kappa[:10], d[:10], True)  # compiled or loaded before the clock
     res, t_ours = _best(lambda: solve_tables(car, kappa, d, True, check=False), repeat=5)
     speed, lap = res.speed_mps, res.lap_time_s

@@ -32,7 +32,7 @@ from apexdp_opt import ApexError, build_problem, solve
 from apexdp_opt.assets import load_bare_line, load_tumftm, match_tumftm, tumftm_names
 from apexdp_opt.cliargs import (HOW_FLAGS, Parser, add_car_args, add_convex_method_arg, add_lap_args, add_sweep_args,
                                 config_of, lap_model_of, number, parse_sweep_args, run_guarded, sweep_status)
-from apexdp_opt.geometry import segment_lengths_m
+from apexdp_opt.geometry import curvature_per_m, segment_lengths_m
 from apexdp_opt.model import CarConfig, SpeedOptions, Track, resampled
 from apexdp_opt.outfiles import write_text, write_with
 from apexdp_opt.continuous import ContinuousModel, continuous_optimum, jumps_of, spline_curve
@@ -69,7 +69,8 @@ def limit_case(config: CarConfig, options: SpeedOptions, track: Track, spacings:
     Richardson estimate with its bar checked against that reference; and the DP alone on the spline
     resampled to each of `dp_points` (the DP's lap minus the continuous optimum, `dp_rows`)."""
     length = line_length_m(track)
-    jumps = jumps_of(track.racing_line_m, track.closed)
+    xy = track.racing_line_m
+    jumps = jumps_of(curvature_per_m(xy, track.closed), segment_lengths_m(xy, track.closed), track.closed)
     ref = continuous_optimum(spline_curve(track.racing_line_m, track.closed, track.name),
                              ContinuousModel.of(config, options, track.surface_grip), options.start,
                              options.initial_speed_mps) if reference else None

@@ -494,7 +494,7 @@ def test_a_line_whose_curvature_jumps_gets_no_bar_that_cannot_hold(tmp_path, cap
     four jumps, so `continuous` says where (one warning line, the JSON's curvature_jumps), reports
     the spline's lap as inaccurate with no bar (exit 1); a smooth line and Monza's database points
     have no jump."""
-    from apexdp_opt.geometry import curvature_jumps
+    from apexdp_opt.geometry import curvature_jumps, curvature_per_m
     from apexdp_opt.references import stadium_points
 
     straight, radius = 200.0, 60.0
@@ -510,13 +510,13 @@ def test_a_line_whose_curvature_jumps_gets_no_bar_that_cannot_hold(tmp_path, cap
     assert len(found) == 4 and all(abs(f - j) < 1.0 for f, j in zip(found, junctions, strict=True)), found
     warning = captured.err.strip().splitlines()
     assert len(warning) == 1 and "curvature jumps at point" in warning[0]
-    assert len(curvature_jumps(_smooth_closed_line(2.0), True)) == 0
+    assert len(curvature_jumps(curvature_per_m(_smooth_closed_line(2.0), True), True)) == 0
     from conftest import SHARED
 
     from apexdp_opt.assets import load_tumftm
 
     monza = load_tumftm(SHARED / "racetracks", "Monza")
-    assert len(curvature_jumps(monza.racing_line_m, True)) == 0
+    assert len(curvature_jumps(curvature_per_m(monza.racing_line_m, True), True)) == 0
 
 
 def test_points_too_dense_for_their_rounding_get_no_bar():

@@ -57,6 +57,14 @@ def _fields(line: str) -> list[str]:
     return [p.strip() for p in line.split(",")] if "," in line else line.split()
 
 
+def first_row_width(path: Path) -> int:
+    """How many fields the file's first row that is not a comment has (0 for none): for formats
+    whose last column is optional."""
+    first = next((line.strip() for line in _read_text(path).splitlines() if line.strip() and not line.strip().startswith("#")),
+                 "")
+    return len(_fields(first)) if first else 0
+
+
 def read_points(path: Path, columns: tuple[str, ...] = ("x_m", "y_m"), closed: bool = False,
                 header: bool | None = None, positive: tuple[str, ...] = ()) -> np.ndarray:
     """Rows of numbers (`read_rows`) whose first two columns are a line's points, checked by

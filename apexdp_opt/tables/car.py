@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..assets.text import _fields, _read_text, read_rows
+from ..assets.text import first_row_width, read_rows
 from ..errors import AssetError, ModelError
 
 GGV_COLUMNS = ("v_mps", "ax_max_mps2", "ay_max_mps2")
@@ -64,9 +64,7 @@ def read_table(path: Path | str, columns: tuple[str, ...], guard_mps2: float) ->
 
 def read_ggv(path: Path | str) -> Table:
     """A g-g-v table with 3 columns, or 4 with the braking limit `ax_brake_max_mps2` last."""
-    first = next((line for line in _read_text(Path(path)).splitlines() if line.strip() and not line.strip().startswith("#")),
-                 "")
-    columns = GGV_COLUMNS + ((GGV_BRAKE_COLUMN,) if len(_fields(first.strip())) == 4 else ())
+    columns = GGV_COLUMNS + ((GGV_BRAKE_COLUMN,) if first_row_width(Path(path)) == 4 else ())
     return read_table(path, columns, GGV_GUARD_MPS2)
 
 
@@ -124,9 +122,7 @@ def read_friction(path: Path | str, s_m: np.ndarray, length_m: float) -> np.ndar
     or two, `s_m, mu` (along the line from 0 to at least its length, interpolated linearly at
     each point's s [m]); every factor finite and > 0.
     :raises AssetError: naming the file, line and field"""
-    first = next((line for line in _read_text(Path(path)).splitlines() if line.strip() and not line.strip().startswith("#")),
-                 "")
-    columns = ("s_m", "mu") if len(_fields(first.strip())) == 2 else ("mu",)
+    columns = ("s_m", "mu") if first_row_width(Path(path)) == 2 else ("mu",)
     arr, lines = read_rows(Path(path), columns, positive=("mu",))
     if columns == ("mu",):
         if len(arr) != len(s_m):

@@ -53,6 +53,20 @@ def _lerp(ys: np.ndarray, k: int, t: float) -> float:
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _reciprocal_widths(xs: np.ndarray) -> np.ndarray:
+    """Each table interval's 1 / width (empty for an empty table: no machine limit)."""
+    return 1.0 / np.diff(xs) if xs.shape[0] > 1 else np.empty(0)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _tyres(v: float, tv: np.ndarray, inv_t: np.ndarray, along: np.ndarray, ay: np.ndarray, row: int) -> tuple[float, float]:
+    """(the longitudinal limit from `along` (ax or the braking column), ay) at speed v on g-g-v
+    interval `row`: the tables read one way by the passes and the rows' check."""
+    t = _share(v, tv, row, inv_t)
+    return _lerp(along, row, t), _lerp(ay, row, t)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def lateral_limit(kappa: float, mu: float, v_max: float, tv: np.ndarray, ay: np.ndarray) -> float:
     """L [m²/s²]: the greatest b <= v_max² with κ w² <= μ ay(w) for every w <= √b."""
     if kappa <= 0.0:
@@ -101,7 +115,8 @@ def limits(kappa: np.ndarray, mu: np.ndarray, v_max: float, tv: np.ndarray, ay: 
 def step_coefficients(d: np.ndarray, drag: float, mass: float) -> np.ndarray:
     """Per segment (δ = k_d d / m): the braking step b_i = b_j (1 + δ)/(1 - δ) + a 2d/(1 - δ) and the
     driving step b_j = max(0, b_i (1 - δ)/(1 + δ) + a 2d/(1 + δ)) as those four factors (columns),
-    off the passes' chain of dependent divisions (48 -> 38 ns a point at 10^6, measured)."""
+    off the passes' chain of dependent divisions (with the tables' reciprocal widths: 48 -> 40 ns a
+    point at 10^6, measured)."""
     out = np.empty((d.shape[0], 4))
     for k in prange(d.shape[0]):
         delta = drag * d[k] / mass
@@ -125,8 +140,7 @@ def profile(kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, closed: bool, mass
     n = kappa.shape[0]
     big_l = limits(kappa, mu, v_max, tv, ay)
     steps = step_coefficients(d, drag, mass)
-    inv_t = 1.0 / np.diff(tv)
-    inv_m = 1.0 / np.diff(mv) if mv.shape[0] > 1 else np.empty(0)
+    inv_t, inv_m = _reciprocal_widths(tv), _reciprocal_widths(mv)
     back = big_l.copy()
     origin = int(np.argmin(big_l)) if closed else n - 1
     j = origin
@@ -135,8 +149,8 @@ def profile(kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, closed: bool, mass
         i = j - 1 if j > 0 else n - 1  # segment i -> j = i + 1 (mod n)
         v = math.sqrt(back[j])
         row = _row(v, tv, row)
-        t = _share(v, tv, row, inv_t)
-        a = room(kappa[j], mu[j], back[j], p, _lerp(axb, row, t), _lerp(ay, row, t))
+        along, lat = _tyres(v, tv, inv_t, axb, ay, row)
+        a = room(kappa[j], mu[j], back[j], p, along, lat)
         back[i] = min(back[i], back[j] * steps[i, 0] + a * steps[i, 1])
         j = i
     fwd = back.copy()
@@ -151,8 +165,8 @@ def profile(kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, closed: bool, mass
         j = i + 1 if i < n - 1 else 0
         v = math.sqrt(fwd[i])
         row = _row(v, tv, row)
-        t = _share(v, tv, row, inv_t)
-        a = room(kappa[i], mu[i], fwd[i], p, _lerp(ax, row, t), _lerp(ay, row, t))
+        along, lat = _tyres(v, tv, inv_t, ax, ay, row)
+        a = room(kappa[i], mu[i], fwd[i], p, along, lat)
         if mv.shape[0] > 0:
             machine = _row(v, mv, machine)
             a = min(a, _lerp(ma, machine, _share(v, mv, machine, inv_m)))
@@ -173,8 +187,7 @@ def row_excess(b: np.ndarray, kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, 
     size of its terms (<= 0 where all hold)."""
     n = b.shape[0]
     worst = -np.inf
-    inv_t = 1.0 / np.diff(tv)
-    inv_m = 1.0 / np.diff(mv) if mv.shape[0] > 1 else np.empty(0)
+    inv_t, inv_m = _reciprocal_widths(tv), _reciprocal_widths(mv)
     for i in range(n):
         big_l = lateral_limit(kappa[i], mu[i], v_max, tv, ay)
         worst = max(worst, (b[i] - big_l) / max(big_l, 1.0))
@@ -186,11 +199,11 @@ def row_excess(b: np.ndarray, kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, 
         # the tables read as the passes read them (the same rounding: near L the room's root
         # amplifies an ulp of ay to 1e-9 of the room)
         row_j = _row(vj, tv, row_j)
-        tj = _share(vj, tv, row_j, inv_t)
-        brake = room(kappa[j], mu[j], b[j], p, _lerp(axb, row_j, tj), _lerp(ay, row_j, tj))
+        along, lat = _tyres(vj, tv, inv_t, axb, ay, row_j)
+        brake = room(kappa[j], mu[j], b[j], p, along, lat)
         row_i = _row(vi, tv, row_i)
-        ti = _share(vi, tv, row_i, inv_t)
-        drive = room(kappa[i], mu[i], b[i], p, _lerp(ax, row_i, ti), _lerp(ay, row_i, ti))
+        along, lat = _tyres(vi, tv, inv_t, ax, ay, row_i)
+        drive = room(kappa[i], mu[i], b[i], p, along, lat)
         if mv.shape[0] > 0:
             machine = _row(vi, mv, machine)
             drive = min(drive, _lerp(ma, machine, _share(vi, mv, machine, inv_m)))
