@@ -44,7 +44,6 @@ FIRST_STEP = 1e-6  # an arc's first step, as a share of its first piece (off a s
 NEAR_ROOT = 1e-9  # where a root's conditions are also read, as a share of its piece
 SAFETY, MIN_FACTOR, MAX_FACTOR = 0.9, 0.2, 10.0
 REASON_END, REASON_LIMIT, REASON_REST, REASON_FAILED = 0, 1, 2, 3
-MAX_STEPS_PER_PIECE = 100_000  # more steps across one piece is a failed integration, not a slow one
 RECORD = 10  # floats per step record
 
 
@@ -463,11 +462,9 @@ def _integrate(geo: tuple, mp: np.ndarray, k: int, direction: int, u: float, b: 
     t, y = u, b
     f = _rhs(geo, mp, k, direction, t, y)
     st = np.empty(ROOT_STATE)
-    steps = 0
     while t != end:
         t_new, y_new, f_new, h, h_abs, ok = _accepted(geo, mp, k, direction, t, y, f, h_abs, end, rtol, atol, kk)
-        steps += 1
-        if not ok or steps > MAX_STEPS_PER_PIECE:
+        if not ok:
             return t, y, REASON_FAILED, h_abs, False, rec, ids, n
         _dense(geo, mp, k, direction, t, y, y_new, f, f_new, h, kk, row)
         if watch and (power_margin(mp, geometry(geo, k, t_new)[1], y_new) > 0) != side:

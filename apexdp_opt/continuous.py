@@ -392,8 +392,7 @@ def _construct(geo: tuple, model: ContinuousModel, closed: bool, rtol: float, st
         return "stalled", math.inf, run, arcs, "the car comes to rest on the line (no finite lap time)"
     if run.failures:
         return ("inaccurate", lap, run, arcs,
-                f"{run.failures} arc integration(s) failed (DOP853: a step below 10 ulp of u, or over "
-                f"{ck.MAX_STEPS_PER_PIECE} steps across one piece): their bounds are missing")
+                f"{run.failures} arc integration(s) failed (DOP853: a step below 10 ulp of u): their bounds are missing")
     return "solved", lap, run, arcs, ""
 
 

@@ -255,3 +255,21 @@ def test_the_dp_profile_meets_every_row_of_random_tables():
         assert res.row_excess <= 1e-12
 
     check()
+
+
+@pytest.mark.parametrize("text, line, field, what", [
+    ("# mu\n0.9\n0.9\n", 3, "mu", "one factor per point"),
+    ("# s_m, mu\n0, 0.9\n50, 0.9\n40, 0.9\n200, 0.9\n", 4, "s_m", "does not increase"),
+    ("# s_m, mu\n5, 0.9\n200, 0.9\n", 2, "s_m", "from s = 0"),
+    ("# s_m, mu\n0, 0.9\n200, 0\n", 3, "mu", "must be positive"),
+])
+def test_a_bad_friction_map_is_one_error_naming_file_line_and_field(tmp_path, text, line, field, what):
+    """A map for a line of 5 points and 100 m."""
+    from apexdp_opt.tables.car import read_friction
+
+    path = tmp_path / "mu.csv"
+    path.write_text(text)
+    with pytest.raises(AssetError) as err:
+        read_friction(path, np.linspace(0.0, 80.0, 5), 100.0)
+    message = str(err.value)
+    assert message.startswith(f"{path}:{line} ({field})") and what in message, message

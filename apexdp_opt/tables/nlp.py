@@ -4,7 +4,7 @@ segment the tyre's driving and braking parts f_k, r_k >= 0 with f_k >= a_k, r_k 
 the combined limit is smooth for every p in [1, 2]:
   (f_k / (μ_i ax(v_i)))^p + (κ_i v_i² / (μ_i ay(v_i)))^p <= 1      (driving, at the entry i)
   (r_k / (μ_j axb(v_j)))^p + (κ_j v_j² / (μ_j ay(v_j)))^p <= 1     (braking, at the exit j)
-  f_k <= ax_mach(v_i),  κ_i v_i² <= μ_i ay(v_i),  v <= v_max,
+  f_k <= ax_mach(v_i),  v <= v_max  (the lateral limit κ v² <= μ ay(v) is implied),
 minimising Σ 2 d_k / (v_i + v_j). The tables are CasADi's linear interpolants (their kinks kept,
 the same functions as the DP's; their derivatives jump at the rows' speeds). IPOPT starts from the
 DP's profile (feasible); its answer is a local optimum, reported with IPOPT's own status.
@@ -60,12 +60,13 @@ def solve_tables_nlp(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bo
     ay_i, ay_j = f_ay(vi), f_ay(vj)
     lat_i = kappa[i] * vi**2 / (mu[i] * ay_i)
     lat_j = kappa[j] * vj**2 / (mu[j] * ay_j)
+    # the lateral row κ v² <= μ ay(v) is implied at every point (each is a segment's entry or exit,
+    # and f, r >= 0): no row of its own
     rows = [f_drive - acc, r_brake + acc,
             (f_drive / (mu[i] * f_ax(vi)))**p + lat_i**p,
-            (r_brake / (mu[j] * f_axb(vj)))**p + lat_j**p,
-            kappa * v**2 - mu * f_ay(v)]
-    lower = [np.zeros(segs), np.zeros(segs), np.full(segs, -np.inf), np.full(segs, -np.inf), np.full(n, -np.inf)]
-    upper = [np.full(segs, np.inf), np.full(segs, np.inf), np.ones(segs), np.ones(segs), np.zeros(n)]
+            (r_brake / (mu[j] * f_axb(vj)))**p + lat_j**p]
+    lower = [np.zeros(segs), np.zeros(segs), np.full(segs, -np.inf), np.full(segs, -np.inf)]
+    upper = [np.full(segs, np.inf), np.full(segs, np.inf), np.ones(segs), np.ones(segs)]
     if len(mv):
         f_m = ca.interpolant("mach", "linear", [mv], ma, lin)
         rows.append(f_drive - f_m(vi))
