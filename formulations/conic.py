@@ -67,7 +67,7 @@ class ConicProblem:
 Entries = list[tuple[np.ndarray, np.ndarray, Any]]  # (row, column, value: array or float)
 
 
-class _Rows:
+class Rows:
     """Accumulates sparse rows (A x + s = h) block by block with their cones, remembering where
     each block sits. Blocks must be added zero cone first, then nonnegative, then second-order."""
 
@@ -146,7 +146,7 @@ def build(problem: SpeedProblem, kind: Kind, unit: float | None = None) -> Conic
     _, (y1,) = affine(lambda x: problem.lateral_load_ratio(sq * x, problem.curvature_per_m), 1)
     long_plus = [(seg, i, ci), (seg, j, cj)]
     long_minus = [(seg, i, -ci), (seg, j, -cj)]
-    rows = _Rows()
+    rows = Rows()
     start = problem.start_bound_sq  # None when the start is free
     if start is not None and problem.options.start == "exactly":
         rows.add("start", 1, [(np.array([0]), np.array([0]), 1.0)], start / sq, "zero")

@@ -39,10 +39,17 @@ class Table:
 
 
 def read_table(path: Path | str, columns: tuple[str, ...], guard_mps2: float) -> Table:
-    """A speed table (`#` comment lines, a header row of names optional): at least 2 rows, v
-    strictly increasing from exactly 0, every limit finite, >= 0 and <= guard_mps2.
+    """A speed table (`#` comment lines, a header row of names optional): see checked_table.
     :raises AssetError: naming the file, line and field of the first bad value"""
     arr, lines = read_rows(Path(path), columns)
+    return checked_table(str(path), arr, columns, guard_mps2, lines)
+
+
+def checked_table(path: str, arr: np.ndarray, columns: tuple[str, ...], guard_mps2: float,
+                  lines: list[int]) -> Table:
+    """A table from rows `arr` (one column per name in `columns`, `lines` each row's line in `path`):
+    at least 2 rows, v strictly increasing from exactly 0, every limit finite, >= 0 and <= guard_mps2.
+    :raises AssetError: naming the file, line and field of the first bad value"""
     if len(arr) < 2:
         raise AssetError(path, f"a table needs at least 2 rows, found {len(arr)}", lines[-1] if lines else None)
     v = arr[:, 0]
@@ -55,11 +62,13 @@ def read_table(path: Path | str, columns: tuple[str, ...], guard_mps2: float) ->
                              lines[k], "v_mps")
     for c, name in enumerate(columns[1:], start=1):
         for k, value in enumerate(arr[:, c]):
+            if not math.isfinite(value):
+                raise AssetError(path, f"not a finite number: {value}", lines[k], name)
             if value < 0:
                 raise AssetError(path, f"a limit cannot be negative, got {value:g}", lines[k], name)
             if value > guard_mps2:
                 raise AssetError(path, f"{value:g} m/s² is above the physical guard {guard_mps2:g} m/s²", lines[k], name)
-    return Table(str(path), v, {name: arr[:, c] for c, name in enumerate(columns[1:], start=1)}, lines)
+    return Table(path, v, {name: arr[:, c] for c, name in enumerate(columns[1:], start=1)}, lines)
 
 
 def read_ggv(path: Path | str) -> Table:
@@ -103,6 +112,17 @@ class TableCar:
                  v_max_mps: float, exponent: float, name: str = "table car") -> TableCar:
         return cls(name, mass_kg, drag_kg_per_m, v_max_mps, exponent, read_ggv(ggv),
                    None if machines is None else read_machines(machines))
+
+    def scaled(self, factor: float) -> TableCar:
+        """The same car with every table limit (tyres and machine) times `factor` (< 1: a weaker car,
+        whose DP profile meets this car's rows with room to spare: a bracket's feasible side)."""
+        def times(table: Table | None) -> Table | None:
+            return None if table is None else Table(table.path, table.v_mps,
+                                                    {k: v * factor for k, v in table.columns.items()}, table.lines)
+        ggv = times(self.ggv)
+        assert ggv is not None
+        return TableCar(self.name, self.mass_kg, self.drag_kg_per_m, self.v_max_mps, self.exponent, ggv,
+                        times(self.machines))
 
     def arrays(self) -> tuple[np.ndarray, ...]:
         """(v, ax_drive, ax_brake, ay, machine v, machine ax) as contiguous arrays for the kernels;

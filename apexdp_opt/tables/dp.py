@@ -130,15 +130,16 @@ def step_coefficients(d: np.ndarray, drag: float, mass: float) -> np.ndarray:
 @njit(cache=True, nogil=True)
 def profile(kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, closed: bool, mass: float, drag: float, v_max: float,
             p: float, tv: np.ndarray, ax: np.ndarray, axb: np.ndarray, ay: np.ndarray, mv: np.ndarray,
-            ma: np.ndarray, b_start: float) -> np.ndarray:
+            ma: np.ndarray, b_start: float, caps: np.ndarray) -> np.ndarray:
     """The DP's squared-speed profile [m²/s²]: a backward (braking) pass, then a forward (driving)
     pass under it, each bounded by L; an open line from b(0) <= b_start (inf: free) to a free end.
     A closed lap: the backward pass once round from the point of least L (a braking step never
     lowers b, so every b stays >= that least L and the start holds); the forward pass from the
     least point of the backward profile, on round until a point keeps its value (with drag a
-    driving step can lower b, so the start may need lowering: at most a second lap)."""
+    driving step can lower b, so the start may need lowering: at most a second lap). caps: upper
+    bounds on b per point (inf: none; a profile repaired under them stays below them, MODEL.md §8)."""
     n = kappa.shape[0]
-    big_l = limits(kappa, mu, v_max, tv, ay)
+    big_l = np.minimum(limits(kappa, mu, v_max, tv, ay), caps)
     steps = step_coefficients(d, drag, mass)
     inv_t, inv_m = _reciprocal_widths(tv), _reciprocal_widths(mv)
     back = big_l.copy()
@@ -226,18 +227,20 @@ class TableResult:
 
 
 def solve_tables(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bool, friction: np.ndarray | None = None,
-                 start: str = "free", initial_speed_mps: float | None = None, check: bool = True) -> TableResult:
+                 start: str = "free", initial_speed_mps: float | None = None, check: bool = True,
+                 caps: np.ndarray | None = None) -> TableResult:
     """The DP for `car` (tables.car.TableCar) on a line with curvature κ [1/m] and segment lengths
     d [m] (n on a closed lap, n - 1 open) and a friction factor per point (default 1). An open line
     starts as §7's do (SpeedOptions.start): "free", "at_most" or "exactly" initial_speed_mps (a closed
-    lap ignores it); its end is free. `check` False skips the rows' check (excess NaN: a benchmark)."""
+    lap ignores it); its end is free. `check` False skips the rows' check (excess NaN: a benchmark).
+    `caps`: upper bounds on b per point [m²/s²] (the repair of another method's profile)."""
     kappa = np.ascontiguousarray(np.abs(kappa), dtype=float)
     d = np.ascontiguousarray(d, dtype=float)
     mu = np.ones(len(kappa)) if friction is None else np.ascontiguousarray(friction, dtype=float)
     start_sq = math.inf if closed or start == "free" or initial_speed_mps is None else initial_speed_mps ** 2
     tv, ax, axb, ay, mv, ma = car.arrays()
     b = profile(kappa, d, mu, closed, car.mass_kg, car.drag_kg_per_m, car.v_max_mps, car.exponent, tv, ax, axb, ay,
-                mv, ma, start_sq)
+                mv, ma, start_sq, np.full(len(kappa), np.inf) if caps is None else np.ascontiguousarray(caps, dtype=float))
     speed = np.sqrt(b)
     if not closed and start == "exactly" and b[0] < start_sq * (1 - 1e-12):
         return TableResult("infeasible", speed, math.inf, math.nan,

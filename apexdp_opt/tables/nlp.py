@@ -22,6 +22,9 @@ from .car import TableCar
 from .dp import row_excess, solve_tables
 
 
+PART_START_MPS2 = 1e-6
+
+
 @dataclass(frozen=True)
 class TableNLPResult:
     """IPOPT's answer: status (IPOPT's return status mapped as the speed NLP's: solved,
@@ -58,13 +61,15 @@ def solve_tables_nlp(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bo
     vi, vj = v[ca.DM(i.tolist())], v[ca.DM(j.tolist())]
     acc = (vj**2 - vi**2) / (2 * d) + kd * (vi**2 + vj**2) / (2 * m)
     ay_i, ay_j = f_ay(vi), f_ay(vj)
-    lat_i = kappa[i] * vi**2 / (mu[i] * ay_i)
-    lat_j = kappa[j] * vj**2 / (mu[j] * ay_j)
+    # (κ v² / (μ ay))^p as κ^p (v² / (μ ay))^p: on a straight (κ = 0) the pow of an exact 0 has a NaN
+    # Hessian for 1 < p < 2 (IPOPT stopped with Invalid_Number_Detected, measured); the same value
+    lat_i_p = kappa[i] ** p * (vi**2 / (mu[i] * ay_i))**p
+    lat_j_p = kappa[j] ** p * (vj**2 / (mu[j] * ay_j))**p
     # the lateral row κ v² <= μ ay(v) is implied at every point (each is a segment's entry or exit,
     # and f, r >= 0): no row of its own
     rows = [f_drive - acc, r_brake + acc,
-            (f_drive / (mu[i] * f_ax(vi)))**p + lat_i**p,
-            (r_brake / (mu[j] * f_axb(vj)))**p + lat_j**p]
+            (f_drive / (mu[i] * f_ax(vi)))**p + lat_i_p,
+            (r_brake / (mu[j] * f_axb(vj)))**p + lat_j_p]
     lower = [np.zeros(segs), np.zeros(segs), np.full(segs, -np.inf), np.full(segs, -np.inf)]
     upper = [np.full(segs, np.inf), np.full(segs, np.inf), np.ones(segs), np.ones(segs)]
     if len(mv):
@@ -77,7 +82,10 @@ def solve_tables_nlp(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bo
     start = solve_tables(car, kappa, d, closed, friction, check=False).speed_mps
     b0 = start**2
     a0 = (b0[j] - b0[i]) / (2 * d) + kd * (b0[i] + b0[j]) / (2 * m)
-    x0 = np.concatenate([np.maximum(start, SPEED_FLOOR_MPS) / NLP_SPEED_UNIT_MPS, np.maximum(a0, 0.0), np.maximum(-a0, 0.0)])
+    # the parts start just inside f, r > 0: for 1 < p < 2 the Hessian of f^p is infinite at f = 0
+    # (IPOPT stopped with Invalid_Number_Detected on a p = 1.5 table, measured)
+    x0 = np.concatenate([np.maximum(start, SPEED_FLOOR_MPS) / NLP_SPEED_UNIT_MPS, np.maximum(a0, 0.0) + PART_START_MPS2,
+                         np.maximum(-a0, 0.0) + PART_START_MPS2])
     lbx = np.concatenate([np.full(n, SPEED_FLOOR_MPS / NLP_SPEED_UNIT_MPS), np.zeros(2 * segs)])
     ubx = np.concatenate([np.full(n, car.v_max_mps / NLP_SPEED_UNIT_MPS), np.full(2 * segs, np.inf)])
     sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=np.concatenate(lower), ubg=np.concatenate(upper))
