@@ -398,7 +398,12 @@ def cmd_tables(args: argparse.Namespace) -> int:
     d, kappa = track_geometry(track, track.closed)
     s = np.concatenate([[0.0], np.cumsum(d)])[:len(xy)]
     friction = None if args.friction_map is None else read_friction(args.friction_map, s, float(np.sum(d)))
+    if args.bracket is not None:
+        check_out_file(args.bracket, "--bracket")
+        if args.initial_speed_kmh is not None:
+            raise ApexError("--bracket needs a free start (the proven feasible side lowers the DP's profile)")
     t0 = time.perf_counter()
+    nlp_speed = None
     if args.method == "ipopt":
         if args.initial_speed_kmh is not None:
             raise ApexError("--initial-speed-kmh applies to --method dp only (the table NLP has a free start)")
@@ -407,6 +412,7 @@ def cmd_tables(args: argparse.Namespace) -> int:
         got = solve_tables_nlp(car, kappa, d, track.closed, friction)
         status, message = got.status, f"IPOPT {got.ipopt_status} in {got.iterations} iterations (a local optimum)"
         speed, lap, excess = got.speed_mps, got.lap_time_s, got.row_excess
+        nlp_speed = speed if status in ("solved", "inaccurate") else None
     else:
         res = solve_tables(car, kappa, d, track.closed, friction,
                            "exactly" if args.initial_speed_kmh is not None else "free",
@@ -417,10 +423,24 @@ def cmd_tables(args: argparse.Namespace) -> int:
            "ax_machines": None if args.ax_machines is None else str(args.ax_machines), "exponent": args.ggv_exponent,
            "mass_kg": args.mass_kg, "drag_coeff_kg_per_m": args.drag_coeff, "v_max_mps": car.v_max_mps,
            "friction_map": None if args.friction_map is None else str(args.friction_map),
-           "method": args.method, "bracket": "not built yet (MODEL.md §12): the lap is not proven",
-           "status": status, "message": message, "lap_time_s": lap, "row_excess_rel": excess,
+           "method": args.method, "status": status, "message": message, "lap_time_s": lap, "row_excess_rel": excess,
            "speed_min_mps": float(speed.min()),
            "speed_max_mps": float(speed.max()), "solve_time_s": time.perf_counter() - t0}
+    verdict = None
+    if args.bracket is not None:
+        from .tables import relax
+        from .tables.bracket import prove_bracket
+
+        line = relax.Line(np.abs(kappa), d, np.ones(len(kappa)) if friction is None else friction, track.closed)
+        br = prove_bracket(car, line, others=None if nlp_speed is None else {"ipopt": nlp_speed})
+        relax.write(args.bracket, br.document | {"package_version": _version(), "track_name": track.name})
+        t1 = time.perf_counter()
+        verdict = relax.verify(relax.read(args.bracket), str(args.bracket))
+        rec["bracket"] = {"file": str(args.bracket), "lap_time_lower_s": br.lower_s, "lap_time_upper_s": br.upper_s,
+                          "width_rel": br.width_rel, "dp_lap_time_s": br.dp_lap_s, "dp_gap_lower": br.dp_gap[0],
+                          "dp_gap_upper": br.dp_gap[1], "upper_source": br.upper_source, "rounds": br.rounds,
+                          "prove_time_s": br.time_s, "verified": verdict.ok, "message": verdict.message,
+                          "verify_time_s": time.perf_counter() - t1}
     if args.json:
         _print(rec)
     elif status != "solved":
@@ -428,16 +448,25 @@ def cmd_tables(args: argparse.Namespace) -> int:
     else:
         print(f"{track.name} ({len(xy)} points), table car {args.ggv}: {args.method} lap {lap:.6f} s, speeds "
               f"{speed.min() * 3.6:.1f}-{speed.max() * 3.6:.1f} km/h, rows met to {excess:.1e} (relative); "
-              f"{'a heuristic' if args.method == 'dp' else 'a local optimum'} on §12's rows, no proven bracket yet")
-    return 0 if status == "solved" else 1
+              f"{'a heuristic' if args.method == 'dp' else 'a local optimum'} on §12's rows"
+              + ("" if verdict is not None else " (--bracket FILE proves how far from the optimum)"))
+    if verdict is not None:
+        b = rec["bracket"]
+        print(f"  proven: {b['lap_time_lower_s']:.9f} s <= T* <= {b['lap_time_upper_s']:.9f} s (width "
+              f"{b['width_rel']:.2e}, upper side from {b['upper_source']}); the DP's gap in [{b['dp_gap_lower']:.2e}, "
+              f"{b['dp_gap_upper']:.2e}]; {args.bracket}: {'verified' if verdict.ok else 'NOT verified'}")
+    return 0 if status == "solved" and (verdict is None or verdict.ok) else 1
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
     from . import certify
+    from .tables import relax
 
     t0 = time.perf_counter()
-    doc = certify.read(args.file)
-    verdict = certify.verify(doc, str(args.file))
+    if relax.is_bracket(args.file):
+        verdict: Any = relax.verify(relax.read(args.file), str(args.file))
+    else:
+        verdict = certify.verify(certify.read(args.file), str(args.file))
     rec = {"certificate_file": str(args.file), "verified": verdict.ok, "message": verdict.message,
            "proven_lower": verdict.lower, "proven_upper": verdict.upper, "verify_time_s": time.perf_counter() - t0}
     if args.json:
@@ -502,6 +531,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resample", type=positive_int, metavar="N", help="resample the racing line to N points")
     p.add_argument("--method", choices=("dp", "ipopt"), default="dp",
                    help="the DP (default) or IPOPT on the same rows from the DP's profile")
+    p.add_argument("--bracket", type=Path, metavar="FILE",
+                   help="prove T_lower <= T* <= T_upper (MODEL.md §12) and write the certificate (.json or .json.gz; "
+                        "`apexdp verify FILE` re-checks it); with --method ipopt its profile joins the upper side")
     p = command("verify", cmd_verify, "re-check a certificate file without any solver")
     p.add_argument("file", type=Path)
     p.add_argument("--json", action="store_true")

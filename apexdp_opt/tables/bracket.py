@@ -2,15 +2,15 @@
 lap, proven, and with it the DP's worst-case gap.
 
 Lower side: the outer relaxation of tables.relax, solved by Clarabel in rounds of cuts (outer
-approximation): round 0 cuts every point's room at the DP's speed, each later round at the relaxed
-optimum's speed wherever the relaxation's acceleration exceeds the room there by more than
-CUT_TOLERANCE of the table's largest acceleration; each cut has two slopes (the room's tangent,
+approximation): round 0 cuts every point's room at the DP's speed and at SEED_SHARES of its range,
+each later round at the relaxed optimum's speed (and half way back to the DP's) wherever the
+relaxation's acceleration exceeds the room there by more than CUT_TOLERANCE of the table's largest
+acceleration; each cut has two slopes (the room's tangent,
 and the facet of the sampled upper hull above that speed: the concave envelope's slope where the
 room is not concave), its intercept proven by branch and bound (tables.cuts.cut_sup). Machine cuts:
 the facets of the machine table's upper hull in v. Every round's dual is projected and bounded
-(certify.bounds), the best kept. Upper side: the DP of the car with every limit times (1 - ε)
-(a profile with room to spare), and optionally IPOPT's profile repaired the same way (the DP's
-passes under it as caps), each checked on the exact rows in interval arithmetic; the least lap.
+(certify.bounds), the best kept. Upper side: the DP's profile and any other (IPOPT's), each
+repaired (_feasible) and checked on the exact rows in interval arithmetic; the least lap.
 """
 from __future__ import annotations
 
@@ -155,20 +155,26 @@ class Bracket:
         return math.isfinite(self.lower_s) and math.isfinite(self.upper_s)
 
 
-def _feasible(car: TableCar, line: Line, caps: np.ndarray | None) -> tuple[np.ndarray, float, str]:
-    """The DP's profile of the car shrunk by (1 - ε) (under caps when given), the first ε of SHRINK whose
-    profile is proven on the exact rows: (b, T_upper, "") or (last b, inf, why not)."""
-    why, b = "", np.zeros(line.n)
+def _feasible(car: TableCar, line: Line, b: np.ndarray) -> tuple[np.ndarray, float, str]:
+    """Profile b [m²/s²] made provably feasible, the better of two repairs at the first ε of SHRINK
+    that proves: b (1 - ε) itself (the rows' terms scale with it, the rooms barely move), and the
+    DP's passes of the car shrunk by (1 - ε) under b (1 - ε) as caps (feasible by construction; the
+    DP of a table car is not continuous in the car: on a random stadium a 1e-12 shrink moved its
+    lap by 1.4e-3, hypothesis found it). (b, T_upper, "") or (b, inf, why not)."""
+    best: tuple[np.ndarray, float, str] = (b, math.inf, "no repair proven")
     for eps in SHRINK:
-        weaker = car.scaled(1.0 - eps)
-        res = solve_tables(weaker, line.curvature_per_m, line.segment_length_m, line.closed, line.friction,
-                           line.start, line.initial_speed_mps, check=False,
-                           caps=None if caps is None else caps * (1.0 - eps))
-        b = res.speed_mps ** 2
-        upper, why = proven_upper(car, line, b)
-        if not why:
-            return b, upper, ""
-    return b, math.inf, why
+        scaled = b * (1.0 - eps)
+        repaired = solve_tables(car.scaled(1.0 - eps), line.curvature_per_m, line.segment_length_m, line.closed,
+                                line.friction, line.start, line.initial_speed_mps, check=False, caps=scaled).speed_mps ** 2
+        for candidate in (scaled, repaired):
+            upper, why = proven_upper(car, line, candidate)
+            if upper < best[1]:
+                best = (candidate, upper, "")
+            elif not math.isfinite(best[1]):
+                best = (candidate, math.inf, why)
+        if math.isfinite(best[1]):
+            break
+    return best
 
 
 def _solve(conic: Any) -> tuple[np.ndarray, np.ndarray, str, int]:
@@ -192,7 +198,7 @@ def prove_bracket(car: TableCar, line: Line, others: dict[str, np.ndarray] | Non
     t0 = time.perf_counter()
     dp = solve_tables(car, line.curvature_per_m, line.segment_length_m, line.closed, line.friction, line.start,
                       line.initial_speed_mps, check=False)
-    candidates = {"dp": _feasible(car, line, None)}
+    candidates = {"dp": _feasible(car, line, dp.speed_mps ** 2)}
     for name, speed in (others or {}).items():
         candidates[f"{name} (repaired)"] = _feasible(car, line, np.asarray(speed, dtype=float) ** 2)
     source = min(candidates, key=lambda k: candidates[k][1])

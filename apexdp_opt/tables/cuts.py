@@ -214,12 +214,16 @@ def room_slope_interval(kappa: float, mu: float, p: float, b0: float, b1: float,
     c0, c1 = _mul(x0, x1, h0, h1)
     c0, c1 = _mul(c0, c1, rp0, rp1)
     s0, s1 = next_down(a0 - c1), next_up(a1 - c0)
-    return _mul(mu, mu, s0, s1)
+    s0, s1 = _mul(mu, mu, s0, s1)
+    if r1 >= 1.0:  # p = 1 with the lateral limit on the piece: past it A = 0, slope 0
+        return min(s0, 0.0), max(s1, 0.0)
+    return s0, s1
 
 
 CUT_PIECES = 32
   # the first split of [0, B] in a cut's branch and bound
 MIN_WIDTH_REL = 2.0 ** -44  # pieces narrower than this share of B are not split again
+DISPROOF = 1e-10  # a float value this share above the checker's level ends its search (not proven)
 
 
 @njit(cache=True, inline="always")
@@ -257,7 +261,9 @@ def cut_sup(kappa: float, mu: float, p: float, tv: np.ndarray, along: np.ndarray
     """A proven upper bound on max over b in [0, b_top] of A(b) - slope·b (branch and bound on
     room_interval): pieces are split until their enclosure is <= max(level, best value seen + tol).
     The prover passes level -inf and a tolerance; the checker a cut's intercept as level and tol 0
-    (the same splits: it accepts iff the result is <= the intercept)."""
+    (the same splits: it accepts iff the result is <= the intercept), and stops as soon as the cut
+    is seen to fail (a value above its level, or a piece too narrow to split still above it: a
+    tampered table would otherwise be split down to 2^-44 wherever it rises above the cut)."""
     stack = np.empty((2 * CUT_PIECES + 256, 2))
     top = 0
     for k in range(CUT_PIECES):
@@ -274,7 +280,13 @@ def cut_sup(kappa: float, mu: float, p: float, tv: np.ndarray, along: np.ndarray
         mid = 0.5 * (b0 + b1)
         bound = _piece_sup(kappa, mu, p, tv, along, ay, slope, b0, b1, mid)
         best = max(best, room_at(kappa, mu, p, tv, along, ay, mid) - slope * mid)
-        if bound <= max(level, best + tol) or b1 - b0 <= MIN_WIDTH_REL * b_top or top >= stack.shape[0] - 2:
+        if best - level > DISPROOF * (1.0 + abs(level)):
+            return best  # the checker's level is exceeded at a point: no proof to look for
+        if bound <= max(level, best + tol):
+            result = max(result, bound)
+        elif b1 - b0 <= MIN_WIDTH_REL * b_top or top >= stack.shape[0] - 2:
+            if bound > level > -math.inf:
+                return bound  # the checker's level not reached on an unsplittable piece: not proven
             result = max(result, bound)
         else:
             stack[top, 0], stack[top, 1] = b0, mid

@@ -251,6 +251,21 @@ def write(path: Path, doc: dict[str, Any]) -> None:
         write_text(Path(path), text)
 
 
+def is_bracket(path: Path) -> bool:
+    """The file's first bytes name this format (`document` writes "format" first); False when unreadable."""
+    path = Path(path)
+    try:
+        if path.suffix == ".gz":
+            with gzip.open(path, "rb") as fh:
+                head = fh.read(256)
+        else:
+            with open(path, "rb") as fh:
+                head = fh.read(256)
+    except (OSError, EOFError, gzip.BadGzipFile):
+        return False
+    return f'"format": "{FORMAT}"'.encode() in head
+
+
 def read(path: Path) -> dict[str, Any]:
     """A bracket document, read as data (size checked before reading; JSON only)."""
     path = Path(path)

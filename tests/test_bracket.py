@@ -1,0 +1,202 @@
+"""The proven bracket of a table car's lap (MODEL.md §12; tables.cuts, tables.relax, tables.bracket):
+the interval kernels enclose what they claim (against dense float sampling), the bracket contains
+the DP's lap and closes where the DP is exact or IPOPT's repaired profile reaches the relaxation, the
+relaxation's bound lies below the DP's lap on random tables, and the checker rejects tampering."""
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from apexdp_opt import Track
+from apexdp_opt.problem import track_geometry
+from apexdp_opt.references import stadium_points
+from apexdp_opt.tables.bracket import prove_bracket
+from apexdp_opt.tables.car import Table, TableCar
+from apexdp_opt.tables.cuts import cut_sup, lateral_tops, profile_rows, room_at, room_interval, room_slope_interval
+from apexdp_opt.tables.dp import lateral_limit, solve_tables
+from apexdp_opt.tables.nlp import solve_tables_nlp
+from apexdp_opt.tables.relax import Line, verify
+
+
+def _table(v, **columns) -> Table:
+    return Table("test", np.asarray(v, float), {k: np.asarray(c, float) for k, c in columns.items()},
+                 list(range(1, len(v) + 1)))
+
+
+def _stadium(straight: float = 200.0, radius: float = 60.0, spacing: float = 4.0) -> Line:
+    d, kappa = track_geometry(Track("stadium", stadium_points(straight, radius, spacing), closed=True), True)
+    return Line(np.abs(kappa), d, np.ones(len(kappa)), True)
+
+
+FLAT = _table([0.0, 80.0], ax_max_mps2=[8.0, 8.0], ay_max_mps2=[12.0, 12.0])
+FALLING = _table([0.0, 30.0, 50.0, 70.0], ax_max_mps2=[12.0, 11.0, 10.0, 9.0], ay_max_mps2=[14.0, 13.0, 11.0, 9.0])
+GEARS = _table([0.0, 10.0, 20.0, 25.0, 35.0, 40.0, 55.0, 70.0],
+               ax_max_machines_mps2=[9.0, 8.0, 5.0, 7.0, 4.5, 5.5, 3.5, 2.5])
+
+
+def _arrays(car: TableCar):
+    tv, ax, axb, ay, _, _ = car.arrays()
+    return tv, ax, ay
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(0.0, 0.05), st.floats(1.0, 2.0), st.floats(0.0, 4900.0), st.floats(0.0, 400.0),
+       st.sampled_from([FLAT, FALLING]))
+def test_the_room_and_its_slope_are_enclosed_on_an_interval(kappa, p, b0, width, table):
+    """Dense float samples of A(b) lie inside room_interval's enclosure (to float noise), and the
+    finite differences of A inside room_slope_interval's."""
+    car = TableCar("t", 1000.0, 0.0, 70.0, p, table)
+    tv, ax, ay = _arrays(car)
+    b1 = b0 + width
+    lo, hi = room_interval(kappa, 1.0, p, b0, b1, tv, ax, ay)
+    bs = np.linspace(b0, b1, 101)
+    vals = np.array([room_at(kappa, 1.0, p, tv, ax, ay, b) for b in bs])
+    assert np.all(vals <= hi * (1 + 1e-13) + 1e-300) and np.all(vals >= lo * (1 - 1e-13))
+    s0, s1 = room_slope_interval(kappa, 1.0, p, b0, b1, tv, ax, ay)
+    if math.isfinite(s0) and math.isfinite(s1) and width > 1e-3:
+        diffs = np.diff(vals) / np.diff(bs)
+        tol = 1e-7 * (1 + abs(s0) + abs(s1))
+        assert np.all(diffs <= s1 + tol) and np.all(diffs >= s0 - tol)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0.001, 0.05), st.floats(1.0, 2.0), st.floats(-0.05, 0.05), st.sampled_from([FLAT, FALLING]))
+def test_a_cut_intercept_is_above_every_sample_and_tight(kappa, p, slope, table):
+    """cut_sup's bound lies above max(A(b) - σ b) over 20 001 samples of [0, L] and within the asked
+    tolerance (plus the sampling's own error) of it; the checker's run (the bound as its level, no
+    tolerance) accepts it."""
+    car = TableCar("t", 1000.0, 0.0, 70.0, p, table)
+    tv, ax, ay = _arrays(car)
+    top = lateral_limit(kappa, 1.0, 70.0, tv, ay)
+    bs = np.linspace(0.0, top, 20_001)
+    sampled = max(room_at(kappa, 1.0, p, tv, ax, ay, b) - slope * b for b in bs)
+    c = cut_sup(kappa, 1.0, p, tv, ax, ay, slope, top, -math.inf, 1e-9)
+    assert c >= sampled
+    assert c - sampled < 1e-3  # the samples' spacing leaves at most this below the true maximum here
+    assert cut_sup(kappa, 1.0, p, tv, ax, ay, slope, top, c, 0.0) <= c
+
+
+def test_the_lateral_tops_lie_above_the_dps_limits_and_below_a_hair_more():
+    line = _stadium()
+    car = TableCar("t", 1000.0, 0.0, 70.0, 2.0, FALLING)
+    tv, _, ay = _arrays(car)
+    tops = lateral_tops(line.curvature_per_m, line.friction, 70.0, tv, ay)
+    limits = np.array([lateral_limit(k, 1.0, 70.0, tv, ay) for k in line.curvature_per_m])
+    assert np.all(tops >= limits) and np.all(tops <= limits * (1 + 1e-11) + 1e-9)
+    assert np.any(limits < 70.0 ** 2)  # the arcs are lateral-limited: the proven branch was taken
+
+
+def test_a_profile_is_proven_on_the_exact_rows_only_when_it_meets_them():
+    """The DP's profile of the car shrunk by 1e-9 is proven; the same profile raised by 1e-6 at one
+    point of an arc fails its lateral row there, and raised on a straight fails a braking or driving row."""
+    line = _stadium()
+    car = TableCar("t", 1160.0, 0.854, 70.0, 1.5, FALLING, GEARS)
+    tv, ax, axb, ay, mv, ma = car.arrays()
+    b = solve_tables(car.scaled(1 - 1e-9), line.curvature_per_m, line.segment_length_m, True).speed_mps ** 2
+    args = (line.curvature_per_m, line.segment_length_m, line.friction, True, car.mass_kg, car.drag_kg_per_m, 70.0,
+            1.5, tv, ax, axb, ay, mv, ma, math.inf)
+    row, at, total = profile_rows(b, *args)
+    assert row == -1 and total >= float(np.sum(2 * line.segment_length_m / (np.sqrt(b) + np.sqrt(np.roll(b, -1)))))
+    arc = int(np.argmax(line.curvature_per_m))
+    limit = lateral_limit(line.curvature_per_m[arc], 1.0, 70.0, tv, ay)
+    raised = b.copy()
+    raised[arc] = limit * (1 + 1e-6)
+    assert profile_rows(raised, *args)[:2] == (0, arc)
+    straight = int(np.argmin(line.curvature_per_m))
+    raised = b.copy()
+    raised[straight] *= 1 + 1e-6
+    assert profile_rows(raised, *args)[0] in (1, 2, 3)
+
+
+def test_the_bracket_closes_where_the_dp_is_exact():
+    """p = 1, constant g-g-v and a machine table falling linearly (concave, so its hull is itself):
+    every step is nondecreasing in its known end, the DP is optimal, and the relaxation with its
+    cuts reaches it: the proven bracket is 1e-8 wide around the DP's lap (two methods that share
+    no code but the rows' statement). Dropping the machine cuts leaves it percent-wide."""
+    line = _stadium()
+    machines = _table([0.0, 70.0], ax_max_machines_mps2=[7.0, 3.0])
+    car = TableCar("t", 1160.0, 0.854, 70.0, 1.0, FLAT, machines)
+    br = prove_bracket(car, line)
+    assert br.lower_s <= br.dp_lap_s <= br.upper_s
+    assert br.width_rel < 1e-8
+    assert verify(br.document).ok
+
+
+def test_the_bracket_closes_on_a_concave_room_with_ipopts_repaired_profile():
+    """p = 2, constant tables: the room is concave in b, so the relaxation is exact once cut finely;
+    the DP is not optimal (its driving step falls in b_i near the lateral limit) and lies 7e-5 above
+    the relaxation's bound; IPOPT's profile, repaired under the DP's passes, closes the bracket to
+    1e-8: the DP's proven gap is then its measured gap."""
+    line = _stadium(spacing=2.0)
+    car = TableCar("t", 1500.0, 0.4, 80.0, 2.0, FLAT)
+    nlp = solve_tables_nlp(car, line.curvature_per_m, line.segment_length_m, True)
+    br = prove_bracket(car, line, others={"ipopt": nlp.speed_mps})
+    assert br.upper_source == "ipopt (repaired)"
+    assert br.width_rel < 1e-8
+    assert 1e-5 < br.dp_gap[0] <= br.dp_gap[1] < 1e-4
+    assert verify(br.document).ok
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(st.floats(4.0, 14.0), st.floats(6.0, 16.0)), min_size=2, max_size=5),
+       st.lists(st.floats(2.0, 10.0), min_size=2, max_size=5), st.floats(1.0, 2.0), st.floats(0.0, 1.0),
+       st.floats(30.0, 120.0), st.floats(20.0, 80.0))
+def test_the_relaxations_bound_lies_below_the_dps_lap_on_random_tables(ggv, machine, p, drag, straight, radius):
+    """Random g-g-v and machine tables, exponent and drag, on a random stadium: the proven lower
+    bound is below the DP's lap, the proven upper bound above the relaxation's, and the file verifies."""
+    v = np.linspace(0.0, 70.0, len(ggv))
+    table = _table(v, ax_max_mps2=[g[0] for g in ggv], ay_max_mps2=[g[1] for g in ggv])
+    mach = _table(np.linspace(0.0, 70.0, len(machine)), ax_max_machines_mps2=machine)
+    car = TableCar("random", 1200.0, drag, 70.0, p, table, mach)
+    br = prove_bracket(car, _stadium(straight, radius, 8.0), max_rounds=4)
+    assert br.lower_s <= br.dp_lap_s * (1 + 1e-12)
+    assert br.lower_s <= br.upper_s <= br.dp_lap_s * (1 + 1e-6)
+    assert verify(br.document).ok
+
+
+@pytest.fixture(scope="module")
+def proven():
+    car = TableCar("t", 1160.0, 0.854, 70.0, 1.5, FALLING, GEARS)
+    br = prove_bracket(car, _stadium(spacing=8.0), max_rounds=3)
+    assert verify(br.document).ok
+    return br.document
+
+
+def _tamper(doc, key, change):
+    bad = copy.deepcopy(doc)
+    node = bad
+    *parents, last = key.split(".")
+    for part in parents:
+        node = node[part]
+    node[last] = change(node[last])
+    return verify(bad)
+
+
+@pytest.mark.parametrize("key, change, says", [
+    ("inputs.car.ggv.ay_max_mps2", lambda ay: [a * 1.01 for a in ay], "is not proven"),
+    ("inputs.car.ggv.ax_max_mps2", lambda ax: [a * 0.99 for a in ax], "profile fails"),
+    ("inputs.car.machines.ax_max_machines_mps2", lambda m: [a * 1.01 for a in m], "machine cut"),
+    ("cuts.intercept", lambda c: [c[0] - 1e-3, *c[1:]], "cut 0"),
+    ("lap_time_lower_s", lambda t: t * (1 + 1e-6), "lower bound"),
+    ("lap_time_upper_s", lambda t: t * (1 - 1e-6), "upper bound"),
+    ("dp_gap_upper", lambda g: g * 0.5, "gap"),
+    ("dual", lambda y: y[:-1], "entries"),
+    ("feasible_b", lambda b: [b[0] * 1.001, *b[1:]], "profile fails"),
+    ("inputs.car.ggv.v_mps", lambda v: [v[0], v[0], *v[2:]], "repeats"),
+    ("inputs.line.friction", lambda mu: [1.01, *mu[1:]], "not proven"),
+])
+def test_the_checker_rejects_a_tampered_certificate(proven, key, change, says):
+    verdict = _tamper(proven, key, change)
+    assert not verdict.ok and says in verdict.message, verdict.message
+
+
+def test_a_negative_dual_entry_on_a_nonnegative_row_is_rejected(proven):
+    bad = copy.deepcopy(proven)
+    bad["dual"][0] = -1.0
+    verdict = verify(bad)
+    assert not verdict.ok and "not in K*" in verdict.message
