@@ -450,7 +450,7 @@ def cmd_tables(args: argparse.Namespace) -> int:
               f"{speed.min() * 3.6:.1f}-{speed.max() * 3.6:.1f} km/h, rows met to {excess:.1e} (relative); "
               f"{'a heuristic' if args.method == 'dp' else 'a local optimum'} on §12's rows"
               + ("" if verdict is not None else " (--bracket FILE proves how far from the optimum)"))
-    if verdict is not None:
+    if verdict is not None and not args.json:
         b = rec["bracket"]
         print(f"  proven: {b['lap_time_lower_s']:.9f} s <= T* <= {b['lap_time_upper_s']:.9f} s (width "
               f"{b['width_rel']:.2e}, upper side from {b['upper_source']}); the DP's gap in [{b['dp_gap_lower']:.2e}, "

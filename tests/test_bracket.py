@@ -92,8 +92,9 @@ def test_the_lateral_tops_lie_above_the_dps_limits_and_below_a_hair_more():
 
 
 def test_a_profile_is_proven_on_the_exact_rows_only_when_it_meets_them():
-    """The DP's profile of the car shrunk by 1e-9 is proven; the same profile raised by 1e-6 at one
-    point of an arc fails its lateral row there, and raised on a straight fails a braking or driving row."""
+    """The DP's profile of the car shrunk by 1e-9 is proven; raised by 1e-6 at one point it fails the
+    row that point breaks: the lateral row on an arc, the braking row inside a braking zone, the
+    driving (or machine) row of the segment before it where the car accelerates."""
     line = _stadium()
     car = TableCar("t", 1160.0, 0.854, 70.0, 1.5, FALLING, GEARS)
     tv, ax, axb, ay, mv, ma = car.arrays()
@@ -107,10 +108,19 @@ def test_a_profile_is_proven_on_the_exact_rows_only_when_it_meets_them():
     raised = b.copy()
     raised[arc] = limit * (1 + 1e-6)
     assert profile_rows(raised, *args)[:2] == (0, arc)
-    straight = int(np.argmin(line.curvature_per_m))
+    # inside a braking zone (b falls over both segments): raising b there breaks that braking row alone
+    falls = np.flatnonzero((np.diff(b, append=b[0]) < 0) & (np.diff(b, prepend=b[-1]) < 0))
+    inside = int(falls[len(falls) // 2])
     raised = b.copy()
-    raised[straight] *= 1 + 1e-6
-    assert profile_rows(raised, *args)[0] in (1, 2, 3)
+    raised[inside] *= 1 + 1e-6
+    assert profile_rows(raised, *args)[:2] == (1, inside)
+    # on the straight's accelerating part: the driving or the machine row of the segment before
+    rises = np.flatnonzero((np.diff(b, append=b[0]) > 0) & (np.diff(b, prepend=b[-1]) > 0))
+    inside = int(rises[len(rises) // 2])
+    raised = b.copy()
+    raised[inside] *= 1 + 1e-6
+    row, at, _ = profile_rows(raised, *args)
+    assert row in (2, 3) and at == inside - 1
 
 
 def test_the_bracket_closes_where_the_dp_is_exact():
@@ -200,3 +210,46 @@ def test_a_negative_dual_entry_on_a_nonnegative_row_is_rejected(proven):
     bad["dual"][0] = -1.0
     verdict = verify(bad)
     assert not verdict.ok and "not in K*" in verdict.message
+
+
+def test_the_cli_writes_a_bracket_that_verify_rechecks_and_a_tampered_one_it_rejects(tmp_path, capsys):
+    """`apexdp tables --bracket FILE` on a built-in track: the DP's lap inside the proven bracket, the
+    file re-checked by `apexdp verify` (exit 0); its lower bound raised: REJECTED, exit 1; a bracket
+    with an exact start: exit 2, one line."""
+    import json
+
+    from apexdp_opt.cli import main
+
+    ggv = tmp_path / "ggv.csv"
+    ggv.write_text("# v_mps, ax_max_mps2, ay_max_mps2\n0, 12, 14\n40, 10, 13\n90, 8, 10\n")
+    machines = tmp_path / "machines.csv"
+    machines.write_text("# v_mps, ax_max_machines_mps2\n0, 9\n20, 6\n25, 7\n90, 3\n")
+    out = tmp_path / "bracket.json"
+    base = ["tables", "--track", "Cherry", "--ggv", str(ggv), "--ax-machines", str(machines), "--mass-kg", "1200",
+            "--drag-coeff", "0.4", "--v-max-kmh", "300", "--ggv-exponent", "2"]
+    assert main(base + ["--bracket", str(out), "--json"]) == 0
+    rec = json.loads(capsys.readouterr().out)["bracket"]
+    assert rec["verified"] and rec["lap_time_lower_s"] <= rec["dp_lap_time_s"] <= rec["lap_time_upper_s"] * (1 + 1e-8)
+    assert main(["verify", str(out)]) == 0
+    assert "verified" in capsys.readouterr().out
+    doc = json.loads(out.read_text())
+    doc["lap_time_lower_s"] *= 1 + 1e-6
+    out.write_text(json.dumps(doc))
+    assert main(["verify", str(out)]) == 1
+    assert "REJECTED" in capsys.readouterr().out
+    assert main(base + ["--bracket", str(tmp_path / "b2.json"), "--initial-speed-kmh", "50"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--bracket" in err[0] and not (tmp_path / "b2.json").exists()
+
+
+def test_ipopt_on_b_spline_tables_gives_a_candidate_the_repair_makes_feasible():
+    """IPOPT with the tables as C² B-splines through the same rows (a different problem between the
+    rows: its profile exceeds the exact rows somewhat) converges on a kinked machine table; repaired,
+    its profile is proven on the exact rows and the bracket verifies with it as a candidate."""
+    line = _stadium(spacing=8.0)
+    car = TableCar("t", 1160.0, 0.854, 70.0, 1.5, FALLING, GEARS)
+    nlp = solve_tables_nlp(car, line.curvature_per_m, line.segment_length_m, True, interpolation="bspline")
+    assert nlp.status == "solved" and nlp.row_excess > 0
+    br = prove_bracket(car, line, others={"ipopt": nlp.speed_mps}, max_rounds=3)
+    assert br.lower_s <= br.upper_s <= br.dp_lap_s * (1 + 1e-6)
+    assert verify(br.document).ok

@@ -40,17 +40,22 @@ class TableNLPResult:
 
 
 def solve_tables_nlp(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bool,
-                     friction: np.ndarray | None = None) -> TableNLPResult:
-    """IPOPT on §12's rows (free start and end on an open line), from the DP's profile."""
+                     friction: np.ndarray | None = None, max_iter: int | None = None,
+                     interpolation: str = "linear") -> TableNLPResult:
+    """IPOPT on §12's rows (free start and end on an open line), from the DP's profile; `max_iter`
+    overrides IPOPT's iteration limit (formulations.nlp.IPOPT_OPTIONS). `interpolation` "linear"
+    (the DP's own tables, kinks kept) or "bspline" (CasADi's cubic B-spline through the same rows:
+    C², not the exact rows between them; its profile is then a candidate to repair, not an answer
+    to the exact rows, and its row excess says how far)."""
     kappa = np.ascontiguousarray(np.abs(kappa), dtype=float)
     d = np.ascontiguousarray(d, dtype=float)
     n = len(kappa)
     mu = np.ones(n) if friction is None else np.ascontiguousarray(friction, dtype=float)
     tv, ax, axb, ay, mv, ma = car.arrays()
-    lin = {"inline": True}
-    f_ax = ca.interpolant("ax", "linear", [tv], ax, lin)
-    f_axb = ca.interpolant("axb", "linear", [tv], axb, lin)
-    f_ay = ca.interpolant("ay", "linear", [tv], ay, lin)
+    lin = {"inline": True} if interpolation == "linear" else {}
+    f_ax = ca.interpolant("ax", interpolation, [tv], ax, lin)
+    f_axb = ca.interpolant("axb", interpolation, [tv], axb, lin)
+    f_ay = ca.interpolant("ay", interpolation, [tv], ay, lin)
     m, kd, p = car.mass_kg, car.drag_kg_per_m, car.exponent
     segs = n if closed else n - 1
     i = np.arange(segs)
@@ -73,12 +78,13 @@ def solve_tables_nlp(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bo
     lower = [np.zeros(segs), np.zeros(segs), np.full(segs, -np.inf), np.full(segs, -np.inf)]
     upper = [np.full(segs, np.inf), np.full(segs, np.inf), np.ones(segs), np.ones(segs)]
     if len(mv):
-        f_m = ca.interpolant("mach", "linear", [mv], ma, lin)
+        f_m = ca.interpolant("mach", interpolation, [mv], ma, lin)
         rows.append(f_drive - f_m(vi))
         lower.append(np.full(segs, -np.inf))
         upper.append(np.zeros(segs))
     lap = ca.sum1(2 * d / (vi + vj))
-    solver = ca.nlpsol("tables", "ipopt", {"x": x, "f": lap, "g": ca.vertcat(*rows)}, IPOPT_OPTIONS)
+    solver = ca.nlpsol("tables", "ipopt", {"x": x, "f": lap, "g": ca.vertcat(*rows)}, IPOPT_OPTIONS
+                       | ({} if max_iter is None else {"ipopt.max_iter": max_iter}))
     start = solve_tables(car, kappa, d, closed, friction, check=False).speed_mps
     b0 = start**2
     a0 = (b0[j] - b0[i]) / (2 * d) + kd * (b0[i] + b0[j]) / (2 * m)
