@@ -253,3 +253,36 @@ def test_ipopt_on_b_spline_tables_gives_a_candidate_the_repair_makes_feasible():
     br = prove_bracket(car, line, others={"ipopt": nlp.speed_mps}, max_rounds=3)
     assert br.lower_s <= br.upper_s <= br.dp_lap_s * (1 + 1e-6)
     assert verify(br.document).ok
+
+
+def test_the_brackets_study_writes_its_tables_and_one_verified_record_and_resumes(tmp_path, shared):
+    """experiments/brackets.py on one circuit at 25 m: the record verified, the bracket below the
+    DP's lap; its tables written in TUMFTM's format read back as the study's car; resume recomputes
+    nothing."""
+    import json
+    import sys
+
+    from conftest import REPO
+
+    sys.path.insert(0, str(REPO / "experiments"))
+    import brackets
+
+    from apexdp_opt.tables.car import read_ggv, read_machines
+
+    out = tmp_path / "run"
+    argv = ["--racetracks", str(shared / "racetracks"), "--track", "Norisring", "--spacing-m", "25", "--out", str(out),
+            "--jobs", "1", "--quiet"]
+    assert brackets.main(argv) == 0
+    doc = json.loads((out / "brackets.json").read_text())
+    (row,) = doc["rows"]
+    # at 25 m the DP is far from optimal (its explicit steps over long segments): IPOPT's repaired
+    # profile gave the upper side 3.4 % below the DP's lap (measured)
+    assert doc["verified"] == 1 and row["lower_s"] <= row["upper_s"] <= row["dp_s"] * (1 + 1e-6)
+    car = brackets.study_car()
+    assert np.array_equal(read_ggv(out / "ggv.csv").columns["ay_max_mps2"], car.ggv.columns["ay_max_mps2"])
+    assert car.machines is not None
+    assert np.array_equal(read_machines(out / "ax_max_machines.csv").columns["ax_max_machines_mps2"],
+                          car.machines.columns["ax_max_machines_mps2"])
+    before = (out / "cases.jsonl").read_text()
+    assert brackets.main(["--resume", str(out), "--quiet"]) == 0
+    assert (out / "cases.jsonl").read_text() == before
