@@ -286,3 +286,37 @@ def test_the_brackets_study_writes_its_tables_and_one_verified_record_and_resume
     before = (out / "cases.jsonl").read_text()
     assert brackets.main(["--resume", str(out), "--quiet"]) == 0
     assert (out / "cases.jsonl").read_text() == before
+
+
+def test_section_7s_car_as_its_own_table_gets_a_bracket_of_1e_7():
+    """§7's diagram is homothetic in a concave scale (ax = α s, braking β s, ay = μ g s, s = 1 + C v²/(m g);
+    here tabulated every 0.5 m/s, p = 2, drag 0.4): the relaxation is nearly exact (the table's
+    linear interpolation in v of s is all that is not concave), and with IPOPT's repaired profile
+    the bracket is 1.4e-7 wide (measured), proving the DP 1.07e-4 slow on this stadium."""
+    from apexdp_opt.model import G_MPS2
+
+    m, mu, c, alpha, beta = 1500.0, 1.2, 1.0, 8.0, 12.0
+    v = np.arange(0.0, 90.5, 0.5)
+    s = 1 + c * v * v / (m * G_MPS2)
+    car = TableCar("§7 as a table", m, 0.4, 90.0, 2.0,
+                   _table(v, ax_max_mps2=alpha * s, ay_max_mps2=mu * G_MPS2 * s, ax_brake_max_mps2=beta * s))
+    line = _stadium(spacing=2.0)
+    nlp = solve_tables_nlp(car, line.curvature_per_m, line.segment_length_m, True)
+    br = prove_bracket(car, line, others={"ipopt": nlp.speed_mps})
+    assert br.width_rel < 1e-6 and 1e-4 < br.dp_gap[0] <= br.dp_gap[1] < 1.1e-4
+    assert verify(br.document).ok
+
+
+def test_an_open_line_with_a_start_bound_gets_a_bracket_that_keeps_the_start():
+    """An open line (half the stadium) from at most 20 m/s: the bracket holds the start in both
+    sides (the feasible profile starts at or below 20 m/s; without the start row the lower bound
+    would be the free start's, lower), and the checker verifies it."""
+    pts = stadium_points(200.0, 60.0, 4.0)
+    half = pts[: len(pts) // 2]
+    d, kappa = track_geometry(Track("half", half, closed=False), False)
+    car = TableCar("t", 1160.0, 0.854, 70.0, 1.5, FALLING, GEARS)
+    free = prove_bracket(car, Line(np.abs(kappa), d, np.ones(len(kappa)), False), max_rounds=4)
+    held = prove_bracket(car, Line(np.abs(kappa), d, np.ones(len(kappa)), False, "at_most", 20.0), max_rounds=4)
+    assert held.document["feasible_b"][0] <= 400.0 * (1 + 1e-15)
+    assert held.lower_s > free.upper_s  # a slow start costs more than the free bracket's width
+    assert verify(held.document).ok and verify(free.document).ok

@@ -3,11 +3,10 @@ lap, proven, and with it the DP's worst-case gap.
 
 Lower side: the outer relaxation of tables.relax, solved by Clarabel in rounds of cuts (outer
 approximation): round 0 cuts every point's room at the DP's speed and at SEED_SHARES of its range,
-each later round at the relaxed optimum's speed (and half way back to the DP's) wherever the
-relaxation's acceleration exceeds the room there by more than CUT_TOLERANCE of the table's largest
-acceleration; each cut has two slopes (the room's tangent,
-and the facet of the sampled upper hull above that speed: the concave envelope's slope where the
-room is not concave), its intercept proven by branch and bound (tables.cuts.cut_sup). Machine cuts:
+each later round at the relaxed optimum's speed wherever the relaxation's acceleration exceeds
+the room there by more than CUT_TOLERANCE of the table's largest acceleration; each cut has two
+slopes (the room's tangent, and the facet of the sampled upper hull above that speed: the concave
+envelope's slope where the room is not concave), its intercept proven by branch and bound (tables.cuts.cut_sup). Machine cuts:
 the facets of the machine table's upper hull in v. Every round's dual is projected and bounded
 (certify.bounds), the best kept. Upper side: the DP's profile and any other (IPOPT's), each
 repaired (_feasible) and checked on the exact rows in interval arithmetic; the least lap.
@@ -230,9 +229,7 @@ def prove_bracket(car: TableCar, line: Line, others: dict[str, np.ndarray] | Non
         pts, brk = _violations(car, line, x[:n] * SPEED_UNIT_MPS ** 2)
         if not len(pts) or (len(rounds) > 1 and lower - rounds[-2]["lower_s"] <= 1e-12 * abs(lower)):
             break
-        relaxed = x[:n][pts] * SPEED_UNIT_MPS ** 2
-        between = 0.5 * (relaxed + dp.speed_mps[pts] ** 2)  # and half way back to the DP's: fewer rounds
-        parts.append(_tyre_cuts(car, line, b_top, np.tile(pts, 2), np.tile(brk, 2), np.concatenate([relaxed, between])))
+        parts.append(_tyre_cuts(car, line, b_top, pts, brk, x[:n][pts] * SPEED_UNIT_MPS ** 2))
     assert best is not None
     lower, y, cuts = best
     gap_hi = float(up((dp.lap_time_s - lower) / lower)) if lower > 0 and math.isfinite(upper) else math.inf
