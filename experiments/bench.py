@@ -10,6 +10,7 @@
     python experiments/bench.py --groups line --sizes "" --track Sochi --spacings 3,1  # min curvature vs TUM's opt_min_curv
     python experiments/bench.py --groups continuous --sizes 13000,130000      # the continuous optimum, 1 vs 2 threads
     python experiments/bench.py --groups tables --sizes 10000,100000          # a table car's DP vs TUM's calc_vel_profile
+    python experiments/bench.py --groups bracket --sizes 1000,3000,10000      # a table car's proven bracket: prove, verify
 
 A real circuit (TUMFTM Monza from ../shared/racetracks, or --track/--racetracks) is resampled to
 each n with a smooth spline. Rows: DP (loop reference vs vectorised), CVXPY+Clarabel vs direct
@@ -365,6 +366,29 @@ def bench_tables(track, n: int) -> list[dict]:
                            "max_rel_diff_vs_ours": float(np.max(np.abs(vx - speed) / speed))}]
 
 
+def bench_bracket(track, n: int) -> list[dict]:
+    """The proven bracket (MODEL.md §12) of experiments/brackets.py's table car on `track`'s spline
+    resampled to n points: the prover's time (DP, rounds of cuts with Clarabel, the repaired side)
+    and the solver-free checker's, the width and the size of the relaxation."""
+    import brackets
+
+    from apexdp_opt.tables.bracket import prove_bracket
+    from apexdp_opt.tables.relax import Line, verify
+
+    car = brackets.study_car()
+    d, kappa = track_geometry(resampled(track, n), True)
+    line = Line(np.abs(kappa), d, np.ones(n), True)
+    prove_bracket(car, Line(line.curvature_per_m[:50], d[:50], np.ones(50), True), max_rounds=1)  # compiled first
+    br, t_prove = _timed(lambda: prove_bracket(car, line))
+    verdict, t_verify = _timed(lambda: verify(br.document))
+    base = {"group": "bracket", "problem": car.name, "n": n, "build_s": 0.0, "iterations": len(br.rounds),
+            "width_rel": br.width_rel, "cuts": br.rounds[-1]["cuts"], "lap_time_s": br.upper_s}
+    return [base | {"method": "prove_bracket", "status": "proven" if br.proven else "not proven", "solve_s": t_prove,
+                    "total_s": t_prove},
+            base | {"method": "verify (no solver)", "status": "verified" if verdict.ok else "rejected",
+                    "solve_s": t_verify, "total_s": t_verify}]
+
+
 def bench_sweep(tasks: int = 200) -> list[dict]:
     """The sweep engine's own cost: a trivial task (dict of one pair) through run_sweep in this
     process and on an embedded LocalCluster of 2 workers. Start-up is a run of one case; the
@@ -644,7 +668,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--track", default="Monza")
     add_car_args(p)
     p.add_argument("--groups", default="dp,convex,nlp",
-                   help="subset of dp,peers,convex,nlp,structured,warmstart,passfloor,sweep,load,line,continuous,tables")
+                   help="subset of dp,peers,convex,nlp,structured,warmstart,passfloor,sweep,load,line,continuous,tables,"
+                        "bracket")
     p.add_argument("--spacings", type=lambda t: [float(x) for x in t.split(",") if x], default=[3.0, 1.0],
                    help="line group: grid spacings [m] (default 3,1)")
     p.add_argument("--out", type=Path, default=Path("results/bench.json"))
@@ -685,6 +710,13 @@ def main(argv: list[str] | None = None) -> int:
             print_table(new)
             rows += new
         groups = groups - {"tables"}
+    if "bracket" in groups:
+        for n in sizes:
+            new = bench_bracket(track, n)
+            print_table(new)
+            print(f"  n={n}: width {new[0]['width_rel']:.3e}, {new[0]['iterations']} rounds, {new[0]['cuts']} cuts")
+            rows += new
+        groups = groups - {"bracket"}
     if "continuous" in groups:
         for n in [0, *sizes]:
             new = bench_continuous(track, config, n)

@@ -45,23 +45,24 @@ def _sqrt(a0: float, a1: float) -> tuple[float, float]:
 
 
 @njit(cache=True, inline="always")
-def _pow_down(x: float, e: float) -> float:
+def _pow(x: float, e: float, upward: bool) -> float:
+    """x^e (x >= 0) widened by 4 ulps up or down (libm's pow is not correctly rounded)."""
     if x <= 0.0:
         return 0.0
     y = x ** e
     for _ in range(4):
-        y = next_down(y)
+        y = next_up(y) if upward else next_down(y)
     return max(y, 0.0)
 
 
 @njit(cache=True, inline="always")
+def _pow_down(x: float, e: float) -> float:
+    return _pow(x, e, False)
+
+
+@njit(cache=True, inline="always")
 def _pow_up(x: float, e: float) -> float:
-    if x <= 0.0:
-        return 0.0
-    y = x ** e
-    for _ in range(4):
-        y = next_up(y)
-    return y
+    return _pow(x, e, True)
 
 
 @njit(cache=True, inline="always")
