@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from apexdp_opt import Track
@@ -47,6 +47,8 @@ def _arrays(car: TableCar):
 @settings(max_examples=60, deadline=None)
 @given(st.floats(0.0, 0.05), st.floats(1.0, 2.0), st.floats(0.0, 4900.0), st.floats(0.0, 400.0),
        st.sampled_from([FLAT, FALLING]))
+@example(0.046875, 1.0, 1.0, 256.0, FLAT)  # the lateral limit inside the piece: slope 0 past it (found by hypothesis)
+@example(0.0, 1.0, 4501.0, 400.0, FALLING)  # past the table's last speed: constant there (found by hypothesis)
 def test_the_room_and_its_slope_are_enclosed_on_an_interval(kappa, p, b0, width, table):
     """Dense float samples of A(b) lie inside room_interval's enclosure (to float noise), and the
     finite differences of A inside room_slope_interval's."""

@@ -145,7 +145,7 @@ def room_at(kappa: float, mu: float, p: float, tv: np.ndarray, along: np.ndarray
 
 @njit(cache=True)
 def _slope_range(xs: np.ndarray, ys: np.ndarray, v0: float, v1: float) -> tuple[float, float]:
-    """The table's slopes dy/dv on every interval [v0, v1] touches, enclosed."""
+    """The table's slopes dy/dv on every interval [v0, v1] touches (and 0 beyond its ends), enclosed."""
     lo, hi = math.inf, -math.inf
     for k in range(_interval_row(xs, v0), _interval_row(xs, v1) + 1):
         s0, s1 = _div_positive(next_down(ys[k + 1] - ys[k]), next_up(ys[k + 1] - ys[k]), next_down(xs[k + 1] - xs[k]),
@@ -155,6 +155,8 @@ def _slope_range(xs: np.ndarray, ys: np.ndarray, v0: float, v1: float) -> tuple[
                                    next_down(xs[k + 1] - xs[k]), next_up(xs[k + 1] - xs[k]))
             s0, s1 = -n1, -n0
         lo, hi = min(lo, s0), max(hi, s1)
+    if v1 > xs[-1] or v0 < xs[0]:  # beyond the table it is constant (its end value): slope 0 too
+        lo, hi = min(lo, 0.0), max(hi, 0.0)
     return lo, hi
 
 
