@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from ..certify.bounds import dual_bound, dual_cone_violation
-from ..certify.interval import up
+from ..certify.interval import down, up
 from ..errors import ApexError, AssetError
 from ..formulations.conic import ConicProblem, Rows
 from .car import GGV_BRAKE_COLUMN, GGV_COLUMNS, GGV_GUARD_MPS2, MACHINE_COLUMNS, MACHINES_GUARD_MPS2, TableCar, \
@@ -69,11 +69,13 @@ class Line:
     def n(self) -> int:
         return len(self.curvature_per_m)
 
-    def start_bound_sq(self) -> float:
-        """The start's bound on b_0 [m²/s²], rounded up (inf when none)."""
+    def start_bound_sq(self, upward: bool) -> float:
+        """The start's bound on b_0 [m²/s²] (inf when none), rounded up (the relaxation's row: looser)
+        or down (the check of a profile: stricter)."""
         if self.closed or self.start == "free" or self.initial_speed_mps is None:
             return math.inf
-        return float(up(self.initial_speed_mps * self.initial_speed_mps))
+        square = self.initial_speed_mps * self.initial_speed_mps
+        return float(up(square) if upward else down(square))
 
 
 @dataclass(frozen=True)
@@ -141,7 +143,7 @@ def relaxation(car: TableCar, line: Line, cuts: Cuts, b_top: np.ndarray) -> Coni
     ci, cj = drag - inv, drag + inv
     rows = Rows()
     rows.add("bound", n, [(np.arange(n), np.arange(n), 1.0)], b_hi)
-    start = line.start_bound_sq()
+    start = line.start_bound_sq(upward=True)
     if math.isfinite(start):
         rows.add("start", 1, [(np.array([0]), np.array([0]), 1.0)], float(up(start / sq)))
     if len(cuts):
@@ -206,7 +208,7 @@ def proven_upper(car: TableCar, line: Line, b: np.ndarray) -> tuple[float, str]:
     tv, ax, axb, ay, mv, ma = car.arrays()
     row, at, total = profile_rows(np.ascontiguousarray(b, dtype=float), line.curvature_per_m, line.segment_length_m,
                                   line.friction, line.closed, car.mass_kg, car.drag_kg_per_m, car.v_max_mps,
-                                  car.exponent, tv, ax, axb, ay, mv, ma, line.start_bound_sq())
+                                  car.exponent, tv, ax, axb, ay, mv, ma, line.start_bound_sq(upward=False))
     if row >= 0:
         return math.inf, f"the {ROW_NAMES[row]} row is not proven at {'point' if row in (0, 5) else 'segment'} {at}"
     return float(total), ""
