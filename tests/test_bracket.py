@@ -197,6 +197,8 @@ def _tamper(doc, key, change):
     ("lap_time_lower_s", lambda t: t * (1 + 1e-6), "lower bound"),
     ("lap_time_upper_s", lambda t: t * (1 - 1e-6), "upper bound"),
     ("dp_gap_upper", lambda g: g * 0.5, "gap"),
+    ("dp_gap_lower", lambda g: abs(g) * 2 + 1e-6, "at least"),
+    ("width_rel", lambda w: w * 0.5, "width"),
     ("dual", lambda y: y[:-1], "entries"),
     ("feasible_b", lambda b: [b[0] * 1.001, *b[1:]], "profile fails"),
     ("inputs.car.ggv.v_mps", lambda v: [v[0], v[0], *v[2:]], "repeats"),

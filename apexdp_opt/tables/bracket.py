@@ -24,7 +24,7 @@ import scipy.sparse as sp
 from numba import njit, prange
 
 from ..certify.bounds import project_dual
-from ..certify.interval import up
+from ..certify.interval import down, up
 from ..formulations.clarabel_direct import clarabel_cones
 from ..formulations.common import CLARABEL_SETTINGS
 from .car import TableCar
@@ -233,9 +233,9 @@ def prove_bracket(car: TableCar, line: Line, others: dict[str, np.ndarray] | Non
     assert best is not None
     lower, y, cuts = best
     gap_hi = float(up((dp.lap_time_s - lower) / lower)) if lower > 0 and math.isfinite(upper) else math.inf
-    gap_lo = (dp.lap_time_s - upper) / upper if math.isfinite(upper) else -math.inf
+    gap_lo = float(down((dp.lap_time_s - upper) / upper)) if math.isfinite(upper) else -math.inf
     claims = {"lap_time_lower_s": lower, "lap_time_upper_s": upper, "dp_lap_time_s": dp.lap_time_s,
               "dp_gap_lower": gap_lo, "dp_gap_upper": gap_hi,
-              "width_rel": (upper - lower) / lower if lower > 0 else math.inf}
+              "width_rel": float(up((upper - lower) / lower)) if lower > 0 else math.inf}
     doc = document(car, line, cuts, y, feasible_b, claims, {"feasible_source": source, "rounds": rounds})
     return Bracket(lower, upper, dp.lap_time_s, (gap_lo, gap_hi), source, rounds, doc, time.perf_counter() - t0)

@@ -396,7 +396,7 @@ def verify(doc: dict[str, Any], where: str = "bracket") -> BracketVerdict:
         car, line = inputs_of(doc, where)
         cuts = cuts_of(doc, line.n, where)
         claimed = {k: _number(doc, k, where) for k in ("lap_time_lower_s", "lap_time_upper_s", "dp_lap_time_s",
-                                                         "dp_gap_upper")}
+                                                         "dp_gap_lower", "dp_gap_upper", "width_rel")}
         b_top = tops(car, line)
         bad = invalid_cuts(car, line, cuts, b_top)
         if bad:
@@ -426,6 +426,12 @@ def verify(doc: dict[str, Any], where: str = "bracket") -> BracketVerdict:
     gap = float(up((dp - lower) / lower)) if lower > 0 else math.inf
     if gap > claimed["dp_gap_upper"]:
         problems.append(f"the DP's gap {claimed['dp_gap_upper']:.3g} is not proven (at most {gap:.3g})")
+    gap_lo = float(down((dp - upper) / upper))
+    if claimed["dp_gap_lower"] > gap_lo:
+        problems.append(f"the DP's gap of at least {claimed['dp_gap_lower']:.3g} is not proven (at least {gap_lo:.3g})")
+    width = float(up((claimed["lap_time_upper_s"] - claimed["lap_time_lower_s"]) / claimed["lap_time_lower_s"]))
+    if claimed["width_rel"] < width * (1 - 1e-12):
+        problems.append(f"the width {claimed['width_rel']:.3g} is below the claimed bounds' {width:.3g}")
     if problems:
         return BracketVerdict(False, f"{where}: " + "; ".join(problems), lower, upper)
     return BracketVerdict(True, f"{where}: proven {lower:.12g} s <= T* <= {upper:.12g} s (width "
