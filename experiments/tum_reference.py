@@ -10,7 +10,8 @@ ax_max_machines.csv, 1160 kg, 0.854 kg/m, p = 1, 70 m/s on the closed lap; the f
 at each reference point's s (the race line's spline lengths), the profile's value at the nearest
 interpolated point (their export_traj_ltpl). The table DP (apexdp_opt.tables.dp) runs on the same
 κ and segment lengths; both are refined (steps 2, 1, ... m) to show their difference is the two
-discretisations' (TUM's steps at the start speed of each step, ours the rows of MODEL.md §12).
+discretisations' (TUM's steps at the start speed of each step, ours the rows of MODEL.md §12);
+at 2 m the bracket (tables.bracket) proves how far the DP is from the optimum of those rows.
 """
 from __future__ import annotations
 
@@ -23,7 +24,10 @@ import numpy as np
 
 from apexdp_opt.cliargs import Parser, run_guarded
 from apexdp_opt.tables.car import Table, TableCar, read_machines
+from apexdp_opt.tables.bracket import prove_bracket
 from apexdp_opt.tables.dp import solve_tables
+from apexdp_opt.tables.nlp import solve_tables_nlp
+from apexdp_opt.tables.relax import Line, verify
 
 GGV_MPS2 = 13.0
 
@@ -78,6 +82,11 @@ def _run(args: argparse.Namespace) -> int:
         print(f"{name}: {len(vx_file)} file points; TUM's calc_vel_profile on their geometry reproduces the file to "
               f"{rel.max():.2e} (largest) / {np.median(rel):.1e} (median) relative; the table DP on the same geometry: "
               f"lap {ours.lap_time_s:.6f} s vs TUM's {_lap(vx, el):.6f} s")
+        nlp = solve_tables_nlp(car, np.abs(kappa), el, True, interpolation="bspline")
+        br = prove_bracket(car, Line(np.abs(kappa), el, np.ones(len(kappa)), True), others={"ipopt": nlp.speed_mps})
+        print(f"  proven (MODEL.md §12's rows on this geometry): {br.lower_s:.7f} s <= T* <= {br.upper_s:.7f} s, width "
+              f"{br.width_rel:.2e}, the DP's gap <= {br.dp_gap[1]:.2e} (upper side from {br.upper_source}; "
+              f"{'verified' if verify(br.document).ok else 'NOT verified'} without a solver)")
         print(f"  {'step m':>7} {'points':>7} {'TUM lap s':>12} {'DP lap s':>12} {'lap diff':>10} {'point diff':>10}")
         for step in (float(s) for s in args.steps.split(",") if s):
             kappa, el, _ = _geometry(tph, ref, normvec, alpha, step)

@@ -324,3 +324,13 @@ def test_an_open_line_with_a_start_bound_gets_a_bracket_that_keeps_the_start():
     assert held.document["feasible_b"][0] <= 400.0 * (1 + 1e-15)
     assert held.lower_s > free.upper_s  # a slow start costs more than the free bracket's width
     assert verify(held.document).ok and verify(free.document).ok
+
+
+def test_a_table_too_short_for_a_b_spline_stays_linear_in_the_nlp():
+    """CasADi's cubic B-spline needs 8 rows: a 2-row table stays linear (and IPOPT solves; on the
+    stadium with p = 1 and constant tables the DP is exact, so both laps agree)."""
+    line = _stadium(spacing=8.0)
+    car = TableCar("t", 1160.0, 0.854, 70.0, 1.0, FLAT)
+    nlp = solve_tables_nlp(car, line.curvature_per_m, line.segment_length_m, True, interpolation="bspline")
+    dp = solve_tables(car, line.curvature_per_m, line.segment_length_m, True)
+    assert nlp.status == "solved" and nlp.lap_time_s == pytest.approx(dp.lap_time_s, rel=1e-7)

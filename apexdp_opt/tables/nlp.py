@@ -39,6 +39,17 @@ class TableNLPResult:
     iterations: int
 
 
+BSPLINE_MIN_ROWS = 8  # CasADi's cubic B-spline interpolant needs 2·3 + 2 rows
+
+
+def _interpolant(name: str, xs: np.ndarray, ys: np.ndarray, interpolation: str) -> ca.Function:
+    """A table as a CasADi function of v: linear (inline), or a cubic B-spline through its rows where
+    it has BSPLINE_MIN_ROWS of them (a shorter table stays linear: few kinks, and CasADi refuses)."""
+    if interpolation == "linear" or len(xs) < BSPLINE_MIN_ROWS:
+        return ca.interpolant(name, "linear", [xs], ys, {"inline": True})
+    return ca.interpolant(name, "bspline", [xs], ys)
+
+
 def solve_tables_nlp(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bool,
                      friction: np.ndarray | None = None, max_iter: int | None = None,
                      interpolation: str = "linear") -> TableNLPResult:
@@ -46,16 +57,14 @@ def solve_tables_nlp(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bo
     overrides IPOPT's iteration limit (formulations.nlp.IPOPT_OPTIONS). `interpolation` "linear"
     (the DP's own tables, kinks kept) or "bspline" (CasADi's cubic B-spline through the same rows:
     C², not the exact rows between them; its profile is then a candidate to repair, not an answer
-    to the exact rows, and its row excess says how far)."""
+    to the exact rows, and its row excess says how far; tables of fewer than BSPLINE_MIN_ROWS rows
+    stay linear)."""
     kappa = np.ascontiguousarray(np.abs(kappa), dtype=float)
     d = np.ascontiguousarray(d, dtype=float)
     n = len(kappa)
     mu = np.ones(n) if friction is None else np.ascontiguousarray(friction, dtype=float)
     tv, ax, axb, ay, mv, ma = car.arrays()
-    lin = {"inline": True} if interpolation == "linear" else {}
-    f_ax = ca.interpolant("ax", interpolation, [tv], ax, lin)
-    f_axb = ca.interpolant("axb", interpolation, [tv], axb, lin)
-    f_ay = ca.interpolant("ay", interpolation, [tv], ay, lin)
+    f_ax, f_axb, f_ay = (_interpolant(name, tv, ys, interpolation) for name, ys in (("ax", ax), ("axb", axb), ("ay", ay)))
     m, kd, p = car.mass_kg, car.drag_kg_per_m, car.exponent
     segs = n if closed else n - 1
     i = np.arange(segs)
@@ -78,7 +87,7 @@ def solve_tables_nlp(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bo
     lower = [np.zeros(segs), np.zeros(segs), np.full(segs, -np.inf), np.full(segs, -np.inf)]
     upper = [np.full(segs, np.inf), np.full(segs, np.inf), np.ones(segs), np.ones(segs)]
     if len(mv):
-        f_m = ca.interpolant("mach", interpolation, [mv], ma, lin)
+        f_m = _interpolant("mach", mv, ma, interpolation)
         rows.append(f_drive - f_m(vi))
         lower.append(np.full(segs, -np.inf))
         upper.append(np.zeros(segs))
