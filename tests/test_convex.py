@@ -16,10 +16,23 @@ VARIANTS = [SpeedOptions(), SpeedOptions(accel_limited=True), SpeedOptions(close
 
 
 def _agree_profile(p, res, dp, rtol_point, rtol_time):
+    """The solver's P_time profile within rtol_point of the DP's at every point, or, at a point whose
+    speed barely moves the lap (dT/dv_i small: a free end after a short segment), within what the
+    solver's own lap excess over the proven lower bound allows there, ten times (T - T_lower) / (dT/dv_i)
+    to first order: hypothesis found the free end of an open line left 1.15e-5 low by CVXPY's Clarabel
+    (a 0.27 m last segment, dT/dv 2e-3 s per m/s), within its gap tolerance."""
     assert res.success, res.message
     assert res.certified, res.message  # a verified certificate of width <= 1e-7 (MODEL.md §8)
     assert res.extras["proof"].lower <= dp.lap_time_s <= res.extras["proof"].upper * (1 + 1e-12)
-    np.testing.assert_allclose(res.speed_mps, dp.speed_mps, rtol=rtol_point)
+    v, d = dp.speed_mps, p.segment_length_m
+    weight = 2 * d / (v[p.seg_from] + v[p.seg_to]) ** 2
+    slope = np.zeros(p.n)  # dT/dv_i [s per m/s]
+    np.add.at(slope, p.seg_from, weight)
+    np.add.at(slope, p.seg_to, weight)
+    excess = max(res.lap_time_s - res.extras["proof"].lower, 0.0)
+    allowed = np.maximum(rtol_point * v, 10 * excess / np.maximum(slope, 1e-300))
+    worst = int(np.argmax(np.abs(res.speed_mps - v) - allowed))
+    assert np.all(np.abs(res.speed_mps - v) <= allowed), (worst, res.speed_mps[worst], v[worst], allowed[worst])
     assert res.lap_time_s == pytest.approx(dp.lap_time_s, rel=rtol_time)
 
 
