@@ -28,8 +28,8 @@ from ..certify.interval import down, up
 from ..formulations.clarabel_direct import clarabel_cones
 from ..formulations.common import CLARABEL_SETTINGS
 from .car import TableCar
-from .cuts import cut_sups, machine_sup, room_at
-from .dp import solve_tables
+from .cuts import cut_sups, machine_sup, room_at, rooms_at, upper_hull
+from .dp import segment_accelerations, solve_tables
 from .relax import SPEED_UNIT_MPS, Cuts, Line, document, machine_top, proven_lower, proven_upper, relaxation, tops
 
 CUT_TOLERANCE = 1e-9  # a relaxed acceleration this share of max ax above the room gets a cut
@@ -57,21 +57,12 @@ def _slopes(points: np.ndarray, brake: np.ndarray, at: np.ndarray, kappa: np.nda
         out[c, 0] = (room_at(kappa[i], mu[i], p, tv, along, ay, hi) - room_at(kappa[i], mu[i], p, tv, along, ay, lo)) / (hi - lo)
         xs = np.empty(g + 1)
         ys = np.empty(g + 1)
-        hull = np.empty(g + 1, dtype=np.int64)
-        size = 0
         for k in range(g + 1):
             xs[k] = top * k / g
             ys[k] = room_at(kappa[i], mu[i], p, tv, along, ay, xs[k])
-            while size >= 2:
-                a, m = hull[size - 2], hull[size - 1]
-                if (ys[m] - ys[a]) * (xs[k] - xs[a]) <= (ys[k] - ys[a]) * (xs[m] - xs[a]):
-                    size -= 1
-                else:
-                    break
-            hull[size] = k
-            size += 1
+        hull = upper_hull(xs, ys)
         out[c, 1] = out[c, 0]
-        for f in range(size - 1):
+        for f in range(hull.shape[0] - 1):
             a, m = hull[f], hull[f + 1]
             if xs[a] <= b <= xs[m] and m - a > 1:  # b under a facet spanning a dip: the envelope's slope
                 out[c, 1] = (ys[m] - ys[a]) / (xs[m] - xs[a])
@@ -104,27 +95,20 @@ def _machine_cuts(car: TableCar, b_top: np.ndarray) -> tuple[np.ndarray, np.ndar
     v_top = machine_top(b_top)
     xs = np.append(mv[mv < v_top], v_top)
     ys = np.interp(xs, mv, ma)
-    hull: list[int] = []
-    for k in range(len(xs)):
-        while len(hull) >= 2 and ((ys[hull[-1]] - ys[hull[-2]]) * (xs[k] - xs[hull[-2]])
-                                  <= (ys[k] - ys[hull[-2]]) * (xs[hull[-1]] - xs[hull[-2]])):
-            hull.pop()
-        hull.append(k)
-    slopes = np.array([(ys[b] - ys[a]) / (xs[b] - xs[a]) for a, b in zip(hull, hull[1:], strict=False)]) if len(hull) > 1 \
-        else np.zeros(1)
+    hull = upper_hull(xs, ys)
+    slopes = np.diff(ys[hull]) / np.diff(xs[hull]) if len(hull) > 1 else np.zeros(1)
     return slopes, np.array([machine_sup(mv, ma, float(s), v_top) for s in slopes])
 
 
 def _violations(car: TableCar, line: Line, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(points, brake) where profile b's acceleration exceeds the room by more than CUT_TOLERANCE."""
     tv, ax, axb, ay, _, _ = car.arrays()
-    n, d = line.n, line.segment_length_m
-    k = np.arange(len(d))
-    i, j = k, (k + 1) % n
-    acc = (b[j] - b[i]) / (2 * d) + car.drag_kg_per_m * (b[i] + b[j]) / (2 * car.mass_kg)
-    kappa, mu, p = line.curvature_per_m, line.friction, car.exponent
-    drive = np.array([room_at(kappa[x], mu[x], p, tv, ax, ay, max(b[x], 0.0)) for x in i])
-    brake = np.array([room_at(kappa[x], mu[x], p, tv, axb, ay, max(b[x], 0.0)) for x in j])
+    i = np.arange(len(line.segment_length_m))
+    j = (i + 1) % line.n
+    acc = segment_accelerations(b, line.segment_length_m, car.mass_kg, car.drag_kg_per_m)
+    rooms = rooms_at(np.concatenate([i, j]), np.repeat([False, True], len(i)), b, line.curvature_per_m,
+                     line.friction, car.exponent, tv, ax, axb, ay)
+    drive, brake = rooms[:len(i)], rooms[len(i):]
     tol = CUT_TOLERANCE * max(float(ax.max()), float(axb.max()))
     over_d, over_b = acc - drive > tol, -acc - brake > tol
     return np.concatenate([i[over_d], j[over_b]]), np.concatenate([np.zeros(over_d.sum(), bool), np.ones(over_b.sum(), bool)])

@@ -223,6 +223,34 @@ def room_slope_interval(kappa: float, mu: float, p: float, b0: float, b1: float,
     return s0, s1
 
 
+@njit(cache=True, parallel=True)
+def rooms_at(points: np.ndarray, brake: np.ndarray, b: np.ndarray, kappa: np.ndarray, mu: np.ndarray, p: float,
+             tv: np.ndarray, ax: np.ndarray, axb: np.ndarray, ay: np.ndarray) -> np.ndarray:
+    """room_at at each point's b (the braking column where `brake`), on threads."""
+    out = np.empty(points.shape[0])
+    for c in prange(points.shape[0]):
+        i = points[c]
+        out[c] = room_at(kappa[i], mu[i], p, tv, axb if brake[c] else ax, ay, max(b[i], 0.0))
+    return out
+
+
+@njit(cache=True)
+def upper_hull(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """The indices of the upper convex hull of the points (xs increasing), left to right."""
+    hull = np.empty(xs.shape[0], dtype=np.int64)
+    size = 0
+    for k in range(xs.shape[0]):
+        while size >= 2:
+            a, m = hull[size - 2], hull[size - 1]
+            if (ys[m] - ys[a]) * (xs[k] - xs[a]) <= (ys[k] - ys[a]) * (xs[m] - xs[a]):
+                size -= 1
+            else:
+                break
+        hull[size] = k
+        size += 1
+    return hull[:size]
+
+
 CUT_PIECES = 32
   # the first split of [0, B] in a cut's branch and bound
 MIN_WIDTH_REL = 2.0 ** -44  # pieces narrower than this share of B are not split again

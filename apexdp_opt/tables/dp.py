@@ -213,6 +213,14 @@ def row_excess(b: np.ndarray, kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, 
     return worst
 
 
+def segment_accelerations(b: np.ndarray, d: np.ndarray, mass: float, drag: float) -> np.ndarray:
+    """Each segment's tyre acceleration a_k = (b_j - b_i)/(2 d_k) + k_d (b_i + b_j)/(2 m) [m/s²] of profile
+    b [m²/s²] (d: n segments on a closed lap, n - 1 open)."""
+    i = np.arange(len(d))
+    j = (i + 1) % len(b)
+    return (b[j] - b[i]) / (2 * d) + drag * (b[i] + b[j]) / (2 * mass)
+
+
 @dataclass(frozen=True)
 class TableResult:
     """The DP's answer for a table car: status ("solved", or "infeasible" for an exact start the

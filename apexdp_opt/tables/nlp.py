@@ -19,7 +19,7 @@ import numpy as np
 
 from ..formulations.nlp import IPOPT_OPTIONS, IPOPT_STATUS, NLP_SPEED_UNIT_MPS, SPEED_FLOOR_MPS
 from .car import TableCar
-from .dp import row_excess, solve_tables
+from .dp import row_excess, segment_accelerations, solve_tables
 
 
 PART_START_MPS2 = 1e-6
@@ -96,7 +96,7 @@ def solve_tables_nlp(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bo
                        | ({} if max_iter is None else {"ipopt.max_iter": max_iter}))
     start = solve_tables(car, kappa, d, closed, friction, check=False).speed_mps
     b0 = start**2
-    a0 = (b0[j] - b0[i]) / (2 * d) + kd * (b0[i] + b0[j]) / (2 * m)
+    a0 = segment_accelerations(b0, d, m, kd)
     # the parts start just inside f, r > 0: for 1 < p < 2 the Hessian of f^p is infinite at f = 0
     # (IPOPT stopped with Invalid_Number_Detected on a p = 1.5 table, measured)
     x0 = np.concatenate([np.maximum(start, SPEED_FLOOR_MPS) / NLP_SPEED_UNIT_MPS, np.maximum(a0, 0.0) + PART_START_MPS2,
