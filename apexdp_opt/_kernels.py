@@ -236,7 +236,7 @@ def _step(mode: int, b: float, lo: float, v: float, seg: int, known: int, params
 
 
 @njit(cache=True)
-def _at(origin: int, dirn: int, p: int, n: int) -> int:
+def visit(origin: int, dirn: int, p: int, n: int) -> int:
     """The point at position p (-n < origin + dirn·p < 2n)."""
     i = origin + dirn * p
     return i + n if i < 0 else (i - n if i >= n else i)
@@ -256,10 +256,10 @@ def _run_mode(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int,
               out: np.ndarray, low: np.ndarray) -> None:
     n = bnd.shape[0]
     keep = low.shape[0] > 0
-    j = _at(origin, dirn, p0, n)
+    j = visit(origin, dirn, p0, n)
     prev, plo, root = out[j], (low[j] if keep else 0.0), -1.0
     for p in range(p0 + 1, p1):
-        i = _at(origin, dirn, p, n)
+        i = visit(origin, dirn, p, n)
         v, vlo, r = _step(mode, prev, plo, root, i if dirn < 0 else j, j, params)
         prev, plo, root = bound_state(bnd[i], v, vlo, r)
         out[i] = prev
@@ -273,10 +273,10 @@ def _fix_mode(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int,
               out: np.ndarray, low: np.ndarray) -> bool:
     n = bnd.shape[0]
     keep = low.shape[0] > 0
-    j = _at(origin, dirn, p0 - 1, n)
+    j = visit(origin, dirn, p0 - 1, n)
     prev, plo, root = out[j], (low[j] if keep else 0.0), -1.0
     for p in range(p0, p1):
-        i = _at(origin, dirn, p, n)
+        i = visit(origin, dirn, p, n)
         v, vlo, r = _step(mode, prev, plo, root, i if dirn < 0 else j, j, params)
         w, wlo, root = bound_state(bnd[i], v, vlo, r)
         if w == out[i] and (not keep or wlo == low[i]):
@@ -366,14 +366,14 @@ def _lowest(a: np.ndarray, origin: int, dirn: int, lo: int, hi: int) -> int:
     n = a.shape[0]
     best, best_p = np.inf, lo
     for p in range(lo, hi):
-        i = _at(origin, dirn, p, n)
+        i = visit(origin, dirn, p, n)
         if a[i] < best:
             best, best_p = a[i], p
     return best_p
 
 
 @njit(cache=True)
-def _boundaries(a: np.ndarray, origin: int, dirn: int, parts: int) -> np.ndarray:
+def chunk_starts(a: np.ndarray, origin: int, dirn: int, parts: int) -> np.ndarray:
     """Chunk starts (positions; a final n) for the run visiting origin + dirn·p (mod n)."""
     n = a.shape[0]
     size = (n + parts - 1) // parts
@@ -392,11 +392,11 @@ def _chunked(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, 
     """Positions 1 .. n-1 from the state stored at `origin` (pinned), or round a closed lap from
     nothing (not pinned); False if the closed lap's fix-ups did not settle (a NaN)."""
     n = bnd.shape[0]
-    starts = _boundaries(bnd, origin, dirn, parts)
+    starts = chunk_starts(bnd, origin, dirn, parts)
     count = starts.shape[0] - 1
     for k in prange(count):
         if k > 0 or not pinned:
-            i = _at(origin, dirn, starts[k], n)
+            i = visit(origin, dirn, starts[k], n)
             out[i] = bnd[i]
             if low.shape[0]:
                 low[i] = 0.0
@@ -414,7 +414,7 @@ def _chunked(mode: int, params: tuple, bnd: np.ndarray, origin: int, dirn: int, 
 
 
 @njit(cache=True)
-def _use_chunks(n: int, parts: int) -> bool:
+def use_chunks(n: int, parts: int) -> bool:
     """Chunk a pass of n points into `parts` (each chunk at least four points long)."""
     return parts > 1 and n >= 4 * parts
 
@@ -427,7 +427,7 @@ def pass_into(mode: int, params: tuple, bnd: np.ndarray, closed: bool, backward:
     n = bnd.shape[0]
     dirn = -1 if backward else 1
     none = np.zeros(0)  # LINEAR and BRAKE chains are one float (DRIVE runs in forward_laps_into)
-    if not _use_chunks(n, parts):
+    if not use_chunks(n, parts):
         _sequential(mode, params, bnd, closed, dirn, out, none)
         return True
     if not closed:
@@ -435,7 +435,7 @@ def pass_into(mode: int, params: tuple, bnd: np.ndarray, closed: bool, backward:
         out[origin] = bnd[origin]
         return _chunked(mode, params, bnd, origin, dirn, True, parts, out, none)
     # round a lap from a low point near point 0 (so chunk 0's own fix-up stops at once too)
-    origin = _at(0, dirn, _lowest(bnd, 0, dirn, 0, max(1, n // (16 * parts))), n)
+    origin = visit(0, dirn, _lowest(bnd, 0, dirn, 0, max(1, n // (16 * parts))), n)
     return _chunked(mode, params, bnd, origin, dirn, False, parts, out, none)
 
 
@@ -446,7 +446,7 @@ def forward_laps_into(params: tuple, bnd: np.ndarray, closed: bool, max_laps: in
     settles (drag or power can lower it). `low`: scratch of out's size for the chain's low parts
     (drive_state). Returns the laps used (max_laps + 1: not settled)."""
     n = bnd.shape[0]
-    chunked = _use_chunks(n, parts)
+    chunked = use_chunks(n, parts)
     first = (_argmin_chunked(bnd, parts) if chunked else _argmin(bnd)) if closed else 0
     out[first], low[first] = bnd[first], 0.0
     for lap in range(1, max_laps + 1):

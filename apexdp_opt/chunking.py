@@ -43,8 +43,9 @@ class ChunkChooser:
         self.samples[parallel].append(seconds_per_point)
 
 
-# one per pass kind: their costs per point differ (the §7 driving pass solves a cubic per point)
-CHOICES = {kind: ChunkChooser() for kind in ("linear backward", "linear forward", "brake", "drive")}
+# one per pass kind: their costs per point differ (the §7 driving pass solves a cubic per point;
+# "tables": both passes of MODEL.md §12's DP, apexdp_opt.tables.dp)
+CHOICES = {kind: ChunkChooser() for kind in ("linear backward", "linear forward", "brake", "drive", "tables")}
 T = TypeVar("T")
 
 

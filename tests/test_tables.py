@@ -235,7 +235,8 @@ def test_ipopt_on_the_same_rows_meets_the_dp_where_it_is_exact_and_beats_it_wher
 def test_the_dp_profile_meets_every_row_of_random_tables():
     """Property (hypothesis): whatever the tables (3-6 rows, limits 1-30 m/s², any shape in v), the
     exponent and the machine curve, the DP's profile on a closed stadium meets §12's exact rows to
-    rounding (row_excess) and its lap is finite: a heuristic's answer, but always a feasible one."""
+    rounding (row_excess) and its lap is finite: a heuristic's answer, but always a feasible one; and
+    the passes run in chunks on threads give the one sequential chain's profile to the bit."""
     from hypothesis import given, settings
     from hypothesis import strategies as st
 
@@ -253,6 +254,17 @@ def test_the_dp_profile_meets_every_row_of_random_tables():
         res = solve_tables(table_car, kappa, d, True)
         assert res.status == "solved" and math.isfinite(res.lap_time_s)
         assert res.row_excess <= 1e-12
+        # the passes in chunks on threads are the one chain to the bit, closed and open, capped
+        for parts in (2, 3, 7):
+            assert np.array_equal(solve_tables(table_car, kappa, d, True, parts=parts).speed_mps, res.speed_mps)
+        caps = res.speed_mps ** 2 * (1 - 1e-3 * np.sin(np.arange(len(d))) ** 2)
+        for closed, start in ((True, "free"), (False, "free"), (False, "at_most")):
+            ends = d if closed else d[:-1]
+            one = solve_tables(table_car, kappa, ends, closed, start=start, initial_speed_mps=5.0, caps=caps, parts=1)
+            for parts in (2, 5):
+                many = solve_tables(table_car, kappa, ends, closed, start=start, initial_speed_mps=5.0, caps=caps,
+                                    parts=parts)
+                assert np.array_equal(many.speed_mps, one.speed_mps)
 
     check()
 

@@ -24,7 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from .._kernels import lap_time_s
+from ..chunking import CHOICES, chunked
+from ..dp import EXT_PARALLEL_MIN_POINTS
+from .._kernels import chunk_starts, lap_time_s, use_chunks, visit
 from .car import TableCar
 
 
@@ -111,72 +113,111 @@ def limits(kappa: np.ndarray, mu: np.ndarray, v_max: float, tv: np.ndarray, ay: 
     return out
 
 
+# --- the passes, on a car tuple (κ, μ, p, tv, 1/Δtv, ax, axb, ay, mv, 1/Δmv, ma, d, k_d, m) ---------
+# Segment k (δ = k_d d_k / m): braking b_i = b_j (1 + δ)/(1 - δ) + A 2 d_k/(1 - δ), driving
+# b_j = max(0, b_i (1 - δ)/(1 + δ) + A 2 d_k/(1 + δ)): the rows' a_k solved for the unknown end. The
+# factors are computed in the loop, off its chain of dependent steps (an array of them built
+# first: 17.9 against 16.4 ns a point on two threads at 10^6, 29.3 against 28.4 on one; measured).
+@njit(cache=True, nogil=True)
+def _chain(backward: bool, car: tuple, bnd: np.ndarray, out: np.ndarray, origin: int, p0: int, p1: int,
+           fix: bool) -> bool:
+    """out at positions p0 + 1 .. p1 - 1 of the pass from `origin` (backward: down the line), each
+    min(bnd, the step from the position before), from the value stored at p0 (out equal to bnd
+    there before); with `fix`, positions p0 .. p1 - 1 from the value at p0 - 1, stopping at the
+    first that comes out as stored (from there on the chain is the stored one: apexdp_opt._kernels'
+    chunks, bitwise the sequential pass). True when it ran through.
+    The min is a branch on the stored bound, not a min of registers: the predicted branch lets the
+    next step start from the bound before this one ends (15.8 against 41.6 ns a point for the
+    driving pass at 10^6, where most points keep their bound; measured). The steps are written in
+    the loop: the same code as an inlined function (car unpacked outside or in) took 42 ns."""
+    kappa, mu, p, tv, inv_t, ax, axb, ay, mv, inv_m, ma, d, drag, mass = car
+    n = bnd.shape[0]
+    dirn = -1 if backward else 1
+    first = p0 if fix else p0 + 1
+    known = visit(origin, dirn, first - 1, n)
+    row = machine = 0
+    for _ in range(first, p1):
+        at = known + dirn
+        at = 0 if at == n else (n - 1 if at < 0 else at)
+        b = out[known]
+        v = math.sqrt(b)
+        row = _row(v, tv, row)
+        if backward:  # segment at -> known: braking at its exit
+            along, lat = _tyres(v, tv, inv_t, axb, ay, row)
+            delta = drag * d[at] / mass
+            a = room(kappa[known], mu[known], b, p, along, lat)
+            reached = b * ((1.0 + delta) / (1.0 - delta)) + a * (2.0 * d[at] / (1.0 - delta))
+        else:  # segment known -> at: driving at its entry, under the machine table
+            along, lat = _tyres(v, tv, inv_t, ax, ay, row)
+            a = room(kappa[known], mu[known], b, p, along, lat)
+            if mv.shape[0] > 0:
+                machine = _row(v, mv, machine)
+                a = min(a, _lerp(ma, machine, _share(v, mv, machine, inv_m)))
+            delta = drag * d[known] / mass
+            reached = max(0.0, b * ((1.0 - delta) / (1.0 + delta)) + a * (2.0 * d[known] / (1.0 + delta)))
+        if fix:
+            w = min(bnd[at], reached)
+            if w == out[at]:
+                return False
+            out[at] = w
+        elif reached < out[at]:
+            out[at] = reached
+        known = at
+    return True
+
+
 @njit(cache=True, nogil=True, parallel=True)
-def step_coefficients(d: np.ndarray, drag: float, mass: float) -> np.ndarray:
-    """Per segment (δ = k_d d / m): the braking step b_i = b_j (1 + δ)/(1 - δ) + a 2d/(1 - δ) and the
-    driving step b_j = max(0, b_i (1 - δ)/(1 + δ) + a 2d/(1 + δ)) as those four factors (columns),
-    off the passes' chain of dependent divisions (with the tables' reciprocal widths: 48 -> 40 ns a
-    point at 10^6, measured)."""
-    out = np.empty((d.shape[0], 4))
-    for k in prange(d.shape[0]):
-        delta = drag * d[k] / mass
-        out[k, 0] = (1.0 + delta) / (1.0 - delta)
-        out[k, 1] = 2.0 * d[k] / (1.0 - delta)
-        out[k, 2] = (1.0 - delta) / (1.0 + delta)
-        out[k, 3] = 2.0 * d[k] / (1.0 + delta)
-    return out
+def _pass(backward: bool, car: tuple, bnd: np.ndarray, out: np.ndarray, origin: int, parts: int) -> None:
+    """One pass pinned at `origin` (out[origin] stored): in `parts` chunks on threads, then fixed up
+    in order (apexdp_opt._kernels' scheme: chunks start at low bounds, bitwise the one chain), or
+    as one chain (parts 1, or too few points)."""
+    n = bnd.shape[0]
+    if not use_chunks(n, parts):
+        _chain(backward, car, bnd, out, origin, 0, n, False)
+        return
+    dirn = -1 if backward else 1
+    starts = chunk_starts(bnd, origin, dirn, parts)
+    count = starts.shape[0] - 1
+    for k in prange(count):
+        if k > 0:
+            at = visit(origin, dirn, starts[k], n)
+            out[at] = bnd[at]
+        _chain(backward, car, bnd, out, origin, starts[k], starts[k + 1], False)
+    for k in range(1, count):
+        _chain(backward, car, bnd, out, origin, starts[k], starts[k + 1], True)
 
 
 @njit(cache=True, nogil=True)
 def profile(kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, closed: bool, mass: float, drag: float, v_max: float,
             p: float, tv: np.ndarray, ax: np.ndarray, axb: np.ndarray, ay: np.ndarray, mv: np.ndarray,
-            ma: np.ndarray, b_start: float, caps: np.ndarray) -> np.ndarray:
+            ma: np.ndarray, b_start: float, caps: np.ndarray, parts: int, braking_only: bool = False) -> np.ndarray:
     """The DP's squared-speed profile [m²/s²]: a backward (braking) pass, then a forward (driving)
     pass under it, each bounded by L; an open line from b(0) <= b_start (inf: free) to a free end.
     A closed lap: the backward pass once round from the point of least L (a braking step never
     lowers b, so every b stays >= that least L and the start holds); the forward pass from the
     least point of the backward profile, on round until a point keeps its value (with drag a
     driving step can lower b, so the start may need lowering: at most a second lap). caps: upper
-    bounds on b per point (inf: none; a profile repaired under them stays below them, MODEL.md §8)."""
+    bounds on b per point (empty: none; a profile repaired under them stays below them, MODEL.md §8).
+    parts: chunks on threads (1: one chain; the same profile to the bit either way). braking_only:
+    the backward pass's profile (the greatest speeds braking alone allows: the simulation's target)."""
     n = kappa.shape[0]
-    big_l = np.minimum(limits(kappa, mu, v_max, tv, ay), caps)
-    steps = step_coefficients(d, drag, mass)
-    inv_t, inv_m = _reciprocal_widths(tv), _reciprocal_widths(mv)
+    big_l = limits(kappa, mu, v_max, tv, ay)
+    if caps.shape[0] > 0:
+        big_l = np.minimum(big_l, caps)
+    car = (kappa, mu, p, tv, _reciprocal_widths(tv), ax, axb, ay, mv, _reciprocal_widths(mv), ma, d, drag, mass)
     back = big_l.copy()
-    origin = int(np.argmin(big_l)) if closed else n - 1
-    j = origin
-    row = 0
-    for _ in range(n - 1):
-        i = j - 1 if j > 0 else n - 1  # segment i -> j = i + 1 (mod n)
-        v = math.sqrt(back[j])
-        row = _row(v, tv, row)
-        along, lat = _tyres(v, tv, inv_t, axb, ay, row)
-        a = room(kappa[j], mu[j], back[j], p, along, lat)
-        back[i] = min(back[i], back[j] * steps[i, 0] + a * steps[i, 1])
-        j = i
+    _pass(True, car, big_l, back, int(np.argmin(big_l)) if closed else n - 1, parts)
+    if braking_only:
+        return back
     fwd = back.copy()
     if not closed:
         fwd[0] = min(fwd[0], b_start)
-        origin = 0
-    else:
-        origin = int(np.argmin(back))
-    i = origin
-    row = machine = 0
-    for step in range(2 * n - 1 if closed else n - 1):
-        j = i + 1 if i < n - 1 else 0
-        v = math.sqrt(fwd[i])
-        row = _row(v, tv, row)
-        along, lat = _tyres(v, tv, inv_t, ax, ay, row)
-        a = room(kappa[i], mu[i], fwd[i], p, along, lat)
-        if mv.shape[0] > 0:
-            machine = _row(v, mv, machine)
-            a = min(a, _lerp(ma, machine, _share(v, mv, machine, inv_m)))
-        reached = max(0.0, fwd[i] * steps[i, 2] + a * steps[i, 3])
-        if reached < fwd[j]:
-            fwd[j] = reached
-        elif step >= n - 1:  # on the second lap a point kept its value: so do all after it
-            break
-        i = j
+        _pass(False, car, back, fwd, 0, parts)
+        return fwd
+    origin = int(np.argmin(back))
+    _pass(False, car, back, fwd, origin, parts)
+    # the second lap: on from the first lap's last point while a point still drops
+    _chain(False, car, fwd, fwd, origin - 1 if origin > 0 else n - 1, 1, n + 1, True)
     return fwd
 
 
@@ -234,27 +275,45 @@ class TableResult:
     message: str
 
 
+def _profile(car: TableCar, kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, closed: bool, start_sq: float,
+             caps: np.ndarray | None, parts: int | None, braking_only: bool) -> np.ndarray:
+    """profile() for `car` (contiguous κ >= 0, d, μ), in chunks as chunking.chunked chooses."""
+    tv, ax, axb, ay, mv, ma = car.arrays()
+    cap = np.empty(0) if caps is None else np.ascontiguousarray(caps, dtype=float)
+    return chunked(CHOICES["tables"], len(kappa), parts, EXT_PARALLEL_MIN_POINTS, lambda k: profile(
+        kappa, d, mu, closed, car.mass_kg, car.drag_kg_per_m, car.v_max_mps, car.exponent, tv, ax, axb, ay, mv, ma,
+        start_sq, cap, k, braking_only))
+
+
+def braking_speeds(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bool,
+                   friction: np.ndarray | None = None) -> np.ndarray:
+    """The greatest speeds [m/s] braking alone allows at each point (the backward pass: the
+    forward simulation's target; MODEL.md §4), arguments as solve_tables."""
+    kappa = np.ascontiguousarray(np.abs(kappa), dtype=float)
+    mu = np.ones(len(kappa)) if friction is None else np.ascontiguousarray(friction, dtype=float)
+    return np.sqrt(_profile(car, kappa, np.ascontiguousarray(d, dtype=float), mu, closed, math.inf, None, None, True))
+
+
 def solve_tables(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bool, friction: np.ndarray | None = None,
                  start: str = "free", initial_speed_mps: float | None = None, check: bool = True,
-                 caps: np.ndarray | None = None) -> TableResult:
+                 caps: np.ndarray | None = None, parts: int | None = None) -> TableResult:
     """The DP for `car` (tables.car.TableCar) on a line with curvature κ [1/m] and segment lengths
     d [m] (n on a closed lap, n - 1 open) and a friction factor per point (default 1). An open line
     starts as §7's do (SpeedOptions.start): "free", "at_most" or "exactly" initial_speed_mps (a closed
     lap ignores it); its end is free. `check` False skips the rows' check (excess NaN: a benchmark).
-    `caps`: upper bounds on b per point [m²/s²] (the repair of another method's profile)."""
+    `caps`: upper bounds on b per point [m²/s²] (the repair of another method's profile). `parts`:
+    chunks on threads (default: chunking.chunked's measured choice; the same profile either way)."""
     kappa = np.ascontiguousarray(np.abs(kappa), dtype=float)
     d = np.ascontiguousarray(d, dtype=float)
     mu = np.ones(len(kappa)) if friction is None else np.ascontiguousarray(friction, dtype=float)
     start_sq = math.inf if closed or start == "free" or initial_speed_mps is None else initial_speed_mps ** 2
-    tv, ax, axb, ay, mv, ma = car.arrays()
-    b = profile(kappa, d, mu, closed, car.mass_kg, car.drag_kg_per_m, car.v_max_mps, car.exponent, tv, ax, axb, ay,
-                mv, ma, start_sq, np.full(len(kappa), np.inf) if caps is None else np.ascontiguousarray(caps, dtype=float))
+    b = _profile(car, kappa, d, mu, closed, start_sq, caps, parts, False)
     speed = np.sqrt(b)
     if not closed and start == "exactly" and b[0] < start_sq * (1 - 1e-12):
         return TableResult("infeasible", speed, math.inf, math.nan,
                            f"infeasible: initial speed above the maximum safe speed ({initial_speed_mps:.6g} > "
                            f"{speed[0]:.6g} m/s)")
-    excess = row_excess(b, kappa, d, mu, closed, car.mass_kg, car.drag_kg_per_m, car.v_max_mps, car.exponent, tv, ax,
-                        axb, ay, mv, ma) if check else math.nan
+    excess = row_excess(b, kappa, d, mu, closed, car.mass_kg, car.drag_kg_per_m, car.v_max_mps, car.exponent,
+                        *car.arrays()) if check else math.nan
     return TableResult("solved", speed, float(lap_time_s(speed, d, closed)), float(excess),
                        "forward-backward on MODEL.md §12's rows (a heuristic where the table is not homothetic)")
