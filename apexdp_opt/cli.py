@@ -18,14 +18,14 @@ from typing import Any
 import numpy as np
 
 from .cliargs import Parser, add_line_args, add_table_args, lap_model_of, number, positive_int, run_guarded
-from .cliselect import (_need, physics_args, problem_args, select_case, select_problem, select_problem_and_track, select_track,
-                        selection_args)
+from .cliselect import (TableCase, _need, physics_args, problem_args, select_case, select_problem, select_problem_and_track,
+                        select_table_case, select_track, selection_args, table_car_args, table_case)
 from .assets import load_assets, load_seed_with_gui, load_tumftm, tumftm_names, write_project
 from .errors import ApexError, SolverError
 from .geometry import band_check, segment_lengths_m
 from .methods import CONVEX_METHODS, solve
 from .model import KMH_PER_MPS as KMH
-from .model import Kind, SpeedProblem, SpeedProfile, build_problems, json_safe, resampled, track_geometry
+from .model import Kind, SpeedProblem, SpeedProfile, build_problems, json_safe
 from .dp import solve_dp_batch
 from .report import check_out_dir, check_out_file, relative_gap
 from .simulate import simulate
@@ -104,7 +104,33 @@ def _versus(rec: dict[str, Any], problem: SpeedProblem, result: SpeedProfile, ar
     rec["gap_to_optimum"] = relative_gap(result, other, kind)
 
 
+def _table_safe_speed(args: argparse.Namespace) -> int:
+    """safe-speed --table-car: dp[0] of the table DP (the greatest start its passes allow; a proven
+    safe speed, its profile meeting every row; the maximum where the steps are monotone, MODEL.md §12)."""
+    from .tables.dp import solve_tables
+
+    case = select_table_case(args)
+    if args.method != "dp":
+        raise ApexError(f"safe-speed --table-car is the table DP's dp[0]; --method {args.method} does not apply")
+    t0 = time.perf_counter()
+    res = solve_tables(case.car, case.kappa, case.d, case.closed, case.friction)
+    v0 = float(res.speed_mps[0])
+    rec = {"track": case.track.name, "car": case.car.name, "closed": case.closed, "points": len(case.kappa),
+           "method": "dp", "status": res.status, "success": res.status == "solved", "dp0_mps": v0, "dp0_kmh": v0 * KMH,
+           "row_excess_rel": res.row_excess, "solve_time_s": time.perf_counter() - t0,
+           "message": "the table DP's start speed: safe (its profile meets every §12 row from it); the maximum "
+                      "where the steps are monotone in their known end (MODEL.md §12)"}
+    if args.json:
+        _print(rec)
+    else:
+        print(f"{case.label}: maximum safe initial speed (table DP) {v0 * KMH:.3f} km/h ({v0:.6f} m/s), "
+              f"rows met to {res.row_excess:.1e}")
+    return 0 if rec["success"] else 1
+
+
 def cmd_safe_speed(args: argparse.Namespace) -> int:
+    if args.table_car is not None:
+        return _table_safe_speed(args)
     _, problem = select_problem(args)
     rec, result = _safe_speed_record(problem, args.method, args.explain, **_method_opts(args))
     _versus(rec, problem, result, args, "max")
@@ -146,6 +172,15 @@ def _method_opts(args: argparse.Namespace) -> dict:
 
 
 def cmd_profile(args: argparse.Namespace) -> int:
+    if args.table_car is not None:
+        case = select_table_case(args)
+        rec, speed = _table_profile(case, args.method, args.initial_speed_kmh)
+        rec |= {"speed_mps": speed, "friction_map": None if args.friction_map is None else str(args.friction_map)}
+        if args.json:
+            _print(rec)
+        else:
+            _print_table_profile(rec, speed, " (certify --table-car proves how far from the optimum)")
+        return 0 if rec["success"] else 1
     _, problem = select_problem(args)
     result = solve(problem, args.method, "time", **_method_opts(args))
     rec = {**_ident(problem), **result.to_record(speeds=True), "accel_limited": problem.options.accel_limited,
@@ -199,9 +234,18 @@ def cmd_table(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    _, problem = select_problem(args)
-    result = simulate(problem, args.speed_kmh / KMH)
-    rec = {**_ident(problem), "success": result.success, "state": result.state, "failed_index": result.failed_index,
+    if args.table_car is not None:
+        from .tables.simulate import simulate_tables
+
+        case = select_table_case(args)
+        result = simulate_tables(case.car, case.track.racing_line_m, case.kappa, case.d, case.closed,
+                                 args.speed_kmh / KMH, case.friction)
+        label, ident = case.label, {"track": case.track.name, "car": case.car.name}
+    else:
+        _, problem = select_problem(args)
+        result = simulate(problem, args.speed_kmh / KMH)
+        label, ident = problem.label, _ident(problem)
+    rec: dict[str, Any] = {**ident, "success": result.success, "state": result.state, "failed_index": result.failed_index,
            "total_time_s": result.total_time_s, "dp0_mps": result.dp0_mps, "dp0_kmh": result.dp0_mps * KMH,
            "initial_speed_mps": result.initial_speed_mps, "message": result.message}
     if args.frames:
@@ -210,7 +254,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         _print(rec)
     else:
         total = "unbounded" if not math.isfinite(result.total_time_s) else f"{result.total_time_s:.3f} s"
-        print(f"{problem.label} from {args.speed_kmh:g} km/h (dp[0] = {result.dp0_mps * KMH:.3f} km/h): "
+        print(f"{label} from {args.speed_kmh:g} km/h (dp[0] = {result.dp0_mps * KMH:.3f} km/h): "
               f"{'success' if result.success else result.state.upper()} - {result.message}; total time {total}")
     return 0
 
@@ -278,10 +322,30 @@ def cmd_animate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _table_certify(args: argparse.Namespace) -> int:
+    """certify --table-car: the proven bracket of MODEL.md §12 (apexdp_opt.tables.bracket), written
+    and re-checked without a solver."""
+    case = select_table_case(args)
+    if args.kind != "time":
+        raise ApexError("certify --table-car proves the lap's bracket (--kind time); P_max is not built for table cars")
+    if args.initial_speed_kmh is not None:
+        raise ApexError("certify --table-car needs a free start (the proven feasible side lowers the DP's profile)")
+    rec, _ = _table_profile(case, "dp", None)
+    rec["bracket"], verified = _table_bracket(case, args.out, None)
+    if args.json:
+        _print(rec)
+    else:
+        print(f"{case.label} ({len(case.kappa)} points, §12 lap): DP lap {rec['lap_time_s']:.9f} s")
+        _print_bracket(rec["bracket"])
+    return 0 if verified else 1
+
+
 def cmd_certify(args: argparse.Namespace) -> int:
     from . import certify
 
     check_out_file(args.out, "--out")
+    if args.table_car is not None:
+        return _table_certify(args)
     _, track, problem = select_case(args)
     result = solve(problem, args.method, args.kind)
     cert = result.extras.get("proof")
@@ -385,77 +449,96 @@ def cmd_line(args: argparse.Namespace) -> int:
     return 0 if result.success and result.band_excess_m <= 0 else 1
 
 
-def cmd_tables(args: argparse.Namespace) -> int:
-    from .tables.car import TableCar, read_friction
+def _table_profile(case: TableCase, method: str, initial_speed_kmh: float | None) -> tuple[dict[str, Any], np.ndarray]:
+    """The table car's lap (MODEL.md §12) by the DP or IPOPT: (its record, its speeds [m/s])."""
     from .tables.dp import solve_tables
 
-    track = select_track(args, load_assets(args.assets))
-    if args.resample is not None:
-        track = resampled(track, args.resample)
-    car = TableCar.of_files(args.ggv, args.ax_machines, args.mass_kg, args.drag_coeff, args.v_max_kmh / 3.6,
+    t0 = time.perf_counter()
+    if method == "ipopt":
+        if initial_speed_kmh is not None:
+            raise ApexError("--initial-speed-kmh applies to --method dp only (the table NLP has a free start)")
+        from .tables.nlp import solve_tables_nlp
+
+        got = solve_tables_nlp(case.car, case.kappa, case.d, case.closed, case.friction)
+        status, message = got.status, f"IPOPT {got.ipopt_status} in {got.iterations} iterations (a local optimum)"
+        speed, lap, excess = got.speed_mps, got.lap_time_s, got.row_excess
+    elif method == "dp":
+        res = solve_tables(case.car, case.kappa, case.d, case.closed, case.friction,
+                           "exactly" if initial_speed_kmh is not None else "free",
+                           None if initial_speed_kmh is None else initial_speed_kmh / KMH)
+        status, message = res.status, res.message
+        speed, lap, excess = res.speed_mps, res.lap_time_s, res.row_excess
+    else:
+        raise ApexError(f"a table car is solved by --method dp or ipopt (MODEL.md §12), not {method}; "
+                        "`certify --table-car` proves its bracket")
+    car = case.car
+    rec = {"track": case.track.name, "car": car.name, "closed": case.closed, "points": len(case.kappa),
+           "exponent": car.exponent, "mass_kg": car.mass_kg, "drag_coeff_kg_per_m": car.drag_kg_per_m,
+           "v_max_mps": car.v_max_mps, "surface_grip": case.track.surface_grip, "method": method, "status": status,
+           "success": status == "solved", "message": message, "lap_time_s": lap, "row_excess_rel": excess,
+           "speed_min_mps": float(speed.min()), "speed_max_mps": float(speed.max()),
+           "solve_time_s": time.perf_counter() - t0}
+    return rec, speed
+
+
+def _table_bracket(case: TableCase, out: Path, nlp_speed: np.ndarray | None) -> tuple[dict[str, Any], bool]:
+    """Prove the table car's bracket (MODEL.md §12), write it to `out` and re-check the file without
+    a solver: (the bracket's record, verified)."""
+    from .tables import relax
+    from .tables.bracket import prove_bracket
+
+    line = relax.Line(np.abs(case.kappa), case.d, case.friction, case.closed)
+    br = prove_bracket(case.car, line, others=None if nlp_speed is None else {"ipopt": nlp_speed})
+    relax.write(out, br.document | {"package_version": _version(), "track_name": case.track.name})
+    t1 = time.perf_counter()
+    verdict = relax.verify(relax.read(out), str(out))
+    return {"file": str(out), "lap_time_lower_s": br.lower_s, "lap_time_upper_s": br.upper_s,
+            "width_rel": br.width_rel, "dp_lap_time_s": br.dp_lap_s, "dp_gap_lower": br.dp_gap[0],
+            "dp_gap_upper": br.dp_gap[1], "upper_source": br.upper_source, "rounds": br.rounds,
+            "prove_time_s": br.time_s, "verified": verdict.ok, "message": verdict.message,
+            "verify_time_s": time.perf_counter() - t1}, verdict.ok
+
+
+def _print_bracket(b: dict[str, Any]) -> None:
+    print(f"  proven: {b['lap_time_lower_s']:.9f} s <= T* <= {b['lap_time_upper_s']:.9f} s (width "
+          f"{b['width_rel']:.2e}, upper side from {b['upper_source']}); the DP's gap in [{b['dp_gap_lower']:.2e}, "
+          f"{b['dp_gap_upper']:.2e}]; {b['file']}: {'verified' if b['verified'] else 'NOT verified'} ({b['message']})")
+
+
+def _print_table_profile(rec: dict[str, Any], speed: np.ndarray, note: str) -> None:
+    if rec["status"] != "solved":
+        print(f"{rec['track']} / {rec['car']}: {rec['method']} {rec['status']}: {rec['message']}")
+        return
+    print(f"{rec['track']} ({rec['points']} points), table car {rec['car']}: {rec['method']} lap {rec['lap_time_s']:.6f} s, "
+          f"speeds {speed.min() * KMH:.1f}-{speed.max() * KMH:.1f} km/h, rows met to {rec['row_excess_rel']:.1e} "
+          f"(relative); {'a heuristic' if rec['method'] == 'dp' else 'a local optimum'} on §12's rows{note}")
+
+
+def cmd_tables(args: argparse.Namespace) -> int:
+    from .tables.car import TableCar
+
+    car = TableCar.of_files(args.ggv, args.ax_machines, args.mass_kg, args.drag_coeff, args.v_max_kmh / KMH,
                             args.ggv_exponent, name=str(args.ggv))
-    xy = track.racing_line_m
-    d, kappa = track_geometry(track, track.closed)
-    s = np.concatenate([[0.0], np.cumsum(d)])[:len(xy)]
-    friction = None if args.friction_map is None else read_friction(args.friction_map, s, float(np.sum(d)))
+    case = table_case(car, args)
     if args.bracket is not None:
         check_out_file(args.bracket, "--bracket")
         if args.initial_speed_kmh is not None:
             raise ApexError("--bracket needs a free start (the proven feasible side lowers the DP's profile)")
-    t0 = time.perf_counter()
-    nlp_speed = None
-    if args.method == "ipopt":
-        if args.initial_speed_kmh is not None:
-            raise ApexError("--initial-speed-kmh applies to --method dp only (the table NLP has a free start)")
-        from .tables.nlp import solve_tables_nlp
-
-        got = solve_tables_nlp(car, kappa, d, track.closed, friction)
-        status, message = got.status, f"IPOPT {got.ipopt_status} in {got.iterations} iterations (a local optimum)"
-        speed, lap, excess = got.speed_mps, got.lap_time_s, got.row_excess
-        nlp_speed = speed if status in ("solved", "inaccurate") else None
-    else:
-        res = solve_tables(car, kappa, d, track.closed, friction,
-                           "exactly" if args.initial_speed_kmh is not None else "free",
-                           None if args.initial_speed_kmh is None else args.initial_speed_kmh / 3.6)
-        status, message = res.status, res.message
-        speed, lap, excess = res.speed_mps, res.lap_time_s, res.row_excess
-    rec = {"track": track.name, "closed": track.closed, "points": len(xy), "ggv": str(args.ggv),
-           "ax_machines": None if args.ax_machines is None else str(args.ax_machines), "exponent": args.ggv_exponent,
-           "mass_kg": args.mass_kg, "drag_coeff_kg_per_m": args.drag_coeff, "v_max_mps": car.v_max_mps,
-           "friction_map": None if args.friction_map is None else str(args.friction_map),
-           "method": args.method, "status": status, "message": message, "lap_time_s": lap, "row_excess_rel": excess,
-           "speed_min_mps": float(speed.min()),
-           "speed_max_mps": float(speed.max()), "solve_time_s": time.perf_counter() - t0}
-    verdict = None
+    rec, speed = _table_profile(case, args.method, args.initial_speed_kmh)
+    rec |= {"ggv": str(args.ggv), "ax_machines": None if args.ax_machines is None else str(args.ax_machines),
+            "friction_map": None if args.friction_map is None else str(args.friction_map)}
+    verified = True
     if args.bracket is not None:
-        from .tables import relax
-        from .tables.bracket import prove_bracket
-
-        line = relax.Line(np.abs(kappa), d, np.ones(len(kappa)) if friction is None else friction, track.closed)
-        br = prove_bracket(car, line, others=None if nlp_speed is None else {"ipopt": nlp_speed})
-        relax.write(args.bracket, br.document | {"package_version": _version(), "track_name": track.name})
-        t1 = time.perf_counter()
-        verdict = relax.verify(relax.read(args.bracket), str(args.bracket))
-        rec["bracket"] = {"file": str(args.bracket), "lap_time_lower_s": br.lower_s, "lap_time_upper_s": br.upper_s,
-                          "width_rel": br.width_rel, "dp_lap_time_s": br.dp_lap_s, "dp_gap_lower": br.dp_gap[0],
-                          "dp_gap_upper": br.dp_gap[1], "upper_source": br.upper_source, "rounds": br.rounds,
-                          "prove_time_s": br.time_s, "verified": verdict.ok, "message": verdict.message,
-                          "verify_time_s": time.perf_counter() - t1}
+        nlp = speed if args.method == "ipopt" and rec["status"] in ("solved", "inaccurate") else None
+        rec["bracket"], verified = _table_bracket(case, args.bracket, nlp)
     if args.json:
         _print(rec)
-    elif status != "solved":
-        print(f"{track.name}: {status}: {message}")
     else:
-        print(f"{track.name} ({len(xy)} points), table car {args.ggv}: {args.method} lap {lap:.6f} s, speeds "
-              f"{speed.min() * 3.6:.1f}-{speed.max() * 3.6:.1f} km/h, rows met to {excess:.1e} (relative); "
-              f"{'a heuristic' if args.method == 'dp' else 'a local optimum'} on §12's rows"
-              + ("" if verdict is not None else " (--bracket FILE proves how far from the optimum)"))
-    if verdict is not None and not args.json:
-        b = rec["bracket"]
-        print(f"  proven: {b['lap_time_lower_s']:.9f} s <= T* <= {b['lap_time_upper_s']:.9f} s (width "
-              f"{b['width_rel']:.2e}, upper side from {b['upper_source']}); the DP's gap in [{b['dp_gap_lower']:.2e}, "
-              f"{b['dp_gap_upper']:.2e}]; {args.bracket}: {'verified' if verdict.ok else 'NOT verified'}")
-    return 0 if status == "solved" and (verdict is None or verdict.ok) else 1
+        _print_table_profile(rec, speed, "" if args.bracket is not None else
+                             " (--bracket FILE proves how far from the optimum)")
+        if args.bracket is not None:
+            _print_bracket(rec["bracket"])
+    return 0 if rec["status"] == "solved" and verified else 1
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
@@ -511,11 +594,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--assets", type=Path)
     p.add_argument("--json", action="store_true")
     command("tracks", cmd_tracks, "list tracks", _no_car)
-    p = command("safe-speed", cmd_safe_speed, "maximum safe initial speed dp[0]", selection_args, problem_args)
+    p = command("safe-speed", cmd_safe_speed, "maximum safe initial speed dp[0]", selection_args, problem_args,
+                table_car_args)
     p.add_argument("--explain", action="store_true", help="clarabel: binding constraints from the duals")
-    command("profile", cmd_profile, "minimum-time speed profile", selection_args, problem_args)
+    command("profile", cmd_profile, "minimum-time speed profile", selection_args, problem_args, table_car_args)
     p = command("certify", cmd_certify, "prove an interval around the optimum (MODEL.md §8) and write a certificate",
-                selection_args, physics_args)
+                selection_args, physics_args, table_car_args)
     p.add_argument("--kind", choices=("time", "max"), default="time", help="P_time (lap time) or P_max (initial speed)")
     p.add_argument("--method", choices=CONVEX_METHODS, default="clarabel-direct",
                    help="the solve whose dual vector gives the bound")
@@ -538,7 +622,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", type=Path)
     p.add_argument("--json", action="store_true")
     command("table", cmd_table, "dp[0] for every configuration x track", _no_car)
-    p = command("simulate", cmd_simulate, "forward simulation from an initial speed", selection_args)
+    p = command("simulate", cmd_simulate, "forward simulation from an initial speed", selection_args, table_car_args)
     p.add_argument("--speed-kmh", type=number(0.0), required=True)
     p.add_argument("--frames", action="store_true", help="include every frame in --json output")
     p = command("import-seed", cmd_import_seed, "convert an original ApexDP folder to the project format")

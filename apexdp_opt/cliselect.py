@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from .assets import AssetSet, load_assets, load_bare_line, load_tumftm, match_tumftm
 from .cliargs import number, positive_int
@@ -13,7 +16,8 @@ from .errors import ApexError
 from .geometry import ROUNDING_WARN, band_check, rounding_share
 from .methods import METHODS
 from .model import KMH_PER_MPS as KMH
-from .model import MAIN, SpeedProblem, Track, build_problem, resampled
+from .model import MAIN, SpeedProblem, Track, build_problem, resampled, track_geometry
+from .tables.car import TableCar
 
 
 def selection_args(p: argparse.ArgumentParser, car: bool = True) -> None:
@@ -121,3 +125,64 @@ def select_case(args: argparse.Namespace) -> tuple[AssetSet, Track, SpeedProblem
 def select_problem_and_track(args: argparse.Namespace) -> tuple[SpeedProblem, Track]:
     assets, problem = select_problem(args)
     return problem, select_track(args, assets)
+
+
+# --- a car given as tables (MODEL.md §12) on a command that also takes the seed car --------------
+def table_car_args(p: argparse.ArgumentParser) -> None:
+    """--table-car and --friction-map: the car as tables instead of --car (profile, safe-speed,
+    simulate, certify)."""
+    p.add_argument("--table-car", metavar="NAME|FILE",
+                   help="a car given as tables (MODEL.md §12): a built-in name or a .toml/.json file "
+                        "(assets/README.md) instead of --car; the lap model is §12's")
+    p.add_argument("--friction-map", type=Path,
+                   help="with --table-car: friction factor along the line (a column mu per point, or s_m, mu)")
+
+
+@dataclass(frozen=True)
+class TableCase:
+    """A table car on a line: curvature κ [1/m], segment lengths d [m] (n closed, n - 1 open) and
+    the friction factor per point (the track's surface grip times --friction-map)."""
+
+    car: TableCar
+    track: Track
+    kappa: np.ndarray
+    d: np.ndarray
+    friction: np.ndarray
+    closed: bool
+
+    @property
+    def label(self) -> str:
+        return f"{self.track.name} / {self.car.name}"
+
+
+# the seed car's flags (and their defaults) that a table car does not take
+SEED_ONLY = (("car", None), ("tires", MAIN), ("spoiler", MAIN), ("accel_limited", False), ("power_kw", None),
+             ("drag_coeff", None), ("combined_grip", False), ("vs", None), ("warm_start", False))
+
+
+def select_table_case(args: argparse.Namespace) -> TableCase:
+    """The --table-car case the flags name (the track as select_case takes it).
+    :raises ApexError: a seed-car flag beside --table-car, or a track the table car cannot drive"""
+    from .assets import table_car
+
+    given = [f"--{k.replace('_', '-')}" for k, default in SEED_ONLY if getattr(args, k, default) != default]
+    if given:
+        raise ApexError(f"{', '.join(given)} describe the seed car; --table-car's file holds the whole car "
+                        "(drag and machines included) and always drives MODEL.md §12's lap model")
+    return table_case(table_car(args.table_car), args)
+
+
+def table_case(car: TableCar, args: argparse.Namespace) -> TableCase:
+    """`car` on the track the flags name (--resample, --closed, --friction-map as they say)."""
+    from .tables.car import read_friction
+
+    track = select_track(args, load_assets(args.assets))
+    closed = True if getattr(args, "closed", False) else track.closed
+    if getattr(args, "resample", None) is not None:
+        track = resampled(track, args.resample, closed=closed)
+    d, kappa = track_geometry(track, closed)
+    friction = np.full(len(kappa), track.surface_grip)
+    if args.friction_map is not None:
+        s = np.concatenate([[0.0], np.cumsum(d)])[:len(kappa)]
+        friction = friction * read_friction(args.friction_map, s, float(np.sum(d)))
+    return TableCase(car, track, kappa, d, friction, closed)

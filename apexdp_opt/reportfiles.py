@@ -51,10 +51,10 @@ def case_table(summary: dict[str, Any], markdown: bool = False) -> list[str]:
                       fmt(r.get("rel_diff"), ".1e"), r["solver_status"],
                       f"{1e3 * (r['build_time_s'] + r['solve_time_s']):.0f}"]
         lines.append(cells)
-    return _table(head, lines, markdown)
+    return text_table(head, lines, markdown)
 
 
-def _table(head: list[str], lines: list[list[str]], markdown: bool) -> list[str]:
+def text_table(head: list[str], lines: list[list[str]], markdown: bool) -> list[str]:
     if markdown:
         return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + ["| " + " | ".join(c) + " |" for c in lines]
     widths = [max(len(str(x)) for x in col) for col in zip(head, *lines, strict=True)] if lines else [len(h) for h in head]
@@ -88,7 +88,7 @@ def lap_table(summary: dict[str, Any], markdown: bool = False) -> list[str]:
             cells.append("proves it" if m == ref else f"{fmt(r.get('lap_time_s'), '.6f')} "
                          f"({fmt(r.get('to_interval_rel'), '+.1e')}" + ("" if r["within_tol"] else f", {r['status']}") + ")")
         lines.append(cells)
-    return _table(head, lines, markdown)
+    return text_table(head, lines, markdown)
 
 
 def summary_lines(summary: dict[str, Any]) -> list[str]:
@@ -148,7 +148,9 @@ def write_csv(path: Path, summary: dict[str, Any]) -> None:
 
 def write_markdown(path: Path, summary: dict[str, Any], figures: list[Path]) -> None:
     """report.md: the summary, then a section per problem that was run (the P_max table, the P_time
-    agreement per case, the lap problem's proven intervals), and the figures."""
+    agreement per case, the lap problem's proven intervals, the table cars' brackets), and the figures."""
+    from .tables.crossval import PROBLEM, tables_table
+
     lines = ["# apexdp-opt cross-validation report", "",
              f"Generated {summary['generated_utc']} by `{summary['command']}` on {summary['platform']['system']}"
              f" (Python {summary['platform']['python']}).", "",
@@ -177,6 +179,12 @@ def write_markdown(path: Path, summary: dict[str, Any], figures: list[Path]) -> 
                   "The optimum's interval is proven by the first certified convex method (a certificate verified "
                   "without the solver, width <= 1e-7); the DP's gap interval follows from it, and every other "
                   "method's lap time is placed against it.", "", *lap_table(summary, markdown=True)]
+    if PROBLEM in summary["problems"]:
+        lines += ["", "## Cars as tables (§12): proven brackets", "",
+                  "The optimum of §12's discrete rows lies in the bracket, proven by an outer convex relaxation "
+                  "(lower) and a profile meeting the exact rows in interval arithmetic (upper), re-checked without "
+                  "a solver; the DP's gap follows from it, and IPOPT's lap is placed against it.", "",
+                  *tables_table(summary, markdown=True)]
     lines += ["", "## Figures", "", *[f"![{p.stem}]({p.name})" for p in figures], ""]
     write_text(path, "\n".join(lines))
 

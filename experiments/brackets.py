@@ -4,7 +4,8 @@
     python experiments/brackets.py --racetracks ../shared/racetracks --track Monza --spacing-m 5
     python experiments/brackets.py --racetracks ../shared/racetracks --jobs 2     # on a Dask LocalCluster
 
-The car (STUDY_CAR below, its tables written to --out as ggv.csv and ax_max_machines.csv): a g-g-v
+The car (the built-in table car assets/table-cars/study-car.toml, its tables also written to --out as
+ggv.csv and ax_max_machines.csv): a g-g-v
 whose lateral limit falls with speed (15 -> 10.5 m/s² from 0 to 90 m/s: not homothetic, not a
 downforce car) and longitudinal 12.5 -> 9.5, exponent 1.5, and a machine curve of a 350 kW
 powertrain with four gear-shift dips of 15 %; 1160 kg, drag 0.854 kg/m, v_max 90 m/s. Each
@@ -26,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from apexdp_opt.assets import load_tumftm, match_tumftm, tumftm_names
+from apexdp_opt.assets import load_tumftm, match_tumftm, table_car, tumftm_names
 from apexdp_opt.cliargs import Parser, add_sweep_args, parse_study_args, run_guarded, sweep_status
 from apexdp_opt.model import resampled
 from apexdp_opt.outfiles import write_text
@@ -35,22 +36,16 @@ from apexdp_opt.reportfiles import fmt, print_table
 from apexdp_opt.runstore import open_run
 from apexdp_opt.sweep import STUDY_WORK, Case, resolve_jobs, run_sweep
 from apexdp_opt.tables.bracket import prove_bracket
-from apexdp_opt.tables.car import GGV_COLUMNS, MACHINE_COLUMNS, Table, TableCar
+from apexdp_opt.tables.car import GGV_COLUMNS, MACHINE_COLUMNS, TableCar
 from apexdp_opt.tables.dp import solve_tables
 from apexdp_opt.tables.nlp import solve_tables_nlp
 from apexdp_opt.tables.relax import Line, verify
 
 
 def study_car() -> TableCar:
-    """The study's table car (the module's docstring)."""
-    v = np.arange(0.0, 91.0, 1.0)
-    ggv = Table("study ggv", v, {"ax_max_mps2": 12.5 - v / 30.0, "ay_max_mps2": 15.0 - v / 20.0}, list(range(1, 92)))
-    power = np.minimum(8.0, 350e3 / (1160.0 * np.maximum(v, 1.0)))
-    dips = np.ones_like(v)
-    for shift in (22.0, 35.0, 48.0, 61.0):
-        dips -= 0.15 * np.maximum(0.0, 1.0 - np.abs(v - shift) / 1.5)
-    machines = Table("study machines", v, {"ax_max_machines_mps2": power * dips}, list(range(1, 92)))
-    return TableCar("study car (falling ay, gear dips)", 1160.0, 0.854, 90.0, 1.5, ggv, machines)
+    """The study's table car: the built-in assets/table-cars/study-car.toml (its formulas in the
+    file's header; the module's docstring)."""
+    return table_car("study")
 
 
 def bracket_case(racetracks: Path, name: str, spacing_m: float, interpolation: str) -> dict[str, Any]:

@@ -31,7 +31,11 @@ from apexdp_opt import ApexError, load_assets
 from apexdp_opt.assets import load_tumftm, tumftm_names
 from apexdp_opt.cliargs import (HOW_FLAGS, Parser, add_lap_args, add_sweep_args, csv_list, lap_model_of, number,
                                 parse_sweep_args, run_guarded)
-from apexdp_opt.crossval import DEFAULT_PROBLEMS, PROBLEMS, CaseSpec, Tolerances, run_case, summarise
+from apexdp_opt.assets import BUILTIN_TABLE_CARS, table_car
+from apexdp_opt.crossval import DEFAULT_PROBLEMS, PROBLEMS, CaseSpec, Tolerances, summarise
+from apexdp_opt.tables.car import TableCar
+from apexdp_opt.tables.crossval import PROBLEM as TABLES
+from apexdp_opt.tables.crossval import TableCaseSpec, run_compare_case, tables_table
 from apexdp_opt.methods import METHODS
 from apexdp_opt.model import CarConfig, Track, json_safe_dict, resampled
 from apexdp_opt.outfiles import write_text
@@ -59,6 +63,9 @@ def _parser() -> Parser:
     add_lap_args(p)
     p.add_argument("--resample", type=int, metavar="N", help="resample each racing line to N points (spline)")
     p.add_argument("--racetracks", type=Path, help="add TUMFTM-format circuits (closed laps)")
+    p.add_argument("--table-cars", default="all",
+                   help="cars given as tables (MODEL.md §12) among the cases, each with its proven bracket: "
+                        "comma-separated built-in names or files, 'all' (default: every built-in one) or 'none'")
     p.add_argument("--tol-clarabel", type=number(0.0, 1.0), default=Tolerances.clarabel,
                    help="relative tolerance on v0 and lap time")
     p.add_argument("--tol-ipopt", type=number(0.0, 1.0), default=Tolerances.ipopt,
@@ -96,28 +103,42 @@ def select_cases(args: argparse.Namespace) -> tuple[list[CarConfig], list[Track]
     configs = [c for c in assets.configurations() if _matches(c.car, args.car)
                and (not args.tires or c.tires.lower() in {t.lower() for t in args.tires})
                and (not args.spoiler or c.spoiler.lower() in {s.lower() for s in args.spoiler})]
-    if not configs:
+    if not configs and not table_cars_of(args):
         raise ApexError(f"no configuration matches car={args.car} tires={args.tires} spoiler={args.spoiler}; "
                         f"cars: {', '.join(c.name for c in assets.cars)}")
     return configs, chosen
 
 
-def settings_of(args: argparse.Namespace) -> dict[str, Any]:
+def table_cars_of(args: argparse.Namespace) -> list[TableCar]:
+    """The table cars --table-cars names that the --car, --tires and --spoiler filters keep."""
+    if args.table_cars == "none" or args.tires or args.spoiler:
+        return []
+    specs = [str(p) for p in sorted(BUILTIN_TABLE_CARS.glob("*.toml"))] if args.table_cars == "all" else \
+        [s.strip() for s in args.table_cars.split(",")]
+    return [car for car in map(table_car, specs) if _matches(car.name, args.car)]
+
+
+def settings_of(args: argparse.Namespace, table_cars: list[TableCar]) -> dict[str, Any]:
     """What the run computes (run.json; summary.json repeats it): enough to resume it."""
-    return {"argv": args.argv, "methods": args.methods, "problems": args.problems, "resample": args.resample,
-            "tolerances": asdict(tolerances_of(args)), "lap_model": lap_model_of(args).record()}
+    problems = args.problems + ([TABLES] if table_cars else [])
+    return {"argv": args.argv, "methods": args.methods, "problems": problems, "resample": args.resample,
+            "tolerances": asdict(tolerances_of(args)), "lap_model": lap_model_of(args).record(),
+            "table_cars": [car.name for car in table_cars]}
 
 
 def tolerances_of(args: argparse.Namespace) -> Tolerances:
     return Tolerances(clarabel=args.tol_clarabel, ipopt=args.tol_ipopt)
 
 
-def plan(args: argparse.Namespace, configs: list[CarConfig], tracks: list[Track]) -> list[Case]:
+def plan(args: argparse.Namespace, configs: list[CarConfig], tracks: list[Track],
+         table_cars: list[TableCar]) -> list[Case]:
     """One task per case, tracks outermost; the first configuration on each track keeps its
-    speed profiles for the figures."""
+    speed profiles for the figures; then each table car on each track."""
     tols, lap = tolerances_of(args), lap_model_of(args)
-    specs = [CaseSpec(c, t, tuple(args.methods), tuple(args.problems), tols, lap, keep_speeds=k == 0)
-             for t in tracks for k, c in enumerate(configs)]
+    specs: list[CaseSpec | TableCaseSpec] = [
+        CaseSpec(c, t, tuple(args.methods), tuple(args.problems), tols, lap, keep_speeds=k == 0)
+        for t in tracks for k, c in enumerate(configs)]
+    specs += [TableCaseSpec(car, t, tols) for t in tracks for car in table_cars]
     return [Case(spec.key, (spec,), spec.fields) for spec in specs]
 
 
@@ -129,13 +150,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     out = args.out or Path("results") / f"compare-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}"
-    settings = settings_of(args)
     configs, tracks = select_cases(args)
+    table_cars = table_cars_of(args)
+    settings = settings_of(args, table_cars)
     open_run(out, settings, args.resume is not None)
-    cases = plan(args, configs, tracks)
+    cases = plan(args, configs, tracks, table_cars)
     solvers = sum(m != "dp" for m in args.methods) * len(args.problems)
     args.jobs = resolve_jobs(args.jobs, sum(c.fields["n_points"] for c in cases) * solvers, args.scheduler)
-    outcome = run_sweep(run_case, cases, out, jobs=args.jobs, scheduler=args.scheduler,
+    outcome = run_sweep(run_compare_case, cases, out, jobs=args.jobs, scheduler=args.scheduler,
                         resume=args.resume is not None, progress=not args.quiet, case_timeout_s=args.case_timeout)
     if outcome.torn_line is not None:
         then = "--resume runs its case again" if outcome.interrupted else "its case was run again"
@@ -161,7 +183,7 @@ def _print_report(summary: dict[str, Any], out: Path, as_json: bool) -> None:
     if as_json:
         print(json.dumps(summary, indent=2, allow_nan=False))
     else:
-        for problem, table in (("max", case_table), ("lap", lap_table)):
+        for problem, table in (("max", case_table), ("lap", lap_table), (TABLES, tables_table)):
             if problem in summary["problems"]:
                 print("\n".join(table(summary)))
                 print()

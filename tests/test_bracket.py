@@ -334,3 +334,30 @@ def test_a_table_too_short_for_a_b_spline_stays_linear_in_the_nlp():
     nlp = solve_tables_nlp(car, line.curvature_per_m, line.segment_length_m, True, interpolation="bspline")
     dp = solve_tables(car, line.curvature_per_m, line.segment_length_m, True)
     assert nlp.status == "solved" and nlp.lap_time_s == pytest.approx(dp.lap_time_s, rel=1e-7)
+
+
+def test_the_gap_study_takes_a_table_car(shared, tmp_path):
+    """experiments/gap.py --table-car: each case the bracket of the built-in table car, verified, the
+    DP's lap (recomputed here) inside [lower, the DP's proven gap's upper end]."""
+    import json
+    import sys
+
+    from conftest import REPO
+
+    from apexdp_opt.assets import load_tumftm, table_car
+    from apexdp_opt.model import track_geometry
+    from apexdp_opt.tables.dp import solve_tables
+
+    sys.path.insert(0, str(REPO / "experiments"))
+    import gap
+
+    assert gap.main(["--racetracks", str(shared / "racetracks"), "--track", "Norisring", "--factors", "1",
+                     "--table-car", "study", "--quiet", "--out", str(tmp_path)]) == 0
+    (row,) = json.loads((tmp_path / "gap.json").read_text())["rows"]
+    d, kappa = track_geometry(load_tumftm(shared / "racetracks", "Norisring"), True)
+    lap = solve_tables(table_car("study"), kappa, d, True).lap_time_s
+    assert row["certified"] and row["method"] == "bracket" and row["dp_s"] == lap
+    # the upper side: the DP's profile repaired (b (1 - ε), ε >= 1e-9: about 5e-10 slower) or better
+    assert row["lap_time_lower_s"] <= row["lap_time_upper_s"] <= lap * (1 + 1e-8)
+    assert row["dp_gap_lower"] <= row["dp_gap_upper"] == pytest.approx((lap - row["lap_time_lower_s"])
+                                                                       / row["lap_time_lower_s"], rel=1e-6)

@@ -102,3 +102,23 @@ def test_interval_distance_by_hand():
     assert interval_distance(12.0, proof) == pytest.approx(1.0 / 11.0)  # slower than any optimum can be
     assert interval_distance(9.0, proof) == pytest.approx(-0.1)  # faster: not feasible
     assert interval_distance(10.5, proof) == 0.0 and interval_distance(None, proof) is None
+
+
+def test_a_table_car_is_among_the_cases_with_its_proven_bracket(tmp_path, capsys):
+    """The built-in table car (MODEL.md §12) on Cherry Blossom alone (`--car study`): its DP, IPOPT
+    and bracket rows; the bracket verified without a solver, the DP's lap above its lower end; IPOPT inside
+    or above it; its section in the report. Every seed case leaves it out when --tires filters."""
+    out = tmp_path / "tables"
+    assert compare.main(["--car", "study", "--track", "Cherry", "--quiet", "--out", str(out)]) == 0
+    assert "table car" in capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["n_cases"] == 1 and "tables" in summary["problems"] and summary["failures"] == []
+    res = summary["cases"][0]["results"]
+    assert set(res) == {"tables/dp", "tables/ipopt", "tables/bracket"}
+    b, dp, nlp = res["tables/bracket"], res["tables/dp"], res["tables/ipopt"]
+    # the upper side: the best proven-feasible profile (the DP's or IPOPT's, repaired: b (1 - ε), ε >= 1e-9)
+    assert b["status"] == "verified" and b["lap_time_lower_s"] <= b["lap_time_upper_s"] <= dp["lap_time_s"] * (1 + 1e-8)
+    assert nlp["within_tol"] and nlp["lap_time_s"] >= b["lap_time_lower_s"] * (1 - 1e-5)
+    assert dp["dp_gap_lower"] <= dp["dp_gap_upper"] and b["width_rel"] < 1e-4
+    assert "## Cars as tables (§12): proven brackets" in (out / "report.md").read_text()
+    assert compare.table_cars_of(compare.parse_args(SUBSET)) == []

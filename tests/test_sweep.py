@@ -84,6 +84,7 @@ def test_jobs_and_an_external_scheduler_give_the_same_values(reference, tmp_path
 def test_killed_worker_is_retried_and_the_run_completes(shared, tmp_path):
     out = tmp_path / "R"
     proc = subprocess.Popen([*COMPARE, "--racetracks", str(shared / "racetracks"), "--track", "Monza", "--jobs", "2",
+                             "--table-cars", "none",
                              "--quiet", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 240
     while lines_of(out / CASES_FILE) < 1 and proc.poll() is None and time.monotonic() < deadline:
@@ -163,7 +164,7 @@ def test_a_case_that_raises_is_a_failed_record_and_the_sweep_goes_on(tmp_path, j
 def test_compare_exits_1_and_names_a_failed_case(tmp_path, capsys, monkeypatch):
     def broken(*args):
         raise RuntimeError("solver exploded")
-    monkeypatch.setattr(compare, "run_case", broken)
+    monkeypatch.setattr(compare, "run_compare_case", broken)
     assert compare.main([*SMALL, "--track", "Cherry", "--out", str(tmp_path)]) == 1
     printed = capsys.readouterr().out
     assert "case failed: RuntimeError: solver exploded" in printed

@@ -9,8 +9,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import AssetError
+from ..tables.car import TableCar
 from .assetset import AssetSet, match_name
-from .project import load_car_toml, load_project, load_track_dir, write_project
+from .project import load_car_toml, load_project, load_table_car, load_track_dir, write_project, write_table_car
 from .seed import load_seed, load_seed_car, load_seed_track, load_seed_with_gui
 from .text import read_points
 from .tumftm import load_bare_line, load_tumftm, match_tumftm, tumftm_names
@@ -18,9 +19,11 @@ from .tumftm import load_bare_line, load_tumftm, match_tumftm, tumftm_names
 # The built-in cars and tracks: the repo's top-level assets/ (their one source), reached through
 # the symlink apexdp_opt/assets/builtin so that a wheel carries them as package data
 BUILTIN_ASSETS = Path(__file__).parent / "builtin"
+BUILTIN_TABLE_CARS = BUILTIN_ASSETS / "table-cars"  # cars as tables (MODEL.md §12), one TOML each
 
-__all__ = ["BUILTIN_ASSETS", "AssetSet", "match_name", "load_assets", "load_car_toml", "load_project",
-           "load_track_dir", "write_project", "load_seed", "load_seed_car", "load_seed_track", "load_seed_with_gui",
+__all__ = ["BUILTIN_ASSETS", "BUILTIN_TABLE_CARS", "AssetSet", "match_name", "load_assets", "load_car_toml",
+           "load_project", "load_table_car", "table_car", "load_track_dir", "write_project", "write_table_car",
+           "load_seed", "load_seed_car", "load_seed_track", "load_seed_with_gui",
            "read_points", "load_bare_line", "load_tumftm", "match_tumftm", "tumftm_names"]
 
 
@@ -40,3 +43,15 @@ def load_assets(directory: Path | str | None = None) -> AssetSet:
             return loader(directory)
     raise AssetError(directory, "not an asset folder: expected cars/ and tracks/ (project format) "
                                 "or Cars/ and Tracks/ (seed format)")
+
+
+def table_car(spec: str | Path) -> TableCar:
+    """A car as tables (MODEL.md §12): a table-car file (.toml or .json, assets/README.md) or the
+    name of a built-in one (case-insensitive, an unambiguous prefix; BUILTIN_TABLE_CARS).
+    :raises AssetError: a bad file (naming its line and field)
+    :raises ModelError: no such built-in name"""
+    path = Path(spec)
+    if path.suffix in (".toml", ".json") or path.exists():
+        return load_table_car(path)
+    cars = {load_table_car(p).name: p for p in sorted(BUILTIN_TABLE_CARS.glob("*.toml"))}
+    return load_table_car(cars[match_name(str(spec), list(cars), "table car")])

@@ -12,7 +12,9 @@ from typing import Any, TypeVar
 import numpy as np
 
 from ..errors import AssetError
-from ..model import MAIN, CarFamily, Track
+from ..model import KMH_PER_MPS, MAIN, CarFamily, Track
+from ..tables.car import (GGV_BRAKE_COLUMN, GGV_COLUMNS, GGV_GUARD_MPS2, MACHINE_COLUMNS, MACHINES_GUARD_MPS2, TableCar,
+                          checked_table)
 from .assetset import AssetSet
 from .text import _checked, _read_text, read_points
 
@@ -32,7 +34,9 @@ TRACK_KEYS = ("name", "road_width_m", "surface_grip", "closed", "racing_line", "
 
 
 def _line_of(text: str, key: str) -> int | None:
-    return next((i for i, s in enumerate(text.splitlines(), 1) if re.match(rf"\s*{re.escape(key)}\s*=", s)), None)
+    """The line of `key = ...` (TOML) or `"key": ...` (JSON) in text."""
+    pattern = rf'\s*({re.escape(key)}\s*=|"{re.escape(key)}"\s*:)'
+    return next((i for i, s in enumerate(text.splitlines(), 1) if re.match(pattern, s)), None)
 
 
 def _check_keys(data: dict, text: str, path: Path, valid: tuple[str, ...]) -> None:
@@ -92,6 +96,91 @@ def load_car_toml(path: Path) -> CarFamily:
     # against every parameter of CarFamily, so the unpacking needs the ignore
     return CarFamily(name=_name(data, text, path), **values, **options,  # type: ignore[arg-type]
                      drag_coeff_kg_per_m=drag, power_kw=power)
+
+
+TABLE_CAR_KEYS = ("name", "mass_kg", "drag_coeff_kg_per_m", "v_max_kmh", "ggv_exponent", "ggv", "ax_machines")
+
+
+def _row_lines(text: str, key: str, count: int) -> list[int]:
+    """The lines of the `count` rows of array `key` (a row a line, each opening with `[` and a
+    number, as write_table_car writes them); the key's own line for every row otherwise."""
+    start = _line_of(text, key) or 1
+    lines = text.splitlines()
+    found = [i for i in range(start, len(lines) + 1) if re.search(r"\[\s*[-+.0-9]", lines[i - 1].split("=", 1)[-1])]
+    return found[:count] if len(found) >= count else [start] * count
+
+
+def _rows(data: dict, text: str, path: Path, key: str, widths: tuple[int, ...]) -> tuple[np.ndarray, list[int]]:
+    """Array-of-rows field `key`: every row a list of `widths` numbers (one width for all rows)."""
+    rows = _field(data, text, path, key, list)
+    lines = _row_lines(text, key, len(rows))
+    width = len(rows[0]) if rows and isinstance(rows[0], list) else None
+    for k, row in enumerate(rows):
+        if not isinstance(row, list) or len(row) != width or width not in widths:
+            raise AssetError(path, f"row {k + 1}: expected a list of {' or '.join(map(str, widths))} numbers (the "
+                                   f"same for every row), got {row!r}", lines[k], key)
+        for value in row:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise AssetError(path, f"row {k + 1}: expected numbers, got {value!r}", lines[k], key)
+    return np.array(rows, dtype=float).reshape(len(rows), width or 0), lines
+
+
+def load_table_car(path: Path | str) -> TableCar:
+    """A car as tables (MODEL.md §12) in the project's own format, TOML or JSON (the same keys;
+    assets/README.md): name, mass_kg, drag_coeff_kg_per_m (default 0), v_max_kmh, ggv_exponent
+    (default 1), ggv (rows v_mps, ax_max_mps2, ay_max_mps2[, ax_brake_max_mps2]) and ax_machines
+    (optional; rows v_mps, ax_max_machines_mps2): the columns of TUMFTM's files, a row a line.
+    :raises AssetError: naming the file, line and field of the first bad value"""
+    path = Path(path)
+    if path.suffix not in (".toml", ".json"):
+        raise AssetError(path, "a table car file is .toml or .json")
+    if path.suffix == ".toml":
+        data, text = _toml(path)
+    else:
+        text = _read_text(path)
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise AssetError(path, f"invalid JSON: {exc.msg}", exc.lineno) from None
+        if not isinstance(data, dict):
+            raise AssetError(path, "expected a JSON object of the table car's keys", 1)
+    _check_keys(data, text, path, TABLE_CAR_KEYS)
+    scalars = {k: _field(data, text, path, k, float, default) for k, default in
+               (("mass_kg", ...), ("drag_coeff_kg_per_m", 0.0), ("v_max_kmh", ...), ("ggv_exponent", 1.0))}
+    for key, ok, what in (("mass_kg", scalars["mass_kg"] > 0, "must be positive"),
+                          ("drag_coeff_kg_per_m", scalars["drag_coeff_kg_per_m"] >= 0, "must be >= 0"),
+                          ("v_max_kmh", scalars["v_max_kmh"] > 0, "must be positive"),
+                          ("ggv_exponent", 1.0 <= scalars["ggv_exponent"] <= 2.0, "must lie in [1, 2]")):
+        if not ok:
+            raise AssetError(path, f"{what}, got {scalars[key]:g}", _line_of(text, key), key)
+    arr, lines = _rows(data, text, path, "ggv", (3, 4))
+    ggv = checked_table(str(path), arr, GGV_COLUMNS + ((GGV_BRAKE_COLUMN,) if arr.shape[1] == 4 else ()),
+                        GGV_GUARD_MPS2, lines)
+    machines = None
+    if "ax_machines" in data:
+        arr, lines = _rows(data, text, path, "ax_machines", (2,))
+        machines = checked_table(str(path), arr, MACHINE_COLUMNS, MACHINES_GUARD_MPS2, lines)
+    return TableCar(_name(data, text, path), scalars["mass_kg"], scalars["drag_coeff_kg_per_m"],
+                    scalars["v_max_kmh"] / KMH_PER_MPS, scalars["ggv_exponent"], ggv, machines)
+
+
+def write_table_car(path: Path, car: TableCar, comment: str = "") -> None:
+    """`car` in the project's table-car TOML (load_table_car reads it back to the bit); `comment`:
+    lines of text written as `#` comments under the header."""
+    head = ["# apexdp-opt table car (MODEL.md §12); format: assets/README.md"]
+    head += [f"# {line}".rstrip() for line in comment.splitlines()]
+    data = {"name": car.name, "mass_kg": car.mass_kg, "drag_coeff_kg_per_m": car.drag_kg_per_m,
+            "v_max_kmh": car.v_max_mps * KMH_PER_MPS, "ggv_exponent": car.exponent}
+    lines = head + [f"{k} = {_toml_value(v)}" for k, v in data.items()]
+    for key, table, columns in (("ggv", car.ggv, GGV_COLUMNS + (GGV_BRAKE_COLUMN,)),
+                                ("ax_machines", car.machines, MACHINE_COLUMNS)):
+        if table is None:
+            continue
+        names = [c for c in columns[1:] if c in table.columns]
+        rows = np.column_stack([table.v_mps] + [table.columns[c] for c in names])
+        lines += ["", f"# {', '.join(('v_mps', *names))}", f"{key} = ["]
+        lines += [f"  {_toml_value(list(row))}," for row in rows] + ["]"]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
 def load_track_dir(directory: Path) -> Track:
