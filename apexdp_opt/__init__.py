@@ -8,13 +8,16 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from .assets import AssetSet, load_assets, load_bare_line, load_tumftm, tumftm_names
+from .assets import AssetSet, load_assets, load_bare_line, load_table_car, load_tumftm, table_car, tumftm_names
 from .dp import safe_target_mps, solve_dp, solve_dp_batch
 from .errors import ApexError, AssetError, ModelError, SolverError
 from .methods import METHODS, solve
 from .model import (KMH_PER_MPS, CarConfig, CarFamily, LapModel, SpeedOptions, SpeedProblem, SpeedProfile, Track, build_problem,
-                    build_problems, resampled)
+                    build_problems, resampled, track_geometry)
 from .simulate import SimulationResult, simulate
+from .tables.car import TableCar
+from .tables.dp import TableResult, solve_tables
+from .tables.simulate import simulate_tables
 
 if TYPE_CHECKING:  # for type checkers; at run time on first use (__getattr__)
     from .continuous import (ContinuousModel, ContinuousResult, continuous_optimum, curvature_curve,  # noqa: F401
@@ -31,6 +34,8 @@ __all__ = [
     # the problem and its solutions
     "SpeedOptions", "LapModel", "SpeedProblem", "build_problem", "build_problems", "METHODS", "solve", "solve_dp",
     "solve_dp_batch", "safe_target_mps", "SpeedProfile", "simulate", "SimulationResult", "KMH_PER_MPS",
+    # cars as tables (MODEL.md §12; the bracket: apexdp certify --table-car)
+    "TableCar", "table_car", "load_table_car", "track_geometry", "solve_tables", "TableResult", "simulate_tables",
     # the continuous optimum (MODEL.md §10)
     *_CONTINUOUS,
     # errors

@@ -110,6 +110,8 @@ class TableCar:
     @classmethod
     def of_files(cls, ggv: Path | str, machines: Path | str | None, mass_kg: float, drag_kg_per_m: float,
                  v_max_mps: float, exponent: float, name: str = "table car") -> TableCar:
+        """A table car from TUMFTM's files (read_ggv, read_machines; `machines` None: no machine
+        table), mass [kg], drag [kg/m], top speed [m/s] and the combined limit's exponent."""
         return cls(name, mass_kg, drag_kg_per_m, v_max_mps, exponent, read_ggv(ggv),
                    None if machines is None else read_machines(machines))
 
