@@ -492,10 +492,7 @@ def _table_bracket(case: TableCase, out: Path, nlp_speed: np.ndarray | None) -> 
     relax.write(out, br.document | {"package_version": _version(), "track_name": case.track.name})
     t1 = time.perf_counter()
     verdict = relax.verify(relax.read(out), str(out))
-    return {"file": str(out), "lap_time_lower_s": br.lower_s, "lap_time_upper_s": br.upper_s,
-            "width_rel": br.width_rel, "dp_lap_time_s": br.dp_lap_s, "dp_gap_lower": br.dp_gap[0],
-            "dp_gap_upper": br.dp_gap[1], "upper_source": br.upper_source, "rounds": br.rounds,
-            "prove_time_s": br.time_s, "verified": verdict.ok, "message": verdict.message,
+    return {"file": str(out), **br.record(), "verified": verdict.ok, "message": verdict.message,
             "verify_time_s": time.perf_counter() - t1}, verdict.ok
 
 

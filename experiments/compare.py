@@ -90,7 +90,7 @@ def _matches(name: str, filters: list[str]) -> bool:
     return not filters or any(name.lower().startswith(f.lower()) for f in filters)
 
 
-def select_cases(args: argparse.Namespace) -> tuple[list[CarConfig], list[Track]]:
+def select_cases(args: argparse.Namespace, table_cars: list[TableCar]) -> tuple[list[CarConfig], list[Track]]:
     assets = load_assets(args.assets)
     tracks = list(assets.tracks)
     if args.racetracks is not None:
@@ -103,7 +103,7 @@ def select_cases(args: argparse.Namespace) -> tuple[list[CarConfig], list[Track]
     configs = [c for c in assets.configurations() if _matches(c.car, args.car)
                and (not args.tires or c.tires.lower() in {t.lower() for t in args.tires})
                and (not args.spoiler or c.spoiler.lower() in {s.lower() for s in args.spoiler})]
-    if not configs and not table_cars_of(args):
+    if not configs and not table_cars:
         raise ApexError(f"no configuration matches car={args.car} tires={args.tires} spoiler={args.spoiler}; "
                         f"cars: {', '.join(c.name for c in assets.cars)}")
     return configs, chosen
@@ -150,8 +150,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     out = args.out or Path("results") / f"compare-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}"
-    configs, tracks = select_cases(args)
     table_cars = table_cars_of(args)
+    configs, tracks = select_cases(args, table_cars)
     settings = settings_of(args, table_cars)
     open_run(out, settings, args.resume is not None)
     cases = plan(args, configs, tracks, table_cars)

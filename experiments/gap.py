@@ -68,8 +68,7 @@ def table_gap_case(car: TableCar, racetracks: Path, name: str, factor: int) -> d
             "mean_spacing_m": float(np.mean(d)), "status": "verified" if verdict.ok else "not verified",
             "solver_status": f"bracket ({len(br.rounds)} rounds, upper from {br.upper_source})", "certified": verdict.ok,
             "optimum_s": None, "dp_s": br.dp_lap_s, "message": verdict.message, "solve_time_s": br.time_s,
-            "lap_time_lower_s": br.lower_s, "lap_time_upper_s": br.upper_s, "width_rel": br.width_rel,
-            "dp_gap_lower": br.dp_gap[0], "dp_gap_upper": br.dp_gap[1]}
+            **br.record()}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

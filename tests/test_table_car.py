@@ -155,3 +155,50 @@ def test_the_built_in_study_car_is_the_car_its_header_states():
     assert np.allclose(ax, 12.5 - v / 30, rtol=1e-15, atol=0) and np.allclose(ay, 15 - v / 20, rtol=1e-15, atol=0)
     assert np.allclose(ma, np.minimum(8.0, 350e3 / (1160 * np.maximum(v, 1.0))) * dips, rtol=1e-14, atol=0)
     assert (car.mass_kg, car.drag_kg_per_m, car.v_max_mps, car.exponent) == (1160.0, 0.854, 90.0, 1.5)
+
+
+def test_the_braking_only_pass_is_the_greatest_profile_braking_alone_allows():
+    """braking_speeds (the simulation's target): every braking row holds, and at every point either
+    the lateral limit or its braking row is tight (nothing above it could brake in time); above the
+    lap's profile wherever the car is still accelerating."""
+    from apexdp_opt.tables.dp import braking_speeds, limits, room, tyre_acceleration
+
+    car = table_car("study")
+    track, kappa, d, mu = _case("Cherry")
+    k, tv, ax, axb, ay = np.abs(kappa), *car.arrays()[:4]
+    b = braking_speeds(car, kappa, d, False, mu) ** 2
+    big_l = limits(k, mu, car.v_max_mps, tv, ay)
+    for i in range(len(d)):
+        j = i + 1
+        a = tyre_acceleration(b[i], b[j], d[i], car.mass_kg, car.drag_kg_per_m)
+        brake = room(k[j], mu[j], b[j], car.exponent, np.interp(np.sqrt(b[j]), tv, axb), np.interp(np.sqrt(b[j]), tv, ay))
+        scale = (b[i] + b[j]) / (2 * d[i])
+        assert -a <= brake + 1e-12 * scale
+        assert b[i] == big_l[i] or abs(a + brake) <= 1e-9 * scale, i
+    lap = solve_tables(car, kappa, d, False, mu).speed_mps ** 2
+    assert np.all(b >= lap) and np.any(b > lap * (1 + 1e-6))
+
+
+def test_a_table_case_that_ipopt_undercuts_or_the_checker_rejects_is_named(monkeypatch):
+    """compare.py's table case: an IPOPT lap below the proven lower bound (beyond tol_ipopt) and a
+    bracket the checker rejects are each not within tolerance, with the reason."""
+    from apexdp_opt.tables import crossval
+    from apexdp_opt.tables.nlp import solve_tables_nlp
+
+    track = load_assets().track("Cherry")
+    real = solve_tables_nlp
+
+    def too_fast(*args, **kwargs):
+        got = real(*args, **kwargs)
+        return type(got)(got.status, got.ipopt_status, got.speed_mps * 1.01, got.lap_time_s / 1.01, got.row_excess,
+                         got.iterations)
+
+    monkeypatch.setattr(crossval, "solve_tables_nlp", too_fast)
+    res = crossval.run_table_case(crossval.TableCaseSpec(table_car("study"), track))["results"]
+    assert not res["tables/ipopt"]["within_tol"] and "below the proven lower bound" in res["tables/ipopt"]["reason"]
+    assert res["tables/bracket"]["within_tol"]
+    monkeypatch.setattr(crossval, "solve_tables_nlp", real)
+    monkeypatch.setattr(crossval.relax, "verify", lambda doc, where: crossval.relax.BracketVerdict(False, "tampered"))
+    res = crossval.run_table_case(crossval.TableCaseSpec(table_car("study"), track))["results"]
+    assert not res["tables/bracket"]["within_tol"] and res["tables/bracket"]["reason"] == "tampered"
+    assert not res["tables/dp"]["within_tol"]

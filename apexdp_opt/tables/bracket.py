@@ -137,6 +137,12 @@ class Bracket:
     def proven(self) -> bool:
         return math.isfinite(self.lower_s) and math.isfinite(self.upper_s)
 
+    def record(self) -> dict[str, Any]:
+        """The bracket as a report's fields (the CLI's JSON, compare.py's and gap.py's records)."""
+        return {"lap_time_lower_s": self.lower_s, "lap_time_upper_s": self.upper_s, "width_rel": self.width_rel,
+                "dp_lap_time_s": self.dp_lap_s, "dp_gap_lower": self.dp_gap[0], "dp_gap_upper": self.dp_gap[1],
+                "upper_source": self.upper_source, "rounds": self.rounds, "prove_time_s": self.time_s}
+
 
 def _feasible(car: TableCar, line: Line, b: np.ndarray) -> tuple[np.ndarray, float, str]:
     """Profile b [m²/s²] made provably feasible, the better of two repairs at the first ε of SHRINK

@@ -70,8 +70,7 @@ def run_table_case(spec: TableCaseSpec) -> dict[str, Any]:
     results = {
         f"{PROBLEM}/bracket": row("bracket", "verified" if verdict.ok else "not verified", math.nan, br.time_s,
                                   reference=True, within_tol=verdict.ok, reason="" if verdict.ok else verdict.message,
-                                  lap_time_lower_s=br.lower_s, lap_time_upper_s=br.upper_s, width_rel=br.width_rel,
-                                  upper_source=br.upper_source, rounds=br.rounds, verify_time_s=t_check),
+                                  verify_time_s=t_check, **br.record()),
         f"{PROBLEM}/dp": row("dp", dp.status, dp.lap_time_s, t_dp, row_excess=dp.row_excess,
                              dp_gap_lower=br.dp_gap[0], dp_gap_upper=br.dp_gap[1],
                              within_tol=dp.status == "solved" and verdict.ok, reason="" if verdict.ok else "no bracket"),

@@ -29,6 +29,8 @@ from ..dp import EXT_PARALLEL_MIN_POINTS
 from .._kernels import chunk_starts, lap_time_s, use_chunks, visit
 from .car import TableCar
 
+Real = float | np.ndarray  # a scalar kernel that numba also compiles for arrays
+
 
 @njit(cache=True, nogil=True, inline="always")
 def _row(v: float, xs: np.ndarray, k: int) -> int:
@@ -66,6 +68,14 @@ def _tyres(v: float, tv: np.ndarray, inv_t: np.ndarray, along: np.ndarray, ay: n
     interval `row`: the tables read one way by the passes and the rows' check."""
     t = _share(v, tv, row, inv_t)
     return _lerp(along, row, t), _lerp(ay, row, t)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def tyre_acceleration(b_i: Real, b_j: Real, d_k: Real, mass: float, drag: float) -> Real:
+    """Segment k's tyre acceleration a_k = (b_j - b_i)/(2 d_k) + k_d (b_i + b_j)/(2 m) [m/s²] (MODEL.md
+    §12, stated once: the rows' check, the relaxation's violations, IPOPT's start and the
+    simulation's braking row read it; floats or arrays)."""
+    return (b_j - b_i) / (2.0 * d_k) + drag * (b_i + b_j) / (2.0 * mass)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -236,7 +246,7 @@ def row_excess(b: np.ndarray, kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, 
     row_i = row_j = machine = 0
     for k in range(n if closed else n - 1):
         i, j = k, (k + 1) % n
-        acc = (b[j] - b[i]) / (2.0 * d[k]) + drag * (b[i] + b[j]) / (2.0 * mass)
+        acc = tyre_acceleration(b[i], b[j], d[k], mass, drag)
         vi, vj = math.sqrt(max(b[i], 0.0)), math.sqrt(max(b[j], 0.0))
         # the tables read as the passes read them (the same rounding: near L the room's root
         # amplifies an ulp of ay to 1e-9 of the room)
@@ -258,8 +268,7 @@ def segment_accelerations(b: np.ndarray, d: np.ndarray, mass: float, drag: float
     """Each segment's tyre acceleration a_k = (b_j - b_i)/(2 d_k) + k_d (b_i + b_j)/(2 m) [m/s²] of profile
     b [m²/s²] (d: n segments on a closed lap, n - 1 open)."""
     i = np.arange(len(d))
-    j = (i + 1) % len(b)
-    return (b[j] - b[i]) / (2 * d) + drag * (b[i] + b[j]) / (2 * mass)
+    return np.asarray(tyre_acceleration(b[i], b[(i + 1) % len(b)], d, mass, drag))
 
 
 @dataclass(frozen=True)
@@ -285,13 +294,18 @@ def _profile(car: TableCar, kappa: np.ndarray, d: np.ndarray, mu: np.ndarray, cl
         start_sq, cap, k, braking_only))
 
 
+def _line(kappa: np.ndarray, d: np.ndarray, friction: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(|κ|, d, μ) as the kernels take them: contiguous floats, μ = 1 where no friction is given."""
+    kappa = np.ascontiguousarray(np.abs(kappa), dtype=float)
+    mu = np.ones(len(kappa)) if friction is None else np.ascontiguousarray(friction, dtype=float)
+    return kappa, np.ascontiguousarray(d, dtype=float), mu
+
+
 def braking_speeds(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bool,
                    friction: np.ndarray | None = None) -> np.ndarray:
     """The greatest speeds [m/s] braking alone allows at each point (the backward pass: the
     forward simulation's target; MODEL.md §4), arguments as solve_tables."""
-    kappa = np.ascontiguousarray(np.abs(kappa), dtype=float)
-    mu = np.ones(len(kappa)) if friction is None else np.ascontiguousarray(friction, dtype=float)
-    return np.sqrt(_profile(car, kappa, np.ascontiguousarray(d, dtype=float), mu, closed, math.inf, None, None, True))
+    return np.sqrt(_profile(car, *_line(kappa, d, friction), closed, math.inf, None, None, True))
 
 
 def solve_tables(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bool, friction: np.ndarray | None = None,
@@ -303,9 +317,7 @@ def solve_tables(car: TableCar, kappa: np.ndarray, d: np.ndarray, closed: bool, 
     lap ignores it); its end is free. `check` False skips the rows' check (excess NaN: a benchmark).
     `caps`: upper bounds on b per point [m²/s²] (the repair of another method's profile). `parts`:
     chunks on threads (default: chunking.chunked's measured choice; the same profile either way)."""
-    kappa = np.ascontiguousarray(np.abs(kappa), dtype=float)
-    d = np.ascontiguousarray(d, dtype=float)
-    mu = np.ones(len(kappa)) if friction is None else np.ascontiguousarray(friction, dtype=float)
+    kappa, d, mu = _line(kappa, d, friction)
     start_sq = math.inf if closed or start == "free" or initial_speed_mps is None else initial_speed_mps ** 2
     b = _profile(car, kappa, d, mu, closed, start_sq, caps, parts, False)
     speed = np.sqrt(b)

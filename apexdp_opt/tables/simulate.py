@@ -11,7 +11,7 @@ import numpy as np
 
 from ..simulate import Drive, SimulationResult, drive_line
 from .car import TableCar
-from .dp import braking_speeds, limits, room
+from .dp import braking_speeds, limits, room, tyre_acceleration
 
 BISECTIONS = 80  # halvings of the braking step's interval: below an ulp of b from any start
 
@@ -43,7 +43,7 @@ def simulate_tables(car: TableCar, xy: np.ndarray, kappa: np.ndarray, d: np.ndar
         b, j = v * v, (i + 1) % n
 
         def row(b_next: float) -> float:  # tyre acceleration + braking room at the exit: >= 0 where allowed
-            return (b_next - b) / (2 * d[i]) + drag * (b + b_next) / (2 * mass) + tyre(j, b_next, axb)
+            return float(tyre_acceleration(b, b_next, d[i], mass, drag)) + tyre(j, b_next, axb)
 
         lo, hi = target * target, b * (1 - drag * d[i] / mass) / (1 + drag * d[i] / mass)  # hi: coasting
         if row(lo) < 0:  # the target is out of reach: the least exit the row allows (coasting meets it)
