@@ -165,7 +165,8 @@ def test_the_braking_only_pass_is_the_greatest_profile_braking_alone_allows():
 
     car = table_car("study")
     track, kappa, d, mu = _case("Cherry")
-    k, tv, ax, axb, ay = np.abs(kappa), *car.arrays()[:4]
+    k = np.abs(kappa)
+    tv, _, axb, ay = car.arrays()[:4]
     b = braking_speeds(car, kappa, d, False, mu) ** 2
     big_l = limits(k, mu, car.v_max_mps, tv, ay)
     for i in range(len(d)):
