@@ -12,7 +12,7 @@ import numpy as np
 from ..errors import ApexError, SolverError
 from ..geometry import SplineLine
 from ..inputs import CarConfig, LapModel, Track
-from .band import DEFAULT_MARGIN_M, Band, band_of, project
+from .band import DEFAULT_MARGIN_M, REFERENCE_SMOOTHING_M, Band, band_about, band_of, project, smoothed_line
 from .laptime import DEFAULT_LAP_METHOD, LapProof, _proof_of, certified_lap, minimum_time, offset_problem
 from .objectives import LINE_METHODS, iterated_curvature, solve_line
 
@@ -83,8 +83,9 @@ def optimise_line(track: Track, car: CarConfig, objective: str = "curvature", me
     """The line of `objective` inside `track`'s band, for `car` (its width) keeping `margin_m` [m]
     from each edge, on a grid of about `spacing_m` [m]; its lap certified at the same spacing.
 
-    :param objective: "centerline", "shortest", "curvature", "curvature-iterated", "time" (route (a)
-        of MODEL.md §11 from the minimum-curvature line) or "database" (the track's own racing line)
+    :param objective: "centerline", "shortest", "curvature", "curvature-iterated", "time" (MODEL.md §11's
+        routes from the iterated minimum-curvature line, on the band about it: `_minimum_time`) or
+        "database" (the track's own racing line)
     :param method: the convex line method, "clarabel-direct" or "clarabel" (CVXPY)
     :param lap: the §7 lap model (default LapModel(): drag 0.4 kg/m, 300 kW, combined grip)
     :param lap_method: the convex speed method whose dual certifies each lap
@@ -121,21 +122,13 @@ def optimise_line(track: Track, car: CarConfig, objective: str = "curvature", me
         points = None if out.offset_m is None else band.points_m(out.offset_m)
         status, message = out.status, f"{method}: {out.solver_status}, {len(out.extras.get('iterations_history', []))} QPs"
     else:
-        start = solve_line(band, "curvature", method)
-        records.append(_solve_record("curvature", start))
+        start = iterated_curvature(band, method)
+        records.append(_solve_record("curvature-iterated", start) | {"iterations": start.extras.get("iterations_history", [])})
         if start.offset_m is None:
-            points, status, message = None, "failed", f"the minimum-curvature start failed: {start.solver_status}"
+            points, status, message = None, "failed", f"the iterated minimum-curvature start failed: {start.solver_status}"
         else:
-            # route (b) also starts from the iterated minimum-curvature line: measured on Sochi at 2 m,
-            # 118.971 s from it against 120.803 s from the plain one (YasMarina 125.042 against 124.886)
-            extra: dict[str, np.ndarray] = {}
-            if route in ("nlp", "both"):
-                iterated = iterated_curvature(band, method)
-                records.append(_solve_record("curvature-iterated", iterated))
-                if iterated.offset_m is not None:
-                    extra["iterated minimum curvature"] = iterated.offset_m
-            points, proof, status, message = _minimum_time(band, start.offset_m, car, lap, lap_method, route,
-                                                           max_steps, track.surface_grip, records, extra, spacing_m)
+            points, proof, status, message = _minimum_time(track, band.points_m(start.offset_m), car, lap, lap_method,
+                                                           route, max_steps, records, spacing_m, margin_m)
     if points is None:
         return LineResult(objective, method, status if status != "solved" else "failed", message, None, None, None,
                           math.nan, time.perf_counter() - t0, records)
@@ -149,26 +142,34 @@ def optimise_line(track: Track, car: CarConfig, objective: str = "curvature", me
                       time.perf_counter() - t0, records)
 
 
-def _minimum_time(band: Band, start: np.ndarray, car: CarConfig, lap: LapModel, lap_method: str, route: str,
-                  max_steps: int | None, surface_grip: float, records: list[dict[str, Any]],
-                  extra_starts: dict[str, np.ndarray], spacing_m: float
+def _minimum_time(track: Track, start_m: np.ndarray, car: CarConfig, lap: LapModel, lap_method: str, route: str,
+                  max_steps: int | None, records: list[dict[str, Any]], spacing_m: float, margin_m: float
                   ) -> tuple[np.ndarray | None, LapProof | None, str, str]:
-    """Route (a), (b) or both from the minimum-curvature line `start`, and route (b) from each of
-    `extra_starts` too (a local method: another start can end lower): (the chosen line's points, its
-    certified lap at `spacing_m`, status, message), each route's record appended. The line is the candidate whose resampled lap is
-    proven lowest; the message states how far apart the two routes ended from `start`."""
+    """Route (a), (b) or both from the iterated minimum-curvature line `start_m` (its points [m]),
+    on the band about that line smoothed (`band.band_about`, `band.smoothed_line`): (the chosen
+    line's points, its certified lap at `spacing_m`, status, message), each route's record appended.
+    The line is the candidate whose resampled lap is proven lowest; the message states how far
+    apart the two routes ended.
+
+    The band about the start rather than the centerline's: where the centerline turns tighter than
+    the line (YasMarina's 90° corners at 8 m radius against the line's 25 m), a smooth line is a fast
+    wave of offsets along the centerline's normals that the control B-spline cannot follow: fitted to
+    the database's line (3 cm at most) its lap there was 134.86 s against the line's own 122.32 s;
+    about the smoothed start the same fit costs 0.4 s, and route (b) ends at 121.62 s against 124.89
+    s on the centerline's band (measured 2026-12-24)."""
     from .nlp import minimum_time_nlp  # CasADi: only when route (b) runs (the CLI's parser imports this module)
 
+    surface_grip = track.surface_grip
+    reference = smoothed_line(start_m, track.closed)
+    band = band_about(track, reference, spacing_m, car.width_m, margin_m, RESAMPLE_ALLOWANCE_M)
+    start = np.zeros(band.n)
+    from scipy.spatial import cKDTree
+
+    records.append({"objective": "time", "route": "reference", "smoothing_m": REFERENCE_SMOOTHING_M,
+                    "grid_points": band.n, "step_m": band.step_m,
+                    "largest_shift_m": float(np.max(cKDTree(reference).query(start_m)[0]))})
     laps: dict[str, tuple[float, np.ndarray]] = {}
     notes = []
-    for name, offsets in extra_starts.items():
-        other = minimum_time_nlp(band, offsets, car, lap, surface_grip)
-        records.append({"objective": "time", "route": f"nlp from the {name} line", "status": other.status,
-                        "solver_status": other.solver_status, "lap_time_s": other.lap_time_s,
-                        "iterations": other.iterations, "solve_time_s": other.solve_time_s, **other.extras})
-        notes.append(f"route (b) from the {name} line: IPOPT {other.solver_status}")
-        if other.offset_m is not None:
-            laps[f"nlp from the {name} line"] = (other.lap_time_s, other.offset_m)
     if route in ("nlp", "both"):
         nlp = minimum_time_nlp(band, start, car, lap, surface_grip)
         records.append({"objective": "time", "route": "nlp", "status": nlp.status, "solver_status": nlp.solver_status,
@@ -211,7 +212,7 @@ def _minimum_time(band: Band, start: np.ndarray, car: CarConfig, lap: LapModel, 
                      f"({'agree' if abs(a - b) <= ROUTES_AGREE * b else 'two different ends: both reported'})")
     # the line is chosen on the lap every line is proven by (resampled at the common spacing), the
     # start among the candidates: a polyline optimum that does not carry over to its curve is not kept
-    candidates = {name: off for name, (_, off) in laps.items()} | {"start (minimum curvature)": start}
+    candidates = {name: off for name, (_, off) in laps.items()} | {"start (iterated minimum curvature, smoothed)": start}
     proven = {name: certified_lap(band.points_m(off), band.closed, car, lap, spacing_m, lap_method, band.name,
                                   surface_grip) for name, off in candidates.items()}
     records.append({"objective": "time", "route": "choice", "resampled_lap_upper_s":

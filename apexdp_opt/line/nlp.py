@@ -68,6 +68,13 @@ def _polyline_geometry(cx: Any, cy: Any, closed: bool) -> tuple[Any, Any]:
     return d, kappa
 
 
+def basis_fit(basis: Any, offset_m: np.ndarray) -> np.ndarray:
+    """The control offsets z [m] whose B-spline B z is nearest `offset_m` in least squares."""
+    from scipy.sparse.linalg import lsqr
+
+    return np.asarray(lsqr(basis, offset_m, atol=1e-12, btol=1e-12)[0])
+
+
 def minimum_time_nlp(band: Band, start_offset_m: np.ndarray, car: CarConfig, lap: LapModel,
                      surface_grip: float = 1.0, max_iter: int = 3000, warm: bool = False) -> NlpLine:
     """Route (b) from `start_offset_m` (the minimum-curvature line), the speeds started at a constant
@@ -83,7 +90,7 @@ def minimum_time_nlp(band: Band, start_offset_m: np.ndarray, car: CarConfig, lap
     v = NLP_SPEED_UNIT_MPS * x[: band.n]
     z = x[band.n:]
     bm = ca.DM(basis)
-    offset = n0 + ca.mtimes(bm, z)
+    offset = ca.mtimes(bm, z)
     cx = band.xy_m[:, 0] + offset * band.normal[:, 0]
     cy = band.xy_m[:, 1] + offset * band.normal[:, 1]
     d, kappa = _polyline_geometry(cx, cy, band.closed)
@@ -93,7 +100,7 @@ def minimum_time_nlp(band: Band, start_offset_m: np.ndarray, car: CarConfig, lap
     ubg.append(band.offset_hi_m)
     lbx = np.concatenate([np.full(band.n, SPEED_FLOOR_MPS / NLP_SPEED_UNIT_MPS), np.full(size, -np.inf)])
     ubx = np.concatenate([np.full(band.n, problem.speed_cap_mps / NLP_SPEED_UNIT_MPS), np.full(size, np.inf)])
-    x0 = np.concatenate([initial_guess_mps(problem, warm) / NLP_SPEED_UNIT_MPS, np.zeros(size)])
+    x0 = np.concatenate([initial_guess_mps(problem, warm) / NLP_SPEED_UNIT_MPS, basis_fit(basis, n0)])
     nlp = {"x": x, "f": lap_time, "g": ca.vertcat(*g)}
     bounds = {"lbx": lbx, "ubx": ubx, "lbg": np.concatenate(lbg), "ubg": np.concatenate(ubg)}
     build = time.perf_counter() - t0
@@ -109,7 +116,7 @@ def minimum_time_nlp(band: Band, start_offset_m: np.ndarray, car: CarConfig, lap
             break
     status = IPOPT_STATUS.get(raw, "failed")
     xs = np.asarray(sol["x"]).ravel()
-    offsets = n0 + basis @ xs[band.n:]
+    offsets = basis @ xs[band.n:]
     elapsed = time.perf_counter() - t0
     extras = {"build_time_s": build, "controls": size, "attempts": attempts}
     iterations = sum(a["iterations"] for a in attempts)
