@@ -12,11 +12,11 @@ from apexdp_opt.cli import main
 from apexdp_opt.errors import ModelError
 from apexdp_opt.inputs import G_MPS2, LapModel, Track
 from apexdp_opt.line.api import optimise_line
-from apexdp_opt.line.band import band_of
+from apexdp_opt.line.band import band_about, band_of, smoothed_line
 from apexdp_opt.line.laptime import (_proof_of, _step_program, certified_lap, control_basis, lap_gradient,
                                      lap_sensitivity, minimum_time, offset_problem)
 from apexdp_opt.line.objectives import declare, iterated_curvature, solve_line, solve_program
-from apexdp_opt.line.nlp import minimum_time_nlp
+from apexdp_opt.line.nlp import basis_fit, minimum_time_nlp
 from apexdp_opt.line.offset import exact_geometry, linear_curvature
 from apexdp_opt.geometry import SplineLine
 from apexdp_opt.methods import solve
@@ -112,6 +112,79 @@ def test_the_band_takes_the_narrowest_width_between_grid_points():
                          width_right_m=t.width_right_m, closed=True), 2.0, 2.0, 0.0)
     assert np.min(band.width_left_m) == pytest.approx(3.0, abs=1e-9)
     assert np.min(band.offset_hi_m) == pytest.approx(3.0 - 1.0, abs=1e-9)
+
+
+def _circle_clearance(p: np.ndarray, nu: np.ndarray, radius_m: float) -> np.ndarray:
+    """Per row, the two t with |p + t ν| = radius_m (the annulus about the origin), ascending."""
+    b = 2 * np.einsum("ij,ij->i", p, nu)
+    c = np.einsum("ij,ij->i", p, p) - radius_m ** 2
+    root = np.sqrt(b * b - 4 * c)
+    return np.column_stack([(-b - root) / 2, (-b + root) / 2])
+
+
+def test_band_about_an_off_centre_circle_keeps_the_clearance_from_both_edges():
+    # MODEL.md §11's band about another reference: on an annulus (radii 54 and 66 m) and a reference
+    # circle of radius 61 m whose centre is 1.58 m off the annulus's, the admissible offsets along the
+    # reference's (inward) normal are where the car's centre keeps half its width plus the margin
+    # from both edge circles: |p + t ν| between 54 + 1.25 and 66 − 1.25 m, a quadratic per point.
+    # The band takes the narrowest within one step either side (whole fine samples, an eighth of a
+    # step each: up to 9/8 h), so each bound lies between the exact value at its point and the exact
+    # values' extreme over ±1.25 h.
+    track, e, r = annulus(), np.array([1.5, -0.5]), 61.0
+    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    band = band_about(track, e + r * np.column_stack([np.cos(a), np.sin(a)]), 1.0, 2.0, 0.25)
+    phi = np.arctan2(*(band.xy_m - e)[:, ::-1].T)
+    window = np.linspace(-1.25 * band.step_m / r, 1.25 * band.step_m / r, 41)
+    his, los = [], []
+    for dphi in window:
+        direction = np.column_stack([np.cos(phi + dphi), np.sin(phi + dphi)])
+        p, nu = e + r * direction, -direction
+        his.append(_circle_clearance(p, nu, 54.0 + 1.25)[:, 0])  # inward to the inner circle: its nearer root
+        los.append(_circle_clearance(p, nu, 66.0 - 1.25)[:, 0])  # outward (t < 0) to the outer circle
+    his, los = np.array(his), np.array(los)
+    at = len(window) // 2
+    tol = 2e-3  # the edges as points 0.1 m apart: a distance ~1 mm long at 1.25 m
+    assert np.all(band.offset_hi_m <= his[at] + tol) and np.all(band.offset_hi_m >= his.min(axis=0) - tol)
+    assert np.all(band.offset_lo_m >= los[at] - tol) and np.all(band.offset_lo_m <= los.max(axis=0) + tol)
+    assert np.ptp(band.offset_hi_m) > 0.1  # the reference is off centre: the band is not a constant one
+
+
+def test_band_about_the_centerline_is_the_centerline_band():
+    track = wobbly()
+    centre, about = band_of(track, 2.0, 2.0, 0.25), band_about(track, wobbly().centerline_m, 2.0, 2.0, 0.25)
+    assert about.n == centre.n and np.max(np.hypot(*(about.xy_m - centre.xy_m).T)) < 1e-6
+    # along the centerline's own normals the edges are w away: Euclidean clearance is the same on the
+    # straights and stricter where the edge curves towards the line (the inside of the tight ends)
+    assert np.all(about.offset_hi_m <= centre.offset_hi_m + 2e-3) and np.all(about.offset_lo_m >= centre.offset_lo_m - 2e-3)
+    assert np.median(np.abs(about.offset_hi_m - centre.offset_hi_m)) < 2e-3
+
+
+def test_a_reference_off_the_road_is_refused_naming_its_grid_point():
+    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    with pytest.raises(ModelError, match="grid point 0: the reference leaves the road"):
+        band_about(annulus(), 70.0 * np.column_stack([np.cos(a), np.sin(a)]), 1.0, 2.0, 0.25)
+    with pytest.raises(ModelError, match="grid point 0: no offset along the reference's normal keeps"):
+        band_about(annulus(half_width_m=1.2), 60.0 * np.column_stack([np.cos(a), np.sin(a)]), 1.0, 2.0, 0.25)
+
+
+def test_the_smoothed_reference_stays_within_its_budget_and_keeps_an_open_line_s_ends():
+    rng = np.random.default_rng(3)
+    a = np.linspace(0, 2 * np.pi, 600, endpoint=False)
+    noisy = 100.0 * np.column_stack([np.cos(a), np.sin(a)]) + rng.normal(0, 0.03, (600, 2))
+    smooth = smoothed_line(noisy, True, 0.05)
+    # FITPACK's budget: the points' rms distance from the smoothing spline at most σ (the curve nearly
+    # a circle: a point's distance is its radius against the curve's at its angle, to ~1e-5 m)
+    angle = np.arctan2(smooth[:, 1], smooth[:, 0])
+    order = np.argsort(angle)
+    curve_radius = np.interp(np.arctan2(noisy[:, 1], noisy[:, 0]), angle[order], np.hypot(*smooth[order].T),
+                             period=2 * np.pi)
+    assert np.sqrt(np.mean((np.hypot(*noisy.T) - curve_radius) ** 2)) <= 0.05
+    kappa = SplineLine.of(smooth, True).sample(2000)[1].curvature_per_m
+    assert np.max(np.abs(kappa - 0.01)) < 2e-3  # the noisy points' own spline: curvature off by far more
+    assert np.max(np.abs(SplineLine.of(noisy, True).sample(2000)[1].curvature_per_m - 0.01)) > 2e-2
+    arc = noisy[:300]
+    ends = smoothed_line(arc, False, 0.05)
+    assert np.hypot(*(ends[0] - arc[0])) < 5e-3 and np.hypot(*(ends[-1] - arc[-1])) < 5e-3
 
 
 def test_crossing_normals_a_narrow_band_bad_widths_and_repeated_points_are_refused():
@@ -342,8 +415,25 @@ def test_route_b_solves_and_route_a_from_its_line_finds_no_lower_certified_lap()
     assert proof_b.certified and proof_b.upper_s < proof_start.lower_s
     # IPOPT's own objective is the same lap as the certified one on its line, to its tolerance
     assert nlp.lap_time_s == pytest.approx(proof_b.upper_s, rel=1e-6)
+    # the line is the control B-spline itself (its start fitted, not added: the start's grid-scale
+    # kinks where it follows the band's bounds would stay in the line and its resampled curve)
+    basis = control_basis(band)
+    assert np.max(np.abs(basis @ basis_fit(basis, nlp.offset_m) - nlp.offset_m)) < 1e-6
+    assert np.max(np.abs(basis @ basis_fit(basis, start) - start)) > 1e-4  # the start is not one (1e-3 off)
     check = minimum_time(band, nlp.offset_m, car, lap, max_steps=6)
     assert check.proof.upper_s >= proof_b.lower_s * (1 - 1e-4)
+
+
+def test_the_time_objective_is_proven_faster_than_its_start_on_the_band_about_it():
+    car, lap, _, _ = wobbly_case()
+    result = optimise_line(wobbly(), car, "time", spacing_m=4.0, lap=lap, route="both")
+    start = optimise_line(wobbly(), car, "curvature-iterated", spacing_m=4.0, lap=lap)
+    assert result.success and result.lap.certified and result.band_excess_m <= 0
+    assert result.lap.upper_s < start.lap.lower_s  # proven faster than the iterated minimum-curvature line
+    routes = {r.get("route"): r for r in result.records}
+    assert {"reference", "nlp", "sequential", "sequential from nlp", "choice"} <= set(routes)
+    assert 0 < routes["reference"]["largest_shift_m"] < 0.5  # the smoothed start, within the road
+    assert "polyline laps: (a)" in result.message
 
 
 def test_an_nlp_that_does_not_converge_is_reported_with_its_status_and_no_line():

@@ -251,6 +251,17 @@ def road_edges(track: Track) -> tuple[np.ndarray, np.ndarray]:
     return grid.xy_m + left[:, None] * grid.normal, grid.xy_m - right[:, None] * grid.normal
 
 
+def on_road(left: np.ndarray, right: np.ndarray, closed: bool, points_m: np.ndarray) -> np.ndarray:
+    """Whether each point lies on the road between the edges `left` and `right` (`road_edges`): a
+    closed road is the ring between its two edge loops (inside exactly one of them), an open one the
+    polygon of the left edge and the right edge reversed."""
+    from matplotlib.path import Path
+
+    if closed:
+        return Path(left).contains_points(points_m) != Path(right).contains_points(points_m)
+    return Path(np.vstack([left, right[::-1]])).contains_points(points_m)
+
+
 def smoothed_line(points_m: np.ndarray, closed: bool, sigma_m: float = REFERENCE_SMOOTHING_M,
                   step_m: float = 0.5) -> np.ndarray:
     """The points' smoothing spline (FITPACK splprep, residual budget N σ², periodic when closed;
@@ -291,6 +302,9 @@ def band_about(track: Track, reference_m: np.ndarray, spacing_m: float, car_widt
     spline = SplineLine.of(ref, track.closed)
     grid = _grid(spline, track.closed, spacing_m, max(_FINE * len(ref), 64))
     fine = _grid(spline, track.closed, grid.step_m / _FINE_WIDTHS, max(_FINE * len(ref), 64))
+    off = np.flatnonzero(~on_road(left, right, track.closed, grid.xy_m))
+    if len(off):
+        raise ModelError(f"{where}: grid point {int(off[0])}: the reference leaves the road")
     reach = float(np.max(np.hypot(*(left - right).T))) + CLEARANCE_STEP_M
     steps = CLEARANCE_STEP_M * np.arange(-math.ceil(reach / CLEARANCE_STEP_M), math.ceil(reach / CLEARANCE_STEP_M) + 1)
     xy, normal = fine.xy_m, fine.normal
