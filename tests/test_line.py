@@ -159,6 +159,16 @@ def test_band_about_the_centerline_is_the_centerline_band():
     assert np.median(np.abs(about.offset_hi_m - centre.offset_hi_m)) < 2e-3
 
 
+def test_band_about_stops_at_half_the_reference_s_radius_toward_its_centre():
+    # a ring road 24 m wide (radii 8 to 32 m) and a reference circle of radius 30 m: the road reaches
+    # 20.75 m inward of it, past half its radius (15 m), where its normals are half-way to meeting
+    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    band = band_about(annulus(radius_m=20.0, half_width_m=12.0, points=400), 30.0 * np.column_stack([np.cos(a), np.sin(a)]),
+                      1.0, 2.0, 0.25)
+    assert np.allclose(band.offset_hi_m, 15.0, atol=1e-3)  # the spline of 400 points: its radius to ~2e-5
+    assert np.allclose(band.offset_lo_m, -(32.0 - 1.25 - 30.0), atol=2e-3)
+
+
 def test_a_reference_off_the_road_is_refused_naming_its_grid_point():
     a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
     with pytest.raises(ModelError, match="grid point 0: the reference leaves the road"):
@@ -431,7 +441,8 @@ def test_the_time_objective_is_proven_faster_than_its_start_on_the_band_about_it
     assert result.success and result.lap.certified and result.band_excess_m <= 0
     assert result.lap.upper_s < start.lap.lower_s  # proven faster than the iterated minimum-curvature line
     routes = {r.get("route"): r for r in result.records}
-    assert {"reference", "nlp", "sequential", "sequential from nlp", "choice"} <= set(routes)
+    assert {"reference", "nlp on the proof's grid", "nlp", "sequential", "sequential from nlp", "choice"} <= set(routes)
+    assert routes["reference"]["step_m"] == pytest.approx(2.0, rel=0.05)  # half the proof's 4 m
     assert 0 < routes["reference"]["largest_shift_m"] < 0.5  # the smoothed start, within the road
     assert "polyline laps: (a)" in result.message
 

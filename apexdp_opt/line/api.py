@@ -13,7 +13,8 @@ from ..errors import ApexError, SolverError
 from ..geometry import SplineLine
 from ..inputs import CarConfig, LapModel, Track
 from .band import DEFAULT_MARGIN_M, REFERENCE_SMOOTHING_M, Band, band_about, band_of, project, smoothed_line
-from .laptime import DEFAULT_LAP_METHOD, LapProof, _proof_of, certified_lap, minimum_time, offset_problem
+from .laptime import (DEFAULT_LAP_METHOD, LapProof, _proof_of, band_start, certified_lap, control_basis,
+                      minimum_time, offset_problem)
 from .objectives import LINE_METHODS, iterated_curvature, solve_line
 
 OBJECTIVES = ("centerline", "shortest", "curvature", "curvature-iterated", "time", "database")
@@ -25,6 +26,16 @@ TIME_ROUTES = ("nlp", "sequential", "both")
 ROUTES_AGREE = 1e-4
 CHECK_STEPS = 20  # route "both": route (a)'s steps from route (b)'s line
 DEFAULT_SPACING_M = 2.0
+# The minimum-time routes optimise on a grid this share of the proof's spacing: the three-point
+# curvature of a 2 m grid reads the control B-spline's 6 m waves 36 % low, and IPOPT found wavy
+# lines whose polyline lap its spline's proof did not keep (IMS: polyline 43.857 s, resampled 44.264
+# s; on a 1 m grid 43.855 and 43.886 s; YasMarina 121.667 against 121.315 s; measured 2026-12-24).
+TIME_GRID_SHARE = 0.5
+# The polyline laps the routes compare and route (a) accepts its steps on are proven by the
+# structured interior-point method (its certificate re-checked without it, as every proof's): on
+# Monza's iterated line at 1 m, 0.147 s against Clarabel's 0.842 s, the same lap to 3.5e-11 relative
+# (2026-12-24). Every line's own lap (the resampled one reported) is proven by `lap_method`.
+STEP_LAP_METHOD = "structured"
 # The dense check's steps: the centerline band at 0.1 m, the line's spline sampled 8 times per point.
 CHECK_SPACING_M = 0.1
 CHECK_SAMPLES = 8
@@ -157,32 +168,46 @@ def _minimum_time(track: Track, start_m: np.ndarray, car: CarConfig, lap: LapMod
     the database's line (3 cm at most) its lap there was 134.86 s against the line's own 122.32 s;
     about the smoothed start the same fit costs 0.4 s, and route (b) ends at 121.62 s against 124.89
     s on the centerline's band (measured 2026-12-24)."""
+    from scipy.spatial import cKDTree
+
     from .nlp import minimum_time_nlp  # CasADi: only when route (b) runs (the CLI's parser imports this module)
 
     surface_grip = track.surface_grip
     reference = smoothed_line(start_m, track.closed)
-    band = band_about(track, reference, spacing_m, car.width_m, margin_m, RESAMPLE_ALLOWANCE_M)
-    start = np.zeros(band.n)
-    from scipy.spatial import cKDTree
-
+    bands = {share: band_about(track, reference, share * spacing_m, car.width_m, margin_m, RESAMPLE_ALLOWANCE_M)
+             for share in sorted({1.0, TIME_GRID_SHARE})}
+    coarse, band = bands[1.0], bands[TIME_GRID_SHARE]
+    start = band_start(band, control_basis(band))
+    if start is None:
+        return None, None, "failed", "the start on the band about the smoothed start line: Clarabel did not solve it"
     records.append({"objective": "time", "route": "reference", "smoothing_m": REFERENCE_SMOOTHING_M,
                     "grid_points": band.n, "step_m": band.step_m,
                     "largest_shift_m": float(np.max(cKDTree(reference).query(start_m)[0]))})
-    laps: dict[str, tuple[float, np.ndarray]] = {}
+    laps: dict[str, tuple[float, np.ndarray]] = {}  # the routes' proven polyline laps on `band`, their offsets
+    lines = {"start (iterated minimum curvature, smoothed)": band.points_m(start)}  # the candidates' points
     notes = []
     if route in ("nlp", "both"):
-        nlp = minimum_time_nlp(band, start, car, lap, surface_grip)
-        records.append({"objective": "time", "route": "nlp", "status": nlp.status, "solver_status": nlp.solver_status,
-                        "lap_time_s": nlp.lap_time_s, "iterations": nlp.iterations, "solve_time_s": nlp.solve_time_s,
-                        **nlp.extras})
+        # first on the proof's grid, then on `band` from its line: IPOPT on Sakhir's 1 m grid from the
+        # start did not converge in 300 s of CPU time; from the 2 m line, 53 iterations, 3.4 s
+        coarse_start = band_start(coarse, control_basis(coarse)) if coarse is not band else None
+        first = None if coarse_start is None else minimum_time_nlp(coarse, coarse_start, car, lap, surface_grip)
+        guess = start
+        if first is not None:
+            records.append(_nlp_record("nlp on the proof's grid", first))
+            notes.append(f"route (b) on the proof's grid: IPOPT {first.solver_status} in {first.iterations} iterations")
+            if first.offset_m is not None:
+                lines["nlp on the proof's grid"] = coarse.points_m(first.offset_m)
+                guess = _regrid(coarse, first.offset_m, band)
+        nlp = minimum_time_nlp(band, guess, car, lap, surface_grip)
+        records.append(_nlp_record("nlp", nlp))
         notes.append(f"route (b): IPOPT {nlp.solver_status} in {nlp.iterations} iterations")
         if nlp.offset_m is not None:
-            proof = _proof_of(offset_problem(band, nlp.offset_m, car, lap, surface_grip), lap_method)[0]
+            proof = _proof_of(offset_problem(band, nlp.offset_m, car, lap, surface_grip), STEP_LAP_METHOD)[0]
             if proof.certified:
                 laps["nlp"] = (proof.upper_s, nlp.offset_m)
                 records[-1]["polyline_lap_upper_s"] = proof.upper_s
     if route in ("sequential", "both"):
-        run = minimum_time(band, start, car, lap, lap_method, **({} if max_steps is None else {"max_steps": max_steps}),
+        run = minimum_time(band, start, car, lap, STEP_LAP_METHOD, **({} if max_steps is None else {"max_steps": max_steps}),
                            surface_grip=surface_grip)
         records.append({"objective": "time", "route": "sequential", "status": run.status, "message": run.message,
                         "steps": run.steps, "solve_time_s": run.solve_time_s, "history": run.history,
@@ -192,7 +217,7 @@ def _minimum_time(track: Track, start_m: np.ndarray, car: CarConfig, lap: LapMod
             laps["sequential"] = (run.proof.upper_s, run.offset_m)
     if route == "both" and "nlp" in laps:
         # (a) started at (b)'s line: a certified lower lap there would show (b) stopped short
-        check = minimum_time(band, laps["nlp"][1], car, lap, lap_method, max_steps=CHECK_STEPS, surface_grip=surface_grip)
+        check = minimum_time(band, laps["nlp"][1], car, lap, STEP_LAP_METHOD, max_steps=CHECK_STEPS, surface_grip=surface_grip)
         gain = (laps["nlp"][0] - check.proof.upper_s) / laps["nlp"][0] if check.proof is not None else math.nan
         records.append({"objective": "time", "route": "sequential from nlp", "status": check.status,
                         "message": check.message, "steps": check.steps, "solve_time_s": check.solve_time_s,
@@ -204,7 +229,7 @@ def _minimum_time(track: Track, start_m: np.ndarray, car: CarConfig, lap: LapMod
             notes.append(f"(a) from (b)'s line: {check.status} after {check.steps} steps, certified gain {gain:.1e}")
         if check.offset_m is not None and check.proof is not None and check.status != "failed":
             laps["sequential from nlp"] = (check.proof.upper_s, check.offset_m)
-    if not laps:
+    if not laps and len(lines) == 1:
         return None, None, "failed", "; ".join(notes)
     if "sequential" in laps and "nlp" in laps:
         a, b = laps["sequential"][0], laps["nlp"][0]
@@ -212,16 +237,29 @@ def _minimum_time(track: Track, start_m: np.ndarray, car: CarConfig, lap: LapMod
                      f"({'agree' if abs(a - b) <= ROUTES_AGREE * b else 'two different ends: both reported'})")
     # the line is chosen on the lap every line is proven by (resampled at the common spacing), the
     # start among the candidates: a polyline optimum that does not carry over to its curve is not kept
-    candidates = {name: off for name, (_, off) in laps.items()} | {"start (iterated minimum curvature, smoothed)": start}
-    proven = {name: certified_lap(band.points_m(off), band.closed, car, lap, spacing_m, lap_method, band.name,
-                                  surface_grip) for name, off in candidates.items()}
+    lines |= {name: band.points_m(off) for name, (_, off) in laps.items()}
+    proven = {name: certified_lap(points, band.closed, car, lap, spacing_m, lap_method, band.name, surface_grip)
+              for name, points in lines.items()}
     records.append({"objective": "time", "route": "choice", "resampled_lap_upper_s":
                     {k: (p.upper_s if p.certified else None) for k, p in proven.items()}})
     best = min((k for k in proven if proven[k].certified), key=lambda k: proven[k].upper_s, default=None)
     if best is None:
         return None, None, "failed", "; ".join(notes + ["no candidate's resampled lap is certified"])
     notes.append(f"the line of {best} (resampled lap {proven[best].upper_s:.6f} s)")
-    return band.points_m(candidates[best]), proven[best], "solved", "; ".join(notes)
+    return lines[best], proven[best], "solved", "; ".join(notes)
+
+
+def _regrid(source: Band, offset_m: np.ndarray, target: Band) -> np.ndarray:
+    """Offsets [m] on `source`'s grid carried to `target`'s (two grids of one reference: linear in
+    arc length, periodic on a closed lap), inside `target`'s bounds."""
+    s = target.step_m * np.arange(target.n)
+    out = np.interp(s, source.step_m * np.arange(source.n), offset_m, period=source.length_m if source.closed else None)
+    return np.clip(out, target.offset_lo_m, target.offset_hi_m)
+
+
+def _nlp_record(route: str, out: Any) -> dict[str, Any]:
+    return {"objective": "time", "route": route, "status": out.status, "solver_status": out.solver_status,
+            "lap_time_s": out.lap_time_s, "iterations": out.iterations, "solve_time_s": out.solve_time_s, **out.extras}
 
 
 def _solve_record(objective: str, out: Any) -> dict[str, Any]:

@@ -228,6 +228,11 @@ def _band(name: str, where: str, grid: _Grid, fine_s: np.ndarray, fine_left: np.
 # reference, route (b)): σ 0.02 m 122.34 s, 0.05 m 121.94 s, 0.2 m 130.45 s (the last cuts corners
 # by 0.9 m and IPOPT stops at a poor line); the centerline's band 124.89 s.
 REFERENCE_SMOOTHING_M = 0.05
+# Offsets toward the reference's centre of curvature stop at this share of its radius: its normals
+# meet at the centre (Norisring's and Sakhir's hairpins have road 17.5 and 15.4 m inward of references
+# of radius 17.3 and 15.0 m; Austin's first corner, 22 m wide at a 12.6 m centerline radius, has road
+# past the apex on a normal), and at half the radius the line's grid steps stay ≥ h/2 apart.
+REACH_SHARE = 0.5
 # The road's edges as points this far apart along the centerline (their distance to a point is
 # then within ~1 mm of the edge curve's at a clearance of 1 m), and the step the admissible offsets
 # are searched with along each normal (below the clearance, so an edge cannot be stepped over).
@@ -287,8 +292,9 @@ def band_about(track: Track, reference_m: np.ndarray, spacing_m: float, car_widt
     and along each normal the offsets where the car's centre keeps half its width plus `margin_m`
     from both of the road's edges (`road_edges`; Euclidean distance, so at least as strict as the
     widths along the centerline's normals): on the road's stretch of the normal through the
-    reference (up to where it meets an edge), the admissible interval at or nearest the reference.
-    The band's widths are then those offsets plus the car's half width and the margin.
+    reference (up to where it meets an edge, and toward its centre of curvature at most REACH_SHARE
+    of its radius), the admissible interval at or nearest the reference. The band's widths are then
+    those offsets plus the car's half width and the margin.
 
     :raises ModelError: naming the reference's grid point where its normal finds no admissible
         offset, and as `band_of` (narrower than the car, crossing normals)"""
@@ -308,13 +314,20 @@ def band_about(track: Track, reference_m: np.ndarray, spacing_m: float, car_widt
     reach = float(np.max(np.hypot(*(left - right).T))) + CLEARANCE_STEP_M
     steps = CLEARANCE_STEP_M * np.arange(-math.ceil(reach / CLEARANCE_STEP_M), math.ceil(reach / CLEARANCE_STEP_M) + 1)
     xy, normal = fine.xy_m, fine.normal
-    dist = edges.query((xy[:, None, :] + steps[None, :, None] * normal[:, None, :]).reshape(-1, 2), workers=-1)[0]
-    lo_i, hi_i = _admissible_runs(dist.reshape(len(xy), len(steps)), half, CLEARANCE_STEP_M / 2)
+    # toward the reference's centre of curvature at most REACH_SHARE of its radius (its normals meet there)
+    radius_share = REACH_SHARE / np.maximum(np.abs(fine.curvature_per_m), 1e-300)
+    kappa = fine.curvature_per_m
+    limits = (np.where(kappa < 0, -radius_share, -np.inf), np.where(kappa > 0, radius_share, np.inf))
+    dist = edges.query((xy[:, None, :] + steps[None, :, None] * normal[:, None, :]).reshape(-1, 2),
+                       workers=-1)[0].reshape(len(xy), len(steps))
+    dist[(steps[None, :] < limits[0][:, None]) | (steps[None, :] > limits[1][:, None])] = 0.0  # as an edge
+    lo_i, hi_i = _admissible_runs(dist, half, 0.5 * (CLEARANCE_STEP_M + EDGE_STEP_M))
     missing = np.flatnonzero(lo_i < 0)
     if len(missing):
         i = int(missing[0])
         raise ModelError(f"{where}: grid point {i // _FINE_WIDTHS}: no offset along the reference's normal keeps "
-                         f"{half:.3f} m (half the car's width plus the margin) from the road's edges")
+                         f"{half:.3f} m (half the car's width plus the margin) from the road's edges within "
+                         f"{reach:.1f} m")
     bounds = []
     for inside, outside in ((steps[lo_i], steps[lo_i - 1]), (steps[hi_i], steps[hi_i + 1])):
         for _ in range(_BISECTIONS):  # the last admissible offset found to CLEARANCE_STEP_M / 2**_BISECTIONS, inward
@@ -322,9 +335,9 @@ def band_about(track: Track, reference_m: np.ndarray, spacing_m: float, car_widt
             ok = edges.query(xy + mid[:, None] * normal, workers=-1)[0] >= half
             inside, outside = np.where(ok, mid, inside), np.where(ok, outside, mid)
         bounds.append(inside)
+    lo, hi = np.maximum(bounds[0], limits[0]), np.minimum(bounds[1], limits[1])
     fine_s = fine.step_m * np.arange(len(xy))
-    return _band(track.name, where, grid, fine_s, bounds[1] + half, half - bounds[0], car_width_m, margin_m,
-                 allowance_m)
+    return _band(track.name, where, grid, fine_s, hi + half, half - lo, car_width_m, margin_m, allowance_m)
 
 
 _FINE_WIDTHS = 8  # the reference's width samples per grid step (the narrowest-width rule's samples)

@@ -223,6 +223,20 @@ def control_basis(band: Band, spacing_m: float = CONTROL_SPACING_M) -> sp.csr_ma
     return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, size))
 
 
+def band_start(band: Band, basis: sp.csr_matrix, method: str = "clarabel-direct") -> np.ndarray | None:
+    """The offsets [m] of the line on the control B-spline `basis` that bends the band's reference
+    least into the band (route (a)'s step program from n = 0 without a gradient: min h‖M B z‖² +
+    h‖B z‖²/ℓ⁴ with lo ≤ B z ≤ hi): the minimum-time routes' start on a band about another line,
+    whose reference can come closer to an edge than the band allows. Clipping the reference would
+    put the bound's kinks into the line; the nearest offsets alone (min ‖B z‖²) bend it sharply
+    where it meets a bound (IMS at 1 m: 52.48 s against the reference's 44.0 s). None when
+    Clarabel does not solve it."""
+    curvature_basis = (linear_curvature(band)[0] @ basis).tocsr()
+    zero = np.zeros(band.n)
+    out = solve_program(_step_program(band, basis, curvature_basis, zero, zero, 1.0), method)
+    return None if out.offset_m is None else np.clip(basis @ out.offset_m, band.offset_lo_m, band.offset_hi_m)
+
+
 def _step_program(band: Band, basis: sp.csr_matrix, curvature_basis: sp.csr_matrix, offset_m: np.ndarray,
                   grad: np.ndarray, lam: float) -> LineProgram:
     """The step QP in the control offsets δz (δ = B δz on the grid): min gᵀBδz + the proximal
