@@ -447,6 +447,17 @@ def test_the_time_objective_is_proven_faster_than_its_start_on_the_band_about_it
     assert "polyline laps: (a)" in result.message
 
 
+def test_an_open_track_s_minimum_time_line_starts_and_ends_on_its_road_and_the_routes_agree(assets):
+    # the seed's Highway Rise (open, one road width): the reference's ends lie on the start and finish
+    # lines (the road's polygon runs on past them), and both routes end on one lap (2.1e-6 at 1 m)
+    track, car = assets.track("Highway Rise"), assets.car("Ferrari").configure()
+    result = optimise_line(track, car, "time", spacing_m=2.0, route="both")
+    assert result.success and result.lap.certified and result.band_excess_m <= 0
+    assert "(agree)" in result.message
+    start = optimise_line(track, car, "curvature-iterated", spacing_m=2.0)
+    assert result.lap.upper_s < start.lap.lower_s
+
+
 def test_an_nlp_that_does_not_converge_is_reported_with_its_status_and_no_line():
     car, _, band, start = wobbly_case()
     out = minimum_time_nlp(band, start, car, LapModel(), max_iter=3)

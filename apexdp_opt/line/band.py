@@ -259,12 +259,15 @@ def road_edges(track: Track) -> tuple[np.ndarray, np.ndarray]:
 def on_road(left: np.ndarray, right: np.ndarray, closed: bool, points_m: np.ndarray) -> np.ndarray:
     """Whether each point lies on the road between the edges `left` and `right` (`road_edges`): a
     closed road is the ring between its two edge loops (inside exactly one of them), an open one the
-    polygon of the left edge and the right edge reversed."""
+    polygon of the left edge and the right edge reversed, each run on 1 m past its ends."""
     from matplotlib.path import Path
 
     if closed:
         return Path(left).contains_points(points_m) != Path(right).contains_points(points_m)
-    return Path(np.vstack([left, right[::-1]])).contains_points(points_m)
+    # an open road's polygon runs on 1 m past its start and finish lines, on which a line's ends lie
+    ends = [np.vstack([e[0] - (e[1] - e[0]) / np.hypot(*(e[1] - e[0])), e, e[-1] + (e[-1] - e[-2]) / np.hypot(*(e[-1] - e[-2]))])
+            for e in (left, right)]
+    return Path(np.vstack([ends[0], ends[1][::-1]])).contains_points(points_m)
 
 
 def smoothed_line(points_m: np.ndarray, closed: bool, sigma_m: float = REFERENCE_SMOOTHING_M,
