@@ -1,14 +1,14 @@
 """Route (b) of MODEL.md §11: the minimum lap time as one CasADi/IPOPT NLP in the speeds and the line.
 
 Variables: the speeds v_i [m/s] at the grid's points and the control offsets z of the same cubic
-B-spline as route (a) (laptime.control_basis), n = n_0 + B z. The line's geometry is the polyline
+B-spline as route (a) (laptime.control_basis), n = B z. The line's geometry is the polyline
 c_i + n_i ν_i's own (chords, three-point curvature, written as expressions), and every speed row is
 formulations.nlp.speed_rows, the §6/§7 rows of the speed NLP itself with that geometry, the lateral
 row squared. The band's bounds are linear rows on n. Both routes therefore pose one problem:
-T*(n_0 + B z) over z.
+T*(B z) over z (route (a) moves n = B z by steps B δz from a start on the B-spline).
 
 Deviation from §11: §11 writes route (b) in curvilinear coordinates (n, the heading ξ, dt/ds = (1 −
-nκ_c)/(v cos ξ)); this NLP keeps the offsets on the centerline's grid and takes the heading and
+nκ_c)/(v cos ξ)); this NLP keeps the offsets on its band's grid and takes the heading and
 curvature from the offset points themselves, which is the same line to O(h²) and exactly the
 geometry route (a) and the speed problems use.
 """
@@ -76,11 +76,11 @@ def basis_fit(basis: Any, offset_m: np.ndarray) -> np.ndarray:
 
 
 def minimum_time_nlp(band: Band, start_offset_m: np.ndarray, car: CarConfig, lap: LapModel,
-                     surface_grip: float = 1.0, max_iter: int = 3000, warm: bool = False) -> NlpLine:
-    """Route (b) from `start_offset_m` (the minimum-curvature line), the speeds started at a constant
-    fraction of the slowest limit (formulations.nlp.initial_guess_mps; `warm`: the DP's profile on the
-    start line), IPOPT tried with ATTEMPTS in turn (extras["attempts"]). Only Solve_Succeeded counts;
-    anything else is reported with its status and no line."""
+                     surface_grip: float = 1.0, max_iter: int = 3000) -> NlpLine:
+    """Route (b) from `start_offset_m` (fitted on the control B-spline, `basis_fit`), the speeds started
+    at a constant fraction of the slowest limit (formulations.nlp.initial_guess_mps, cold: the DP's
+    profile sits on the ellipse's kinks), IPOPT tried with ATTEMPTS in turn (extras["attempts"]). Only
+    Solve_Succeeded counts; anything else is reported with its status and no line."""
     t0 = time.perf_counter()
     n0 = np.clip(np.asarray(start_offset_m, dtype=float), band.offset_lo_m, band.offset_hi_m)
     problem = offset_problem(band, n0, car, lap, surface_grip)  # the physics (and the start's DP profile)
@@ -100,7 +100,7 @@ def minimum_time_nlp(band: Band, start_offset_m: np.ndarray, car: CarConfig, lap
     ubg.append(band.offset_hi_m)
     lbx = np.concatenate([np.full(band.n, SPEED_FLOOR_MPS / NLP_SPEED_UNIT_MPS), np.full(size, -np.inf)])
     ubx = np.concatenate([np.full(band.n, problem.speed_cap_mps / NLP_SPEED_UNIT_MPS), np.full(size, np.inf)])
-    x0 = np.concatenate([initial_guess_mps(problem, warm) / NLP_SPEED_UNIT_MPS, basis_fit(basis, n0)])
+    x0 = np.concatenate([initial_guess_mps(problem, False) / NLP_SPEED_UNIT_MPS, basis_fit(basis, n0)])
     nlp = {"x": x, "f": lap_time, "g": ca.vertcat(*g)}
     bounds = {"lbx": lbx, "ubx": ubx, "lbg": np.concatenate(lbg), "ubg": np.concatenate(ubg)}
     build = time.perf_counter() - t0
