@@ -169,6 +169,37 @@ def test_band_about_stops_at_half_the_reference_s_radius_toward_its_centre():
     assert np.allclose(band.offset_lo_m, -(32.0 - 1.25 - 30.0), atol=2e-3)
 
 
+def test_offsets_carried_between_two_grids_of_one_reference_keep_their_shape():
+    # route (b)'s coarse line starts the fine NLP: a smooth offset wave on the 2 m grid read on the 1 m
+    # grid (linear in arc length, across the closing step too) to its interpolation error (h² n''/8)
+    from apexdp_opt.line.api import _regrid
+
+    track = wobbly()
+    coarse, fine = (band_about(track, track.centerline_m, h, 2.0, 0.25) for h in (2.0, 1.0))
+    wave = lambda s: 0.5 * np.sin(2 * np.pi * s / coarse.length_m + 1.0)
+    carried = _regrid(coarse, wave(coarse.step_m * np.arange(coarse.n)), fine)
+    expect = wave(fine.step_m * np.arange(fine.n))
+    # every point, the last fine one (in the closing step) among them
+    assert np.max(np.abs(carried - expect)) < 0.5 * (2 * np.pi / coarse.length_m) ** 2 * coarse.step_m ** 2
+
+
+def test_the_start_bends_a_reference_that_comes_too_close_to_an_edge_gently_into_the_band():
+    # a reference circle (61 m) with a bump 4.5 m outward over ~20 m comes within 0.5 m of the outer
+    # edge (radius 66 m), 0.75 m closer than the car's half width plus the margin allow: the start
+    # bends it least into the band (max |n''| 4.9e-3 1/m measured), where the offsets nearest the
+    # reference follow the bound's bump over one control spacing (4.2e-2 1/m)
+    from apexdp_opt.line.laptime import band_start
+    from apexdp_opt.line.offset import difference_operators
+
+    a = np.linspace(-np.pi, np.pi, 800, endpoint=False)
+    radius = 61.0 + 4.5 * np.exp(-(a * 61.0 / 10.0) ** 2)
+    band = band_about(annulus(), radius[:, None] * np.column_stack([np.cos(a), np.sin(a)]), 1.0, 2.0, 0.25)
+    assert np.max(band.offset_lo_m) > 0.7  # the reference leaves the band
+    start = band_start(band, control_basis(band))
+    assert np.all(start >= band.offset_lo_m) and np.all(start <= band.offset_hi_m)
+    assert np.max(np.abs(difference_operators(band)[1] @ start)) < 1.5e-2
+
+
 def test_a_reference_off_the_road_is_refused_naming_its_grid_point():
     a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
     with pytest.raises(ModelError, match="grid point 0: the reference leaves the road"):

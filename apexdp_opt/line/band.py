@@ -79,15 +79,17 @@ class Band:
         return self.xy_m + np.asarray(offset_m, dtype=float)[:, None] * self.normal
 
 
-def _widths_at(track: Track, u_points: np.ndarray, u_grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The widths (left, right) [m] at grid parameters u_grid, linear in the spline parameter
-    between the given points (periodic on a closed track)."""
-    closed = track.closed
+def _widths_at(track: Track, u_grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The widths (left, right) [m] at the centerline spline's parameters u_grid, linear in the
+    parameter (the points' chord-length fraction) between the given points (periodic when closed)."""
+    centre = np.asarray(track.centerline_m, dtype=float)
+    ring = np.vstack([centre, centre[:1]]) if track.closed else centre
+    chord = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(ring, axis=0).T))])
     out = []
     for w in (track.width_left_m, track.width_right_m):
         assert w is not None
-        ww = np.concatenate([w, w[:1]]) if closed else np.asarray(w)
-        out.append(np.interp(u_grid, u_points, ww))
+        ww = np.concatenate([w, w[:1]]) if track.closed else np.asarray(w)
+        out.append(np.interp(u_grid, chord / chord[-1], ww))
     return out[0], out[1]
 
 
@@ -140,13 +142,11 @@ def band_of(track: Track, spacing_m: float, car_width_m: float, margin_m: float 
         raise ModelError(f"{where}: centerline point {len(centre) - 1}: an open track's last point repeats its first "
                          f"(a lap: load it as closed)")
     grid = _grid(SplineLine.of(centre, track.closed), track.closed, spacing_m, max(_FINE * len(centre), 64))
-    chord = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(np.vstack([centre, centre[:1]]) if track.closed
-                                                                else centre, axis=0).T))])
     # each grid point takes the narrowest width within one step either side (on the fine samples):
     # the line between two grid points must fit where the road narrows between them. Measured
     # without it: Catalunya's iterated line 0.29 m outside on its resampled curve, where the
     # database's width drops by 0.3 m within a few metres between two grid points.
-    fine_left, fine_right = _widths_at(track, chord / chord[-1], grid.u_fine)
+    fine_left, fine_right = _widths_at(track, grid.u_fine)
     fine_s = grid.s_fine
     if track.closed:  # u_fine repeats the first sample at its end
         fine_left, fine_right, fine_s = fine_left[:-1], fine_right[:-1], fine_s[:-1]
@@ -155,11 +155,13 @@ def band_of(track: Track, spacing_m: float, car_width_m: float, margin_m: float 
 
 @dataclass(frozen=True)
 class _Grid:
-    """A reference curve's equal-step grid (`_grid`): the step h, the grid's positions, normals,
-    curvature and its slope, and the fine samples (spline parameter u_fine, arc lengths s_fine)."""
+    """A reference curve's equal-step grid (`_grid`): the step h, the grid's spline parameters u,
+    positions, normals, curvature and its slope, and the fine samples (spline parameter u_fine, arc
+    lengths s_fine)."""
 
     closed: bool
     step_m: float
+    u: np.ndarray
     xy_m: np.ndarray
     normal: np.ndarray
     curvature_per_m: np.ndarray
@@ -186,7 +188,7 @@ def _grid(spline: SplineLine, closed: bool, spacing_m: float, fine_n: int) -> _G
     kappa = cross / speed ** 3
     dkappa_du = ((x1 * y3 - y1 * x3) * speed ** 2 - 3 * cross * (x1 * x2 + y1 * y2)) / speed ** 5
     normal = np.column_stack([-y1, x1]) / speed[:, None]
-    return _Grid(closed, h, np.column_stack([x, y]), normal, kappa, dkappa_du / speed, u_fine, s_fine)
+    return _Grid(closed, h, u, np.column_stack([x, y]), normal, kappa, dkappa_du / speed, u_fine, s_fine)
 
 
 def _band(name: str, where: str, grid: _Grid, fine_s: np.ndarray, fine_left: np.ndarray, fine_right: np.ndarray,
@@ -249,10 +251,7 @@ def road_edges(track: Track) -> tuple[np.ndarray, np.ndarray]:
     centre = np.asarray(track.centerline_m, dtype=float)
     spline = SplineLine.of(centre, track.closed)
     grid = _grid(spline, track.closed, EDGE_STEP_M, max(_FINE * len(centre), 64))
-    u = np.interp(grid.step_m * np.arange(len(grid.curvature_per_m)), grid.s_fine, grid.u_fine)
-    chord = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(np.vstack([centre, centre[:1]]) if track.closed
-                                                                else centre, axis=0).T))])
-    left, right = _widths_at(track, chord / chord[-1], u)
+    left, right = _widths_at(track, grid.u)
     return grid.xy_m + left[:, None] * grid.normal, grid.xy_m - right[:, None] * grid.normal
 
 
@@ -318,8 +317,8 @@ def band_about(track: Track, reference_m: np.ndarray, spacing_m: float, car_widt
     steps = CLEARANCE_STEP_M * np.arange(-math.ceil(reach / CLEARANCE_STEP_M), math.ceil(reach / CLEARANCE_STEP_M) + 1)
     xy, normal = fine.xy_m, fine.normal
     # toward the reference's centre of curvature at most REACH_SHARE of its radius (its normals meet there)
-    radius_share = REACH_SHARE / np.maximum(np.abs(fine.curvature_per_m), 1e-300)
     kappa = fine.curvature_per_m
+    radius_share = REACH_SHARE / np.maximum(np.abs(kappa), 1e-300)
     limits = (np.where(kappa < 0, -radius_share, -np.inf), np.where(kappa > 0, radius_share, np.inf))
     dist = edges.query((xy[:, None, :] + steps[None, :, None] * normal[:, None, :]).reshape(-1, 2),
                        workers=-1)[0].reshape(len(xy), len(steps))

@@ -249,7 +249,7 @@ def _step_program(band: Band, basis: sp.csr_matrix, curvature_basis: sp.csr_matr
 
 def minimum_time(band: Band, start_offset_m: np.ndarray, car: CarConfig, lap: LapModel,
                  method: str = DEFAULT_LAP_METHOD, max_steps: int = MAX_STEPS, surface_grip: float = 1.0) -> TimeSolve:
-    """Route (a) of MODEL.md §11 from `start_offset_m` (the minimum-curvature line): see the module
+    """Route (a) of MODEL.md §11 from `start_offset_m` (a line on the control B-spline: `band_start`): see the module
     docstring. Every accepted line's lap is certified, and is below the last one's proven lower bound."""
     t0 = time.perf_counter()
     n_cur = np.clip(np.asarray(start_offset_m, dtype=float), band.offset_lo_m, band.offset_hi_m)

@@ -20,6 +20,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
 
 from ..formulations.nlp import (IPOPT_OPTIONS, IPOPT_STATUS, NLP_SPEED_UNIT_MPS, SPEED_FLOOR_MPS, initial_guess_mps,
                                speed_rows)
@@ -68,7 +69,7 @@ def _polyline_geometry(cx: Any, cy: Any, closed: bool) -> tuple[Any, Any]:
     return d, kappa
 
 
-def basis_fit(basis: Any, offset_m: np.ndarray) -> np.ndarray:
+def basis_fit(basis: sp.csr_matrix, offset_m: np.ndarray) -> np.ndarray:
     """The control offsets z [m] whose B-spline B z is nearest `offset_m` in least squares."""
     from scipy.sparse.linalg import lsqr
 
